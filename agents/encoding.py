@@ -17,10 +17,14 @@ is encoded. m = 15 is the paper's partial observation (150 degrees), m = 36 the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from protocol import schema
+from protocol.errors import ConfigError
 from protocol.geometry import zone_segments
+from protocol.schema import Bounds
 
 __all__ = ["EncodingParams", "OBSERVATION_ZONES", "segment_channels", "encode_zones", "zone_labels"]
 
@@ -38,14 +42,12 @@ class EncodingParams:
         dt_ms: time grid, ms; spike times are rounded to it (sefron.md: 0.01 ms).
     """
 
-    window_ms: float = 3.0
-    horizon_s: float = 8.0
-    dt_ms: float = 0.01
+    window_ms: Annotated[float, Bounds(gt=0.0)] = 3.0
+    horizon_s: Annotated[float, Bounds(gt=0.0)] = 8.0
+    dt_ms: Annotated[float, Bounds(gt=0.0)] = 0.01
 
     def __post_init__(self) -> None:
-        for name in ("window_ms", "horizon_s", "dt_ms"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        schema.validate(self, error=ConfigError)
 
     def spike_time(self, time_to_arrival):
         """Intruder-channel spike time in ms for a time to arrival in s (clipped to the window)."""

@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-from worldsim.params import ConfigError
+from protocol.errors import DpdpError
 
 __all__ = ["main", "build_parser"]
 
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except ConfigError as exc:
+    except DpdpError as exc:
         print(f"dpdp {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

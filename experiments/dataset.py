@@ -21,15 +21,18 @@ import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Annotated, Callable, Literal
 
 import numpy as np
 
 from agents.encoding import OBSERVATION_ZONES, EncodingParams, encode_zones, segment_channels, zone_labels
+from protocol import schema
+from protocol.errors import ConfigError
+from protocol.schema import Bounds
 from protocol.seeds import Stream, stream
 from worldsim.expert import expert_plans
 from worldsim.optimal import optimal_plans
-from worldsim.params import ConfigError, WorldParams, strict_from_dict
+from worldsim.params import WorldParams
 from worldsim.scenario import Scenario, generate_scenario
 
 from .provenance import code_version, config_digest
@@ -53,26 +56,23 @@ class DatasetConfig:
         encoding: the spike encoding.
     """
 
-    n_scenarios: int = 10_000
-    n_train: int = 10_000
-    teacher: str = "expert"
-    seed: int = 0
+    n_scenarios: Annotated[int, Bounds(ge=1, le=10_000_000)] = 10_000
+    n_train: Annotated[int, Bounds(ge=0)] = 10_000
+    teacher: Literal["expert", "optimal"] = "expert"
+    seed: Annotated[int, Bounds(ge=0)] = 0
     world: WorldParams = field(default_factory=WorldParams)
     encoding: EncodingParams = field(default_factory=EncodingParams)
 
     def __post_init__(self) -> None:
-        if self.teacher not in TEACHERS:
-            raise ConfigError(f"teacher must be one of {sorted(TEACHERS)}, got {self.teacher!r}")
-        if self.n_scenarios < 1:
-            raise ConfigError(f"n_scenarios must be >= 1, got {self.n_scenarios}")
-        if not 0 <= self.n_train <= self.n_scenarios * self.world.n_defenders:
+        schema.validate(self, error=ConfigError)
+
+    def _check(self) -> None:
+        if not self.n_train <= self.n_scenarios * self.world.n_defenders:
             raise ConfigError(f"n_train={self.n_train} must be within 0..{self.n_scenarios * self.world.n_defenders}")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0, got {self.seed}")
 
     @classmethod
     def from_dict(cls, data) -> "DatasetConfig":
-        return strict_from_dict(cls, data, "dataset")
+        return schema.from_doc(cls, data, "dataset")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

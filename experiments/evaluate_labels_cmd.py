@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from agents.mlc_sefron import MLCSefron
-from worldsim.params import ConfigError
+from protocol.errors import ConfigError
 
 from .dataset import load_dataset
 from .generate_cmd import default_dataset_path

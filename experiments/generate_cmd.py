@@ -7,7 +7,9 @@ import os
 import time
 from pathlib import Path
 
-from worldsim.params import ConfigError, load_toml
+from protocol.errors import ConfigError
+
+from .artifacts import load_toml
 
 from .dataset import DatasetConfig, generate_dataset, save_dataset
 from .progress import Progress

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from worldsim.params import ConfigError
+from protocol.errors import ConfigError
 
 from .evaluate_labels_cmd import load_model_for
 from .provenance import code_version, file_digest

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from worldsim.node import add_episode_arguments
-from worldsim.params import ConfigError
+from protocol.errors import ConfigError
 
 from .train_cmd import default_model_path
 

@@ -23,7 +23,7 @@ from agents.mlc_sefron import UPDATE_RULES, MLCSefron
 from agents.oversample import smote_spikes
 from agents.sefron import SefronParams
 from protocol.seeds import Stream, stream
-from worldsim.params import ConfigError
+from protocol.errors import ConfigError
 
 from .dataset import load_dataset
 from .generate_cmd import default_dataset_path

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Annotated, Literal
 
-from . import _schema
-from ._schema import Bounds, MaxLen
+from . import schema
+from .schema import Bounds, MaxLen
 from .errors import MalformedMessage
 from .seeds import Stream, stream
 
@@ -70,7 +70,7 @@ class LinkParams:
     latency_ms_max: _Ms = 0.0
 
     def __post_init__(self) -> None:
-        _schema.validate(self)
+        schema.validate(self)
 
     def _check(self) -> None:
         _check_latency(self)
@@ -100,7 +100,7 @@ class ChannelParams:
     def __post_init__(self) -> None:
         if isinstance(self.per_link, Mapping):
             object.__setattr__(self, "per_link", tuple(sorted(self.per_link.items())))
-        _schema.validate(self)
+        schema.validate(self)
 
     def _check(self) -> None:
         _check_latency(self)

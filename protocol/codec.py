@@ -21,7 +21,7 @@ from typing import Any
 
 import msgpack
 
-from . import _schema
+from . import schema
 from .errors import MalformedMessage, ProtocolError, UnknownKind, VersionMismatch
 from .messages import MESSAGE_TYPES, Message
 
@@ -46,7 +46,7 @@ def encode(msg: Message) -> bytes:
     if kind not in MESSAGE_TYPES or MESSAGE_TYPES[kind] is not type(msg):
         raise TypeError(f"not a protocol message: {type(msg).__name__}")
     return msgpack.packb(
-        {"v": PROTOCOL_VERSION, "k": kind, "b": _schema.to_wire(msg)}, use_bin_type=True
+        {"v": PROTOCOL_VERSION, "k": kind, "b": schema.to_wire(msg)}, use_bin_type=True
     )
 
 
@@ -79,4 +79,4 @@ def decode(data: bytes) -> Message:
         raise VersionMismatch(v, PROTOCOL_VERSION)
     if not isinstance(k, str) or k not in MESSAGE_TYPES:
         raise UnknownKind(k)
-    return _schema.from_wire(MESSAGE_TYPES[k], body)
+    return schema.from_wire(MESSAGE_TYPES[k], body)

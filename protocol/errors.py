@@ -1,15 +1,32 @@
-"""Typed errors of the wire protocol.
+"""Every error a user or a peer can cause, under one base.
 
-Every failure to turn bytes (or constructor arguments) into a valid message raises a
-subclass of :class:`ProtocolError`; ``codec.decode`` lets no other exception type escape.
+``DpdpError`` is the base of everything the project raises for bad input, so a command
+line catches one type and prints one line (exit status 2), and a node catches one type,
+counts it and keeps going:
+
+- ``ConfigError``: a configuration, scenario, data set or model file, or a command-line
+  option, is invalid; the message names the field (``world.defender_speed: ...``).
+- ``ProtocolError`` and its subclasses: bytes are not a valid message of this protocol
+  version; ``codec.decode`` lets no other exception type escape.
+
+Both kinds of field check come from the one validation engine, ``protocol.schema``.
 """
 
 from __future__ import annotations
 
-__all__ = ["ProtocolError", "VersionMismatch", "UnknownKind", "MalformedMessage"]
+__all__ = ["DpdpError", "ConfigError", "ProtocolError", "VersionMismatch", "UnknownKind", "MalformedMessage"]
 
 
-class ProtocolError(ValueError):
+class DpdpError(ValueError):
+    """Base class of every error caused by bad input (files, options, messages)."""
+
+
+class ConfigError(DpdpError):
+    """A configuration or scenario file, data set, model file or option is invalid; the
+    message names the field or file."""
+
+
+class ProtocolError(DpdpError):
     """Base class: the input is not a valid message of this protocol version."""
 
 
@@ -34,7 +51,8 @@ class MalformedMessage(ProtocolError):
     """A field is missing, extra, mistyped or out of range; ``field`` names it.
 
     ``field`` is a path: ``"intruders[2][1]"``, ``"channel.loss"``, or ``"<envelope>"``
-    / ``"<envelope>.k"`` for the envelope itself.
+    / ``"<envelope>.k"`` for the envelope itself. The validation engine raises it for
+    every field error; configuration entry points turn it into a ``ConfigError``.
     """
 
     def __init__(self, field: str, reason: str) -> None:

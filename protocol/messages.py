@@ -2,7 +2,7 @@
 
 Each class has a ``KIND`` string (the envelope's ``k``) and typed fields; construction
 normalizes (numpy scalars -> Python scalars, lists / arrays -> tuples, int -> float where
-a float is declared) and validates every field through ``protocol._schema`` (the one
+a float is declared) and validates every field through ``protocol.schema`` (the one
 place with the type and range rules), so an invalid message cannot be built, sent or
 decoded. Cross-field rules live in each class's ``_check``.
 
@@ -19,8 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated, ClassVar, Literal, Union
 
-from . import _schema
-from ._schema import Bounds, MaxLen
+from . import schema
+from .schema import Bounds, MaxLen
 from .channel import ChannelParams
 from .errors import MalformedMessage
 
@@ -79,7 +79,7 @@ class _Msg:
     KIND: ClassVar[str]
 
     def __post_init__(self) -> None:
-        _schema.validate(self)
+        schema.validate(self)
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,8 @@ from typing import Annotated, Literal
 
 import zenoh
 
-from . import _schema
-from ._schema import Bounds, MaxLen
+from . import schema
+from .schema import Bounds, MaxLen
 from .transport import Bus, Subscription, Token, validate_key_expr
 
 __all__ = ["ZenohConfig", "build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
@@ -60,7 +60,7 @@ class ZenohConfig:
     config_file: str | None = None
 
     def __post_init__(self) -> None:
-        _schema.validate(self)
+        schema.validate(self)
 
 
 def build_config(cfg: ZenohConfig) -> zenoh.Config:

@@ -52,7 +52,9 @@ from protocol.messages import AuctionEnd, Hello, Leave, Motion, Observation, Pla
 from protocol.seeds import Stream, stream
 from protocol.transport import Bus, Complaints
 
-from .params import ConfigError, WorldParams
+from protocol.errors import ConfigError
+
+from .params import WorldParams
 from .scenario import Scenario, generate_scenario
 from .world_core import DEFAULT_ALPHA, EpisodeConfig, Outgoing, WorldCore
 

@@ -18,16 +18,21 @@ speed in rad/s on the unit circle)::
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 
-from .params import ConfigError, WorldParams
+from protocol import schema
+from protocol.seeds import Stream, stream
+from protocol.errors import ConfigError
+from protocol.schema import Bounds, MaxLen
 
-__all__ = ["Scenario", "generate_scenario", "load_scenario", "scenario_from_dict", "save_scenario"]
+from .params import WorldParams
+
+__all__ = ["Scenario", "ScenarioDoc", "IntruderDoc", "generate_scenario", "episode_scenario", "load_scenario",
+           "scenario_from_dict", "save_scenario"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +78,15 @@ class Scenario:
                         self.intruder_segments, self.arrival_times)
 
 
+def episode_scenario(world: WorldParams, seed: int, k: int) -> Scenario:
+    """Scenario k of run seed ``seed``: ``generate_scenario(world, stream(seed, SCENARIO, k))``.
+
+    The one definition of "scenario k of seed s", shared by the data set, the evaluation
+    studies, the in-process driver and the world process.
+    """
+    return generate_scenario(world, stream(seed, Stream.SCENARIO, k))
+
+
 def generate_scenario(params: WorldParams, rng: np.random.Generator) -> Scenario:
     """Draw one scenario from the paper's distribution (see module docstring).
 
@@ -96,24 +110,37 @@ def generate_scenario(params: WorldParams, rng: np.random.Generator) -> Scenario
                     times.astype(np.float64))
 
 
-def _field(data: dict, key: str, where: str) -> Any:
-    if key not in data:
-        raise ConfigError(f"{where}: missing key {key!r}")
-    return data[key]
+@dataclass(frozen=True)
+class IntruderDoc:
+    """One intruder of a scenario file: ``segment`` (0-based) and ``arrival_time`` (s, > 0)."""
+
+    segment: Annotated[int, Bounds(ge=0)]
+    arrival_time: Annotated[float, Bounds(gt=0.0)]
+
+    def __post_init__(self) -> None:
+        schema.validate(self, error=ConfigError)
 
 
-def _int(value: Any, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
-    return value
+@dataclass(frozen=True)
+class ScenarioDoc:
+    """The scenario file format (module docstring); validated by ``protocol.schema``."""
 
+    n_segments: Annotated[int, Bounds(ge=2, le=1_000_000)]
+    defender_speed: Annotated[float, Bounds(gt=0.0)]
+    defenders: Annotated[tuple[Annotated[int, Bounds(ge=0)], ...], MaxLen(1_000_000, min=1)]
+    intruders: tuple[IntruderDoc, ...]
 
-def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
+    def __post_init__(self) -> None:
+        schema.validate(self, error=ConfigError)
+
+    def _check(self) -> None:
+        n = self.n_segments
+        for i, s in enumerate(self.defenders):
+            if s >= n:
+                raise ConfigError(f"defenders[{i}]: segment {s} out of range 0..{n - 1}")
+        for j, item in enumerate(self.intruders):
+            if item.segment >= n:
+                raise ConfigError(f"intruders[{j}].segment: segment {item.segment} out of range 0..{n - 1}")
 
 
 def scenario_from_dict(data: Any, one_intruder_per_segment: bool = True) -> Scenario:
@@ -121,55 +148,20 @@ def scenario_from_dict(data: Any, one_intruder_per_segment: bool = True) -> Scen
 
     Raises ConfigError naming the offending field for: a non-object document, missing or
     unknown keys, wrong types, n_segments < 2, a non-positive speed, a segment out of
-    range, a negative (or zero) arrival time, or two intruders in one segment when
+    range, a non-positive arrival time, or two intruders in one segment when
     ``one_intruder_per_segment`` is set.
     """
-    if not isinstance(data, dict):
-        raise ConfigError(f"scenario: expected a JSON object, got {type(data).__name__}")
-    known = {"n_segments", "defender_speed", "defenders", "intruders"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(f"scenario: unknown key(s) {unknown}; known: {sorted(known)}")
-    n = _int(_field(data, "n_segments", "scenario"), "n_segments")
-    if n < 2:
-        raise ConfigError(f"n_segments: must be >= 2, got {n}")
-    speed = _number(_field(data, "defender_speed", "scenario"), "defender_speed")
-    if speed <= 0:
-        raise ConfigError(f"defender_speed: must be > 0 rad/s, got {speed}")
-    defenders = _field(data, "defenders", "scenario")
-    if not isinstance(defenders, list) or not defenders:
-        raise ConfigError("defenders: expected a non-empty list of segments")
-    segs = []
-    for i, s in enumerate(defenders):
-        s = _int(s, f"defenders[{i}]")
-        if not 0 <= s < n:
-            raise ConfigError(f"defenders[{i}]: segment {s} out of range 0..{n - 1}")
-        segs.append(s)
-    intruders = _field(data, "intruders", "scenario")
-    if not isinstance(intruders, list):
-        raise ConfigError("intruders: expected a list of {segment, arrival_time} objects")
-    isegs, times, seen = [], [], {}
-    for j, item in enumerate(intruders):
-        where = f"intruders[{j}]"
-        if not isinstance(item, dict):
-            raise ConfigError(f"{where}: expected an object, got {type(item).__name__}")
-        extra = sorted(set(item) - {"segment", "arrival_time"})
-        if extra:
-            raise ConfigError(f"{where}: unknown key(s) {extra}")
-        s = _int(_field(item, "segment", where), f"{where}.segment")
-        if not 0 <= s < n:
-            raise ConfigError(f"{where}.segment: segment {s} out of range 0..{n - 1}")
-        t = _number(_field(item, "arrival_time", where), f"{where}.arrival_time")
-        if t <= 0:
-            raise ConfigError(f"{where}.arrival_time: must be > 0 s, got {t}")
-        if one_intruder_per_segment and s in seen:
-            raise ConfigError(f"{where}.segment: segment {s} already holds intruders[{seen[s]}] "
-                              "(at most one intruder per segment)")
-        seen.setdefault(s, j)
-        isegs.append(s)
-        times.append(t)
-    return Scenario(n, speed, np.array(segs, dtype=np.int64), np.array(isegs, dtype=np.int64),
-                    np.array(times, dtype=np.float64))
+    doc = schema.from_doc(ScenarioDoc, data)
+    if one_intruder_per_segment:
+        seen: dict[int, int] = {}
+        for j, item in enumerate(doc.intruders):
+            if item.segment in seen:
+                raise ConfigError(f"intruders[{j}].segment: segment {item.segment} already holds "
+                                  f"intruders[{seen[item.segment]}] (at most one intruder per segment)")
+            seen[item.segment] = j
+    return Scenario(doc.n_segments, doc.defender_speed, np.array(doc.defenders, dtype=np.int64),
+                    np.array([i.segment for i in doc.intruders], dtype=np.int64),
+                    np.array([i.arrival_time for i in doc.intruders], dtype=np.float64))
 
 
 def load_scenario(path: str | Path, one_intruder_per_segment: bool = True) -> Scenario:

@@ -42,7 +42,7 @@ from protocol.messages import (AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Me
 
 from .episode import success_percent
 from .motion import Trajectory, fly_chain
-from .params import ConfigError
+from protocol.errors import ConfigError
 from .scenario import Scenario
 
 __all__ = ["DEFAULT_ALPHA", "EpisodeConfig", "Outgoing", "WorldCore", "EpisodeRecord"]

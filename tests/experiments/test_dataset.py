@@ -8,7 +8,7 @@ from agents.encoding import encode_zones, segment_channels, zone_labels
 from experiments.dataset import DatasetConfig, generate_dataset, load_dataset, save_dataset
 from protocol.seeds import Stream, stream
 from worldsim.expert import expert_plans
-from worldsim.params import ConfigError
+from protocol.errors import ConfigError
 from worldsim.scenario import generate_scenario
 
 

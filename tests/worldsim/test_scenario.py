@@ -3,7 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from worldsim.params import ConfigError, WorldParams
+from protocol.errors import ConfigError
+from worldsim.params import WorldParams
 from worldsim.scenario import generate_scenario, load_scenario, save_scenario, scenario_from_dict
 
 GOOD = {"n_segments": 36, "defender_speed": 1.1, "defenders": [0, 7, 20],
@@ -28,7 +29,7 @@ def test_good_file_round_trips(tmp_path):
 
 
 @pytest.mark.parametrize("doc, message", [
-    ([1, 2], "expected a JSON object"),
+    ([1, 2], "document: expected an object"),
     ({k: v for k, v in GOOD.items() if k != "defenders"}, "missing key 'defenders'"),
     (with_(colour="red"), "unknown key"),
     (with_(n_segments="36"), "n_segments: expected an integer"),
@@ -41,8 +42,8 @@ def test_good_file_round_trips(tmp_path):
     (with_(defenders=[0, 1.5]), r"defenders\[1\]: expected an integer"),
     (with_(intruders={"segment": 1}), "intruders: expected a list"),
     (with_(intruders=[5]), r"intruders\[0\]: expected an object"),
-    (with_(intruders=[{"segment": 1}]), r"intruders\[0\]: missing key 'arrival_time'"),
-    (with_(intruders=[{"segment": -1, "arrival_time": 1.0}]), r"intruders\[0\].segment: segment -1 out of range"),
+    (with_(intruders=[{"segment": 1}]), r"intruders\[0\]\.arrival_time: missing key 'arrival_time'"),
+    (with_(intruders=[{"segment": -1, "arrival_time": 1.0}]), r"intruders\[0\].segment: must be >= 0, got -1"),
     (with_(intruders=[{"segment": 1, "arrival_time": -0.5}]), r"intruders\[0\].arrival_time: must be > 0"),
     (with_(intruders=[{"segment": 1, "arrival_time": "soon"}]), r"intruders\[0\].arrival_time: expected a number"),
     (with_(intruders=[{"segment": 1, "arrival_time": 1.0, "speed": 2}]), r"intruders\[0\]: unknown key"),
@@ -98,7 +99,7 @@ def test_world_params_strict():
         WorldParams.from_dict({"n_defender": 7})
     with pytest.raises(ConfigError, match="world.defender_speed: expected a number"):
         WorldParams.from_dict({"defender_speed": "1"})
-    with pytest.raises(ConfigError, match="defender_speed must be a positive"):
+    with pytest.raises(ConfigError, match="world.defender_speed: must be > 0, got 0.0"):
         WorldParams.from_dict({"defender_speed": 0.0})
     with pytest.raises(ConfigError, match="do not fit"):
         WorldParams(n_segments=4, n_defenders=5)

@@ -5,17 +5,21 @@ Field types are ordinary annotations on frozen dataclasses, refined with
 ``bool``, ``int``, ``float``, ``str``, ``Literal["a", "b"]``, ``X | None``,
 ``tuple[X, ...]``, ``tuple[A, B, C]`` and nested schema dataclasses.
 
-Two directions share the same rules:
+It serves messages and configuration alike, in three modes that share the same rules:
 
-- ``normalize(tp, value, path, wire=False)`` (constructor path): numpy scalars become
-  Python scalars, lists / numpy arrays become tuples, ints are accepted for floats.
-- ``normalize(tp, value, path, wire=True)`` (decode path): only what msgpack yields is
-  accepted (no numpy); nested dataclasses arrive as maps with exactly their field names.
+- ``"python"`` (constructor path, ``validate``): numpy scalars become Python scalars,
+  lists / numpy arrays become tuples, ints are accepted for floats.
+- ``"wire"`` (decode path, ``from_wire``): only what msgpack yields is accepted (no
+  numpy); nested dataclasses arrive as maps with exactly their field names.
+- ``"doc"`` (configuration files, ``from_doc``): what JSON / TOML yield; a missing key
+  takes the field's default, an unknown key is an error, nested dataclasses are tables.
 
 Rules in both: ``bool`` is never an ``int``; floats must be finite unless the field's
 ``Bounds`` allow NaN / infinity; ints must fit msgpack (-2**63 .. 2**64-1); strings are
 at most ``MaxLen`` characters (default 1024). Violations raise ``MalformedMessage``
-naming the field path.
+naming the field path; configuration entry points (``from_doc``, ``validate(obj,
+error=ConfigError)``) turn it into a ``ConfigError`` with the same text, so the command
+line and a node each catch one base type (``protocol.errors.DpdpError``).
 
 ``from_wire`` builds instances without calling ``__init__`` / ``__post_init__`` (the
 values are already canonical) and then runs ``_check``: a schema class's ``__post_init__``
@@ -34,9 +38,9 @@ from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 
-from .errors import MalformedMessage
+from .errors import ConfigError, DpdpError, MalformedMessage
 
-__all__ = ["Bounds", "MaxLen", "validate", "from_wire", "to_wire", "normalize"]
+__all__ = ["Bounds", "MaxLen", "validate", "from_wire", "from_doc", "to_wire", "normalize"]
 
 _INT_MIN = -(2**63)
 _INT_MAX = 2**64 - 1
@@ -80,6 +84,19 @@ def _fail(path: str, reason: str) -> typing.NoReturn:
     raise MalformedMessage(path or "<body>", reason)
 
 
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else repr(x)
+
+
+def _got(value: Any) -> str:
+    """A short description of a bad value (never the repr of a large container)."""
+    if isinstance(value, (str, bytes, bytearray, list, tuple, dict)) and len(value) > 40:
+        return f"{type(value).__name__} of length {len(value)}"
+    if isinstance(value, (list, tuple, dict)):
+        return type(value).__name__
+    return f"{type(value).__name__} {value!r}"
+
+
 def _check_bounds(x: float, b: Bounds | None, path: str) -> None:
     if isinstance(x, float):
         if math.isnan(x):
@@ -91,33 +108,39 @@ def _check_bounds(x: float, b: Bounds | None, path: str) -> None:
     if b is None:
         return
     if b.ge is not None and not x >= b.ge:
-        _fail(path, f"{x!r} < {b.ge}")
+        _fail(path, f"must be >= {_num(b.ge)}, got {x!r}")
     if b.le is not None and not x <= b.le:
-        _fail(path, f"{x!r} > {b.le}")
+        _fail(path, f"must be <= {_num(b.le)}, got {x!r}")
     if b.gt is not None and not x > b.gt:
-        _fail(path, f"{x!r} <= {b.gt}")
+        _fail(path, f"must be > {_num(b.gt)}, got {x!r}")
     if b.lt is not None and not x < b.lt:
-        _fail(path, f"{x!r} >= {b.lt}")
+        _fail(path, f"must be < {_num(b.lt)}, got {x!r}")
 
 
-def normalize(tp: Any, value: Any, path: str, wire: bool) -> Any:
+_MODES = ("python", "wire", "doc")
+
+
+def normalize(tp: Any, value: Any, path: str, mode: str = "python") -> Any:
     """Return ``value`` converted to the canonical Python form of ``tp`` or raise."""
-    return _compiled(tp, wire)(value, path)
+    return _compiled(tp, mode)(value, path)
 
 
-_COMPILED: dict[tuple[Any, bool], Any] = {}
+_COMPILED: dict[tuple[Any, str], Any] = {}
 
 
-def _compiled(tp: Any, wire: bool):
-    key = (tp, wire)
+def _compiled(tp: Any, mode: str):
+    key = (tp, mode)
     fn = _COMPILED.get(key)
     if fn is None:
-        fn = _COMPILED[key] = _compile(tp, wire)
+        if mode not in _MODES:
+            raise ValueError(f"unknown schema mode {mode!r}")
+        fn = _COMPILED[key] = _compile(tp, mode)
     return fn
 
 
-def _compile(tp: Any, wire: bool):  # noqa: C901 - one branch per supported annotation
+def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annotation
     """A checker ``fn(value, path) -> canonical value`` for annotation ``tp``."""
+    wire = mode != "python"  # wire and doc accept only plain (msgpack / JSON / TOML) values
     bounds: Bounds | None = None
     maxlen: MaxLen | None = None
     if typing.get_origin(tp) is Annotated:
@@ -136,14 +159,14 @@ def _compile(tp: Any, wire: bool):  # noqa: C901 - one branch per supported anno
                 return value
             if not wire and isinstance(value, np.bool_):
                 return bool(value)
-            _fail(path, f"expected bool, got {type(value).__name__}")
+            _fail(path, f"expected true/false, got {_got(value)}")
         return check_bool
     if tp is int:
         int_types = int if wire else (int, np.integer)
 
         def check_int(value, path):
             if isinstance(value, bool) or not isinstance(value, int_types):
-                _fail(path, f"expected int, got {type(value).__name__}")
+                _fail(path, f"expected an integer, got {_got(value)}")
             v = int(value)
             if not _INT_MIN <= v <= _INT_MAX:
                 _fail(path, "integer does not fit 64 bits")
@@ -156,7 +179,7 @@ def _compile(tp: Any, wire: bool):  # noqa: C901 - one branch per supported anno
 
         def check_float(value, path):
             if isinstance(value, bool) or not isinstance(value, num_types):
-                _fail(path, f"expected float, got {type(value).__name__}")
+                _fail(path, f"expected a number, got {_got(value)}")
             if isinstance(value, int) and not _INT_MIN <= value <= _INT_MAX:
                 _fail(path, "integer does not fit 64 bits")
             v = float(value)
@@ -168,7 +191,7 @@ def _compile(tp: Any, wire: bool):  # noqa: C901 - one branch per supported anno
 
         def check_str(value, path):
             if not isinstance(value, str):
-                _fail(path, f"expected str, got {type(value).__name__}")
+                _fail(path, f"expected a string, got {_got(value)}")
             v = str(value)
             if not lim.min <= len(v) <= lim.max:
                 _fail(path, f"string length {len(v)} outside [{lim.min}, {lim.max}]")
@@ -188,7 +211,7 @@ def _compile(tp: Any, wire: bool):  # noqa: C901 - one branch per supported anno
         if len(inner) != 1:
             raise TypeError(f"unsupported union {tp!r}")  # schema bug, not input
         allow_none = type(None) in members
-        inner_fn = _compiled(inner[0], wire)
+        inner_fn = _compiled(inner[0], mode)
 
         def check_optional(value, path):
             if value is None:
@@ -206,21 +229,22 @@ def _compile(tp: Any, wire: bool):  # noqa: C901 - one branch per supported anno
             elif not wire and isinstance(value, np.ndarray):
                 seq = value.tolist()
             else:
-                _fail(path, f"expected list, got {type(value).__name__}")
+                _fail(path, f"expected a list, got {_got(value)}")
             if len(seq) > _MAX_SEQ:
                 _fail(path, "sequence too long")
             return seq
 
         if len(args) == 2 and args[1] is Ellipsis:
-            item = _compiled(args[0], wire)
+            item = _compiled(args[0], mode)
 
             def check_seq(value, path):
                 seq = as_seq(value, path)
                 if maxlen is not None and not maxlen.min <= len(seq) <= maxlen.max:
-                    _fail(path, f"length {len(seq)} outside [{maxlen.min}, {maxlen.max}]")
+                    _fail(path, f"expected {maxlen.min}..{maxlen.max} items, got {len(seq)}"
+                          if len(seq) > maxlen.max or maxlen.min > 1 else "expected a non-empty list")
                 return tuple([item(x, f"{path}[{i}]") for i, x in enumerate(seq)])
             return check_seq
-        items = [_compiled(a, wire) for a in args]
+        items = [_compiled(a, mode) for a in args]
 
         def check_fixed(value, path):
             seq = as_seq(value, path)
@@ -234,30 +258,39 @@ def _compile(tp: Any, wire: bool):  # noqa: C901 - one branch per supported anno
         def check_dataclass(value, path):
             if isinstance(value, cls):
                 return value
-            if wire and isinstance(value, dict):
+            if mode == "wire" and isinstance(value, dict):
                 return from_wire(cls, value, path)
-            _fail(path, f"expected {cls.__name__}, got {type(value).__name__}")
+            if mode == "doc" and isinstance(value, dict):
+                return _build_doc(cls, value, path)
+            _fail(path, f"expected an object (table), got {_got(value)}")
         return check_dataclass
     raise TypeError(f"unsupported annotation {tp!r}")  # schema bug, not input
 
 
-def validate(obj: Any) -> None:
+def validate(obj: Any, error: type[DpdpError] | None = None) -> None:
     """Normalize and check every field of a frozen schema dataclass in place.
 
     Called from ``__post_init__``. After the per-field rules, runs the class's optional
-    ``_check(self)`` for cross-field rules (which raises ``MalformedMessage``).
+    ``_check(self)`` for cross-field rules (which raises ``MalformedMessage``). With
+    ``error`` (e.g. ``ConfigError`` for configuration classes) a field error is raised as
+    that type instead, with the same text.
     """
-    for name, tp in _hints(type(obj)).items():
-        object.__setattr__(obj, name, _compiled(tp, False)(getattr(obj, name), name))
-    check = getattr(obj, "_check", None)
-    if check is not None:
-        check()
+    try:
+        for name, tp in _hints(type(obj)).items():
+            object.__setattr__(obj, name, _compiled(tp, "python")(getattr(obj, name), name))
+        check = getattr(obj, "_check", None)
+        if check is not None:
+            check()
+    except MalformedMessage as exc:
+        if error is None:
+            raise
+        raise error(str(exc)) from None
 
 
 def from_wire(cls: type, body: Any, path: str = "") -> Any:
     """Build ``cls`` from a decoded msgpack map: exact field names, wire-typed values."""
     if not isinstance(body, dict):
-        _fail(path, f"expected map, got {type(body).__name__}")
+        _fail(path, f"expected a map, got {_got(body)}")
     hints = _hints(cls)
     prefix = f"{path}." if path else ""
     for key in body:
@@ -267,7 +300,7 @@ def from_wire(cls: type, body: Any, path: str = "") -> Any:
     for name, tp in hints.items():
         if name not in body:
             _fail(f"{prefix}{name}", "missing field")
-        values[name] = _compiled(tp, True)(body[name], f"{prefix}{name}")
+        values[name] = _compiled(tp, "wire")(body[name], f"{prefix}{name}")
     # The values are already canonical: set them without a second normalization pass,
     # then run the cross-field rules.
     obj = object.__new__(cls)
@@ -282,6 +315,44 @@ def from_wire(cls: type, body: Any, path: str = "") -> Any:
                 raise MalformedMessage(f"{path}.{e.field}", e.reason) from None
             raise
     return obj
+
+
+def _build_doc(cls: type, data: dict, path: str) -> Any:
+    hints = _hints(cls)
+    prefix = f"{path}." if path else ""
+    unknown = sorted(str(k) for k in data if not isinstance(k, str) or k not in hints)
+    if unknown:
+        _fail(path or "document", f"unknown key(s) {unknown}; known: {sorted(hints)}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    values = {}
+    for name, tp in hints.items():
+        if name in data:
+            values[name] = _compiled(tp, "doc")(data[name], f"{prefix}{name}")
+        elif fields[name].default is dataclasses.MISSING and fields[name].default_factory is dataclasses.MISSING:
+            _fail(f"{prefix}{name}", f"missing key {name!r}")
+    try:
+        return cls(**values)
+    except MalformedMessage as exc:
+        if path and not exc.field.startswith(prefix):
+            raise MalformedMessage(f"{prefix}{exc.field}", exc.reason) from None
+        raise
+    except ConfigError as exc:
+        raise ConfigError(f"{prefix}{exc}" if path else str(exc)) from None
+
+
+def from_doc(cls: type, data: Any, where: str = "") -> Any:
+    """Build the schema dataclass ``cls`` from a decoded JSON / TOML document.
+
+    Unknown keys and mistyped or out-of-range values raise ``ConfigError`` naming the field
+    (prefixed with ``where``, e.g. ``"world"`` or a file name); missing keys take the
+    field's default. Nested dataclass fields are tables.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'document'}: expected an object (table), got {_got(data)}")
+    try:
+        return _build_doc(cls, data, where)
+    except MalformedMessage as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def to_wire(value: Any) -> Any:

@@ -1,0 +1,51 @@
+"""Where the project's files live and how they are read: models, data sets, config files.
+
+The one place that knows the default paths (``experiments/models/mlc_sefron_<mode>.npz``,
+``data/dataset_<mode>.npz``) and turns a missing or foreign file into one ``ConfigError``
+line: ``load_model_for(mode)`` refuses a model trained for the other observation mode.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from agents.mlc_sefron import MLCSefron
+from protocol.errors import ConfigError
+
+__all__ = ["MODEL_DIR", "default_model_path", "default_dataset_path", "load_model_for", "load_toml"]
+
+MODEL_DIR = Path(__file__).resolve().parent / "models"
+
+
+def default_model_path(mode: str) -> Path:
+    """The shipped model of an observation mode: experiments/models/mlc_sefron_<mode>.npz."""
+    return MODEL_DIR / f"mlc_sefron_{mode}.npz"
+
+
+def default_dataset_path(mode: str, out_dir: str | Path = "data") -> Path:
+    """Where ``dpdp generate`` writes the data set of an observation mode."""
+    return Path(out_dir) / f"dataset_{mode}.npz"
+
+
+def load_model_for(mode: str, path: str | Path | None = None) -> MLCSefron:
+    """Load a model (default: the shipped one) and insist that it was trained for ``mode``."""
+    path = Path(path) if path else default_model_path(mode)
+    if not path.exists():
+        raise ConfigError(f"{path}: no model; run `dpdp train --observation {mode}` first")
+    try:
+        return MLCSefron.load(path, expected={"observation_mode": mode})
+    except (ValueError, OSError, KeyError) as exc:
+        text = str(exc)
+        raise ConfigError(text if str(path) in text else f"{path}: {text}") from exc
+
+
+def load_toml(path: str | Path) -> dict:
+    """Read a TOML file; a missing file or a syntax error is a ConfigError naming the file."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
