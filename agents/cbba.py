@@ -9,7 +9,8 @@ time t_j (seconds). Agent (defender) i starts in segment S_i at time 0 and moves
 tasks are in arrival-time order (ties by task id) and each is reachable from the
 previous one (or from the start, t_prev = 0) in time:
 
-    arc(prev_segment, s_j) / speed <= t_j - t_prev          (arc: protocol.geometry)
+    arc(prev_segment, s_j) / speed <= t_j - t_prev   (protocol.geometry.leg_feasible,
+                                                      the world's rule and tolerance)
 
 Per agent i, over all tasks j (keyed by task id, sorted) and agents k (keyed by agent
 id, sorted), CBBA keeps winning bids y_i[j], winners z_i[j] (-1 = none), timestamps
@@ -65,7 +66,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from protocol.geometry import arc_between
+from protocol.geometry import arc_between, leg_feasible
 
 __all__ = [
     "NO_WINNER",
@@ -228,13 +229,13 @@ def time_order_insertion(
     prev_seg = np.concatenate(([agent.start_segment], ps)).astype(np.int64)[idx]
     prev_t = np.concatenate(([0.0], pt))[idx]
     if n_path == 0:
-        ok = arc_between(prev_seg, cs, n_segments) / agent.speed <= ct - prev_t
+        ok = leg_feasible(arc_between(prev_seg, cs, n_segments), agent.speed, ct - prev_t)
         return ok, idx, prev_seg
     nxt = np.minimum(idx, n_path - 1)
     # one arc call for both legs: prev -> candidate and candidate -> next
     legs = arc_between(np.concatenate((prev_seg, cs)), np.concatenate((cs, ps[nxt])), n_segments)
     budget = np.concatenate((ct - prev_t, pt[nxt] - ct))
-    leg_ok = legs / agent.speed <= budget
+    leg_ok = leg_feasible(legs, agent.speed, budget)
     ok = leg_ok[:n_cand] & ((idx >= n_path) | leg_ok[n_cand:])
     return ok, idx, prev_seg
 
@@ -247,7 +248,7 @@ def path_feasible(agent: AgentSpec, path: Sequence[Task], n_segments: int) -> bo
         key = (task.arrival_time, task.task_id)
         if prev_key is not None and not prev_key < key:
             return False
-        if float(arc_between(prev_seg, task.segment, n_segments)) / agent.speed > task.arrival_time - prev_t:
+        if not leg_feasible(arc_between(prev_seg, task.segment, n_segments), agent.speed, task.arrival_time - prev_t):
             return False
         prev_seg, prev_t, prev_key = task.segment, task.arrival_time, key
     return True

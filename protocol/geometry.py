@@ -13,6 +13,11 @@ Conventions (the paper, section "Spike-based representation for d-PDP"):
   is segment (c + z - (C - 1)) mod n. For m = 15, C = 8 (0-based zone 7); for m = 36,
   C = 19 (0-based zone 18).
 
+- A leg (a defender flying ``distance`` radians at ``speed`` rad/s to be somewhere within
+  ``budget`` seconds) is feasible when ``distance / speed <= budget + FEASIBILITY_TOL``
+  (paper, eqs. c^f_ij and c^s_kj). ``leg_feasible`` is the one definition, used by the
+  world's motion controller, the solvers and every defender's CBBA.
+
 Everything here is pure and vectorised over numpy arrays.
 """
 
@@ -23,6 +28,9 @@ import math
 import numpy as np
 
 __all__ = [
+    "FEASIBILITY_TOL",
+    "leg_feasible",
+    "arc_from_angle",
     "segment_width",
     "segment_centre",
     "segment_of_angle",
@@ -33,6 +41,16 @@ __all__ = [
     "segment_zone",
     "wrap_angle",
 ]
+
+
+#: Slack, in seconds, when comparing a travel time with a time budget (float round-off).
+FEASIBILITY_TOL = 1e-9
+
+
+def leg_feasible(distance, speed: float, budget):
+    """True where a leg of ``distance`` rad at ``speed`` rad/s fits in ``budget`` s:
+    ``distance / speed <= budget + FEASIBILITY_TOL`` (broadcasts)."""
+    return np.asarray(distance, dtype=float) / speed <= np.asarray(budget, dtype=float) + FEASIBILITY_TOL
 
 
 def segment_width(n_segments: int) -> float:
@@ -68,6 +86,12 @@ def arc_between(a, b, n_segments: int):
     Broadcasts: ``arc_between(defs[:, None], intr[None, :], n)`` is a distance matrix.
     """
     return segment_gap(a, b, n_segments) * segment_width(n_segments)
+
+
+def arc_from_angle(angle, segment, n_segments: int):
+    """Shorter arc from an angle (rad, any winding) to the centre of ``segment``, radians in [0, pi]."""
+    d = np.mod(segment_centre(segment, n_segments) - np.asarray(angle, dtype=float), 2.0 * math.pi)
+    return np.minimum(d, 2.0 * math.pi - d)
 
 
 def central_zone(m: int) -> int:

@@ -13,9 +13,9 @@ from typing import Sequence
 
 import numpy as np
 
-from protocol.geometry import segment_centre, segment_of_angle
+from protocol.geometry import segment_centre
 
-from .motion import Trajectory, fly_chain
+from .motion import Trajectory, captors, fly_chain
 from .scenario import Scenario
 
 __all__ = ["Outcome", "execute_plans", "success_percent", "validate_plans"]
@@ -76,8 +76,6 @@ def execute_plans(scenario: Scenario, plans: Sequence[Sequence[int]]) -> Outcome
     m = scenario.n_intruders
     if m == 0:
         return Outcome(np.zeros(0, bool), np.zeros(0, np.int64), tuple(trajs))
-    segs = np.stack([segment_of_angle(tr.angle_at(scenario.arrival_times), n) for tr in trajs])  # (N, M)
-    present = segs == scenario.intruder_segments[None, :]
-    captured = present.any(axis=0)
-    captor = np.where(captured, present.argmax(axis=0), -1)
-    return Outcome(captured, captor.astype(np.int64), tuple(trajs))
+    angles = np.stack([tr.angle_at(scenario.arrival_times) for tr in trajs])  # (N, M)
+    captor = captors(angles, scenario.intruder_segments, n)
+    return Outcome(captor >= 0, captor, tuple(trajs))

@@ -4,7 +4,7 @@ For defender i at segment S_i and intruder j (segment s_j, arrival t_j), the fir
 is feasible when arc(S_i, s_j) / v_D <= t_j; for intruders k then j the next leg is
 feasible when k strictly precedes j in the time order (t_k, k) < (t_j, j) — ties broken
 by index so two intruders can never form a cycle — and arc(s_k, s_j) / v_D <= t_j - t_k
-(paper, eqs. c^f_ij and c^s_kj). Comparisons carry ``FEASIBILITY_TOL`` seconds of slack.
+(paper, eqs. c^f_ij and c^s_kj), as ``protocol.geometry.leg_feasible`` decides.
 """
 
 from __future__ import annotations
@@ -14,9 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from protocol.geometry import arc_between
+from protocol.geometry import arc_between, leg_feasible
 
-from .motion import FEASIBILITY_TOL
 from .scenario import Scenario
 
 __all__ = ["Legs", "legs_of", "plan_feasible", "plan_travel", "time_order"]
@@ -53,9 +52,9 @@ def legs_of(scenario: Scenario, intruders: np.ndarray | None = None) -> Legs:
     budget = t[None, :] - t[:, None]
     return Legs(
         first_dist=first,
-        first_ok=first / v <= t[None, :] + FEASIBILITY_TOL,
+        first_ok=leg_feasible(first, v, t[None, :]),
         next_dist=nxt,
-        next_ok=precedes & (nxt / v <= budget + FEASIBILITY_TOL),
+        next_ok=precedes & leg_feasible(nxt, v, budget),
         precedes=precedes,
     )
 
@@ -70,7 +69,7 @@ def plan_feasible(scenario: Scenario, defender: int, plan: Sequence[int]) -> boo
     seg, t = int(scenario.defenders[defender]), 0.0
     for j in _ordered(scenario, plan):
         d = float(arc_between(seg, scenario.intruder_segments[j], n))
-        if d / v > scenario.arrival_times[j] - t + FEASIBILITY_TOL:
+        if not leg_feasible(d, v, scenario.arrival_times[j] - t):
             return False
         seg, t = int(scenario.intruder_segments[j]), float(scenario.arrival_times[j])
     return True

@@ -11,9 +11,12 @@ Rules (paper, "Discrete Perimeter Defense Problem"):
 
 A defender flies its chain (ordered intruders) with a fixed controller, a pure function
 of its position and the time: its target is the first chain task still ahead in time
-and still reachable (arc / speed <= t_j - now, up to ``FEASIBILITY_TOL``); it moves to
-that segment's centre at full speed and waits there until t_j. Unreachable tasks are
-skipped: an infeasible plan step is a miss, never an error.
+and still reachable (``protocol.geometry.leg_feasible``: arc / speed <= t_j - now, up to
+``FEASIBILITY_TOL``); it moves to that segment's centre at full speed and waits there
+until t_j. Unreachable tasks are skipped: an infeasible plan step is a miss, never an
+error.
+
+``captors`` is the capture rule, the one used by ``worldsim.episode`` and ``WorldCore``.
 """
 
 from __future__ import annotations
@@ -23,18 +26,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.geometry import segment_centre, segment_of_angle
+from protocol.geometry import leg_feasible, segment_centre, segment_of_angle
 
 __all__ = [
-    "FEASIBILITY_TOL",
     "Trajectory",
+    "captors",
     "fly_chain",
     "intruder_radius",
     "signed_arc",
 ]
-
-#: Slack, in seconds, when comparing travel time with a time budget (float round-off).
-FEASIBILITY_TOL = 1e-9
 
 
 def intruder_radius(arrival_time, t, intruder_speed: float):
@@ -80,10 +80,9 @@ def fly_chain(angle: float, t0: float, chain_segments, chain_times, speed: float
             continue
         target = float(segment_centre(seg, n_segments))
         d = signed_arc(a, target)
-        travel = abs(d) / speed
-        if travel > tj - t + FEASIBILITY_TOL:
+        if not leg_feasible(abs(d), speed, tj - t):
             continue  # unreachable in time: skip this task
-        t_arrive = min(t + travel, tj)
+        t_arrive = min(t + abs(d) / speed, tj)
         if t_arrive > t:
             a = a + d
             times.append(t_arrive)
@@ -93,3 +92,19 @@ def fly_chain(angle: float, t0: float, chain_segments, chain_times, speed: float
             angles.append(a)
         t = tj
     return Trajectory(np.array(times, dtype=np.float64), np.array(angles, dtype=np.float64))
+
+
+def captors(angles_at_arrival: np.ndarray, intruder_segments: np.ndarray, n_segments: int) -> np.ndarray:
+    """The capture rule Q(I_j) (paper): who captures each intruder.
+
+    ``angles_at_arrival[i, j]`` is defender i's angle at intruder j's arrival time;
+    intruder j is captured by the lowest-index defender whose segment is ``s_j`` then
+    (also a defender passing through). Returns (M,) int64 row indices, -1 where nobody is there.
+    """
+    angles = np.asarray(angles_at_arrival, dtype=np.float64)
+    if angles.ndim != 2 or angles.shape[1] != np.shape(intruder_segments)[0]:
+        raise ValueError(f"angles {angles.shape} do not match {np.shape(intruder_segments)[0]} intruders")
+    if angles.shape[0] == 0:
+        return np.full(angles.shape[1], -1, dtype=np.int64)
+    present = segment_of_angle(angles, n_segments) == np.asarray(intruder_segments)[None, :]
+    return np.where(present.any(axis=0), present.argmax(axis=0), -1).astype(np.int64)

@@ -41,7 +41,7 @@ from protocol.messages import (AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Me
                                RoundDone, RoundGo)
 
 from .episode import success_percent
-from .motion import Trajectory, fly_chain
+from .motion import Trajectory, captors, fly_chain
 from protocol.errors import ConfigError
 from .scenario import Scenario
 
@@ -311,15 +311,18 @@ class WorldCore:
         t0, t1 = self.time, (self.tick + 1) * cfg.tick_s
         out: list[Outgoing] = []
         due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
-        for j in due[np.lexsort((due, sc.arrival_times[due]))].tolist():
-            tj = float(sc.arrival_times[j])
-            present = [i for i in self.alive if self.segment(i, tj) == sc.intruder_segments[j]]
-            self.resolved[j] = True
-            if present:
-                self.captor[j] = present[0]
-                self.record.captures.append((tj, j, present[0]))
+        due = due[np.lexsort((due, sc.arrival_times[due]))]
+        alive = np.array(self.alive, dtype=np.int64)
+        angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(alive.size, due.size)
+        who = captors(angles, sc.intruder_segments[due], sc.n_segments)
+        self.resolved[due] = True
+        for j, row in zip(due.tolist(), who.tolist()):
+            if row >= 0:
+                tj, i = float(sc.arrival_times[j]), int(alive[row])
+                self.captor[j] = i
+                self.record.captures.append((tj, j, i))
                 out.append(Outgoing("world", Capture(episode=cfg.episode, tick=self.tick, time_s=tj,
-                                                     intruder_id=j, defender_id=present[0])))
+                                                     intruder_id=j, defender_id=i)))
         self.tick += 1
         self.time = t1
         if self._pending is not None and self._apply_at <= t1 + 1e-12:
