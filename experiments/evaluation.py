@@ -142,13 +142,12 @@ def _chunk(args) -> list[float]:
             out.append(execute_plans(sc, CENTRAL[spec.name](sc)).success)
         else:
             m = OBSERVATION_ZONES[spec.observation]
-            cfg = EpisodeConfig(seed=seed, episode=k, sensing_zones=m, alpha=spec.alpha,
-                                channel=ChannelParams(loss=spec.loss), round_s=spec.round_s)
             victims = stream(seed, Stream.FAULTS, k).choice(sc.n_defenders, min(spec.kills, sc.n_defenders),
                                                             replace=False)
-            res = run_episode(sc, _labellers(spec, sc, m), cfg,
-                              DefenderSettings(zones=m, score=spec.score),
-                              kills=[(int(i), spec.kill_time) for i in sorted(victims.tolist())])
+            cfg = EpisodeConfig(seed=seed, episode=k, sensing_zones=m, alpha=spec.alpha,
+                                channel=ChannelParams(loss=spec.loss), round_s=spec.round_s,
+                                kills=tuple((int(i), spec.kill_time) for i in sorted(victims.tolist())))
+            res = run_episode(sc, _labellers(spec, sc, m), cfg, DefenderSettings(zones=m, score=spec.score))
             out.append(res.success)
     return out
 

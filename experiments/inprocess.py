@@ -3,14 +3,14 @@
 It calls the same cores in the same protocol order as the Zenoh swarm, and routes every
 message through the same codec (encode, then decode) and the same receiver-side channel
 model (inside DefenderCore), so a lock-step swarm episode gives exactly this result for
-the same seed, with or without injected faults (tests/experiments/test_equivalence.py).
+the same seed, with or without injected faults (tests/swarm/test_swarm_equivalence.py).
 
 Routing: world broadcasts go to every alive defender, observations to their defender,
 a defender's peer messages to every other alive defender (receivers decide drops and
 delays), its world messages to the world. Deliveries are FIFO; the cores do not depend
-on the order. When nothing is in flight the world advances one tick. Crash faults
-``kills=((defender, time_s), ...)`` kill a defender at the first tick boundary at or
-after ``time_s`` while the world is flying.
+on the order. When nothing is in flight the world advances one tick. A ``KillRequest``
+of the world (a crash fault of ``EpisodeConfig.kills``) kills that defender at once: it
+hears nothing more, and the world is told ``defender_lost``.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 from agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
 from protocol.codec import decode, encode
 from worldsim.scenario import Scenario
-from worldsim.world_core import EpisodeConfig, EpisodeRecord, WorldCore
+from worldsim.world_core import Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, WorldCore
 
 __all__ = ["EpisodeResult", "run_episode"]
 
@@ -43,8 +43,7 @@ class EpisodeResult:
 
 
 def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller], config: EpisodeConfig,
-                settings: DefenderSettings = DefenderSettings(),
-                kills: Sequence[tuple[int, float]] = (), max_messages: int = 5_000_000,
+                settings: DefenderSettings = DefenderSettings(), max_messages: int = 5_000_000,
                 delivery_rng: np.random.Generator | None = None) -> EpisodeResult:
     """Run one episode in-process. ``model`` is one network shared by all or one per defender.
 
@@ -58,54 +57,53 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller], config
     world = WorldCore(scenario, config)
     defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
     alive = set(range(n))
-    pending_kills = sorted((float(t), int(i)) for i, t in kills)
-    queue: deque[tuple[str, int, bytes]] = deque()
+    queue: deque[tuple[int, bytes]] = deque()  # (receiver, bytes); receiver -1 is the world
     sent = 0
 
     def from_world(outs) -> None:
         for o in outs:
-            data = encode(o.msg)
-            if o.to == "obs":
-                if o.target in alive:
-                    queue.append(("def", o.target, data))
-            else:
+            if isinstance(o, KillRequest):
+                alive.discard(o.defender)
+                from_world(world.defender_lost(o.defender))
+            elif isinstance(o, ToDefender):
+                if o.defender in alive:
+                    queue.append((o.defender, encode(o.msg)))
+            elif isinstance(o, Broadcast):
+                data = encode(o.msg)
                 for i in sorted(alive):
-                    queue.append(("def", i, data))
+                    queue.append((i, data))
+            else:  # pragma: no cover - WorldCore returns only these
+                raise TypeError(f"unexpected world output {o!r}")
 
     def from_defender(i: int, outs) -> None:
         for o in outs:
             data = encode(o.msg)
             if isinstance(o, WorldOut):
-                queue.append(("world", -1, data))
+                queue.append((-1, data))
             elif isinstance(o, PeerOut):
                 for j in sorted(alive):
                     if j != i:
-                        queue.append(("def", j, data))
+                        queue.append((j, data))
 
     from_world(world.start())
     while True:
         while queue:
             if delivery_rng is not None and len(queue) > 1:
                 queue.rotate(-int(delivery_rng.integers(len(queue))))
-            dest, target, data = queue.popleft()
+            target, data = queue.popleft()
             sent += 1
             if sent > max_messages:
                 raise RuntimeError(f"episode exceeded {max_messages} messages (tick {world.tick})")
             msg = decode(data)
-            if dest == "world":
+            if target < 0:
                 from_world(world.handle(msg))
             elif target in alive:
                 from_defender(target, defenders[target].handle(msg))
         if world.ended:
             break
         if not world.ready:
-            raise RuntimeError(f"deadlock: world waits in phase {world.phase!r} at tick {world.tick}, "
+            raise RuntimeError(f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
                                f"round {world.round}, nothing in flight")
-        while pending_kills and pending_kills[0][0] <= world.time + 1e-12:
-            _, i = pending_kills.pop(0)
-            if i in alive:
-                alive.discard(i)
-                from_world(world.defender_lost(i))
         from_world(world.step())
     return EpisodeResult(
         success=world.success,

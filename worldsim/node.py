@@ -56,7 +56,7 @@ from protocol.errors import ConfigError
 
 from .params import WorldParams
 from .scenario import Scenario, generate_scenario
-from .world_core import DEFAULT_ALPHA, EpisodeConfig, Outgoing, WorldCore
+from .world_core import DEFAULT_ALPHA, EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput
 
 __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "MODE_OF_ZONES", "run_world", "episode_record",
            "make_scenarios", "add_arguments", "run", "main"]
@@ -88,7 +88,6 @@ class WorldSettings:
             waits for defenders, after which the run is aborted (``EpisodeTimeout``).
         kill_wait_s: lock-step: wall seconds to wait for a requested kill to be seen; then
             the defender is declared lost anyway (and a warning is logged).
-        kills: ((defender, time_s), ...): crash faults of episode 0 (see module doc).
         out_dir: where episode records are written (None: nowhere).
     """
 
@@ -96,7 +95,6 @@ class WorldSettings:
     join_timeout_s: float = 60.0
     progress_timeout_s: float = 30.0
     kill_wait_s: float = 10.0
-    kills: tuple[tuple[int, float], ...] = ()
     out_dir: str | None = None
 
     def __post_init__(self) -> None:
@@ -175,11 +173,14 @@ class _World:
         if isinstance(msg, RoundGo):
             self._round_open = (msg.tick, msg.round, now)
 
-    async def publish(self, outs: list[Outgoing]) -> None:
+    async def publish(self, outs: list[WorldOutput]) -> None:
         for o in outs:
+            if isinstance(o, KillRequest):
+                await self._kill(o.defender, self.core.config.timing_mode == "realtime")
+                continue
             if isinstance(o.msg, (Observation, RoundGo, AuctionEnd)):
                 self._time_rounds(o.msg)
-            key = keys.obs_key(self.run_id, o.target) if o.to == "obs" else keys.world_key(self.run_id)
+            key = keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender) else keys.world_key(self.run_id)
             await self.bus.publish(key, encode(o.msg))
 
     async def next_item(self, timeout: float | None):
@@ -292,14 +293,6 @@ class _World:
         self.events({"event": "joined", "pids": {str(i): p for i, p in sorted(self.welcomed.items())},
                      "mono": time.monotonic()})
 
-    def _waiting_for(self) -> str:
-        c = self.core
-        if c.phase == "auction":
-            return f"round_done of round {c.round} from {[i for i in c.alive if i not in c._done]}"
-        if c.phase == "planning":
-            return f"plans from {[i for i in c.alive if i not in c._plans]}"
-        return f"phase {c.phase}"
-
     async def _wait_one(self) -> None:
         """Wait for and dispatch one inbox item; EpisodeTimeout after the progress timeout."""
         remaining = self.last_progress + self.s.progress_timeout_s - time.monotonic()
@@ -308,7 +301,7 @@ class _World:
         except TimeoutError:
             c = self.core
             raise EpisodeTimeout(f"episode {c.config.episode}: no progress for {self.s.progress_timeout_s} s at "
-                                 f"tick {c.tick} (phase {c.phase}); waiting for {self._waiting_for()}") from None
+                                 f"tick {c.tick} (phase {c.phase.value}); waiting for {c.waiting_for()}") from None
         await self.dispatch(item)
 
     async def _kill(self, i: int, realtime: bool) -> None:
@@ -340,7 +333,6 @@ class _World:
         self.round_wall, self._round_open = [], None
         realtime = config.timing_mode == "realtime"
         wall_tick = config.tick_s / self.s.time_scale
-        kills = sorted((float(t), int(i)) for i, t in self.s.kills) if config.episode == 0 else []
         t0 = time.monotonic()
         self.last_progress = t0
         self.events({"event": "episode_start", "episode": config.episode, "mono": t0})
@@ -354,10 +346,6 @@ class _World:
             if not core.ready:
                 await self._wait_one()
                 continue
-            while kills and kills[0][0] <= core.time + 1e-12:
-                _, i = kills.pop(0)
-                if i in core.alive:
-                    await self._kill(i, realtime)
             if realtime:
                 due = t0 + (core.tick + 1) * wall_tick
                 while core.ready and time.monotonic() < due:
@@ -416,7 +404,7 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
         try:
             await w.join()
             for e, sc in enumerate(scenarios):
-                rec = await w.episode(sc, dataclasses.replace(config, episode=e))
+                rec = await w.episode(sc, dataclasses.replace(config, episode=e, kills=config.kills if e == 0 else ()))
                 records.append(rec)
                 if out_dir is not None:
                     (out_dir / f"episode_{e:04d}.json").write_text(json.dumps(rec, indent=1))
@@ -519,7 +507,8 @@ def episode_config_from_args(args: argparse.Namespace, run_id: str) -> EpisodeCo
     channel = channel_from_args(args)
     cfg = EpisodeConfig(run_id=run_id, seed=args.seed, sensing_zones=ZONES_OF_MODE[args.observation],
                         tick_s=args.tick_s, channel=channel, max_cbba_rounds=args.max_cbba_rounds, alpha=args.alpha,
-                        replan_every=args.replan_every, round_s=args.round_s, timing_mode=args.timing)
+                        replan_every=args.replan_every, round_s=args.round_s, timing_mode=args.timing,
+                        kills=tuple(args.kill))
     digest = hashlib.sha256(json.dumps(_config_dict(cfg) | {"n_defenders": args.defenders}, sort_keys=True,
                                        default=float).encode()).hexdigest()[:16]
     return dataclasses.replace(cfg, config_digest=digest)
@@ -545,7 +534,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--defenders must be >= 1 and --episodes >= 0")
     config = episode_config_from_args(args, args.run_id)
     settings = WorldSettings(time_scale=args.time_scale, join_timeout_s=args.join_timeout,
-                             progress_timeout_s=args.timeout, kills=tuple(args.kill), out_dir=args.out)
+                             progress_timeout_s=args.timeout, out_dir=args.out)
     scenarios = make_scenarios(args.defenders, args.episodes, args.seed)
     listen = args.listen if args.listen is not None else (["tcp/127.0.0.1:7447"] if args.mode == "peer" else [])
     zcfg = ZenohConfig(mode=args.mode, listen=tuple(listen),

@@ -5,6 +5,12 @@ The same ``WorldCore`` runs inside the in-process runner and inside the world pr
 
 Episode flow (lock-step; see docs/protocol.md):
 
+Outputs are typed: ``Broadcast(msg)`` (to everyone, on the world key), ``ToDefender(i,
+msg)`` (one defender's observation) and ``KillRequest(i)`` (a crash fault of the
+config is due: the driver kills that defender, then reports ``defender_lost(i)``).
+Phases (``WorldPhase``): IDLE -> AUCTION -> PLANNING -> FLYING -> (AUCTION ...) -> ENDED;
+the state of the decision under way is one ``Decision`` record.
+
 1. ``start()`` emits ``EpisodeStart`` and opens the first decision at tick 0.
 2. A decision sends every alive defender its ``Observation`` (what its sensing range of
    m zones covers, plus the auction's task universe and the alive set), then acts as the
@@ -17,7 +23,9 @@ Episode flow (lock-step; see docs/protocol.md):
    publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion).
 4. A defender that dies (``defender_lost``) drops out: its plan is discarded and, at the
    next tick, a new decision re-auctions everything still in play among the survivors.
-   ``replan_every`` > 0 also re-decides every that many ticks.
+   ``replan_every`` > 0 also re-decides every that many ticks. Crash faults
+   (``EpisodeConfig.kills``) are decided here: the first ``step()`` at or after a kill
+   time returns a ``KillRequest`` instead of advancing time.
 5. After the last arrival the world publishes ``EpisodeEnd`` with the success % and the
    digest of the episode record (one sha256 digest per tick over positions and captures).
 
@@ -32,25 +40,32 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field
+from enum import Enum
+from typing import Annotated, Literal, Union
 
 import numpy as np
 
+from protocol import schema
 from protocol.channel import ChannelParams
+from protocol.errors import ConfigError
 from protocol.geometry import segment_centre, segment_of_angle, segment_zone
 from protocol.messages import (AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan,
                                RoundDone, RoundGo)
+from protocol.schema import Bounds, MaxLen
 
 from .episode import success_percent
 from .motion import Trajectory, captors, fly_chain
-from protocol.errors import ConfigError
 from .scenario import Scenario
 
-__all__ = ["DEFAULT_ALPHA", "EpisodeConfig", "Outgoing", "WorldCore", "EpisodeRecord"]
+__all__ = ["DEFAULT_ALPHA", "EpisodeConfig", "WorldPhase", "Decision", "Broadcast", "ToDefender", "KillRequest",
+           "WorldOutput", "WorldCore", "EpisodeRecord"]
 
 
 #: Neighbour-effect weight used by default: the best of ``dpdp alpha-sweep --seed 2``
 #: (validation scenarios, both observation modes; results/alpha_sweep.md).
 DEFAULT_ALPHA = 1.0
+
+_Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
 
 @dataclass(frozen=True)
@@ -73,35 +88,27 @@ class EpisodeConfig:
             t_decision + R * round_s; until then defenders keep flying their previous plans
             (holding at first). This is how lock-step runs model latency in seconds.
         timing_mode: "lockstep" or "realtime".
+        kills: crash faults ((defender, time_s), ...): the defender dies at the first tick
+            boundary at or after time_s (s of simulated time) where the world is flying.
         config_digest: digest of the full run configuration (recorded, sent in EpisodeStart).
     """
 
-    run_id: str = "local"
-    seed: int = 0
-    episode: int = 0
-    sensing_zones: int = 15
-    tick_s: float = 0.1
+    run_id: Annotated[str, MaxLen(64, min=1)] = "local"
+    seed: Annotated[int, Bounds(ge=0)] = 0
+    episode: Annotated[int, Bounds(ge=0)] = 0
+    sensing_zones: Annotated[int, Bounds(ge=1)] = 15
+    tick_s: Annotated[float, Bounds(gt=0.0)] = 0.1
     channel: ChannelParams = field(default_factory=ChannelParams)
-    max_cbba_rounds: int = 100
-    alpha: float = DEFAULT_ALPHA
-    replan_every: int = 0
-    round_s: float = 0.0
-    timing_mode: str = "lockstep"
-    config_digest: str = ""
+    max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
+    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] = DEFAULT_ALPHA
+    replan_every: Annotated[int, Bounds(ge=0)] = 0
+    round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
+    timing_mode: Literal["lockstep", "realtime"] = "lockstep"
+    kills: tuple[_Kill, ...] = ()
+    config_digest: Annotated[str, MaxLen(128)] = ""
 
     def __post_init__(self) -> None:
-        if not self.tick_s > 0:
-            raise ConfigError(f"tick_s must be > 0 s, got {self.tick_s}")
-        if not 0.0 <= self.alpha <= 1.0:
-            raise ConfigError(f"alpha must be in [0, 1], got {self.alpha}")
-        if self.max_cbba_rounds < 1:
-            raise ConfigError(f"max_cbba_rounds must be >= 1, got {self.max_cbba_rounds}")
-        if self.timing_mode not in ("lockstep", "realtime"):
-            raise ConfigError(f"timing_mode must be 'lockstep' or 'realtime', got {self.timing_mode!r}")
-        if not 0.0 <= self.round_s < 1e6:
-            raise ConfigError(f"round_s must be >= 0 s, got {self.round_s}")
-        if self.replan_every < 0:
-            raise ConfigError(f"replan_every must be >= 0, got {self.replan_every}")
+        schema.validate(self, error=ConfigError)
 
     @property
     def quiet_rounds(self) -> int:
@@ -111,12 +118,65 @@ class EpisodeConfig:
 
 
 @dataclass(frozen=True)
-class Outgoing:
-    """A message to publish: ``to`` is "world" (broadcast) or "obs" (one defender, ``target``)."""
+class Broadcast:
+    """Publish ``msg`` to every process of the run (the world key)."""
 
-    to: str
     msg: Message
-    target: int = -1
+
+
+@dataclass(frozen=True)
+class ToDefender:
+    """Send ``msg`` (an Observation) to defender ``defender`` only."""
+
+    defender: int
+    msg: Message
+
+
+@dataclass(frozen=True)
+class KillRequest:
+    """A crash fault of the config is due: kill ``defender`` now (at ``time_s``, ``tick``),
+    then report it with ``defender_lost``."""
+
+    defender: int
+    tick: int
+    time_s: float
+
+
+WorldOutput = Union[Broadcast, ToDefender, KillRequest]
+
+
+class WorldPhase(Enum):
+    IDLE = "idle"  # before start()
+    AUCTION = "auction"  # observations sent, CBBA rounds under way
+    PLANNING = "planning"  # auction ended, waiting for every Plan
+    FLYING = "flying"  # time may advance
+    ENDED = "ended"
+
+
+@dataclass
+class Decision:
+    """The decision under way: opened at ``tick`` (``time_s``) among ``alive``.
+
+    ``round``: the CBBA round being played; ``quiet``: rounds in a row without change;
+    ``done``: RoundDone ``changed`` flags of this round, by defender; ``plans``: the Plans
+    received after the auction.
+    """
+
+    tick: int
+    time_s: float
+    alive: tuple[int, ...]
+    round: int = 0
+    quiet: int = 0
+    done: dict[int, bool] = field(default_factory=dict)
+    plans: dict[int, tuple[int, ...]] = field(default_factory=dict)
+
+    def waiting_for(self, phase: WorldPhase, alive: list[int]) -> str:
+        """Who the world waits for, in words (for timeouts)."""
+        if phase is WorldPhase.AUCTION:
+            return f"round_done of round {self.round} from {[i for i in alive if i not in self.done]}"
+        if phase is WorldPhase.PLANNING:
+            return f"plans from {[i for i in alive if i not in self.plans]}"
+        return f"phase {phase.value}"
 
 
 @dataclass
@@ -151,6 +211,9 @@ class WorldCore:
         ids = list(range(n)) if defender_ids is None else sorted(defender_ids)
         if ids != list(range(n)):
             raise ConfigError(f"defender ids must be 0..{n - 1}, got {ids}")
+        for i, _ in config.kills:
+            if i >= n:
+                raise ConfigError(f"kills: no defender {i} in a team of {n}")
         self.alive: list[int] = ids
         self.tick = 0
         self.time = 0.0
@@ -162,30 +225,37 @@ class WorldCore:
             i: fly_chain(float(segment_centre(scenario.defenders[i], scenario.n_segments)), 0.0, [], [],
                          scenario.defender_speed, scenario.n_segments) for i in ids}
         self.record = EpisodeRecord()
-        self.phase = "idle"  # idle -> auction -> planning -> flying -> ended
-        self.round = 0
-        self._done: dict[int, bool] = {}
-        self._quiet = 0
-        self._plans: dict[int, tuple[int, ...]] = {}
+        self.phase = WorldPhase.IDLE
+        self.decision: Decision | None = None
+        self._kills = sorted((float(t), int(i)) for i, t in config.kills)  # not yet requested
         self._replan_pending = False
-        self._last_decision_tick = 0
-        self._decision_time = 0.0
-        self._pending: dict[int, tuple[int, ...]] | None = None
+        self._pending: dict[int, tuple[int, ...]] | None = None  # agreed plans not yet in effect
         self._apply_at = 0.0
 
     # ------------------------------------------------------------------ queries
 
     @property
     def ended(self) -> bool:
-        return self.phase == "ended"
+        return self.phase is WorldPhase.ENDED
 
     @property
     def ready(self) -> bool:
         """True when ``step()`` may advance time: when the world waits for nobody, and in
         real-time mode also while an auction runs (defenders keep flying their last plans)."""
-        if self.phase == "flying":
+        if self.phase is WorldPhase.FLYING:
             return True
-        return self.config.timing_mode == "realtime" and self.phase in ("auction", "planning")
+        return self.config.timing_mode == "realtime" and self.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING)
+
+    @property
+    def round(self) -> int:
+        """The CBBA round of the decision under way (0 before the first decision)."""
+        return self.decision.round if self.decision is not None else 0
+
+    def waiting_for(self) -> str:
+        """Who the world waits for, in words (for timeouts)."""
+        if self.decision is None:
+            return f"phase {self.phase.value}"
+        return self.decision.waiting_for(self.phase, self.alive)
 
     def angle(self, i: int, t: float) -> float:
         return float(self.traj[i].angle_at(t))
@@ -195,14 +265,16 @@ class WorldCore:
 
     # ------------------------------------------------------------------ messages
 
-    def start(self) -> list[Outgoing]:
+    def start(self) -> list[WorldOutput]:
+        if self.phase is not WorldPhase.IDLE:
+            raise RuntimeError("start() called twice")
         sc, cfg = self.scenario, self.config
         start = EpisodeStart(
             run_id=cfg.run_id, episode=cfg.episode, seed=cfg.seed, config_digest=cfg.config_digest,
             n_defenders=sc.n_defenders, n_segments=sc.n_segments, defender_speed=sc.defender_speed,
             tick_s=cfg.tick_s, channel=cfg.channel, max_cbba_rounds=cfg.max_cbba_rounds, alpha=cfg.alpha,
             timing_mode=cfg.timing_mode, alive=tuple(self.alive))
-        return [Outgoing("world", start)] + self._open_decision()
+        return [Broadcast(start)] + self._open_decision()
 
     def observation(self, i: int) -> Observation:
         """What defender i senses now: its own segment, defenders and live intruders in its zones."""
@@ -218,56 +290,54 @@ class WorldCore:
                            own_segment=own, defenders=seen_d, intruders=seen_i,
                            auction_ids=tuple(int(j) for j in live), alive=tuple(self.alive))
 
-    def _open_decision(self) -> list[Outgoing]:
-        if not self.alive:
-            self.phase = "flying"
-            return []
-        self.phase = "auction"
-        self.round = 0
-        self._quiet = 0
-        self._done = {}
-        self._plans = {}
+    def _open_decision(self) -> list[WorldOutput]:
         self._replan_pending = False
+        if not self.alive:
+            self.phase = WorldPhase.FLYING
+            return []
+        self.phase = WorldPhase.AUCTION
         self._pending = None
-        self._last_decision_tick = self.tick
-        self._decision_time = self.time
-        return [Outgoing("obs", self.observation(i), i) for i in self.alive]
+        self.decision = Decision(tick=self.tick, time_s=self.time, alive=tuple(self.alive))
+        return [ToDefender(i, self.observation(i)) for i in self.alive]
 
     def _current(self, msg) -> bool:
-        return (msg.episode == self.config.episode and msg.tick == self._last_decision_tick
-                and msg.sender in self.alive)
+        d = self.decision
+        return d is not None and msg.episode == self.config.episode and msg.tick == d.tick and msg.sender in self.alive
 
-    def handle(self, msg: Message) -> list[Outgoing]:
+    def handle(self, msg: Message) -> list[WorldOutput]:
         """Process a defender's message; stale or unexpected ones are ignored (returns [])."""
-        if isinstance(msg, RoundDone) and self.phase == "auction" and self._current(msg) and msg.round == self.round:
-            self._done[msg.sender] = msg.changed
+        if (isinstance(msg, RoundDone) and self.phase is WorldPhase.AUCTION and self._current(msg)
+                and msg.round == self.decision.round):
+            self.decision.done[msg.sender] = msg.changed
             return self._maybe_next_round()
-        if isinstance(msg, Plan) and self.phase == "planning" and self._current(msg):
-            self._plans[msg.sender] = tuple(msg.intruder_ids)
+        if isinstance(msg, Plan) and self.phase is WorldPhase.PLANNING and self._current(msg):
+            self.decision.plans[msg.sender] = tuple(msg.intruder_ids)
             return self._maybe_fly()
         return []
 
-    def _maybe_next_round(self) -> list[Outgoing]:
-        if any(i not in self._done for i in self.alive):
+    def _maybe_next_round(self) -> list[WorldOutput]:
+        d = self.decision
+        if any(i not in d.done for i in self.alive):
             return []
-        changed = any(self._done[i] for i in self.alive)
-        self._quiet = 0 if changed else self._quiet + 1
-        ep, tick = self.config.episode, self._last_decision_tick
-        if self._quiet >= self.config.quiet_rounds or self.round + 1 >= self.config.max_cbba_rounds:
-            self.phase = "planning"
-            self.record.decisions.append((tick, self.round + 1))
-            return [Outgoing("world", AuctionEnd(episode=ep, tick=tick, round=self.round))]
-        self.round += 1
-        self._done = {}
-        return [Outgoing("world", RoundGo(episode=ep, tick=tick, round=self.round))]
+        changed = any(d.done[i] for i in self.alive)
+        d.quiet = 0 if changed else d.quiet + 1
+        ep = self.config.episode
+        if d.quiet >= self.config.quiet_rounds or d.round + 1 >= self.config.max_cbba_rounds:
+            self.phase = WorldPhase.PLANNING
+            self.record.decisions.append((d.tick, d.round + 1))
+            return [Broadcast(AuctionEnd(episode=ep, tick=d.tick, round=d.round))]
+        d.round += 1
+        d.done = {}
+        return [Broadcast(RoundGo(episode=ep, tick=d.tick, round=d.round))]
 
-    def _maybe_fly(self) -> list[Outgoing]:
-        if any(i not in self._plans for i in self.alive):
+    def _maybe_fly(self) -> list[WorldOutput]:
+        d = self.decision
+        if any(i not in d.plans for i in self.alive):
             return []
-        self.phase = "flying"
+        self.phase = WorldPhase.FLYING
         rounds = self.record.decisions[-1][1] if self.record.decisions else 0
-        self._apply_at = self._decision_time + rounds * self.config.round_s
-        self._pending = dict(self._plans)
+        self._apply_at = d.time_s + rounds * self.config.round_s
+        self._pending = dict(d.plans)
         if self._apply_at <= self.time + 1e-12:
             self._apply_plans()
         return []
@@ -285,7 +355,7 @@ class WorldCore:
             self.traj[i] = fly_chain(self.angle(i, self.time), self.time, sc.intruder_segments[idx],
                                      sc.arrival_times[idx], sc.defender_speed, sc.n_segments)
 
-    def defender_lost(self, i: int) -> list[Outgoing]:
+    def defender_lost(self, i: int) -> list[WorldOutput]:
         """Defender i died: it stops, its plan is void, survivors re-decide at the next tick."""
         if i not in self.alive or self.ended:
             return []
@@ -296,20 +366,31 @@ class WorldCore:
         self.record.plans.pop(i, None)
         if self._pending is not None:
             self._pending.pop(i, None)
-        if self.phase in ("auction", "planning"):
-            self.phase = "flying"  # abandon this decision; re-decide after one tick
+        if self.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING):
+            self.phase = WorldPhase.FLYING  # abandon this decision; re-decide after one tick
         self._replan_pending = True
         return []
 
     # ------------------------------------------------------------------ time
 
-    def step(self) -> list[Outgoing]:
-        """Advance one tick: captures in (t, t + tick_s], then a new decision or the end."""
+    def step(self) -> list[WorldOutput]:
+        """Advance one tick: captures in (t, t + tick_s], then a new decision or the end.
+
+        If a crash fault of the config is due (kill time <= now), returns its
+        ``KillRequest`` instead and does not advance; the driver kills the defender.
+        """
         if not self.ready:
-            raise RuntimeError(f"world not ready to step (phase {self.phase})")
+            raise RuntimeError(f"world not ready to step (phase {self.phase.value})")
+        due_kills = []
+        while self._kills and self._kills[0][0] <= self.time + 1e-12:
+            _, i = self._kills.pop(0)
+            if i in self.alive:
+                due_kills.append(KillRequest(i, self.tick, self.time))
+        if due_kills:
+            return due_kills
         sc, cfg = self.scenario, self.config
         t0, t1 = self.time, (self.tick + 1) * cfg.tick_s
-        out: list[Outgoing] = []
+        out: list[WorldOutput] = []
         due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
         due = due[np.lexsort((due, sc.arrival_times[due]))]
         alive = np.array(self.alive, dtype=np.int64)
@@ -321,8 +402,8 @@ class WorldCore:
                 tj, i = float(sc.arrival_times[j]), int(alive[row])
                 self.captor[j] = i
                 self.record.captures.append((tj, j, i))
-                out.append(Outgoing("world", Capture(episode=cfg.episode, tick=self.tick, time_s=tj,
-                                                     intruder_id=j, defender_id=i)))
+                out.append(Broadcast(Capture(episode=cfg.episode, tick=self.tick, time_s=tj,
+                                             intruder_id=j, defender_id=i)))
         self.tick += 1
         self.time = t1
         if self._pending is not None and self._apply_at <= t1 + 1e-12:
@@ -332,18 +413,19 @@ class WorldCore:
         self.record.tick_digests.append(h.hexdigest()[:16])
         if self.tick >= self.n_ticks or (sc.n_intruders and self.resolved.all()):
             return out + self._end()
-        periodic = cfg.replan_every > 0 and self.tick - self._last_decision_tick >= cfg.replan_every
-        if (self._replan_pending or periodic) and self.phase == "flying":
+        last = self.decision.tick if self.decision is not None else 0
+        periodic = cfg.replan_every > 0 and self.tick - last >= cfg.replan_every
+        if (self._replan_pending or periodic) and self.phase is WorldPhase.FLYING:
             out += self._open_decision()
         return out
 
-    def _end(self) -> list[Outgoing]:
-        self.phase = "ended"
+    def _end(self) -> list[WorldOutput]:
+        self.phase = WorldPhase.ENDED
         total = self.scenario.n_intruders
         captured = int((self.captor >= 0).sum())
-        return [Outgoing("world", EpisodeEnd(episode=self.config.episode, captured=captured, total=total,
-                                             success_percent=success_percent(captured, total),
-                                             record_digest=self.record.digest()))]
+        return [Broadcast(EpisodeEnd(episode=self.config.episode, captured=captured, total=total,
+                                     success_percent=success_percent(captured, total),
+                                     record_digest=self.record.digest()))]
 
     @property
     def success(self) -> float:

@@ -82,7 +82,7 @@ def test_channel_seed_changes_lossy_runs_only():
 
 def test_killed_defender_is_replaced_by_a_re_auction():
     sc = scenario(3)
-    r = run_episode(sc, PresentZones(15), EpisodeConfig(), kills=[(1, 2.0)])
+    r = run_episode(sc, PresentZones(15), EpisodeConfig(kills=((1, 2.0),)))
     assert r.record.lost == [(20, 1)]
     assert [t for t, _ in r.record.decisions] == [0, 21]
     assert 1 not in r.record.plans
@@ -117,21 +117,21 @@ def test_slow_auctions_delay_the_plans_and_cost_captures():
 
 
 def test_realtime_world_keeps_flying_during_an_auction():
-    from worldsim.world_core import WorldCore
+    from worldsim.world_core import WorldCore, WorldPhase
     sc = scenario(0)
     lock = WorldCore(sc, EpisodeConfig())
     rt = WorldCore(sc, EpisodeConfig(timing_mode="realtime"))
     lock.start()
     rt.start()
-    assert lock.phase == rt.phase == "auction"
+    assert lock.phase == rt.phase == WorldPhase.AUCTION
     assert not lock.ready and rt.ready
     rt.step()  # one tick passes with the defenders holding, the auction still open
-    assert rt.phase == "auction" and rt.tick == 1
+    assert rt.phase is WorldPhase.AUCTION and rt.tick == 1
     # the defenders' answers for the tick-0 auction still count after the world moved on
     from protocol.messages import Plan, RoundDone
     for i in rt.alive:
         rt.handle(RoundDone(sender=i, episode=0, tick=0, round=0, changed=False))
-    assert rt.phase == "planning"
+    assert rt.phase is WorldPhase.PLANNING
     for i in rt.alive:
         rt.handle(Plan(sender=i, episode=0, tick=0, intruder_ids=()))
-    assert rt.phase == "flying" and rt.record.decisions == [(0, 1)]
+    assert rt.phase is WorldPhase.FLYING and rt.record.decisions == [(0, 1)]

@@ -38,8 +38,8 @@ def inprocess(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones:
     model = MLCSefron.load(model_path)
     out = []
     for e, sc in enumerate(make_scenarios(n, episodes, cfg.seed)):
-        r = run_episode(sc, model, dataclasses.replace(cfg, episode=e), DefenderSettings(zones=zones),
-                        kills=kills if e == 0 else ())
+        r = run_episode(sc, model, dataclasses.replace(cfg, episode=e, kills=tuple(kills) if e == 0 else ()),
+                        DefenderSettings(zones=zones))
         out.append({"success": r.success, "tick_digests": r.record.tick_digests, "record_digest": r.record.digest(),
                     "lost": [list(x) for x in r.record.lost]})
     return out
