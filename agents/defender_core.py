@@ -17,6 +17,12 @@ One decision (paper, "Trajectory generation from MLC-SEFRON output"; docs/protoc
    consensus over the bids due this round (sorted by sender, then by sent round), then
    ``RoundDone`` to the world. ``AuctionEnd`` -> its ``Plan`` (the CBBA path).
 
+Phases (``DefenderPhase``): IDLE (no episode) -> WAITING (for an Observation) ->
+SHARING (waiting for the expected shared observations) -> BIDDING (round r played,
+waiting for the bids due in r) -> ROUND_DONE (waiting for RoundGo / AuctionEnd) ->
+PLANNED (Plan sent) -> WAITING ... Everything about the decision under way lives in one
+``DecisionState`` record, replaced at each Observation.
+
 Lock-step channel model: the receiver decides the fate of every peer message with
 ``protocol.channel.link_fate`` from (seed, episode, tick, round, sender, receiver):
 a dropped message is ignored even if it arrives; a bid sent in round r with a delay of
@@ -28,20 +34,22 @@ Shared observations use round index ``SHARE_ROUND`` and are subject to loss only
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from enum import Enum
+from typing import Protocol, Union
 
 import numpy as np
 
-from protocol.channel import link_fate
+from protocol.channel import Fate, link_fate
 from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
                                RoundGo, SharedObservation)
 
-from .cbba import (AgentSpec, CBBAMessage, DistanceRewardScore, PaperCostScore, Task, TaskTable, bundle_phase,
-                   consensus_phase, initial_state, make_message, same_decisions)
+from .cbba import (AgentSpec, AgentState, CBBAMessage, DistanceRewardScore, PaperCostScore, Score, Task, TaskTable,
+                   bundle_phase, consensus_phase, initial_state, make_message, same_decisions)
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_zones, segment_channels
 
-__all__ = ["DefenderCore", "DefenderSettings", "Labeller", "PeerOut", "SHARE_ROUND", "WorldOut"]
+__all__ = ["DefenderCore", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
+           "DefenderOutput", "SHARE_ROUND"]
 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
 SHARE_ROUND = 1_000_000
@@ -91,6 +99,50 @@ class WorldOut:
     msg: Message
 
 
+DefenderOutput = Union[PeerOut, WorldOut]
+
+
+class DefenderPhase(Enum):
+    IDLE = "idle"
+    WAITING = "waiting"
+    SHARING = "sharing"
+    BIDDING = "bidding"
+    ROUND_DONE = "round_done"
+    PLANNED = "planned"
+
+
+@dataclass
+class DecisionState:
+    """Everything about the decision of one Observation.
+
+    ``labels``: the network's zone labels; ``expect_shared`` / ``shared``: the neighbours
+    whose shared observation survives the channel, and those received; ``fates``: cached
+    channel fates by (slot, sender). Once the auction starts: ``table``, ``agent``,
+    ``score``, the CBBA ``cbba`` state, the ``round`` being played, ``inbox`` (bids by the
+    round they are due in), ``expected`` (the (sender, sent round) pairs due per round),
+    and ``pending_bids`` (bids that arrived before the auction started).
+    """
+
+    obs: Observation
+    labels: np.ndarray
+    expect_shared: frozenset[int] = frozenset()
+    shared: dict[int, SharedObservation] = field(default_factory=dict)
+    fates: dict[tuple[int, int], Fate] = field(default_factory=dict)
+    table: TaskTable | None = None
+    agent: AgentSpec | None = None
+    score: Score | None = None
+    cbba: AgentState | None = None
+    round: int = -1
+    changed_in_bundle: bool = False
+    inbox: dict[int, list[tuple[int, int, Bids]]] = field(default_factory=dict)
+    expected: dict[int, set[tuple[int, int]]] = field(default_factory=dict)
+    pending_bids: list[Bids] = field(default_factory=list)
+
+    @property
+    def neighbours(self) -> list[int]:
+        return [j for j in self.obs.alive if j != self.obs.defender_id]
+
+
 class DefenderCore:
     """One defender. ``handle(msg)`` returns the messages to send; it never raises on
     messages that are merely stale or unexpected (they are counted in ``ignored``)."""
@@ -99,52 +151,44 @@ class DefenderCore:
         self.id = int(defender_id)
         self.model = model
         self.settings = settings
+        self.phase = DefenderPhase.IDLE
         self.start: EpisodeStart | None = None
+        self.decision: DecisionState | None = None
         self.ignored = 0
         self.dropped = 0
-        self.labels: np.ndarray | None = None
         self.plan: tuple[int, ...] = ()
         self._early: list[Message] = []
-        self._reset_decision(None)
 
-    # ------------------------------------------------------------------ state
+    # ------------------------------------------------------------------ queries
 
-    def _reset_decision(self, obs: Observation | None) -> None:
-        self.obs = obs
-        self._shared: dict[int, SharedObservation] = {}
-        self._expect_shared: set[int] = set()
-        self._state = None
-        self._table: TaskTable | None = None
-        self._agent: AgentSpec | None = None
-        self._score = None
-        self._round = -1
-        self._inbox: dict[int, list[tuple[int, int, Bids]]] = {}
-        self._expected: dict[int, set[tuple[int, int]]] = {}
-        self._awaiting_round = False
-        self._pending_bids: list[Bids] = []
-        self._fates: dict[tuple[int, int], object] = {}
+    @property
+    def labels(self) -> np.ndarray | None:
+        """The zone labels of the decision under way (None before the first Observation)."""
+        return None if self.decision is None else self.decision.labels
 
     @property
     def neighbours(self) -> list[int]:
-        return [] if self.obs is None else [j for j in self.obs.alive if j != self.id]
+        return [] if self.decision is None else self.decision.neighbours
 
-    def _fate(self, rnd: int, sender: int):
+    def _fate(self, rnd: int, sender: int) -> Fate:
+        d = self.decision
         key = (rnd, sender)
-        if key not in self._fates:  # every round asks again about all earlier rounds
+        if key not in d.fates:  # every round asks again about all earlier rounds
             s = self.start
-            self._fates[key] = link_fate(s.channel, s.seed, s.episode, self.obs.tick, rnd, sender, self.id)
-        return self._fates[key]
+            d.fates[key] = link_fate(s.channel, s.seed, s.episode, d.obs.tick, rnd, sender, self.id)
+        return d.fates[key]
 
     # ------------------------------------------------------------------ messages
 
-    def handle(self, msg: Message) -> list:
+    def handle(self, msg: Message) -> list[DefenderOutput]:
         if isinstance(msg, EpisodeStart):
             self.start = msg
             self.plan = ()
-            self._reset_decision(None)
+            self.decision = None
+            self.phase = DefenderPhase.WAITING
             early = [e for e in self._early if getattr(e, "episode", -1) == msg.episode]
             self._early = [e for e in self._early if getattr(e, "episode", -1) > msg.episode]
-            out = []
+            out: list[DefenderOutput] = []
             for e in early:
                 out += self.handle(e)
             return out
@@ -162,9 +206,10 @@ class DefenderCore:
         if isinstance(msg, EpisodeEnd):
             return []
         tick = getattr(msg, "tick", None)
-        if isinstance(msg, (SharedObservation, Bids)) and tick is not None and (self.obs is None or tick > self.obs.tick):
+        d = self.decision
+        if isinstance(msg, (SharedObservation, Bids)) and tick is not None and (d is None or tick > d.obs.tick):
             return self._keep_early(msg)  # a peer got its Observation first; replay after ours
-        if self.obs is None or tick != self.obs.tick:
+        if d is None or tick != d.obs.tick:
             self.ignored += 1
             return []
         if isinstance(msg, SharedObservation):
@@ -174,22 +219,22 @@ class DefenderCore:
         if isinstance(msg, RoundGo):
             return self._on_round_go(msg)
         if isinstance(msg, AuctionEnd):
-            self.plan = tuple(self._state.path) if self._state is not None else ()
-            return [WorldOut(Plan(sender=self.id, episode=self.start.episode, tick=self.obs.tick,
+            self.plan = tuple(d.cbba.path) if d.cbba is not None else ()
+            self.phase = DefenderPhase.PLANNED
+            return [WorldOut(Plan(sender=self.id, episode=self.start.episode, tick=d.obs.tick,
                                   intruder_ids=self.plan))]
         self.ignored += 1
         return []
 
-    def _keep_early(self, msg: Message) -> list:
+    def _keep_early(self, msg: Message) -> list[DefenderOutput]:
         if len(self._early) < MAX_EARLY:
             self._early.append(msg)
         else:
             self.ignored += 1
         return []
 
-    def _on_observation(self, obs: Observation) -> list:
+    def _on_observation(self, obs: Observation) -> list[DefenderOutput]:
         n, m = self.start.n_segments, self.settings.zones
-        self._reset_decision(obs)
         mine = [e for e in self._early if e.episode == obs.episode]
         early = [e for e in mine if e.tick == obs.tick]
         self._early = [e for e in self._early if e.episode > obs.episode or e.tick > obs.tick]
@@ -197,39 +242,43 @@ class DefenderCore:
         dch, ich = segment_channels(n, segs, [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders],
                                     self.settings.encoding)
         x = encode_zones(obs.own_segment, m, dch, ich)
-        self.labels = np.asarray(self.model.predict(x[None, :])[0], dtype=np.uint8)
-        out = []
+        labels = np.asarray(self.model.predict(x[None, :])[0], dtype=np.uint8)
+        self.decision = d = DecisionState(obs=obs, labels=labels)
+        self.phase = DefenderPhase.SHARING
+        out: list[DefenderOutput] = []
         if self.settings.share_observations:
             out.append(PeerOut(SharedObservation(sender=self.id, episode=obs.episode, tick=obs.tick,
                                                  intruders=obs.intruders)))
-            self._expect_shared = {j for j in self.neighbours if not self._fate(SHARE_ROUND, j).dropped}
+            d.expect_shared = frozenset(j for j in d.neighbours if not self._fate(SHARE_ROUND, j).dropped)
         out += self._maybe_start_auction()
         for e in early:
             out += self.handle(e)
         return out
 
-    def _on_shared(self, msg: SharedObservation) -> list:
-        if msg.sender not in self.neighbours or msg.sender in self._shared:
+    def _on_shared(self, msg: SharedObservation) -> list[DefenderOutput]:
+        d = self.decision
+        if msg.sender not in d.neighbours or msg.sender in d.shared:
             self.ignored += 1
             return []
-        if msg.sender not in self._expect_shared:
+        if msg.sender not in d.expect_shared:
             self.dropped += 1  # the channel model lost it
             return []
-        self._shared[msg.sender] = msg
+        d.shared[msg.sender] = msg
         return self._maybe_start_auction()
 
-    def _maybe_start_auction(self) -> list:
-        if self._state is not None or any(j not in self._shared for j in self._expect_shared):
+    def _maybe_start_auction(self) -> list[DefenderOutput]:
+        d = self.decision
+        if d.cbba is not None or any(j not in d.shared for j in d.expect_shared):
             return []
-        obs, n = self.obs, self.start.n_segments
+        obs, n = d.obs, self.start.n_segments
         known: dict[int, tuple[int, float]] = {}
-        for seen in [obs.intruders] + [self._shared[j].intruders for j in sorted(self._shared)]:
+        for seen in [obs.intruders] + [d.shared[j].intruders for j in sorted(d.shared)]:
             for tid, seg, tta in seen:
                 known.setdefault(int(tid), (int(seg), float(tta)))
         present = np.zeros(n, bool)
         for seg, _ in known.values():
             present[seg] = True
-        seg_labels = zone_labels_to_segments(self.labels, obs.own_segment, n)
+        seg_labels = zone_labels_to_segments(d.labels, obs.own_segment, n)
         l_eff = effective_labels(seg_labels, present, self.start.alpha)
         tasks = []
         for tid in obs.auction_ids:
@@ -237,86 +286,90 @@ class DefenderCore:
             tasks.append(Task(int(tid), seg, tta))
         in_play = set(obs.auction_ids)
         allowed = tuple(t for t in sorted(known) if t in in_play and l_eff[known[t][0]] > 0 and known[t][1] > 0)
-        self._table = TaskTable.from_tasks(tasks)
-        self._agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed)
+        d.table = TaskTable.from_tasks(tasks)
+        d.agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed)
         if self.settings.score == "paper":
-            self._score = PaperCostScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n)
+            d.score = PaperCostScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n)
         else:
-            self._score = DistanceRewardScore(n)
-        self._state = initial_state(self.id, self._table.key, obs.alive)
+            d.score = DistanceRewardScore(n)
+        d.cbba = initial_state(self.id, d.table.key, obs.alive)
         out = self._play_round(0)
-        pending, self._pending_bids = self._pending_bids, []
+        pending, d.pending_bids = d.pending_bids, []
         for b in pending:
             out += self._on_bids(b)
         return out
 
-    def _play_round(self, rnd: int) -> list:
-        self._round = rnd
-        before = self._state
-        self._state = bundle_phase(self._state, self._agent, self._table, self._score)
-        self._changed_in_bundle = not same_decisions(before, self._state)
-        m = make_message(self._state)
-        bids = Bids(sender=self.id, episode=self.start.episode, tick=self.obs.tick, round=rnd,
-                    task_ids=self._state.task_ids, y=m.y, z=m.z, s_agents=self._state.agent_ids, s_times=m.s,
-                    changed=self._changed_in_bundle)
+    def _play_round(self, rnd: int) -> list[DefenderOutput]:
+        d = self.decision
+        d.round = rnd
+        before = d.cbba
+        d.cbba = bundle_phase(d.cbba, d.agent, d.table, d.score)
+        d.changed_in_bundle = not same_decisions(before, d.cbba)
+        m = make_message(d.cbba)
+        bids = Bids(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
+                    task_ids=d.cbba.task_ids, y=m.y, z=m.z, s_agents=d.cbba.agent_ids, s_times=m.s,
+                    changed=d.changed_in_bundle)
         # which peer bids are due at this round: sent at r' <= rnd with r' + delay == rnd
         due = set()
-        for j in self.neighbours:
+        for j in d.neighbours:
             for r_sent in range(rnd + 1):
                 f = self._fate(r_sent, j)
                 if not f.dropped and r_sent + f.delay_rounds == rnd:
                     due.add((j, r_sent))
-        self._expected[rnd] = due
-        self._awaiting_round = True
+        d.expected[rnd] = due
+        self.phase = DefenderPhase.BIDDING
         return [PeerOut(bids)] + self._maybe_consensus()
 
-    def _on_bids(self, msg: Bids) -> list:
-        if msg.sender not in self.neighbours:
+    def _on_bids(self, msg: Bids) -> list[DefenderOutput]:
+        d = self.decision
+        if msg.sender not in d.neighbours:
             self.ignored += 1
             return []
-        if self._state is None:  # our auction starts once the shared observations are in
-            self._pending_bids.append(msg)
+        if d.cbba is None:  # our auction starts once the shared observations are in
+            d.pending_bids.append(msg)
             return []
         f = self._fate(msg.round, msg.sender)
         if f.dropped:
             self.dropped += 1
             return []
-        if msg.task_ids != self._state.task_ids or msg.s_agents != self._state.agent_ids:
+        if msg.task_ids != d.cbba.task_ids or msg.s_agents != d.cbba.agent_ids:
             self.ignored += 1
             return []
         due = msg.round + f.delay_rounds
-        box = self._inbox.setdefault(due, [])
+        box = d.inbox.setdefault(due, [])
         if any(s == msg.sender and r == msg.round for s, r, _ in box):
             self.ignored += 1  # duplicate
             return []
         box.append((msg.sender, msg.round, msg))
         return self._maybe_consensus()
 
-    def _maybe_consensus(self) -> list:
-        if not self._awaiting_round:
+    def _maybe_consensus(self) -> list[DefenderOutput]:
+        d = self.decision
+        if self.phase is not DefenderPhase.BIDDING:
             return []
-        rnd = self._round
-        have = {(s, r) for s, r, _ in self._inbox.get(rnd, [])}
-        if not self._expected[rnd] <= have:
+        rnd = d.round
+        have = {(s, r) for s, r, _ in d.inbox.get(rnd, [])}
+        if not d.expected[rnd] <= have:
             return []
-        self._awaiting_round = False
-        before = self._state
+        self.phase = DefenderPhase.ROUND_DONE
+        before = d.cbba
         # one consensus call per sent round keeps "at most one message per neighbour" per call
         groups: dict[int, list[CBBAMessage]] = {}
-        for s, r, b in self._inbox.pop(rnd, []):
+        for s, r, b in d.inbox.pop(rnd, []):
             groups.setdefault(r, []).append(CBBAMessage(sender=s, y=b.y, z=b.z, s=b.s_times))
-        state = self._state
+        state = d.cbba
         for r_sent in sorted(groups):
             state = consensus_phase(state, sorted(groups[r_sent], key=lambda c: c.sender), now=float(rnd + 1))
         if not groups:
             state = consensus_phase(state, [], now=float(rnd + 1))
-        self._state = state
-        changed = self._changed_in_bundle or not same_decisions(before, state)
-        return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=self.obs.tick, round=rnd,
+        d.cbba = state
+        changed = d.changed_in_bundle or not same_decisions(before, state)
+        return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
                                    changed=changed))]
 
-    def _on_round_go(self, msg: RoundGo) -> list:
-        if self._state is None or msg.round != self._round + 1 or self._awaiting_round:
+    def _on_round_go(self, msg: RoundGo) -> list[DefenderOutput]:
+        d = self.decision
+        if self.phase is not DefenderPhase.ROUND_DONE or msg.round != d.round + 1:
             self.ignored += 1
             return []
         return self._play_round(msg.round)

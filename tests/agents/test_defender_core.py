@@ -1,0 +1,151 @@
+"""DefenderCore on scripted message lists: exact outputs, phases and counters.
+
+Two defenders on the 36-segment circle. Defender 0 sits in segment 0 and sees intruder 0
+(segment 1, arriving in 2 s) and intruder 1 (segment 4, in 3 s); defender 1 sits in
+segment 3. The stand-in network labels every observed zone that holds an intruder, so
+under the paper's cost (alpha = 0) defender 0 bids B - arc for each task, warped:
+task 0 from its start, 10 - arc(0, 1); task 1 after task 0, min(10 - arc(1, 4), that bid).
+"""
+
+import numpy as np
+import pytest
+
+from agents.defender_core import SHARE_ROUND, DefenderCore, DefenderPhase, DefenderSettings, PeerOut, WorldOut
+from protocol.channel import ChannelParams, LinkParams
+from protocol.geometry import arc_between
+from protocol.messages import (AuctionEnd, Bids, EpisodeStart, Observation, Plan, RoundDone, RoundGo,
+                               SharedObservation)
+
+N = 36
+SPEED = 1.1
+MINE = ((0, 1, 2.0), (1, 4, 3.0))
+
+
+class Present:
+    """Labels every observed zone whose intruder channel spikes."""
+
+    def predict(self, X):
+        return (~np.isnan(X[:, 15:])).astype(np.uint8)
+
+
+def start(channel=ChannelParams(), alive=(0, 1)):
+    return EpisodeStart(run_id="t", episode=0, seed=7, config_digest="", n_defenders=2, n_segments=N,
+                        defender_speed=SPEED, tick_s=0.1, channel=channel, max_cbba_rounds=100, alpha=0.0,
+                        timing_mode="lockstep", alive=alive)
+
+
+def observation(tick=0, alive=(0, 1)):
+    return Observation(episode=0, tick=tick, time_s=0.1 * tick, defender_id=0, own_segment=0,
+                       defenders=((1, 3),) if 1 in alive else (), intruders=MINE, auction_ids=(0, 1), alive=alive)
+
+
+def peer_bids(rnd=0, tick=0, y=(0.0, 0.0), z=(-1, -1), s=(0.0, 0.0)):
+    return Bids(sender=1, episode=0, tick=tick, round=rnd, task_ids=(0, 1), y=y, z=z, s_agents=(0, 1),
+                s_times=s, changed=False)
+
+
+def shared(tick=0):
+    return SharedObservation(sender=1, episode=0, tick=tick, intruders=((1, 4, 3.0),))
+
+
+Y0 = 10.0 - float(arc_between(0, 1, N))
+Y1 = min(10.0 - float(arc_between(1, 4, N)), Y0)
+
+
+def my_bids(rnd, s_times, changed):
+    return PeerOut(Bids(sender=0, episode=0, tick=0, round=rnd, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
+                        s_agents=(0, 1), s_times=s_times, changed=changed))
+
+
+def test_one_decision_step_by_step():
+    core = DefenderCore(0, Present())
+    assert core.phase is DefenderPhase.IDLE
+    assert core.handle(start()) == [] and core.phase is DefenderPhase.WAITING
+    out = core.handle(observation())
+    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE))]
+    assert core.phase is DefenderPhase.SHARING
+    np.testing.assert_array_equal(core.labels, [0] * 8 + [1, 0, 0, 1, 0, 0, 0])  # zones 8 and 11
+    out = core.handle(shared())
+    assert out == [my_bids(0, (0.0, 0.0), True)] and core.phase is DefenderPhase.BIDDING
+    out = core.handle(peer_bids())
+    assert out == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
+    assert core.phase is DefenderPhase.ROUND_DONE
+    out = core.handle(RoundGo(episode=0, tick=0, round=1))
+    assert out == [my_bids(1, (1.0, 1.0), False)]
+    assert core.handle(peer_bids(rnd=1, y=(Y0, Y1), z=(0, 0), s=(1.0, 1.0))) == [
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False))]
+    assert core.handle(AuctionEnd(episode=0, tick=0, round=1)) == [
+        WorldOut(Plan(sender=0, episode=0, tick=0, intruder_ids=(0, 1)))]
+    assert core.phase is DefenderPhase.PLANNED and core.plan == (0, 1)
+    assert core.ignored == 0 and core.dropped == 0
+
+
+def test_early_messages_are_replayed_in_order_after_our_observation():
+    core = DefenderCore(0, Present())
+    # a whole episode's first messages overtake our EpisodeStart and our Observation
+    assert core.handle(shared()) == [] and core.handle(peer_bids()) == []
+    assert core.handle(start()) == []
+    out = core.handle(observation())
+    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
+                   my_bids(0, (0.0, 0.0), True),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
+    assert core.ignored == 0
+
+
+def test_a_shared_observation_the_channel_drops_is_not_waited_for():
+    cut = ChannelParams(per_link={"1->0": LinkParams(loss=1.0)})
+    core = DefenderCore(0, Present())
+    core.handle(start(cut))
+    out = core.handle(observation())
+    # nothing from defender 1 survives the channel: bid at once and finish round 0 alone
+    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
+                   my_bids(0, (0.0, 0.0), True),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
+    assert core.decision.expect_shared == frozenset()
+    assert core.handle(shared()) == [] and core.handle(peer_bids()) == []
+    assert core.dropped == 2 and core.ignored == 0
+
+
+def test_stale_and_out_of_turn_messages_are_ignored_and_counted():
+    core = DefenderCore(0, Present())
+    core.handle(start())
+    core.handle(observation(tick=5))
+    assert core.handle(shared(tick=4)) == []  # an earlier decision
+    assert core.handle(RoundGo(episode=0, tick=5, round=1)) == []  # no round 0 played yet
+    assert core.handle(RoundGo(episode=0, tick=3, round=1)) == []
+    assert core.ignored == 3 and core.phase is DefenderPhase.SHARING
+    other = Observation(episode=0, tick=5, time_s=0.5, defender_id=1, own_segment=3, defenders=(), intruders=(),
+                        auction_ids=(0, 1), alive=(0, 1))
+    assert core.handle(other) == [] and core.ignored == 4  # addressed to defender 1
+
+
+def test_after_a_lost_peer_the_survivor_decides_alone():
+    core = DefenderCore(0, Present())
+    core.handle(start())
+    core.handle(observation())
+    out = core.handle(observation(tick=21, alive=(0,)))
+    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=21, intruders=MINE)),
+                   PeerOut(Bids(sender=0, episode=0, tick=21, round=0, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
+                                s_agents=(0,), s_times=(0.0,), changed=True)),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True))]
+    # the lost peer's late messages are not from a neighbour any more
+    assert core.handle(peer_bids(tick=21)) == [] and core.ignored == 1
+
+
+def test_the_fates_of_shared_observations_use_their_own_channel_slot():
+    from protocol.channel import link_fate
+    core = DefenderCore(0, Present())
+    lossy = ChannelParams(loss=0.5)
+    seen = set()
+    for seed in range(20):
+        core.handle(EpisodeStart(**{**start(lossy).__dict__, "seed": seed}))
+        core.handle(observation())
+        dropped = link_fate(lossy, seed, 0, 0, SHARE_ROUND, 1, 0).dropped
+        assert core.decision.expect_shared == (frozenset() if dropped else frozenset({1}))
+        seen.add(dropped)
+    assert seen == {True, False}
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="score"):
+        DefenderSettings(score="best")
