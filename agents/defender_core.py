@@ -46,7 +46,7 @@ from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Messa
 from .cbba import (AgentSpec, AgentState, CBBAMessage, DistanceRewardScore, PaperCostScore, Score, Task, TaskTable,
                    bundle_phase, consensus_phase, initial_state, make_message, same_decisions)
 from .effective_labels import effective_labels, zone_labels_to_segments
-from .encoding import EncodingParams, encode_zones, segment_channels
+from .encoding import EncodingParams, encode_observation
 
 __all__ = ["DefenderCore", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
            "DefenderOutput", "SHARE_ROUND"]
@@ -238,10 +238,8 @@ class DefenderCore:
         mine = [e for e in self._early if e.episode == obs.episode]
         early = [e for e in mine if e.tick == obs.tick]
         self._early = [e for e in self._early if e.episode > obs.episode or e.tick > obs.tick]
-        segs = [obs.own_segment] + [s for _, s in obs.defenders]
-        dch, ich = segment_channels(n, segs, [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders],
-                                    self.settings.encoding)
-        x = encode_zones(obs.own_segment, m, dch, ich)
+        x = encode_observation(n, m, obs.own_segment, [s for _, s in obs.defenders], [s for _, s, _ in obs.intruders],
+                               [t for _, _, t in obs.intruders], self.settings.encoding)
         labels = np.asarray(self.model.predict(x[None, :])[0], dtype=np.uint8)
         self.decision = d = DecisionState(obs=obs, labels=labels)
         self.phase = DefenderPhase.SHARING

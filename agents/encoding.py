@@ -26,7 +26,8 @@ from protocol.errors import ConfigError
 from protocol.geometry import zone_segments
 from protocol.schema import Bounds
 
-__all__ = ["EncodingParams", "OBSERVATION_ZONES", "segment_channels", "encode_zones", "zone_labels"]
+__all__ = ["EncodingParams", "OBSERVATION_ZONES", "encode_observation", "segment_channels", "encode_zones",
+           "zone_labels"]
 
 #: Zones observed per mode (paper: 15 of 36 segments for partial, all 36 for full).
 OBSERVATION_ZONES = {"partial": 15, "full": 36}
@@ -71,6 +72,20 @@ def encode_zones(observer_segment: int, m: int, defender_channel: np.ndarray,
     """The 2m-input spike vector of a defender in ``observer_segment`` (defender channel first)."""
     idx = zone_segments(observer_segment, m, defender_channel.shape[0])
     return np.concatenate([defender_channel[idx], intruder_channel[idx]])
+
+
+def encode_observation(n_segments: int, m: int, own_segment: int, defender_segments, intruder_segments,
+                       times_to_arrival, params: EncodingParams) -> np.ndarray:
+    """The 2m input spike times (ms, NaN silent) of a defender in ``own_segment`` observing m zones.
+
+    ``defender_segments``: the other defenders' segments (any may lie outside the view;
+    only observed zones are encoded); ``intruder_segments`` / ``times_to_arrival`` (s): the
+    intruders. The one road from an observation to spikes: the defender (from its
+    Observation message) and the data set (from a scenario) both call it.
+    """
+    segs = np.concatenate([[int(own_segment)], np.asarray(defender_segments, dtype=np.int64).reshape(-1)])
+    dch, ich = segment_channels(n_segments, segs, intruder_segments, times_to_arrival, params)
+    return encode_zones(int(own_segment), m, dch, ich)
 
 
 def zone_labels(observer_segment: int, m: int, assigned_segments, n_segments: int) -> np.ndarray:

@@ -25,15 +25,14 @@ from typing import Annotated, Callable, Literal
 
 import numpy as np
 
-from agents.encoding import OBSERVATION_ZONES, EncodingParams, encode_zones, segment_channels, zone_labels
+from agents.encoding import OBSERVATION_ZONES, EncodingParams, encode_observation, zone_labels
 from protocol import schema
 from protocol.errors import ConfigError
 from protocol.schema import Bounds
-from protocol.seeds import Stream, stream
 from worldsim.expert import expert_plans
 from worldsim.optimal import optimal_plans
 from worldsim.params import WorldParams
-from worldsim.scenario import Scenario, generate_scenario
+from worldsim.scenario import Scenario, episode_scenario
 
 from .provenance import code_version, config_digest
 
@@ -92,10 +91,10 @@ class Dataset:
 def encode_scenario(scenario: Scenario, plans: list[list[int]], m: int, enc: EncodingParams):
     """(X, Y) of every defender of a scenario, in defender order, at t = 0."""
     n = scenario.n_segments
-    dch, ich = segment_channels(n, scenario.defenders, scenario.intruder_segments, scenario.arrival_times, enc)
     xs, ys = [], []
     for i, c in enumerate(scenario.defenders.tolist()):
-        xs.append(encode_zones(c, m, dch, ich))
+        xs.append(encode_observation(n, m, c, np.delete(scenario.defenders, i), scenario.intruder_segments,
+                                     scenario.arrival_times, enc))
         ys.append(zone_labels(c, m, scenario.intruder_segments[np.asarray(plans[i], dtype=np.int64)], n))
     return np.stack(xs), np.stack(ys)
 
@@ -105,7 +104,7 @@ def _chunk(args) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     teacher = TEACHERS[config.teacher]
     out = {mode: ([], []) for mode in modes}
     for k in range(start, stop):
-        sc = generate_scenario(config.world, stream(config.seed, Stream.SCENARIO, k))
+        sc = episode_scenario(config.world, config.seed, k)
         plans = teacher(sc)
         for mode in modes:
             x, y = encode_scenario(sc, plans, OBSERVATION_ZONES[mode], config.encoding)

@@ -47,3 +47,25 @@ def test_labels_round_trip_through_zones():
     full = zone_labels(2, 36, [31, 3, 20], 36)
     # zone z of observer 2 is segment (2 + z - 18) mod 36
     assert sorted(((2 + np.flatnonzero(full) - 18) % 36).tolist()) == [3, 20, 31]
+
+
+def test_the_defender_road_and_the_data_set_road_give_the_same_spikes():
+    """An Observation from WorldCore, encoded as a DefenderCore encodes it, equals the data
+    set's row of that defender (experiments.dataset.encode_scenario), in both modes."""
+    from agents.encoding import encode_observation
+    from experiments.dataset import encode_scenario
+    from worldsim.params import WorldParams
+    from worldsim.scenario import episode_scenario
+    from worldsim.world_core import EpisodeConfig, WorldCore
+
+    for k in range(20):
+        sc = episode_scenario(WorldParams(), 3, k)
+        for m in (15, 36):
+            rows, _ = encode_scenario(sc, [[] for _ in range(sc.n_defenders)], m, ENC)
+            world = WorldCore(sc, EpisodeConfig(sensing_zones=m))
+            for i in range(sc.n_defenders):
+                obs = world.observation(i)
+                x = encode_observation(sc.n_segments, m, obs.own_segment, [s for _, s in obs.defenders],
+                                       [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders], ENC)
+                np.testing.assert_array_equal(x, rows[i])
+                assert np.isfinite(x).sum() >= 1 + (m == 36) * len(obs.intruders)
