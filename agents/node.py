@@ -24,32 +24,32 @@ module only moves bytes:
    drops are decided inside the core. Lock-step mode needs nothing extra.
 5. Exit on the world's ``Leave`` or when the world's token disappears (after a ``Leave``
    of our own); the caller closes the bus.
+
+The process entry point (flags, config file, model file, Zenoh session) is
+``experiments.processes.defender_main``; this module never parses a command line.
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
-import hashlib
 import json
 import logging
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 
 from protocol import keys
-from protocol.codec import ProtocolError, decode, encode
+from protocol.channel import link_fate
+from protocol.codec import encode
+from protocol.edge import Complaints, Inbox, Listen, decode_or_complain, run_node
 from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
                                RoundGo, SharedObservation, Welcome)
-from protocol.channel import link_fate
-from protocol.transport import Bus, Complaints
+from protocol.transport import Bus
 
 from .defender_core import SHARE_ROUND, DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
 from .encoding import OBSERVATION_ZONES
 
-__all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "run_defender", "load_model", "add_arguments",
-           "run", "main"]
+__all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "run_defender"]
 
 log = logging.getLogger("agents.node")
 
@@ -103,11 +103,6 @@ class NodeStats:
                                               "delayed", "sent", "episodes", "exit_reason")}
 
 
-async def _forward(sub, inbox: asyncio.Queue, tag: str) -> None:
-    async for item in sub:
-        inbox.put_nowait((tag, item))
-
-
 class _Defender:
     def __init__(self, bus: Bus, run_id: str, me: int, model: Labeller, settings: DefenderSettings,
                  node: NodeSettings) -> None:
@@ -116,7 +111,7 @@ class _Defender:
         self.mode = _MODE_OF_ZONES.get(settings.zones)
         if self.mode is None:
             raise ValueError(f"zones must be one of {sorted(_MODE_OF_ZONES)}, got {settings.zones}")
-        self.inbox: asyncio.Queue = asyncio.Queue()
+        self.inbox = Inbox()
         self.stats = NodeStats()
         self.welcomed = asyncio.Event()
         self.peers_seen: set[int] = set()
@@ -128,6 +123,9 @@ class _Defender:
 
     def bad(self, key: str, reason: str) -> None:
         self.complaints(key, reason)
+        self._sync_invalid()
+
+    def _sync_invalid(self) -> None:
         self.stats.invalid = self.complaints.count
         self.stats.invalid_by_reason = dict(self.complaints.by_reason)
 
@@ -204,10 +202,9 @@ class _Defender:
             return
         if info.channel == "peer" and info.ident == self.me:
             return  # our own broadcast
-        try:
-            msg = decode(payload)
-        except ProtocolError as exc:
-            self.bad(key, f"decode: {type(exc).__name__}: {exc}")
+        msg = decode_or_complain(key, payload, self.complaints)
+        self._sync_invalid()
+        if msg is None:
             return
         if info.channel == "world":
             await self._on_world(key, msg)
@@ -254,8 +251,7 @@ class _Defender:
                 await self._try_release(force=True)
             self.held = [msg]
             if not self._gate_open():
-                asyncio.get_running_loop().call_later(self.node.mesh_timeout_s, self.inbox.put_nowait,
-                                                      ("gate_timeout", msg.episode))
+                self.inbox.put_later(self.node.mesh_timeout_s, "gate_timeout", msg.episode)
             await self._try_release()
             return
         await self.from_world(msg)
@@ -267,13 +263,12 @@ class _Defender:
             fate = link_fate(s.channel, s.seed, s.episode, msg.tick, slot, msg.sender, self.me)
             if fate.delay_ms > 0 and not fate.dropped:
                 self.stats.delayed += 1
-                asyncio.get_running_loop().call_later(fate.delay_ms / 1000.0, self.inbox.put_nowait,
-                                                      ("delayed", msg))
+                self.inbox.put_later(fate.delay_ms / 1000.0, "delayed", msg)
                 return
         await self.feed(msg)
 
     # ------------------------------------------------------------------ tasks
-    async def hello_loop(self) -> None:
+    async def hello_loop(self, inbox: Inbox) -> None:
         hello = encode(Hello(defender_id=self.me, observation_mode=self.mode, model_digest=self.node.model_digest,
                              pid=os.getpid()))
         while not self.welcomed.is_set():
@@ -283,13 +278,13 @@ class _Defender:
             except TimeoutError:
                 pass
 
-    async def main_loop(self) -> str:
+    async def main_loop(self, inbox: Inbox) -> str:
+        self.inbox = inbox
         deadline = time.monotonic() + self.node.join_timeout_s
         while self.done is None:
             timeout = None if self.welcomed.is_set() else deadline - time.monotonic()
             try:
-                item = await asyncio.wait_for(self.inbox.get(), timeout) if timeout is not None \
-                    else await self.inbox.get()
+                item = await inbox.get(timeout)
             except TimeoutError:
                 raise JoinTimeout(f"defender {self.me}: no Welcome within {self.node.join_timeout_s} s") from None
             await self.dispatch(item)
@@ -305,113 +300,23 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
     """
     keys.validate_run_id(run_id)
     d = _Defender(bus, run_id, int(defender_id), model, settings, node)
-    subs = [("data", await bus.subscribe(keys.world_key(run_id))),
-            ("data", await bus.subscribe(keys.obs_key(run_id, d.me))),
-            ("data", await bus.subscribe(keys.peer_wildcard(run_id))),
-            ("live", await bus.liveliness_events(keys.alive_wildcard(run_id)))]
-    await bus.declare_liveliness(keys.alive_key(run_id, "defender", d.me))
-    error: BaseException | None = None
-    async with asyncio.TaskGroup() as tg:
-        tasks = [tg.create_task(_forward(sub, d.inbox, tag)) for tag, sub in subs]
-        tasks.append(tg.create_task(d.hello_loop()))
-        try:
-            d.stats.exit_reason = await d.main_loop()
-            if d.stats.exit_reason.startswith("world left"):
-                await bus.publish(keys.to_world_key(run_id, d.me),
-                                  encode(Leave(role="defender", sender=d.me, reason="done")))
-        except BaseException as exc:  # noqa: BLE001 - re-raised after the tasks are cancelled
-            error = exc
-            d.stats.exit_reason = f"error: {type(exc).__name__}: {exc}"
-        finally:
-            for t in tasks:
-                t.cancel()
-    d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped
-    log.info("defender %d exits (%s): %s", d.me, d.stats.exit_reason, json.dumps(d.stats.to_dict()))
-    if error is not None:
-        raise error
+
+    async def body(inbox: Inbox) -> str:
+        d.stats.exit_reason = await d.main_loop(inbox)
+        return d.stats.exit_reason
+
+    async def farewell(error: BaseException | None) -> None:
+        if error is not None:
+            d.stats.exit_reason = f"error: {type(error).__name__}: {error}"
+        elif d.stats.exit_reason.startswith("world left"):
+            await bus.publish(keys.to_world_key(run_id, d.me), encode(Leave(role="defender", sender=d.me, reason="done")))
+
+    try:
+        await run_node(bus, [Listen("data", keys.world_key(run_id)), Listen("data", keys.obs_key(run_id, d.me)),
+                             Listen("data", keys.peer_wildcard(run_id)),
+                             Listen("live", keys.alive_wildcard(run_id), liveliness=True)],
+                       keys.alive_key(run_id, "defender", d.me), body, helpers=[d.hello_loop], farewell=farewell)
+    finally:
+        d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped
+        log.info("defender %d exits (%s): %s", d.me, d.stats.exit_reason, json.dumps(d.stats.to_dict()))
     return d.stats
-
-
-def load_model(path: str, mode: str):
-    """The MLC-SEFRON at ``path``; ValueError (one line) unless it was trained for ``mode``."""
-    from .mlc_sefron import MLCSefron
-
-    if mode not in OBSERVATION_ZONES:
-        raise ValueError(f"observation mode must be one of {sorted(OBSERVATION_ZONES)}, got {mode!r}")
-    if not os.path.exists(path):
-        raise ValueError(f"{path}: no such model file")
-    model = MLCSefron.load(path, expected={"observation_mode": mode})
-    if model.n_labels_ != OBSERVATION_ZONES[mode]:
-        raise ValueError(f"{path}: model has {model.n_labels_} labels, {mode!r} observation needs "
-                         f"{OBSERVATION_ZONES[mode]}")
-    return model
-
-
-def _file_digest(path: str) -> str:
-    with open(path, "rb") as fh:
-        return hashlib.sha256(fh.read()).hexdigest()[:16]
-
-
-# ---------------------------------------------------------------------------- command line
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """``dpdp defender`` / ``python -m agents.node``."""
-    p.add_argument("--id", type=int, required=True, help="defender id (0..N-1)")
-    p.add_argument("--model", required=True, help="MLC-SEFRON model file (.npz) of the observation mode")
-    p.add_argument("--run-id", required=True)
-    p.add_argument("--observation", choices=sorted(OBSERVATION_ZONES), default="partial")
-    p.add_argument("--score", choices=["paper", "dmg"], default="paper")
-    p.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh session mode")
-    p.add_argument("--listen", action="append", default=None, help="endpoint (default tcp/127.0.0.1:0 in peer mode)")
-    p.add_argument("--connect", action="append", default=[], help="endpoint of the world or a router")
-    p.add_argument("--zenoh-config", help="Zenoh JSON5 config file, loaded first (multicast is forced off)")
-    p.add_argument("--lease-ms", type=int, default=1000)
-    p.add_argument("--join-timeout", type=float, default=60.0)
-    p.add_argument("--stats", help="write the exit counters as JSON to this file")
-    p.add_argument("--log-level", default="INFO")
-
-
-def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format=f"%(asctime)s defender-{args.id} %(levelname)s %(message)s")
-    try:
-        keys.validate_run_id(args.run_id)
-        model = load_model(args.model, args.observation)
-    except ValueError as exc:
-        print(f"dpdp defender: error: {exc}", file=sys.stderr)
-        return 2
-    from protocol.zenoh_bus import ZenohBus, ZenohConfig
-
-    listen = args.listen if args.listen is not None else (["tcp/127.0.0.1:0"] if args.mode == "peer" else [])
-    zcfg = ZenohConfig(mode=args.mode, listen=tuple(listen), connect=tuple(args.connect), lease_ms=args.lease_ms,
-                       config_file=args.zenoh_config)
-    settings = DefenderSettings(zones=OBSERVATION_ZONES[args.observation], score=args.score)
-    node = NodeSettings(join_timeout_s=args.join_timeout, model_digest=_file_digest(args.model))
-
-    async def amain() -> NodeStats:
-        async with ZenohBus(zcfg) as bus:
-            return await run_defender(bus, args.run_id, args.id, model, settings, node)
-
-    rc, stats = 0, None
-    try:
-        stats = asyncio.run(amain())
-    except (Refused, JoinTimeout) as exc:
-        print(f"dpdp defender: error: {exc}", file=sys.stderr)
-        rc = 3
-    if args.stats and stats is not None:
-        with open(args.stats, "w") as fh:
-            json.dump(stats.to_dict(), fh)
-    return rc
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m agents.node", description="One dpdp defender process.")
-    add_arguments(p)
-    try:
-        return run(p.parse_args(argv))
-    except KeyboardInterrupt:
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -41,9 +41,11 @@ from agents.defender_core import DefenderSettings
 from agents.mlc_sefron import MLCSefron
 from experiments import swarm
 from experiments.inprocess import run_episode
-from experiments.train_cmd import default_model_path
-from worldsim.node import make_scenarios
+from experiments.artifacts import default_model_path
+from experiments.commands import _flags
+from experiments.commands import swarm as swarm_command
 from worldsim.params import WorldParams
+from worldsim.scenario import episode_scenario
 from worldsim.world_core import EpisodeConfig
 
 REPO = Path(__file__).resolve().parent.parent
@@ -114,17 +116,18 @@ class RssSampler:
 
 def launch(model: str, out: Path, n: int, episodes: int, seed: int, *extra: str) -> dict:
     p = argparse.ArgumentParser()
-    swarm.add_arguments(p)
+    swarm_command.add_arguments(p)
     args = p.parse_args(["--model", model, "--out", str(out), "--defenders", str(n), "--episodes", str(episodes),
                          "--seed", str(seed), "--quiet", "--join-timeout", "150", "--timeout", "60",
                          "--wall-timeout", str(200 + 60 * episodes), *extra])
-    return swarm.launch(args)
+    return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
 
 
 def inprocess_walls(model: str, n: int, episodes: int, seed: int) -> tuple[list[float], list[str]]:
     m = MLCSefron.load(model)
     walls, digests = [], []
-    for e, sc in enumerate(make_scenarios(n, episodes, seed)):
+    world = WorldParams().for_team(n)
+    for e, sc in enumerate(episode_scenario(world, seed, k) for k in range(episodes)):
         t = time.perf_counter()
         r = run_episode(sc, m, EpisodeConfig(run_id="bench", seed=seed, episode=e), DefenderSettings(zones=15))
         walls.append(time.perf_counter() - t)
@@ -139,7 +142,8 @@ def fmt(xs: list[float], unit: str = "s", scale: float = 1.0, nd: int = 3) -> st
 # ---------------------------------------------------------------------------- (b) bare round trip
 
 async def _echo(endpoint: str, prefix: str) -> None:
-    from protocol.zenoh_bus import ZenohBus, ZenohConfig
+    from protocol.transport import ZenohConfig
+    from protocol.zenoh_bus import ZenohBus
 
     async with ZenohBus(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(endpoint,))) as bus:
         sub = await bus.subscribe(f"{prefix}/ping")
@@ -151,7 +155,8 @@ async def _echo(endpoint: str, prefix: str) -> None:
 
 
 async def _ping(n: int, prefix: str) -> list[float]:
-    from protocol.zenoh_bus import ZenohBus, ZenohConfig
+    from protocol.transport import ZenohConfig
+    from protocol.zenoh_bus import ZenohBus
 
     port = swarm.free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -194,7 +199,8 @@ def bare_rtt(n: int) -> list[float]:
 # its peers -> each waits for the n-1 others -> done to the coordinator (n + 1 processes).
 
 async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
-    from protocol.zenoh_bus import ZenohBus, ZenohConfig
+    from protocol.transport import ZenohConfig
+    from protocol.zenoh_bus import ZenohBus
 
     async with ZenohBus(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(endpoint,))) as bus:
         inbox: asyncio.Queue = asyncio.Queue()
@@ -227,7 +233,8 @@ async def _pump(sub, inbox: asyncio.Queue) -> None:
 
 
 async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
-    from protocol.zenoh_bus import ZenohBus, ZenohConfig
+    from protocol.transport import ZenohConfig
+    from protocol.zenoh_bus import ZenohBus
 
     ep = f"tcp/127.0.0.1:{swarm.free_port()}"
     async with ZenohBus(ZenohConfig(listen=(ep,))) as bus:

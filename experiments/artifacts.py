@@ -13,7 +13,8 @@ from pathlib import Path
 from agents.mlc_sefron import MLCSefron
 from protocol.errors import ConfigError
 
-__all__ = ["MODEL_DIR", "default_model_path", "default_dataset_path", "load_model_for", "load_toml"]
+__all__ = ["MODEL_DIR", "default_model_path", "resolve_model_path", "default_dataset_path", "load_model_for",
+           "load_toml"]
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
 
@@ -23,6 +24,11 @@ def default_model_path(mode: str) -> Path:
     return MODEL_DIR / f"mlc_sefron_{mode}.npz"
 
 
+def resolve_model_path(mode: str, path: str | Path | None = None) -> Path:
+    """``path`` if given (and not empty), else the shipped model of ``mode``."""
+    return Path(path) if path else default_model_path(mode)
+
+
 def default_dataset_path(mode: str, out_dir: str | Path = "data") -> Path:
     """Where ``dpdp generate`` writes the data set of an observation mode."""
     return Path(out_dir) / f"dataset_{mode}.npz"
@@ -30,9 +36,9 @@ def default_dataset_path(mode: str, out_dir: str | Path = "data") -> Path:
 
 def load_model_for(mode: str, path: str | Path | None = None) -> MLCSefron:
     """Load a model (default: the shipped one) and insist that it was trained for ``mode``."""
-    path = Path(path) if path else default_model_path(mode)
+    path = resolve_model_path(mode, path)
     if not path.exists():
-        raise ConfigError(f"{path}: no model; run `dpdp train --observation {mode}` first")
+        raise ConfigError(f"{path}: no {mode}-observation model; run `dpdp train --observation {mode}` first")
     try:
         return MLCSefron.load(path, expected={"observation_mode": mode})
     except (ValueError, OSError, KeyError) as exc:

@@ -34,10 +34,12 @@ from worldsim.optimal import optimal_plans
 from worldsim.params import WorldParams
 from worldsim.scenario import Scenario, episode_scenario
 
+from .artifacts import default_dataset_path, load_toml
+from .progress import Progress
 from .provenance import code_version, config_digest
 
-__all__ = ["DatasetConfig", "Dataset", "TEACHERS", "encode_scenario", "generate_dataset", "load_dataset",
-           "save_dataset"]
+__all__ = ["DatasetConfig", "Dataset", "TEACHERS", "encode_scenario", "generate_dataset", "generate_files",
+           "load_dataset", "save_dataset"]
 
 TEACHERS: dict[str, Callable[[Scenario], list[list[int]]]] = {"expert": expert_plans, "optimal": optimal_plans}
 
@@ -72,6 +74,19 @@ class DatasetConfig:
     @classmethod
     def from_dict(cls, data) -> "DatasetConfig":
         return schema.from_doc(cls, data, "dataset")
+
+    @classmethod
+    def load(cls, path: str | Path | None, overrides: dict | None = None) -> "DatasetConfig":
+        """The ``[dataset]`` table of a TOML file (None: defaults), with non-None ``overrides``."""
+        data = {}
+        if path:
+            doc = load_toml(path)
+            unknown = sorted(set(doc) - {"dataset"})
+            if unknown:
+                raise ConfigError(f"{path}: unknown table(s) {unknown}; expected [dataset]")
+            data = dict(doc.get("dataset", {}))
+        data.update({k: v for k, v in (overrides or {}).items() if v is not None})
+        return cls.from_dict(data)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -176,3 +191,23 @@ def load_dataset(path: str | Path) -> Dataset:
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{path}: cannot read data set: {exc}") from exc
+
+
+def generate_files(config_path: str | None, overrides: dict, modes, out_dir: str | Path = "data",
+                   workers: int = 1) -> list[str]:
+    """Generate the data sets of ``modes`` (one pass) and write ``<out_dir>/dataset_<mode>.npz``;
+    returns one line per file written plus the timing."""
+    import time
+
+    config = DatasetConfig.load(config_path, overrides)
+    t0 = time.perf_counter()
+    with Progress(config.n_scenarios, "scenarios") as bar:
+        sets = generate_dataset(config, modes, workers=workers, progress=lambda d, t: bar.update(d))
+    lines = []
+    for mode, ds in sets.items():
+        path = default_dataset_path(mode, out_dir)
+        save_dataset(ds, path)
+        lines.append(f"{path}: {ds.X_train.shape[0]} train + {ds.X_test.shape[0]} test samples, "
+                     f"{ds.Y_train.shape[1]} zones, teacher {config.teacher}, seed {config.seed}")
+    lines.append(f"generated {config.n_scenarios} scenarios in {time.perf_counter() - t0:.1f} s")
+    return lines

@@ -9,8 +9,8 @@ Policies:
   observation mode, the neighbour effect ``alpha`` and CBBA, run by the in-process
   driver (``experiments.inprocess``) exactly as the swarm runs it.
 
-Evaluation scenarios are episode k of ``protocol.seeds.stream(seed, SCENARIO, k)``
-with the evaluation seed (default 1, apart from the data set's seed 0), for a team of
+Evaluation scenarios are ``worldsim.scenario.episode_scenario(world, seed, k)`` with the
+evaluation seed (default 1, apart from the data set's seed 0), for a team of
 ``n_defenders``; every policy sees the same scenarios. Work is spread over worker
 processes (spawned) in fixed chunks, so results do not depend on the worker count.
 """
@@ -35,12 +35,13 @@ from worldsim.expert import expert_plans
 from worldsim.optimal import optimal_plans
 from worldsim.params import WorldParams
 from worldsim.partitioning import adaptive_plans, naive_plans
-from worldsim.scenario import Scenario, generate_scenario
+from worldsim.scenario import Scenario, episode_scenario, load_scenario
 from worldsim.world_core import EpisodeConfig
 
+from .artifacts import load_model_for
 from .inprocess import run_episode
 
-__all__ = ["CENTRAL", "PolicySpec", "evaluation_scenario", "success_of"]
+__all__ = ["CENTRAL", "PolicySpec", "success_of", "solve_file"]
 
 CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
     "expert": expert_plans,
@@ -88,10 +89,6 @@ class PolicySpec:
             raise ValueError(f"labels must be 'network', 'expert' or 'seen', got {self.labels!r}")
 
 
-def evaluation_scenario(world: WorldParams, seed: int, k: int) -> Scenario:
-    return generate_scenario(world, stream(seed, Stream.SCENARIO, k))
-
-
 _MODELS: dict[str, object] = {}
 
 
@@ -127,8 +124,6 @@ def _labellers(spec: "PolicySpec", sc: Scenario, m: int):
 
 def _model(path: str, mode: str):
     if path not in _MODELS:
-        from .evaluate_labels_cmd import load_model_for
-
         _MODELS[path] = load_model_for(mode, path)
     return _MODELS[path]
 
@@ -137,7 +132,7 @@ def _chunk(args) -> list[float]:
     spec, world, seed, start, stop = args
     out = []
     for k in range(start, stop):
-        sc = evaluation_scenario(world, seed, k)
+        sc = episode_scenario(world, seed, k)
         if spec.name in CENTRAL:
             out.append(execute_plans(sc, CENTRAL[spec.name](sc)).success)
         else:
@@ -166,3 +161,13 @@ def success_of(spec: PolicySpec, n_scenarios: int, seed: int = 1, world: WorldPa
     else:
         parts = [_chunk(j) for j in jobs]
     return np.array([v for p in parts for v in p], dtype=np.float64)
+
+
+def solve_file(path: str, policy: str, one_intruder_per_segment: bool = True) -> dict:
+    """A centralised policy ("expert" or "optimal") on a scenario file: its scenario, plans,
+    captured intruders and success %."""
+    scenario = load_scenario(path, one_intruder_per_segment=one_intruder_per_segment)
+    plans = CENTRAL[policy](scenario)
+    outcome = execute_plans(scenario, plans)
+    return {"policy": policy, "scenario": scenario, "plans": plans,
+            "captured": [int(j) for j in outcome.captured.nonzero()[0]], "success": outcome.success}

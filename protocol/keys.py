@@ -10,7 +10,7 @@ key                                    publisher -> subscriber     messages
                                                                    Capture, EpisodeEnd, Leave
 ``<P>/obs/<defender_id>``              world -> that defender      Observation
 ``<P>/to_world/<defender_id>``         defender -> world           Hello, RoundDone, Plan,
-                                                                   Motion, Leave
+                                                                   Leave
 ``<P>/peer/<sender>``                  defender -> every defender  SharedObservation, Bids,
                                        (subscribe ``<P>/peer/*``)  Leave
 ``<P>/alive/<role>/<id>``              liveliness token            (no payload)

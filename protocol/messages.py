@@ -35,7 +35,6 @@ __all__ = [
     "RoundGo",
     "AuctionEnd",
     "Plan",
-    "Motion",
     "Capture",
     "EpisodeEnd",
     "Leave",
@@ -287,20 +286,6 @@ class Plan(_Msg):
 
 
 @dataclass(frozen=True)
-class Motion(_Msg):
-    """defender -> world, on ``to_world/<sender>``: where the sender moves this tick.
-
-    target_segment: segment to move toward at ``defender_speed``, or None to hold.
-    """
-
-    KIND: ClassVar[str] = "motion"
-    sender: DefenderId
-    episode: NonNeg
-    tick: NonNeg
-    target_segment: Segment | None
-
-
-@dataclass(frozen=True)
 class Capture(_Msg):
     """world -> all, on ``world``: ``defender_id`` captured ``intruder_id`` at ``time_s`` (s)
     during ``tick``."""
@@ -346,14 +331,14 @@ class Leave(_Msg):
 
 Message = Union[
     Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone, RoundGo,
-    AuctionEnd, Plan, Motion, Capture, EpisodeEnd, Leave,
+    AuctionEnd, Plan, Capture, EpisodeEnd, Leave,
 ]
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.KIND: cls
     for cls in (
         Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone, RoundGo,
-        AuctionEnd, Plan, Motion, Capture, EpisodeEnd, Leave,
+        AuctionEnd, Plan, Capture, EpisodeEnd, Leave,
     )
 }
 """KIND -> class; the set of kinds of this protocol version."""

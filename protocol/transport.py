@@ -7,7 +7,9 @@ liveliness, nothing more: no decoding, no retries, no channel model. Two impleme
   immediate (``publish`` puts the sample into every matching subscription's queue, in
   subscription order, including the publisher's own subscriptions, as Zenoh does).
   Closing an endpoint withdraws its liveliness tokens, so it can stand in for a crash.
-- ``protocol.zenoh_bus.ZenohBus``: the same API over Zenoh (the only module importing zenoh).
+- ``protocol.zenoh_bus.ZenohBus``: the same API over Zenoh (the only module importing zenoh),
+  opened from a ``ZenohConfig`` (defined here, so configurations can name it without
+  importing zenoh).
 
 Key expressions follow Zenoh: ``/``-separated non-empty chunks; ``*`` matches exactly one
 chunk, ``**`` zero or more chunks; ``$``, ``#``, ``?`` and sub-chunk wildcards are not
@@ -18,16 +20,18 @@ from __future__ import annotations
 
 import abc
 import asyncio
-import logging
-import math
-import time
 from collections.abc import AsyncIterator
+from dataclasses import dataclass
 from functools import lru_cache
-from typing import Generic, TypeVar
+from typing import Annotated, Generic, Literal, TypeVar
+
+from . import schema
+from .errors import ConfigError
+from .schema import Bounds, MaxLen
 
 __all__ = [
-    "Complaints",
     "Bus",
+    "ZenohConfig",
     "Subscription",
     "Token",
     "InMemoryHub",
@@ -266,23 +270,26 @@ class InMemoryBus(Bus):
         self._tokens.clear()
 
 
-class Complaints:
-    """Counts bad input by reason (the text before the first ':'); logs the first ``burst``
-    lines, then at most one line per second, so a flood of garbage cannot flood the log."""
+@dataclass(frozen=True)
+class ZenohConfig:
+    """How to open one Zenoh session.
 
-    def __init__(self, logger: logging.Logger, who: str = "", burst: int = 10) -> None:
-        self.count = 0
-        self.by_reason: dict[str, int] = {}
-        self._log = logger
-        self._who = f"{who} " if who else ""
-        self._burst = burst
-        self._last = -math.inf
+    mode: "peer" | "client" | "router".
+    listen / connect: endpoints such as "tcp/127.0.0.1:7447" ("tcp/127.0.0.1:0": any free port).
+    lease_ms: ``transport/link/tx/lease``, ms; a silent peer is declared dead after ~0.75x this.
+    congestion: "drop" | "block" (see ``protocol.zenoh_bus``).
+    express: send each ``put`` at once instead of batching (lower latency).
+    config_file: optional Zenoh JSON5 config loaded first; the settings above override it
+    (and multicast scouting is forced off whatever it says).
+    """
 
-    def __call__(self, key: str, reason: str) -> None:
-        self.count += 1
-        kind = reason.split(":")[0]
-        self.by_reason[kind] = self.by_reason.get(kind, 0) + 1
-        now = time.monotonic()
-        if self.count <= self._burst or now - self._last >= 1.0:
-            self._last = now
-            self._log.warning("%sdropped bad message #%d on %s: %s", self._who, self.count, key, reason[:200])
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
+    connect: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
+    lease_ms: Annotated[int, Bounds(ge=100, le=600_000)] = 1000
+    congestion: Literal["drop", "block"] = "drop"
+    express: bool = False
+    config_file: str | None = None
+
+    def __post_init__(self) -> None:
+        schema.validate(self, error=ConfigError)

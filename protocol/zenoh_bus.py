@@ -26,41 +26,11 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
-from dataclasses import dataclass
-from typing import Annotated, Literal
-
 import zenoh
 
-from . import schema
-from .schema import Bounds, MaxLen
-from .transport import Bus, Subscription, Token, validate_key_expr
+from .transport import Bus, Subscription, Token, ZenohConfig, validate_key_expr
 
-__all__ = ["ZenohConfig", "build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
-
-
-@dataclass(frozen=True)
-class ZenohConfig:
-    """How to open one Zenoh session.
-
-    mode: "peer" | "client" | "router".
-    listen / connect: endpoints such as "tcp/127.0.0.1:7447" ("tcp/127.0.0.1:0": any free port).
-    lease_ms: ``transport/link/tx/lease``, ms; a silent peer is declared dead after ~0.75x this.
-    congestion: "drop" | "block", see module doc.
-    express: send each ``put`` at once instead of batching (lower latency).
-    config_file: optional Zenoh JSON5 config loaded first; the settings above override it
-    (and multicast scouting is forced off whatever it says).
-    """
-
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
-    connect: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
-    lease_ms: Annotated[int, Bounds(ge=100, le=600_000)] = 1000
-    congestion: Literal["drop", "block"] = "drop"
-    express: bool = False
-    config_file: str | None = None
-
-    def __post_init__(self) -> None:
-        schema.validate(self)
+__all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
 
 
 def build_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -202,17 +172,3 @@ def run_router(listen: tuple[str, ...] | list[str], connect: tuple[str, ...] | l
         pass
     finally:
         session.close()
-
-
-if __name__ == "__main__":
-    import argparse
-    import signal
-
-    ap = argparse.ArgumentParser(description="Run a Zenoh router for a dpdp swarm.")
-    ap.add_argument("--listen", action="append", default=[], help="endpoint, e.g. tcp/0.0.0.0:7447")
-    ap.add_argument("--connect", action="append", default=[], help="endpoint of another router")
-    ap.add_argument("--lease-ms", type=int, default=1000)
-    args = ap.parse_args()
-    ev = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: ev.set())
-    run_router(args.listen or ["tcp/127.0.0.1:7447"], args.connect, lease_ms=args.lease_ms, stop=ev)

@@ -1,23 +1,33 @@
-"""The house rules of ../shared/design/architecture.md, enforced on the source tree."""
+"""The house rules of ../shared/design/architecture.md, enforced on the source tree.
+
+Every rule is stated here by package and by module path; no rule exempts files by a
+substring of their name.
+"""
 
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("agents", "worldsim", "protocol", "experiments")
-#: Modules allowed to do I/O, clocks, asyncio or processes (the edges).
-EDGE_NAMES = ("node", "zenoh_bus", "transport", "cli", "swarm", "launcher", "cmd", "provenance", "progress",
-              "bench", "faults", "router")
+#: The only modules of the library packages allowed asyncio, clocks, sockets, threads or processes.
+EDGES = {"protocol/transport.py", "protocol/edge.py", "protocol/zenoh_bus.py", "agents/node.py", "worldsim/node.py"}
+IO = {"asyncio", "time", "socket", "subprocess", "zenoh", "multiprocessing", "threading", "signal"}
 
 
 def imports(path: Path) -> set[str]:
+    """Absolute module names imported by ``path`` (relative imports resolved)."""
     tree = ast.parse(path.read_text())
+    pkg = path.relative_to(ROOT).parent.parts
     out = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.add(node.module)
+        elif isinstance(node, ast.ImportFrom):
+            base = list(pkg[: len(pkg) - node.level + 1]) if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            out.add(mod)
+            if not node.module:  # "from . import x"
+                out.update(f"{mod}.{a.name}" for a in node.names)
     return out
 
 
@@ -25,32 +35,48 @@ def modules(pkg: str):
     return sorted((ROOT / pkg).rglob("*.py"))
 
 
-def test_agents_never_import_worldsim():
-    bad = [str(p) for p in modules("agents") if any(m.split(".")[0] == "worldsim" for m in imports(p))]
-    assert bad == []
+def rel(p: Path) -> str:
+    return p.relative_to(ROOT).as_posix()
+
+
+def offenders(pkgs, rule) -> list[str]:
+    return [f"{rel(p)}: {sorted(bad)}" for pkg in pkgs for p in modules(pkg) if (bad := rule(p, imports(p)))]
+
+
+def test_agents_never_see_the_world_or_the_experiments():
+    assert offenders(["agents"], lambda p, ms: {m for m in ms if m.split(".")[0] in ("worldsim", "experiments")}) == []
+
+
+def test_the_world_never_sees_a_defender_or_the_experiments():
+    assert offenders(["worldsim"], lambda p, ms: {m for m in ms if m.split(".")[0] in ("agents", "experiments")}) == []
 
 
 def test_protocol_imports_nothing_of_ours():
     ours = {"agents", "worldsim", "experiments"}
-    bad = [str(p) for p in modules("protocol") if any(m.split(".")[0] in ours for m in imports(p))]
-    assert bad == []
+    assert offenders(["protocol"], lambda p, ms: {m for m in ms if m.split(".")[0] in ours}) == []
+
+
+def test_libraries_never_import_commands():
+    """Commands are leaves: only the CLI imports ``experiments.commands`` (and commands import each other's flags)."""
+    def rule(p, ms):
+        if rel(p) == "experiments/cli.py" or rel(p).startswith("experiments/commands/"):
+            return set()
+        return {m for m in ms if m.startswith("experiments.commands")}
+    assert offenders(PACKAGES, rule) == []
 
 
 def test_only_the_zenoh_bus_imports_zenoh():
-    users = [p.relative_to(ROOT).as_posix() for pkg in PACKAGES for p in modules(pkg)
-             if any(m.split(".")[0] == "zenoh" for m in imports(p))]
-    assert users in ([], ["protocol/zenoh_bus.py"])
+    users = [rel(p) for pkg in PACKAGES for p in modules(pkg) if any(m.split(".")[0] == "zenoh" for m in imports(p))]
+    assert users == ["protocol/zenoh_bus.py"]
 
 
 def test_core_modules_do_no_io():
-    """Pure core modules import no asyncio, time, socket, subprocess or zenoh."""
-    forbidden = {"asyncio", "time", "socket", "subprocess", "zenoh", "multiprocessing", "threading"}
-    bad = []
-    for pkg in ("agents", "worldsim", "protocol"):
-        for p in modules(pkg):
-            if any(e in p.stem for e in EDGE_NAMES):
-                continue
-            used = {m.split(".")[0] for m in imports(p)} & forbidden
-            if used:
-                bad.append(f"{p.relative_to(ROOT)}: {sorted(used)}")
-    assert bad == []
+    """Outside the listed edge modules, the library packages import no asyncio, clock, socket,
+    thread, signal, process or zenoh module (experiments is composition and may)."""
+    assert all((ROOT / e).exists() for e in EDGES)
+    assert offenders(["agents", "worldsim", "protocol"],
+                     lambda p, ms: set() if rel(p) in EDGES else {m for m in ms if m.split(".")[0] in IO}) == []
+
+
+def test_argparse_lives_in_experiments_only():
+    assert offenders(["agents", "worldsim", "protocol"], lambda p, ms: {m for m in ms if m == "argparse"}) == []

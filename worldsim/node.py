@@ -15,9 +15,8 @@ only moves bytes, keeps the clocks and writes files:
    ``step()`` when ``ready`` (lock-step: at once; real-time: tick k+1 ends at wall time
    ``t0 + (k+1) * tick_s / time_scale``, or later if the core is still waiting), and call
    ``defender_lost(i)`` when defender i's token disappears.
-3. Crash faults (``WorldSettings.kills``, first episode only): at the first tick boundary
-   at or after ``time_s`` (exactly where ``experiments.inprocess.run_episode`` applies its
-   ``kills``), the world emits a ``kill_request`` event (the launcher SIGKILLs that
+3. Crash faults (``EpisodeConfig.kills``, decided by the core): on the core's
+   ``KillRequest`` the world emits a ``kill_request`` event (the launcher SIGKILLs that
    process) and, in lock-step mode, waits until the token disappears before it steps, so
    a lock-step run with kills replays the in-process run.
 4. Garbage on any subscribed key (undecodable bytes, a kind a defender never sends, a
@@ -28,45 +27,41 @@ only moves bytes, keeps the clocks and writes files:
    detection times, and ``round_wall_s``: [tick, round, wall s] of every CBBA round played,
    a measurement only) is written as JSON to ``out_dir``; at the end the world publishes
    ``Leave(role="world")`` (defenders exit on it, or on the world's token disappearing).
+
+The process entry point (flags, config file, Zenoh session) is
+``experiments.processes.world_main``; this module never parses a command line.
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import dataclasses
-import hashlib
 import json
 import logging
-import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Annotated, Callable, Sequence
 
-from protocol import keys
-from protocol.channel import ChannelParams, LinkParams, link_name
-from protocol.codec import ProtocolError, decode, encode
-from protocol.messages import AuctionEnd, Hello, Leave, Motion, Observation, Plan, RoundDone, RoundGo, Welcome
-from protocol.seeds import Stream, stream
-from protocol.transport import Bus, Complaints
-
+from protocol import keys, schema
+from protocol.codec import encode
+from protocol.edge import Complaints, Inbox, Listen, decode_or_complain, run_node
 from protocol.errors import ConfigError
+from protocol.messages import AuctionEnd, Hello, Leave, Observation, Plan, RoundDone, RoundGo, Welcome
+from protocol.schema import Bounds
+from protocol.transport import Bus
 
-from .params import WorldParams
-from .scenario import Scenario, generate_scenario
-from .world_core import DEFAULT_ALPHA, EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput
+from .scenario import Scenario
+from .world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput
 
-__all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "MODE_OF_ZONES", "run_world", "episode_record",
-           "make_scenarios", "add_arguments", "run", "main"]
+__all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "MODE_OF_ZONES", "run_world", "episode_record"]
 
 log = logging.getLogger("worldsim.node")
 
 #: sensing zones m -> the observation mode a defender's network must have been trained for.
 MODE_OF_ZONES = {15: "partial", 36: "full"}
-ZONES_OF_MODE = {v: k for k, v in MODE_OF_ZONES.items()}
-_FROM_DEFENDER = (Hello, RoundDone, Plan, Motion, Leave)
+_FROM_DEFENDER = (Hello, RoundDone, Plan, Leave)
+_Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
 
 
 class EpisodeTimeout(RuntimeError):
@@ -91,22 +86,14 @@ class WorldSettings:
         out_dir: where episode records are written (None: nowhere).
     """
 
-    time_scale: float = 1.0
-    join_timeout_s: float = 60.0
-    progress_timeout_s: float = 30.0
-    kill_wait_s: float = 10.0
+    time_scale: Annotated[float, Bounds(gt=0.0, le=1e6)] = 1.0
+    join_timeout_s: _Seconds = 60.0
+    progress_timeout_s: _Seconds = 30.0
+    kill_wait_s: _Seconds = 10.0
     out_dir: str | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.time_scale) and self.time_scale > 0):
-            raise ConfigError(f"time_scale must be > 0, got {self.time_scale}")
-        for name in ("join_timeout_s", "progress_timeout_s", "kill_wait_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0 s, got {getattr(self, name)}")
-
-
-def _config_dict(cfg: EpisodeConfig) -> dict:
-    return dataclasses.asdict(cfg)
+        schema.validate(self, error=ConfigError)
 
 
 def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | None = None) -> dict:
@@ -116,7 +103,7 @@ def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | No
         "run_id": run_id,
         "episode": core.config.episode,
         "seed": core.config.seed,
-        "config": _config_dict(core.config),
+        "config": dataclasses.asdict(core.config),
         "n_defenders": core.scenario.n_defenders,
         "success": core.success,
         "captured": int((core.captor >= 0).sum()),
@@ -134,17 +121,12 @@ def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | No
     return out
 
 
-async def _forward(sub, inbox: asyncio.Queue, tag: str) -> None:
-    async for item in sub:
-        inbox.put_nowait((tag, item))
-
-
 class _World:
     def __init__(self, bus: Bus, run_id: str, n: int, mode: str, settings: WorldSettings,
                  events: Callable[[dict], None] | None) -> None:
         self.bus, self.run_id, self.n, self.mode, self.s = bus, run_id, n, mode, settings
         self.events = events or (lambda ev: None)
-        self.inbox: asyncio.Queue = asyncio.Queue()
+        self.inbox = Inbox()
         self.bad = Complaints(log)
         self.welcomed: dict[int, int] = {}  # id -> pid
         self.present: set[int] = set()
@@ -182,11 +164,6 @@ class _World:
                 self._time_rounds(o.msg)
             key = keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender) else keys.world_key(self.run_id)
             await self.bus.publish(key, encode(o.msg))
-
-    async def next_item(self, timeout: float | None):
-        if timeout is None:
-            return await self.inbox.get()
-        return await asyncio.wait_for(self.inbox.get(), max(timeout, 0.0))
 
     async def dispatch(self, item) -> None:
         tag, (key, value) = item
@@ -226,10 +203,8 @@ class _World:
         except ValueError as exc:
             self.bad(key, f"key: {exc}")
             return
-        try:
-            msg = decode(payload)
-        except ProtocolError as exc:
-            self.bad(key, f"decode: {type(exc).__name__}: {exc}")
+        msg = decode_or_complain(key, payload, self.bad)
+        if msg is None:
             return
         if not isinstance(msg, _FROM_DEFENDER):
             self.bad(key, f"kind: {type(msg).KIND!r} is not sent by defenders")
@@ -271,20 +246,12 @@ class _World:
         await self.bus.publish(keys.world_key(self.run_id),
                                encode(Welcome(defender_id=i, accepted=not reason, reason=reason)))
 
-    def drain(self) -> list:
-        items = []
-        while True:
-            try:
-                items.append(self.inbox.get_nowait())
-            except asyncio.QueueEmpty:
-                return items
-
     # ------------------------------------------------------------------ phases
     async def join(self) -> None:
         deadline = time.monotonic() + self.s.join_timeout_s
         while not all(i in self.welcomed and i in self.present for i in range(self.n)):
             try:
-                item = await self.next_item(deadline - time.monotonic())
+                item = await self.inbox.get(deadline - time.monotonic())
             except TimeoutError:
                 missing = [i for i in range(self.n) if not (i in self.welcomed and i in self.present)]
                 raise JoinTimeout(f"defenders {missing} did not join within {self.s.join_timeout_s} s "
@@ -297,7 +264,7 @@ class _World:
         """Wait for and dispatch one inbox item; EpisodeTimeout after the progress timeout."""
         remaining = self.last_progress + self.s.progress_timeout_s - time.monotonic()
         try:
-            item = await self.next_item(remaining)
+            item = await self.inbox.get(remaining)
         except TimeoutError:
             c = self.core
             raise EpisodeTimeout(f"episode {c.config.episode}: no progress for {self.s.progress_timeout_s} s at "
@@ -313,12 +280,12 @@ class _World:
             return
         deadline = time.monotonic() + self.s.kill_wait_s
         while i in c.alive:
-            for item in self.drain():
+            for item in self.inbox.drain():
                 await self.dispatch(item)
             if i not in c.alive:
                 break
             try:
-                await self.dispatch(await self.next_item(deadline - time.monotonic()))
+                await self.dispatch(await self.inbox.get(deadline - time.monotonic()))
             except TimeoutError:
                 log.warning("defender %d still alive %.1f s after its kill request; declaring it lost",
                             i, self.s.kill_wait_s)
@@ -339,7 +306,7 @@ class _World:
         await self.publish(core.start())
         steps = 0
         while not core.ended:
-            for item in self.drain():
+            for item in self.inbox.drain():
                 await self.dispatch(item)
             if core.ended:
                 break
@@ -350,7 +317,7 @@ class _World:
                 due = t0 + (core.tick + 1) * wall_tick
                 while core.ready and time.monotonic() < due:
                     try:
-                        await self.dispatch(await self.next_item(due - time.monotonic()))
+                        await self.dispatch(await self.inbox.get(due - time.monotonic()))
                     except TimeoutError:
                         break
                 if not core.ready or core.ended:
@@ -393,191 +360,26 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     w = _World(bus, run_id, n_defenders, MODE_OF_ZONES[config.sensing_zones], settings, events)
-    data = await bus.subscribe(keys.to_world_wildcard(run_id))
-    live = await bus.liveliness_events(keys.alive_wildcard(run_id, "defender"))
-    await bus.declare_liveliness(keys.alive_key(run_id, "world", 0))
     records: list[dict] = []
-    error: BaseException | None = None
-    reason = "done"
-    async with asyncio.TaskGroup() as tg:
-        tasks = [tg.create_task(_forward(data, w.inbox, "data")), tg.create_task(_forward(live, w.inbox, "live"))]
-        try:
-            await w.join()
-            for e, sc in enumerate(scenarios):
-                rec = await w.episode(sc, dataclasses.replace(config, episode=e, kills=config.kills if e == 0 else ()))
-                records.append(rec)
-                if out_dir is not None:
-                    (out_dir / f"episode_{e:04d}.json").write_text(json.dumps(rec, indent=1))
-        except BaseException as exc:  # noqa: BLE001 - re-raised below, after Leave
-            error, reason = exc, f"error: {type(exc).__name__}: {exc}"[:256]
-        finally:
-            try:
-                await bus.publish(keys.world_key(run_id), encode(Leave(role="world", sender=0, reason=reason)))
-            except Exception as exc:  # noqa: BLE001 - the bus may already be gone
-                log.warning("could not publish Leave: %s", exc)
-            for t in tasks:
-                t.cancel()
-    if out_dir is not None:
-        (out_dir / "results.json").write_text(json.dumps(records, indent=1))
-    if error is not None:
-        raise error
-    return records
 
+    async def body(inbox: Inbox) -> list[dict]:
+        w.inbox = inbox
+        await w.join()
+        for e, sc in enumerate(scenarios):
+            rec = await w.episode(sc, dataclasses.replace(config, episode=e, kills=config.kills if e == 0 else ()))
+            records.append(rec)
+            if out_dir is not None:
+                (out_dir / f"episode_{e:04d}.json").write_text(json.dumps(rec, indent=1))
+        return records
 
-def make_scenarios(n_defenders: int, episodes: int, seed: int, world: WorldParams | None = None) -> list[Scenario]:
-    """Episode e's scenario: ``generate_scenario(WorldParams(n_defenders=N), stream(seed, SCENARIO, e))``,
-    exactly as the in-process path draws it."""
-    params = (world or WorldParams()).for_team(n_defenders)
-    return [generate_scenario(params, stream(seed, Stream.SCENARIO, e)) for e in range(episodes)]
-
-
-# ---------------------------------------------------------------------------- command line
-
-def _kill_spec(text: str) -> tuple[int, float]:
-    try:
-        d, t = text.split("@")
-        i, ts = int(d), float(t)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected DEFENDER@SECONDS, got {text!r}") from None
-    if i < 0 or not (math.isfinite(ts) and ts >= 0):
-        raise argparse.ArgumentTypeError(f"bad kill {text!r}")
-    return i, ts
-
-
-def add_zenoh_arguments(p: argparse.ArgumentParser, listen_default: list[str]) -> None:
-    p.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh session mode")
-    p.add_argument("--listen", action="append", default=None, help=f"endpoint to listen on (default {listen_default} in peer mode, none in client mode)")
-    p.add_argument("--connect", action="append", default=[], help="endpoint to connect to (repeatable)")
-    p.add_argument("--zenoh-config", help="Zenoh JSON5 config file, loaded first (multicast is forced off)")
-    p.add_argument("--lease-ms", type=int, default=1000, help="transport/link/tx/lease, ms")
-
-
-def _link_loss(text: str) -> tuple[str, float]:
-    """``S->R=P``: loss probability P on the directed link from defender S to defender R."""
-    try:
-        link, p = text.split("=")
-        s, r = link.split("->")
-        value = float(p)
-        name = link_name(int(s), int(r))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"bad link loss {text!r}; expected SENDER->RECEIVER=P, e.g. 0->3=0.5")
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"link loss {value} must be in [0, 1]")
-    return name, value
-
-
-def channel_from_args(args: argparse.Namespace) -> ChannelParams:
-    kind = "none"
-    if args.latency_rounds > 0 or args.latency_ms > 0:
-        kind = args.latency_kind
-    base = dict(latency_kind=kind, latency_rounds=args.latency_rounds,
-                latency_ms=args.latency_ms if kind == "fixed" else 0.0, latency_ms_max=args.latency_ms)
-    per_link = {name: LinkParams(loss=p, **base) for name, p in getattr(args, "link_loss", [])}
-    return ChannelParams(loss=args.loss, per_link=per_link, **base)
-
-
-def add_episode_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by ``dpdp world`` and ``dpdp swarm``."""
-    p.add_argument("--defenders", type=int, default=5, help="team size N (default 5)")
-    p.add_argument("--episodes", type=int, default=1, help="episodes E (default 1)")
-    p.add_argument("--observation", choices=["partial", "full"], default="partial")
-    p.add_argument("--seed", type=int, default=0, help="run seed (scenarios, channel fates)")
-    p.add_argument("--loss", type=float, default=0.0, help="drop probability of a peer message")
-    p.add_argument("--link-loss", action="append", type=_link_loss, default=[], metavar="S->R=P",
-                   help="drop probability on one directed defender link (repeatable; overrides --loss there)")
-    p.add_argument("--latency-rounds", type=int, default=0, help="lock-step delay of bids, CBBA rounds")
-    p.add_argument("--latency-ms", type=float, default=0.0, help="real-time delay of peer messages, ms")
-    p.add_argument("--latency-kind", choices=["fixed", "uniform"], default="fixed",
-                   help="fixed: exactly K rounds / MS ms; uniform: 0..K rounds / 0..MS ms")
-    p.add_argument("--timing", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--time-scale", type=float, default=1.0, help="real time: simulated s per wall s")
-    p.add_argument("--tick-s", type=float, default=0.1, help="simulated seconds per tick")
-    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA, help=f"neighbour-effect weight in [0, 1] (default {DEFAULT_ALPHA})")
-    p.add_argument("--max-cbba-rounds", type=int, default=100)
-    p.add_argument("--replan-every", type=int, default=0, help="re-decide every K ticks (0: never)")
-    p.add_argument("--round-s", type=float, default=0.0,
-                   help="simulated s per CBBA round: plans take effect R * S s after a decision (lock-step latency)")
-    p.add_argument("--kill", action="append", type=_kill_spec, default=[], metavar="DEFENDER@SECONDS",
-                   help="crash fault: SIGKILL that defender at that simulated time of episode 0")
-    p.add_argument("--timeout", type=float, default=30.0, help="abort after this many wall s without progress")
-    p.add_argument("--join-timeout", type=float, default=60.0, help="wall s to wait for every defender")
-
-
-def episode_config_from_args(args: argparse.Namespace, run_id: str) -> EpisodeConfig:
-    channel = channel_from_args(args)
-    cfg = EpisodeConfig(run_id=run_id, seed=args.seed, sensing_zones=ZONES_OF_MODE[args.observation],
-                        tick_s=args.tick_s, channel=channel, max_cbba_rounds=args.max_cbba_rounds, alpha=args.alpha,
-                        replan_every=args.replan_every, round_s=args.round_s, timing_mode=args.timing,
-                        kills=tuple(args.kill))
-    digest = hashlib.sha256(json.dumps(_config_dict(cfg) | {"n_defenders": args.defenders}, sort_keys=True,
-                                       default=float).encode()).hexdigest()[:16]
-    return dataclasses.replace(cfg, config_digest=digest)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """``dpdp world`` / ``python -m worldsim.node``."""
-    p.add_argument("--run-id", required=True, help="run id (in every key; [A-Za-z0-9_.-]{1,64})")
-    add_episode_arguments(p)
-    add_zenoh_arguments(p, ["tcp/127.0.0.1:7447"])
-    p.add_argument("--out", help="directory for episode records (episode_NNNN.json, results.json)")
-    p.add_argument("--status", help="append progress events as JSON lines to this file (used by dpdp swarm)")
-    p.add_argument("--log-level", default="INFO")
-
-
-def run(args: argparse.Namespace) -> int:
-    from protocol.zenoh_bus import ZenohBus, ZenohConfig
-
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="%(asctime)s world %(levelname)s %(message)s")
-    keys.validate_run_id(args.run_id)
-    if args.defenders < 1 or args.episodes < 0:
-        raise ConfigError("--defenders must be >= 1 and --episodes >= 0")
-    config = episode_config_from_args(args, args.run_id)
-    settings = WorldSettings(time_scale=args.time_scale, join_timeout_s=args.join_timeout,
-                             progress_timeout_s=args.timeout, out_dir=args.out)
-    scenarios = make_scenarios(args.defenders, args.episodes, args.seed)
-    listen = args.listen if args.listen is not None else (["tcp/127.0.0.1:7447"] if args.mode == "peer" else [])
-    zcfg = ZenohConfig(mode=args.mode, listen=tuple(listen),
-                       connect=tuple(args.connect), lease_ms=args.lease_ms, config_file=args.zenoh_config)
-    status = open(args.status, "a", buffering=1) if args.status else None
-
-    def events(ev: dict) -> None:
-        if status is not None:
-            status.write(json.dumps(ev) + "\n")
-
-    async def amain() -> list[dict]:
-        async with ZenohBus(zcfg) as bus:
-            try:
-                return await run_world(bus, args.run_id, scenarios, config, args.defenders, settings, events)
-            finally:
-                await asyncio.sleep(0.1)  # let the Leave reach the defenders before the session closes
+    async def farewell(error: BaseException | None) -> None:
+        reason = "done" if error is None else f"error: {type(error).__name__}: {error}"[:256]
+        await bus.publish(keys.world_key(run_id), encode(Leave(role="world", sender=0, reason=reason)))
 
     try:
-        records = asyncio.run(amain())
-    except (EpisodeTimeout, JoinTimeout) as exc:
-        print(f"dpdp world: error: {exc}", file=sys.stderr)
-        return 1
+        return await run_node(bus, [Listen("data", keys.to_world_wildcard(run_id)),
+                                    Listen("live", keys.alive_wildcard(run_id, "defender"), liveliness=True)],
+                              keys.alive_key(run_id, "world", 0), body, farewell=farewell)
     finally:
-        if status is not None:
-            status.close()
-    for r in records:
-        print(json.dumps({"episode": r["episode"], "success": r["success"], "wall_s": round(r["wall_s"], 4),
-                          "record_digest": r["record_digest"]}), flush=True)
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m worldsim.node", description="The dpdp world process.")
-    add_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except ConfigError as exc:
-        print(f"dpdp world: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        if out_dir is not None:
+            (out_dir / "results.json").write_text(json.dumps(records, indent=1))

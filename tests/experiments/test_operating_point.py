@@ -7,7 +7,7 @@ from agents.mlc_sefron import MLCSefron
 from agents.sefron import SefronParams
 from experiments.cli import main
 from experiments.dataset import DatasetConfig, generate_dataset
-from experiments.operating_point_cmd import micro_f1
+from experiments.label_studies import micro_f1
 
 
 def test_micro_f1_by_hand():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from protocol.channel import ChannelParams, LinkParams
 from protocol.messages import (
-    AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Motion, Observation, Plan,
+    AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation, Plan,
     RoundDone, RoundGo, SharedObservation, Welcome,
 )
 
@@ -31,7 +31,6 @@ SAMPLES = {
     "round_go": RoundGo(episode=2, tick=7, round=4),
     "auction_end": AuctionEnd(episode=2, tick=7, round=4),
     "plan": Plan(sender=1, episode=2, tick=7, intruder_ids=(11, 4)),
-    "motion": Motion(sender=1, episode=2, tick=7, target_segment=6),
     "capture": Capture(episode=2, tick=9, time_s=0.45, intruder_id=11, defender_id=1),
     "episode_end": EpisodeEnd(episode=2, captured=3, total=4, success_percent=75.0, record_digest="rec:77"),
     "leave": Leave(role="defender", sender=1, reason="shutdown"),

@@ -15,7 +15,7 @@ from protocol import codec
 from protocol.channel import ChannelParams
 from protocol.codec import PROTOCOL_VERSION, decode, encode
 from protocol.errors import MalformedMessage, ProtocolError, UnknownKind, VersionMismatch
-from protocol.messages import MESSAGE_TYPES, Bids, Motion, Observation
+from protocol.messages import MESSAGE_TYPES, Bids, Observation
 
 # Golden envelope bytes of SAMPLES, protocol version 1. If one of these changes, the wire
 # format changed: bump codec.PROTOCOL_VERSION (and docs/protocol.md), then regenerate.
@@ -30,7 +30,6 @@ GOLDEN_HEX = {
     "round_go": "83a17601a16ba8726f756e645f676fa16283a7657069736f646502a47469636b07a5726f756e6404",
     "auction_end": "83a17601a16bab61756374696f6e5f656e64a16283a7657069736f646502a47469636b07a5726f756e6404",
     "plan": "83a17601a16ba4706c616ea16284a673656e64657201a7657069736f646502a47469636b07ac696e7472756465725f696473920b04",
-    "motion": "83a17601a16ba66d6f74696f6ea16284a673656e64657201a7657069736f646502a47469636b07ae7461726765745f7365676d656e7406",
     "capture": "83a17601a16ba763617074757265a16285a7657069736f646502a47469636b09a674696d655f73cb3fdccccccccccccdab696e7472756465725f69640bab646566656e6465725f696401",
     "episode_end": "83a17601a16bab657069736f64655f656e64a16285a7657069736f646502a8636170747572656403a5746f74616c04af737563636573735f70657263656e74cb4052c00000000000ad7265636f72645f646967657374a67265633a3737",
     "leave": "83a17601a16ba56c65617665a16283a4726f6c65a8646566656e646572a673656e64657201a6726561736f6ea873687574646f776e",
@@ -53,7 +52,7 @@ def _body_variant(kind: str, **changes) -> bytes:
 
 def test_samples_cover_every_kind():
     assert set(SAMPLES) == set(MESSAGE_TYPES) == set(GOLDEN_HEX)
-    assert len(MESSAGE_TYPES) == 14
+    assert len(MESSAGE_TYPES) == 13
     for kind, cls in MESSAGE_TYPES.items():
         assert cls.KIND == kind
 
@@ -103,11 +102,6 @@ def test_int_accepted_for_float_and_becomes_float():
     assert msg.time_s == 3.0 and type(msg.time_s) is float
     msg = decode(_body_variant("episode_start", alpha=-2))
     assert msg.alpha == -2.0 and type(msg.alpha) is float
-
-
-def test_optional_field_none():
-    m = Motion(sender=0, episode=0, tick=0, target_segment=None)
-    assert decode(encode(m)).target_segment is None
 
 
 def test_big_seed_round_trips():
@@ -231,7 +225,6 @@ def test_every_mistyped_field_is_named(kind):
         ("bids", {"task_ids": [11, 4]}, "task_ids[1]"),
         ("bids", {"y": [0.5, float("-inf")]}, "y[1]"),
         ("plan", {"intruder_ids": [4, 4]}, "intruder_ids[1]"),
-        ("motion", {"target_segment": -3}, "target_segment"),
         ("episode_end", {"success_percent": 100.5}, "success_percent"),
         ("episode_end", {"captured": 5}, "captured"),
         ("leave", {"role": "router"}, "role"),

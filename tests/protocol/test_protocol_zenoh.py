@@ -20,7 +20,8 @@ import pytest
 from protocol import keys
 from protocol.codec import decode, encode
 from protocol.messages import Bids
-from protocol.zenoh_bus import ZenohBus, ZenohConfig, build_config
+from protocol.transport import ZenohConfig
+from protocol.zenoh_bus import ZenohBus, build_config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -100,7 +101,8 @@ def test_two_sessions_exchange_and_liveliness():
 
 CHILD = """
 import asyncio, sys
-from protocol.zenoh_bus import ZenohBus, ZenohConfig
+from protocol.transport import ZenohConfig
+from protocol.zenoh_bus import ZenohBus
 async def main():
     cfg = ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(sys.argv[1],), lease_ms=1000)
     async with ZenohBus(cfg) as bus:

@@ -14,7 +14,9 @@ from agents.node import NodeSettings, run_defender
 from experiments import swarm
 from experiments.inprocess import run_episode
 from protocol.transport import InMemoryHub
-from worldsim.node import WorldSettings, make_scenarios, run_world
+from worldsim.node import WorldSettings, run_world
+from worldsim.params import WorldParams
+from worldsim.scenario import episode_scenario
 from worldsim.world_core import EpisodeConfig
 
 _ids = itertools.count()
@@ -22,6 +24,11 @@ _ids = itertools.count()
 
 def unique_run_id(tag: str) -> str:
     return f"t-{tag}-{os.getpid()}-{next(_ids)}"
+
+
+def scenarios(n: int, episodes: int, seed: int) -> list:
+    """Episode e's scenario of a team of n: as ``RunConfig.scenarios`` draws it."""
+    return [episode_scenario(WorldParams().for_team(n), seed, e) for e in range(episodes)]
 
 
 def first_difference(a: list[str], b: list[str]) -> str | None:
@@ -34,11 +41,11 @@ def first_difference(a: list[str], b: list[str]) -> str | None:
     return None
 
 
-def inprocess(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones: int = 15, kills=()) -> list[dict]:
+def inprocess(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones: int = 15) -> list[dict]:
     model = MLCSefron.load(model_path)
     out = []
-    for e, sc in enumerate(make_scenarios(n, episodes, cfg.seed)):
-        r = run_episode(sc, model, dataclasses.replace(cfg, episode=e, kills=tuple(kills) if e == 0 else ()),
+    for e, sc in enumerate(scenarios(n, episodes, cfg.seed)):
+        r = run_episode(sc, model, dataclasses.replace(cfg, episode=e, kills=cfg.kills if e == 0 else ()),
                         DefenderSettings(zones=zones))
         out.append({"success": r.success, "tick_digests": r.record.tick_digests, "record_digest": r.record.digest(),
                     "lost": [list(x) for x in r.record.lost]})
@@ -55,7 +62,7 @@ async def _inmemory(n, episodes, model_path, cfg, zones, flood, settings):
     flooder = asyncio.create_task(flood(hub)) if flood is not None else None
     wbus = hub.endpoint()
     try:
-        recs = await run_world(wbus, cfg.run_id, make_scenarios(n, episodes, cfg.seed), cfg, n, settings)
+        recs = await run_world(wbus, cfg.run_id, scenarios(n, episodes, cfg.seed), cfg, n, settings)
         stats = await asyncio.gather(*defenders)
         if flooder is not None:
             await flooder
@@ -74,8 +81,18 @@ def inmemory(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones: 
     return asyncio.run(asyncio.wait_for(_inmemory(n, episodes, model_path, cfg, zones, flood, settings), timeout))
 
 
-def swarm_args(tmp_path, model: str, run_id: str, *extra: str) -> argparse.Namespace:
+def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
+    """``dpdp swarm --model MODEL --run-id RUN_ID ... FLAGS`` through the launcher, results under tmp_path."""
+    from experiments.commands import _flags
+    from experiments.commands import swarm as command
+
     p = argparse.ArgumentParser()
-    swarm.add_arguments(p)
-    return p.parse_args(["--model", model, "--run-id", run_id, "--out", str(tmp_path), "--wall-timeout", "40",
-                         "--timeout", "15", "--join-timeout", "20", *extra])
+    command.add_arguments(p)
+    args = p.parse_args(["--model", model, "--run-id", run_id, "--out", str(tmp_path), "--wall-timeout", "40",
+                         "--timeout", "15", "--join-timeout", "20", *flags])
+    return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
+
+
+def dpdp(*argv: str) -> list[str]:
+    """The argv of ``python -m experiments.cli ...`` for ``swarm.start_process``."""
+    return ["-m", "experiments.cli", *argv]

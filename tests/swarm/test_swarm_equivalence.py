@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import pytest
 
-from experiments import swarm
 from protocol.channel import ChannelParams
 from worldsim.world_core import EpisodeConfig
 
-from swarm_helpers import first_difference, inmemory, inprocess, swarm_args, unique_run_id
+from swarm_helpers import first_difference, inmemory, inprocess, swarm_run, unique_run_id
 
 N, E, SEED = 3, 2, 11
 CHANNELS = {
@@ -48,8 +47,8 @@ def test_inprocess_equals_inmemory_bus_equals_zenoh_processes(name, tiny_models,
     else:
         assert sum(s.dropped for s in stats) == 0
 
-    summary = swarm.launch(swarm_args(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N),
-                                      "--episodes", str(E), "--seed", str(SEED), *flags))
+    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N), "--episodes", str(E),
+                        "--seed", str(SEED), *flags)
     import json
     recs = json.loads((tmp_path / run_id / "results.json").read_text())
     _assert_same(ref, recs, "Zenoh processes")
@@ -73,8 +72,8 @@ def test_round_s_latency_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_pa
     ref0 = inprocess(N, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=SEED))
     # the latency really changes the episode (else the check below could not fail)
     assert first_difference(ref0[0]["tick_digests"], ref[0]["tick_digests"]) is not None
-    summary = swarm.launch(swarm_args(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N),
-                                      "--episodes", "1", "--seed", str(SEED), "--round-s", "0.2"))
+    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N), "--episodes", "1",
+                        "--seed", str(SEED), "--round-s", "0.2")
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert rec["config"]["round_s"] == 0.2 and summary["round_s"] == 0.2
     _assert_same(ref, [rec], "Zenoh processes, round_s=0.2")
@@ -92,9 +91,8 @@ def test_per_link_loss_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_path
     run_id = unique_run_id("links")
     channel = ChannelParams(per_link={"0->1": LinkParams(loss=1.0), "1->0": LinkParams(loss=1.0)})
     ref = inprocess(N, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=SEED, channel=channel))
-    summary = swarm.launch(swarm_args(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N),
-                                      "--episodes", "1", "--seed", str(SEED),
-                                      "--link-loss", "0->1=1", "--link-loss", "1->0=1"))
+    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N), "--episodes", "1",
+                        "--seed", str(SEED), "--link-loss", "0->1=1", "--link-loss", "1->0=1")
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert summary["episodes"] == 1
     _assert_same(ref, [rec], "Zenoh processes, per-link loss")

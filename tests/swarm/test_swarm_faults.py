@@ -16,26 +16,26 @@ import pytest
 
 from agents.defender_core import DefenderSettings
 from agents.mlc_sefron import MLCSefron
-from agents.node import NodeSettings, Refused, load_model, run_defender
+from agents.node import NodeSettings, Refused, run_defender
 from experiments import swarm
 from protocol import keys
 from protocol.channel import ChannelParams
 from protocol.codec import encode
 from protocol.messages import Bids, EpisodeStart, Hello, Leave, Observation, RoundDone, Welcome
-from protocol.transport import InMemoryHub
-from protocol.zenoh_bus import ZenohBus, ZenohConfig
-from worldsim.node import WorldSettings, run_world, make_scenarios
+from protocol.transport import InMemoryHub, ZenohConfig
+from protocol.zenoh_bus import ZenohBus
+from worldsim.node import WorldSettings, run_world
 from worldsim.world_core import EpisodeConfig
 
-from swarm_helpers import first_difference, inmemory, inprocess, swarm_args, unique_run_id
+from swarm_helpers import dpdp, first_difference, inmemory, inprocess, scenarios, swarm_run, unique_run_id
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models, tmp_path):
     run_id = unique_run_id("kill")
-    summary = swarm.launch(swarm_args(tmp_path, tiny_models["partial"], run_id, "--defenders", "3",
-                                      "--episodes", "1", "--seed", "5", "--kill", "1@1.0"))
+    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "1", "--seed", "5",
+                        "--kill", "1@1.0")
     (kill,) = summary["kills"]
     assert kill["defender"] == 1 and kill["tick"] == 10 and kill["time_s"] == pytest.approx(1.0)
     assert kill["detected_after_s"] is not None and 0 <= kill["detected_after_s"] < 1.0
@@ -45,7 +45,7 @@ def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models,
     assert rec["ended"] and rec["lost"] == [[10, 1]]
     assert [d[0] for d in rec["decisions"]] == [0, 11]  # the survivors re-decided at the next tick
     # the lock-step kill point is the in-process runner's, so the run replays exactly
-    (ref,) = inprocess(3, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=5), kills=((1, 1.0),))
+    (ref,) = inprocess(3, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=5, kills=((1, 1.0),)))
     assert first_difference(ref["tick_digests"], rec["tick_digests"]) is None
     assert rec["record_digest"] == ref["record_digest"] and ref["lost"] == [[10, 1]]
 
@@ -134,8 +134,8 @@ def test_zenoh_flood_during_a_swarm_run(tiny_models, tmp_path):
     th.start()
     try:
         assert ready.wait(10)
-        summary = swarm.launch(swarm_args(tmp_path, tiny_models["partial"], run_id, "--defenders", "3",
-                                          "--episodes", "3", "--seed", "3", "--connect", f"tcp/127.0.0.1:{port}"))
+        summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "3",
+                            "--seed", "3", "--connect", f"tcp/127.0.0.1:{port}")
     finally:
         stop.set()
         th.join(10)
@@ -148,15 +148,22 @@ def test_zenoh_flood_during_a_swarm_run(tiny_models, tmp_path):
     assert all(c > 0 for c in counted.values()) and recs[-1]["garbage"] > 0, (counted, recs[-1]["garbage"], sent)
 
 
-def test_model_of_the_other_observation_mode_is_refused_at_start(tiny_models):
-    with pytest.raises(ValueError, match="observation_mode' is 'full', expected 'partial'"):
-        load_model(tiny_models["full"], "partial")
-    proc = subprocess.run([sys.executable, "-m", "agents.node", "--id", "0", "--model", tiny_models["full"],
-                           "--observation", "partial", "--run-id", "refuse"], capture_output=True, text=True,
-                          timeout=60, cwd=REPO)
+def test_model_of_the_other_observation_mode_is_refused_at_start(tiny_models, tmp_path):
+    from experiments.artifacts import load_model_for
+    from protocol.errors import ConfigError
+    with pytest.raises(ConfigError, match="observation_mode' is 'full', expected 'partial'"):
+        load_model_for("partial", tiny_models["full"])
+    proc = subprocess.run([sys.executable, *dpdp("defender", "--id", "0", "--model", tiny_models["full"],
+                                                 "--observation", "partial", "--run-id", "refuse")],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dpdp defender: error:") and "'full'" in lines[0]
+    # the launcher refuses it before starting any process
+    proc = subprocess.run([sys.executable, *dpdp("swarm", "--model", tiny_models["full"], "--out", str(tmp_path),
+                                                 "--run-id", "refuse2")], capture_output=True, text=True, timeout=60,
+                          cwd=REPO)
+    assert proc.returncode == 2 and "'full'" in proc.stderr and not (tmp_path / "refuse2").exists()
 
 
 def test_world_refuses_a_defender_of_the_other_mode(tiny_models):
@@ -167,7 +174,7 @@ def test_world_refuses_a_defender_of_the_other_mode(tiny_models):
         hub = InMemoryHub()
         d = asyncio.create_task(run_defender(hub.endpoint(), run_id, 0, full, DefenderSettings(zones=36),
                                              NodeSettings(hello_period_s=0.05)))
-        w = asyncio.create_task(run_world(hub.endpoint(), run_id, make_scenarios(1, 1, 0),
+        w = asyncio.create_task(run_world(hub.endpoint(), run_id, scenarios(1, 1, 0),
                                           EpisodeConfig(run_id=run_id), 1, WorldSettings(join_timeout_s=0.5)))
         with pytest.raises(Refused, match="observation mode 'full', the world runs 'partial'"):
             await d
@@ -201,13 +208,13 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
     status = tmp_path / "status.jsonl"
     procs = []
     try:
-        procs.append(swarm.start_process("world", ["-m", "worldsim.node", "--run-id", run_id, "--defenders", "2",
-                                                   "--timing", "realtime", "--listen", ep, "--status", str(status)],
+        procs.append(swarm.start_process("world", dpdp("world", "--run-id", run_id, "--defenders", "2",
+                                                       "--timing", "realtime", "--listen", ep, "--status", str(status)),
                                          tmp_path))
         for i in range(2):
-            procs.append(swarm.start_process(f"d{i}", ["-m", "agents.node", "--id", str(i), "--model",
-                                                       tiny_models["partial"], "--run-id", run_id, "--connect", ep,
-                                                       "--stats", str(tmp_path / f"d{i}.json")], tmp_path))
+            procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--id", str(i), "--model", tiny_models["partial"],
+                                                           "--run-id", run_id, "--defenders", "2", "--connect", ep,
+                                                           "--stats", str(tmp_path / f"d{i}.json")), tmp_path))
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):
             assert time.monotonic() < deadline, "the episode did not start"
@@ -232,7 +239,7 @@ def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
         mute = hub.endpoint()
         watch = await mute.subscribe(keys.world_key(run_id))
         await mute.declare_liveliness(keys.alive_key(run_id, "defender", 0))
-        world = asyncio.create_task(run_world(hub.endpoint(), run_id, make_scenarios(1, 1, 0),
+        world = asyncio.create_task(run_world(hub.endpoint(), run_id, scenarios(1, 1, 0),
                                               EpisodeConfig(run_id=run_id), 1,
                                               WorldSettings(progress_timeout_s=0.3)))
         await asyncio.sleep(0)
@@ -260,14 +267,15 @@ def test_frozen_defender_is_declared_lost_after_about_the_lease_and_the_run_ends
     status, out = tmp_path / "status.jsonl", tmp_path / "out"
     procs = []
     try:
-        procs.append(swarm.start_process("world", ["-m", "worldsim.node", "--run-id", run_id, "--defenders", "3",
-                                                   "--episodes", "3", "--seed", "2", "--listen", ep, "--lease-ms",
-                                                   "1000", "--timeout", "15", "--join-timeout", "20",
-                                                   "--status", str(status), "--out", str(out)], tmp_path))
+        config = tmp_path / "run.toml"
+        config.write_text(f'run_id = "{run_id}"\nepisodes = 3\nseed = 2\n[world]\nn_defenders = 3\n'
+                          f'[team]\nmodel = "{tiny_models["partial"]}"\n'
+                          '[clock]\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n[zenoh]\nlease_ms = 1000\n')
+        procs.append(swarm.start_process("world", dpdp("world", "--config", str(config), "--listen", ep,
+                                                       "--status", str(status), "--out", str(out)), tmp_path))
         for i in range(3):
-            procs.append(swarm.start_process(f"d{i}", ["-m", "agents.node", "--id", str(i), "--model",
-                                                       tiny_models["partial"], "--run-id", run_id, "--connect", ep,
-                                                       "--lease-ms", "1000", "--stats", str(tmp_path / f"d{i}.json")],
+            procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--config", str(config), "--id", str(i),
+                                                           "--connect", ep, "--stats", str(tmp_path / f"d{i}.json")),
                                              tmp_path))
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):

@@ -116,13 +116,12 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
         _wait(lambda: _listening(ns_a, addr_a, PORT), deadline, "router A to listen", procs)
         start("router_b", ns_b, ["-m", "experiments.cli", "router", "--listen", ep_b, "--connect", ep_a])
         _wait(lambda: _listening(ns_b, addr_b, PORT), deadline, "router B to listen", procs)
-        start("world", ns_a, ["-m", "worldsim.node", "--run-id", run_id, "--defenders", str(N), "--episodes", "1",
-                              "--seed", str(SEED), "--mode", "client", "--connect", ep_a, "--out", str(out),
-                              "--timeout", "15", "--join-timeout", "25"])
+        run = ["--run-id", run_id, "--defenders", str(N), "--episodes", "1", "--seed", str(SEED), "--mode", "client",
+               "--model", tiny_models["partial"], "--timeout", "15", "--join-timeout", "25"]
+        start("world", ns_a, ["-m", "experiments.cli", "world", *run, "--connect", ep_a, "--out", str(out)])
         for i in range(N):
-            start(f"defender_{i}", ns_b, ["-m", "agents.node", "--id", str(i), "--model", tiny_models["partial"],
-                                          "--run-id", run_id, "--mode", "client", "--connect", ep_b,
-                                          "--join-timeout", "25", "--stats", str(tmp_path / f"defender_{i}.json")])
+            start(f"defender_{i}", ns_b, ["-m", "experiments.cli", "defender", "--id", str(i), *run, "--connect", ep_b,
+                                          "--stats", str(tmp_path / f"defender_{i}.json")])
         world = procs["world"]
         try:
             world.wait(timeout=max(1.0, deadline - time.monotonic()))

@@ -1,0 +1,184 @@
+"""Flag groups shared by several commands, and their translation into configs.
+
+``add_run_flags`` / ``run_config_from_args``: the options of one run (``dpdp swarm``,
+``dpdp world``, ``dpdp defender``). Every flag defaults to None and overrides one key of
+the ``RunConfig`` document; with ``--config FILE`` the file is the base. The result is
+validated once (``RunConfig.from_doc``): a bad value is one ``ConfigError`` line naming
+the field, before any process starts.
+
+``add_endpoint_flags`` / ``zenoh_of``: one process's own Zenoh endpoints.
+``add_study_flags``: what every paper study takes (scenarios, seed, models, workers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+
+from protocol.channel import link_name
+from protocol.errors import ConfigError
+
+from ..run_config import RunConfig
+
+__all__ = ["add_run_flags", "run_config_from_args", "add_endpoint_flags", "with_endpoints", "add_study_flags",
+           "run_study", "floats", "ints"]
+
+
+def _kill_spec(text: str) -> tuple[int, float]:
+    try:
+        d, t = text.split("@")
+        i, ts = int(d), float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected DEFENDER@SECONDS, got {text!r}") from None
+    if i < 0 or not (math.isfinite(ts) and ts >= 0):
+        raise argparse.ArgumentTypeError(f"bad kill {text!r}")
+    return i, ts
+
+
+def _link_loss(text: str) -> tuple[str, float]:
+    """``S->R=P``: loss probability P on the directed link from defender S to defender R."""
+    try:
+        link, p = text.split("=")
+        s, r = link.split("->")
+        return link_name(int(s), int(r)), float(p)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad link loss {text!r}; expected SENDER->RECEIVER=P, e.g. 0->3=0.5") from None
+
+
+def add_run_flags(p: argparse.ArgumentParser) -> None:
+    """The options of a run (``RunConfig``); each overrides the same key of ``--config``."""
+    p.add_argument("--config", help="run config file (run.json from a launcher, or .toml with the same keys); "
+                                    "the flags below override its keys")
+    p.add_argument("--run-id", help="run id ([A-Za-z0-9_.-]{1,64}; default swarm-<date>-<time>-<pid>)")
+    p.add_argument("--defenders", type=int, help="team size N (default 5)")
+    p.add_argument("--episodes", type=int, help="episodes E (default 1)")
+    p.add_argument("--observation", choices=["partial", "full"], help="default partial")
+    p.add_argument("--model", help="MLC-SEFRON model file (default experiments/models/mlc_sefron_<mode>.npz)")
+    p.add_argument("--score", choices=["paper", "dmg"], help="CBBA score (default paper)")
+    p.add_argument("--seed", type=int, help="run seed: scenarios and channel fates (default 0)")
+    p.add_argument("--loss", type=float, help="drop probability of a peer message")
+    p.add_argument("--link-loss", action="append", type=_link_loss, metavar="S->R=P",
+                   help="drop probability on one directed defender link (repeatable; overrides --loss there)")
+    p.add_argument("--latency-rounds", type=int, help="lock-step delay of bids, CBBA rounds")
+    p.add_argument("--latency-ms", type=float, help="real-time delay of peer messages, ms")
+    p.add_argument("--latency-kind", choices=["fixed", "uniform"],
+                   help="fixed: exactly K rounds / MS ms; uniform: 0..K rounds / 0..MS ms (default fixed)")
+    p.add_argument("--timing", choices=["lockstep", "realtime"], help="default lockstep")
+    p.add_argument("--time-scale", type=float, help="real time: simulated s per wall s (default 1)")
+    p.add_argument("--tick-s", type=float, help="simulated seconds per tick (default 0.1)")
+    p.add_argument("--alpha", type=float, help="neighbour-effect weight in [0, 1]")
+    p.add_argument("--max-cbba-rounds", type=int, help="default 100")
+    p.add_argument("--replan-every", type=int, help="re-decide every K ticks (0: never)")
+    p.add_argument("--round-s", type=float,
+                   help="simulated s per CBBA round: plans take effect R * S s after a decision (lock-step latency)")
+    p.add_argument("--kill", action="append", type=_kill_spec, metavar="DEFENDER@SECONDS",
+                   help="crash fault: SIGKILL that defender at that simulated time of episode 0")
+    p.add_argument("--timeout", type=float, help="abort after this many wall s without progress (default 30)")
+    p.add_argument("--join-timeout", type=float, help="wall s to wait for every defender (default 60)")
+    p.add_argument("--wall-timeout", type=float, help="abort the whole swarm after this many wall s "
+                                                      "(default 120 + 60 per episode)")
+    p.add_argument("--mode", choices=["peer", "client"], help="Zenoh session mode (default peer)")
+    p.add_argument("--lease-ms", type=int, help="transport/link/tx/lease, ms (default 1000)")
+    p.add_argument("--zenoh-config", help="Zenoh JSON5 config file, loaded first (multicast is forced off)")
+
+
+def _set(doc: dict, path: str, value) -> None:
+    *parents, last = path.split(".")
+    for key in parents:
+        doc = doc.setdefault(key, {})
+    doc[last] = value
+
+
+def run_config_from_args(args: argparse.Namespace) -> RunConfig:
+    """The validated ``RunConfig`` of ``--config`` (if any) with every given flag applied."""
+    doc = RunConfig.load(args.config).to_dict() if args.config else {}
+    simple = {"run_id": "run_id", "defenders": "world.n_defenders", "episodes": "episodes",
+              "observation": "team.observation", "model": "team.model", "score": "team.score", "seed": "seed",
+              "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
+              "alpha": "alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_every": "replan_every",
+              "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s",
+              "wall_timeout": "clock.wall_timeout_s", "mode": "zenoh.mode", "lease_ms": "zenoh.lease_ms",
+              "zenoh_config": "zenoh.config_file"}
+    for flag, path in simple.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            _set(doc, path, value)
+    if "world" in doc and "n_defenders" in doc["world"] and doc["world"]["n_defenders"] > doc["world"].get(
+            "n_segments", 36):
+        _set(doc, "world.distinct_defender_segments", False)  # teams larger than the circle share segments
+    if args.kill:
+        _set(doc, "kills", [list(k) for k in args.kill])
+    rounds, ms, kind = args.latency_rounds, args.latency_ms, args.latency_kind
+    if rounds is not None or ms is not None or kind is not None:
+        rounds = rounds or 0
+        ms = ms or 0.0
+        kind = kind or "fixed"
+        latency = {"latency_kind": kind if (rounds > 0 or ms > 0) else "none", "latency_rounds": rounds,
+                   "latency_ms": ms if kind == "fixed" else 0.0, "latency_ms_max": ms}
+        doc.setdefault("channel", {}).update(latency)
+    if args.link_loss:
+        base = {k: v for k, v in doc.get("channel", {}).items() if k.startswith("latency")}
+        per_link = dict(doc.get("channel", {}).get("per_link", []))
+        per_link.update({name: {**base, "loss": p} for name, p in args.link_loss})
+        _set(doc, "channel.per_link", sorted([k, v] for k, v in per_link.items()))
+    if "run_id" not in doc:
+        doc["run_id"] = f"swarm-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+    return RunConfig.from_doc(doc)
+
+
+def add_endpoint_flags(p: argparse.ArgumentParser) -> None:
+    """One process's own Zenoh endpoints (they replace those of the run config)."""
+    p.add_argument("--listen", action="append", help="endpoint to listen on (repeatable)")
+    p.add_argument("--connect", action="append", help="endpoint to connect to (repeatable)")
+
+
+def with_endpoints(config: RunConfig, args: argparse.Namespace, default_listen: list[str]) -> RunConfig:
+    """``config`` with this process's ``--listen`` / ``--connect`` (peer mode listens on
+    ``default_listen`` unless told otherwise; client mode listens nowhere)."""
+    listen = args.listen if args.listen is not None else (default_listen if config.zenoh.mode == "peer" else [])
+    connect = args.connect if args.connect is not None else list(config.zenoh.connect)
+    return config.with_zenoh(listen=tuple(listen), connect=tuple(connect))
+
+
+def add_study_flags(p: argparse.ArgumentParser, episodes: int) -> None:
+    """What every paper study takes."""
+    p.add_argument("--episodes", type=int, default=episodes, help="evaluation scenarios per cell")
+    p.add_argument("--seed", type=int, default=1, help="evaluation seed (the data set uses seed 0)")
+    p.add_argument("--model-partial", help="MLC-SEFRON for partial observation (default: the shipped one)")
+    p.add_argument("--model-full", help="MLC-SEFRON for full observation (default: the shipped one)")
+    p.add_argument("--score", choices=["paper", "dmg"], default="paper", help="CBBA score of the DSL defenders")
+    p.add_argument("--out-dir", default="results")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+
+
+def run_study(args: argparse.Namespace, study, **kwargs) -> int:
+    """The one template of every study command: settings from the study flags, the study,
+    its rows printed, its files written under ``--out-dir``."""
+    from ..report import print_rows, write_table
+    from ..studies import StudySettings
+
+    settings = StudySettings(args.episodes, args.seed, {"partial": args.model_partial, "full": args.model_full},
+                             args.score, args.workers)
+    table = study(settings, **kwargs)
+    print_rows(table)
+    files = write_table(table, args.out_dir, settings.provenance())
+    print(f"-> {', '.join(str(f) for f in files)}")
+    return 0
+
+
+def ints(text: str, what: str) -> list[int]:
+    """A comma-separated list of integers (a ConfigError naming the option otherwise)."""
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"{what}: expected comma-separated integers, got {text!r}") from None
+
+
+def floats(text: str, what: str) -> list[float]:
+    """A comma-separated list of numbers (a ConfigError naming the option otherwise)."""
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"{what}: expected comma-separated numbers, got {text!r}") from None

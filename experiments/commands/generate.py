@@ -1,0 +1,29 @@
+"""``dpdp generate``: the paper's data set, both observation modes from one pass."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from ..dataset import generate_files
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="TOML file with a [dataset] table (and [dataset.world], [dataset.encoding])")
+    p.add_argument("--scenarios", type=int, help="number of scenarios (default 10,000)")
+    p.add_argument("--train", type=int, help="training samples, taken first (default 10,000)")
+    p.add_argument("--teacher", choices=["expert", "optimal"])
+    p.add_argument("--seed", type=int)
+    p.add_argument("--observation", choices=["partial", "full", "both"], default="both")
+    p.add_argument("--out-dir", default="data", help="writes dataset_<mode>.npz here")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+
+
+def run(args: argparse.Namespace) -> int:
+    overrides = {"n_scenarios": args.scenarios, "n_train": args.train, "teacher": args.teacher, "seed": args.seed}
+    modes = ("partial", "full") if args.observation == "both" else (args.observation,)
+    for line in generate_files(args.config, overrides, modes, args.out_dir, args.workers):
+        print(line)
+    return 0

@@ -1,0 +1,48 @@
+"""``dpdp swarm``: run episodes as a swarm of processes over Zenoh (world + N defenders)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from ..swarm import SwarmError, launch
+from ._flags import add_run_flags, run_config_from_args
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_run_flags(p)
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint every process connects to (e.g. a router), instead of the world's port")
+    p.add_argument("--port", type=int, default=0, help="the world's port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--out", default="runs", help="results go to OUT/<run_id>/ (default runs/)")
+    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt  # SIGTERM to the launcher: unwind through ``finally`` (ends the processes)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = run_config_from_args(args)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        s = launch(config, args.out, args.port, tuple(args.connect))
+    except SwarmError as exc:
+        print(f"dpdp swarm: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if not args.quiet:
+        for e, (succ, w) in enumerate(zip(s["success"], s["episode_wall_s"])):
+            print(f"episode {e}: success {succ:.1f} %  ({w:.3f} s wall)")
+        for k in s["kills"]:
+            d = k["detected_after_s"]
+            print(f"killed defender {k['defender']} (pid {k['pid']}) at t = {k['time_s']:.2f} s; "
+                  f"world saw it after {'?' if d is None else f'{d * 1000:.1f} ms'}")
+    print(f"swarm {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
+          f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s (join {s['join_s'] or 0:.2f} s); "
+          f"results in {s['out']}")
+    return 0

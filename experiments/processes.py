@@ -1,0 +1,109 @@
+"""The process entry points of a swarm: ``world_main``, ``defender_main`` and ``router_main``.
+
+Each takes a validated ``RunConfig`` (the file ``dpdp swarm`` writes beside the run, or
+one a user writes for a run across machines) and opens one Zenoh session with
+``config.zenoh`` (its endpoints already set for this process), in the shape of the
+zenoh-python examples: ``main(config)``; the command-line parsing lives in
+``experiments.commands``. Exit codes: 0 done, 1 the run failed (timeout), 2 bad input
+(raised as ``ConfigError`` before any session opens), 3 a defender was refused or never
+welcomed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from agents.node import JoinTimeout as DefenderJoinTimeout
+from agents.node import NodeSettings, NodeStats, Refused, run_defender
+from protocol.edge import setup_logging
+from protocol.errors import ConfigError
+from protocol.transport import ZenohConfig
+from worldsim.node import EpisodeTimeout, JoinTimeout, run_world
+
+from .artifacts import load_model_for, resolve_model_path
+from .provenance import file_digest
+from .run_config import RunConfig
+
+__all__ = ["world_main", "defender_main", "router_main"]
+
+
+def world_main(config: RunConfig, out_dir: str | None = None, status: str | None = None,
+               log_level: str = "INFO") -> int:
+    """Run the world of ``config`` until its last episode; records go to ``out_dir``."""
+    from protocol.zenoh_bus import ZenohBus
+
+    setup_logging("world", log_level)
+    scenarios = config.scenarios()
+    episode_config = config.episode_config(0)
+    settings = config.world_settings(out_dir)
+    events_file = open(status, "a", buffering=1) if status else None
+
+    def events(ev: dict) -> None:
+        if events_file is not None:
+            events_file.write(json.dumps(ev) + "\n")
+
+    async def amain() -> list[dict]:
+        async with ZenohBus(config.zenoh) as bus:
+            try:
+                return await run_world(bus, config.run_id, scenarios, episode_config, config.world.n_defenders,
+                                       settings, events)
+            finally:
+                await asyncio.sleep(0.1)  # let the Leave reach the defenders before the session closes
+
+    try:
+        records = asyncio.run(amain())
+    except (EpisodeTimeout, JoinTimeout) as exc:
+        print(f"dpdp world: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if events_file is not None:
+            events_file.close()
+    for r in records:
+        print(json.dumps({"episode": r["episode"], "success": r["success"], "wall_s": round(r["wall_s"], 4),
+                          "record_digest": r["record_digest"]}), flush=True)
+    return 0
+
+
+def defender_main(config: RunConfig, defender_id: int, stats: str | None = None, log_level: str = "INFO") -> int:
+    """Play defender ``defender_id`` of ``config`` until the world leaves."""
+    from protocol.zenoh_bus import ZenohBus
+
+    if not 0 <= defender_id < config.world.n_defenders:
+        raise ConfigError(f"--id {defender_id}: no defender {defender_id} in a team of {config.world.n_defenders}")
+    path = resolve_model_path(config.team.observation, config.team.model)
+    model = load_model_for(config.team.observation, path)  # a model of the other mode: ConfigError, exit 2
+    setup_logging(f"defender-{defender_id}", log_level)
+    node = NodeSettings(join_timeout_s=config.clock.join_timeout_s, model_digest=file_digest(path))
+
+    async def amain() -> NodeStats:
+        async with ZenohBus(config.zenoh) as bus:
+            return await run_defender(bus, config.run_id, defender_id, model, config.team.defender_settings(), node)
+
+    rc, result = 0, None
+    try:
+        result = asyncio.run(amain())
+    except (Refused, DefenderJoinTimeout) as exc:
+        print(f"dpdp defender: error: {exc}", file=sys.stderr)
+        rc = 3
+    if stats and result is not None:
+        Path(stats).write_text(json.dumps(result.to_dict()))
+    return rc
+
+
+def router_main(zenoh: ZenohConfig) -> int:
+    """A Zenoh router (there is no zenohd package here) until SIGTERM or Ctrl-C."""
+    from protocol.zenoh_bus import run_router
+
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        print(f"dpdp router: listening on {list(zenoh.listen)}, connected to {list(zenoh.connect)}", flush=True)
+        run_router(zenoh.listen, zenoh.connect, lease_ms=zenoh.lease_ms, stop=stop)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0

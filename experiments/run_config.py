@@ -1,0 +1,190 @@
+"""One run's configuration, validated once: ``RunConfig``.
+
+A run is ``episodes`` episodes of one team against scenarios of one seed. Everything the
+processes of a run must agree on is here; the launcher (``dpdp swarm``) validates it
+once, writes it beside the run as ``run.json``, and every process starts from that file
+(``experiments.processes``). Flags of ``dpdp swarm`` / ``dpdp world`` / ``dpdp defender``
+are only another way to write it (``experiments.commands._flags``): a new option is one
+field here and one flag there.
+
+Sections: ``world`` (the scenario distribution and team size, ``worldsim.params``),
+``team`` (what the defenders observe, which network, how they bid), the episode's
+decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``alpha``, ``replan_every``,
+``round_s``, ``kills``), ``channel`` (the seeded channel model, ``protocol.channel``),
+``clock`` (wall-clock timeouts: never change what the algorithm decides) and ``zenoh``
+(the session settings shared by every process; each process adds its own endpoints).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from agents.defender_core import DefenderSettings
+from agents.encoding import OBSERVATION_ZONES
+from protocol import keys, schema
+from protocol.channel import ChannelParams
+from protocol.errors import ConfigError
+from protocol.schema import Bounds, MaxLen
+from protocol.transport import ZenohConfig
+from worldsim.node import WorldSettings
+from worldsim.params import WorldParams
+from worldsim.scenario import Scenario, episode_scenario
+from worldsim.world_core import DEFAULT_ALPHA, EpisodeConfig
+
+from .provenance import config_digest
+
+__all__ = ["TeamConfig", "ClockConfig", "RunConfig"]
+
+_Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
+_Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
+
+
+@dataclass(frozen=True)
+class TeamConfig:
+    """The defenders' side.
+
+    observation: "partial" (15 zones) or "full" (36 zones).
+    model: MLC-SEFRON file; "" means the shipped model of the observation mode.
+    score: CBBA score, "paper" (cost l_eff * arc, bid warping) or "dmg" (distance reward).
+    """
+
+    observation: Literal["partial", "full"] = "partial"
+    model: Annotated[str, MaxLen(4096)] = ""
+    score: Literal["paper", "dmg"] = "paper"
+
+    def __post_init__(self) -> None:
+        schema.validate(self, error=ConfigError)
+
+    @property
+    def zones(self) -> int:
+        return OBSERVATION_ZONES[self.observation]
+
+    def defender_settings(self) -> DefenderSettings:
+        return DefenderSettings(zones=self.zones, score=self.score)
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """Wall-clock behaviour (s of wall time, except ``time_scale``); never changes results.
+
+    time_scale: real-time mode: simulated seconds per wall second.
+    join_timeout_s: how long the world and each defender wait for everyone to join.
+    progress_timeout_s: the world aborts an episode after this long without a valid
+        defender message while it waits for defenders.
+    kill_wait_s: lock-step: how long the world waits for a requested kill to be seen.
+    wall_timeout_s: the launcher aborts the whole swarm after this long (0: 120 + 60 per episode).
+    """
+
+    time_scale: Annotated[float, Bounds(gt=0.0, le=1e6)] = 1.0
+    join_timeout_s: _Seconds = 60.0
+    progress_timeout_s: _Seconds = 30.0
+    kill_wait_s: _Seconds = 10.0
+    wall_timeout_s: Annotated[float, Bounds(ge=0.0, lt=1e7)] = 0.0
+
+    def __post_init__(self) -> None:
+        schema.validate(self, error=ConfigError)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a run's processes agree on (module doc). Units: seconds of simulated
+    time unless a name says otherwise; ``alpha`` is dimensionless in [0, 1]."""
+
+    run_id: Annotated[str, MaxLen(64, min=1)] = "local"
+    seed: Annotated[int, Bounds(ge=0)] = 0
+    episodes: Annotated[int, Bounds(ge=1, le=1_000_000)] = 1
+    world: WorldParams = field(default_factory=WorldParams)
+    team: TeamConfig = field(default_factory=TeamConfig)
+    timing: Literal["lockstep", "realtime"] = "lockstep"
+    tick_s: Annotated[float, Bounds(gt=0.0, le=1e3)] = 0.1
+    max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
+    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] = DEFAULT_ALPHA
+    replan_every: Annotated[int, Bounds(ge=0)] = 0
+    round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
+    kills: tuple[_Kill, ...] = ()
+    channel: ChannelParams = field(default_factory=ChannelParams)
+    clock: ClockConfig = field(default_factory=ClockConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+
+    def __post_init__(self) -> None:
+        schema.validate(self, error=ConfigError)
+
+    def _check(self) -> None:
+        try:
+            keys.validate_run_id(self.run_id)
+        except ValueError as exc:
+            raise ConfigError(f"run_id: {exc}") from None
+        for i, _ in self.kills:
+            if i >= self.world.n_defenders:
+                raise ConfigError(f"kills: no defender {i} in a team of {self.world.n_defenders}")
+
+    # ------------------------------------------------------------------ documents
+
+    @classmethod
+    def from_doc(cls, data: Any, where: str = "") -> "RunConfig":
+        """Validate a decoded JSON / TOML document (unknown keys and bad values: ConfigError)."""
+        return schema.from_doc(cls, data, where)
+
+    def to_dict(self) -> dict:
+        return schema.to_wire(self)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RunConfig":
+        """Read ``run.json`` (or a ``.toml`` file with the same keys)."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read run config: {exc.strerror}") from exc
+        if path.suffix == ".toml":
+            import tomllib
+
+            try:
+                data = tomllib.loads(text)
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+        else:
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ConfigError(f"{path}: not valid JSON: {exc}") from exc
+        try:
+            return cls.from_doc(data)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+
+    def write(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+
+    # ------------------------------------------------------------------ derived
+
+    def digest(self) -> str:
+        """Digest of everything that decides results (not the wall clock, not Zenoh endpoints)."""
+        d = self.to_dict()
+        del d["clock"], d["zenoh"]
+        return config_digest(d)
+
+    def episode_config(self, episode: int) -> EpisodeConfig:
+        """The world's config of episode ``episode`` (crash faults apply to episode 0 only)."""
+        return EpisodeConfig(run_id=self.run_id, seed=self.seed, episode=episode, sensing_zones=self.team.zones,
+                             tick_s=self.tick_s, channel=self.channel, max_cbba_rounds=self.max_cbba_rounds,
+                             alpha=self.alpha, replan_every=self.replan_every, round_s=self.round_s,
+                             timing_mode=self.timing, kills=self.kills if episode == 0 else (),
+                             config_digest=self.digest())
+
+    def scenarios(self) -> list[Scenario]:
+        """Episode e plays ``episode_scenario(world, seed, e)``, as the in-process studies do."""
+        return [episode_scenario(self.world, self.seed, e) for e in range(self.episodes)]
+
+    def world_settings(self, out_dir: str | None = None) -> WorldSettings:
+        c = self.clock
+        return WorldSettings(time_scale=c.time_scale, join_timeout_s=c.join_timeout_s,
+                             progress_timeout_s=c.progress_timeout_s, kill_wait_s=c.kill_wait_s, out_dir=out_dir)
+
+    def with_zenoh(self, **changes) -> "RunConfig":
+        """The same run with some Zenoh session settings of one process changed."""
+        return dataclasses.replace(self, zenoh=dataclasses.replace(self.zenoh, **changes))

@@ -1,0 +1,151 @@
+"""The asyncio plumbing every node process shares (the world's and each defender's).
+
+A node is an edge around a sans-I/O core: it hears samples from a ``Bus``, feeds the
+core, and publishes what the core returns. What both nodes need is here, once:
+
+- ``Inbox``: one asyncio queue of ``(tag, item)`` for everything a node hears, fed by
+  ``forward`` tasks (one per subscription) and by timers (``call_later``).
+- ``run_node``: the lifecycle. Subscribe first, then declare our liveliness token (so
+  whoever sees the token also has our subscriptions routed), run the node's body and
+  its helper coroutines under one ``asyncio.TaskGroup``, always run the farewell (a
+  ``Leave``), cancel the helpers, and re-raise the body's error, if any.
+- ``decode_or_complain``: bytes to a message, or a counted, rate-limited complaint
+  (``Complaints``): a node that receives garbage logs it, counts it and keeps going.
+- ``setup_logging``: one log format for every process.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import sys
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from .codec import decode
+from .errors import ProtocolError
+from .messages import Message
+from .transport import Bus, Subscription
+
+__all__ = ["Complaints", "Inbox", "Listen", "run_node", "decode_or_complain", "setup_logging"]
+
+T = TypeVar("T")
+
+
+class Complaints:
+    """Counts bad input by reason (the text before the first ':'); logs the first ``burst``
+    lines, then at most one line per second, so a flood of garbage cannot flood the log."""
+
+    def __init__(self, logger: logging.Logger, who: str = "", burst: int = 10) -> None:
+        self.count = 0
+        self.by_reason: dict[str, int] = {}
+        self._log = logger
+        self._who = f"{who} " if who else ""
+        self._burst = burst
+        self._last = -math.inf
+
+    def __call__(self, key: str, reason: str) -> None:
+        self.count += 1
+        kind = reason.split(":")[0]
+        self.by_reason[kind] = self.by_reason.get(kind, 0) + 1
+        now = time.monotonic()
+        if self.count <= self._burst or now - self._last >= 1.0:
+            self._last = now
+            self._log.warning("%sdropped bad message #%d on %s: %s", self._who, self.count, key, reason[:200])
+
+
+class Inbox:
+    """Everything a node hears, in arrival order: ``(tag, item)`` pairs."""
+
+    def __init__(self) -> None:
+        self.queue: asyncio.Queue = asyncio.Queue()
+
+    def put(self, tag: str, item: Any) -> None:
+        self.queue.put_nowait((tag, item))
+
+    def put_later(self, delay_s: float, tag: str, item: Any) -> None:
+        """Put ``(tag, item)`` after ``delay_s`` seconds (a timer of the running loop)."""
+        asyncio.get_running_loop().call_later(delay_s, self.put, tag, item)
+
+    async def get(self, timeout: float | None = None) -> tuple[str, Any]:
+        """The next item; ``TimeoutError`` after ``timeout`` s (None: wait forever)."""
+        if timeout is None:
+            return await self.queue.get()
+        return await asyncio.wait_for(self.queue.get(), max(timeout, 0.0))
+
+    def drain(self) -> list[tuple[str, Any]]:
+        """Every item already queued, without waiting."""
+        items = []
+        while True:
+            try:
+                items.append(self.queue.get_nowait())
+            except asyncio.QueueEmpty:
+                return items
+
+
+@dataclass(frozen=True)
+class Listen:
+    """One subscription of a node: samples of ``key_expr`` reach the inbox tagged ``tag``
+    (liveliness: ``(key, alive)`` items; data: ``(key, payload)`` items)."""
+
+    tag: str
+    key_expr: str
+    liveliness: bool = False
+
+
+async def _forward(sub: Subscription, inbox: Inbox, tag: str) -> None:
+    async for item in sub:
+        inbox.put(tag, item)
+
+
+async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
+                   body: Callable[[Inbox], Awaitable[T]],
+                   helpers: Sequence[Callable[[Inbox], Awaitable[Any]]] = (),
+                   farewell: Callable[[BaseException | None], Awaitable[None]] | None = None) -> T:
+    """Run one node over ``bus`` (see module doc) and return what ``body`` returns.
+
+    ``farewell(error)`` runs after the body in every case (also on errors and
+    cancellation); a failing farewell is logged, never masks the body's error.
+    """
+    inbox = Inbox()
+    subs = [(ln.tag, await (bus.liveliness_events(ln.key_expr) if ln.liveliness else bus.subscribe(ln.key_expr)))
+            for ln in listens]
+    await bus.declare_liveliness(token_key)
+    error: BaseException | None = None
+    result: T | None = None
+    async with asyncio.TaskGroup() as tg:
+        tasks = [tg.create_task(_forward(sub, inbox, tag)) for tag, sub in subs]
+        tasks += [tg.create_task(h(inbox)) for h in helpers]
+        try:
+            result = await body(inbox)
+        except BaseException as exc:  # noqa: BLE001 - re-raised below, after the farewell
+            error = exc
+        finally:
+            if farewell is not None:
+                try:
+                    await farewell(error)
+                except Exception as exc:  # noqa: BLE001 - the bus may already be gone
+                    logging.getLogger("protocol.edge").warning("farewell failed: %s", exc)
+            for t in tasks:
+                t.cancel()
+    if error is not None:
+        raise error
+    return result
+
+
+def decode_or_complain(key: str, payload: bytes, complaints: Complaints) -> Message | None:
+    """The message in ``payload``, or None after a ``decode: ...`` complaint."""
+    try:
+        return decode(payload)
+    except ProtocolError as exc:
+        complaints(key, f"decode: {type(exc).__name__}: {exc}")
+        return None
+
+
+def setup_logging(who: str, level: str = "INFO") -> None:
+    """Log lines ``<time> <who> <LEVEL> <message>`` to stderr (one format for every process)."""
+    logging.basicConfig(level=level, stream=sys.stderr, format=f"%(asctime)s {who} %(levelname)s %(message)s",
+                        force=True)
