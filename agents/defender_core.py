@@ -43,8 +43,8 @@ from protocol.channel import Fate, link_fate
 from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
                                RoundGo, SharedObservation)
 
-from .cbba import (AgentSpec, AgentState, CBBAMessage, DistanceRewardScore, PaperCostScore, Score, Task, TaskTable,
-                   bundle_phase, consensus_phase, initial_state, make_message, same_decisions)
+from .cbba import AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
+from .cbba_tasks import AgentSpec, DistanceRewardScore, PaperCostScore, Score, Task, TaskTable
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 

@@ -6,30 +6,12 @@ import random
 import numpy as np
 import pytest
 
-from agents.cbba import (
-    BID_EPS,
-    NO_BID,
-    NO_WINNER,
-    AgentSpec,
-    CBBAMessage,
-    DistanceRewardScore,
-    PaperCostScore,
-    Task,
-    TaskTable,
-    _table_action,
-    bundle_phase,
-    consensus_phase,
-    graph_components,
-    graph_diameter,
-    initial_state,
-    make_message,
-    neighbour_lists,
-    path_feasible,
-    round_bound,
-    run_cbba,
-    same_decisions,
-    sequential_greedy,
-)
+from agents.cbba import (NO_WINNER, CBBAMessage, _table_action, bundle_phase, consensus_phase, initial_state,
+                         make_message, same_decisions)
+from agents.cbba_tasks import (BID_EPS, NO_BID, AgentSpec, DistanceRewardScore, PaperCostScore, Task, TaskTable,
+                               path_feasible)
+
+from cbba_reference import graph_components, graph_diameter, neighbour_lists, round_bound, run_cbba, sequential_greedy
 
 N_SEG = 36
 W = 2 * math.pi / N_SEG

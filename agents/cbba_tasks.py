@@ -1,0 +1,286 @@
+"""CBBA's problem and scores (Choi, Brunet, How, IEEE T-RO 25(4), 2009), for the d-PDP.
+
+A task is an intruder with a perimeter segment s_j and an arrival time t_j (seconds).
+Agent (defender) i starts in segment S_i at time 0 and moves at most ``speed`` rad/s along
+the unit circle. A path (ordered task list) is *feasible* when its tasks are in
+arrival-time order (ties by task id) and each is reachable from the previous one (or
+from the start, t_prev = 0) in time:
+
+    arc(prev_segment, s_j) / speed <= t_j - t_prev   (protocol.geometry.leg_feasible,
+                                                      the world's rule and tolerance)
+
+Scores (larger is better, ``NO_BID`` = -inf when no feasible insertion exists):
+
+- ``DistanceRewardScore`` (DMG): c_ij = R - arc(S_i, s_j), a path-independent value
+  counted only when the time-order insertion keeps the path feasible. Adding tasks only
+  removes feasible insertions, so marginal gains never increase: CBBA equals SGA.
+- ``PaperCostScore`` (the paper's eq. l_ij = l_eff_j * arc(S'_i, s_j), lowest cost wins):
+  bid = B - l_eff_ij * arc(S'_i, s_j) with S'_i the segment the defender starts that leg
+  from (the task before the insertion point, or its start). Not DMG (the leg's start
+  changes with the path), so bids are warped: no new bid may exceed a bid already in
+  the bundle (Johnson, Ponda, Choi, How 2012). Warping restores convergence and
+  conflict-freeness but the result need not equal SGA.
+
+The per-agent state machine is ``agents.cbba``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from protocol.geometry import arc_between, leg_feasible
+
+__all__ = [
+    "NO_BID",
+    "BID_EPS",
+    "Task",
+    "AgentSpec",
+    "TaskTable",
+    "Score",
+    "DistanceRewardScore",
+    "PaperCostScore",
+    "time_order_insertion",
+    "path_feasible",
+]
+
+NO_BID: float = -math.inf
+"""Marginal score of a task that cannot be inserted feasibly."""
+
+BID_EPS: float = 1e-9
+"""Bids within BID_EPS of each other are equal; the lower agent (or task) id wins."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One intruder: ``task_id`` (int, unique), perimeter ``segment`` (0..n-1) and
+    ``arrival_time`` at the perimeter, seconds from now (finite, >= 0)."""
+
+    task_id: int
+    segment: int
+    arrival_time: float
+
+    def __post_init__(self) -> None:
+        if int(self.task_id) != self.task_id or self.task_id < 0:
+            raise ValueError(f"task_id must be a non-negative int, got {self.task_id!r}")
+        if int(self.segment) != self.segment or self.segment < 0:
+            raise ValueError(f"segment must be a non-negative int, got {self.segment!r}")
+        if not math.isfinite(self.arrival_time) or self.arrival_time < 0:
+            raise ValueError(f"arrival_time must be finite and >= 0 s, got {self.arrival_time!r}")
+        object.__setattr__(self, "task_id", int(self.task_id))
+        object.__setattr__(self, "segment", int(self.segment))
+        object.__setattr__(self, "arrival_time", float(self.arrival_time))
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One defender: ``agent_id`` (int >= 0, unique), ``start_segment`` at time 0,
+    ``speed`` (rad/s, > 0), ``allowed`` task ids it may bid on (stored sorted, unique)
+    and ``max_bundle`` L_t (tasks, >= 1; None = unlimited)."""
+
+    agent_id: int
+    start_segment: int
+    speed: float
+    allowed: tuple[int, ...]
+    max_bundle: int | None = None
+
+    def __post_init__(self) -> None:
+        if int(self.agent_id) != self.agent_id or self.agent_id < 0:
+            raise ValueError(f"agent_id must be a non-negative int, got {self.agent_id!r}")
+        if int(self.start_segment) != self.start_segment or self.start_segment < 0:
+            raise ValueError(f"start_segment must be a non-negative int, got {self.start_segment!r}")
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise ValueError(f"speed must be finite and > 0 rad/s, got {self.speed!r}")
+        if self.max_bundle is not None and (int(self.max_bundle) != self.max_bundle or self.max_bundle < 1):
+            raise ValueError(f"max_bundle must be None or an int >= 1, got {self.max_bundle!r}")
+        allowed = tuple(sorted({int(t) for t in self.allowed}))
+        object.__setattr__(self, "agent_id", int(self.agent_id))
+        object.__setattr__(self, "start_segment", int(self.start_segment))
+        object.__setattr__(self, "speed", float(self.speed))
+        object.__setattr__(self, "allowed", allowed)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class TaskTable:
+    """Tasks as arrays sorted by task id: ``ids`` (int64), ``segments`` (int64),
+    ``times`` (float64, s); ``key`` is the tuple of ids. Every agent of one auction
+    must use the same table (the same tasks)."""
+
+    ids: np.ndarray
+    segments: np.ndarray
+    times: np.ndarray
+    key: tuple[int, ...]
+
+    @classmethod
+    def from_tasks(cls, tasks: Sequence[Task]) -> TaskTable:
+        ordered = sorted(tasks, key=lambda t: t.task_id)
+        ids = np.array([t.task_id for t in ordered], dtype=np.int64)
+        if ids.size and np.any(np.diff(ids) == 0):
+            raise ValueError("task ids must be unique")
+        segs = np.array([t.segment for t in ordered], dtype=np.int64)
+        times = np.array([t.arrival_time for t in ordered], dtype=np.float64)
+        return cls(_readonly(ids), _readonly(segs), _readonly(times), tuple(ids.tolist()))
+
+    @property
+    def n(self) -> int:
+        return len(self.key)
+
+    def positions(self, task_ids) -> np.ndarray:
+        """Row of each task id (int64 array); unknown ids raise ValueError."""
+        tid = np.asarray(task_ids, dtype=np.int64).reshape(-1)
+        pos = np.searchsorted(self.ids, tid)
+        if tid.size and (np.any(pos >= self.n) or np.any(self.ids[np.minimum(pos, self.n - 1)] != tid)):
+            raise ValueError(f"unknown task ids in {tid.tolist()}")
+        return pos.astype(np.int64)
+
+    def task(self, pos: int) -> Task:
+        return Task(int(self.ids[pos]), int(self.segments[pos]), float(self.times[pos]))
+
+
+# --------------------------------------------------------------------------- scores
+
+
+def time_order_insertion(
+    agent: AgentSpec, path_pos: np.ndarray, table: TaskTable, cand_pos: np.ndarray, n_segments: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Insert each candidate into a time-ordered path at its arrival-time position.
+
+    ``path_pos``/``cand_pos`` are rows of ``table``; the path must already be feasible.
+    Returns (feasible bool, insertion index int, previous segment S'_i int), one per
+    candidate. The index is the number of path tasks ordered before the candidate by
+    (arrival_time, task_id); feasible means both the leg into the candidate and the
+    leg out of it to the next path task satisfy arc/speed <= time difference.
+    """
+    path_pos = np.asarray(path_pos, dtype=np.int64)
+    cand_pos = np.asarray(cand_pos, dtype=np.int64)
+    n_path, n_cand = path_pos.shape[0], cand_pos.shape[0]
+    pt, ps = table.times[path_pos], table.segments[path_pos]
+    ct, cs = table.times[cand_pos], table.segments[cand_pos]
+    idx = np.searchsorted(pt, ct, side="left")
+    ties = np.flatnonzero(np.searchsorted(pt, ct, side="right") > idx)
+    if ties.size:  # equal arrival times: order by task id
+        pid, cid = table.ids[path_pos], table.ids[cand_pos]
+        for c in ties.tolist():
+            idx[c] += int(np.count_nonzero((pt == ct[c]) & (pid < cid[c])))
+    prev_seg = np.concatenate(([agent.start_segment], ps)).astype(np.int64)[idx]
+    prev_t = np.concatenate(([0.0], pt))[idx]
+    if n_path == 0:
+        ok = leg_feasible(arc_between(prev_seg, cs, n_segments), agent.speed, ct - prev_t)
+        return ok, idx, prev_seg
+    nxt = np.minimum(idx, n_path - 1)
+    # one arc call for both legs: prev -> candidate and candidate -> next
+    legs = arc_between(np.concatenate((prev_seg, cs)), np.concatenate((cs, ps[nxt])), n_segments)
+    budget = np.concatenate((ct - prev_t, pt[nxt] - ct))
+    leg_ok = leg_feasible(legs, agent.speed, budget)
+    ok = leg_ok[:n_cand] & ((idx >= n_path) | leg_ok[n_cand:])
+    return ok, idx, prev_seg
+
+
+def path_feasible(agent: AgentSpec, path: Sequence[Task], n_segments: int) -> bool:
+    """True when ``path`` is in (arrival_time, task_id) order and every leg satisfies
+    arc(prev, s_j) / speed <= t_j - t_prev, starting from (start_segment, t = 0)."""
+    prev_seg, prev_t, prev_key = agent.start_segment, 0.0, None
+    for task in path:
+        key = (task.arrival_time, task.task_id)
+        if prev_key is not None and not prev_key < key:
+            return False
+        if not leg_feasible(arc_between(prev_seg, task.segment, n_segments), agent.speed, task.arrival_time - prev_t):
+            return False
+        prev_seg, prev_t, prev_key = task.segment, task.arrival_time, key
+    return True
+
+
+class Score(ABC):
+    """Marginal score of adding tasks to an agent's path; larger is better.
+
+    ``warp_bids``: when True the bundle phase caps each new bid at the smallest bid
+    already in the agent's bundle (bid warping, for scores that are not DMG).
+    """
+
+    warp_bids: bool = False
+
+    @abstractmethod
+    def best_insertions(
+        self, agent: AgentSpec, path_pos: np.ndarray, table: TaskTable, cand_pos: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Best marginal score (float64, ``NO_BID`` if no feasible insertion) and its
+        insertion index into the path (int64), for every candidate row ``cand_pos``
+        of ``table``, given the agent's current path (rows ``path_pos``)."""
+
+    def best_insertion(self, agent: AgentSpec, path: Sequence[Task], task: Task) -> tuple[float, int]:
+        """Single-candidate form of ``best_insertions`` on Task objects."""
+        table = TaskTable.from_tasks([*path, task])
+        bids, idx = self.best_insertions(
+            agent, table.positions([t.task_id for t in path]), table, table.positions([task.task_id])
+        )
+        return float(bids[0]), int(idx[0])
+
+
+@dataclass(frozen=True)
+class DistanceRewardScore(Score):
+    """DMG score: c_ij = reward - arc(S_i, s_j) (rad) if the task can be inserted into
+    the time-ordered path feasibly, else ``NO_BID``. Path independent, so the marginal
+    gain of a task never grows as the path grows. ``reward`` > pi keeps every bid > 0."""
+
+    n_segments: int = 36
+    reward: float = 2.0 * math.pi
+    warp_bids: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        if self.n_segments < 1:
+            raise ValueError("n_segments must be >= 1")
+        if not (math.isfinite(self.reward) and self.reward > math.pi):
+            raise ValueError(f"reward must be finite and > pi, got {self.reward!r}")
+
+    def best_insertions(self, agent, path_pos, table, cand_pos):
+        ok, idx, _ = time_order_insertion(agent, path_pos, table, cand_pos, self.n_segments)
+        value = self.reward - arc_between(agent.start_segment, table.segments[cand_pos], self.n_segments)
+        return np.where(ok, value, NO_BID), idx
+
+
+@dataclass(frozen=True)
+class PaperCostScore(Score):
+    """The paper's bid cost l_ij = l_eff_ij * arc(S'_i, s_j), as a bid B - l_ij.
+
+    ``l_eff[agent_id][task_id]`` (>= 0) is agent i's effective label of task j's
+    segment (``agents.effective_labels``); S'_i is the segment of the path task just
+    before the insertion point, or the start. The lowest cost is the highest bid;
+    ``base`` B only shifts every bid (B = 0 is the negated cost) and changes no
+    decision. Infeasible insertions get ``NO_BID``. Not DMG, hence ``warp_bids``.
+    """
+
+    l_eff: Mapping[int, Mapping[int, float]]
+    n_segments: int = 36
+    base: float = 10.0
+    warp_bids: bool = True
+
+    def __post_init__(self) -> None:
+        if self.n_segments < 1:
+            raise ValueError("n_segments must be >= 1")
+        if not math.isfinite(self.base):
+            raise ValueError("base must be finite")
+        for agent_id in sorted(self.l_eff):
+            for task_id in sorted(self.l_eff[agent_id]):
+                v = self.l_eff[agent_id][task_id]
+                if not (math.isfinite(v) and v >= 0):
+                    raise ValueError(f"l_eff[{agent_id}][{task_id}]={v!r} must be finite and >= 0")
+
+    def best_insertions(self, agent, path_pos, table, cand_pos):
+        ok, idx, prev_seg = time_order_insertion(agent, path_pos, table, cand_pos, self.n_segments)
+        weights = self.l_eff.get(agent.agent_id, {})
+        try:
+            lw = np.array([weights[int(t)] for t in table.ids[cand_pos]], dtype=np.float64)
+        except KeyError as exc:
+            raise KeyError(f"no l_eff for agent {agent.agent_id}, task {exc.args[0]}") from None
+        cost = lw * arc_between(prev_seg, table.segments[cand_pos], self.n_segments)
+        return np.where(ok, self.base - cost, NO_BID), idx
