@@ -14,11 +14,10 @@ import statistics
 import time
 
 from experiments.dataset import DatasetConfig, generate_dataset
-from protocol.seeds import Stream, stream
 from worldsim.expert import expert_plans
 from worldsim.optimal import optimal_plans
 from worldsim.params import WorldParams
-from worldsim.scenario import generate_scenario
+from worldsim.scenario import episode_scenario
 
 
 def per_scenario_ms(policy, scenarios) -> float:
@@ -37,7 +36,7 @@ def main() -> None:
     args = ap.parse_args()
     n_sc = 200 if args.quick else 1000
     n_gen = 1000 if args.quick else 10_000
-    scenarios = [generate_scenario(WorldParams(), stream(99, Stream.SCENARIO, k)) for k in range(n_sc)]
+    scenarios = [episode_scenario(WorldParams(), 99, k) for k in range(n_sc)]
     exp = [per_scenario_ms(expert_plans, scenarios) for _ in range(args.repeats)]
     opt = [per_scenario_ms(optimal_plans, scenarios) for _ in range(args.repeats)]
     print(f"expert per scenario:  median {statistics.median(exp):.3f} ms  (runs {', '.join(f'{x:.3f}' for x in exp)})")

@@ -14,13 +14,11 @@ Conventional indices (callers may add more, but keep the order fixed):
 
 - ``SCENARIO``    (episode,)                          initial positions, intruder arrivals
 - ``CHANNEL``     (episode, tick, round, sender, receiver)  link fates, see ``channel.link_fate``
-- ``TRAIN_ORDER`` (epoch,)                            sample order during training
-- ``WEIGHT_INIT`` (layer,)                            initial network weights
-- ``DEFENDER``    (episode, defender_id)              a defender's private randomness
-- ``WORLD``       (episode,)                          the world's private randomness
-- ``DATASET``     (shard,)                            dataset generation
-- ``EVALUATION``  (episode,)                          evaluation scenario draws
-- ``FAULTS``      (episode,)                          crash / freeze schedules of fault sweeps
+- ``TRAIN_ORDER`` (purpose,)                          training-side draws (SMOTE: purpose 1_000_000)
+- ``DATASET``     (k,)                                small test data sets drawn apart from SCENARIO
+- ``FAULTS``      (episode,)                          which defenders a fault sweep kills
+
+Retired ids, never to be reused: 4 (WEIGHT_INIT), 5 (DEFENDER), 6 (WORLD), 8 (EVALUATION).
 """
 
 from __future__ import annotations
@@ -38,11 +36,7 @@ class Stream(IntEnum):
     SCENARIO = 1
     CHANNEL = 2
     TRAIN_ORDER = 3
-    WEIGHT_INIT = 4
-    DEFENDER = 5
-    WORLD = 6
     DATASET = 7
-    EVALUATION = 8
     FAULTS = 9
 
 

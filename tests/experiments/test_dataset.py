@@ -6,10 +6,9 @@ import pytest
 
 from agents.encoding import encode_zones, segment_channels, zone_labels
 from experiments.dataset import DatasetConfig, generate_dataset, load_dataset, save_dataset
-from protocol.seeds import Stream, stream
 from worldsim.expert import expert_plans
 from protocol.errors import ConfigError
-from worldsim.scenario import generate_scenario
+from worldsim.scenario import episode_scenario
 
 
 def digest(path):
@@ -35,7 +34,7 @@ def test_shapes_split_and_samples_match_the_teacher(tmp_path):
     assert f.Y_train.shape == (20, 36) and f.Y_test.shape == (40, 36)
     assert p.meta["observation_mode"] == "partial" and f.meta["zones"] == 36
     # sample 7 = scenario 1, defender 2 (scenario-major, defender-minor)
-    sc = generate_scenario(cfg.world, stream(1, Stream.SCENARIO, 1))
+    sc = episode_scenario(cfg.world, 1, 1)
     plans = expert_plans(sc)
     dch, ich = segment_channels(36, sc.defenders, sc.intruder_segments, sc.arrival_times, cfg.encoding)
     c = int(sc.defenders[2])
@@ -54,7 +53,7 @@ def test_full_labels_count_every_planned_capture():
     full = generate_dataset(cfg, ("full",))["full"]
     total = 0
     for k in range(20):
-        sc = generate_scenario(cfg.world, stream(2, Stream.SCENARIO, k))
+        sc = episode_scenario(cfg.world, 2, k)
         total += sum(map(len, expert_plans(sc)))
     assert int(full.Y_test.sum()) == total
 

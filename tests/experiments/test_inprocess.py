@@ -6,10 +6,9 @@ import pytest
 from agents.defender_core import DefenderSettings
 from experiments.inprocess import run_episode
 from protocol.channel import ChannelParams
-from protocol.seeds import Stream, stream
 from worldsim.episode import execute_plans
 from worldsim.params import WorldParams
-from worldsim.scenario import generate_scenario
+from worldsim.scenario import episode_scenario
 from worldsim.world_core import EpisodeConfig
 
 
@@ -30,7 +29,7 @@ class NoZones(PresentZones):
 
 def scenario(k, n_def=5):
     import dataclasses
-    return generate_scenario(dataclasses.replace(WorldParams(), n_defenders=n_def), stream(31, Stream.SCENARIO, k))
+    return episode_scenario(dataclasses.replace(WorldParams(), n_defenders=n_def), 31, k)
 
 
 @pytest.mark.parametrize("m", [15, 36])
@@ -96,8 +95,9 @@ def test_periodic_replanning_and_team_sizes():
     for n_def in (2, 8):
         sc = scenario(4, n_def)
         r = run_episode(sc, PresentZones(15), EpisodeConfig(replan_every=10))
-        assert len(r.record.decisions) > 3
-        assert 0 <= r.success <= 100
+        n_ticks = len(r.record.tick_digests)
+        assert [t for t, _ in r.record.decisions] == list(range(0, n_ticks, 10))  # every 10 ticks, none at the end
+        assert set(r.record.plans) == set(range(n_def))
 
 
 def test_slow_auctions_delay_the_plans_and_cost_captures():

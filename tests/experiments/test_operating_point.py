@@ -3,6 +3,9 @@
 import csv
 import json
 
+import numpy as np
+import pytest
+
 from agents.mlc_sefron import MLCSefron
 from agents.sefron import SefronParams
 from experiments.cli import main
@@ -28,4 +31,16 @@ def test_operating_point_writes_the_best_bias(tmp_path, capsys):
     best = max(rows, key=lambda r: (float(r["micro_f1"]), -float(r["bias_ms"])))
     assert prov["chosen_bias_ms"] == float(best["bias_ms"])
     assert MLCSefron.load(path).decision_bias_ms == float(best["bias_ms"])
-    assert all(0 <= float(r["dsl_alpha0"]) <= 100 for r in rows)
+    # the DSL column is the in-process DSL with that bias on validation scenarios 0, 1 of seed 2
+    from agents.defender_core import DefenderSettings
+    from experiments.inprocess import run_episode
+    from worldsim.params import WorldParams
+    from worldsim.scenario import episode_scenario
+    from worldsim.world_core import EpisodeConfig
+    model = MLCSefron.load(path)
+    for r in rows:
+        model.decision_bias_ms = float(r["bias_ms"])
+        runs = [run_episode(episode_scenario(WorldParams(), 2, k), model,
+                            EpisodeConfig(seed=2, episode=k, sensing_zones=15, alpha=0.0), DefenderSettings()).success
+                for k in range(2)]
+        assert float(r["dsl_alpha0"]) == pytest.approx(np.mean(runs), abs=1e-4)

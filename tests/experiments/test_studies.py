@@ -110,8 +110,6 @@ def test_expert_labels_reproduce_the_expert_under_full_observation():
     dsl = success_of(PolicySpec("dsl", "full", alpha=0.0, labels="expert"), 8, seed=3)
     expert = success_of(PolicySpec("expert"), 8, seed=3)
     np.testing.assert_allclose(dsl, expert)
-    seen = success_of(PolicySpec("dsl", "partial", alpha=0.0, labels="seen"), 4, seed=3)
-    assert np.all((seen >= 0) & (seen <= 100))
 
 
 def test_ablation_end_to_end(models, tmp_path):

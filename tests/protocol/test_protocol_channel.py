@@ -17,10 +17,7 @@ from protocol.seeds import Stream, seed_sequence, stream
 
 def test_stream_ids_are_fixed():
     # Part of the protocol: renumbering changes every result. Never edit these numbers.
-    assert {s.name: int(s) for s in Stream} == {
-        "SCENARIO": 1, "CHANNEL": 2, "TRAIN_ORDER": 3, "WEIGHT_INIT": 4, "DEFENDER": 5,
-        "WORLD": 6, "DATASET": 7, "EVALUATION": 8, "FAULTS": 9,
-    }
+    assert {s.name: int(s) for s in Stream} == {"SCENARIO": 1, "CHANNEL": 2, "TRAIN_ORDER": 3, "DATASET": 7, "FAULTS": 9}
 
 
 def test_stream_is_seedsequence_with_spawn_key():
@@ -35,7 +32,7 @@ def test_stream_is_seedsequence_with_spawn_key():
 def test_streams_differ_and_repeat():
     a = stream(1, Stream.SCENARIO, 0).random(4)
     assert np.array_equal(a, stream(1, "SCENARIO", 0).random(4))
-    for other in (stream(1, Stream.SCENARIO, 1), stream(1, Stream.WORLD, 0), stream(2, Stream.SCENARIO, 0),
+    for other in (stream(1, Stream.SCENARIO, 1), stream(1, Stream.FAULTS, 0), stream(2, Stream.SCENARIO, 0),
                   stream(1, Stream.SCENARIO, 0, 0)):
         assert not np.array_equal(a, other.random(4))
 
