@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from protocol import keys
 from protocol.channel import link_fate
 from protocol.codec import encode
-from protocol.edge import Complaints, Inbox, Listen, decode_or_complain, run_node
+from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
                                RoundGo, SharedObservation, Welcome)
 from protocol.transport import Bus
@@ -178,11 +178,11 @@ class _Defender:
             await self._on_data(*value)
 
     async def _on_live(self, key: str, alive: bool) -> None:
-        try:
-            role, i = keys.parse_alive(key)
-        except ValueError as exc:
-            self.bad(key, f"liveliness: {exc}")
+        parsed = alive_or_complain(key, self.complaints)
+        self._sync_invalid()
+        if parsed is None:
             return
+        role, i = parsed
         if role == "world":
             if not alive:
                 self.done = self.done or "world token gone"
@@ -195,10 +195,9 @@ class _Defender:
         await self._try_release()
 
     async def _on_data(self, key: str, payload: bytes) -> None:
-        try:
-            info = keys.parse_key(key)
-        except ValueError as exc:
-            self.bad(key, f"key: {exc}")
+        info = key_or_complain(key, self.complaints)
+        self._sync_invalid()
+        if info is None:
             return
         if info.channel == "peer" and info.ident == self.me:
             return  # our own broadcast

@@ -9,7 +9,8 @@ core, and publishes what the core returns. What both nodes need is here, once:
   whoever sees the token also has our subscriptions routed), run the node's body and
   its helper coroutines under one ``asyncio.TaskGroup``, always run the farewell (a
   ``Leave``), cancel the helpers, and re-raise the body's error, if any.
-- ``decode_or_complain``: bytes to a message, or a counted, rate-limited complaint
+- ``key_or_complain`` / ``alive_or_complain`` / ``decode_or_complain``: a key, a
+  liveliness key or bytes to what they name, or a counted, rate-limited complaint
   (``Complaints``): a node that receives garbage logs it, counts it and keeps going.
 - ``setup_logging``: one log format for every process.
 """
@@ -25,12 +26,14 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+from . import keys
 from .codec import decode
 from .errors import ProtocolError
 from .messages import Message
 from .transport import Bus, Subscription
 
-__all__ = ["Complaints", "Inbox", "Listen", "run_node", "decode_or_complain", "setup_logging"]
+__all__ = ["Complaints", "Inbox", "Listen", "run_node", "key_or_complain", "alive_or_complain", "decode_or_complain",
+           "setup_logging"]
 
 T = TypeVar("T")
 
@@ -134,6 +137,24 @@ async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
     if error is not None:
         raise error
     return result
+
+
+def key_or_complain(key: str, complaints: Complaints) -> keys.KeyInfo | None:
+    """What a data key names (``keys.parse_key``), or None after a ``key: ...`` complaint."""
+    try:
+        return keys.parse_key(key)
+    except ValueError as exc:
+        complaints(key, f"key: {exc}")
+        return None
+
+
+def alive_or_complain(key: str, complaints: Complaints) -> tuple[str, int] | None:
+    """(role, id) of a liveliness key (``keys.parse_alive``), or None after a complaint."""
+    try:
+        return keys.parse_alive(key)
+    except ValueError as exc:
+        complaints(key, f"liveliness: {exc}")
+        return None
 
 
 def decode_or_complain(key: str, payload: bytes, complaints: Complaints) -> Message | None:

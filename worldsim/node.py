@@ -45,7 +45,7 @@ from typing import Annotated, Callable, Sequence
 
 from protocol import keys, schema
 from protocol.codec import encode
-from protocol.edge import Complaints, Inbox, Listen, decode_or_complain, run_node
+from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.errors import ConfigError
 from protocol.messages import AuctionEnd, Hello, Leave, Observation, Plan, RoundDone, RoundGo, Welcome
 from protocol.schema import Bounds
@@ -173,11 +173,10 @@ class _World:
             await self._on_data(key, value)
 
     async def _on_live(self, key: str, alive: bool) -> None:
-        try:
-            role, i = keys.parse_alive(key)
-        except ValueError as exc:
-            self.bad(key, f"liveliness: {exc}")
+        parsed = alive_or_complain(key, self.bad)
+        if parsed is None:
             return
+        role, i = parsed
         if role != "defender":
             return
         if alive:
@@ -196,12 +195,11 @@ class _World:
             await self.publish(self.core.defender_lost(i))
 
     async def _on_data(self, key: str, payload: bytes) -> None:
-        try:
-            info = keys.parse_key(key)
-            if info.channel != "to_world" or info.ident is None:
-                raise ValueError(f"not a to_world key: {key!r}")
-        except ValueError as exc:
-            self.bad(key, f"key: {exc}")
+        info = key_or_complain(key, self.bad)
+        if info is None:
+            return
+        if info.channel != "to_world" or info.ident is None:
+            self.bad(key, f"key: not a to_world key: {key!r}")
             return
         msg = decode_or_complain(key, payload, self.bad)
         if msg is None:
