@@ -10,10 +10,17 @@ Training follows the authors' toolbox (``MC_SEFRON.m``; sefron.md section 4):
   correct neuron gets ``t_ref = T_d`` if it fired later than ``T_d`` (it is only ever
   pulled earlier) and each wrong neuron firing before ``t_c + T_m`` gets
   ``t_ref = min(T_post, t_c + T_m)``; other neurons are left alone.
-- Prediction: the earliest neuron; ties go to the lowest class index; when no neuron
-  fires at all (every time is ``T_post``) the prediction is ``-1`` (a miss). Labels
-  must be non-negative integers, so -1 never collides with a class.
+- Firing times follow the layer's grid conventions (``agents.sefron``): ``T_post`` means
+  "did not fire", a crossing at the last grid step gives ``T_post + dt``.
+- Prediction: the earliest neuron; ties go to the lowest class index (as the toolbox's
+  ``validate.m`` does: its interpolating tie-break branch is unreachable, ``size(val, 1)``
+  of a row vector is always 1); when the earliest time is ``T_post`` (no neuron fired
+  before the others' "did not fire") the prediction is ``-1`` (a miss). Labels must be
+  non-negative integers, so -1 never collides with a class.
 - ``history_[e]``: online training accuracy of epoch e (prediction before each update).
+  The fitted attributes hold the current state while ``fit`` runs, so a ``progress``
+  callback may call ``predict`` (that is how the toolbox's per-epoch accuracies are
+  measured: after the epoch, on the whole set).
 """
 
 from __future__ import annotations
@@ -34,10 +41,15 @@ NO_SPIKE = -1
 
 
 def earliest_class(t_steps: np.ndarray, no_spike: int) -> np.ndarray:
-    """(..., C) firing times -> (...,) index of the earliest (lowest index on ties); -1 if none < no_spike."""
+    """(..., C) firing times -> (...,) index of the earliest (lowest index on ties).
+
+    -1 (a miss) when the earliest time equals ``no_spike`` ("did not fire", T_post): a
+    neuron whose crossing came at the last grid step has time T_post + dt (sefron
+    convention 3), fires, but cannot win against a neuron that did not fire (toolbox).
+    """
     t_steps = np.asarray(t_steps)
     idx = np.argmin(t_steps, axis=-1)  # argmin returns the first minimum
-    fired = np.take_along_axis(t_steps, idx[..., None], axis=-1)[..., 0] < no_spike
+    fired = np.take_along_axis(t_steps, idx[..., None], axis=-1)[..., 0] != no_spike
     return np.where(fired, idx, NO_SPIKE)
 
 
@@ -86,7 +98,6 @@ class MCSefron:
         n, n_in = X.shape
         C = classes.shape[0]
         S = sf.snap_to_grid(X, p)
-        tab = sf.tables(p)
         rng = np.random.default_rng(self.shuffle_seed) if self.shuffle_seed is not None else None
 
         def order_of_epoch() -> np.ndarray:
@@ -95,25 +106,28 @@ class MCSefron:
         W = np.zeros((C, n_in, p.n_q))
         theta = np.full(C, np.inf)
         order = order_of_epoch()
-        valid = ((S != sf.SILENT) & (S < p.steps(p.T_d))).any(axis=1)
+        valid = sf.can_initialise(S, p)
         init_sample = np.full(C, -1, dtype=np.int64)
         for c in range(C):
             rows = order[(yi[order] == c) & valid[order]]
             if rows.size:
                 init_sample[c] = rows[0]
-                W[c], theta[c] = sf._initial_weights_steps(S[rows[0]], p)
+                W[c], theta[c] = sf.initial_weights(S[rows[0]], p)
 
-        W2 = W.reshape(C, n_in * p.n_q)
-        samples = sf._samples(S, p.n_q)
-        td, tm, tp = p.steps(p.T_d), p.steps(p.T_m), p.n_t - 1
-        history: list[float] = []
+        # Expose the (in-place updated) state while fitting, so ``progress`` may call
+        # ``predict`` (e.g. on held-out data) after each epoch.
+        self.classes_, self.weights_, self.thresholds_ = classes, W, theta
+        self.n_inputs_, self.init_sample_ = n_in, init_sample
+        self.history_ = history = []
+        samples = sf.active_inputs(S)
+        td, tm, tp = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
         for epoch in range(p.epochs):
             if epoch > 0:
                 order = order_of_epoch()
             n_correct = 0
             for row in order:
-                smp = samples[row]
-                t_hat, K = sf._forward_one(W2, theta, smp, tab)
+                act, s = samples[row]
+                t_hat = sf.fire(sf.potentials(W, act, s, p), theta)
                 c = yi[row]
                 n_correct += int(earliest_class(t_hat, tp) == c)
                 tc = t_hat[c]
@@ -127,18 +141,12 @@ class MCSefron:
                 t_ref[late] = min(tp, tc + tm)
                 neurons = np.flatnonzero((t_ref != t_hat) & np.isfinite(theta))
                 if neurons.size:
-                    sf._update_inplace(W, theta, smp, K, neurons, t_hat[neurons], t_ref[neurons], p)
+                    amp = sf.update_amplitudes(theta[neurons], s, t_hat[neurons], t_ref[neurons], p)
+                    sf.apply_update(W, neurons, act, s, amp, p)
             acc = n_correct / float(n)
             history.append(acc)
             if progress is not None:
                 progress(epoch + 1, p.epochs, acc)
-
-        self.classes_ = classes
-        self.weights_ = W
-        self.thresholds_ = theta
-        self.n_inputs_ = n_in
-        self.init_sample_ = init_sample
-        self.history_ = history
         return self
 
     def _check_fitted(self) -> None:
@@ -155,7 +163,7 @@ class MCSefron:
         """(n,) int64 class labels; -1 where no neuron fires."""
         self._check_fitted()
         steps = sf.spike_steps_of(self.weights_, self.thresholds_, X, self.params, self.n_inputs_)
-        idx = earliest_class(steps, self.params.n_t - 1)
+        idx = earliest_class(steps, self.params.no_spike_step)
         return np.where(idx >= 0, self.classes_[np.maximum(idx, 0)], NO_SPIKE).astype(np.int64)
 
     def save(self, path: str | os.PathLike, meta: Mapping) -> None:

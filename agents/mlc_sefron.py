@@ -32,10 +32,17 @@ Learning (paper, "MLC-SEFRON learning algorithm"; sefron.md section 4):
 - ``history_[e]`` is the label accuracy of epoch e measured online, i.e. each sample's
   prediction *before* its update (free: that forward pass is needed anyway).
 
+Firing times follow the layer's grid conventions (``agents.sefron``, sefron.md section 7):
+``t_hat`` is one step after the first crossing, ``T_post`` means "did not fire", and a
+crossing at the last grid step gives ``T_post + dt``. The comparisons above (training and
+eq. label) use these times literally, so in that rare last-step case the firing neuron
+counts as *later* than a silent one (training then treats the label like any other).
+
 Uninitialised neurons (a label that was always 1, or always 0, in training) have zero
 weights and threshold +inf: they never fire, so their time is ``T_post``. Hence a label
 with only the "assign" neuron predicts 1 exactly when that neuron fires before
-``T_post``, and a label with only the "do not assign" neuron (or none) always predicts 0.
+``T_post`` (a crossing by ``T_post - 2 dt``), and a label with only the "do not assign"
+neuron (or none) predicts 0 unless that neuron's crossing comes at the last grid step.
 """
 
 from __future__ import annotations
@@ -132,7 +139,6 @@ class MLCSefron:
         n, n_in = X.shape
         L = Yb.shape[1]
         S = sf.snap_to_grid(X, p)
-        tab = sf.tables(p)
 
         W = np.zeros((2 * L, n_in, p.n_q))
         theta = np.full(2 * L, np.inf)
@@ -140,15 +146,14 @@ class MLCSefron:
         orders = self._order(n, rng)
         first_order = next(orders)
         init_sample = self._initialise(W, theta, S, Yb, first_order)
-        W2 = W.reshape(2 * L, n_in * p.n_q)
-        samples = sf._samples(S, p.n_q)
+        samples = sf.active_inputs(S)
 
         # Expose the (in-place updated) state while fitting, so ``progress`` may call
         # ``predict`` on held-out data after each epoch.
         self.weights_, self.thresholds_ = W, theta
         self.n_labels_, self.n_inputs_, self.init_sample_ = L, n_in, init_sample
         self.history_ = history = []
-        td, tm, tpost = p.steps(p.T_d), p.steps(p.T_m), p.n_t - 1
+        td, tm, tpost = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
         toolbox = self.update_rule == "toolbox"
         order = first_order
         for epoch in range(p.epochs):
@@ -156,8 +161,8 @@ class MLCSefron:
                 order = next(orders)
             n_correct = 0
             for row in order:
-                smp = samples[row]
-                t_hat, K = sf._forward_one(W2, theta, smp, tab)
+                act, s = samples[row]
+                t_hat = sf.fire(sf.potentials(W, act, s, p), theta)
                 ta, tn = t_hat[0::2], t_hat[1::2]
                 y = Yb[row]
                 wrong = (ta < tn) != y
@@ -176,7 +181,9 @@ class MLCSefron:
                     neurons, t_now, t_ref = _desired_times(j, ta[j], tn[j], y[j], td, tm)
                 keep = np.isfinite(theta[neurons]) & (t_ref != t_now)
                 if keep.any():
-                    sf._update_inplace(W, theta, smp, K, neurons[keep], t_now[keep], t_ref[keep], p)
+                    neurons = neurons[keep]
+                    amp = sf.update_amplitudes(theta[neurons], s, t_now[keep], t_ref[keep], p)
+                    sf.apply_update(W, neurons, act, s, amp, p)
             acc = n_correct / float(n * L)
             history.append(acc)
             if progress is not None:
@@ -191,9 +198,8 @@ class MLCSefron:
 
     def _initialise(self, W, theta, S, Yb, order) -> np.ndarray:
         """Initialisation strategy: first valid sample (in ``order``) of each neuron's class."""
-        p = self.params
         L = Yb.shape[1]
-        valid = ((S != sf.SILENT) & (S < p.steps(p.T_d))).any(axis=1)[order]
+        valid = sf.can_initialise(S, self.params)[order]
         want = np.empty((order.shape[0], 2 * L), dtype=bool)
         want[:, 0::2] = Yb[order]
         want[:, 1::2] = ~Yb[order]
@@ -203,7 +209,7 @@ class MLCSefron:
         init_sample = np.where(has, first, -1)
         for row in np.unique(init_sample[has]):
             neurons = np.flatnonzero(init_sample == row)
-            w0, th0 = sf._initial_weights_steps(S[row], p)
+            w0, th0 = sf.initial_weights(S[row], self.params)
             W[neurons] = w0[None]
             theta[neurons] = th0
         return init_sample

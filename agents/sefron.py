@@ -1,44 +1,71 @@
 """The SEFRON layer: time-varying synaptic weights, first-spike times and the learning rule.
 
-Pure functions and a frozen parameter dataclass; the estimators in ``mlc_sefron`` and
-``mc_sefron`` are thin stateful shells over them. The rule follows
+Pure functions on integer grid steps and a frozen parameter dataclass; the estimators in
+``mlc_sefron`` and ``mc_sefron`` are thin stateful shells over exactly these functions
+(there is no second, private copy of the equations). The rule follows
 ``shared/design/sefron.md`` (itself the authors' Matlab toolbox, github
 Abeegithan/MC-SEFRON) and the paper's section "MLC-SEFRON Architecture & Learning
-Algorithm".
+Algorithm". Times in ms exist only at the edges (``snap_to_grid``, ``steps_to_ms``).
 
-Grid conventions (all times in ms, all internal arithmetic on integer step indices)
+Grids
+-----
+- Input grid ``q = 0, 1, ..., T/dt`` (``n_q`` points): a layer's weights have shape
+  ``(n_neurons, n_inputs, n_q)``, ``weights[k, i, q] = w_ki(q dt)``.
+- Output grid ``t = 0, 1, ..., T_post/dt`` (``n_t`` points): potentials are evaluated there.
+- Input spike times (ms) are snapped to the nearest step, halves rounded up
+  (``floor(s / dt + 1/2)``). Accepted spike times: ``[0, T + dt]`` (steps ``0 .. n_q``,
+  see convention 1). NaN marks a silent input (step ``SILENT = -1`` inside): it
+  contributes nothing anywhere.
+
+The toolbox's three grid conventions (sefron.md section 7) are *the* convention here
 ------------------------------------------------------------------------------------
-- Input grid ``q = 0, dt, ..., T`` (``n_q = T/dt + 1`` points); each synaptic weight
-  function ``w_ki(q)`` is sampled there, so a layer's weights have shape
-  ``(n_neurons, n_inputs, n_q)``.
-- Output grid ``t = 0, dt, ..., T_post`` (``n_t = T_post/dt + 1`` points).
-- Input spike times are **snapped to the nearest grid step, halves rounded up**:
-  ``step = floor(s / dt + 1/2)`` (so 0.014 ms -> step 1, 0.015 ms -> step 2).
-  Everything downstream (kernel, STDP fractions, weight read ``w_ki(s_i)``) uses the
-  snapped time. NaN marks a silent input: it contributes nothing anywhere. Inside the
-  step arrays a silent input carries the sentinel step ``SILENT = -1``.
-- Firing time: the first output-grid time with ``v_k(t) > theta_k`` (strict, no
-  interpolation); a neuron that never crosses gets ``T_post``.
+There is no switch: these are what reproduces the toolbox's published results (see
+``tests/agents/test_sefron_iris.py``), and over random presentation orders they change
+accuracy by less than a point (sefron.md section 7), so a second convention would only be
+a second code path.
 
-Equations (paper, section "MLC-SEFRON Architecture & Learning Algorithm")
---------------------------------------------------------------------------
-- kernel (spike response function): ``eps(x) = x/tau * exp(1 - x/tau)`` for x > 0,
-  else 0;
-- potential (eq. "potential"): ``v_k(t) = sum_i w_ki(s_i) eps(t - s_i)``;
-- STDP fractions: ``u_i(t) = a_i / sum_{r_j>0} a_j`` (causal, ``r_i = t - s_i > 0``),
-  ``-a_i / sum_{r_j<0} a_j`` (acausal), 0 when ``r_i = 0`` or the side is empty, with
-  ``a_i = exp(-|r_i| / tau_s)``;
-- helper potential ``V_u(t) = sum_i u_i(t) eps(t - s_i)``;
-- initialisation (eq. "th_init"): ``w_ki(q) = u_i(T_d) G(q - s_i)``,
+1. **Input spikes one step late** is an encoder convention
+   (``population.PopulationEncoder`` stores ``round(T (1 - phi) / dt) + 1`` steps); the
+   layer takes spike steps as given. Hence the input window ``[0, T + dt]``: the toolbox's
+   encoder emits steps ``1 .. T/dt + 1``.
+2. **Weights read one step early** (``weight_read_steps``): a synapse whose input spikes at
+   step ``s`` contributes ``w(s - 1)``; the Gaussians of its weight changes stay centred at
+   ``s``. Spikes at steps ``1 .. n_q`` read exactly the stored grid ``0 .. T/dt``.
+   **A spike at step 0** (never in the toolbox's own data, but the d-PDP defender channel
+   always spikes at 0 ms) reads ``w(0)``: ``read(s) = max(s - 1, 0)``, i.e. the weight
+   function is held constant one step to the left of its grid. (Any other choice would
+   need a grid point at ``-dt`` that the model files do not have; the difference to the
+   Gaussian sum's true value at ``-dt`` is a factor ``exp(-dt^2 / (2 sigma^2)) = 0.99983``
+   for a Gaussian centred at 0.)
+3. **Firing times one step late** (``fire``): ``t_hat = c + 1`` where ``c`` is the first
+   output step with ``v(c) > theta`` (strict, no interpolation), and ``t_hat = T_post/dt``
+   (``params.no_spike_step``) when ``v`` never crosses. ``t_hat`` is *the* firing time
+   everywhere afterwards (STDP fractions, ``V_u(t_hat)``, margin tests, the ``T_d``
+   comparison, predictions). On the grid this means: ``t_hat`` takes values
+   ``1 .. T_post/dt + 1``; a crossing at ``T_post - dt`` gives ``T_post`` and is
+   indistinguishable from no spike; a crossing at the last step ``T_post`` gives
+   ``T_post + dt`` and **is** a spike ("did not fire" is ``t_hat == T_post`` exactly,
+   not ``t_hat >= T_post``). ``v(0) = 0`` always (``eps(x) = 0`` for ``x <= 0``), so a
+   crossing at step 0 needs ``theta < 0``, which no initialised neuron has.
+
+Equations (paper, section "MLC-SEFRON Architecture & Learning Algorithm"; sefron.md 2-4)
+-----------------------------------------------------------------------------------------
+- kernel ``eps(x) = x/tau exp(1 - x/tau)`` for x > 0, else 0 (``kernel``);
+- potential (eq. "potential", ``potentials``): ``v_k(t) = sum_i w_ki(read(s_i)) eps(t - s_i)``;
+- STDP fractions (``stdp_fractions``): ``u_i(t) = a_i / sum_{r_j>0} a_j`` (causal,
+  ``r_i = t - s_i > 0``), ``-a_i / sum_{r_j<0} a_j`` (acausal), 0 when ``r_i = 0``, the
+  input is silent or its side is empty, with ``a_i = exp(-|r_i| / tau_s)``;
+- helper potential (``helper_potential``): ``V_u(t) = sum_i u_i(t) eps(t - s_i)``;
+- initialisation (eq. "th_init", ``initial_weights``): ``w_ki(q) = u_i(T_d) G(q - s_i)``,
   ``theta_k = V_u(T_d)``, ``G(x) = exp(-x^2 / (2 sigma^2))``;
-- update (eqs. "error", "update", "fin_update"):
+- update (eqs. "error", "update", "fin_update"; ``update_amplitudes``, ``apply_update``):
   ``e_k = theta_k / V_u(t_ref) - theta_k / V_u(t_hat)``,
-  ``w_ki(q) += lambda * u_i(t_ref) * e_k * G(q - s_i)``.
+  ``w_ki(q) += lambda u_i(t_ref) e_k G(q - s_i)``.
 
 Guards (not in the papers, whose data never hit them): a sample with no input strictly
-before ``T_d`` cannot initialise a neuron (``V_u(T_d) = 0``), see ``can_initialise``;
-an update whose ``V_u(t_ref)`` or ``V_u(t_hat)`` is 0 (no input before that time) is
-skipped (``e_k = 0``).
+before ``T_d`` cannot initialise a neuron (``V_u(T_d) = 0``, ``can_initialise``); an update
+whose ``V_u(t_ref)`` or ``V_u(t_hat)`` is 0 (no input before that time) is skipped
+(``e_k = 0``).
 """
 
 from __future__ import annotations
@@ -59,10 +86,14 @@ __all__ = [
     "snap_to_grid",
     "steps_to_ms",
     "validate_spike_matrix",
+    "active_inputs",
+    "weight_read_steps",
+    "potentials",
+    "fire",
+    "first_spike_steps",
+    "spike_steps_of",
     "stdp_fractions",
     "helper_potential",
-    "potentials",
-    "first_spike_times",
     "can_initialise",
     "initial_weights",
     "update_amplitudes",
@@ -73,7 +104,7 @@ SILENT = -1
 """Step-index sentinel of a silent input (no spike)."""
 
 _GRID_TOL = 1e-9  # relative tolerance for "is a multiple of dt"
-_RANGE_TOL = 1e-9  # ms; spike times may exceed [0, T] by this much (rounding noise)
+_RANGE_TOL = 1e-9  # ms; spike times may exceed the window by this much (rounding noise)
 
 
 def _is_number(x: object) -> bool:
@@ -86,7 +117,8 @@ class SefronParams:
 
     Attributes:
         dt: grid step, ms.
-        T: presynaptic (input) window, ms; input spikes lie in [0, T].
+        T: presynaptic (input) window, ms; the weight functions live on [0, T] and input
+            spikes may lie in [0, T + dt] (module docstring, convention 1).
         T_post: postsynaptic window, ms; also the "did not fire" time.
         T_d: desired firing time of the neuron that should win, ms.
         tau: PSP kernel time constant, ms.
@@ -143,13 +175,18 @@ class SefronParams:
 
     @property
     def n_q(self) -> int:
-        """Points of the input grid 0, dt, ..., T."""
+        """Points of the input (weight) grid 0, dt, ..., T."""
         return self.steps(self.T) + 1
 
     @property
     def n_t(self) -> int:
-        """Points of the output grid 0, dt, ..., T_post."""
+        """Points of the output grid 0, dt, ..., T_post (firing times take steps 1 .. n_t)."""
         return self.steps(self.T_post) + 1
+
+    @property
+    def no_spike_step(self) -> int:
+        """The firing time, in steps, of a neuron that did not fire: T_post / dt (convention 3)."""
+        return self.n_t - 1
 
     def to_dict(self) -> dict:
         """Plain-JSON form (for model files)."""
@@ -184,35 +221,37 @@ class SefronTables:
     """Lookup tables on the integer grid, built once per parameter set by ``tables``.
 
     Attributes:
-        eps_rows: (n_q + 1, n_t); row s is eps(t - s) over the output grid; the extra last
-            row is zeros and is used for silent inputs.
-        gauss_rows: (n_q + 1, n_q); row s is G(q - s) over the input grid; zero last row.
-        stdp: (n_t + n_q + 1,); stdp[r] = exp(-r dt / tau_s) for a lag of r steps.
-        t_ms: (n_t,) output grid in ms.
+        lag0: index offset of lag 0 in the lag tables (lags ``-lag0 .. lag0``).
+        eps_lag: (2 lag0 + 1,) ``eps(r dt)`` at lag ``r`` (index ``r + lag0``).
+        stdp_lag: (2 lag0 + 1,) ``exp(-|r| dt / tau_s)`` at lag ``r`` (index ``r + lag0``).
+        eps_rows: (n_q + 2, n_t); row s (spike steps 0 .. n_q) is ``eps(t - s)`` over the
+            output grid; the last row (index SILENT = -1) is zeros.
+        gauss_rows: (n_q + 2, n_q); row s is ``G(q - s)`` over the input grid; zero last row.
     """
 
+    lag0: int
+    eps_lag: np.ndarray
+    stdp_lag: np.ndarray
     eps_rows: np.ndarray
     gauss_rows: np.ndarray
-    stdp: np.ndarray
-    t_ms: np.ndarray
 
 
 @lru_cache(maxsize=16)
 def tables(params: SefronParams) -> SefronTables:
     """Build (and cache) the lookup tables of ``params``; arrays are read-only."""
     n_q, n_t, dt = params.n_q, params.n_t, float(params.dt)
-    s = np.arange(n_q)
-    lag_t = np.arange(n_t)[None, :] - s[:, None]
-    eps_rows = np.zeros((n_q + 1, n_t))
-    eps_rows[:n_q] = kernel(lag_t * dt, params.tau)
-    lag_q = np.arange(n_q)[None, :] - s[:, None]
-    gauss_rows = np.zeros((n_q + 1, n_q))
-    gauss_rows[:n_q] = gaussian(lag_q * dt, params.sigma)
-    stdp = np.exp(-np.arange(n_t + n_q + 1) * dt / params.tau_s)
-    t_ms = np.arange(n_t) * dt
-    for a in (eps_rows, gauss_rows, stdp, t_ms):
+    lag0 = n_q + n_t + 1  # covers t in 0 .. n_t against s in SILENT .. n_q, both signs
+    lag = np.arange(-lag0, lag0 + 1)
+    eps_lag = kernel(lag * dt, params.tau)
+    stdp_lag = np.exp(-np.abs(lag) * dt / params.tau_s)
+    s = np.arange(n_q + 1)
+    eps_rows = np.zeros((n_q + 2, n_t))
+    eps_rows[: n_q + 1] = eps_lag[np.arange(n_t)[None, :] - s[:, None] + lag0]
+    gauss_rows = np.zeros((n_q + 2, n_q))
+    gauss_rows[: n_q + 1] = gaussian((np.arange(n_q)[None, :] - s[:, None]) * dt, params.sigma)
+    for a in (eps_lag, stdp_lag, eps_rows, gauss_rows):
         a.setflags(write=False)
-    return SefronTables(eps_rows=eps_rows, gauss_rows=gauss_rows, stdp=stdp, t_ms=t_ms)
+    return SefronTables(lag0=lag0, eps_lag=eps_lag, stdp_lag=stdp_lag, eps_rows=eps_rows, gauss_rows=gauss_rows)
 
 
 def snap_to_grid(times_ms: np.ndarray, params: SefronParams) -> np.ndarray:
@@ -236,7 +275,7 @@ def validate_spike_matrix(X: object, params: SefronParams, n_inputs: int | None 
     """Check a (n_samples, n_inputs) float spike-time matrix; return it as float64.
 
     Raises ValueError (TypeError for a non-float dtype) naming the problem: not 2-D,
-    empty, wrong input count, +-inf, times outside [0, T], a row whose inputs are all
+    empty, wrong input count, +-inf, times outside [0, T + dt], a row whose inputs are all
     silent (the offending row indices are listed).
     """
     if not isinstance(X, np.ndarray):
@@ -254,12 +293,13 @@ def validate_spike_matrix(X: object, params: SefronParams, n_inputs: int | None 
         r, c = np.argwhere(np.isinf(X))[0]
         raise ValueError(f"{name}[{r}, {c}] is infinite; use NaN for a silent input")
     active = ~np.isnan(X)
-    bad = active & ((X < -_RANGE_TOL) | (X > params.T + _RANGE_TOL))
+    t_max = params.T + params.dt
+    bad = active & ((X < -_RANGE_TOL) | (X > t_max + _RANGE_TOL))
     if bad.any():
         r, c = np.argwhere(bad)[0]
         raise ValueError(
-            f"{name}[{r}, {c}] = {float(X[r, c])!r} ms is outside the input window [0, {params.T}] ms "
-            f"({int(bad.sum())} such entries)"
+            f"{name}[{r}, {c}] = {float(X[r, c])!r} ms is outside the input window [0, T + dt] = "
+            f"[0, {t_max:g}] ms ({int(bad.sum())} such entries)"
         )
     silent_rows = np.flatnonzero(~active.any(axis=1))
     if silent_rows.size:
@@ -269,51 +309,55 @@ def validate_spike_matrix(X: object, params: SefronParams, n_inputs: int | None 
     return X
 
 
+def active_inputs(S: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per row of snapped steps S (n, n_in): (indices of its active inputs, their steps).
+
+    Silent inputs play no role in any equation, so the training loops work on these.
+    """
+    out = []
+    for row in np.asarray(S):
+        act = np.flatnonzero(row != SILENT)
+        out.append((act, row[act]))
+    return out
+
+
 # ---------------------------------------------------------------------------------------
-# Step-index kernels (internal fast paths, shared by the estimators)
+# Forward pass: potential and firing time
 
 
-def _fractions_steps(t_steps: np.ndarray, s_steps: np.ndarray, tab: SefronTables) -> np.ndarray:
-    """STDP fractions on the grid. t_steps (..., m), s_steps (..., n_in) -> (..., m, n_in)."""
-    s = s_steps[..., None, :]
-    active = s != SILENT
-    r = t_steps[..., :, None] - s
-    a = tab.stdp[np.abs(r)]
-    caus = np.where(active & (r > 0), a, 0.0)
-    acaus = np.where(active & (r < 0), a, 0.0)
-    sc = caus.sum(axis=-1, keepdims=True)
-    sa = acaus.sum(axis=-1, keepdims=True)
-    return caus / np.where(sc > 0.0, sc, 1.0) - acaus / np.where(sa > 0.0, sa, 1.0)
+def weight_read_steps(s: np.ndarray) -> np.ndarray:
+    """Convention 2: the weight-grid index read for a spike at step s, ``max(s - 1, 0)``.
+
+    One step early (toolbox); a spike at step 0 (d-PDP defender channel) reads ``w(0)``.
+    """
+    return np.maximum(np.asarray(s) - 1, 0)
 
 
-def _eps_matrix(s_steps: np.ndarray, tab: SefronTables) -> np.ndarray:
-    """(..., n_in) steps -> (..., n_in, n_t) kernel matrix eps(t - s_i); zero rows when silent."""
-    return tab.eps_rows[s_steps]  # SILENT = -1 selects the zero last row
+def potentials(weights: np.ndarray, inputs: np.ndarray, steps: np.ndarray, params: SefronParams) -> np.ndarray:
+    """v_k(t) = sum_i w_ki(read(s_i)) eps(t - s_i) over the output grid t = 0 .. T_post.
+
+    Args:
+        weights: (n_neurons, n_inputs, n_q).
+        inputs: (..., n) input indices (broadcast against ``steps``), e.g. ``arange(n_inputs)``
+            for whole rows or a sample's active inputs.
+        steps: (..., n) spike steps of those inputs; SILENT ones contribute 0.
+    Returns:
+        (..., n_neurons, n_t) float64.
+    """
+    w = weights[:, inputs, weight_read_steps(steps)]  # (n_neurons, ..., n)
+    if w.ndim > 2:
+        w = np.moveaxis(w, 0, -2)
+    return w @ tables(params).eps_rows[steps]
 
 
-def _helper_potential_steps(t_steps: np.ndarray, s_steps: np.ndarray, K: np.ndarray, tab: SefronTables):
-    """V_u at t_steps (..., m) given K = _eps_matrix(s_steps); returns (u, V) with V (..., m)."""
-    u = _fractions_steps(t_steps, s_steps, tab)
-    k_at = np.take_along_axis(K, np.broadcast_to(t_steps[..., None, :], K.shape[:-1] + t_steps.shape[-1:]), axis=-1)
-    V = np.einsum("...mi,...im->...m", u, k_at)
-    return u, V
+def fire(v: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """Convention 3: (..., n_neurons, n_t) potentials -> (..., n_neurons) firing steps.
 
-
-def _read_weights(weights: np.ndarray, s_steps: np.ndarray) -> np.ndarray:
-    """w_ki(s_i): weights (n_neu, n_in, n_q), s_steps (B, n_in) -> (B, n_neu, n_in); 0 if silent."""
-    n_in = weights.shape[1]
-    idx = np.where(s_steps == SILENT, 0, s_steps)
-    w = weights[:, np.arange(n_in)[None, :], idx]  # (n_neu, B, n_in)
-    w = np.where((s_steps == SILENT)[None, :, :], 0.0, w)
-    return np.transpose(w, (1, 0, 2))
-
-
-def _first_crossing(v: np.ndarray, thresholds: np.ndarray, n_t: int) -> np.ndarray:
-    """v (..., n_neu, n_t) -> first step with v > theta (strict), n_t - 1 (= T_post) if none."""
-    cross = v > thresholds[..., :, None]
-    idx = cross.argmax(axis=-1)
-    fired = np.take_along_axis(cross, idx[..., None], axis=-1)[..., 0]
-    return np.where(fired, idx, n_t - 1)
+    ``first step c with v(c) > theta`` (strict) ``+ 1``; ``n_t - 1`` (= T_post, "did not
+    fire") when there is none. A threshold of +inf never fires (uninitialised neuron).
+    """
+    cross = v > np.asarray(thresholds)[..., :, None]
+    return np.where(cross.any(axis=-1), cross.argmax(axis=-1) + 1, v.shape[-1] - 1)
 
 
 def _chunk_size(n_inputs: int, n_neurons: int, params: SefronParams, budget_bytes: int = 48 << 20) -> int:
@@ -321,211 +365,104 @@ def _chunk_size(n_inputs: int, n_neurons: int, params: SefronParams, budget_byte
     return max(1, min(4096, budget_bytes // per_sample))
 
 
-def spike_steps_of(weights: np.ndarray, thresholds: np.ndarray, X: object, params: SefronParams,
-                   n_inputs: int) -> np.ndarray:
-    """First-spike grid steps (n, n_neurons) of a fitted layer for raw spike times X (validated, snapped)."""
-    X = validate_spike_matrix(X, params, n_inputs)
-    return _first_spike_steps(weights, thresholds, snap_to_grid(X, params), params)
-
-
-def _first_spike_steps(weights: np.ndarray, thresholds: np.ndarray, s_steps: np.ndarray, params: SefronParams) -> np.ndarray:
-    """Batched first-spike step indices, (B, n_in) -> (B, n_neu), chunked to bound memory."""
-    tab = tables(params)
+def first_spike_steps(weights: np.ndarray, thresholds: np.ndarray, S: np.ndarray, params: SefronParams) -> np.ndarray:
+    """Firing steps (B, n_neurons) of snapped spike steps S (B, n_inputs), chunked to bound memory."""
+    thresholds = np.asarray(thresholds, dtype=np.float64)
     n_neu, n_in, _ = weights.shape
-    out = np.empty((s_steps.shape[0], n_neu), dtype=np.int64)
+    inputs = np.arange(n_in)
+    out = np.empty((S.shape[0], n_neu), dtype=np.int64)
     chunk = _chunk_size(n_in, n_neu, params)
-    for start in range(0, s_steps.shape[0], chunk):
-        s = s_steps[start : start + chunk]
-        v = np.matmul(_read_weights(weights, s), _eps_matrix(s, tab))
-        out[start : start + chunk] = _first_crossing(v, thresholds, params.n_t)
+    for start in range(0, S.shape[0], chunk):
+        out[start : start + chunk] = fire(potentials(weights, inputs, S[start : start + chunk], params), thresholds)
     return out
 
 
+def spike_steps_of(weights: np.ndarray, thresholds: np.ndarray, X: object, params: SefronParams,
+                   n_inputs: int) -> np.ndarray:
+    """Firing steps (n, n_neurons) of a fitted layer for raw spike times X (ms; validated, snapped)."""
+    X = validate_spike_matrix(X, params, n_inputs)
+    return first_spike_steps(weights, thresholds, snap_to_grid(X, params), params)
+
+
 # ---------------------------------------------------------------------------------------
-# Public pure functions in ms
+# STDP fractions, helper potential and learning (one sample)
 
 
-def _as_batch(spikes: np.ndarray) -> tuple[np.ndarray, bool]:
-    spikes = np.asarray(spikes, dtype=np.float64)
-    if spikes.ndim == 1:
-        return spikes[None, :], True
-    if spikes.ndim != 2:
-        raise ValueError(f"spike vectors must be 1-D or 2-D, got shape {spikes.shape}")
-    return spikes, False
-
-
-def stdp_fractions(t_ms: np.ndarray | float, spikes_ms: np.ndarray, params: SefronParams) -> np.ndarray:
-    """STDP fractions u_i(t) (sefron.md section 3) for a batch of spike vectors.
-
-    Args:
-        t_ms: postsynaptic time(s), shape (m,) shared by the batch or (B, m); snapped to the grid.
-        spikes_ms: (n_in,) or (B, n_in) spike times, NaN = silent; snapped to the grid.
-    Returns:
-        (B, m, n_in) (or (m, n_in) for a single vector). Causal fractions sum to +1, acausal
-        to -1; zero for r_i = 0, silent inputs and empty sides.
-    """
-    spikes, single = _as_batch(spikes_ms)
-    s = snap_to_grid(spikes, params)
-    t = snap_to_grid(np.atleast_1d(np.asarray(t_ms, dtype=np.float64)), params)
-    t = np.broadcast_to(t, (s.shape[0],) + t.shape[-1:])
-    u = _fractions_steps(t, s, tables(params))
-    return u[0] if single else u
-
-
-def helper_potential(t_ms: np.ndarray | float, spikes_ms: np.ndarray, params: SefronParams) -> np.ndarray:
-    """V_u(t) = sum_i u_i(t) eps(t - s_i): (B, m) (or (m,) for a single vector)."""
-    spikes, single = _as_batch(spikes_ms)
-    s = snap_to_grid(spikes, params)
-    t = snap_to_grid(np.atleast_1d(np.asarray(t_ms, dtype=np.float64)), params)
-    t = np.ascontiguousarray(np.broadcast_to(t, (s.shape[0],) + t.shape[-1:]))
+def _fractions_and_helper(t: np.ndarray, s: np.ndarray, params: SefronParams) -> tuple[np.ndarray, np.ndarray]:
+    """u_i(t) (m, n) and V_u(t) (m,) for times t (m,) and one sample's spike steps s (n,)."""
     tab = tables(params)
-    _, V = _helper_potential_steps(t, s, _eps_matrix(s, tab), tab)
-    return V[0] if single else V
+    idx = np.asarray(t, dtype=np.int64)[:, None] - np.asarray(s, dtype=np.int64)[None, :] + tab.lag0
+    on = (np.asarray(s) != SILENT)[None, :]
+    a = tab.stdp_lag[idx]
+    caus = np.where(on & (idx > tab.lag0), a, 0.0)
+    acaus = np.where(on & (idx < tab.lag0), a, 0.0)
+    sc = caus.sum(axis=1, keepdims=True)
+    sa = acaus.sum(axis=1, keepdims=True)
+    u = caus / np.where(sc > 0.0, sc, 1.0) - acaus / np.where(sa > 0.0, sa, 1.0)
+    return u, np.einsum("mi,mi->m", u, tab.eps_lag[idx])
 
 
-def potentials(weights: np.ndarray, spikes_ms: np.ndarray, params: SefronParams) -> np.ndarray:
-    """v_k(t) over the output grid: weights (n_neu, n_in, n_q), spikes (B, n_in) -> (B, n_neu, n_t)."""
-    spikes, single = _as_batch(spikes_ms)
-    s = snap_to_grid(spikes, params)
-    tab = tables(params)
-    v = np.matmul(_read_weights(weights, s), _eps_matrix(s, tab))
-    return v[0] if single else v
+def stdp_fractions(t: np.ndarray, s: np.ndarray, params: SefronParams) -> np.ndarray:
+    """STDP fractions u_i(t) (sefron.md section 3): times t (m,) steps, spike steps s (n,) -> (m, n).
 
-
-def first_spike_times(weights: np.ndarray, thresholds: np.ndarray, spikes_ms: np.ndarray, params: SefronParams) -> np.ndarray:
-    """First grid time with v_k(t) > theta_k (strict), T_post if never: (B, n_neu) ms.
-
-    A threshold of +inf marks a neuron that never fires (used for uninitialised neurons).
+    Causal fractions sum to +1 and acausal ones to -1; 0 for r_i = 0, silent inputs and
+    empty sides.
     """
-    spikes, single = _as_batch(spikes_ms)
-    steps = _first_spike_steps(weights, np.asarray(thresholds, dtype=np.float64), snap_to_grid(spikes, params), params)
-    t = steps_to_ms(steps, params)
-    return t[0] if single else t
+    return _fractions_and_helper(np.atleast_1d(t), s, params)[0]
 
 
-def can_initialise(spikes_ms: np.ndarray, params: SefronParams) -> np.ndarray:
-    """True where a spike vector has an input strictly before T_d (so V_u(T_d) > 0).
+def helper_potential(t: np.ndarray, s: np.ndarray, params: SefronParams) -> np.ndarray:
+    """V_u(t) = sum_i u_i(t) eps(t - s_i) for times t (m,) steps and spike steps s (n,) -> (m,)."""
+    return _fractions_and_helper(np.atleast_1d(t), s, params)[1]
+
+
+def can_initialise(S: np.ndarray, params: SefronParams) -> np.ndarray:
+    """True where a row of spike steps has an input strictly before T_d (so V_u(T_d) > 0).
 
     (n_in,) -> bool scalar array, (B, n_in) -> (B,).
     """
-    s = snap_to_grid(spikes_ms, params)
-    return ((s != SILENT) & (s < params.steps(params.T_d))).any(axis=-1)
+    S = np.asarray(S)
+    return ((S != SILENT) & (S < params.steps(params.T_d))).any(axis=-1)
 
 
-def initial_weights(spikes_ms: np.ndarray, params: SefronParams) -> tuple[np.ndarray, float]:
-    """Initialisation from one sample (paper eq. th_init): w_i(q) = u_i(T_d) G(q - s_i), theta = V_u(T_d).
+def initial_weights(s: np.ndarray, params: SefronParams) -> tuple[np.ndarray, float]:
+    """Initialisation from one sample's spike steps s (n,) (paper eq. th_init).
 
-    Returns (weights (n_in, n_q), theta). Raises ValueError when no input precedes T_d.
+    ``w_i(q) = u_i(T_d) G(q - s_i)``, ``theta = V_u(T_d)``. Returns (weights (n, n_q),
+    theta); silent inputs get zero rows. Raises ValueError when no input precedes T_d.
     """
-    s = snap_to_grid(np.asarray(spikes_ms, dtype=np.float64)[None, :], params)[0]
-    w, theta = _initial_weights_steps(s, params)
-    if not theta > 0.0:
+    s = np.asarray(s, dtype=np.int64)
+    u, V = _fractions_and_helper(np.array([params.steps(params.T_d)]), s, params)
+    if not V[0] > 0.0:
         raise ValueError("cannot initialise a neuron from a sample with no input spike before T_d")
-    return w, theta
+    return u[0][:, None] * tables(params).gauss_rows[s], float(V[0])
 
 
-def _initial_weights_steps(s: np.ndarray, params: SefronParams) -> tuple[np.ndarray, float]:
-    tab = tables(params)
-    td = np.array([params.steps(params.T_d)])
-    u, V = _helper_potential_steps(td, s, _eps_matrix(s, tab), tab)
-    return u[0][:, None] * tab.gauss_rows[s], float(V[0])
+def update_amplitudes(thresholds: np.ndarray, s: np.ndarray, t_hat: np.ndarray, t_ref: np.ndarray,
+                      params: SefronParams) -> np.ndarray:
+    """lambda * Delta_ki = lambda * u_i(t_ref_k) * e_k for neurons k of one sample (eqs. error, update).
 
-
-def update_amplitudes(
-    thresholds: np.ndarray, spikes_ms: np.ndarray, t_hat_ms: np.ndarray, t_ref_ms: np.ndarray, params: SefronParams
-) -> np.ndarray:
-    """Delta_ki = lambda * u_i(t_ref_k) * e_k for neurons k of one sample (paper eqs. error, update).
-
-    e_k = theta_k / V_u(t_ref_k) - theta_k / V_u(t_hat_k); 0 when t_ref = t_hat or a V_u is 0.
-    thresholds, t_hat_ms, t_ref_ms: (n_k,). Returns (n_k, n_in), learning rate included.
+    ``e_k = theta_k / V_u(t_ref_k) - theta_k / V_u(t_hat_k)``; 0 when ``t_ref = t_hat`` or a
+    ``V_u`` is 0. thresholds, t_hat, t_ref (steps): (n_k,); s: (n,) spike steps.
+    Returns (n_k, n), learning rate included.
     """
-    s = snap_to_grid(np.asarray(spikes_ms, dtype=np.float64)[None, :], params)[0]
-    t_hat = snap_to_grid(np.asarray(t_hat_ms, dtype=np.float64), params)
-    t_ref = snap_to_grid(np.asarray(t_ref_ms, dtype=np.float64), params)
-    tab = tables(params)
-    return _amplitudes_steps(np.asarray(thresholds, dtype=np.float64), s, _eps_matrix(s, tab), t_hat, t_ref, params)
-
-
-def _amplitudes_steps(theta, s, K, t_hat, t_ref, params: SefronParams) -> np.ndarray:
-    tab = tables(params)
+    theta = np.asarray(thresholds, dtype=np.float64)
+    t_hat, t_ref = np.asarray(t_hat, dtype=np.int64), np.asarray(t_ref, dtype=np.int64)
     n = t_hat.shape[0]
-    u, V = _helper_potential_steps(np.concatenate([t_ref, t_hat]), s, K, tab)
+    u, V = _fractions_and_helper(np.concatenate([t_ref, t_hat]), s, params)
     v_ref, v_hat = V[:n], V[n:]
     ok = (v_ref > 0.0) & (v_hat > 0.0) & (t_ref != t_hat)
-    e = np.where(ok, theta / np.where(ok, v_ref, 1.0) - theta / np.where(ok, v_hat, 1.0), 0.0)
-    return params.learning_rate * u[:n] * e[:, None]
-
-
-def apply_update(weights_k: np.ndarray, amplitudes: np.ndarray, spikes_ms: np.ndarray, params: SefronParams) -> np.ndarray:
-    """w_ki(q) + Delta_ki G(q - s_i) over the input grid (paper eq. fin_update); returns a new array.
-
-    weights_k (n_k, n_in, n_q), amplitudes (n_k, n_in) from ``update_amplitudes``.
-    """
-    s = snap_to_grid(np.asarray(spikes_ms, dtype=np.float64)[None, :], params)[0]
-    return weights_k + amplitudes[:, :, None] * tables(params).gauss_rows[s][None, :, :]
-
-
-# ---------------------------------------------------------------------------------------
-# Online-training helpers (one sample, array ops only; used by both heads)
-
-
-@dataclass(frozen=True, eq=False)
-class _Sample:
-    """One snapped sample restricted to its active inputs (silent inputs play no role)."""
-
-    act: np.ndarray  # (n_act,) indices of the active inputs
-    s: np.ndarray  # (n_act,) their spike steps
-    flat: np.ndarray  # (n_act,) act * n_q + s, index into weights.reshape(n_neu, n_in * n_q)
-
-
-def _samples(S: np.ndarray, n_q: int) -> list[_Sample]:
-    out = []
-    for row in S:
-        act = np.flatnonzero(row != SILENT)
-        s = row[act]
-        out.append(_Sample(act=act, s=s, flat=act * n_q + s))
-    return out
-
-
-def _forward_one(weights2: np.ndarray, thresholds: np.ndarray, smp: _Sample, tab: SefronTables) -> tuple[np.ndarray, np.ndarray]:
-    """One sample: (first-spike steps (n_neu,), active-input kernel matrix K (n_act, n_t)).
-
-    ``weights2`` is the (n_neu, n_in * n_q) view of the weights.
-    """
-    K = tab.eps_rows[smp.s]
-    v = weights2[:, smp.flat] @ K
-    cross = v > thresholds[:, None]
-    first = cross.argmax(axis=1)
-    fired = cross[np.arange(cross.shape[0]), first]
-    return np.where(fired, first, K.shape[1] - 1), K
-
-
-def _amplitudes_one(theta, smp: _Sample, K, t_hat, t_ref, params: SefronParams, tab: SefronTables) -> np.ndarray:
-    """Single-sample ``_amplitudes_steps`` over active inputs only: (n_k, n_act)."""
-    n = t_hat.shape[0]
-    times = np.concatenate([t_ref, t_hat])
-    r = times[:, None] - smp.s[None, :]
-    a = tab.stdp[np.abs(r)]
-    caus = np.where(r > 0, a, 0.0)
-    acaus = np.where(r < 0, a, 0.0)
-    sc = caus.sum(axis=1)
-    sa = acaus.sum(axis=1)
-    u = caus / np.where(sc > 0.0, sc, 1.0)[:, None] - acaus / np.where(sa > 0.0, sa, 1.0)[:, None]
-    V = np.einsum("mi,im->m", u, K[:, times])
-    v_ref, v_hat = V[:n], V[n:]
-    ok = (v_ref > 0.0) & (v_hat > 0.0)
     e = np.where(ok, theta / np.where(ok, v_ref, 1.0) - theta / np.where(ok, v_hat, 1.0), 0.0)
     return (params.learning_rate * e)[:, None] * u[:n]
 
 
-def _update_inplace(weights, thresholds, smp: _Sample, K, neurons, t_hat, t_ref, params: SefronParams) -> None:
-    """Apply the SEFRON update to ``neurons`` of ``weights`` (n_neu, n_in, n_q) in place.
+def apply_update(weights: np.ndarray, neurons: np.ndarray, inputs: np.ndarray, s: np.ndarray,
+                 amplitudes: np.ndarray, params: SefronParams) -> None:
+    """In place (eq. fin_update): ``weights[k, i, q] += amplitudes[a, i] G(q - s_i)`` for k = neurons[a].
 
-    Only active inputs change (u_i = 0 for silent ones). One in-place row block per
-    neuron keeps temporaries small (no per-synapse or per-time-step loop).
+    ``inputs`` (n,) and their spike steps ``s`` (n,) as given to ``update_amplitudes``;
+    amplitudes (len(neurons), n). One row block per neuron (no per-synapse loop).
     """
-    tab = tables(params)
-    amp = _amplitudes_one(thresholds[neurons], smp, K, t_hat, t_ref, params, tab)
-    g = tab.gauss_rows[smp.s]  # (n_act, n_q)
+    g = tables(params).gauss_rows[np.asarray(s, dtype=np.int64)]  # (n, n_q)
     for a, k in enumerate(neurons):
-        weights[k, smp.act] += amp[a][:, None] * g
+        weights[k, inputs] += amplitudes[a][:, None] * g

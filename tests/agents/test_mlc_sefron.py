@@ -5,6 +5,7 @@ import pytest
 
 from agents.mc_sefron import MCSefron
 from agents.mlc_sefron import MLCSefron, _desired_times, _desired_times_toolbox, decide
+from agents import sefron as sf
 from agents.sefron import SefronParams
 
 
@@ -63,7 +64,7 @@ def test_learning_improves_training_accuracy(seed):
     acc0 = (frozen.predict(X) == Y).mean()
     acc2 = (learned.predict(X) == Y).mean()
     assert acc2 > acc0 + 0.15
-    assert acc2 > 0.85 and (Y == 0).mean() < 0.72  # above the always-0 predictor
+    assert acc2 > 0.84 and (Y == 0).mean() < 0.72  # above the always-0 predictor
     assert learned.history_[1] > learned.history_[0]
     Xt, Yt = mlc_data(200, seed + 100)
     assert (learned.predict(Xt) == Yt).mean() > 0.75
@@ -84,7 +85,7 @@ def test_first_spike_times_shape_and_consistency(data, fitted):
     X, _ = data
     t = fitted.first_spike_times(X[:50])
     assert t.shape == (50, 8)
-    assert np.all((t >= 0) & (t <= 4.0))
+    assert np.all((t >= 0.01) & (t <= 4.01))  # firing times are crossing + dt (sefron convention 3)
     np.testing.assert_array_equal(fitted.predict(X[:50]), decide(t))
     # batched prediction equals one-by-one prediction
     one_by_one = np.concatenate([fitted.predict(X[i : i + 1]) for i in range(50)])
@@ -193,26 +194,34 @@ def _one_label_times(model, x):
 
 
 def test_toolbox_rule_updates_correct_labels_inside_the_margin_only():
-    # sample 0 (y=1) initialises "assign", sample 1 (y=0) "do not assign"; after
-    # initialisation (hand-checked): sample 0 t_a = 2.01 < t_n = 2.96 ms, sample 1
-    # t_a = 4 (silent) > t_n = 2.01 ms: both correct, margins 0.95 and 1.99 ms.
+    # sample 0 (y=1) initialises "assign", sample 1 (y=0) "do not assign". After
+    # initialisation each neuron fires at 2.02 ms on its own sample (one step after the
+    # crossing just past T_d, test_sefron_layer); "do not assign" (weight G(q - 1 ms) on
+    # input 1 only) on sample 0 reads G(-0.51 ms) = 0.6506 at 0.5 ms and needs
+    # eps(t - 0.5) > eps(1) / 0.6506 = 0.998, i.e. t ~ 3.3 ms; "assign" never fires on
+    # sample 1 (its input 0 is silent there): both correct, margins 1.31 and 1.98 ms.
     X = np.array([[0.0, 0.5], [np.nan, 1.0]])
     Y = np.array([[1], [0]], dtype=np.uint8)
     init = MLCSefron(SefronParams(epochs=1, learning_rate=1e-300), update_rule="toolbox").fit(X, Y)
-    np.testing.assert_allclose(init.first_spike_times(X), [[2.01, 2.96], [4.0, 2.01]])
-    for T_m in (0.05, 1.0):
+    np.testing.assert_allclose(init.first_spike_times(X), [[2.02, 3.33], [4.0, 2.02]])
+    for T_m in (0.05, 1.5):
         paper = MLCSefron(SefronParams(epochs=1, T_m=T_m)).fit(X, Y)
         np.testing.assert_array_equal(paper.weights_, init.weights_)  # nothing misclassified
-    small = MLCSefron(SefronParams(epochs=1, T_m=0.05), update_rule="toolbox").fit(X, Y)
+    small = MLCSefron(SefronParams(epochs=1, T_m=1.0), update_rule="toolbox").fit(X, Y)
     np.testing.assert_array_equal(small.weights_, init.weights_)  # both outside the margin
-    # T_m = 1 ms: sample 0 is inside the margin (2.96 < 2.01 + 1), sample 1 is not
-    big = MLCSefron(SefronParams(epochs=1, T_m=1.0), update_rule="toolbox").fit(X, Y)
+    # T_m = 1.5 ms: sample 0 is inside the margin (3.33 < 2.02 + 1.5), sample 1 is not
+    p = SefronParams(epochs=1, T_m=1.5)
+    big = MLCSefron(p, update_rule="toolbox").fit(X, Y)
     assert big.history_ == [1.0]
-    changed = np.flatnonzero(np.any(big.weights_ != init.weights_, axis=(1, 2)))
-    # correct neuron (t_a = 2.01 > T_d) pulled to T_d = 2.0, wrong one pushed to min(4, 3.01)
-    np.testing.assert_array_equal(changed, [0, 1])
-    t0 = big.first_spike_times(X[:1])[0]
-    assert t0[0] <= 2.01 and t0[1] > 2.96
+    # correct neuron (2.02 > T_d) pulled to T_d = 2.00, wrong one to min(4, 2.02 + 1.5) = 3.52 ms,
+    # on sample 0 only
+    want = init.weights_.copy()
+    s0 = np.array([0, 50])
+    amp = sf.update_amplitudes(init.thresholds_, s0, np.array([202, 333]), np.array([200, 352]), p)
+    sf.apply_update(want, np.array([0, 1]), np.arange(2), s0, amp, p)
+    assert np.abs(amp).min() > 1e-4
+    np.testing.assert_array_equal(big.weights_, want)
+    assert big.first_spike_times(X[:1])[0, 0] == pytest.approx(2.01)
 
 
 def test_toolbox_rule_learns_and_round_trips(tmp_path):

@@ -1,9 +1,15 @@
-"""MLC-SEFRON (paper rule) against an independent loop-per-synapse implementation.
+"""MLC-SEFRON (both update rules) against an independent loop-per-synapse implementation.
 
 The reference below is written straight from sefron.md / the paper's equations with
-Python loops over synapses and float times on the grid; the vectorised estimator must
-reproduce its weights and thresholds after two epochs on real d-PDP samples.
+Python loops over synapses and float times (ms) on the grid, under the toolbox's grid
+conventions (sefron.md section 7): a synapse spiking at s reads its weight function one
+step early, w(s - dt) (w(0) for a spike at 0 ms, as the d-PDP defender channels do), and
+a neuron whose potential first exceeds its threshold at grid time c fires at c + dt
+(T_post if it never does). The vectorised estimator must reproduce its weights and
+thresholds after two epochs on real d-PDP samples.
 """
+
+import pytest
 
 import numpy as np
 
@@ -41,16 +47,33 @@ def fire(w, theta, s):
     v = np.zeros(len(TGRID))
     for i, si in enumerate(s):
         if not np.isnan(si):
-            v += w[i, int(round(si / DT))] * eps(TGRID - si)
+            v += w[i, max(int(round(si / DT)) - 1, 0)] * eps(TGRID - si)  # w(s - dt), w(0) at 0 ms
     idx = np.flatnonzero(v > theta)
-    return TGRID[idx[0]] if len(idx) else TP
+    return round(TGRID[idx[0]] + DT, 2) if len(idx) else TP  # one step after the crossing
 
 
 def gauss(si):
     return np.exp(-(Q - si) ** 2 / (2 * SIG ** 2))
 
 
-def reference(X, Y, epochs):
+def desired_times(rule, y, ta, tn):
+    """(t^d_a, t^d_n), or None when the label is left alone."""
+    if rule == "toolbox":  # each pair as a 2-class MC-SEFRON (sefron.md section 4)
+        tc, tw = (ta, tn) if y else (tn, ta)
+        if not tw < round(tc + TM, 2):
+            return None
+        tdc, tdw = (TD if tc > TD else tc), min(TP, round(tc + TM, 2))
+        return (tdc, tdw) if y else (tdw, tdc)
+    if (ta < tn) == y:
+        return None
+    if y:  # escaped intruder (paper eq. d1)
+        tda = min(ta, TD)
+        return tda, max(tn, round(tda + TM, 2))
+    tdn = min(tn, TD)  # incorrect assignment (paper eq. d2)
+    return max(ta, round(tdn + TM, 2)), tdn
+
+
+def reference(X, Y, epochs, rule="paper"):
     n_in, L = X.shape[1], Y.shape[1]
     W = np.zeros((2 * L, n_in, len(Q)))
     th = np.full(2 * L, np.inf)
@@ -70,14 +93,10 @@ def reference(X, Y, epochs):
             t = [fire(W[k], th[k], s) for k in range(2 * L)]
             for j in range(L):
                 ta, tn = t[2 * j], t[2 * j + 1]
-                if (ta < tn) == Y[r, j]:
+                wanted = desired_times(rule, Y[r, j], ta, tn)
+                if wanted is None:
                     continue
-                if Y[r, j]:  # escaped intruder (paper eq. d1)
-                    tda = min(ta, TD)
-                    tdn = max(tn, tda + TM)
-                else:  # incorrect assignment (paper eq. d2)
-                    tdn = min(tn, TD)
-                    tda = max(ta, tdn + TM)
+                tda, tdn = wanted
                 for k, t_ref, t_hat in ((2 * j, tda, ta), (2 * j + 1, tdn, tn)):
                     if abs(t_ref - t_hat) < 1e-9:
                         continue
@@ -89,12 +108,19 @@ def reference(X, Y, epochs):
     return W, th
 
 
-def test_vectorised_estimator_equals_the_loop_reference():
+@pytest.fixture(scope="module")
+def dpdp_samples():
     ds = generate_dataset(DatasetConfig(n_scenarios=8, n_train=40, seed=5), ("partial",))["partial"]
     X = np.round(ds.X_train / DT) * DT
-    Y = ds.Y_train[:, 6:9].astype(bool)  # three central zones: both classes occur
-    W, th = reference(X, Y, epochs=2)
-    model = MLCSefron(SefronParams(epochs=2)).fit(X, Y.astype(np.uint8))
+    assert np.any(X == 0.0)  # defender channels spike at 0 ms: the w(0) read is exercised
+    return X, ds.Y_train[:, 6:9].astype(bool)  # three central zones: both classes occur
+
+
+@pytest.mark.parametrize("rule", ["paper", "toolbox"])
+def test_vectorised_estimator_equals_the_loop_reference(dpdp_samples, rule):
+    X, Y = dpdp_samples
+    W, th = reference(X, Y, epochs=2, rule=rule)
+    model = MLCSefron(SefronParams(epochs=2), update_rule=rule).fit(X, Y.astype(np.uint8))
     assert np.isfinite(th).all()
     np.testing.assert_allclose(model.thresholds_, th, rtol=0, atol=1e-12)
     np.testing.assert_allclose(model.weights_, W, rtol=0, atol=1e-11)
