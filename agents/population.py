@@ -5,13 +5,18 @@ section 5): each feature, min-max scaled to [0, 1] with the training data's rang
 ``n_fields`` Gaussian receptive fields with centres ``(2j - 3) / (2 (n_fields - 2))``
 for j = 1..n_fields (for 6 fields: (j - 1.5)/4) and width (standard deviation)
 ``1 / (overlap (n_fields - 2))`` (for 6 fields, overlap 0.7: 1/2.8). A field with
-strength ``phi = exp(-(x - c)^2 / (2 width^2))`` spikes at ``round(T (1 - phi) / dt)``
-grid steps (halves rounded up), i.e. at time ``dt * step`` ms in [0, T]. Every input
-spikes once (no silent inputs). The toolbox's extra +1 step is Matlab 1-based
-indexing and is not reproduced.
+strength ``phi = exp(-(x - c)^2 / (2 width^2))`` spikes at
+``round(T/dt (1 - phi)) + 1`` grid steps (halves rounded up), i.e. at ``dt * step`` ms.
+The ``+ 1`` is the toolbox's (its 1-based index is used as the time): the first of the
+three grid conventions of sefron.md section 7, which together with the layer's two
+(``agents.sefron``) reproduce the toolbox's published results. So spikes lie in
+[dt, T + dt] (in [dt, T] for the default 6 fields and overlap 0.7 on [0, 1]), the
+layer's input window. Every input spikes once (no silent inputs).
 
-Values outside the training range are clipped to [0, 1]; a constant training feature
-maps to 0.5. Output column ``f * n_fields + j`` is field j of feature f.
+``transform`` min-max scales with the training range (``fit``); values outside it are
+clipped to [0, 1] and a constant training feature maps to 0.5. ``encode`` takes features
+already on the [0, 1] scale as they are, as the toolbox does (its data files come
+pre-scaled). Output column ``f * n_fields + j`` is field j of feature f.
 """
 
 from __future__ import annotations
@@ -41,8 +46,9 @@ class PopulationEncoder:
         self.overlap = float(overlap)
         self.params = params
         j = np.arange(1, self.n_fields + 1)
-        self.centres_ = (2.0 * j - 3.0) / (2.0 * (self.n_fields - 2))
-        self.width_ = 1.0 / (self.overlap * (self.n_fields - 2))
+        # the toolbox's operation order (generate_population.m), so the floats agree too
+        self.centres_ = (2.0 * j - 3.0) / 2.0 / (self.n_fields - 2)
+        self.width_ = 1.0 / self.overlap / (self.n_fields - 2)
 
     @staticmethod
     def _check(X: object) -> np.ndarray:
@@ -76,12 +82,19 @@ class PopulationEncoder:
         z = np.where(span > 0, (X - self.min_) / safe, 0.5)
         return np.clip(z, 0.0, 1.0)
 
-    def transform(self, X: np.ndarray) -> np.ndarray:
-        """(n, d) features -> (n, d * n_fields) float64 spike times in ms on the dt grid."""
-        z = self.scale(X)
+    def encode(self, Z: np.ndarray) -> np.ndarray:
+        """(n, d) features on the [0, 1] scale (not clipped) -> (n, d * n_fields) spike times, ms.
+
+        ``step = floor(T/dt (1 - phi) + 1/2) + 1``, time ``dt * step``; needs no ``fit``.
+        """
+        z = self._check(Z)
         phi = np.exp(-((z[:, :, None] - self.centres_[None, None, :]) ** 2) / (2.0 * self.width_**2))
-        steps = np.floor(self.params.T * (1.0 - phi) / self.params.dt + 0.5)
+        steps = np.floor(self.params.steps(self.params.T) * (1.0 - phi) + 0.5) + 1.0
         return (steps * self.params.dt).reshape(z.shape[0], -1)
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        """(n, d) features -> (n, d * n_fields) float64 spike times in ms: ``encode(scale(X))``."""
+        return self.encode(self.scale(X))
 
     def fit_transform(self, X: np.ndarray) -> np.ndarray:
         return self.fit(X).transform(X)
