@@ -43,6 +43,10 @@ weights and threshold +inf: they never fire, so their time is ``T_post``. Hence 
 with only the "assign" neuron predicts 1 exactly when that neuron fires before
 ``T_post`` (a crossing by ``T_post - 2 dt``), and a label with only the "do not assign"
 neuron (or none) predicts 0 unless that neuron's crossing comes at the last grid step.
+
+Calibrated confidence (``margins``, ``calibrate``, ``predict_proba``): per label a Platt
+scaling ``p = sigmoid(a m + b)`` of the margin ``m = t(do not assign) - t(assign)`` (ms),
+fitted by maximum likelihood on held-out data (``agents.platt``) and saved with the model.
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ import numpy as np
 
 from agents import sefron as sf
 from agents._sefron_io import load_model, save_model
+from agents.platt import Platt, fit_platt, platt_proba
 from agents.sefron import SefronParams
 
 __all__ = ["MLCSefron", "ProgressFn", "UPDATE_RULES", "decide"]
@@ -104,7 +109,8 @@ class MLCSefron:
     Fitted attributes: ``weights_`` (2L, n_inputs, n_q) float64, ``thresholds_`` (2L,)
     (+inf = uninitialised), ``n_labels_``, ``n_inputs_``, ``init_sample_`` (2L,) row
     index that initialised each neuron (-1 = none), ``history_`` (list of per-epoch online
-    training label accuracies), ``meta_`` (metadata of a loaded model).
+    training label accuracies), ``meta_`` (metadata of a loaded model), ``calibration_``
+    (``agents.platt.Platt`` set by ``calibrate``, None before; ``fit`` resets it).
     """
 
     def __init__(
@@ -129,6 +135,7 @@ class MLCSefron:
         self.update_rule = update_rule
         self.history_: list[float] = []
         self.meta_: dict = {}
+        self.calibration_: Platt | None = None
 
     # ------------------------------------------------------------------ fitting
     def fit(self, X: np.ndarray, Y: np.ndarray, progress: ProgressFn | None = None) -> "MLCSefron":
@@ -153,6 +160,7 @@ class MLCSefron:
         self.weights_, self.thresholds_ = W, theta
         self.n_labels_, self.n_inputs_, self.init_sample_ = L, n_in, init_sample
         self.history_ = history = []
+        self.calibration_ = None
         td, tm, tpost = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
         toolbox = self.update_rule == "toolbox"
         order = first_order
@@ -232,9 +240,43 @@ class MLCSefron:
         steps = sf.spike_steps_of(self.weights_, self.thresholds_, X, self.params, self.n_inputs_)
         return decide(steps, self.params.steps(self.decision_bias_ms))
 
+    # ------------------------------------------------------------------ confidence
+    def margins(self, X: np.ndarray) -> np.ndarray:
+        """(n, L) float64 ms: ``t(do not assign) - t(assign)`` per label; > 0 means "assign" fired first.
+
+        Multiples of dt in [-T_post, T_post] (firing times lie in [dt, T_post + dt]).
+        ``predict`` is ``margin > -decision_bias_ms``; the margin itself ignores the bias.
+        """
+        self._check_fitted()
+        steps = sf.spike_steps_of(self.weights_, self.thresholds_, X, self.params, self.n_inputs_)
+        return sf.steps_to_ms(steps[:, 1::2] - steps[:, 0::2], self.params)
+
+    def calibrate(self, X: np.ndarray, Y: np.ndarray, l2: float = 1e-3) -> "MLCSefron":
+        """Fit the per-label Platt scaling of ``margins`` on held-out (X, Y) (``agents.platt``).
+
+        Use data the model was not trained on. ``l2`` is the L2 weight on (a, b) (a in 1/ms).
+        A label with one class in (X, Y) gets ``a = 0``, ``b = logit`` of its smoothed base rate.
+        """
+        self._check_fitted()
+        m = self.margins(X)
+        Yb = _validate_labels(Y, m.shape[0])
+        if Yb.shape[1] != self.n_labels_:
+            raise ValueError(f"Y has {Yb.shape[1]} labels but the model has {self.n_labels_}")
+        self.calibration_ = fit_platt(m, Yb, l2=l2)
+        return self
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """(n, L) float64 in (0, 1): calibrated P(label = 1) = sigmoid(a_j margin_j + b_j)."""
+        self._check_fitted()
+        if self.calibration_ is None:
+            raise RuntimeError("MLCSefron is not calibrated: call calibrate(X, Y) on held-out data first "
+                               "(model files saved before calibration existed carry none)")
+        return platt_proba(self.margins(X), self.calibration_)
+
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike, meta: Mapping) -> None:
-        """Write weights, thresholds, params, label/input counts and ``meta`` (JSON) to one .npz."""
+        """Write weights, thresholds, params, label/input counts, the calibration (if any) and
+        ``meta`` (JSON) to one .npz."""
         self._check_fitted()
         save_model(
             path,
@@ -250,15 +292,19 @@ class MLCSefron:
                 "history": np.asarray(self.history_, dtype=np.float64),
                 "update_rule": np.array(self.update_rule),
                 "decision_bias_ms": np.float64(self.decision_bias_ms),
+                **_calibration_arrays(self.calibration_),
             },
         )
 
     @classmethod
     def load(cls, path: str | os.PathLike, expected: Mapping | None = None) -> "MLCSefron":
-        """Read a model written by ``save``; ``expected`` metadata must match (ValueError otherwise)."""
+        """Read a model written by ``save``; ``expected`` metadata must match (ValueError otherwise).
+
+        Files written before calibration existed load with ``calibration_ = None``.
+        """
         params, meta, a = load_model(
             path, _KIND, ("weights", "thresholds", "n_labels", "n_inputs", "init_sample", "history"), expected,
-            optional=("update_rule", "decision_bias_ms"),
+            optional=("update_rule", "decision_bias_ms") + _CALIBRATION_KEYS,
         )
         L, n_in = int(a["n_labels"]), int(a["n_inputs"])
         if a["weights"].shape != (2 * L, n_in, params.n_q) or a["thresholds"].shape != (2 * L,):
@@ -277,7 +323,34 @@ class MLCSefron:
         model.init_sample_ = a["init_sample"].astype(np.int64)
         model.history_ = [float(x) for x in a["history"]]
         model.meta_ = meta
+        model.calibration_ = _calibration_of(a, L, path)
         return model
+
+
+_CALIBRATION_KEYS = ("platt_a", "platt_b", "platt_n")
+
+
+def _calibration_arrays(c: Platt | None) -> dict[str, np.ndarray]:
+    """Model-file arrays of a calibration (none when uncalibrated)."""
+    if c is None:
+        return {}
+    return {"platt_a": c.a.astype(np.float64), "platt_b": c.b.astype(np.float64), "platt_n": np.int64(c.n)}
+
+
+def _calibration_of(a: Mapping[str, np.ndarray], n_labels: int, path) -> Platt | None:
+    """The calibration stored in a model file, None for files without one (older versions)."""
+    present = [k for k in _CALIBRATION_KEYS if k in a]
+    if not present:
+        return None
+    if len(present) != len(_CALIBRATION_KEYS):
+        raise ValueError(f"{path}: incomplete calibration, has {present} of {list(_CALIBRATION_KEYS)}")
+    if a["platt_a"].shape != (n_labels,) or a["platt_b"].shape != (n_labels,):
+        raise ValueError(f"{path}: calibration arrays {a['platt_a'].shape}, {a['platt_b'].shape} "
+                         f"do not fit {n_labels} labels")
+    try:
+        return Platt(a=a["platt_a"], b=a["platt_b"], n=int(a["platt_n"]))
+    except ValueError as exc:
+        raise ValueError(f"{path}: bad calibration ({exc})") from exc
 
 
 def decide(t_pair: np.ndarray, bias=0) -> np.ndarray:
