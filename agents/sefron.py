@@ -402,18 +402,38 @@ def _fractions_and_helper(t: np.ndarray, s: np.ndarray, params: SefronParams) ->
     return u, np.einsum("mi,mi->m", u, tab.eps_lag[idx])
 
 
+def _checked_steps(t: np.ndarray, s: np.ndarray, params: SefronParams) -> tuple[np.ndarray, np.ndarray]:
+    """(t, s) as int64 1-D arrays; ValueError unless 0 <= t <= n_t and s is SILENT or 0 <= s <= n_q.
+
+    For the public one-sample entry points; the training loops pass steps that
+    ``validate_spike_matrix`` and ``fire`` already keep in range.
+    """
+    out = []
+    for name, x, hi, silent_ok in (("postsynaptic times t", t, params.n_t, False),
+                                   ("spike steps s", s, params.n_q, True)):
+        x = np.atleast_1d(np.asarray(x))
+        if x.ndim != 1 or not np.issubdtype(x.dtype, np.integer):
+            raise ValueError(f"{name} must be a 1-D array of integer grid steps, got {x.dtype} shape {x.shape}")
+        bad = (x > hi) | ((x < 0) & ~((x == SILENT) & silent_ok))
+        if bad.any():
+            raise ValueError(f"{name} must be grid steps in 0..{hi}{' (or SILENT)' if silent_ok else ''}, "
+                             f"got {x[bad].tolist()}")
+        out.append(x.astype(np.int64))
+    return out[0], out[1]
+
+
 def stdp_fractions(t: np.ndarray, s: np.ndarray, params: SefronParams) -> np.ndarray:
     """STDP fractions u_i(t) (sefron.md section 3): times t (m,) steps, spike steps s (n,) -> (m, n).
 
     Causal fractions sum to +1 and acausal ones to -1; 0 for r_i = 0, silent inputs and
     empty sides.
     """
-    return _fractions_and_helper(np.atleast_1d(t), s, params)[0]
+    return _fractions_and_helper(*_checked_steps(t, s, params), params)[0]
 
 
 def helper_potential(t: np.ndarray, s: np.ndarray, params: SefronParams) -> np.ndarray:
     """V_u(t) = sum_i u_i(t) eps(t - s_i) for times t (m,) steps and spike steps s (n,) -> (m,)."""
-    return _fractions_and_helper(np.atleast_1d(t), s, params)[1]
+    return _fractions_and_helper(*_checked_steps(t, s, params), params)[1]
 
 
 def can_initialise(S: np.ndarray, params: SefronParams) -> np.ndarray:
@@ -431,8 +451,8 @@ def initial_weights(s: np.ndarray, params: SefronParams) -> tuple[np.ndarray, fl
     ``w_i(q) = u_i(T_d) G(q - s_i)``, ``theta = V_u(T_d)``. Returns (weights (n, n_q),
     theta); silent inputs get zero rows. Raises ValueError when no input precedes T_d.
     """
-    s = np.asarray(s, dtype=np.int64)
-    u, V = _fractions_and_helper(np.array([params.steps(params.T_d)]), s, params)
+    td, s = _checked_steps(params.steps(params.T_d), s, params)
+    u, V = _fractions_and_helper(td, s, params)
     if not V[0] > 0.0:
         raise ValueError("cannot initialise a neuron from a sample with no input spike before T_d")
     return u[0][:, None] * tables(params).gauss_rows[s], float(V[0])

@@ -168,6 +168,15 @@ def test_batched_rows_equal_active_input_form():
     assert (batched[:, 3] == P.no_spike_step).all() and (batched[:, :3] < P.no_spike_step).any()
 
 
+def test_step_arguments_are_checked():
+    with pytest.raises(ValueError, match=r"postsynaptic times t must be grid steps in 0..401"):
+        sf.helper_potential(402, S3, P)
+    with pytest.raises(ValueError, match=r"spike steps s must be grid steps in 0..301 \(or SILENT\)"):
+        sf.stdp_fractions(200, np.array([0, -2]), P)
+    with pytest.raises(ValueError, match="integer grid steps"):
+        sf.initial_weights(np.array([0.0, 1.0]), P)
+
+
 def test_validate_spike_matrix_errors():
     np.testing.assert_array_equal(sf.validate_spike_matrix(np.array([[0.0, 3.01]]), P), [[0.0, 3.01]])
     with pytest.raises(TypeError, match="float dtype"):
