@@ -160,7 +160,7 @@ class MCSefron:
         return sf.steps_to_ms(steps, self.params)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """(n,) int64 class labels; -1 where no neuron fires."""
+        """(n,) int64 class labels; -1 (a miss) where the earliest firing time is T_post (did not fire)."""
         self._check_fitted()
         steps = sf.spike_steps_of(self.weights_, self.thresholds_, X, self.params, self.n_inputs_)
         idx = earliest_class(steps, self.params.no_spike_step)
