@@ -1,19 +1,24 @@
 """CBBA's problem and scores (Choi, Brunet, How, IEEE T-RO 25(4), 2009), for the d-PDP.
 
 A task is an intruder with a perimeter segment s_j and an arrival time t_j (seconds).
-Agent (defender) i starts in segment S_i at time 0 and moves at most ``speed`` rad/s along
-the unit circle. A path (ordered task list) is *feasible* when its tasks are in
-arrival-time order (ties by task id) and each is reachable from the previous one (or
-from the start, t_prev = 0) in time:
+Agent (defender) i starts at time 0 at angle a_i (``AgentSpec.start_angle``; default the
+centre of its segment S_i) and moves at most ``speed`` rad/s along the unit circle. A
+path (ordered task list) is *feasible* when its tasks are in arrival-time order (ties by
+task id) and each is reachable in time from the previous one's segment centre, the
+first from the start angle (t_prev = 0):
 
-    arc(prev_segment, s_j) / speed <= t_j - t_prev   (protocol.geometry.leg_feasible,
-                                                      the world's rule and tolerance)
+    d(prev, s_j) / speed <= t_j - t_prev   (protocol.geometry.leg_feasible: the world's
+                                            rule and tolerance, so a feasible path is
+                                            exactly one the world's controller flies)
 
 Scores (larger is better, ``NO_BID`` = -inf when no feasible insertion exists):
 
-- ``DistanceRewardScore`` (DMG): c_ij = R - arc(S_i, s_j), a path-independent value
-  counted only when the time-order insertion keeps the path feasible. Adding tasks only
-  removes feasible insertions, so marginal gains never increase: CBBA equals SGA.
+- ``PriorityScore`` (DMG): c_ij = B p_ij + R - d(a_i, s_j) - u t_j, a path-independent
+  value counted only when the time-order insertion keeps the path feasible: p_ij is agent
+  i's confidence that task j is its own (its classifier's, 0 where it has none), B the
+  bonus it is worth (rad), u the urgency (rad/s: an earlier arrival is worth more).
+  Adding tasks only removes feasible insertions, so marginal gains never increase: CBBA
+  equals SGA. With B = u = 0 it is the plain distance reward R - d.
 - ``PaperCostScore`` (the paper's eq. l_ij = l_eff_j * arc(S'_i, s_j), lowest cost wins):
   bid = B - l_eff_ij * arc(S'_i, s_j) with S'_i the segment the defender starts that leg
   from (the task before the insertion point, or its start). Not DMG (the leg's start
@@ -29,12 +34,12 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
 
-from protocol.geometry import arc_between, leg_feasible
+from protocol.geometry import arc_between, arc_from_angle, leg_feasible, segment_centre
 
 __all__ = [
     "NO_BID",
@@ -43,7 +48,7 @@ __all__ = [
     "AgentSpec",
     "TaskTable",
     "Score",
-    "DistanceRewardScore",
+    "PriorityScore",
     "PaperCostScore",
     "time_order_insertion",
     "path_feasible",
@@ -80,14 +85,16 @@ class Task:
 @dataclass(frozen=True)
 class AgentSpec:
     """One defender: ``agent_id`` (int >= 0, unique), ``start_segment`` at time 0,
-    ``speed`` (rad/s, > 0), ``allowed`` task ids it may bid on (stored sorted, unique)
-    and ``max_bundle`` L_t (tasks, >= 1; None = unlimited)."""
+    ``speed`` (rad/s, > 0), ``allowed`` task ids it may bid on (stored sorted, unique),
+    ``max_bundle`` L_t (tasks, >= 1; None = unlimited) and ``start_angle`` (rad; None:
+    the centre of ``start_segment``), where its first leg starts."""
 
     agent_id: int
     start_segment: int
     speed: float
     allowed: tuple[int, ...]
     max_bundle: int | None = None
+    start_angle: float | None = None
 
     def __post_init__(self) -> None:
         if int(self.agent_id) != self.agent_id or self.agent_id < 0:
@@ -98,11 +105,19 @@ class AgentSpec:
             raise ValueError(f"speed must be finite and > 0 rad/s, got {self.speed!r}")
         if self.max_bundle is not None and (int(self.max_bundle) != self.max_bundle or self.max_bundle < 1):
             raise ValueError(f"max_bundle must be None or an int >= 1, got {self.max_bundle!r}")
+        if self.start_angle is not None and not math.isfinite(self.start_angle):
+            raise ValueError(f"start_angle must be finite, got {self.start_angle!r}")
         allowed = tuple(sorted({int(t) for t in self.allowed}))
         object.__setattr__(self, "agent_id", int(self.agent_id))
         object.__setattr__(self, "start_segment", int(self.start_segment))
         object.__setattr__(self, "speed", float(self.speed))
         object.__setattr__(self, "allowed", allowed)
+
+    def first_leg(self, segments, n_segments: int) -> np.ndarray:
+        """Distance (rad) from the start angle (default: the start segment's centre) to the
+        centre of each of ``segments`` (``protocol.geometry.arc_from_angle``, as the world)."""
+        start = segment_centre(self.start_segment, n_segments) if self.start_angle is None else self.start_angle
+        return arc_from_angle(start, segments, n_segments)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -174,27 +189,26 @@ def time_order_insertion(
             idx[c] += int(np.count_nonzero((pt == ct[c]) & (pid < cid[c])))
     prev_seg = np.concatenate(([agent.start_segment], ps)).astype(np.int64)[idx]
     prev_t = np.concatenate(([0.0], pt))[idx]
+    d_in = np.where(idx == 0, agent.first_leg(cs, n_segments), arc_between(prev_seg, cs, n_segments))
+    in_ok = leg_feasible(d_in, agent.speed, ct - prev_t)
     if n_path == 0:
-        ok = leg_feasible(arc_between(prev_seg, cs, n_segments), agent.speed, ct - prev_t)
-        return ok, idx, prev_seg
+        return in_ok, idx, prev_seg
     nxt = np.minimum(idx, n_path - 1)
-    # one arc call for both legs: prev -> candidate and candidate -> next
-    legs = arc_between(np.concatenate((prev_seg, cs)), np.concatenate((cs, ps[nxt])), n_segments)
-    budget = np.concatenate((ct - prev_t, pt[nxt] - ct))
-    leg_ok = leg_feasible(legs, agent.speed, budget)
-    ok = leg_ok[:n_cand] & ((idx >= n_path) | leg_ok[n_cand:])
-    return ok, idx, prev_seg
+    out_ok = leg_feasible(arc_between(cs, ps[nxt], n_segments), agent.speed, pt[nxt] - ct)
+    return in_ok & ((idx >= n_path) | out_ok), idx, prev_seg
 
 
 def path_feasible(agent: AgentSpec, path: Sequence[Task], n_segments: int) -> bool:
     """True when ``path`` is in (arrival_time, task_id) order and every leg satisfies
-    arc(prev, s_j) / speed <= t_j - t_prev, starting from (start_segment, t = 0)."""
-    prev_seg, prev_t, prev_key = agent.start_segment, 0.0, None
+    d(prev, s_j) / speed <= t_j - t_prev, starting from the agent's start at t = 0."""
+    prev_seg, prev_t, prev_key = None, 0.0, None
     for task in path:
         key = (task.arrival_time, task.task_id)
         if prev_key is not None and not prev_key < key:
             return False
-        if not leg_feasible(arc_between(prev_seg, task.segment, n_segments), agent.speed, task.arrival_time - prev_t):
+        d = agent.first_leg(task.segment, n_segments) if prev_seg is None else arc_between(prev_seg, task.segment,
+                                                                                          n_segments)
+        if not leg_feasible(d, agent.speed, task.arrival_time - prev_t):
             return False
         prev_seg, prev_t, prev_key = task.segment, task.arrival_time, key
     return True
@@ -227,12 +241,19 @@ class Score(ABC):
 
 
 @dataclass(frozen=True)
-class DistanceRewardScore(Score):
-    """DMG score: c_ij = reward - arc(S_i, s_j) (rad) if the task can be inserted into
-    the time-ordered path feasibly, else ``NO_BID``. Path independent, so the marginal
-    gain of a task never grows as the path grows. ``reward`` > pi keeps every bid > 0."""
+class PriorityScore(Score):
+    """DMG score (module doc): c_ij = bonus * p_ij + reward - d(start_i, s_j) - urgency * t_j
+    if the task can be inserted into the time-ordered path feasibly, else ``NO_BID``.
 
+    ``confidence[agent_id][task_id]`` is p_ij (>= 0; missing: 0); ``bonus`` (rad) and
+    ``urgency`` (rad/s) are >= 0. Path independent, so the marginal gain of a task never
+    grows as the path grows. ``reward`` > pi keeps the distance part positive.
+    """
+
+    confidence: Mapping[int, Mapping[int, float]] = field(default_factory=dict)
     n_segments: int = 36
+    bonus: float = 0.0
+    urgency: float = 0.0
     reward: float = 2.0 * math.pi
     warp_bids: ClassVar[bool] = False
 
@@ -241,10 +262,23 @@ class DistanceRewardScore(Score):
             raise ValueError("n_segments must be >= 1")
         if not (math.isfinite(self.reward) and self.reward > math.pi):
             raise ValueError(f"reward must be finite and > pi, got {self.reward!r}")
+        for name in ("bonus", "urgency"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        for agent_id in sorted(self.confidence):
+            for task_id, v in sorted(self.confidence[agent_id].items()):
+                if not (math.isfinite(v) and v >= 0):
+                    raise ValueError(f"confidence[{agent_id}][{task_id}]={v!r} must be finite and >= 0")
 
     def best_insertions(self, agent, path_pos, table, cand_pos):
         ok, idx, _ = time_order_insertion(agent, path_pos, table, cand_pos, self.n_segments)
-        value = self.reward - arc_between(agent.start_segment, table.segments[cand_pos], self.n_segments)
+        value = self.reward - agent.first_leg(table.segments[cand_pos], self.n_segments)
+        if self.urgency:
+            value = value - self.urgency * table.times[cand_pos]
+        if self.bonus:
+            conf = self.confidence.get(agent.agent_id, {})
+            value = value + self.bonus * np.array([conf.get(int(t), 0.0) for t in table.ids[cand_pos]])
         return np.where(ok, value, NO_BID), idx
 
 

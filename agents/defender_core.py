@@ -3,16 +3,28 @@
 The same ``DefenderCore`` runs inside the in-process runner and inside a defender
 process (``agents.node``). It knows only what messages tell it (it never sees the world).
 
-One decision (paper, "Trajectory generation from MLC-SEFRON output"; docs/protocol.md):
+One decision (docs/protocol.md):
 
 1. ``Observation`` (from the world): encode its own view as 2m input spikes
-   (agents.encoding), predict the m zone labels with its MLC-SEFRON, and broadcast the
-   intruders it sees (``SharedObservation``) to its neighbours.
-2. When every expected shared observation is in, merge them into its intruder table,
-   compute the effective labels (neighbour effect alpha, "no intruder, no label";
-   agents.effective_labels) and the tasks it may bid on: known intruders in segments with
-   l_eff > 0. The auction's task universe (all intruder ids in play) and the alive set
-   come from the world's Observation, so every defender's CBBA tables agree.
+   (agents.encoding), run its MLC-SEFRON on them, and broadcast the intruders it sees
+   (``SharedObservation``) to its neighbours.
+2. When every expected shared observation is in, merge them into its intruder table and
+   set up the auction. The task universe (every intruder id in play) and the alive set
+   come from the world's Observation, so every defender's CBBA tables agree. Two
+   decision pipelines (``DefenderSettings.pipeline``):
+
+   - ``"priority"`` (default): the network is a prior, not a gate. Every intruder the
+     defender knows (its own view plus the shared observations) is a task it may bid
+     on; the score is ``agents.cbba_tasks.PriorityScore``, capture-aware (time-ordered
+     insertion, feasibility from its own angle exactly as the world flies) plus a bonus
+     of ``bonus`` rad times its confidence for the task's zone: the calibrated
+     probability of its MLC-SEFRON (``confidence="soft"``) or its 0/1 label (``"hard"``),
+     after the neighbour effect (alpha) on those confidences, and an urgency term
+     (``urgency`` rad/s times the arrival time) that favours earlier intruders.
+   - ``"paper"`` (paper, "Trajectory generation from MLC-SEFRON output"): the labels gate
+     the tasks: only intruders in segments with l_eff > 0 (neighbour effect, "no
+     intruder, no label"; agents.effective_labels), bid with the paper's cost
+     l_eff * arc(S', s_j) (``PaperCostScore``, bid warping).
 3. CBBA (agents.cbba), one round per ``RoundGo``: bundle phase, ``Bids`` to neighbours,
    consensus over the bids due this round (sorted by sender, then by sent round), then
    ``RoundDone`` to the world. ``AuctionEnd`` -> its ``Plan`` (the CBBA path).
@@ -35,16 +47,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Protocol, Union
+from typing import Annotated, Literal, Protocol, Union
 
 import numpy as np
 
+from protocol import schema
 from protocol.channel import Fate, link_fate
+from protocol.errors import ConfigError
 from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
                                RoundGo, SharedObservation)
+from protocol.schema import Bounds
 
 from .cbba import AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
-from .cbba_tasks import AgentSpec, DistanceRewardScore, PaperCostScore, Score, Task, TaskTable
+from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 
@@ -58,9 +73,18 @@ MAX_EARLY = 10_000
 
 
 class Labeller(Protocol):
-    """Anything that maps (n, 2m) spike times to (n, m) 0/1 zone labels (an MLCSefron)."""
+    """Anything that maps (n, 2m) spike times to (n, m) zone labels (an MLCSefron):
+    ``predict`` gives 0/1 labels, ``predict_proba`` calibrated probabilities in [0, 1]."""
 
     def predict(self, X: np.ndarray) -> np.ndarray: ...
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray: ...
+
+
+#: Bonus (rad) per unit of confidence and urgency (rad/s) of the priority pipeline, chosen
+#: on validation scenarios of seed 2 (``dpdp priority-sweep``; results/priority_sweep.md).
+DEFAULT_BONUS = 1.0
+DEFAULT_URGENCY = 30.0
 
 
 @dataclass(frozen=True)
@@ -69,20 +93,26 @@ class DefenderSettings:
 
     Attributes:
         zones: m, the zones its network was trained on (15 partial, 36 full).
-        score: "paper" (bid cost l_eff * arc, lowest wins, with bid warping) or "dmg"
-            (distance reward, diminishing marginal gain).
+        pipeline: "priority" (the network's confidence as a bonus on a capture-aware
+            score over every known intruder) or "paper" (labels gate the tasks, the
+            paper's bid cost); module doc.
+        confidence: priority pipeline: "soft" (calibrated probability) or "hard" (0/1 label).
+        bonus: priority pipeline: rad of score per unit of confidence.
+        urgency: priority pipeline: rad of score per second of arrival time (earlier first).
         encoding: the spike encoding its network was trained with.
         share_observations: broadcast what it sees to its neighbours.
     """
 
-    zones: int = 15
-    score: str = "paper"
+    zones: Annotated[int, Bounds(ge=1)] = 15
+    pipeline: Literal["priority", "paper"] = "priority"
+    confidence: Literal["soft", "hard"] = "soft"
+    bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
+    urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
     encoding: EncodingParams = field(default_factory=EncodingParams)
     share_observations: bool = True
 
     def __post_init__(self) -> None:
-        if self.score not in ("paper", "dmg"):
-            raise ValueError(f"score must be 'paper' or 'dmg', got {self.score!r}")
+        schema.validate(self, error=ConfigError)
 
 
 @dataclass(frozen=True)
@@ -115,7 +145,8 @@ class DefenderPhase(Enum):
 class DecisionState:
     """Everything about the decision of one Observation.
 
-    ``labels``: the network's zone labels; ``expect_shared`` / ``shared``: the neighbours
+    ``labels``: the network's zone values (0/1 labels, or confidences in the priority
+    pipeline with ``confidence="soft"``); ``expect_shared`` / ``shared``: the neighbours
     whose shared observation survives the channel, and those received; ``fates``: cached
     channel fates by (slot, sender). Once the auction starts: ``table``, ``agent``,
     ``score``, the CBBA ``cbba`` state, the ``round`` being played, ``inbox`` (bids by the
@@ -239,8 +270,11 @@ class DefenderCore:
         early = [e for e in mine if e.tick == obs.tick]
         self._early = [e for e in self._early if e.episode > obs.episode or e.tick > obs.tick]
         x = encode_observation(n, m, obs.own_segment, [s for _, s in obs.defenders], [s for _, s, _ in obs.intruders],
-                               [t for _, _, t in obs.intruders], self.settings.encoding)
-        labels = np.asarray(self.model.predict(x[None, :])[0], dtype=np.uint8)
+                               [t for _, _, t in obs.intruders], self.settings.encoding)[None, :]
+        if self.settings.pipeline == "priority" and self.settings.confidence == "soft":
+            labels = np.asarray(self.model.predict_proba(x)[0], dtype=np.float64)
+        else:
+            labels = np.asarray(self.model.predict(x)[0], dtype=np.uint8)
         self.decision = d = DecisionState(obs=obs, labels=labels)
         self.phase = DefenderPhase.SHARING
         out: list[DefenderOutput] = []
@@ -283,13 +317,17 @@ class DefenderCore:
             seg, tta = known.get(int(tid), (0, 0.0))  # unknown details: never bid on (not allowed)
             tasks.append(Task(int(tid), seg, tta))
         in_play = set(obs.auction_ids)
-        allowed = tuple(t for t in sorted(known) if t in in_play and l_eff[known[t][0]] > 0 and known[t][1] > 0)
-        d.table = TaskTable.from_tasks(tasks)
-        d.agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed)
-        if self.settings.score == "paper":
+        biddable = [t for t in sorted(known) if t in in_play and known[t][1] > 0]
+        st = self.settings
+        if st.pipeline == "paper":
+            allowed = tuple(t for t in biddable if l_eff[known[t][0]] > 0)
             d.score = PaperCostScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n)
         else:
-            d.score = DistanceRewardScore(n)
+            allowed = tuple(biddable)
+            d.score = PriorityScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n, st.bonus,
+                                    st.urgency)
+        d.table = TaskTable.from_tasks(tasks)
+        d.agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed, start_angle=obs.own_angle)
         d.cbba = initial_state(self.id, d.table.key, obs.alive)
         out = self._play_round(0)
         pending, d.pending_bids = d.pending_bids, []

@@ -54,21 +54,13 @@ REPO = Path(__file__).resolve().parent.parent
 # ---------------------------------------------------------------------------- model
 
 def tiny_model(directory: Path) -> str:
-    """A one-epoch partial-observation MLC-SEFRON (the tests/swarm/conftest.py recipe)."""
-    from agents.encoding import EncodingParams
+    """A one-epoch, calibrated partial-observation MLC-SEFRON (the tests/swarm/conftest.py recipe)."""
     from agents.sefron import SefronParams
-    from experiments.dataset import encode_scenario
-    from protocol.seeds import Stream, stream
-    from worldsim.expert import expert_plans
-    from worldsim.scenario import generate_scenario
+    from experiments.dataset import DatasetConfig, generate_dataset
 
-    xs, ys = [], []
-    for k in range(40):
-        sc = generate_scenario(WorldParams(), stream(12345, Stream.DATASET, k))
-        x, y = encode_scenario(sc, expert_plans(sc), 15, EncodingParams())
-        xs.append(x)
-        ys.append(y)
-    m = MLCSefron(dataclasses.replace(SefronParams(), epochs=1)).fit(np.concatenate(xs), np.concatenate(ys))
+    ds = generate_dataset(DatasetConfig(n_scenarios=40, n_train=200, seed=12345), ("partial",))["partial"]
+    m = MLCSefron(dataclasses.replace(SefronParams(), epochs=1)).fit(ds.X_train, ds.Y_train)
+    m.calibrate(ds.X_train, ds.Y_train)
     path = directory / "tiny_partial.npz"
     m.save(path, {"observation_mode": "partial"})
     return str(path)

@@ -34,16 +34,21 @@ def default_dataset_path(mode: str, out_dir: str | Path = "data") -> Path:
     return Path(out_dir) / f"dataset_{mode}.npz"
 
 
-def load_model_for(mode: str, path: str | Path | None = None) -> MLCSefron:
-    """Load a model (default: the shipped one) and insist that it was trained for ``mode``."""
+def load_model_for(mode: str, path: str | Path | None = None, calibrated: bool = False) -> MLCSefron:
+    """Load a model (default: the shipped one) and insist that it was trained for ``mode``
+    (and, with ``calibrated``, that it carries the calibration its confidences need)."""
     path = resolve_model_path(mode, path)
     if not path.exists():
         raise ConfigError(f"{path}: no {mode}-observation model; run `dpdp train --observation {mode}` first")
     try:
-        return MLCSefron.load(path, expected={"observation_mode": mode})
+        model = MLCSefron.load(path, expected={"observation_mode": mode})
     except (ValueError, OSError, KeyError) as exc:
         text = str(exc)
         raise ConfigError(text if str(path) in text else f"{path}: {text}") from exc
+    if calibrated and model.calibration_ is None:
+        raise ConfigError(f"{path}: the model carries no calibration, which soft confidences need; "
+                          f"retrain it with `dpdp train --observation {mode}` or use --confidence hard")
+    return model
 
 
 def load_toml(path: str | Path) -> dict:

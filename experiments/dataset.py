@@ -1,15 +1,24 @@
-"""The paper's training data: one sample per defender per scenario, from its own view.
+"""The training data: one sample per defender per decision, from its own view.
 
 Paper, "Expert policy-based data generation": 10,000 scenarios with a team of 5 give
-50,000 samples; each sample is the 2m-input spike encoding of one defender's
-observation (agents.encoding) with the m-zone labels of the teacher's assignment for
-that defender (expert by default, the exact optimum as an option). The first
-``n_train`` samples (scenario-major, defender-minor order; 10,000 as in the paper) are
-the training split, the rest the test split.
+50,000 samples, one per defender at t = 0; each sample is the 2m-input spike encoding of
+one defender's observation (agents.encoding) with the m-zone labels of the teacher's
+assignment for that defender (expert by default, the exact optimum as an option).
 
-Scenario k is drawn from ``protocol.seeds.stream(seed, SCENARIO, k)``, so the data set
-is a pure function of (config, seed): the same seed gives the same bytes, whatever the
-number of worker processes.
+Decisions over time (beyond the paper): a defender that re-decides meets views the t = 0
+data never shows (defenders mid-flight, fewer intruders, shorter times to arrival). So
+samples are taken at the *decisions* of a teacher rollout (``experiments.rollout``): the
+world runs with the DSL's decision rule (``replan_s``, ``replan_on_sight``), and at each
+decision the teacher is re-solved from the world's state, its plans label every alive
+defender's Observation, and the world flies them. ``replan_s = 0`` without
+``replan_on_sight`` gives exactly the paper's t = 0 data. Observations are the world's
+own (``worldsim.observation``) and encoded by ``encode_observation``, the road a
+defender uses at run time.
+
+The first ``n_train`` samples (scenario-major, then decision, then defender order) are
+the training split, the rest the test split. Scenario k is ``episode_scenario(world,
+seed, k)``, so the data set is a pure function of (config, seed): the same seed gives the
+same bytes, whatever the number of worker processes.
 """
 
 from __future__ import annotations
@@ -28,20 +37,19 @@ import numpy as np
 from agents.encoding import OBSERVATION_ZONES, EncodingParams, encode_observation, zone_labels
 from protocol import schema
 from protocol.errors import ConfigError
+from protocol.messages import Observation
 from protocol.schema import Bounds
-from worldsim.expert import expert_plans
-from worldsim.optimal import optimal_plans
 from worldsim.params import WorldParams
-from worldsim.scenario import Scenario, episode_scenario
+from worldsim.scenario import episode_scenario
+from worldsim.world_core import EpisodeConfig
 
 from .artifacts import default_dataset_path, load_toml
 from .progress import Progress
 from .provenance import code_version, config_digest
+from .rollout import teacher_episode
 
-__all__ = ["DatasetConfig", "Dataset", "TEACHERS", "encode_scenario", "generate_dataset", "generate_files",
+__all__ = ["DatasetConfig", "Dataset", "sample_of", "scenario_samples", "generate_dataset", "generate_files",
            "load_dataset", "save_dataset"]
-
-TEACHERS: dict[str, Callable[[Scenario], list[list[int]]]] = {"expert": expert_plans, "optimal": optimal_plans}
 
 
 @dataclass(frozen=True)
@@ -52,7 +60,10 @@ class DatasetConfig:
         n_scenarios: scenarios solved by the teacher (paper: 10,000).
         n_train: samples in the training split, taken first (paper: 10,000 of 50,000).
         teacher: "expert" (the paper's) or "optimal" (the exact optimum).
-        seed: run seed; scenario k uses stream (seed, SCENARIO, k).
+        seed: run seed; scenario k is ``episode_scenario(world, seed, k)``.
+        replan_s: the rollout re-decides every this many simulated seconds (0: t = 0 only).
+        replan_on_sight: the rollout also re-decides when a defender first sees an intruder.
+        tick_s: the rollout's world tick, s.
         world: the scenario distribution.
         encoding: the spike encoding.
     """
@@ -61,15 +72,19 @@ class DatasetConfig:
     n_train: Annotated[int, Bounds(ge=0)] = 10_000
     teacher: Literal["expert", "optimal"] = "expert"
     seed: Annotated[int, Bounds(ge=0)] = 0
+    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
+    replan_on_sight: bool = False
+    tick_s: Annotated[float, Bounds(gt=0.0, le=1e3)] = 0.1
     world: WorldParams = field(default_factory=WorldParams)
     encoding: EncodingParams = field(default_factory=EncodingParams)
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
 
-    def _check(self) -> None:
-        if not self.n_train <= self.n_scenarios * self.world.n_defenders:
-            raise ConfigError(f"n_train={self.n_train} must be within 0..{self.n_scenarios * self.world.n_defenders}")
+    def episode_config(self, mode: str, k: int) -> EpisodeConfig:
+        """The world config of scenario k's rollout in observation ``mode``."""
+        return EpisodeConfig(seed=self.seed, episode=k, sensing_zones=OBSERVATION_ZONES[mode], tick_s=self.tick_s,
+                             replan_s=self.replan_s, replan_on_sight=self.replan_on_sight)
 
     @classmethod
     def from_dict(cls, data) -> "DatasetConfig":
@@ -103,29 +118,34 @@ class Dataset:
     meta: dict
 
 
-def encode_scenario(scenario: Scenario, plans: list[list[int]], m: int, enc: EncodingParams):
-    """(X, Y) of every defender of a scenario, in defender order, at t = 0."""
-    n = scenario.n_segments
-    xs, ys = [], []
-    for i, c in enumerate(scenario.defenders.tolist()):
-        xs.append(encode_observation(n, m, c, np.delete(scenario.defenders, i), scenario.intruder_segments,
-                                     scenario.arrival_times, enc))
-        ys.append(zone_labels(c, m, scenario.intruder_segments[np.asarray(plans[i], dtype=np.int64)], n))
-    return np.stack(xs), np.stack(ys)
+def sample_of(obs: Observation, plan, intruder_segments: np.ndarray, n_segments: int, m: int,
+              enc: EncodingParams) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of one defender at one decision: its spikes (the run-time road) and the zone
+    labels of the intruders ``plan`` gives it (segments outside its view cannot be labelled)."""
+    x = encode_observation(n_segments, m, obs.own_segment, [s for _, s in obs.defenders],
+                           [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders], enc)
+    y = zone_labels(obs.own_segment, m, intruder_segments[np.asarray(plan, dtype=np.int64)], n_segments)
+    return x, y
+
+
+def scenario_samples(config: DatasetConfig, mode: str, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every sample of scenario k's teacher rollout: (X (d, 2m), Y (d, m)), decision-major."""
+    sc = episode_scenario(config.world, config.seed, k)
+    m = OBSERVATION_ZONES[mode]
+    _, decided = teacher_episode(sc, config.episode_config(mode, k), config.teacher)
+    rows = [sample_of(d.observation, d.plan, sc.intruder_segments, sc.n_segments, m, config.encoding)
+            for d in decided]
+    return (np.stack([x for x, _ in rows]) if rows else np.zeros((0, 2 * m)),
+            np.stack([y for _, y in rows]) if rows else np.zeros((0, m), np.uint8))
 
 
 def _chunk(args) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     config, modes, start, stop = args
-    teacher = TEACHERS[config.teacher]
-    out = {mode: ([], []) for mode in modes}
-    for k in range(start, stop):
-        sc = episode_scenario(config.world, config.seed, k)
-        plans = teacher(sc)
-        for mode in modes:
-            x, y = encode_scenario(sc, plans, OBSERVATION_ZONES[mode], config.encoding)
-            out[mode][0].append(x)
-            out[mode][1].append(y)
-    return {mode: (np.concatenate(xs), np.concatenate(ys)) for mode, (xs, ys) in out.items()}
+    out = {}
+    for mode in modes:
+        parts = [scenario_samples(config, mode, k) for k in range(start, stop)]
+        out[mode] = (np.concatenate([x for x, _ in parts]), np.concatenate([y for _, y in parts]).astype(np.uint8))
+    return out
 
 
 def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: int = 1,
@@ -152,8 +172,11 @@ def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: 
     for mode in modes:
         X = np.concatenate([p[mode][0] for p in parts])
         Y = np.concatenate([p[mode][1] for p in parts])
+        if config.n_train > X.shape[0]:
+            raise ConfigError(f"n_train={config.n_train} exceeds the {X.shape[0]} samples of {config.n_scenarios} "
+                              f"scenarios ({mode} observation)")
         meta = {
-            "format": "dpdp-dataset/1",
+            "format": "dpdp-dataset/2",
             "observation_mode": mode,
             "zones": OBSERVATION_ZONES[mode],
             "teacher": config.teacher,
@@ -162,7 +185,7 @@ def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: 
             "config_digest": config_digest(config.to_dict()),
             "code_version": code_version(),
             "split": {"train": config.n_train, "test": int(X.shape[0]) - config.n_train},
-            "sample_order": "scenario-major, defender-minor; train = first n_train samples",
+            "sample_order": "scenario-major, then decision, then defender; train = first n_train samples",
         }
         n = config.n_train
         result[mode] = Dataset(X[:n], Y[:n], X[n:], Y[n:], meta)

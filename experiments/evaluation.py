@@ -1,13 +1,18 @@
 """Success of every policy on a common set of evaluation scenarios.
 
-Policies:
+Policies (``PolicySpec.name``):
 
 - centralised, planned on the whole world at t = 0 and flown by the world
   (``worldsim.episode.execute_plans``): ``expert`` (the paper's), ``optimal`` (exact),
   ``naive`` and ``adaptive`` partitioning;
+- ``expert-replan`` / ``optimal-replan``: the same solvers re-solved centrally at every
+  decision of the world (``experiments.rollout.teacher_episode``; the teachers of the
+  data set's rollout sampling);
 - ``dsl``: the decentralised pipeline, each defender with the MLC-SEFRON of one
-  observation mode, the neighbour effect ``alpha`` and CBBA, run by the in-process
-  driver (``experiments.inprocess``) exactly as the swarm runs it.
+  observation mode, its decision pipeline and CBBA, run by the in-process driver
+  (``experiments.inprocess``) exactly as the swarm runs it. As ablations its zone labels
+  can come from the expert instead of the network (re-solved from the world's state at
+  every decision: a perfect classifier) or be 1 for every observed intruder.
 
 Evaluation scenarios are ``worldsim.scenario.episode_scenario(world, seed, k)`` with the
 evaluation seed (default 1, apart from the data set's seed 0), for a team of
@@ -22,11 +27,11 @@ import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Literal
 
 import numpy as np
 
-from agents.defender_core import DefenderSettings
+from agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DefenderSettings
 from agents.encoding import OBSERVATION_ZONES, zone_labels
 from protocol.channel import ChannelParams
 from protocol.seeds import Stream, stream
@@ -36,12 +41,13 @@ from worldsim.optimal import optimal_plans
 from worldsim.params import WorldParams
 from worldsim.partitioning import adaptive_plans, naive_plans
 from worldsim.scenario import Scenario, episode_scenario, load_scenario
-from worldsim.world_core import EpisodeConfig
+from worldsim.world_core import DEFAULT_ALPHA, DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
 
 from .artifacts import load_model_for
 from .inprocess import run_episode
+from .rollout import teacher_episode, teacher_plans
 
-__all__ = ["CENTRAL", "PolicySpec", "success_of", "solve_file"]
+__all__ = ["CENTRAL", "REPLANNING", "PolicySpec", "success_of", "solve_file", "SeenLabels", "ExpertLabels"]
 
 CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
     "expert": expert_plans,
@@ -49,57 +55,68 @@ CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
     "naive": naive_plans,
     "adaptive": adaptive_plans,
 }
-
+REPLANNING = {"expert-replan": "expert", "optimal-replan": "optimal"}
 
 @dataclass(frozen=True)
 class PolicySpec:
     """What to evaluate.
 
     Attributes:
-        name: a CENTRAL policy or "dsl".
-        observation: "partial" or "full" (dsl only).
-        model_path: MLC-SEFRON file (dsl only).
-        alpha: neighbour-effect weight (dsl only).
-        score: CBBA score, "paper" or "dmg" (dsl only).
-        loss: probability that a defender-to-defender message is lost (dsl only).
-        round_s: simulated seconds per CBBA round, i.e. message latency (dsl only).
-        kills: defenders killed at ``kill_time`` s, drawn per scenario from the FAULTS
-            stream (dsl only).
-        kill_time: when they die, s.
+        name: a CENTRAL or REPLANNING policy, or "dsl".
+        observation: "partial" or "full" (dsl, and the replanning policies' decision times).
+        model_path: MLC-SEFRON file (dsl with network labels).
+        alpha: neighbour-effect weight (dsl).
+        pipeline: "priority" or "paper" (dsl; ``agents.defender_core``).
         labels: where a DSL defender's zone labels come from: "network" (its MLC-SEFRON),
-            or, as ablations, "expert" (the expert's own labels for that defender at t = 0,
-            a perfect classifier) or "seen" (every observed zone holding an intruder).
+            or, as ablations, "expert" (the expert re-solved from the world's state at each
+            decision, a perfect classifier) or "seen" (every observed zone holding an intruder).
+        confidence: priority pipeline: "soft" (calibrated probabilities) or "hard" (0/1).
+        bonus, urgency: priority pipeline score (rad, rad/s).
+        replan_s, replan_on_sight: decisions over time (dsl and replanning policies;
+            0 / False: one decision at t = 0, plus re-auctions after losses).
+        loss: probability that a defender-to-defender message is lost (dsl).
+        round_s: simulated seconds per CBBA round, i.e. message latency (dsl).
+        kills: defenders killed at ``kill_time`` s, drawn per scenario from the FAULTS stream (dsl).
+        kill_time: when they die, s.
     """
 
     name: str
-    observation: str = "partial"
+    observation: Literal["partial", "full"] = "partial"
     model_path: str = ""
-    alpha: float = 0.0
-    score: str = "paper"
+    alpha: float = DEFAULT_ALPHA
+    pipeline: Literal["priority", "paper"] = "priority"
+    labels: Literal["network", "expert", "seen"] = "network"
+    confidence: Literal["soft", "hard"] = "soft"
+    bonus: float = DEFAULT_BONUS
+    urgency: float = DEFAULT_URGENCY
+    replan_s: float = DEFAULT_REPLAN_S
+    replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
     loss: float = 0.0
     round_s: float = 0.0
     kills: int = 0
     kill_time: float = 2.0
-    labels: str = "network"
 
     def __post_init__(self) -> None:
-        if self.name not in CENTRAL and self.name != "dsl":
-            raise ValueError(f"unknown policy {self.name!r}; known: {sorted(CENTRAL) + ['dsl']}")
+        known = sorted(CENTRAL) + sorted(REPLANNING) + ["dsl"]
+        if self.name not in known:
+            raise ValueError(f"unknown policy {self.name!r}; known: {known}")
         if self.labels not in ("network", "expert", "seen"):
             raise ValueError(f"labels must be 'network', 'expert' or 'seen', got {self.labels!r}")
 
+    @property
+    def zones(self) -> int:
+        return OBSERVATION_ZONES[self.observation]
 
-_MODELS: dict[str, object] = {}
+    def episode_config(self, seed: int, k: int, n_defenders: int) -> EpisodeConfig:
+        victims = stream(seed, Stream.FAULTS, k).choice(n_defenders, min(self.kills, n_defenders), replace=False)
+        return EpisodeConfig(seed=seed, episode=k, sensing_zones=self.zones, alpha=self.alpha,
+                             channel=ChannelParams(loss=self.loss), round_s=self.round_s, replan_s=self.replan_s,
+                             replan_on_sight=self.replan_on_sight,
+                             kills=tuple((int(i), self.kill_time) for i in sorted(victims.tolist())))
 
-
-class FixedLabels:
-    """Ablation labeller: always answers the same zone labels (the expert's, at t = 0)."""
-
-    def __init__(self, labels: np.ndarray) -> None:
-        self.labels = np.asarray(labels, dtype=np.uint8)
-
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        return np.repeat(self.labels[None, :], np.asarray(X).shape[0], axis=0)
+    def defender_settings(self) -> DefenderSettings:
+        return DefenderSettings(zones=self.zones, pipeline=self.pipeline, confidence=self.confidence,
+                                bonus=self.bonus, urgency=self.urgency)
 
 
 class SeenLabels:
@@ -111,15 +128,33 @@ class SeenLabels:
     def predict(self, X: np.ndarray) -> np.ndarray:
         return (~np.isnan(np.asarray(X)[:, self.zones:])).astype(np.uint8)
 
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        return self.predict(X).astype(np.float64)
 
-def _labellers(spec: "PolicySpec", sc: Scenario, m: int):
-    if spec.labels == "network":
-        return _model(spec.model_path, spec.observation)
-    if spec.labels == "seen":
-        return SeenLabels(m)
-    plans = expert_plans(sc)
-    return [FixedLabels(zone_labels(int(sc.defenders[i]), m, sc.intruder_segments[np.asarray(plans[i], np.int64)],
-                                    sc.n_segments)) for i in range(sc.n_defenders)]
+
+class ExpertLabels:
+    """Ablation labeller of one defender: the expert's plan for it, re-solved from the
+    world's state at each decision (a perfect classifier of the expert's labels), mapped
+    onto its zones. It reads the world, which no real defender can: in-process only."""
+
+    def __init__(self, world: WorldCore, defender: int, zones: int) -> None:
+        self.world, self.defender, self.zones = world, defender, zones
+        self._cache: tuple[int, dict] | None = None
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        w = self.world
+        if self._cache is None or self._cache[0] != w.tick:
+            self._cache = (w.tick, teacher_plans(w, "expert"))
+        plan = self._cache[1][self.defender]
+        segs = w.scenario.intruder_segments[np.asarray(plan, dtype=np.int64)]
+        own = w.segment(self.defender, w.time)
+        return np.repeat(zone_labels(own, self.zones, segs, w.scenario.n_segments)[None, :], np.asarray(X).shape[0], 0)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        return self.predict(X).astype(np.float64)
+
+
+_MODELS: dict[str, object] = {}
 
 
 def _model(path: str, mode: str):
@@ -128,23 +163,28 @@ def _model(path: str, mode: str):
     return _MODELS[path]
 
 
+def _labellers(spec: PolicySpec, n: int):
+    if spec.labels == "network":
+        return _model(spec.model_path, spec.observation)
+    if spec.labels == "seen":
+        return SeenLabels(spec.zones)
+    return lambda world: [ExpertLabels(world, i, spec.zones) for i in range(n)]
+
+
+def _one(spec: PolicySpec, world: WorldParams, seed: int, k: int) -> float:
+    sc = episode_scenario(world, seed, k)
+    if spec.name in CENTRAL:
+        return execute_plans(sc, CENTRAL[spec.name](sc)).success
+    cfg = spec.episode_config(seed, k, sc.n_defenders)
+    if spec.name in REPLANNING:
+        return teacher_episode(sc, dataclasses.replace(cfg, kills=(), channel=ChannelParams()),
+                               REPLANNING[spec.name])[0]
+    return run_episode(sc, _labellers(spec, sc.n_defenders), cfg, spec.defender_settings()).success
+
+
 def _chunk(args) -> list[float]:
     spec, world, seed, start, stop = args
-    out = []
-    for k in range(start, stop):
-        sc = episode_scenario(world, seed, k)
-        if spec.name in CENTRAL:
-            out.append(execute_plans(sc, CENTRAL[spec.name](sc)).success)
-        else:
-            m = OBSERVATION_ZONES[spec.observation]
-            victims = stream(seed, Stream.FAULTS, k).choice(sc.n_defenders, min(spec.kills, sc.n_defenders),
-                                                            replace=False)
-            cfg = EpisodeConfig(seed=seed, episode=k, sensing_zones=m, alpha=spec.alpha,
-                                channel=ChannelParams(loss=spec.loss), round_s=spec.round_s,
-                                kills=tuple((int(i), spec.kill_time) for i in sorted(victims.tolist())))
-            res = run_episode(sc, _labellers(spec, sc, m), cfg, DefenderSettings(zones=m, score=spec.score))
-            out.append(res.success)
-    return out
+    return [_one(spec, world, seed, k) for k in range(start, stop)]
 
 
 def success_of(spec: PolicySpec, n_scenarios: int, seed: int = 1, world: WorldParams = WorldParams(),

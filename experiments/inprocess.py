@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -42,19 +42,22 @@ class EpisodeResult:
     ignored: int
 
 
-def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller], config: EpisodeConfig,
-                settings: DefenderSettings = DefenderSettings(), max_messages: int = 5_000_000,
+def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
+                config: EpisodeConfig, settings: DefenderSettings = DefenderSettings(), max_messages: int = 5_000_000,
                 delivery_rng: np.random.Generator | None = None) -> EpisodeResult:
-    """Run one episode in-process. ``model`` is one network shared by all or one per defender.
+    """Run one episode in-process. ``model`` is one network shared by all, one per defender,
+    or a function of the world giving one per defender (ablation oracles that read the world).
 
     ``delivery_rng`` delivers in-flight messages in a random order instead of FIFO, as a
     network may; the result must not change (the cores wait for deterministic sets).
     """
     n = scenario.n_defenders
+    world = WorldCore(scenario, config)
+    if callable(model) and not hasattr(model, "predict"):
+        model = model(world)
     models = list(model) if isinstance(model, (list, tuple)) else [model] * n
     if len(models) != n:
         raise ValueError(f"need {n} models, got {len(models)}")
-    world = WorldCore(scenario, config)
     defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
     alive = set(range(n))
     queue: deque[tuple[int, bytes]] = deque()  # (receiver, bytes); receiver -1 is the world

@@ -5,8 +5,9 @@
 - ``operating_point_table``: the decision bias b (label 1 iff t(assign) < t(do not
   assign) + b) against label accuracy, macro-F1 and micro-F1 on a validation set of its
   own seed (default 2; training used seed 0, the reported tables use seed 1), and
-  optionally the DSL success on validation scenarios; the chosen bias is the one with
-  the best micro-F1 (a classifier criterion, not the DSL's).
+  optionally the DSL success on validation scenarios (the paper's pipeline, whose gate
+  the bias moves); the chosen bias is the one with the best micro-F1 (a classifier
+  criterion, not the DSL's).
 
 Trained on the expert's labels, which are noisy given one defender's view, the network
 is conservative: it predicts few 1s, and the DSL pipeline (which can only bid on
@@ -80,7 +81,8 @@ def operating_point_table(mode: str, model: MLCSefron, model_path: Path, biases:
                 if dsl_episodes:
                     s = [run_episode(episode_scenario(WorldParams(), validation_seed, k), model,
                                      EpisodeConfig(seed=validation_seed, episode=k, sensing_zones=m, alpha=alpha),
-                                     DefenderSettings(zones=m)).success for k in range(dsl_episodes)]
+                                     DefenderSettings(zones=m, pipeline="paper")).success
+                         for k in range(dsl_episodes)]
                     row.append(float(np.mean(s)))
                 else:
                     row.append("")

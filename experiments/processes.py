@@ -76,7 +76,7 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     if not 0 <= defender_id < config.world.n_defenders:
         raise ConfigError(f"--id {defender_id}: no defender {defender_id} in a team of {config.world.n_defenders}")
     path = resolve_model_path(config.team.observation, config.team.model)
-    model = load_model_for(config.team.observation, path)  # a model of the other mode: ConfigError, exit 2
+    model = load_model_for(config.team.observation, path, config.team.needs_calibration)  # else ConfigError, exit 2
     setup_logging(f"defender-{defender_id}", log_level)
     node = NodeSettings(join_timeout_s=config.clock.join_timeout_s, model_digest=file_digest(path))
 

@@ -9,8 +9,8 @@ field here and one flag there.
 
 Sections: ``world`` (the scenario distribution and team size, ``worldsim.params``),
 ``team`` (what the defenders observe, which network, how they bid), the episode's
-decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``alpha``, ``replan_every``,
-``round_s``, ``kills``), ``channel`` (the seeded channel model, ``protocol.channel``),
+decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``alpha``, ``replan_s``,
+``replan_on_sight``, ``round_s``, ``kills``), ``channel`` (the seeded channel model, ``protocol.channel``),
 ``clock`` (wall-clock timeouts: never change what the algorithm decides) and ``zenoh``
 (the session settings shared by every process; each process adds its own endpoints).
 """
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from agents.defender_core import DefenderSettings
+from agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DefenderSettings
 from agents.encoding import OBSERVATION_ZONES
 from protocol import keys, schema
 from protocol.channel import ChannelParams
@@ -33,7 +33,7 @@ from protocol.transport import ZenohConfig
 from worldsim.node import WorldSettings
 from worldsim.params import WorldParams
 from worldsim.scenario import Scenario, episode_scenario
-from worldsim.world_core import DEFAULT_ALPHA, EpisodeConfig
+from worldsim.world_core import DEFAULT_ALPHA, DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
 
 from .provenance import config_digest
 
@@ -45,16 +45,23 @@ _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
 @dataclass(frozen=True)
 class TeamConfig:
-    """The defenders' side.
+    """The defenders' side (``agents.defender_core.DefenderSettings``).
 
     observation: "partial" (15 zones) or "full" (36 zones).
     model: MLC-SEFRON file; "" means the shipped model of the observation mode.
-    score: CBBA score, "paper" (cost l_eff * arc, bid warping) or "dmg" (distance reward).
+    pipeline: "priority" (the network's confidence as a bonus on a capture-aware score over
+        every known intruder) or "paper" (the paper's: labels gate the tasks, cost l_eff * arc).
+    confidence: priority pipeline: "soft" (calibrated probabilities) or "hard" (0/1 labels).
+    bonus: priority pipeline: score per unit of confidence, rad.
+    urgency: priority pipeline: score per second of arrival time, rad/s (earlier first).
     """
 
     observation: Literal["partial", "full"] = "partial"
     model: Annotated[str, MaxLen(4096)] = ""
-    score: Literal["paper", "dmg"] = "paper"
+    pipeline: Literal["priority", "paper"] = "priority"
+    confidence: Literal["soft", "hard"] = "soft"
+    bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
+    urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
@@ -63,8 +70,13 @@ class TeamConfig:
     def zones(self) -> int:
         return OBSERVATION_ZONES[self.observation]
 
+    @property
+    def needs_calibration(self) -> bool:
+        return self.pipeline == "priority" and self.confidence == "soft"
+
     def defender_settings(self) -> DefenderSettings:
-        return DefenderSettings(zones=self.zones, score=self.score)
+        return DefenderSettings(zones=self.zones, pipeline=self.pipeline, confidence=self.confidence,
+                                bonus=self.bonus, urgency=self.urgency)
 
 
 @dataclass(frozen=True)
@@ -103,7 +115,8 @@ class RunConfig:
     tick_s: Annotated[float, Bounds(gt=0.0, le=1e3)] = 0.1
     max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
     alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] = DEFAULT_ALPHA
-    replan_every: Annotated[int, Bounds(ge=0)] = 0
+    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
+    replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
     round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
     kills: tuple[_Kill, ...] = ()
     channel: ChannelParams = field(default_factory=ChannelParams)
@@ -172,7 +185,8 @@ class RunConfig:
         """The world's config of episode ``episode`` (crash faults apply to episode 0 only)."""
         return EpisodeConfig(run_id=self.run_id, seed=self.seed, episode=episode, sensing_zones=self.team.zones,
                              tick_s=self.tick_s, channel=self.channel, max_cbba_rounds=self.max_cbba_rounds,
-                             alpha=self.alpha, replan_every=self.replan_every, round_s=self.round_s,
+                             alpha=self.alpha, replan_s=self.replan_s, replan_on_sight=self.replan_on_sight,
+                             round_s=self.round_s,
                              timing_mode=self.timing, kills=self.kills if episode == 0 else (),
                              config_digest=self.digest())
 

@@ -137,7 +137,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     Every started process is ended by pid before this returns or raises.
     """
     model = resolve_model_path(config.team.observation, config.team.model)
-    load_model_for(config.team.observation, model)
+    load_model_for(config.team.observation, model, config.team.needs_calibration)
     out = (Path(out) / config.run_id).resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
     run_file = out / "run.json"

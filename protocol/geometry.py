@@ -64,8 +64,9 @@ def segment_centre(segment, n_segments: int):
 
 
 def wrap_angle(angle):
-    """Angle wrapped into [0, 2*pi)."""
-    return np.mod(angle, 2.0 * math.pi)
+    """Angle wrapped into [0, 2*pi) (a float that rounds up to 2*pi becomes 0)."""
+    a = np.mod(angle, 2.0 * math.pi)
+    return np.where(a >= 2.0 * math.pi, 0.0, a)
 
 
 def segment_of_angle(angle, n_segments: int):

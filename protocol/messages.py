@@ -16,6 +16,7 @@ which msgpack cannot round-trip with strict map keys. Field order is the wire or
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Annotated, ClassVar, Literal, Union
 
@@ -55,6 +56,8 @@ Role = Literal["world", "defender"]
 IntruderSeen = tuple[IntruderId, Segment, Seconds]
 """(intruder_id, segment, time_to_arrival_s): the intruder is on the radial line of
 ``segment`` and reaches the perimeter in ``time_to_arrival_s`` seconds."""
+
+_TWO_PI = 2.0 * math.pi
 
 NO_WINNER = -1
 """Value of ``Bids.z`` for a task nobody has won yet."""
@@ -149,7 +152,9 @@ class EpisodeStart(_Msg):
 class Observation(_Msg):
     """world -> one defender, on ``obs/<defender_id>``: what it sees when a decision opens.
 
-    time_s: simulated time, s. own_segment: the defender's segment. defenders: (id,
+    time_s: simulated time, s. own_angle: the defender's angle on the perimeter, rad in
+    [0, 2 pi), anticlockwise (a defender mid-flight is between segment centres; its legs
+    start here). own_segment: the segment holding own_angle. defenders: (id,
     segment) of the other defenders it observes, ids strictly increasing. intruders:
     (intruder_id, segment, time_to_arrival_s) of the intruders it observes, ids unique,
     each in auction_ids. auction_ids: ids of every intruder still in play, strictly
@@ -163,6 +168,7 @@ class Observation(_Msg):
     tick: NonNeg
     time_s: Seconds
     defender_id: DefenderId
+    own_angle: Annotated[float, Bounds(ge=0.0, lt=_TWO_PI)]
     own_segment: Segment
     defenders: tuple[tuple[DefenderId, Segment], ...]
     intruders: tuple[IntruderSeen, ...]

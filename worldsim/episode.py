@@ -13,8 +13,6 @@ from typing import Sequence
 
 import numpy as np
 
-from protocol.geometry import segment_centre
-
 from .motion import Trajectory, captors, fly_chain
 from .scenario import Scenario
 
@@ -70,7 +68,7 @@ def execute_plans(scenario: Scenario, plans: Sequence[Sequence[int]]) -> Outcome
     trajs = []
     for i, plan in enumerate(plans):
         idx = np.asarray(sorted(plan, key=lambda j: (scenario.arrival_times[j], j)), dtype=np.int64)
-        trajs.append(fly_chain(float(segment_centre(scenario.defenders[i], n)), 0.0,
+        trajs.append(fly_chain(float(scenario.start_angle_of[i]), 0.0,
                                scenario.intruder_segments[idx], scenario.arrival_times[idx],
                                scenario.defender_speed, n))
     m = scenario.n_intruders

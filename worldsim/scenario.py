@@ -25,6 +25,7 @@ from typing import Annotated, Any
 import numpy as np
 
 from protocol import schema
+from protocol.geometry import arc_from_angle, segment_centre
 from protocol.seeds import Stream, stream
 from protocol.errors import ConfigError
 from protocol.schema import Bounds, MaxLen
@@ -45,6 +46,9 @@ class Scenario:
         defenders: (N,) int64 start segment of each defender.
         intruder_segments: (M,) int64 arrival segment of each intruder.
         arrival_times: (M,) float64 arrival time at the perimeter, s (> 0).
+        start_angles: (N,) float64 angle of each defender, rad, when it does not start at
+            its segment's centre (a snapshot of an episode under way, ``WorldCore.snapshot``);
+            None: every defender starts at the centre of its segment.
     """
 
     n_segments: int
@@ -52,6 +56,7 @@ class Scenario:
     defenders: np.ndarray
     intruder_segments: np.ndarray
     arrival_times: np.ndarray
+    start_angles: np.ndarray | None = None
 
     @property
     def n_defenders(self) -> int:
@@ -73,9 +78,22 @@ class Scenario:
         }
 
     def with_defenders(self, defenders) -> "Scenario":
-        """The same intruders with another team (team-size studies)."""
+        """The same intruders with another team (team-size studies), starting at segment centres."""
         return Scenario(self.n_segments, self.defender_speed, np.asarray(defenders, dtype=np.int64),
                         self.intruder_segments, self.arrival_times)
+
+    @property
+    def start_angle_of(self) -> np.ndarray:
+        """(N,) where each defender starts, rad: ``start_angles`` or its segment's centre."""
+        if self.start_angles is not None:
+            return self.start_angles
+        return segment_centre(self.defenders, self.n_segments)
+
+    def first_leg_distances(self, segments: np.ndarray) -> np.ndarray:
+        """(N, K) arc from each defender's start angle to the centre of each of ``segments``, rad
+        (``protocol.geometry.arc_from_angle``, the distance every solver and the world use)."""
+        segs = np.asarray(segments, dtype=np.int64)
+        return arc_from_angle(self.start_angle_of[:, None], segs[None, :], self.n_segments)
 
 
 def episode_scenario(world: WorldParams, seed: int, k: int) -> Scenario:

@@ -23,7 +23,10 @@ the state of the decision under way is one ``Decision`` record.
    publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion).
 4. A defender that dies (``defender_lost``) drops out: its plan is discarded and, at the
    next tick, a new decision re-auctions everything still in play among the survivors.
-   ``replan_every`` > 0 also re-decides every that many ticks. Crash faults
+   Decisions over time: with ``replan_s`` > 0 the world re-decides at the first tick
+   boundary at least ``replan_s`` after the last decision, and with ``replan_on_sight``
+   whenever some defender sees a live intruder it was never shown before (partial
+   observation: defenders move, zones come into view). Crash faults
    (``EpisodeConfig.kills``) are decided here: the first ``step()`` at or after a kill
    time returns a ``KillRequest`` instead of advancing time.
 5. After the last arrival the world publishes ``EpisodeEnd`` with the success % and the
@@ -48,22 +51,28 @@ import numpy as np
 from protocol import schema
 from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
-from protocol.geometry import segment_centre, segment_of_angle, segment_zone
+from protocol.geometry import segment_centre, segment_of_angle
 from protocol.messages import (AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan,
                                RoundDone, RoundGo)
 from protocol.schema import Bounds, MaxLen
 
 from .episode import success_percent
 from .motion import Trajectory, captors, fly_chain
+from .observation import live_intruders, observe, seen_intruders
 from .scenario import Scenario
 
-__all__ = ["DEFAULT_ALPHA", "EpisodeConfig", "WorldPhase", "Decision", "Broadcast", "ToDefender", "KillRequest",
+__all__ = ["DEFAULT_ALPHA", "DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "WorldPhase", "Decision",
+           "Broadcast", "ToDefender", "KillRequest",
            "WorldOutput", "WorldCore", "EpisodeRecord"]
 
 
 #: Neighbour-effect weight used by default: the best of ``dpdp alpha-sweep --seed 2``
 #: (validation scenarios, both observation modes; results/alpha_sweep.md).
 DEFAULT_ALPHA = 1.0
+#: Decisions over time used by default (the DSL re-decides every second and on first
+#: sightings), chosen on validation scenarios of seed 2 (results/priority_sweep.md).
+DEFAULT_REPLAN_S = 1.0
+DEFAULT_REPLAN_ON_SIGHT = True
 
 _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
@@ -81,7 +90,9 @@ class EpisodeConfig:
         channel: the seeded channel model applied to defender-to-defender traffic.
         max_cbba_rounds: cap on CBBA rounds per decision.
         alpha: the neighbour-effect weight (paper, eq. l_eff), in [0, 1].
-        replan_every: re-decide every this many ticks (0: only at the start and after a loss).
+        replan_s: re-decide every this many simulated seconds (0: only at the start and
+            after a loss); decisions fall on tick boundaries.
+        replan_on_sight: also re-decide when a defender sees an intruder for the first time.
         round_s: simulated seconds one CBBA round takes (message latency plus compute). The
             paper's auctions are instantaneous (0). With round_s > 0 the plans of a decision
             that took R rounds take effect at the first tick boundary at or after
@@ -101,7 +112,8 @@ class EpisodeConfig:
     channel: ChannelParams = field(default_factory=ChannelParams)
     max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
     alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] = DEFAULT_ALPHA
-    replan_every: Annotated[int, Bounds(ge=0)] = 0
+    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
+    replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
     round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
     timing_mode: Literal["lockstep", "realtime"] = "lockstep"
     kills: tuple[_Kill, ...] = ()
@@ -228,6 +240,7 @@ class WorldCore:
         self.phase = WorldPhase.IDLE
         self.decision: Decision | None = None
         self._kills = sorted((float(t), int(i)) for i, t in config.kills)  # not yet requested
+        self.shown: dict[int, set[int]] = {i: set() for i in ids}  # intruders each defender was shown
         self._replan_pending = False
         self._pending: dict[int, tuple[int, ...]] | None = None  # agreed plans not yet in effect
         self._apply_at = 0.0
@@ -276,19 +289,33 @@ class WorldCore:
             timing_mode=cfg.timing_mode, alive=tuple(self.alive))
         return [Broadcast(start)] + self._open_decision()
 
+    def angles(self) -> dict[int, float]:
+        """Every defender's angle now, rad (unwrapped)."""
+        return {i: self.angle(i, self.time) for i in sorted(self.traj)}
+
     def observation(self, i: int) -> Observation:
-        """What defender i senses now: its own segment, defenders and live intruders in its zones."""
-        sc, m = self.scenario, self.config.sensing_zones
-        own = self.segment(i, self.time)
-        others = tuple((j, self.segment(j, self.time)) for j in self.alive if j != i)
-        seen_d = tuple((j, s) for j, s in others if segment_zone(own, s, m, sc.n_segments) >= 0)
-        live = np.flatnonzero(~self.resolved & (sc.arrival_times > self.time))
-        zones = segment_zone(own, sc.intruder_segments[live], m, sc.n_segments) if live.size else np.zeros(0)
-        seen_i = tuple((int(j), int(sc.intruder_segments[j]), float(sc.arrival_times[j] - self.time))
-                       for j, z in zip(live.tolist(), np.atleast_1d(zones).tolist()) if z >= 0)
-        return Observation(episode=self.config.episode, tick=self.tick, time_s=self.time, defender_id=i,
-                           own_segment=own, defenders=seen_d, intruders=seen_i,
-                           auction_ids=tuple(int(j) for j in live), alive=tuple(self.alive))
+        """What defender i senses now (``worldsim.observation.observe``)."""
+        return observe(self.scenario, self.config.sensing_zones, self.time, self.angles(), self.alive, self.resolved,
+                       i, self.config.episode, self.tick)
+
+    def snapshot(self) -> tuple[Scenario, list[int], np.ndarray]:
+        """The episode from now on as a scenario for a central solver: the alive defenders at
+        their angles, the live intruders with arrival times counted from now. Returns it,
+        the alive defender ids (its defender rows) and the live intruder ids (its intruders)."""
+        sc = self.scenario
+        live = live_intruders(sc, self.time, self.resolved)
+        alive = list(self.alive)
+        angles = np.array([self.angle(i, self.time) for i in alive], dtype=np.float64)
+        state = Scenario(sc.n_segments, sc.defender_speed, segment_of_angle(angles, sc.n_segments).astype(np.int64),
+                         sc.intruder_segments[live], sc.arrival_times[live] - self.time, start_angles=angles)
+        return state, alive, live
+
+    def _first_sightings(self) -> bool:
+        """True when some alive defender sees a live intruder it was never shown."""
+        live = live_intruders(self.scenario, self.time, self.resolved)
+        m = self.config.sensing_zones
+        return any(not set(seen_intruders(self.scenario, self.angle(i, self.time), m, live).tolist()) <= self.shown[i]
+                   for i in self.alive)
 
     def _open_decision(self) -> list[WorldOutput]:
         self._replan_pending = False
@@ -298,7 +325,12 @@ class WorldCore:
         self.phase = WorldPhase.AUCTION
         self._pending = None
         self.decision = Decision(tick=self.tick, time_s=self.time, alive=tuple(self.alive))
-        return [ToDefender(i, self.observation(i)) for i in self.alive]
+        out: list[WorldOutput] = []
+        for i in self.alive:
+            obs = self.observation(i)
+            self.shown[i].update(j for j, _, _ in obs.intruders)
+            out.append(ToDefender(i, obs))
+        return out
 
     def _current(self, msg) -> bool:
         d = self.decision
@@ -413,10 +445,11 @@ class WorldCore:
         self.record.tick_digests.append(h.hexdigest()[:16])
         if self.tick >= self.n_ticks or (sc.n_intruders and self.resolved.all()):
             return out + self._end()
-        last = self.decision.tick if self.decision is not None else 0
-        periodic = cfg.replan_every > 0 and self.tick - last >= cfg.replan_every
-        if (self._replan_pending or periodic) and self.phase is WorldPhase.FLYING:
-            out += self._open_decision()
+        if self.phase is WorldPhase.FLYING:
+            last = self.decision.time_s if self.decision is not None else 0.0
+            periodic = cfg.replan_s > 0 and self.time >= last + cfg.replan_s - 1e-9
+            if self._replan_pending or periodic or (cfg.replan_on_sight and self._first_sightings()):
+                out += self._open_decision()
         return out
 
     def _end(self) -> list[WorldOutput]:

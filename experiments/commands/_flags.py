@@ -56,7 +56,13 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, help="episodes E (default 1)")
     p.add_argument("--observation", choices=["partial", "full"], help="default partial")
     p.add_argument("--model", help="MLC-SEFRON model file (default experiments/models/mlc_sefron_<mode>.npz)")
-    p.add_argument("--score", choices=["paper", "dmg"], help="CBBA score (default paper)")
+    p.add_argument("--pipeline", choices=["priority", "paper"],
+                   help="decision pipeline (default priority: the network's confidence as a bonus on a capture-aware "
+                        "score; paper: labels gate the tasks, the paper's cost)")
+    p.add_argument("--confidence", choices=["soft", "hard"], help="priority pipeline: calibrated probabilities "
+                                                                  "(default) or 0/1 labels")
+    p.add_argument("--bonus", type=float, help="priority pipeline: rad of score per unit of confidence")
+    p.add_argument("--urgency", type=float, help="priority pipeline: rad of score per second of arrival time")
     p.add_argument("--seed", type=int, help="run seed: scenarios and channel fates (default 0)")
     p.add_argument("--loss", type=float, help="drop probability of a peer message")
     p.add_argument("--link-loss", action="append", type=_link_loss, metavar="S->R=P",
@@ -70,7 +76,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tick-s", type=float, help="simulated seconds per tick (default 0.1)")
     p.add_argument("--alpha", type=float, help="neighbour-effect weight in [0, 1]")
     p.add_argument("--max-cbba-rounds", type=int, help="default 100")
-    p.add_argument("--replan-every", type=int, help="re-decide every K ticks (0: never)")
+    p.add_argument("--replan-s", type=float, help="re-decide every S simulated seconds (0: never)")
+    p.add_argument("--replan-on-sight", action=argparse.BooleanOptionalAction, default=None,
+                   help="also re-decide when a defender first sees an intruder")
     p.add_argument("--round-s", type=float,
                    help="simulated s per CBBA round: plans take effect R * S s after a decision (lock-step latency)")
     p.add_argument("--kill", action="append", type=_kill_spec, metavar="DEFENDER@SECONDS",
@@ -95,9 +103,10 @@ def run_config_from_args(args: argparse.Namespace) -> RunConfig:
     """The validated ``RunConfig`` of ``--config`` (if any) with every given flag applied."""
     doc = RunConfig.load(args.config).to_dict() if args.config else {}
     simple = {"run_id": "run_id", "defenders": "world.n_defenders", "episodes": "episodes",
-              "observation": "team.observation", "model": "team.model", "score": "team.score", "seed": "seed",
+              "observation": "team.observation", "model": "team.model", "pipeline": "team.pipeline",
+              "confidence": "team.confidence", "bonus": "team.bonus", "urgency": "team.urgency", "seed": "seed",
               "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
-              "alpha": "alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_every": "replan_every",
+              "alpha": "alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
               "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s",
               "wall_timeout": "clock.wall_timeout_s", "mode": "zenoh.mode", "lease_ms": "zenoh.lease_ms",
               "zenoh_config": "zenoh.config_file"}

@@ -8,14 +8,14 @@ import pytest
 
 from agents.cbba import (NO_WINNER, CBBAMessage, _table_action, bundle_phase, consensus_phase, initial_state,
                          make_message, same_decisions)
-from agents.cbba_tasks import (BID_EPS, NO_BID, AgentSpec, DistanceRewardScore, PaperCostScore, Task, TaskTable,
+from agents.cbba_tasks import (BID_EPS, NO_BID, AgentSpec, PaperCostScore, PriorityScore, Task, TaskTable,
                                path_feasible)
 
 from cbba_reference import graph_components, graph_diameter, neighbour_lists, round_bound, run_cbba, sequential_greedy
 
 N_SEG = 36
 W = 2 * math.pi / N_SEG
-DMG = DistanceRewardScore(n_segments=N_SEG)
+DMG = PriorityScore(n_segments=N_SEG)  # the plain distance reward 2 pi - d
 LEAVE, UPDATE, RESET = 0, 1, 2
 
 
@@ -455,7 +455,11 @@ def test_validation():
     with pytest.raises(ValueError):
         Task(0, 0, -1.0)
     with pytest.raises(ValueError):
-        DistanceRewardScore(reward=3.0)
+        PriorityScore(reward=3.0)
+    with pytest.raises(ValueError):
+        PriorityScore(urgency=-1.0)
+    with pytest.raises(ValueError):
+        PriorityScore({0: {1: -0.5}})
     with pytest.raises(ValueError):
         run_cbba([AgentSpec(0, 0, 1.0, (99,))], [Task(1, 0, 1.0)], DMG, complete(1))
     st = initial_state(0, [1], [0, 1])
@@ -491,3 +495,60 @@ def test_paper_sized_instances_sga_except_documented_stale_blocks():
     # stale_block_explains). Seed 92: agent 4 holds task 19 (bid 4.54) which blocks
     # task 20 (SGA bid 4.71), added while task 20 looked won by agent 3's stale bid.
     assert mismatches == [92, 220, 272]
+
+
+# --------------------------------------------------------------------------- priority score
+
+
+def test_priority_score_by_hand():
+    """c = bonus * p + 2 pi - d(start angle, s_j) - urgency * t_j, feasible insertions only."""
+    start = 0.05  # rad, inside segment 0 (centre 5 deg = 0.0873 rad)
+    agent = AgentSpec(0, 0, 1.0, (1, 2, 3), start_angle=start)
+    tasks = [Task(1, 1, 1.0), Task(2, 35, 2.0), Task(3, 18, 1.0)]  # 3 is half a circle away: too far in 1 s
+    table = TaskTable.from_tasks(tasks)
+    score = PriorityScore({0: {1: 0.5, 2: 1.0}}, N_SEG, bonus=2.0, urgency=3.0)
+    bids, idx = score.best_insertions(agent, np.zeros(0, np.int64), table, table.positions([1, 2, 3]))
+    d1 = (1.5 * W) - start  # to the centre of segment 1
+    d2 = start + 0.5 * W  # backwards to the centre of segment 35
+    np.testing.assert_allclose(bids[:2], [2.0 * 0.5 + 2 * math.pi - d1 - 3.0 * 1.0,
+                                          2.0 * 1.0 + 2 * math.pi - d2 - 3.0 * 2.0])
+    assert bids[2] == NO_BID and list(idx) == [0, 0, 0]
+
+
+def test_first_leg_feasibility_is_the_worlds_controller():
+    """A task is feasible from a start angle exactly when the world's controller (fly_chain,
+    same rule and tolerance) flies to its segment's centre by its arrival time."""
+    from worldsim.motion import fly_chain
+    from protocol.geometry import segment_centre, segment_of_angle
+    rng = np.random.default_rng(0)
+    both = set()
+    for _ in range(2000):
+        a, seg, t, v = rng.uniform(-7, 7), int(rng.integers(N_SEG)), rng.uniform(0.01, 3), rng.uniform(0.5, 2)
+        agent = AgentSpec(0, int(segment_of_angle(a, N_SEG)), v, (0,), start_angle=a)
+        table = TaskTable.from_tasks([Task(0, seg, t)])
+        bid = PriorityScore(n_segments=N_SEG).best_insertions(agent, np.zeros(0, np.int64), table, np.array([0]))[0][0]
+        flown = fly_chain(a, 0.0, [seg], [t], v, N_SEG).angle_at(t)
+        there = abs(math.remainder(float(flown) - float(segment_centre(seg, N_SEG)), 2 * math.pi)) < 1e-9
+        assert (bid > NO_BID) == there
+        both.add(there)
+    assert both == {True, False}
+
+
+EQUAL_URGENCY_0, EQUAL_URGENCY_30 = 60, 51  # of 60 seeded instances
+
+
+@pytest.mark.parametrize("urgency", [0.0, 30.0])
+def test_priority_score_with_confidences_and_start_angles_equals_sga(urgency):
+    rng = np.random.default_rng(11)
+    equal = 0
+    for _ in range(60):
+        agents, tasks = random_instance(rng)
+        agents = [AgentSpec(a.agent_id, a.start_segment, a.speed, a.allowed,
+                            start_angle=float((a.start_segment + rng.uniform(0, 1)) * W)) for a in agents]
+        conf = {a.agent_id: {t: float(rng.choice([0.0, rng.uniform(0, 1)])) for t in a.allowed} for a in agents}
+        score = PriorityScore(conf, N_SEG, bonus=1.5, urgency=urgency)
+        res = run_cbba(agents, tasks, score, random_connected(rng, len(agents)))
+        check_result(res, agents, tasks)
+        equal += check_against_sga(res, agents, tasks, score)
+    # the rest differ by stale blocks, each one explained (check_against_sga asserts it)
+    assert equal == {0.0: EQUAL_URGENCY_0, 30.0: EQUAL_URGENCY_30}[urgency]

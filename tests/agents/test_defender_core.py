@@ -1,10 +1,11 @@
 """DefenderCore on scripted message lists: exact outputs, phases and counters.
 
-Two defenders on the 36-segment circle. Defender 0 sits in segment 0 and sees intruder 0
-(segment 1, arriving in 2 s) and intruder 1 (segment 4, in 3 s); defender 1 sits in
-segment 3. The stand-in network labels every observed zone that holds an intruder, so
-under the paper's cost (alpha = 0) defender 0 bids B - arc for each task, warped:
-task 0 from its start, 10 - arc(0, 1); task 1 after task 0, min(10 - arc(1, 4), that bid).
+Two defenders on the 36-segment circle. Defender 0 sits at the centre of segment 0 and
+sees intruder 0 (segment 1, arriving in 2 s) and intruder 1 (segment 4, in 3 s); defender
+1 sits in segment 3. The stand-in network labels every observed zone that holds an
+intruder. Under the paper's pipeline (alpha = 0) defender 0 bids B - arc for each task,
+warped: task 0 from its start, 10 - arc(0, 1); task 1 after task 0, min(10 - arc(1, 4),
+that bid). Under the priority pipeline it bids bonus * p + 2 pi - d - urgency * t.
 """
 
 import numpy as np
@@ -12,20 +13,27 @@ import pytest
 
 from agents.defender_core import SHARE_ROUND, DefenderCore, DefenderPhase, DefenderSettings, PeerOut, WorldOut
 from protocol.channel import ChannelParams, LinkParams
-from protocol.geometry import arc_between
+from protocol.geometry import arc_between, segment_centre
 from protocol.messages import (AuctionEnd, Bids, EpisodeStart, Observation, Plan, RoundDone, RoundGo,
                                SharedObservation)
 
 N = 36
 SPEED = 1.1
+HOME = float(segment_centre(0, N))
 MINE = ((0, 1, 2.0), (1, 4, 3.0))
 
 
 class Present:
-    """Labels every observed zone whose intruder channel spikes."""
+    """Labels every observed zone whose intruder channel spikes; its confidence is 0.8 there."""
 
     def predict(self, X):
         return (~np.isnan(X[:, 15:])).astype(np.uint8)
+
+    def predict_proba(self, X):
+        return 0.8 * self.predict(X)
+
+
+PAPER = DefenderSettings(pipeline="paper")
 
 
 def start(channel=ChannelParams(), alive=(0, 1)):
@@ -35,7 +43,7 @@ def start(channel=ChannelParams(), alive=(0, 1)):
 
 
 def observation(tick=0, alive=(0, 1)):
-    return Observation(episode=0, tick=tick, time_s=0.1 * tick, defender_id=0, own_segment=0,
+    return Observation(episode=0, tick=tick, time_s=0.1 * tick, defender_id=0, own_angle=HOME, own_segment=0,
                        defenders=((1, 3),) if 1 in alive else (), intruders=MINE, auction_ids=(0, 1), alive=alive)
 
 
@@ -58,7 +66,7 @@ def my_bids(rnd, s_times, changed):
 
 
 def test_one_decision_step_by_step():
-    core = DefenderCore(0, Present())
+    core = DefenderCore(0, Present(), PAPER)
     assert core.phase is DefenderPhase.IDLE
     assert core.handle(start()) == [] and core.phase is DefenderPhase.WAITING
     out = core.handle(observation())
@@ -81,7 +89,7 @@ def test_one_decision_step_by_step():
 
 
 def test_early_messages_are_replayed_in_order_after_our_observation():
-    core = DefenderCore(0, Present())
+    core = DefenderCore(0, Present(), PAPER)
     # a whole episode's first messages overtake our EpisodeStart and our Observation
     assert core.handle(shared()) == [] and core.handle(peer_bids()) == []
     assert core.handle(start()) == []
@@ -94,7 +102,7 @@ def test_early_messages_are_replayed_in_order_after_our_observation():
 
 def test_a_shared_observation_the_channel_drops_is_not_waited_for():
     cut = ChannelParams(per_link={"1->0": LinkParams(loss=1.0)})
-    core = DefenderCore(0, Present())
+    core = DefenderCore(0, Present(), PAPER)
     core.handle(start(cut))
     out = core.handle(observation())
     # nothing from defender 1 survives the channel: bid at once and finish round 0 alone
@@ -107,20 +115,21 @@ def test_a_shared_observation_the_channel_drops_is_not_waited_for():
 
 
 def test_stale_and_out_of_turn_messages_are_ignored_and_counted():
-    core = DefenderCore(0, Present())
+    core = DefenderCore(0, Present(), PAPER)
     core.handle(start())
     core.handle(observation(tick=5))
     assert core.handle(shared(tick=4)) == []  # an earlier decision
     assert core.handle(RoundGo(episode=0, tick=5, round=1)) == []  # no round 0 played yet
     assert core.handle(RoundGo(episode=0, tick=3, round=1)) == []
     assert core.ignored == 3 and core.phase is DefenderPhase.SHARING
-    other = Observation(episode=0, tick=5, time_s=0.5, defender_id=1, own_segment=3, defenders=(), intruders=(),
+    other = Observation(episode=0, tick=5, time_s=0.5, defender_id=1, own_angle=0.6, own_segment=3, defenders=(),
+                        intruders=(),
                         auction_ids=(0, 1), alive=(0, 1))
     assert core.handle(other) == [] and core.ignored == 4  # addressed to defender 1
 
 
 def test_after_a_lost_peer_the_survivor_decides_alone():
-    core = DefenderCore(0, Present())
+    core = DefenderCore(0, Present(), PAPER)
     core.handle(start())
     core.handle(observation())
     out = core.handle(observation(tick=21, alive=(0,)))
@@ -134,7 +143,7 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
 
 def test_the_fates_of_shared_observations_use_their_own_channel_slot():
     from protocol.channel import link_fate
-    core = DefenderCore(0, Present())
+    core = DefenderCore(0, Present(), PAPER)
     lossy = ChannelParams(loss=0.5)
     seen = set()
     for seed in range(20):
@@ -147,5 +156,30 @@ def test_the_fates_of_shared_observations_use_their_own_channel_slot():
 
 
 def test_settings_are_checked():
-    with pytest.raises(ValueError, match="score"):
-        DefenderSettings(score="best")
+    from protocol.errors import ConfigError
+    with pytest.raises(ConfigError, match="pipeline"):
+        DefenderSettings(pipeline="best")
+    with pytest.raises(ConfigError, match="urgency: must be >= 0"):
+        DefenderSettings(urgency=-1.0)
+
+
+def test_priority_pipeline_bids_on_every_known_intruder_with_its_confidence():
+    """Defender 0 also bids on intruder 2, known only from defender 1's shared observation
+    (segment 6, 4 s), with no bonus (outside its view); its first leg starts mid-segment."""
+    settings = DefenderSettings(bonus=2.0, urgency=3.0, confidence="soft")
+    core = DefenderCore(0, Present(), settings)
+    core.handle(start())
+    angle = HOME + 0.02
+    obs = Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=angle, own_segment=0,
+                      defenders=((1, 3),), intruders=MINE, auction_ids=(0, 1, 2), alive=(0, 1))
+    core.handle(obs)
+    out = core.handle(SharedObservation(sender=1, episode=0, tick=0, intruders=((2, 6, 4.0),)))
+    (bids,) = [o.msg for o in out]
+
+    def value(p, seg, t):
+        d = abs(float(segment_centre(seg, N)) - angle)
+        return 2.0 * p + 2 * np.pi - d - 3.0 * t
+
+    assert bids.task_ids == (0, 1, 2) and bids.z == (0, 0, 0)
+    np.testing.assert_allclose(bids.y, [value(0.8, 1, 2.0), value(0.8, 4, 3.0), value(0.0, 6, 4.0)])
+    np.testing.assert_allclose(core.labels, 0.8 * np.array([0] * 8 + [1, 0, 0, 1, 0, 0, 0]))

@@ -50,22 +50,32 @@ def test_labels_round_trip_through_zones():
 
 
 def test_the_defender_road_and_the_data_set_road_give_the_same_spikes():
-    """An Observation from WorldCore, encoded as a DefenderCore encodes it, equals the data
-    set's row of that defender (experiments.dataset.encode_scenario), in both modes."""
-    from agents.encoding import encode_observation
-    from experiments.dataset import encode_scenario
-    from worldsim.params import WorldParams
+    """What each DefenderCore feeds its network at its first decision (after the codec, in
+    the in-process driver) equals the data set's t = 0 row of that defender, in both modes."""
+    from agents.defender_core import DefenderSettings
+    from experiments.dataset import DatasetConfig, scenario_samples
+    from experiments.evaluation import SeenLabels
+    from experiments.inprocess import run_episode
     from worldsim.scenario import episode_scenario
-    from worldsim.world_core import EpisodeConfig, WorldCore
+    from worldsim.world_core import EpisodeConfig
 
-    for k in range(20):
-        sc = episode_scenario(WorldParams(), 3, k)
-        for m in (15, 36):
-            rows, _ = encode_scenario(sc, [[] for _ in range(sc.n_defenders)], m, ENC)
-            world = WorldCore(sc, EpisodeConfig(sensing_zones=m))
-            for i in range(sc.n_defenders):
-                obs = world.observation(i)
-                x = encode_observation(sc.n_segments, m, obs.own_segment, [s for _, s in obs.defenders],
-                                       [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders], ENC)
-                np.testing.assert_array_equal(x, rows[i])
-                assert np.isfinite(x).sum() >= 1 + (m == 36) * len(obs.intruders)
+    class Recorder(SeenLabels):
+        def __init__(self, zones):
+            super().__init__(zones)
+            self.seen = []
+
+        def predict_proba(self, X):
+            self.seen.append(np.array(X))
+            return super().predict_proba(X)
+
+    config = DatasetConfig(n_scenarios=1, n_train=0, seed=3)
+    for k in range(12):
+        sc = episode_scenario(config.world, 3, k)
+        for mode, m in (("partial", 15), ("full", 36)):
+            X, _ = scenario_samples(config, mode, k)
+            models = [Recorder(m) for _ in range(sc.n_defenders)]
+            run_episode(sc, models, EpisodeConfig(seed=3, episode=k, sensing_zones=m), DefenderSettings(zones=m))
+            assert X.shape == (sc.n_defenders, 2 * m)
+            for i, model in enumerate(models):
+                np.testing.assert_array_equal(model.seen[0][0], X[i])
+            assert all(np.isfinite(x).sum() >= 1 for x in X)

@@ -63,8 +63,8 @@ def test_bad_config_and_files(tmp_path):
         DatasetConfig(teacher="oracle")
     with pytest.raises(ConfigError, match="unknown key"):
         DatasetConfig.from_dict({"scenarios": 3})
-    with pytest.raises(ConfigError, match="n_train"):
-        DatasetConfig(n_scenarios=2, n_train=11)
+    with pytest.raises(ConfigError, match="n_train=11 exceeds the 10 samples"):
+        generate_dataset(DatasetConfig(n_scenarios=2, n_train=11), ("partial",))
     with pytest.raises(ConfigError, match="observation mode"):
         generate_dataset(DatasetConfig(n_scenarios=1, n_train=0), ("half",))
     bad = tmp_path / "x.npz"
@@ -91,3 +91,28 @@ def test_generate_config_files(tmp_path, capsys):
         bad.write_text(text)
         assert main(["generate", "--config", str(bad), "--out-dir", str(tmp_path / "d")]) == 2
         assert message in capsys.readouterr().err
+
+
+def test_rollout_sampling_labels_every_decision_with_the_re_solved_teacher():
+    """With replan_s = 1 s the samples of a scenario are its teacher rollout's decisions
+    (every 10 ticks while intruders remain), each alive defender once per decision, labelled
+    by the expert re-solved from the world's state then; the first five are the t = 0 data."""
+    from experiments.dataset import scenario_samples
+    from experiments.rollout import teacher_episode
+    t0 = DatasetConfig(n_scenarios=1, n_train=0, seed=4)
+    cfg = DatasetConfig(n_scenarios=1, n_train=0, seed=4, replan_s=1.0)
+    for k in range(4):
+        X, Y = scenario_samples(cfg, "partial", k)
+        X0, Y0 = scenario_samples(t0, "partial", k)
+        sc = episode_scenario(cfg.world, 4, k)
+        success, decided = teacher_episode(sc, cfg.episode_config("partial", k))
+        ticks = sorted({d.observation.tick for d in decided})
+        assert ticks == list(range(0, 10 * len(ticks), 10)) and len(ticks) >= 6
+        assert X.shape == (5 * len(ticks), 30) and len(decided) == X.shape[0]
+        np.testing.assert_array_equal(X[:5], X0)
+        np.testing.assert_array_equal(Y[:5], Y0)
+        d = decided[-1]
+        segs = sc.intruder_segments[list(d.plan)]
+        np.testing.assert_array_equal(Y[-1], zone_labels(d.observation.own_segment, 15, segs, 36))
+        # later decisions see defenders mid-flight and intruders nearer: earlier intruder spikes
+        assert np.nanmax(X[-5:, 15:]) < np.nanmax(X0[:, 15:])

@@ -12,19 +12,14 @@ from worldsim.scenario import episode_scenario
 from worldsim.world_core import EpisodeConfig
 
 
-class PresentZones:
-    """Labels every observed zone that holds an intruder (a stand-in network)."""
+from experiments.evaluation import SeenLabels as PresentZones  # labels every observed zone holding an intruder
 
-    def __init__(self, m):
-        self.m = m
-
-    def predict(self, X):
-        return (~np.isnan(X[:, self.m:])).astype(np.uint8)
+ONCE = {"replan_s": 0.0, "replan_on_sight": False}  # one decision at t = 0 (plus re-auctions after losses)
 
 
 class NoZones(PresentZones):
     def predict(self, X):
-        return np.zeros((X.shape[0], self.m), np.uint8)
+        return np.zeros((X.shape[0], self.zones), np.uint8)
 
 
 def scenario(k, n_def=5):
@@ -36,7 +31,7 @@ def scenario(k, n_def=5):
 def test_world_flies_the_agreed_plans_exactly_like_execute_plans(m):
     for k in range(4):
         sc = scenario(k)
-        r = run_episode(sc, PresentZones(m), EpisodeConfig(sensing_zones=m), DefenderSettings(zones=m))
+        r = run_episode(sc, PresentZones(m), EpisodeConfig(sensing_zones=m, **ONCE), DefenderSettings(zones=m))
         plans = [list(r.record.plans.get(i, ())) for i in range(sc.n_defenders)]
         flat = [j for p in plans for j in p]
         assert len(flat) == len(set(flat)), "CBBA without faults must be conflict-free"
@@ -45,8 +40,9 @@ def test_world_flies_the_agreed_plans_exactly_like_execute_plans(m):
 
 
 def test_no_labels_no_bids_no_captures_except_in_passing():
+    """The paper's pipeline gates the tasks by the labels: no label, no bid."""
     sc = scenario(0)
-    r = run_episode(sc, NoZones(15), EpisodeConfig(), DefenderSettings())
+    r = run_episode(sc, NoZones(15), EpisodeConfig(**ONCE), DefenderSettings(pipeline="paper"))
     assert all(p == () for p in r.record.plans.values())
     # defenders that never move capture only intruders arriving in their own segments
     own = set(sc.defenders.tolist())
@@ -81,7 +77,7 @@ def test_channel_seed_changes_lossy_runs_only():
 
 def test_killed_defender_is_replaced_by_a_re_auction():
     sc = scenario(3)
-    r = run_episode(sc, PresentZones(15), EpisodeConfig(kills=((1, 2.0),)))
+    r = run_episode(sc, PresentZones(15), EpisodeConfig(kills=((1, 2.0),), **ONCE))
     assert r.record.lost == [(20, 1)]
     assert [t for t, _ in r.record.decisions] == [0, 21]
     assert 1 not in r.record.plans
@@ -94,7 +90,7 @@ def test_killed_defender_is_replaced_by_a_re_auction():
 def test_periodic_replanning_and_team_sizes():
     for n_def in (2, 8):
         sc = scenario(4, n_def)
-        r = run_episode(sc, PresentZones(15), EpisodeConfig(replan_every=10))
+        r = run_episode(sc, PresentZones(15), EpisodeConfig(replan_s=1.0, replan_on_sight=False))
         n_ticks = len(r.record.tick_digests)
         assert [t for t, _ in r.record.decisions] == list(range(0, n_ticks, 10))  # every 10 ticks, none at the end
         assert set(r.record.plans) == set(range(n_def))
@@ -104,8 +100,8 @@ def test_slow_auctions_delay_the_plans_and_cost_captures():
     base, slow = [], []
     for k in range(6):
         sc = scenario(k)
-        a = run_episode(sc, PresentZones(15), EpisodeConfig())
-        b = run_episode(sc, PresentZones(15), EpisodeConfig(round_s=0.2))
+        a = run_episode(sc, PresentZones(15), EpisodeConfig(**ONCE))
+        b = run_episode(sc, PresentZones(15), EpisodeConfig(round_s=0.2, **ONCE))
         assert a.record.decisions == b.record.decisions  # same auction, later effect
         base.append(a.success)
         slow.append(b.success)

@@ -19,7 +19,7 @@ SAMPLES = {
         max_cbba_rounds=20, alpha=0.25, timing_mode="lockstep", alive=(0, 1, 3),
     ),
     "observation": Observation(
-        episode=2, tick=7, time_s=0.35, defender_id=1, own_segment=5, defenders=((0, 2), (3, 9)),
+        episode=2, tick=7, time_s=0.35, defender_id=1, own_angle=0.95, own_segment=5, defenders=((0, 2), (3, 9)),
         intruders=((11, 6, 1.25), (4, 3, 0.5)), auction_ids=(2, 4, 11), alive=(0, 1, 3),
     ),
     "shared_observation": SharedObservation(sender=1, episode=2, tick=7, intruders=((11, 6, 1.25),)),

@@ -35,7 +35,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models, tmp_path):
     run_id = unique_run_id("kill")
     summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "1", "--seed", "5",
-                        "--kill", "1@1.0")
+                        "--kill", "1@1.0", "--replan-s", "0", "--no-replan-on-sight")
     (kill,) = summary["kills"]
     assert kill["defender"] == 1 and kill["tick"] == 10 and kill["time_s"] == pytest.approx(1.0)
     assert kill["detected_after_s"] is not None and 0 <= kill["detected_after_s"] < 1.0
@@ -45,7 +45,8 @@ def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models,
     assert rec["ended"] and rec["lost"] == [[10, 1]]
     assert [d[0] for d in rec["decisions"]] == [0, 11]  # the survivors re-decided at the next tick
     # the lock-step kill point is the in-process runner's, so the run replays exactly
-    (ref,) = inprocess(3, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=5, kills=((1, 1.0),)))
+    (ref,) = inprocess(3, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=5, kills=((1, 1.0),),
+                                                                  replan_s=0.0, replan_on_sight=False))
     assert first_difference(ref["tick_digests"], rec["tick_digests"]) is None
     assert rec["record_digest"] == ref["record_digest"] and ref["lost"] == [[10, 1]]
 
@@ -56,7 +57,7 @@ def _garbage(run_id: str, target: int, rng: np.random.Generator) -> list[tuple[s
     ep = EpisodeStart(run_id="other-run", episode=0, seed=0, config_digest="", n_defenders=3, n_segments=36,
                       defender_speed=1.0, tick_s=0.1, channel=ChannelParams(), max_cbba_rounds=5, alpha=0.0,
                       timing_mode="lockstep", alive=(0, 1, 2))
-    other_obs = Observation(episode=0, tick=0, time_s=0.0, defender_id=2, own_segment=3, defenders=(),
+    other_obs = Observation(episode=0, tick=0, time_s=0.0, defender_id=2, own_angle=0.6, own_segment=3, defenders=(),
                             intruders=(), auction_ids=(), alive=(0, 1, 2))
     forged = Bids(sender=2, episode=0, tick=0, round=0, task_ids=(), y=(), z=(), s_agents=(0, 1, 2),
                   s_times=(0.0, 0.0, 0.0), changed=False)

@@ -1,0 +1,63 @@
+"""A central teacher flying an episode in the real world core, re-solved at every decision.
+
+``teacher_episode`` drives a ``WorldCore`` exactly as the swarm does (same observations,
+same decision times: start, every ``replan_s``, first sightings, losses), but instead of
+the defenders' auction a central solver (the expert or the exact optimum) plans the
+whole team from the world's snapshot at each decision (``WorldCore.snapshot``: the
+alive defenders at their angles, the live intruders with their remaining times). It
+returns the episode's success and, for every decision, each defender's ``Observation``
+with the teacher's plan for it: the views a defender meets and the labels the teacher
+gives them (the data set's rollout sampling), and the "expert re-deciding" baseline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from protocol.messages import Observation, Plan, RoundDone
+from worldsim.expert import expert_plans
+from worldsim.optimal import optimal_plans
+from worldsim.scenario import Scenario
+from worldsim.world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldPhase
+
+__all__ = ["TEACHERS", "Decided", "teacher_plans", "teacher_episode"]
+
+TEACHERS: dict[str, Callable[[Scenario], list[list[int]]]] = {"expert": expert_plans, "optimal": optimal_plans}
+
+
+@dataclass(frozen=True)
+class Decided:
+    """One defender at one decision: what it observed and the intruder ids the teacher gave it."""
+
+    observation: Observation
+    plan: tuple[int, ...]
+
+
+def teacher_plans(world: WorldCore, teacher: str) -> dict[int, tuple[int, ...]]:
+    """The teacher's plans (intruder ids) for every alive defender, solved from ``world.snapshot()``."""
+    state, alive, live = world.snapshot()
+    plans = TEACHERS[teacher](state)
+    return {i: tuple(int(live[j]) for j in plans[row]) for row, i in enumerate(alive)}
+
+
+def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "expert") -> tuple[float, list[Decided]]:
+    """Fly ``scenario`` under ``config`` with the teacher deciding centrally (module doc)."""
+    if config.kills:
+        raise ValueError("teacher_episode does not model crash faults")
+    world = WorldCore(scenario, config)
+    decided: list[Decided] = []
+    pending = world.start()
+    while not world.ended:
+        observations = {o.defender: o.msg for o in pending if isinstance(o, ToDefender)}
+        if world.phase is WorldPhase.AUCTION:
+            plans = teacher_plans(world, teacher)
+            decided += [Decided(observations[i], plans[i]) for i in world.alive]
+            d = world.decision
+            for i in world.alive:  # one quiet round ends the auction ...
+                world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=0, changed=False))
+            for i in world.alive:  # ... and the teacher's plans are the defenders' plans
+                world.handle(Plan(sender=i, episode=config.episode, tick=d.tick, intruder_ids=plans[i]))
+        pending = world.step()
+        assert not any(isinstance(o, KillRequest) for o in pending)
+    return world.success, decided

@@ -1,0 +1,53 @@
+"""What a defender senses: the one definition, used by ``WorldCore`` and by the data set.
+
+A defender at angle a (segment c = segment_of_angle(a)) observing m zones sees the
+segments ``protocol.geometry.zone_segments(c, m, n)``: the other alive defenders whose
+segment lies there, and every live intruder (not yet captured, arriving after now) whose
+arrival segment lies there, with its time to arrival. The auction's task universe is
+every live intruder, whoever sees it (``Observation.auction_ids``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from protocol.geometry import segment_of_angle, segment_zone, wrap_angle
+from protocol.messages import Observation
+
+from .scenario import Scenario
+
+__all__ = ["live_intruders", "observe", "seen_intruders"]
+
+
+def live_intruders(scenario: Scenario, time_s: float, resolved: np.ndarray) -> np.ndarray:
+    """Ids of the intruders still in play at ``time_s``: not resolved, arriving later."""
+    return np.flatnonzero(~resolved & (scenario.arrival_times > time_s))
+
+
+def seen_intruders(scenario: Scenario, angle: float, m: int, live: np.ndarray) -> np.ndarray:
+    """The ids among ``live`` in the m zones of a defender at ``angle``."""
+    if live.size == 0:
+        return live
+    own = int(segment_of_angle(angle, scenario.n_segments))
+    return live[segment_zone(own, scenario.intruder_segments[live], m, scenario.n_segments) >= 0]
+
+
+def observe(scenario: Scenario, m: int, time_s: float, angles: Mapping[int, float], alive: Sequence[int],
+            resolved: np.ndarray, defender: int, episode: int, tick: int) -> Observation:
+    """The ``Observation`` defender ``defender`` (alive, at ``angles[defender]``) gets now."""
+    n = scenario.n_segments
+    own = int(segment_of_angle(angles[defender], n))
+    seen_d = []
+    for j in alive:
+        if j != defender:
+            s = int(segment_of_angle(angles[j], n))
+            if segment_zone(own, s, m, n) >= 0:
+                seen_d.append((j, s))
+    live = live_intruders(scenario, time_s, resolved)
+    seen_i = tuple((int(j), int(scenario.intruder_segments[j]), float(scenario.arrival_times[j] - time_s))
+                   for j in seen_intruders(scenario, angles[defender], m, live).tolist())
+    return Observation(episode=episode, tick=tick, time_s=time_s, defender_id=defender,
+                       own_angle=float(wrap_angle(angles[defender])), own_segment=own, defenders=tuple(seen_d),
+                       intruders=seen_i, auction_ids=tuple(int(j) for j in live), alive=tuple(alive))
