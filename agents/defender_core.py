@@ -63,7 +63,7 @@ from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, T
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 
-__all__ = ["DefenderCore", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
+__all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_URGENCY", "DefenderCore", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
            "DefenderOutput", "SHARE_ROUND"]
 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
@@ -85,6 +85,9 @@ class Labeller(Protocol):
 #: on validation scenarios of seed 2 (``dpdp priority-sweep``; results/priority_sweep.md).
 DEFAULT_BONUS = 1.0
 DEFAULT_URGENCY = 30.0
+#: Neighbour-effect weight per pipeline: the paper's pipeline's from ``dpdp alpha-sweep
+#: --seed 2`` (results/alpha_sweep.md), the priority pipeline's from ``dpdp priority-sweep``.
+DEFAULT_ALPHA = {"paper": 1.0, "priority": 0.0}
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,8 @@ class DefenderSettings:
         confidence: priority pipeline: "soft" (calibrated probability) or "hard" (0/1 label).
         bonus: priority pipeline: rad of score per unit of confidence.
         urgency: priority pipeline: rad of score per second of arrival time (earlier first).
+        alpha: the neighbour effect's weight in [0, 1] (paper, eq. l_eff), on the labels or
+            confidences; None: the pipeline's default (``DEFAULT_ALPHA``).
         encoding: the spike encoding its network was trained with.
         share_observations: broadcast what it sees to its neighbours.
     """
@@ -108,11 +113,17 @@ class DefenderSettings:
     confidence: Literal["soft", "hard"] = "soft"
     bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
     urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
+    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] | None = None
     encoding: EncodingParams = field(default_factory=EncodingParams)
     share_observations: bool = True
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
+
+    @property
+    def neighbour_alpha(self) -> float:
+        """The neighbour effect's weight in use (``alpha`` or the pipeline's default)."""
+        return DEFAULT_ALPHA[self.pipeline] if self.alpha is None else self.alpha
 
 
 @dataclass(frozen=True)
@@ -311,7 +322,7 @@ class DefenderCore:
         for seg, _ in known.values():
             present[seg] = True
         seg_labels = zone_labels_to_segments(d.labels, obs.own_segment, n)
-        l_eff = effective_labels(seg_labels, present, self.start.alpha)
+        l_eff = effective_labels(seg_labels, present, self.settings.neighbour_alpha)
         tasks = []
         for tid in obs.auction_ids:
             seg, tta = known.get(int(tid), (0, 0.0))  # unknown details: never bid on (not allowed)

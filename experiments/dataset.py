@@ -41,7 +41,7 @@ from protocol.messages import Observation
 from protocol.schema import Bounds
 from worldsim.params import WorldParams
 from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig
+from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
 
 from .artifacts import default_dataset_path, load_toml
 from .progress import Progress
@@ -57,7 +57,8 @@ class DatasetConfig:
     """How a data set is made.
 
     Attributes:
-        n_scenarios: scenarios solved by the teacher (paper: 10,000).
+        n_scenarios: scenarios solved by the teacher (paper: 10,000 at t = 0; default 3,000
+            rollouts of about 40 decisions x defenders each).
         n_train: samples in the training split, taken first (paper: 10,000 of 50,000).
         teacher: "expert" (the paper's) or "optimal" (the exact optimum).
         seed: run seed; scenario k is ``episode_scenario(world, seed, k)``.
@@ -68,12 +69,12 @@ class DatasetConfig:
         encoding: the spike encoding.
     """
 
-    n_scenarios: Annotated[int, Bounds(ge=1, le=10_000_000)] = 10_000
-    n_train: Annotated[int, Bounds(ge=0)] = 10_000
+    n_scenarios: Annotated[int, Bounds(ge=1, le=10_000_000)] = 3_000
+    n_train: Annotated[int, Bounds(ge=0)] = 100_000
     teacher: Literal["expert", "optimal"] = "expert"
     seed: Annotated[int, Bounds(ge=0)] = 0
-    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
-    replan_on_sight: bool = False
+    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
+    replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
     tick_s: Annotated[float, Bounds(gt=0.0, le=1e3)] = 0.1
     world: WorldParams = field(default_factory=WorldParams)
     encoding: EncodingParams = field(default_factory=EncodingParams)

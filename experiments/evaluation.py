@@ -41,7 +41,7 @@ from worldsim.optimal import optimal_plans
 from worldsim.params import WorldParams
 from worldsim.partitioning import adaptive_plans, naive_plans
 from worldsim.scenario import Scenario, episode_scenario, load_scenario
-from worldsim.world_core import DEFAULT_ALPHA, DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
+from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
 
 from .artifacts import load_model_for
 from .inprocess import run_episode
@@ -65,7 +65,7 @@ class PolicySpec:
         name: a CENTRAL or REPLANNING policy, or "dsl".
         observation: "partial" or "full" (dsl, and the replanning policies' decision times).
         model_path: MLC-SEFRON file (dsl with network labels).
-        alpha: neighbour-effect weight (dsl).
+        alpha: neighbour-effect weight (dsl; None: the pipeline's default).
         pipeline: "priority" or "paper" (dsl; ``agents.defender_core``).
         labels: where a DSL defender's zone labels come from: "network" (its MLC-SEFRON),
             or, as ablations, "expert" (the expert re-solved from the world's state at each
@@ -83,7 +83,7 @@ class PolicySpec:
     name: str
     observation: Literal["partial", "full"] = "partial"
     model_path: str = ""
-    alpha: float = DEFAULT_ALPHA
+    alpha: float | None = None
     pipeline: Literal["priority", "paper"] = "priority"
     labels: Literal["network", "expert", "seen"] = "network"
     confidence: Literal["soft", "hard"] = "soft"
@@ -109,14 +109,14 @@ class PolicySpec:
 
     def episode_config(self, seed: int, k: int, n_defenders: int) -> EpisodeConfig:
         victims = stream(seed, Stream.FAULTS, k).choice(n_defenders, min(self.kills, n_defenders), replace=False)
-        return EpisodeConfig(seed=seed, episode=k, sensing_zones=self.zones, alpha=self.alpha,
+        return EpisodeConfig(seed=seed, episode=k, sensing_zones=self.zones,
                              channel=ChannelParams(loss=self.loss), round_s=self.round_s, replan_s=self.replan_s,
                              replan_on_sight=self.replan_on_sight,
                              kills=tuple((int(i), self.kill_time) for i in sorted(victims.tolist())))
 
     def defender_settings(self) -> DefenderSettings:
         return DefenderSettings(zones=self.zones, pipeline=self.pipeline, confidence=self.confidence,
-                                bonus=self.bonus, urgency=self.urgency)
+                                bonus=self.bonus, urgency=self.urgency, alpha=self.alpha)
 
 
 class SeenLabels:

@@ -1,8 +1,9 @@
 """The in-process driver: one episode of WorldCore + DefenderCores in a plain loop.
 
 It calls the same cores in the same protocol order as the Zenoh swarm, and routes every
-message through the same codec (encode, then decode) and the same receiver-side channel
-model (inside DefenderCore), so a lock-step swarm episode gives exactly this result for
+message through the same codec (each message is encoded and decoded once, and the
+decoded message is delivered to each receiver) and the same receiver-side channel model
+(inside DefenderCore), so a lock-step swarm episode gives exactly this result for
 the same seed, with or without injected faults (tests/swarm/test_swarm_equivalence.py).
 
 Routing: world broadcasts go to every alive defender, observations to their defender,
@@ -60,7 +61,7 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
         raise ValueError(f"need {n} models, got {len(models)}")
     defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
     alive = set(range(n))
-    queue: deque[tuple[int, bytes]] = deque()  # (receiver, bytes); receiver -1 is the world
+    queue: deque[tuple[int, object]] = deque()  # (receiver, message); receiver -1 is the world
     sent = 0
 
     def from_world(outs) -> None:
@@ -70,34 +71,33 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
                 from_world(world.defender_lost(o.defender))
             elif isinstance(o, ToDefender):
                 if o.defender in alive:
-                    queue.append((o.defender, encode(o.msg)))
+                    queue.append((o.defender, decode(encode(o.msg))))
             elif isinstance(o, Broadcast):
-                data = encode(o.msg)
+                msg = decode(encode(o.msg))
                 for i in sorted(alive):
-                    queue.append((i, data))
+                    queue.append((i, msg))
             else:  # pragma: no cover - WorldCore returns only these
                 raise TypeError(f"unexpected world output {o!r}")
 
     def from_defender(i: int, outs) -> None:
         for o in outs:
-            data = encode(o.msg)
+            msg = decode(encode(o.msg))
             if isinstance(o, WorldOut):
-                queue.append((-1, data))
+                queue.append((-1, msg))
             elif isinstance(o, PeerOut):
                 for j in sorted(alive):
                     if j != i:
-                        queue.append((j, data))
+                        queue.append((j, msg))
 
     from_world(world.start())
     while True:
         while queue:
             if delivery_rng is not None and len(queue) > 1:
                 queue.rotate(-int(delivery_rng.integers(len(queue))))
-            target, data = queue.popleft()
+            target, msg = queue.popleft()
             sent += 1
             if sent > max_messages:
                 raise RuntimeError(f"episode exceeded {max_messages} messages (tick {world.tick})")
-            msg = decode(data)
             if target < 0:
                 from_world(world.handle(msg))
             elif target in alive:

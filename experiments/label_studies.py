@@ -6,7 +6,7 @@
   assign) + b) against label accuracy, macro-F1 and micro-F1 on a validation set of its
   own seed (default 2; training used seed 0, the reported tables use seed 1), and
   optionally the DSL success on validation scenarios (the paper's pipeline, whose gate
-  the bias moves); the chosen bias is the one with the best micro-F1 (a classifier
+  the bias moves, deciding once at t = 0 as the paper does); the chosen bias is the one with the best micro-F1 (a classifier
   criterion, not the DSL's).
 
 Trained on the expert's labels, which are noisy given one defender's view, the network
@@ -80,8 +80,9 @@ def operating_point_table(mode: str, model: MLCSefron, model_path: Path, biases:
             for alpha in (0.0, 0.5):
                 if dsl_episodes:
                     s = [run_episode(episode_scenario(WorldParams(), validation_seed, k), model,
-                                     EpisodeConfig(seed=validation_seed, episode=k, sensing_zones=m, alpha=alpha),
-                                     DefenderSettings(zones=m, pipeline="paper")).success
+                                     EpisodeConfig(seed=validation_seed, episode=k, sensing_zones=m, replan_s=0.0,
+                                                   replan_on_sight=False),
+                                     DefenderSettings(zones=m, pipeline="paper", alpha=alpha)).success
                          for k in range(dsl_episodes)]
                     row.append(float(np.mean(s)))
                 else:

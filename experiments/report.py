@@ -9,6 +9,7 @@ configs, the model files with their digests and the code version.
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 from dataclasses import dataclass, field
@@ -106,12 +107,13 @@ def write_table(table: Table, out_dir: str | Path, prov: dict) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     prov = {**prov, **table.extra}
-    csv = out / f"{table.name}.csv"
-    with open(csv, "w") as fh:
+    csv_path = out / f"{table.name}.csv"
+    with open(csv_path, "w", newline="") as fh:
         fh.write(f"# {json.dumps(prov, sort_keys=True)}\n")
-        fh.write(",".join(table.header) + "\n")
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(table.header)
         for r in table.rows:
-            fh.write(",".join(_cell(v, 4) for v in r) + "\n")
+            writer.writerow([_cell(v, 4) for v in r])
     lines = [f"# {table.title}", "", "| " + " | ".join(table.header) + " |", "|" + "---|" * len(table.header)]
     lines += ["| " + " | ".join(_cell(v, 2) for v in r) + " |" for r in table.rows]
     if table.notes:
@@ -119,7 +121,7 @@ def write_table(table: Table, out_dir: str | Path, prov: dict) -> list[Path]:
     lines += ["", "Provenance:", "", "```json", json.dumps(prov, indent=1, sort_keys=True), "```", ""]
     md = out / f"{table.name}.md"
     md.write_text("\n".join(lines))
-    written = [csv, md]
+    written = [csv_path, md]
     if table.figure is not None:
         png = out / f"{table.name}.png"
         plot(table, png)

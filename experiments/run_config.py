@@ -9,7 +9,7 @@ field here and one flag there.
 
 Sections: ``world`` (the scenario distribution and team size, ``worldsim.params``),
 ``team`` (what the defenders observe, which network, how they bid), the episode's
-decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``alpha``, ``replan_s``,
+decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``replan_s``,
 ``replan_on_sight``, ``round_s``, ``kills``), ``channel`` (the seeded channel model, ``protocol.channel``),
 ``clock`` (wall-clock timeouts: never change what the algorithm decides) and ``zenoh``
 (the session settings shared by every process; each process adds its own endpoints).
@@ -33,7 +33,7 @@ from protocol.transport import ZenohConfig
 from worldsim.node import WorldSettings
 from worldsim.params import WorldParams
 from worldsim.scenario import Scenario, episode_scenario
-from worldsim.world_core import DEFAULT_ALPHA, DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
+from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
 
 from .provenance import config_digest
 
@@ -54,6 +54,7 @@ class TeamConfig:
     confidence: priority pipeline: "soft" (calibrated probabilities) or "hard" (0/1 labels).
     bonus: priority pipeline: score per unit of confidence, rad.
     urgency: priority pipeline: score per second of arrival time, rad/s (earlier first).
+    alpha: the neighbour effect's weight in [0, 1]; None: the pipeline's default.
     """
 
     observation: Literal["partial", "full"] = "partial"
@@ -62,6 +63,7 @@ class TeamConfig:
     confidence: Literal["soft", "hard"] = "soft"
     bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
     urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
+    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] | None = None
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
@@ -76,7 +78,7 @@ class TeamConfig:
 
     def defender_settings(self) -> DefenderSettings:
         return DefenderSettings(zones=self.zones, pipeline=self.pipeline, confidence=self.confidence,
-                                bonus=self.bonus, urgency=self.urgency)
+                                bonus=self.bonus, urgency=self.urgency, alpha=self.alpha)
 
 
 @dataclass(frozen=True)
@@ -104,7 +106,7 @@ class ClockConfig:
 @dataclass(frozen=True)
 class RunConfig:
     """Everything a run's processes agree on (module doc). Units: seconds of simulated
-    time unless a name says otherwise; ``alpha`` is dimensionless in [0, 1]."""
+    time unless a name says otherwise."""
 
     run_id: Annotated[str, MaxLen(64, min=1)] = "local"
     seed: Annotated[int, Bounds(ge=0)] = 0
@@ -114,7 +116,6 @@ class RunConfig:
     timing: Literal["lockstep", "realtime"] = "lockstep"
     tick_s: Annotated[float, Bounds(gt=0.0, le=1e3)] = 0.1
     max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
-    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] = DEFAULT_ALPHA
     replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
     round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
@@ -185,7 +186,7 @@ class RunConfig:
         """The world's config of episode ``episode`` (crash faults apply to episode 0 only)."""
         return EpisodeConfig(run_id=self.run_id, seed=self.seed, episode=episode, sensing_zones=self.team.zones,
                              tick_s=self.tick_s, channel=self.channel, max_cbba_rounds=self.max_cbba_rounds,
-                             alpha=self.alpha, replan_s=self.replan_s, replan_on_sight=self.replan_on_sight,
+                             replan_s=self.replan_s, replan_on_sight=self.replan_on_sight,
                              round_s=self.round_s,
                              timing_mode=self.timing, kills=self.kills if episode == 0 else (),
                              config_digest=self.digest())

@@ -1,16 +1,22 @@
-"""The paper's studies as pure functions: settings in, a ``report.Table`` out.
+"""The paper's studies (and the ones that explain them) as pure functions: settings in, a
+``report.Table`` out.
 
 Each study evaluates policies on the same evaluation scenarios (``experiments.evaluation``)
-and returns its table (with a figure where the paper has one); the commands under
+and returns its table (with a figure where there is one); the commands under
 ``experiments.commands`` only parse flags, call one of these and write the table with
-``report.write_table``.
+``report.write_table``. Two DSL pipelines appear side by side (``agents.defender_core``):
 
-- ``table1``: expert vs DSL, with and without the neighbour effect (paper Table I);
-- ``table2``: mean and 3 sigma over many runs, with the partitioning baselines (Table II);
-- ``scalability``: success against team size, networks trained with 5 (Fig. 6);
-- ``alpha_sweep``: DSL success against the neighbour-effect weight;
-- ``ablation``: the same pipeline with the network's, the expert's and all-seen labels;
-- ``faults``: DSL success under message loss, latency and crashed defenders.
+- the **paper's** (``PAPER``): the network's labels gate which intruders a defender may bid
+  on, the paper's cost, one decision at t = 0, as the paper describes it;
+- the **priority** pipeline, re-deciding over time (the defaults of ``PolicySpec``): the
+  network's calibrated confidence is a bonus on a capture-aware score over every intruder
+  a defender knows. Its *all-seen* control is the same pipeline with a confidence of 1
+  for every observed intruder (no learning): the learning earns its place only where the
+  network beats it.
+
+Studies: ``table1`` (paper Table I), ``table2`` (Table II), ``scalability`` (Fig. 6),
+``alpha_sweep`` and ``priority_sweep`` (how the defaults were chosen, on validation seed
+2), ``ablation`` (labels and pipelines crossed), ``faults`` (loss, latency, crashes).
 """
 
 from __future__ import annotations
@@ -20,122 +26,202 @@ from pathlib import Path
 
 import numpy as np
 
-from worldsim.world_core import DEFAULT_ALPHA
-
 from .artifacts import load_model_for, resolve_model_path
 from .evaluation import PolicySpec, success_of
 from .report import Figure, Panel, Series, Table, mean_3sigma, provenance
 
-__all__ = ["StudySettings", "table1", "table2", "scalability", "alpha_sweep", "ablation", "faults"]
+__all__ = ["StudySettings", "PAPER", "ONCE", "table1", "table2", "scalability", "alpha_sweep", "priority_sweep",
+           "ablation", "faults"]
 
 MODES = ("full", "partial")
+#: One decision at t = 0 (plus re-auctions after losses), as the paper's DSL.
+ONCE = {"replan_s": 0.0, "replan_on_sight": False}
+#: The paper's pipeline as the paper runs it: labels gate the tasks, its cost, t = 0 only.
+PAPER = {"pipeline": "paper", **ONCE}
 
 
 @dataclass(frozen=True, eq=False)
 class StudySettings:
     """What every study shares: ``episodes`` evaluation scenarios of seed ``seed``, the
-    MLC-SEFRON file per observation mode (``models``; empty: the shipped ones), the DSL's
-    CBBA ``score`` and the number of worker processes."""
+    MLC-SEFRON file per observation mode (``models``; empty: the shipped ones) and the
+    number of worker processes."""
 
     episodes: int
     seed: int = 1
-    models: dict[str, str] = field(default_factory=dict)
-    score: str = "paper"
+    models: dict[str, str | None] = field(default_factory=dict)
     workers: int = 1
 
     def model(self, mode: str) -> str:
         """The model path of ``mode``, checked now (one clear error, not one in a worker)."""
         path = resolve_model_path(mode, self.models.get(mode))
-        load_model_for(mode, path)
+        load_model_for(mode, path, calibrated=True)
         return str(path)
 
-    def dsl(self, mode: str, alpha: float, **changes) -> PolicySpec:
-        return PolicySpec("dsl", mode, self.model(mode), alpha, self.score, **changes)
-
-    def mean(self, spec: PolicySpec, n_defenders: int | None = None, seed: int | None = None) -> float:
-        return float(self.success(spec, n_defenders, seed).mean())
+    def dsl(self, mode: str, **changes) -> PolicySpec:
+        """The DSL with the network of ``mode`` (priority pipeline defaults unless changed)."""
+        labels = changes.get("labels", "network")
+        return PolicySpec("dsl", mode, self.model(mode) if labels == "network" else "", **changes)
 
     def success(self, spec: PolicySpec, n_defenders: int | None = None, seed: int | None = None) -> np.ndarray:
         return success_of(spec, self.episodes, self.seed if seed is None else seed, n_defenders=n_defenders,
                           workers=self.workers)
 
+    def mean(self, spec: PolicySpec, n_defenders: int | None = None, seed: int | None = None) -> float:
+        return float(self.success(spec, n_defenders, seed).mean())
+
     def provenance(self, **fields) -> dict:
         models = {mode: resolve_model_path(mode, self.models.get(mode)) for mode in MODES}
-        return provenance(models, episodes=self.episodes, seed=self.seed, score=self.score, **fields)
+        return provenance(models, episodes=self.episodes, seed=self.seed, **fields)
 
 
-def table1(s: StudySettings, alpha: float = DEFAULT_ALPHA) -> Table:
+def _defaults() -> dict:
+    d = PolicySpec("dsl")
+    return {"bonus": d.bonus, "urgency": d.urgency, "replan_s": d.replan_s, "replan_on_sight": d.replan_on_sight,
+            "alpha_priority": d.defender_settings().neighbour_alpha,
+            "alpha_paper": replace(d, pipeline="paper").defender_settings().neighbour_alpha}
+
+
+def table1(s: StudySettings) -> Table:
+    """Expert vs the paper's DSL (without / with the neighbour effect) vs the priority DSL
+    and its all-seen control, both observation modes (paper Table I)."""
     expert, optimum = s.mean(PolicySpec("expert")), s.mean(PolicySpec("optimal"))
     rows = []
     for mode in MODES:
-        dsl = s.mean(s.dsl(mode, 0.0))
-        nb = s.mean(s.dsl(mode, alpha))
-        rows.append([f"{mode} observation", expert, dsl, nb, 100 * nb / expert, optimum])
+        paper = s.mean(s.dsl(mode, **PAPER, alpha=0.0))
+        paper_nb = s.mean(s.dsl(mode, **PAPER))
+        dsl = s.mean(s.dsl(mode))
+        seen = s.mean(s.dsl(mode, labels="seen"))
+        rows.append([f"{mode} observation", expert, paper, paper_nb, dsl, seen, dsl - seen, 100 * dsl / expert,
+                     optimum])
+    d = _defaults()
     return Table("table1", f"Table I: success % over {s.episodes} scenarios (seed {s.seed})",
-                 ["observation", "expert", "DSL", f"DSL+nb (alpha={alpha})", "learning efficiency %", "optimum"], rows,
-                 "The expert and the optimum are centralised and see everything; they do not depend on the "
-                 "observation mode, so both rows show the same value.", extra={"alpha": alpha})
+                 ["observation", "expert", "paper DSL", f"paper DSL + nb (alpha={d['alpha_paper']})",
+                  "DSL (priority, MLC-SEFRON)", "same pipeline, all seen", "learning gain (points)",
+                  "learning efficiency %", "optimum"], rows,
+                 "Paper DSL: the network's labels gate the tasks, the paper's cost, one decision at t = 0. "
+                 "DSL (priority): every known intruder is a task, the network's calibrated confidence is a bonus "
+                 f"({d['bonus']} rad) on a capture-aware score with urgency {d['urgency']} rad/s, re-deciding every "
+                 f"{d['replan_s']} s{' and on first sightings' if d['replan_on_sight'] else ''}. All seen: the "
+                 "same pipeline with confidence 1 for every observed intruder (no learning). Learning gain = DSL "
+                 "minus all seen; learning efficiency = DSL / expert. The expert and the optimum are centralised and "
+                 "see everything, so both rows show the same value.", extra={"defaults": d})
 
 
-def table2(s: StudySettings, alpha: float = DEFAULT_ALPHA) -> Table:
+def table2(s: StudySettings) -> Table:
     cells = [("Naive partitioning", PolicySpec("naive")),
              ("Adaptive partitioning (reconstruction)", PolicySpec("adaptive")),
-             ("Expert (centralised)", PolicySpec("expert")),
-             ("DSL, full observation", s.dsl("full", alpha)),
-             ("DSL, partial observation", s.dsl("partial", alpha)),
-             ("Exact optimum", PolicySpec("optimal"))]
+             ("Expert (centralised, t = 0)", PolicySpec("expert")),
+             ("Expert (centralised, re-deciding)", PolicySpec("expert-replan")),
+             ("DSL, full observation", s.dsl("full")),
+             ("DSL, partial observation", s.dsl("partial")),
+             ("Paper DSL + nb, full observation", s.dsl("full", **PAPER)),
+             ("Paper DSL + nb, partial observation", s.dsl("partial", **PAPER)),
+             ("Exact optimum (t = 0)", PolicySpec("optimal"))]
     rows = [[label, *mean_3sigma(s.success(spec))] for label, spec in cells]
     return Table("table2", f"Table II: success % (mean, 3 sigma) over {s.episodes} runs (seed {s.seed})",
-                 ["policy", "mean success %", "3 sigma"], rows, extra={"alpha": alpha})
+                 ["policy", "mean success %", "3 sigma"], rows,
+                 "DSL = the priority pipeline re-deciding over time (Table I); the re-deciding expert plans at the same "
+                 "decision times. 3 sigma is of the per-scenario success.", extra={"defaults": _defaults()})
 
 
-def scalability(s: StudySettings, teams: list[int], alpha: float = DEFAULT_ALPHA) -> Table:
+def scalability(s: StudySettings, teams: list[int]) -> Table:
     rows = []
     for size in teams:
         row = [size, s.mean(PolicySpec("expert"), size), s.mean(PolicySpec("optimal"), size)]
-        row += [s.mean(s.dsl(mode, alpha), size) for mode in ("partial", "full")]
+        for mode in ("partial", "full"):
+            row += [s.mean(s.dsl(mode), size), s.mean(s.dsl(mode, labels="seen"), size)]
         rows.append(row)
     panels = tuple(Panel(0, (Series(1, "Expert (STMTA)"), Series(col, "DSL (trained with 5)", "-s"),
-                             Series(2, "Exact optimum", ":", color="gray")), "defenders",
+                             Series(col + 1, "same pipeline, all seen", "--", color="gray"),
+                             Series(2, "Exact optimum", ":", color="black")), "defenders",
                          "success %" if col == 3 else "", title, legend=col == 3)
-                   for col, title in ((3, "(a) partial observation"), (4, "(b) full observation")))
+                   for col, title in ((3, "(a) partial observation"), (5, "(b) full observation")))
     return Table("scalability", f"Scalability: success % vs team size ({s.episodes} scenarios each, seed {s.seed})",
-                 ["defenders", "expert", "optimum", "DSL partial", "DSL full"], rows,
-                 "DSL networks were trained with 5 defenders and not retrained.",
-                 Figure(panels, size=(9.0, 3.6), sharey=True), extra={"alpha": alpha, "teams": teams})
+                 ["defenders", "expert", "optimum", "DSL partial", "all seen partial", "DSL full", "all seen full"],
+                 rows, "DSL networks were trained with 5 defenders and not retrained.",
+                 Figure(panels, size=(9.0, 3.6), sharey=True), extra={"teams": teams, "defaults": _defaults()})
 
 
 def alpha_sweep(s: StudySettings, alphas: list[float]) -> Table:
-    rows = [[a, s.mean(s.dsl("partial", a)), s.mean(s.dsl("full", a))] for a in alphas]
-    best = {mode: rows[int(np.argmax([r[i] for r in rows]))][0] for i, mode in ((1, "partial"), (2, "full"))}
-    figure = Figure((Panel(0, (Series(1, "partial"), Series(2, "full", "-s")), "alpha (neighbour effect)",
-                           "DSL success %"),))
+    """The neighbour-effect weight in both pipelines (the paper's at t = 0, the priority one re-deciding)."""
+    rows = []
+    for a in alphas:
+        rows.append([a] + [s.mean(s.dsl(mode, alpha=a, **extra)) for extra in (PAPER, {})
+                           for mode in ("partial", "full")])
+    best = {name: rows[int(np.argmax([(r[i] + r[i + 1]) / 2 for r in rows]))][0]
+            for i, name in ((1, "paper"), (3, "priority"))}
+    figure = Figure((Panel(0, (Series(1, "paper, partial"), Series(2, "paper, full", "-s"),
+                               Series(3, "priority, partial", "--o"), Series(4, "priority, full", "--s")),
+                           "alpha (neighbour effect)", "DSL success %"),))
     return Table("alpha_sweep", f"Neighbour effect: DSL success % vs alpha ({s.episodes} scenarios, seed {s.seed})",
-                 ["alpha", "DSL partial", "DSL full"], rows,
-                 f"Best alpha: partial {best['partial']}, full {best['full']}.", figure, extra={"alphas": alphas})
+                 ["alpha", "paper partial", "paper full", "priority partial", "priority full"], rows,
+                 f"Best alpha (mean of both modes): paper pipeline {best['paper']}, priority pipeline "
+                 f"{best['priority']}.", figure, extra={"alphas": alphas, "best": best})
 
 
-def ablation(s: StudySettings, alpha: float = DEFAULT_ALPHA) -> Table:
+def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float],
+                   replans: list[tuple[float, bool]]) -> Table:
+    """The priority pipeline's score weights and decision times, with the network and with
+    all-seen labels. Rows: every (bonus, urgency) at the default decision times, then every
+    (replan_s, on sight) at the best (bonus, urgency) of the network."""
+    d = _defaults()
+    rows = []
+
+    def row(bonus, urgency, replan_s, sight):
+        knobs = {"bonus": bonus, "urgency": urgency, "replan_s": replan_s, "replan_on_sight": sight}
+        net = [s.mean(s.dsl(mode, **knobs)) for mode in ("partial", "full")]
+        seen = [s.mean(s.dsl(mode, labels="seen", **knobs)) for mode in ("partial", "full")]
+        return [bonus, urgency, replan_s, str(sight), *net, float(np.mean(net)), *seen, float(np.mean(seen))]
+
+    for u in urgencies:
+        for b in bonuses:
+            rows.append(row(b, u, d["replan_s"], d["replan_on_sight"]))
+    best = max(rows, key=lambda r: r[6])
+    for replan_s, sight in replans:
+        if (replan_s, str(sight)) != (best[2], best[3]):
+            rows.append(row(best[0], best[1], replan_s, sight))
+    chosen = max(rows, key=lambda r: r[6])
+    return Table("priority_sweep", f"Priority pipeline: score weights and decision times ({s.episodes} validation "
+                 f"scenarios, seed {s.seed})",
+                 ["bonus (rad)", "urgency (rad/s)", "replan_s", "on sight", "network partial", "network full",
+                  "network mean", "all seen partial", "all seen full", "all seen mean"], rows,
+                 f"Best mean with the network: bonus {chosen[0]}, urgency {chosen[1]}, replan every {chosen[2]} s, "
+                 f"on first sightings {chosen[3]}. With all-seen labels the bonus is the same for every observed "
+                 "intruder.", extra={"chosen": chosen[:4]})
+
+
+def ablation(s: StudySettings) -> Table:
+    """The same pipelines with four sources of zone labels, both modes."""
     expert, optimum = s.mean(PolicySpec("expert")), s.mean(PolicySpec("optimal"))
+    variants = [("paper, t = 0, alpha 0", {**PAPER, "alpha": 0.0}), ("paper, t = 0, nb", PAPER),
+                ("priority, t = 0", ONCE), ("priority, re-deciding", {}),
+                ("priority, re-deciding, no urgency", {"urgency": 0.0})]
+    sources = [("network", {}), ("network 0/1", {"confidence": "hard"}), ("all seen", {"labels": "seen"}),
+               ("expert", {"labels": "expert"})]
     rows = []
     for mode in MODES:
-        row = [f"{mode} observation"]
-        for labels in ("network", "expert", "seen"):
-            for a in (0.0, alpha):
-                row.append(s.mean(s.dsl(mode, a, labels=labels)))
-        rows.append(row + [expert, optimum])
-    a = alpha
-    header = ["observation", "MLC-SEFRON labels", f"MLC-SEFRON, alpha={a}", "expert labels", f"expert labels, alpha={a}",
-              "all seen", f"all seen, alpha={a}", "expert", "optimum"]
-    return Table("ablation", f"DSL with three sources of zone labels, success % over {s.episodes} scenarios "
+        replan = s.mean(PolicySpec("expert-replan", mode))
+        for name, extra in variants:
+            cells = []
+            for _, src in sources:
+                if extra.get("pipeline") == "paper" and src.get("confidence") == "hard":
+                    cells.append(float("nan"))  # the paper's pipeline always uses 0/1 labels
+                    continue
+                cells.append(s.mean(s.dsl(mode, **extra, **src)))
+            rows.append([mode, name, *cells, cells[0] - cells[2], expert, replan, optimum])
+    header = ["observation", "pipeline", "MLC-SEFRON (soft)", "MLC-SEFRON (0/1)", "all seen", "expert labels",
+              "learning gain", "expert (t = 0)", "expert (re-deciding)", "optimum"]
+    return Table("ablation", f"DSL with four sources of zone labels, success % over {s.episodes} scenarios "
                  f"(seed {s.seed})", header, rows,
-                 "Expert labels = each defender's zone labels from the expert's plan at t = 0 (a perfect "
-                 "classifier); all seen = 1 for every observed zone holding an intruder.", extra={"alpha": a})
+                 "Expert labels = the expert's own assignment for that defender, re-solved from the world's state "
+                 "at each decision (a perfect classifier of the training labels). All seen = 1 for every observed "
+                 "zone holding an intruder. Learning gain = MLC-SEFRON (soft) minus all seen (for the paper's "
+                 "pipeline the network's labels are 0/1). nan: not applicable.", extra={"defaults": _defaults()})
 
 
 def faults(s: StudySettings, mode: str, losses: list[float], latencies_ms: list[float], crashes: list[int],
-           seeds: int = 3, kill_time: float = 2.0, alpha: float = DEFAULT_ALPHA) -> Table:
-    base = s.dsl(mode, alpha, kill_time=kill_time)
+           seeds: int = 3, kill_time: float = 2.0) -> Table:
+    base = s.dsl(mode, kill_time=kill_time)
     sweeps = [("loss", "loss", losses, lambda v: {"loss": v}),
               ("latency_ms", "latency (ms)", latencies_ms, lambda v: {"round_s": v / 1000.0}),
               ("crashes", "defenders killed", crashes, lambda v: {"kills": v})]
@@ -151,5 +237,5 @@ def faults(s: StudySettings, mode: str, losses: list[float], latencies_ms: list[
     return Table("faults", f"DSL ({mode} observation) under faults, {s.episodes} scenarios x {seeds} seeds per cell",
                  ["fault", "value", "mean success %", "std over seeds", "seeds"], rows,
                  figure=Figure(panels, size=(11.0, 3.4), sharey=True),
-                 extra={"observation": mode, "alpha": alpha, "seeds": seeds, "kill_time": kill_time,
-                        "driver": "in-process lock-step"})
+                 extra={"observation": mode, "seeds": seeds, "kill_time": kill_time,
+                        "driver": "in-process lock-step", "defaults": _defaults()})

@@ -1,18 +1,29 @@
 """Training an MLC-SEFRON on a data set of ``dpdp generate`` (the library behind ``dpdp train``).
 
 The presentation order is seeded (a fresh permutation per epoch from ``order_seed``;
-None keeps the data set's order). The paper's update rule (eqs. d1/d2) does not converge
-on this data (its label accuracy falls with every epoch), so the default is the authors'
-toolbox rule applied to each zone's neuron pair with a 0.2 ms margin (agents.mlc_sefron;
-README). ``oversample_seed`` balances rare zones with the spike-aware SMOTE of
-agents.oversample, as the paper does; it did not help here. The model file records its
-parameters, the observation mode, the data set's digest and the code version, so a
-defender of another observation mode refuses it.
+None keeps the data set's order). ``update_rule``: the authors' toolbox rule applied to
+each zone's neuron pair (default) or the paper's eqs. d1/d2 (agents.mlc_sefron; the
+training study compares them). ``oversample_seed`` balances rare zones with the
+spike-aware SMOTE of agents.oversample, as the paper does.
+
+After training, the network's margins are calibrated (per-zone Platt scaling,
+``MLCSefron.calibrate``) on a held-out data set drawn like the training data but from
+the validation seed (default 2, ``calibration_scenarios`` scenarios), so its
+``predict_proba`` is a probability the priority pipeline can use as a confidence. With
+``select_episodes`` > 0 the weights of the epoch with the best held-out DSL success (the
+default pipeline on that many validation episodes) are kept: epochs chosen by what the
+network is for, not by label accuracy.
+
+The model file records its parameters, the observation mode, the data set's digest, the
+calibration and selection and the code version, so a defender of another observation
+mode refuses it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import tempfile
+from dataclasses import dataclass
 import time
 from pathlib import Path
 from typing import Callable
@@ -25,10 +36,10 @@ from agents.sefron import SefronParams
 from protocol.errors import ConfigError
 from protocol.seeds import Stream, stream
 
-from .dataset import load_dataset
+from .dataset import DatasetConfig, generate_dataset, load_dataset
 from .provenance import code_version, file_digest
 
-__all__ = ["DEFAULT_EPOCHS", "train_model", "train_file"]
+__all__ = ["DEFAULT_EPOCHS", "train_model", "train_file", "log_loss", "TrainingCandidate", "training_table"]
 
 #: Epochs with the best held-out label accuracy under the toolbox rule with T_m = 0.2 ms:
 #: ``dpdp train --observation MODE --epochs 20 --holdout 2000 --out /tmp/m.npz`` (README;
@@ -38,7 +49,8 @@ DEFAULT_EPOCHS = {"partial": 6, "full": 12}
 
 def train_model(X: np.ndarray, Y: np.ndarray, epochs: int, order_seed: int | None, oversample_seed: int | None,
                 update_rule: str = "toolbox", margin_ms: float = 0.2, progress=None,
-                holdout: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[MLCSefron, dict]:
+                holdout: tuple[np.ndarray, np.ndarray] | None = None,
+                on_model: Callable[[MLCSefron], None] | None = None) -> tuple[MLCSefron, dict]:
     """Fit an MLCSefron; returns the model and a summary of what was done.
 
     With ``holdout`` = (X, Y), the label accuracy on it after every epoch is recorded in
@@ -50,6 +62,8 @@ def train_model(X: np.ndarray, Y: np.ndarray, epochs: int, order_seed: int | Non
         X, Y = np.concatenate([X, Xn]), np.concatenate([Y, Yn])
     params = dataclasses.replace(SefronParams(), epochs=epochs, T_m=margin_ms)
     model = MLCSefron(params, shuffle_seed=order_seed, update_rule=update_rule)
+    if on_model is not None:
+        on_model(model)
     held: list[float] = []
 
     def on_epoch(epoch: int, n_epochs: int, acc: float) -> None:
@@ -69,12 +83,34 @@ def train_model(X: np.ndarray, Y: np.ndarray, epochs: int, order_seed: int | Non
     return model, summary
 
 
+def _calibration_data(ds_meta: dict, mode: str, seed: int, n_scenarios: int) -> tuple[np.ndarray, np.ndarray]:
+    config = DatasetConfig.from_dict({**ds_meta.get("config", {}), "seed": seed, "n_scenarios": n_scenarios,
+                                      "n_train": 0})
+    held = generate_dataset(config, (mode,))[mode]
+    return held.X_test, held.Y_test
+
+
+def _held_out_dsl(model: MLCSefron, mode: str, X_cal, Y_cal, seed: int, episodes: int, workers: int) -> float:
+    """The default DSL's mean success on validation episodes with ``model`` (calibrated on X_cal, Y_cal)."""
+    from .evaluation import PolicySpec, success_of
+
+    model.calibrate(X_cal, Y_cal)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "epoch.npz"
+        model.save(path, {"observation_mode": mode})
+        return float(success_of(PolicySpec("dsl", mode, str(path)), episodes, seed, workers=workers).mean())
+
+
 def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, order_seed: int | None = 0,
                update_rule: str = "toolbox", margin_ms: float = 0.2, oversample_seed: int | None = None,
-               holdout: int = 0, progress: Callable[[int, int, float], None] | None = None) -> tuple[MLCSefron, dict]:
-    """Train on the data set file ``data`` (of observation ``mode``) and write the model to
-    ``out``; returns the model and its metadata. ``holdout`` > 0 keeps the last N training
-    samples out and records their accuracy per epoch."""
+               holdout: int = 0, progress: Callable[[int, int, float], None] | None = None,
+               n_train: int = 0, calibration_seed: int = 2, calibration_scenarios: int = 300,
+               select_episodes: int = 0, workers: int = 1) -> tuple[MLCSefron, dict]:
+    """Train on the data set file ``data`` (of observation ``mode``), calibrate, and write the
+    model to ``out``; returns the model and its metadata. ``n_train`` > 0 uses only the
+    first N training samples; ``holdout`` > 0 keeps the last N of them out and records
+    their label accuracy per epoch; ``select_episodes`` > 0 keeps the epoch with the best
+    held-out DSL success (module doc)."""
     if not data.exists():
         raise ConfigError(f"{data}: no data set; run `dpdp generate` first")
     ds = load_dataset(data)
@@ -84,12 +120,36 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
     if epochs < 1:
         raise ConfigError(f"--epochs must be >= 1, got {epochs}")
     X, Y = ds.X_train, ds.Y_train
+    if n_train:
+        if not 0 < n_train <= X.shape[0]:
+            raise ConfigError(f"--n-train must be in 1..{X.shape[0]}, got {n_train}")
+        X, Y = X[:n_train], Y[:n_train]
     held = None
     if holdout:
         if not 0 < holdout < X.shape[0]:
             raise ConfigError(f"--holdout must be in 1..{X.shape[0] - 1}, got {holdout}")
         X, Y, held = X[:-holdout], Y[:-holdout], (X[-holdout:], Y[-holdout:])
-    model, summary = train_model(X, Y, epochs, order_seed, oversample_seed, update_rule, margin_ms, progress, held)
+    X_cal, Y_cal = _calibration_data(ds.meta, mode, calibration_seed, calibration_scenarios)
+    curve: list[float] = []
+    best: dict = {}
+    model_ref: list[MLCSefron] = []
+
+    def on_epoch(epoch: int, n_epochs: int, acc: float) -> None:
+        if select_episodes:
+            m = model_ref[0]
+            curve.append(_held_out_dsl(m, mode, X_cal, Y_cal, calibration_seed, select_episodes, workers))
+            if curve[-1] > best.get("dsl", -1.0):
+                best.update(dsl=curve[-1], epoch=epoch, weights=m.weights_.copy(), thresholds=m.thresholds_.copy())
+        if progress is not None:
+            progress(epoch, n_epochs, acc)
+
+    model, summary = train_model(X, Y, epochs, order_seed, oversample_seed, update_rule, margin_ms, on_epoch, held,
+                                 on_model=model_ref.append)
+    if select_episodes:
+        model.weights_, model.thresholds_ = best["weights"], best["thresholds"]
+        summary.update(selected_epoch=best["epoch"], held_out_dsl_success=curve, select_episodes=select_episodes)
+    model.calibrate(X_cal, Y_cal)
+    P = model.predict_proba(X_cal)
     meta = {
         "observation_mode": mode,
         "zones": int(ds.Y_train.shape[1]),
@@ -97,15 +157,86 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
         "dataset_config_digest": ds.meta.get("config_digest"),
         "dataset_seed": ds.meta.get("seed"),
         "teacher": ds.meta.get("teacher"),
+        "sampling": {k: ds.meta.get("config", {}).get(k) for k in ("replan_s", "replan_on_sight")},
         "encoding": ds.meta.get("config", {}).get("encoding"),
         "order_seed": order_seed,
         "update_rule": update_rule,
         "T_m_ms": margin_ms,
         "epochs": epochs,
         "oversample_seed": oversample_seed,
+        "calibration": {"seed": calibration_seed, "scenarios": calibration_scenarios, "samples": int(X_cal.shape[0]),
+                        "log_loss": log_loss(Y_cal, P)},
         "code_version": code_version(),
         **summary,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(out, meta)
     return model, meta
+
+
+def log_loss(Y: np.ndarray, P: np.ndarray) -> float:
+    """Mean binary cross-entropy of probabilities P against 0/1 labels Y (nats per label)."""
+    Yb = np.asarray(Y, dtype=bool)
+    P = np.clip(np.asarray(P, dtype=np.float64), 1e-12, 1 - 1e-12)
+    return float(-np.mean(np.where(Yb, np.log(P), np.log1p(-P))))
+
+
+@dataclass(frozen=True)
+class TrainingCandidate:
+    """One training configuration of the training study."""
+
+    update_rule: str = "toolbox"
+    margin_ms: float = 0.2
+    n_train: int = 0
+    epochs: int = 3
+    order_seed: int | None = 0
+    oversample: bool = False
+
+    @classmethod
+    def parse(cls, text: str) -> "TrainingCandidate":
+        """``rule=toolbox,margin=0.2,n=30000,epochs=3,order=0,smote=0`` (any subset, in any order)."""
+        names = {"rule": ("update_rule", str), "margin": ("margin_ms", float), "n": ("n_train", int),
+                 "epochs": ("epochs", int), "order": ("order_seed", int), "smote": ("oversample", lambda v: v == "1")}
+        values = {}
+        for item in filter(None, text.split(",")):
+            key, _, value = item.partition("=")
+            if key not in names:
+                raise ConfigError(f"training candidate {text!r}: unknown key {key!r}; known: {sorted(names)}")
+            field_name, kind = names[key]
+            try:
+                values[field_name] = kind(value)
+            except ValueError:
+                raise ConfigError(f"training candidate {text!r}: bad value for {key!r}") from None
+        return cls(**values)
+
+
+def training_table(mode: str, data: Path, candidates: list[TrainingCandidate], select_episodes: int = 100,
+                   calibration_seed: int = 2, calibration_scenarios: int = 300, workers: int = 1,
+                   report: Callable[[str], None] = print):
+    """Train every candidate (epochs chosen by held-out DSL success) and tabulate its held-out
+    label quality (micro-F1 of p > 0.5, log-loss) and DSL success; returns a report.Table."""
+    from .label_studies import micro_f1
+    from .report import Table
+
+    rows = []
+    for c in candidates:
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            model, meta = train_file(mode, data, Path(d) / "m.npz", c.epochs, c.order_seed, c.update_rule, c.margin_ms,
+                                     0 if c.oversample else None, n_train=c.n_train, calibration_seed=calibration_seed,
+                                     calibration_scenarios=calibration_scenarios, select_episodes=select_episodes,
+                                     workers=workers)
+        X_cal, Y_cal = _calibration_data(load_dataset(data).meta, mode, calibration_seed, calibration_scenarios)
+        f1 = micro_f1(Y_cal, model.predict_proba(X_cal) > 0.5)
+        rows.append([c.update_rule, c.margin_ms, meta["train_samples"], str(c.oversample), str(c.order_seed),
+                     meta["selected_epoch"], c.epochs, f1, meta["calibration"]["log_loss"],
+                     max(meta["held_out_dsl_success"]), round(time.perf_counter() - t0, 1)])
+        report(f"{c}: epoch {meta['selected_epoch']}/{c.epochs}, micro-F1 {f1:.3f}, log-loss "
+               f"{meta['calibration']['log_loss']:.4f}, held-out DSL {rows[-1][9]:.2f} %")
+    return Table(f"training_{mode}", f"Training the {mode}-observation MLC-SEFRON: held-out quality per configuration "
+                 f"({select_episodes} validation episodes of seed {calibration_seed} per epoch)",
+                 ["update rule", "T_m (ms)", "train samples", "SMOTE", "order seed", "selected epoch", "epochs",
+                  "micro-F1", "log-loss", "held-out DSL %", "train + select s"], rows,
+                 "Micro-F1 of p > 0.5 and log-loss are on the calibration set (validation seed); held-out DSL % is "
+                 "the default pipeline's success with the network at the selected epoch.",
+                 extra={"data": str(data), "data_digest": file_digest(data)})

@@ -121,7 +121,7 @@ class EpisodeStart(_Msg):
     config. n_defenders, n_segments: counts. defender_speed: rad/s along the perimeter.
     tick_s: simulated seconds per tick (> 0). channel: the channel model
     (``protocol.channel``). max_cbba_rounds: cap on CBBA rounds per tick (>= 1).
-    alpha: neighbour-effect weight (dimensionless). timing_mode: "lockstep" (logical
+    timing_mode: "lockstep" (logical
     ticks and rounds, world barrier) or "realtime" (wall-clock paced, latency in ms).
     alive: ids of defenders taking part, strictly increasing, each < n_defenders.
     """
@@ -137,7 +137,6 @@ class EpisodeStart(_Msg):
     tick_s: Annotated[float, Bounds(gt=0.0)]
     channel: ChannelParams
     max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)]
-    alpha: float
     timing_mode: Literal["lockstep", "realtime"]
     alive: tuple[DefenderId, ...]
 

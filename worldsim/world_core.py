@@ -61,18 +61,16 @@ from .motion import Trajectory, captors, fly_chain
 from .observation import live_intruders, observe, seen_intruders
 from .scenario import Scenario
 
-__all__ = ["DEFAULT_ALPHA", "DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "WorldPhase", "Decision",
+__all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "WorldPhase", "Decision",
            "Broadcast", "ToDefender", "KillRequest",
            "WorldOutput", "WorldCore", "EpisodeRecord"]
 
 
-#: Neighbour-effect weight used by default: the best of ``dpdp alpha-sweep --seed 2``
-#: (validation scenarios, both observation modes; results/alpha_sweep.md).
-DEFAULT_ALPHA = 1.0
-#: Decisions over time used by default (the DSL re-decides every second and on first
-#: sightings), chosen on validation scenarios of seed 2 (results/priority_sweep.md).
+#: Decisions over time used by default: every second; re-deciding also on first sightings
+#: did not help on validation scenarios of seed 2 (``dpdp priority-sweep``,
+#: results/priority_sweep.md), so it is off by default.
 DEFAULT_REPLAN_S = 1.0
-DEFAULT_REPLAN_ON_SIGHT = True
+DEFAULT_REPLAN_ON_SIGHT = False
 
 _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
@@ -89,7 +87,6 @@ class EpisodeConfig:
         tick_s: simulated seconds per world tick.
         channel: the seeded channel model applied to defender-to-defender traffic.
         max_cbba_rounds: cap on CBBA rounds per decision.
-        alpha: the neighbour-effect weight (paper, eq. l_eff), in [0, 1].
         replan_s: re-decide every this many simulated seconds (0: only at the start and
             after a loss); decisions fall on tick boundaries.
         replan_on_sight: also re-decide when a defender sees an intruder for the first time.
@@ -111,7 +108,6 @@ class EpisodeConfig:
     tick_s: Annotated[float, Bounds(gt=0.0)] = 0.1
     channel: ChannelParams = field(default_factory=ChannelParams)
     max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
-    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] = DEFAULT_ALPHA
     replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
     round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
@@ -285,7 +281,7 @@ class WorldCore:
         start = EpisodeStart(
             run_id=cfg.run_id, episode=cfg.episode, seed=cfg.seed, config_digest=cfg.config_digest,
             n_defenders=sc.n_defenders, n_segments=sc.n_segments, defender_speed=sc.defender_speed,
-            tick_s=cfg.tick_s, channel=cfg.channel, max_cbba_rounds=cfg.max_cbba_rounds, alpha=cfg.alpha,
+            tick_s=cfg.tick_s, channel=cfg.channel, max_cbba_rounds=cfg.max_cbba_rounds,
             timing_mode=cfg.timing_mode, alive=tuple(self.alive))
         return [Broadcast(start)] + self._open_decision()
 

@@ -106,7 +106,7 @@ def run_config_from_args(args: argparse.Namespace) -> RunConfig:
               "observation": "team.observation", "model": "team.model", "pipeline": "team.pipeline",
               "confidence": "team.confidence", "bonus": "team.bonus", "urgency": "team.urgency", "seed": "seed",
               "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
-              "alpha": "alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
+              "alpha": "team.alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
               "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s",
               "wall_timeout": "clock.wall_timeout_s", "mode": "zenoh.mode", "lease_ms": "zenoh.lease_ms",
               "zenoh_config": "zenoh.config_file"}
@@ -157,7 +157,6 @@ def add_study_flags(p: argparse.ArgumentParser, episodes: int) -> None:
     p.add_argument("--seed", type=int, default=1, help="evaluation seed (the data set uses seed 0)")
     p.add_argument("--model-partial", help="MLC-SEFRON for partial observation (default: the shipped one)")
     p.add_argument("--model-full", help="MLC-SEFRON for full observation (default: the shipped one)")
-    p.add_argument("--score", choices=["paper", "dmg"], default="paper", help="CBBA score of the DSL defenders")
     p.add_argument("--out-dir", default="results")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
 
@@ -169,7 +168,7 @@ def run_study(args: argparse.Namespace, study, **kwargs) -> int:
     from ..studies import StudySettings
 
     settings = StudySettings(args.episodes, args.seed, {"partial": args.model_partial, "full": args.model_full},
-                             args.score, args.workers)
+                             args.workers)
     table = study(settings, **kwargs)
     print_rows(table)
     files = write_table(table, args.out_dir, settings.provenance())

@@ -1,4 +1,4 @@
-"""``dpdp alpha-sweep``: DSL success against the neighbour-effect weight alpha (``experiments.studies.alpha_sweep``)."""
+"""``dpdp alpha-sweep``: DSL success against the neighbour-effect weight alpha, both pipelines (``experiments.studies.alpha_sweep``)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_study_flags(p, episodes=300)
-    p.add_argument("--alphas", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0")
+    p.set_defaults(seed=2)
+    p.add_argument("--alphas", default="0,0.25,0.5,0.75,1.0")
 
 
 def run(args: argparse.Namespace) -> int:

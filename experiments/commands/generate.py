@@ -12,9 +12,13 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="TOML file with a [dataset] table (and [dataset.world], [dataset.encoding])")
-    p.add_argument("--scenarios", type=int, help="number of scenarios (default 10,000)")
-    p.add_argument("--train", type=int, help="training samples, taken first (default 10,000)")
+    p.add_argument("--scenarios", type=int, help="number of scenarios (default 3,000)")
+    p.add_argument("--train", type=int, help="training samples, taken first (default 100,000)")
     p.add_argument("--teacher", choices=["expert", "optimal"])
+    p.add_argument("--replan-s", type=float, help="sample every decision of a teacher rollout re-deciding every S s "
+                                                  "(default 1; 0: t = 0 only, the paper's data set)")
+    p.add_argument("--replan-on-sight", action=argparse.BooleanOptionalAction, default=None,
+                   help="the rollout also re-decides when a defender first sees an intruder")
     p.add_argument("--seed", type=int)
     p.add_argument("--observation", choices=["partial", "full", "both"], default="both")
     p.add_argument("--out-dir", default="data", help="writes dataset_<mode>.npz here")
@@ -22,7 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    overrides = {"n_scenarios": args.scenarios, "n_train": args.train, "teacher": args.teacher, "seed": args.seed}
+    overrides = {"n_scenarios": args.scenarios, "n_train": args.train, "teacher": args.teacher, "seed": args.seed,
+                 "replan_s": args.replan_s, "replan_on_sight": args.replan_on_sight}
     modes = ("partial", "full") if args.observation == "both" else (args.observation,)
     for line in generate_files(args.config, overrides, modes, args.out_dir, args.workers):
         print(line)

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from worldsim.world_core import DEFAULT_ALPHA
-
 from .. import studies
 from ._flags import add_study_flags, ints, run_study
 
@@ -14,9 +12,8 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_study_flags(p, episodes=300)
-    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA, help="neighbour-effect weight")
     p.add_argument("--teams", default="2,3,4,5,6,7,8,9,10", help="comma-separated team sizes")
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_study(args, studies.scalability, teams=ints(args.teams, "--teams"), alpha=args.alpha)
+    return run_study(args, studies.scalability, teams=ints(args.teams, "--teams"))

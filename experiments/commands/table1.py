@@ -1,10 +1,8 @@
-"""``dpdp table1``: paper Table I: expert vs DSL success, full and partial observation (experiments.studies.table1)."""
+"""``dpdp table1``: paper Table I: expert, the paper's DSL, the priority DSL and its all-seen control (``experiments.studies.table1``)."""
 
 from __future__ import annotations
 
 import argparse
-
-from worldsim.world_core import DEFAULT_ALPHA
 
 from .. import studies
 from ._flags import add_study_flags, run_study
@@ -14,8 +12,7 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_study_flags(p, episodes=1000)
-    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA, help="neighbour-effect weight")
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_study(args, studies.table1, alpha=args.alpha)
+    return run_study(args, studies.table1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +30,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oversample", action="store_true", help="balance rare zones with spike-aware SMOTE (paper)")
     p.add_argument("--oversample-seed", type=int, default=0)
     p.add_argument("--holdout", type=int, default=0,
-                   help="keep the last N training samples out and print their label accuracy after every epoch "
-                        "(how the default epoch counts were chosen)")
+                   help="keep the last N training samples out and print their label accuracy after every epoch")
+    p.add_argument("--n-train", type=int, default=0, help="use only the first N training samples (0: all)")
+    p.add_argument("--calibration-seed", type=int, default=2, help="seed of the held-out calibration data")
+    p.add_argument("--calibration-scenarios", type=int, default=300, help="scenarios of the calibration data")
+    p.add_argument("--select-episodes", type=int, default=0,
+                   help="keep the epoch with the best DSL success on this many validation episodes (0: the last)")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,10 +47,17 @@ def run(args: argparse.Namespace) -> int:
         model, meta = train_file(args.observation, data, out, args.epochs, None if args.order_seed < 0 else args.order_seed,
                                  args.update_rule, args.margin, args.oversample_seed if args.oversample else None,
                                  args.holdout, lambda e, n, acc: bar.update(e, note=f"train label acc {acc:.4f}",
-                                                                            force=True))
+                                                                            force=True),
+                                 args.n_train, args.calibration_seed, args.calibration_scenarios, args.select_episodes,
+                                 args.workers)
     print(f"{out}: {meta['epochs']} epochs on {meta['train_samples']} samples (+{meta['synthetic_samples']} synthetic) "
           f"in {meta['train_seconds']} s")
     print(f"training label accuracy per epoch: {', '.join(f'{a:.4f}' for a in model.history_)}")
+    print(f"calibrated on {meta['calibration']['samples']} held-out samples (seed {args.calibration_seed}): log-loss "
+          f"{meta['calibration']['log_loss']:.4f}")
+    if args.select_episodes:
+        print(f"held-out DSL success per epoch ({args.select_episodes} episodes): "
+              f"{', '.join(f'{a:.2f}' for a in meta['held_out_dsl_success'])}; kept epoch {meta['selected_epoch']}")
     if args.holdout:
         curve = meta["holdout_accuracy"]
         best = int(np.argmax(curve)) + 1

@@ -33,12 +33,12 @@ class Present:
         return 0.8 * self.predict(X)
 
 
-PAPER = DefenderSettings(pipeline="paper")
+PAPER = DefenderSettings(pipeline="paper", alpha=0.0)
 
 
 def start(channel=ChannelParams(), alive=(0, 1)):
     return EpisodeStart(run_id="t", episode=0, seed=7, config_digest="", n_defenders=2, n_segments=N,
-                        defender_speed=SPEED, tick_s=0.1, channel=channel, max_cbba_rounds=100, alpha=0.0,
+                        defender_speed=SPEED, tick_s=0.1, channel=channel, max_cbba_rounds=100,
                         timing_mode="lockstep", alive=alive)
 
 
@@ -166,7 +166,7 @@ def test_settings_are_checked():
 def test_priority_pipeline_bids_on_every_known_intruder_with_its_confidence():
     """Defender 0 also bids on intruder 2, known only from defender 1's shared observation
     (segment 6, 4 s), with no bonus (outside its view); its first leg starts mid-segment."""
-    settings = DefenderSettings(bonus=2.0, urgency=3.0, confidence="soft")
+    settings = DefenderSettings(bonus=2.0, urgency=3.0, confidence="soft", alpha=0.0)
     core = DefenderCore(0, Present(), settings)
     core.handle(start())
     angle = HOME + 0.02

@@ -68,13 +68,14 @@ def test_the_defender_road_and_the_data_set_road_give_the_same_spikes():
             self.seen.append(np.array(X))
             return super().predict_proba(X)
 
-    config = DatasetConfig(n_scenarios=1, n_train=0, seed=3)
+    config = DatasetConfig(n_scenarios=1, n_train=0, seed=3, replan_s=0.0)
     for k in range(12):
         sc = episode_scenario(config.world, 3, k)
         for mode, m in (("partial", 15), ("full", 36)):
             X, _ = scenario_samples(config, mode, k)
             models = [Recorder(m) for _ in range(sc.n_defenders)]
-            run_episode(sc, models, EpisodeConfig(seed=3, episode=k, sensing_zones=m), DefenderSettings(zones=m))
+            run_episode(sc, models, EpisodeConfig(seed=3, episode=k, sensing_zones=m, replan_s=0.0),
+                        DefenderSettings(zones=m))
             assert X.shape == (sc.n_defenders, 2 * m)
             for i, model in enumerate(models):
                 np.testing.assert_array_equal(model.seen[0][0], X[i])

@@ -27,7 +27,7 @@ def test_same_seed_same_bytes_and_workers_do_not_matter(tmp_path):
 
 
 def test_shapes_split_and_samples_match_the_teacher(tmp_path):
-    cfg = DatasetConfig(n_scenarios=12, n_train=20, seed=1)
+    cfg = DatasetConfig(n_scenarios=12, n_train=20, seed=1, replan_s=0.0)  # the paper's t = 0 data
     sets = generate_dataset(cfg)
     p, f = sets["partial"], sets["full"]
     assert p.X_train.shape == (20, 30) and p.X_test.shape == (40, 30)
@@ -49,7 +49,7 @@ def test_shapes_split_and_samples_match_the_teacher(tmp_path):
 
 
 def test_full_labels_count_every_planned_capture():
-    cfg = DatasetConfig(n_scenarios=20, n_train=0, seed=2)
+    cfg = DatasetConfig(n_scenarios=20, n_train=0, seed=2, replan_s=0.0)
     full = generate_dataset(cfg, ("full",))["full"]
     total = 0
     for k in range(20):
@@ -64,7 +64,7 @@ def test_bad_config_and_files(tmp_path):
     with pytest.raises(ConfigError, match="unknown key"):
         DatasetConfig.from_dict({"scenarios": 3})
     with pytest.raises(ConfigError, match="n_train=11 exceeds the 10 samples"):
-        generate_dataset(DatasetConfig(n_scenarios=2, n_train=11), ("partial",))
+        generate_dataset(DatasetConfig(n_scenarios=2, n_train=11, replan_s=0.0), ("partial",))
     with pytest.raises(ConfigError, match="observation mode"):
         generate_dataset(DatasetConfig(n_scenarios=1, n_train=0), ("half",))
     bad = tmp_path / "x.npz"
@@ -99,7 +99,7 @@ def test_rollout_sampling_labels_every_decision_with_the_re_solved_teacher():
     by the expert re-solved from the world's state then; the first five are the t = 0 data."""
     from experiments.dataset import scenario_samples
     from experiments.rollout import teacher_episode
-    t0 = DatasetConfig(n_scenarios=1, n_train=0, seed=4)
+    t0 = DatasetConfig(n_scenarios=1, n_train=0, seed=4, replan_s=0.0)
     cfg = DatasetConfig(n_scenarios=1, n_train=0, seed=4, replan_s=1.0)
     for k in range(4):
         X, Y = scenario_samples(cfg, "partial", k)

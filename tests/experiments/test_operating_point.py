@@ -41,7 +41,7 @@ def test_operating_point_writes_the_best_bias(tmp_path, capsys):
     for r in rows:
         model.decision_bias_ms = float(r["bias_ms"])
         runs = [run_episode(episode_scenario(WorldParams(), 2, k), model,
-                            EpisodeConfig(seed=2, episode=k, sensing_zones=15, alpha=0.0),
-                            DefenderSettings(pipeline="paper")).success
+                            EpisodeConfig(seed=2, episode=k, sensing_zones=15, replan_s=0.0, replan_on_sight=False),
+                            DefenderSettings(pipeline="paper", alpha=0.0)).success
                 for k in range(2)]
         assert float(r["dsl_alpha0"]) == pytest.approx(np.mean(runs), abs=1e-4)

@@ -20,7 +20,7 @@ def models(tmp_path_factory):
     sets = generate_dataset(DatasetConfig(n_scenarios=60, n_train=300, seed=4))
     paths = {}
     for mode, ds in sets.items():
-        m = MLCSefron(SefronParams(epochs=1)).fit(ds.X_train, ds.Y_train)
+        m = MLCSefron(SefronParams(epochs=1)).fit(ds.X_train, ds.Y_train).calibrate(ds.X_train, ds.Y_train)
         paths[mode] = d / f"{mode}.npz"
         m.save(paths[mode], {"observation_mode": mode})
     return paths
@@ -37,15 +37,16 @@ def test_table1_and_table2_end_to_end(models, tmp_path, capsys):
               "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]
     assert main(["table1", *common]) == 0
     prov, rows = read_csv(tmp_path / "table1.csv")
-    assert prov["episodes"] == 4 and prov["seed"] == 1 and prov["alpha"] == 1.0
-    assert rows[0][0] == "observation" and len(rows) == 3
+    assert prov["episodes"] == 4 and prov["seed"] == 1 and prov["defaults"]["alpha_paper"] == 1.0
+    assert rows[0][0] == "observation" and len(rows) == 3 and len(rows[0]) == 9
     full = [float(v) for v in rows[1][1:]]
-    assert full[4] >= full[0] - 1e-9  # the optimum is at least the expert
-    assert full[3] == pytest.approx(100 * full[2] / full[0], abs=1e-3)  # efficiency = DSL+nb / expert
+    assert full[7] >= full[0] - 1e-9  # the optimum is at least the expert
+    assert full[5] == pytest.approx(full[3] - full[4], abs=1e-3)  # learning gain = DSL - all seen
+    assert full[6] == pytest.approx(100 * full[3] / full[0], abs=1e-3)  # efficiency = DSL / expert
     assert (tmp_path / "table1.md").read_text().startswith("# Table I")
     assert main(["table2", *common]) == 0
     _, rows = read_csv(tmp_path / "table2.csv")
-    assert [r[0] for r in rows[1:]][0] == "Naive partitioning" and len(rows) == 7
+    assert [r[0] for r in rows[1:]][0] == "Naive partitioning" and len(rows) == 10
 
 
 def test_scalability_and_alpha_sweep_end_to_end(models, tmp_path):
@@ -53,11 +54,19 @@ def test_scalability_and_alpha_sweep_end_to_end(models, tmp_path):
               "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]
     assert main(["scalability", "--teams", "2,3", *common]) == 0
     _, rows = read_csv(tmp_path / "scalability.csv")
-    assert [r[0] for r in rows[1:]] == ["2", "3"]
+    assert [r[0] for r in rows[1:]] == ["2", "3"] and len(rows[0]) == 7
     assert (tmp_path / "scalability.png").stat().st_size > 1000
     assert main(["alpha-sweep", "--alphas", "0,1", *common]) == 0
-    _, rows = read_csv(tmp_path / "alpha_sweep.csv")
-    assert [float(r[0]) for r in rows[1:]] == [0.0, 1.0]
+    prov, rows = read_csv(tmp_path / "alpha_sweep.csv")
+    assert [float(r[0]) for r in rows[1:]] == [0.0, 1.0] and prov["seed"] == 2 and len(rows[0]) == 5
+    assert main(["priority-sweep", "--bonuses", "0.5,2", "--urgencies", "0,30", "--replans", "0:off,1:off",
+                 *common]) == 0
+    prov, rows = read_csv(tmp_path / "priority_sweep.csv")
+    # the 2 x 2 weight grid at the default decision times, then the other decision times at the best weights
+    assert len(rows) == 1 + 4 + 1
+    means = [float(r[6]) for r in rows[1:]]
+    best = rows[1 + int(np.argmax(means))]
+    assert prov["chosen"] == [float(best[0]), float(best[1]), float(best[2]), best[3]]
 
 
 def test_missing_model_is_a_clear_error(tmp_path, capsys):
@@ -106,8 +115,10 @@ def test_faults_sweep_end_to_end(models, tmp_path):
 
 
 def test_expert_labels_reproduce_the_expert_under_full_observation():
-    """A perfect classifier (the expert's own labels) and CBBA give back the expert's plans."""
-    dsl = success_of(PolicySpec("dsl", "full", alpha=0.0, labels="expert"), 8, seed=3)
+    """A perfect classifier (the expert's own labels) in the paper's pipeline (one decision
+    at t = 0, alpha 0, full observation) gives back the expert's plans, scenario by scenario."""
+    from experiments.studies import PAPER
+    dsl = success_of(PolicySpec("dsl", "full", alpha=0.0, labels="expert", **PAPER), 8, seed=3)
     expert = success_of(PolicySpec("expert"), 8, seed=3)
     np.testing.assert_allclose(dsl, expert)
 
@@ -116,4 +127,8 @@ def test_ablation_end_to_end(models, tmp_path):
     assert main(["ablation", "--episodes", "2", "--workers", "1", "--out-dir", str(tmp_path),
                  "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
     _, rows = read_csv(tmp_path / "ablation.csv")
-    assert len(rows) == 3 and len(rows[1]) == 9
+    assert len(rows) == 1 + 2 * 5 and len(rows[1]) == 10
+    for r in rows[1:]:
+        if r[1].startswith("paper"):
+            assert r[3] == "nan"  # the paper's pipeline has no soft confidence
+        assert float(r[6]) == pytest.approx(float(r[2]) - float(r[4]), abs=1e-3)

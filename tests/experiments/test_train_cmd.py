@@ -2,6 +2,9 @@
 
 import json
 
+import numpy as np
+import pytest
+
 from agents.mlc_sefron import MLCSefron
 from agents.sefron import SefronParams
 from experiments.cli import main
@@ -11,7 +14,7 @@ from experiments.provenance import file_digest
 
 def test_train_then_evaluate(tmp_path, capsys):
     data = tmp_path / "data"
-    for mode, ds in generate_dataset(DatasetConfig(n_scenarios=80, n_train=200, seed=9)).items():
+    for mode, ds in generate_dataset(DatasetConfig(n_scenarios=80, n_train=200, seed=9, replan_s=0.0)).items():
         save_dataset(ds, data / f"dataset_{mode}.npz")
     model = tmp_path / "m.npz"
     assert main(["train", "--observation", "partial", "--data", str(data / "dataset_partial.npz"),
@@ -21,6 +24,14 @@ def test_train_then_evaluate(tmp_path, capsys):
     assert m.meta_["zones"] == 15 and m.meta_["epochs"] == 2 and m.meta_["update_rule"] == "toolbox"
     assert len(m.history_) == 2 and all(0.0 <= a <= 1.0 for a in m.history_)
     assert "training label accuracy per epoch" in capsys.readouterr().out
+    # calibrated on held-out data of the validation seed, drawn as the training data
+    cal = m.meta_["calibration"]
+    assert cal["seed"] == 2 and cal["scenarios"] == 300 and cal["samples"] == 1500
+    P = m.predict_proba(generate_dataset(DatasetConfig(n_scenarios=300, n_train=0, seed=2, replan_s=0.0),
+                                         ("partial",))["partial"].X_test)
+    from experiments.training import log_loss
+    Y = generate_dataset(DatasetConfig(n_scenarios=300, n_train=0, seed=2, replan_s=0.0), ("partial",))["partial"].Y_test
+    assert log_loss(Y, P) == pytest.approx(cal["log_loss"]) and log_loss(Y, P) < log_loss(Y, np.full(P.shape, 0.5))
     assert main(["train", "--observation", "partial", "--data", str(data / "dataset_partial.npz"),
                  "--out", str(tmp_path / "h.npz"), "--epochs", "2", "--holdout", "50"]) == 0
     out = capsys.readouterr().out
@@ -60,3 +71,22 @@ def test_evaluate_refuses_a_model_of_the_other_mode(tmp_path, capsys):
     assert main(["evaluate-labels", "--observation", "partial", "--data-dir", str(data), "--model", str(model),
                  "--out-dir", str(tmp_path)]) == 2
     assert "'observation_mode' is 'full', expected 'partial'" in capsys.readouterr().err
+
+
+def test_train_keeps_the_epoch_with_the_best_held_out_dsl_success(tmp_path, capsys):
+    data = tmp_path / "data"
+    for mode, ds in generate_dataset(DatasetConfig(n_scenarios=40, n_train=200, seed=9, replan_s=0.0),
+                                     ("partial",)).items():
+        save_dataset(ds, data / f"dataset_{mode}.npz")
+    model = tmp_path / "m.npz"
+    assert main(["train", "--observation", "partial", "--data", str(data / "dataset_partial.npz"), "--out", str(model),
+                 "--epochs", "3", "--select-episodes", "3", "--calibration-scenarios", "20", "--workers", "1"]) == 0
+    m = MLCSefron.load(model)
+    curve = m.meta_["held_out_dsl_success"]
+    assert len(curve) == 3 and m.meta_["selected_epoch"] == 1 + int(np.argmax(curve))
+    assert "kept epoch" in capsys.readouterr().out
+    # the kept weights are those of the selected epoch: training that many epochs gives them
+    again = tmp_path / "again.npz"
+    assert main(["train", "--observation", "partial", "--data", str(data / "dataset_partial.npz"), "--out", str(again),
+                 "--epochs", str(m.meta_["selected_epoch"]), "--calibration-scenarios", "20"]) == 0
+    np.testing.assert_array_equal(MLCSefron.load(again).weights_, m.weights_)

@@ -16,7 +16,7 @@ SAMPLES = {
         defender_speed=0.5, tick_s=0.05,
         channel=ChannelParams(loss=0.1, latency_kind="uniform", latency_rounds=2, latency_ms=10.0,
                               latency_ms_max=50.0, per_link={"1->0": LinkParams(loss=1.0)}),
-        max_cbba_rounds=20, alpha=0.25, timing_mode="lockstep", alive=(0, 1, 3),
+        max_cbba_rounds=20, timing_mode="lockstep", alive=(0, 1, 3),
     ),
     "observation": Observation(
         episode=2, tick=7, time_s=0.35, defender_id=1, own_angle=0.95, own_segment=5, defenders=((0, 2), (3, 9)),

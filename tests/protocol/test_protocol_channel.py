@@ -168,7 +168,7 @@ def test_decoded_channel_params_work_like_constructed_ones():
 
     p = ChannelParams(loss=0.25, latency_kind="uniform", latency_rounds=2, per_link={"1->0": LinkParams(loss=1.0)})
     start = EpisodeStart(run_id="r", episode=0, seed=5, config_digest="", n_defenders=2, n_segments=8,
-                         defender_speed=1.0, tick_s=0.1, channel=p, max_cbba_rounds=5, alpha=0.0,
+                         defender_speed=1.0, tick_s=0.1, channel=p, max_cbba_rounds=5,
                          timing_mode="lockstep", alive=(0, 1))
     q = decode(encode(start)).channel
     assert q == p

@@ -55,7 +55,7 @@ def _garbage(run_id: str, target: int, rng: np.random.Generator) -> list[tuple[s
     """(key, payload) pairs, each one a message defender ``target`` (or the world) must drop."""
     P = keys.prefix(run_id)
     ep = EpisodeStart(run_id="other-run", episode=0, seed=0, config_digest="", n_defenders=3, n_segments=36,
-                      defender_speed=1.0, tick_s=0.1, channel=ChannelParams(), max_cbba_rounds=5, alpha=0.0,
+                      defender_speed=1.0, tick_s=0.1, channel=ChannelParams(), max_cbba_rounds=5,
                       timing_mode="lockstep", alive=(0, 1, 2))
     other_obs = Observation(episode=0, tick=0, time_s=0.0, defender_id=2, own_angle=0.6, own_segment=3, defenders=(),
                             intruders=(), auction_ids=(), alive=(0, 1, 2))

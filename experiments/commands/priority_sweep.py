@@ -1,0 +1,40 @@
+"""``dpdp priority-sweep``: the priority pipeline's bonus, urgency and decision times on
+validation scenarios (how the defaults were chosen; ``experiments.studies.priority_sweep``)."""
+
+from __future__ import annotations
+
+import argparse
+
+from protocol.errors import ConfigError
+
+from .. import studies
+from ._flags import add_study_flags, floats, run_study
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_study_flags(p, episodes=200)
+    p.set_defaults(seed=2)
+    p.add_argument("--bonuses", default="0.25,0.5,1,2,4", help="rad per unit of confidence")
+    p.add_argument("--urgencies", default="0,10,30,100", help="rad per second of arrival time")
+    p.add_argument("--replans", default="0:off,0.5:off,1:off,2:off,1:on",
+                   help="decision times to compare at the best weights: REPLAN_S:on|off (on: also on first sightings)")
+
+
+def _replans(text: str) -> list[tuple[float, bool]]:
+    out = []
+    for item in text.split(","):
+        try:
+            s, sight = item.split(":")
+            if sight not in ("on", "off"):
+                raise ValueError
+            out.append((float(s), sight == "on"))
+        except ValueError:
+            raise ConfigError(f"--replans: expected REPLAN_S:on|off items, got {item!r}") from None
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_study(args, studies.priority_sweep, bonuses=floats(args.bonuses, "--bonuses"),
+                     urgencies=floats(args.urgencies, "--urgencies"), replans=_replans(args.replans))
