@@ -390,3 +390,16 @@ def test_observation_from_numpy_arrays_round_trip():
     back = decode(encode(obs))
     assert back == obs
     assert all(type(x) is int for x, _, _ in back.intruders)
+
+
+def test_the_documented_example_is_the_codec_s_bytes():
+    """docs/protocol.md's worked example (RoundGo) and the kinds it lists are this codec's."""
+    import pathlib
+    import re
+    from protocol.messages import RoundGo
+    doc = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
+    (hexed,) = re.findall(r"^= ([0-9a-f]+)$", doc, flags=re.M)
+    assert bytes.fromhex(hexed) == encode(RoundGo(episode=2, tick=7, round=4))
+    assert f"# dpdp wire protocol, version {PROTOCOL_VERSION}" in doc
+    listed = set(re.findall(r"^\| `([a-z_]+)` \| (?:world|defender|either)", doc, flags=re.M))
+    assert listed == set(MESSAGE_TYPES)
