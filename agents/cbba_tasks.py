@@ -178,7 +178,7 @@ def time_order_insertion(
     """
     path_pos = np.asarray(path_pos, dtype=np.int64)
     cand_pos = np.asarray(cand_pos, dtype=np.int64)
-    n_path, n_cand = path_pos.shape[0], cand_pos.shape[0]
+    n_path = path_pos.shape[0]
     pt, ps = table.times[path_pos], table.segments[path_pos]
     ct, cs = table.times[cand_pos], table.segments[cand_pos]
     idx = np.searchsorted(pt, ct, side="left")

@@ -20,15 +20,15 @@ Learning (paper, "MLC-SEFRON learning algorithm"; sefron.md section 4):
   both neurons of the pair then get the SEFRON update towards their desired times
   (a neuron whose desired time equals its actual time is unchanged).
   All labels of one sample are handled at once (they are independent problems).
-- ``update_rule="toolbox"`` (an option, not the default) instead treats each pair as a
+- ``update_rule="toolbox"`` instead treats each pair as a
   two-class MC-SEFRON problem exactly as the authors' toolbox (MC_SEFRON.m) does: with
   ``t_c`` / ``t_w`` the firing times of the correct / wrong neuron of the pair, a label is
   updated whenever ``t_w < t_c + T_m`` (also when it is correctly classified but inside
   the margin); the correct neuron gets ``t^d_c = T_d`` if ``t_c > T_d`` (else unchanged)
   and the wrong one ``t^d_w = min(T_post, t_c + T_m)`` (margin from the correct neuron's
-  *actual* time, not its desired time as in eqs. d1/d2). Measured on the d-PDP data the
-  paper rule's label accuracy falls with epochs while this one does not (see the
-  project's report); ``"paper"`` stays the default so that eqs. d1/d2 are reproducible.
+  *actual* time, not its desired time as in eqs. d1/d2). The estimator's default is
+  ``"paper"``, so that eqs. d1/d2 are what ``MLCSefron()`` does; ``dpdp train`` picks the
+  rule by the training study (``experiments.training``; README), which measures both.
 - ``history_[e]`` is the label accuracy of epoch e measured online, i.e. each sample's
   prediction *before* its update (free: that forward pass is needed anyway).
 

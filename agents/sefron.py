@@ -73,8 +73,13 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from functools import lru_cache
+from typing import Annotated
 
 import numpy as np
+
+from protocol import schema
+from protocol.errors import ConfigError
+from protocol.schema import Bounds
 
 __all__ = [
     "SILENT",
@@ -107,8 +112,7 @@ _GRID_TOL = 1e-9  # relative tolerance for "is a multiple of dt"
 _RANGE_TOL = 1e-9  # ms; spike times may exceed the window by this much (rounding noise)
 
 
-def _is_number(x: object) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+_Ms = Annotated[float, Bounds(gt=0.0, le=1e6)]  # a positive duration, ms
 
 
 @dataclass(frozen=True)
@@ -132,40 +136,33 @@ class SefronParams:
     ``0 < T_d < T_post``, ``T <= T_post`` and ``T_d + T_m <= T_post``.
     """
 
-    dt: float = 0.01
-    T: float = 3.0
-    T_post: float = 4.0
-    T_d: float = 2.0
-    tau: float = 3.0
-    tau_s: float = 1.6
-    sigma: float = 0.55
-    T_m: float = 0.05
-    learning_rate: float = 0.5
-    epochs: int = 100
+    dt: _Ms = 0.01
+    T: _Ms = 3.0
+    T_post: _Ms = 4.0
+    T_d: _Ms = 2.0
+    tau: _Ms = 3.0
+    tau_s: _Ms = 1.6
+    sigma: _Ms = 0.55
+    T_m: _Ms = 0.05
+    learning_rate: Annotated[float, Bounds(gt=0.0, le=1e6)] = 0.5
+    epochs: Annotated[int, Bounds(ge=1, le=1_000_000)] = 100
 
     def __post_init__(self) -> None:
-        for name in ("dt", "T", "T_post", "T_d", "tau", "tau_s", "sigma", "T_m", "learning_rate"):
-            value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(float(value)):
-                raise ValueError(f"SefronParams.{name} must be a finite number, got {value!r}")
-            if float(value) <= 0.0:
-                raise ValueError(f"SefronParams.{name} must be positive, got {value!r}")
-        if isinstance(self.epochs, bool) or not isinstance(self.epochs, (int, np.integer)):
-            raise ValueError(f"SefronParams.epochs must be an int, got {self.epochs!r}")
-        if self.epochs < 1:
-            raise ValueError(f"SefronParams.epochs must be >= 1, got {self.epochs}")
+        schema.validate(self, error=ConfigError)
+
+    def _check(self) -> None:
         for name in ("T", "T_post", "T_d", "T_m"):
             ratio = float(getattr(self, name)) / float(self.dt)
             if abs(ratio - round(ratio)) > _GRID_TOL * max(1.0, abs(ratio)):
-                raise ValueError(
+                raise ConfigError(
                     f"SefronParams.{name}={getattr(self, name)} ms is not a whole multiple of dt={self.dt} ms"
                 )
         if not self.T_d < self.T_post:
-            raise ValueError(f"SefronParams needs T_d < T_post, got T_d={self.T_d}, T_post={self.T_post}")
+            raise ConfigError(f"SefronParams needs T_d < T_post, got T_d={self.T_d}, T_post={self.T_post}")
         if not self.T <= self.T_post:
-            raise ValueError(f"SefronParams needs T <= T_post, got T={self.T}, T_post={self.T_post}")
+            raise ConfigError(f"SefronParams needs T <= T_post, got T={self.T}, T_post={self.T_post}")
         if self.steps(self.T_d) + self.steps(self.T_m) > self.steps(self.T_post):
-            raise ValueError(
+            raise ConfigError(
                 f"SefronParams needs T_d + T_m <= T_post, got {self.T_d} + {self.T_m} > {self.T_post}"
             )
 
@@ -195,11 +192,8 @@ class SefronParams:
 
     @classmethod
     def from_dict(cls, d: dict) -> "SefronParams":
-        """Strict inverse of ``to_dict``: unknown keys raise."""
-        unknown = sorted(set(d) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"SefronParams.from_dict: unknown keys {unknown}")
-        return cls(**d)
+        """Strict inverse of ``to_dict``: unknown keys and bad values raise ``ConfigError``."""
+        return schema.from_doc(cls, dict(d), "SefronParams")
 
 
 def kernel(x: np.ndarray | float, tau: float) -> np.ndarray:

@@ -35,7 +35,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 
 from agents.defender_core import DefenderSettings
 from agents.mlc_sefron import MLCSefron

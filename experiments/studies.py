@@ -22,7 +22,6 @@ Studies: ``table1`` (paper Table I), ``table2`` (Table II), ``scalability`` (Fig
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 

@@ -37,6 +37,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocol.errors import ConfigError
+
 from .artifacts import load_model_for, resolve_model_path
 from .run_config import RunConfig
 
@@ -138,6 +140,8 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     """
     model = resolve_model_path(config.team.observation, config.team.model)
     load_model_for(config.team.observation, model, config.team.needs_calibration)
+    if config.zenoh.config_file and not Path(config.zenoh.config_file).is_file():
+        raise ConfigError(f"zenoh.config_file: no such file {config.zenoh.config_file!r}")
     out = (Path(out) / config.run_id).resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
     run_file = out / "run.json"

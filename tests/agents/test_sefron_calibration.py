@@ -165,8 +165,20 @@ def test_calibration_round_trips_through_the_model_file(tmp_path, calibrated):
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
-def test_shipped_model_files_load_uncalibrated(path):
+def test_shipped_model_files_are_calibrated(path):
+    """The defenders' default (soft confidences) needs the calibration: the shipped files carry it."""
     model = MLCSefron.load(path)
-    assert model.calibration_ is None and model.weights_.shape[2] == model.params.n_q
+    assert model.calibration_ is not None and model.weights_.shape[2] == model.params.n_q
+    x = np.full((1, model.n_inputs_), np.nan)
+    x[0, model.n_inputs_ // 4] = 0.0  # the observer alone in its central zone
+    p = model.predict_proba(x)
+    assert p.shape == (1, model.n_labels_) and np.all((p > 0) & (p < 1))
+
+
+def test_a_file_saved_without_calibration_loads_uncalibrated(tmp_path):
+    X, Y = mlc_data(40, 0)
+    MLCSefron(SefronParams(epochs=1)).fit(X, Y).save(tmp_path / "m.npz", {})
+    model = MLCSefron.load(tmp_path / "m.npz")
+    assert model.calibration_ is None
     with pytest.raises(RuntimeError, match="not calibrated"):
-        model.predict_proba(np.zeros((1, model.n_inputs_)))
+        model.predict_proba(X[:1])

@@ -31,14 +31,14 @@ def test_params_defaults_and_grid():
 @pytest.mark.parametrize(
     "kwargs, fragment",
     [
-        ({"dt": -0.01}, "dt must be positive"),
+        ({"dt": -0.01}, "dt: must be > 0"),
         ({"T_d": 4.0}, "T_d < T_post"),
         ({"T": 5.0}, "T <= T_post"),
         ({"T_d": 2.005}, "not a whole multiple of dt"),
-        ({"epochs": 0}, "epochs must be >= 1"),
-        ({"tau": float("nan")}, "finite number"),
+        ({"epochs": 0}, "epochs: must be >= 1"),
+        ({"tau": float("nan")}, "tau: NaN not allowed"),
         ({"T_d": 3.99, "T_m": 0.05}, r"T_d \+ T_m <= T_post"),
-        ({"learning_rate": True}, "finite number"),
+        ({"learning_rate": True}, "learning_rate: expected a number"),
     ],
 )
 def test_params_validation(kwargs, fragment):
