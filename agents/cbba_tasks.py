@@ -51,7 +51,6 @@ __all__ = [
     "PriorityScore",
     "PaperCostScore",
     "time_order_insertion",
-    "path_feasible",
 ]
 
 NO_BID: float = -math.inf
@@ -158,8 +157,6 @@ class TaskTable:
             raise ValueError(f"unknown task ids in {tid.tolist()}")
         return pos.astype(np.int64)
 
-    def task(self, pos: int) -> Task:
-        return Task(int(self.ids[pos]), int(self.segments[pos]), float(self.times[pos]))
 
 
 # --------------------------------------------------------------------------- scores
@@ -198,22 +195,6 @@ def time_order_insertion(
     return in_ok & ((idx >= n_path) | out_ok), idx, prev_seg
 
 
-def path_feasible(agent: AgentSpec, path: Sequence[Task], n_segments: int) -> bool:
-    """True when ``path`` is in (arrival_time, task_id) order and every leg satisfies
-    d(prev, s_j) / speed <= t_j - t_prev, starting from the agent's start at t = 0."""
-    prev_seg, prev_t, prev_key = None, 0.0, None
-    for task in path:
-        key = (task.arrival_time, task.task_id)
-        if prev_key is not None and not prev_key < key:
-            return False
-        d = agent.first_leg(task.segment, n_segments) if prev_seg is None else arc_between(prev_seg, task.segment,
-                                                                                          n_segments)
-        if not leg_feasible(d, agent.speed, task.arrival_time - prev_t):
-            return False
-        prev_seg, prev_t, prev_key = task.segment, task.arrival_time, key
-    return True
-
-
 class Score(ABC):
     """Marginal score of adding tasks to an agent's path; larger is better.
 
@@ -230,14 +211,6 @@ class Score(ABC):
         """Best marginal score (float64, ``NO_BID`` if no feasible insertion) and its
         insertion index into the path (int64), for every candidate row ``cand_pos``
         of ``table``, given the agent's current path (rows ``path_pos``)."""
-
-    def best_insertion(self, agent: AgentSpec, path: Sequence[Task], task: Task) -> tuple[float, int]:
-        """Single-candidate form of ``best_insertions`` on Task objects."""
-        table = TaskTable.from_tasks([*path, task])
-        bids, idx = self.best_insertions(
-            agent, table.positions([t.task_id for t in path]), table, table.positions([task.task_id])
-        )
-        return float(bids[0]), int(idx[0])
 
 
 @dataclass(frozen=True)

@@ -58,12 +58,12 @@ from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Messa
                                RoundGo, SharedObservation)
 from protocol.schema import Bounds
 
-from .cbba import AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
+from .cbba import NO_WINNER, AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
 from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 
-__all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_URGENCY", "DefenderCore", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
+__all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_URGENCY", "DefenderCore", "DecisionSettings", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
            "DefenderOutput", "SHARE_ROUND"]
 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
@@ -91,31 +91,25 @@ DEFAULT_ALPHA = {"paper": 1.0, "priority": 0.0}
 
 
 @dataclass(frozen=True)
-class DefenderSettings:
-    """A defender's own choices.
+class DecisionSettings:
+    """How a defender turns its network's output into bids (module doc).
 
     Attributes:
-        zones: m, the zones its network was trained on (15 partial, 36 full).
         pipeline: "priority" (the network's confidence as a bonus on a capture-aware
             score over every known intruder) or "paper" (labels gate the tasks, the
-            paper's bid cost); module doc.
+            paper's bid cost).
         confidence: priority pipeline: "soft" (calibrated probability) or "hard" (0/1 label).
         bonus: priority pipeline: rad of score per unit of confidence.
         urgency: priority pipeline: rad of score per second of arrival time (earlier first).
         alpha: the neighbour effect's weight in [0, 1] (paper, eq. l_eff), on the labels or
             confidences; None: the pipeline's default (``DEFAULT_ALPHA``).
-        encoding: the spike encoding its network was trained with.
-        share_observations: broadcast what it sees to its neighbours.
     """
 
-    zones: Annotated[int, Bounds(ge=1)] = 15
     pipeline: Literal["priority", "paper"] = "priority"
     confidence: Literal["soft", "hard"] = "soft"
     bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
     urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
     alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] | None = None
-    encoding: EncodingParams = field(default_factory=EncodingParams)
-    share_observations: bool = True
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
@@ -124,6 +118,29 @@ class DefenderSettings:
     def neighbour_alpha(self) -> float:
         """The neighbour effect's weight in use (``alpha`` or the pipeline's default)."""
         return DEFAULT_ALPHA[self.pipeline] if self.alpha is None else self.alpha
+
+    @property
+    def needs_calibration(self) -> bool:
+        """Soft confidences need a calibrated network (``MLCSefron.calibrate``)."""
+        return self.pipeline == "priority" and self.confidence == "soft"
+
+
+@dataclass(frozen=True)
+class DefenderSettings:
+    """A defender's own choices.
+
+    Attributes:
+        zones: m, the zones its network was trained on (15 partial, 36 full).
+        decision: how it bids (``DecisionSettings``).
+        encoding: the spike encoding its network was trained with.
+    """
+
+    zones: Annotated[int, Bounds(ge=1)] = 15
+    decision: DecisionSettings = field(default_factory=DecisionSettings)
+    encoding: EncodingParams = field(default_factory=EncodingParams)
+
+    def __post_init__(self) -> None:
+        schema.validate(self, error=ConfigError)
 
 
 @dataclass(frozen=True)
@@ -241,7 +258,7 @@ class DefenderCore:
             self.ignored += 1
             return []
         if isinstance(msg, Observation):
-            if msg.defender_id != self.id:
+            if msg.defender_id != self.id or not self._fits_episode(msg):
                 self.ignored += 1
                 return []
             return self._on_observation(msg)
@@ -268,6 +285,14 @@ class DefenderCore:
         self.ignored += 1
         return []
 
+    def _fits_episode(self, obs: Observation) -> bool:
+        """An Observation names only segments of this circle, defenders of this team, and us
+        among the alive (what the schema cannot know; anything else is ignored, not fatal)."""
+        s = self.start
+        segments = [obs.own_segment] + [seg for _, seg in obs.defenders] + [seg for _, seg, _ in obs.intruders]
+        return (self.id in obs.alive and all(seg < s.n_segments for seg in segments)
+                and all(d < s.n_defenders for d in obs.alive) and all(d in obs.alive for d, _ in obs.defenders))
+
     def _keep_early(self, msg: Message) -> list[DefenderOutput]:
         if len(self._early) < MAX_EARLY:
             self._early.append(msg)
@@ -282,17 +307,15 @@ class DefenderCore:
         self._early = [e for e in self._early if e.episode > obs.episode or e.tick > obs.tick]
         x = encode_observation(n, m, obs.own_segment, [s for _, s in obs.defenders], [s for _, s, _ in obs.intruders],
                                [t for _, _, t in obs.intruders], self.settings.encoding)[None, :]
-        if self.settings.pipeline == "priority" and self.settings.confidence == "soft":
+        if self.settings.decision.needs_calibration:
             labels = np.asarray(self.model.predict_proba(x)[0], dtype=np.float64)
         else:
             labels = np.asarray(self.model.predict(x)[0], dtype=np.uint8)
         self.decision = d = DecisionState(obs=obs, labels=labels)
         self.phase = DefenderPhase.SHARING
-        out: list[DefenderOutput] = []
-        if self.settings.share_observations:
-            out.append(PeerOut(SharedObservation(sender=self.id, episode=obs.episode, tick=obs.tick,
-                                                 intruders=obs.intruders)))
-            d.expect_shared = frozenset(j for j in d.neighbours if not self._fate(SHARE_ROUND, j).dropped)
+        out: list[DefenderOutput] = [PeerOut(SharedObservation(sender=self.id, episode=obs.episode, tick=obs.tick,
+                                                               intruders=obs.intruders))]
+        d.expect_shared = frozenset(j for j in d.neighbours if not self._fate(SHARE_ROUND, j).dropped)
         out += self._maybe_start_auction()
         for e in early:
             out += self.handle(e)
@@ -300,7 +323,8 @@ class DefenderCore:
 
     def _on_shared(self, msg: SharedObservation) -> list[DefenderOutput]:
         d = self.decision
-        if msg.sender not in d.neighbours or msg.sender in d.shared:
+        n = self.start.n_segments
+        if msg.sender not in d.neighbours or msg.sender in d.shared or any(seg >= n for _, seg, _ in msg.intruders):
             self.ignored += 1
             return []
         if msg.sender not in d.expect_shared:
@@ -322,14 +346,14 @@ class DefenderCore:
         for seg, _ in known.values():
             present[seg] = True
         seg_labels = zone_labels_to_segments(d.labels, obs.own_segment, n)
-        l_eff = effective_labels(seg_labels, present, self.settings.neighbour_alpha)
+        l_eff = effective_labels(seg_labels, present, self.settings.decision.neighbour_alpha)
         tasks = []
         for tid in obs.auction_ids:
             seg, tta = known.get(int(tid), (0, 0.0))  # unknown details: never bid on (not allowed)
             tasks.append(Task(int(tid), seg, tta))
         in_play = set(obs.auction_ids)
         biddable = [t for t in sorted(known) if t in in_play and known[t][1] > 0]
-        st = self.settings
+        st = self.settings.decision
         if st.pipeline == "paper":
             allowed = tuple(t for t in biddable if l_eff[known[t][0]] > 0)
             d.score = PaperCostScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n)
@@ -379,7 +403,8 @@ class DefenderCore:
         if f.dropped:
             self.dropped += 1
             return []
-        if msg.task_ids != d.cbba.task_ids or msg.s_agents != d.cbba.agent_ids:
+        if (msg.task_ids != d.cbba.task_ids or msg.s_agents != d.cbba.agent_ids
+                or any(w != NO_WINNER and w not in d.obs.alive for w in msg.z)):
             self.ignored += 1
             return []
         due = msg.round + f.delay_rounds

@@ -11,10 +11,15 @@ with alpha in [0, 1] (alpha = 0: no neighbour effect). Segment indices are cycli
 (segment n-1 neighbours segment 0). Labels come per *zone* of the observing defender;
 ``zone_labels_to_segments`` maps them onto the global segments with
 ``protocol.geometry.zone_segments``. Segments the defender does not observe get label
-0, so at the edge of a partial view (m < n) the unseen neighbour contributes nothing.
+0, so at the edge of a partial view (m < n) the unseen neighbour contributes nothing;
+an unseen segment next to a labelled one, where a shared observation reports an
+intruder, gets alpha times that label (the defender knows the intruder from its
+neighbours and may bid on it).
 
-The tasks a defender may bid on in CBBA are the intruders in segments with
-l_eff > 0; l_eff also weights the paper's bid cost (``agents.cbba.PaperCostScore``).
+The values are 0/1 labels in the paper's pipeline, where only intruders with l_eff > 0
+may be bid on and l_eff weights the bid cost (``agents.cbba_tasks.PaperCostScore``),
+and calibrated confidences in the priority pipeline, where l_eff is the bonus weight
+(``agents.cbba_tasks.PriorityScore``; ``agents.defender_core``).
 """
 
 from __future__ import annotations

@@ -26,11 +26,9 @@ from protocol.errors import ConfigError
 from protocol.geometry import zone_segments
 from protocol.schema import Bounds
 
-__all__ = ["EncodingParams", "OBSERVATION_ZONES", "encode_observation", "segment_channels", "encode_zones",
+__all__ = ["EncodingParams", "encode_observation", "segment_channels", "encode_zones",
            "zone_labels"]
 
-#: Zones observed per mode (paper: 15 of 36 segments for partial, all 36 for full).
-OBSERVATION_ZONES = {"partial": 15, "full": 36}
 
 
 @dataclass(frozen=True)

@@ -41,19 +41,18 @@ from dataclasses import dataclass, field
 from protocol import keys
 from protocol.channel import link_fate
 from protocol.codec import encode
+from protocol.geometry import MODE_OF_ZONES
 from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
                                RoundGo, SharedObservation, Welcome)
 from protocol.transport import Bus
 
 from .defender_core import SHARE_ROUND, DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
-from .encoding import OBSERVATION_ZONES
 
 __all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "run_defender"]
 
 log = logging.getLogger("agents.node")
 
-_MODE_OF_ZONES = {v: k for k, v in OBSERVATION_ZONES.items()}
 _FROM_WORLD = (Welcome, EpisodeStart, RoundGo, AuctionEnd, Capture, EpisodeEnd, Leave)
 
 
@@ -75,12 +74,14 @@ class NodeSettings:
         mesh_timeout_s: release held world messages after this many s even if some
             neighbour's token has not been seen (see module doc, mesh gate).
         model_digest: sent in Hello (digest of the model file).
+        config_digest: sent in Hello (digest of the run config this process started from).
     """
 
     hello_period_s: float = 0.5
     join_timeout_s: float = 60.0
     mesh_timeout_s: float = 10.0
     model_digest: str = ""
+    config_digest: str = ""
 
 
 @dataclass
@@ -108,9 +109,9 @@ class _Defender:
                  node: NodeSettings) -> None:
         self.bus, self.run_id, self.me, self.node = bus, run_id, me, node
         self.core = DefenderCore(me, model, settings)
-        self.mode = _MODE_OF_ZONES.get(settings.zones)
+        self.mode = MODE_OF_ZONES.get(settings.zones)
         if self.mode is None:
-            raise ValueError(f"zones must be one of {sorted(_MODE_OF_ZONES)}, got {settings.zones}")
+            raise ValueError(f"zones must be one of {sorted(MODE_OF_ZONES)}, got {settings.zones}")
         self.inbox = Inbox()
         self.stats = NodeStats()
         self.welcomed = asyncio.Event()
@@ -132,7 +133,12 @@ class _Defender:
     # ------------------------------------------------------------------ output
     async def feed(self, msg) -> None:
         self.stats.handled += 1
-        for o in self.core.handle(msg):
+        try:
+            outs = self.core.handle(msg)
+        except Exception as exc:  # noqa: BLE001 - a valid-looking message the core cannot use: count, go on
+            self.bad(type(msg).KIND, f"core: {type(exc).__name__}: {exc}")
+            return
+        for o in outs:
             if isinstance(o, PeerOut):
                 key = keys.peer_key(self.run_id, self.me)
             elif isinstance(o, WorldOut):
@@ -269,6 +275,7 @@ class _Defender:
     # ------------------------------------------------------------------ tasks
     async def hello_loop(self, inbox: Inbox) -> None:
         hello = encode(Hello(defender_id=self.me, observation_mode=self.mode, model_digest=self.node.model_digest,
+                             config_digest=self.node.config_digest,
                              pid=os.getpid()))
         while not self.welcomed.is_set():
             await self.bus.publish(keys.to_world_key(self.run_id, self.me), hello)
@@ -307,8 +314,9 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
     async def farewell(error: BaseException | None) -> None:
         if error is not None:
             d.stats.exit_reason = f"error: {type(error).__name__}: {error}"
-        elif d.stats.exit_reason.startswith("world left"):
-            await bus.publish(keys.to_world_key(run_id, d.me), encode(Leave(role="defender", sender=d.me, reason="done")))
+        reason = "done" if d.stats.exit_reason.startswith("world left") else d.stats.exit_reason
+        await bus.publish(keys.to_world_key(run_id, d.me), encode(Leave(role="defender", sender=d.me,
+                                                                         reason=reason[:256])))
 
     try:
         await run_node(bus, [Listen("data", keys.world_key(run_id)), Listen("data", keys.obs_key(run_id, d.me)),

@@ -70,7 +70,6 @@ whose ``V_u(t_ref)`` or ``V_u(t_hat)`` is 0 (no input before that time) is skipp
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from typing import Annotated

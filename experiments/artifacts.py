@@ -10,11 +10,13 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from agents.encoding import EncodingParams
 from agents.mlc_sefron import MLCSefron
+from protocol import schema
 from protocol.errors import ConfigError
 
 __all__ = ["MODEL_DIR", "default_model_path", "resolve_model_path", "default_dataset_path", "load_model_for",
-           "load_toml"]
+           "encoding_of", "load_toml"]
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
 
@@ -49,6 +51,13 @@ def load_model_for(mode: str, path: str | Path | None = None, calibrated: bool =
         raise ConfigError(f"{path}: the model carries no calibration, which soft confidences need; "
                           f"retrain it with `dpdp train --observation {mode}` or use --confidence hard")
     return model
+
+
+def encoding_of(model: MLCSefron) -> EncodingParams:
+    """The spike encoding a model was trained with (recorded in its file; default if none),
+    which the defenders using it must apply."""
+    recorded = model.meta_.get("encoding")
+    return EncodingParams() if not recorded else schema.from_doc(EncodingParams, recorded, "model encoding")
 
 
 def load_toml(path: str | Path) -> dict:

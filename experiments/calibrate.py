@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from protocol.errors import ConfigError
 from worldsim.episode import execute_plans
 from worldsim.expert import expert_plans
 from worldsim.optimal import optimal_plans
@@ -33,6 +34,9 @@ def calibrate_speed(n_scenarios: int = 2000, seed: int = 12345, target: float = 
                     hi: float = 2.0, steps: int = 12, report: Callable[[str], None] = print) -> dict:
     """Bisect ``defender_speed`` (rad/s) for the expert's ``target`` success on scenarios
     0..n-1 of ``seed``; returns the speed (rounded to 1e-3) and both policies' success there."""
+    if n_scenarios < 1 or seed < 0 or steps < 1 or not 0 < lo < hi:
+        raise ConfigError(f"calibrate needs --scenarios >= 1, --seed >= 0, --steps >= 1 and 0 < --lo < --hi; got "
+                          f"{n_scenarios}, {seed}, {steps}, {lo}, {hi}")
     base = WorldParams()
     for _ in range(steps):
         mid = 0.5 * (lo + hi)

@@ -34,9 +34,10 @@ from typing import Annotated, Callable, Literal
 
 import numpy as np
 
-from agents.encoding import OBSERVATION_ZONES, EncodingParams, encode_observation, zone_labels
+from agents.encoding import EncodingParams, encode_observation, zone_labels
 from protocol import schema
 from protocol.errors import ConfigError
+from protocol.geometry import OBSERVATION_ZONES
 from protocol.messages import Observation
 from protocol.schema import Bounds
 from worldsim.params import WorldParams
@@ -151,7 +152,7 @@ def _chunk(args) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: int = 1,
                      progress: Callable[[int, int], None] | None = None) -> dict[str, Dataset]:
-    """Data sets for the given observation modes from one pass over the scenarios."""
+    """Data sets for the given observation modes (one teacher rollout per scenario and mode)."""
     for mode in modes:
         if mode not in OBSERVATION_ZONES:
             raise ConfigError(f"observation mode must be one of {sorted(OBSERVATION_ZONES)}, got {mode!r}")
@@ -219,7 +220,7 @@ def load_dataset(path: str | Path) -> Dataset:
 
 def generate_files(config_path: str | None, overrides: dict, modes, out_dir: str | Path = "data",
                    workers: int = 1) -> list[str]:
-    """Generate the data sets of ``modes`` (one pass) and write ``<out_dir>/dataset_<mode>.npz``;
+    """Generate the data sets of ``modes`` and write ``<out_dir>/dataset_<mode>.npz``;
     returns one line per file written plus the timing."""
     import time
 

@@ -27,13 +27,17 @@ import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Annotated, Callable, Literal
 
 import numpy as np
 
-from agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DefenderSettings
-from agents.encoding import OBSERVATION_ZONES, zone_labels
+from agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DecisionSettings, DefenderSettings
+from agents.encoding import EncodingParams, zone_labels
+from protocol import schema
 from protocol.channel import ChannelParams
+from protocol.errors import ConfigError
+from protocol.geometry import OBSERVATION_ZONES
+from protocol.schema import Bounds
 from protocol.seeds import Stream, stream
 from worldsim.episode import execute_plans
 from worldsim.expert import expert_plans
@@ -43,11 +47,12 @@ from worldsim.partitioning import adaptive_plans, naive_plans
 from worldsim.scenario import Scenario, episode_scenario, load_scenario
 from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
 
-from .artifacts import load_model_for
+from .artifacts import encoding_of, load_model_for, resolve_model_path
 from .inprocess import run_episode
 from .rollout import teacher_episode, teacher_plans
 
-__all__ = ["CENTRAL", "REPLANNING", "PolicySpec", "success_of", "solve_file", "SeenLabels", "ExpertLabels"]
+__all__ = ["CENTRAL", "REPLANNING", "PolicySpec", "success_of", "solve_file", "SeenLabels", "ExpertLabels",
+           "forget_model"]
 
 CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
     "expert": expert_plans,
@@ -93,15 +98,20 @@ class PolicySpec:
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
     loss: float = 0.0
     round_s: float = 0.0
-    kills: int = 0
-    kill_time: float = 2.0
+    kills: Annotated[int, Bounds(ge=0, le=1_000_000)] = 0
+    kill_time: Annotated[float, Bounds(ge=0.0)] = 2.0
 
     def __post_init__(self) -> None:
         known = sorted(CENTRAL) + sorted(REPLANNING) + ["dsl"]
         if self.name not in known:
-            raise ValueError(f"unknown policy {self.name!r}; known: {known}")
-        if self.labels not in ("network", "expert", "seen"):
-            raise ValueError(f"labels must be 'network', 'expert' or 'seen', got {self.labels!r}")
+            raise ConfigError(f"unknown policy {self.name!r}; known: {known}")
+        schema.validate(self, error=ConfigError)
+        self.decision  # noqa: B018 - validates the decision fields now, not in a worker
+        self.episode_config(0, 0, 1)  # likewise the world's fields
+
+    @property
+    def decision(self) -> DecisionSettings:
+        return DecisionSettings(self.pipeline, self.confidence, self.bonus, self.urgency, self.alpha)
 
     @property
     def zones(self) -> int:
@@ -114,9 +124,8 @@ class PolicySpec:
                              replan_on_sight=self.replan_on_sight,
                              kills=tuple((int(i), self.kill_time) for i in sorted(victims.tolist())))
 
-    def defender_settings(self) -> DefenderSettings:
-        return DefenderSettings(zones=self.zones, pipeline=self.pipeline, confidence=self.confidence,
-                                bonus=self.bonus, urgency=self.urgency, alpha=self.alpha)
+    def defender_settings(self, encoding: EncodingParams = EncodingParams()) -> DefenderSettings:
+        return DefenderSettings(zones=self.zones, decision=self.decision, encoding=encoding)
 
 
 class SeenLabels:
@@ -132,20 +141,36 @@ class SeenLabels:
         return self.predict(X).astype(np.float64)
 
 
+class _ExpertOracle:
+    """The expert re-solved from a world's state, once per decision (tick)."""
+
+    def __init__(self, world: WorldCore) -> None:
+        self.world = world
+        self._plans: tuple[int, dict] | None = None
+
+    def plans(self) -> dict[int, tuple[int, ...]]:
+        if self._plans is None or self._plans[0] != self.world.tick:
+            self._plans = (self.world.tick, teacher_plans(self.world, "expert"))
+        return self._plans[1]
+
+
 class ExpertLabels:
     """Ablation labeller of one defender: the expert's plan for it, re-solved from the
     world's state at each decision (a perfect classifier of the expert's labels), mapped
     onto its zones. It reads the world, which no real defender can: in-process only."""
 
-    def __init__(self, world: WorldCore, defender: int, zones: int) -> None:
-        self.world, self.defender, self.zones = world, defender, zones
-        self._cache: tuple[int, dict] | None = None
+    def __init__(self, oracle: _ExpertOracle, defender: int, zones: int) -> None:
+        self.oracle, self.defender, self.zones = oracle, defender, zones
+
+    @classmethod
+    def team(cls, world: WorldCore, zones: int) -> list["ExpertLabels"]:
+        """One labeller per defender of ``world``, sharing one expert solve per decision."""
+        oracle = _ExpertOracle(world)
+        return [cls(oracle, i, zones) for i in range(world.scenario.n_defenders)]
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        w = self.world
-        if self._cache is None or self._cache[0] != w.tick:
-            self._cache = (w.tick, teacher_plans(w, "expert"))
-        plan = self._cache[1][self.defender]
+        w = self.oracle.world
+        plan = self.oracle.plans()[self.defender]
         segs = w.scenario.intruder_segments[np.asarray(plan, dtype=np.int64)]
         own = w.segment(self.defender, w.time)
         return np.repeat(zone_labels(own, self.zones, segs, w.scenario.n_segments)[None, :], np.asarray(X).shape[0], 0)
@@ -157,18 +182,23 @@ class ExpertLabels:
 _MODELS: dict[str, object] = {}
 
 
-def _model(path: str, mode: str):
+def _model(path: str, mode: str, calibrated: bool):
     if path not in _MODELS:
-        _MODELS[path] = load_model_for(mode, path)
+        _MODELS[path] = load_model_for(mode, path, calibrated)
     return _MODELS[path]
 
 
-def _labellers(spec: PolicySpec, n: int):
+def forget_model(path: str | Path) -> None:
+    """Drop a cached model (a temporary file that will not be evaluated again)."""
+    _MODELS.pop(str(Path(path).resolve()), None)
+
+
+def _labellers(spec: PolicySpec):
     if spec.labels == "network":
-        return _model(spec.model_path, spec.observation)
+        return _model(spec.model_path, spec.observation, spec.decision.needs_calibration)
     if spec.labels == "seen":
         return SeenLabels(spec.zones)
-    return lambda world: [ExpertLabels(world, i, spec.zones) for i in range(n)]
+    return lambda world: ExpertLabels.team(world, spec.zones)
 
 
 def _one(spec: PolicySpec, world: WorldParams, seed: int, k: int) -> float:
@@ -179,7 +209,9 @@ def _one(spec: PolicySpec, world: WorldParams, seed: int, k: int) -> float:
     if spec.name in REPLANNING:
         return teacher_episode(sc, dataclasses.replace(cfg, kills=(), channel=ChannelParams()),
                                REPLANNING[spec.name])[0]
-    return run_episode(sc, _labellers(spec, sc.n_defenders), cfg, spec.defender_settings()).success
+    labellers = _labellers(spec)
+    encoding = encoding_of(labellers) if spec.labels == "network" else EncodingParams()
+    return run_episode(sc, labellers, cfg, spec.defender_settings(encoding)).success
 
 
 def _chunk(args) -> list[float]:
@@ -193,7 +225,7 @@ def success_of(spec: PolicySpec, n_scenarios: int, seed: int = 1, world: WorldPa
     if n_defenders is not None:
         world = world.for_team(n_defenders)
     if spec.name == "dsl" and spec.labels == "network":
-        spec = dataclasses.replace(spec, model_path=str(Path(spec.model_path).resolve()))
+        spec = dataclasses.replace(spec, model_path=str(resolve_model_path(spec.observation, spec.model_path).resolve()))
     jobs = [(spec, world, seed, s, min(s + chunk, n_scenarios)) for s in range(0, n_scenarios, chunk)]
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:

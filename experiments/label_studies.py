@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.defender_core import DefenderSettings
-from agents.encoding import OBSERVATION_ZONES
+from protocol.geometry import OBSERVATION_ZONES
+
+from agents.defender_core import DecisionSettings, DefenderSettings
 from agents.mlc_sefron import MLCSefron, decide
 from worldsim.params import WorldParams
 from worldsim.scenario import episode_scenario
@@ -82,7 +83,7 @@ def operating_point_table(mode: str, model: MLCSefron, model_path: Path, biases:
                     s = [run_episode(episode_scenario(WorldParams(), validation_seed, k), model,
                                      EpisodeConfig(seed=validation_seed, episode=k, sensing_zones=m, replan_s=0.0,
                                                    replan_on_sight=False),
-                                     DefenderSettings(zones=m, pipeline="paper", alpha=alpha)).success
+                                     DefenderSettings(zones=m, decision=DecisionSettings(pipeline="paper", alpha=alpha))).success
                          for k in range(dsl_episodes)]
                     row.append(float(np.mean(s)))
                 else:

@@ -25,11 +25,24 @@ from protocol.errors import ConfigError
 from protocol.transport import ZenohConfig
 from worldsim.node import EpisodeTimeout, JoinTimeout, run_world
 
-from .artifacts import load_model_for, resolve_model_path
+from .artifacts import encoding_of, load_model_for, resolve_model_path
 from .provenance import file_digest
 from .run_config import RunConfig
 
-__all__ = ["world_main", "defender_main", "router_main"]
+__all__ = ["world_main", "defender_main", "router_main", "check_zenoh_config"]
+
+
+def check_zenoh_config(zenoh: ZenohConfig) -> None:
+    """Build the Zenoh configuration now: a missing or malformed config file or a bad
+    endpoint is one ``ConfigError`` here, not a traceback inside a process."""
+    from protocol.zenoh_bus import build_config
+
+    if zenoh.config_file and not Path(zenoh.config_file).is_file():
+        raise ConfigError(f"zenoh.config_file: no such file {zenoh.config_file!r}")
+    try:
+        build_config(zenoh)
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError for every bad setting
+        raise ConfigError(f"zenoh: {' '.join(str(exc).split())}") from None
 
 
 def world_main(config: RunConfig, out_dir: str | None = None, status: str | None = None,
@@ -37,6 +50,7 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
     """Run the world of ``config`` until its last episode; records go to ``out_dir``."""
     from protocol.zenoh_bus import ZenohBus
 
+    check_zenoh_config(config.zenoh)
     setup_logging("world", log_level)
     scenarios = config.scenarios()
     episode_config = config.episode_config(0)
@@ -76,13 +90,16 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     if not 0 <= defender_id < config.world.n_defenders:
         raise ConfigError(f"--id {defender_id}: no defender {defender_id} in a team of {config.world.n_defenders}")
     path = resolve_model_path(config.team.observation, config.team.model)
-    model = load_model_for(config.team.observation, path, config.team.needs_calibration)  # else ConfigError, exit 2
+    model = load_model_for(config.team.observation, path, config.team.decision.needs_calibration)  # else ConfigError, exit 2
+    check_zenoh_config(config.zenoh)
     setup_logging(f"defender-{defender_id}", log_level)
-    node = NodeSettings(join_timeout_s=config.clock.join_timeout_s, model_digest=file_digest(path))
+    node = NodeSettings(join_timeout_s=config.clock.join_timeout_s, model_digest=file_digest(path),
+                        config_digest=config.digest())
 
     async def amain() -> NodeStats:
         async with ZenohBus(config.zenoh) as bus:
-            return await run_defender(bus, config.run_id, defender_id, model, config.team.defender_settings(), node)
+            return await run_defender(bus, config.run_id, defender_id, model,
+                                      config.team.defender_settings(encoding_of(model)), node)
 
     rc, result = 0, None
     try:

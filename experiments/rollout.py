@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+from protocol.errors import ConfigError
 from protocol.messages import Observation, Plan, RoundDone
 from worldsim.expert import expert_plans
 from worldsim.optimal import optimal_plans
@@ -43,8 +44,8 @@ def teacher_plans(world: WorldCore, teacher: str) -> dict[int, tuple[int, ...]]:
 
 def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "expert") -> tuple[float, list[Decided]]:
     """Fly ``scenario`` under ``config`` with the teacher deciding centrally (module doc)."""
-    if config.kills:
-        raise ValueError("teacher_episode does not model crash faults")
+    if config.kills or config.timing_mode != "lockstep":
+        raise ConfigError("a teacher rollout runs lock-step, without crash faults")
     world = WorldCore(scenario, config)
     decided: list[Decided] = []
     pending = world.start()
@@ -54,8 +55,9 @@ def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "e
             plans = teacher_plans(world, teacher)
             decided += [Decided(observations[i], plans[i]) for i in world.alive]
             d = world.decision
-            for i in world.alive:  # one quiet round ends the auction ...
-                world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=0, changed=False))
+            while world.phase is WorldPhase.AUCTION:  # quiet rounds end the auction ...
+                for i in world.alive:
+                    world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=d.round, changed=False))
             for i in world.alive:  # ... and the teacher's plans are the defenders' plans
                 world.handle(Plan(sender=i, episode=config.episode, tick=d.tick, intruder_ids=plans[i]))
         pending = world.step()

@@ -23,17 +23,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DefenderSettings
-from agents.encoding import OBSERVATION_ZONES
+from agents.defender_core import DecisionSettings, DefenderSettings
+from agents.encoding import EncodingParams
 from protocol import keys, schema
 from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
+from protocol.geometry import OBSERVATION_ZONES
 from protocol.schema import Bounds, MaxLen
 from protocol.transport import ZenohConfig
 from worldsim.node import WorldSettings
 from worldsim.params import WorldParams
 from worldsim.scenario import Scenario, episode_scenario
-from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
+from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, episode_config
 
 from .provenance import config_digest
 
@@ -45,25 +46,17 @@ _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
 @dataclass(frozen=True)
 class TeamConfig:
-    """The defenders' side (``agents.defender_core.DefenderSettings``).
+    """The defenders' side.
 
     observation: "partial" (15 zones) or "full" (36 zones).
     model: MLC-SEFRON file; "" means the shipped model of the observation mode.
-    pipeline: "priority" (the network's confidence as a bonus on a capture-aware score over
-        every known intruder) or "paper" (the paper's: labels gate the tasks, cost l_eff * arc).
-    confidence: priority pipeline: "soft" (calibrated probabilities) or "hard" (0/1 labels).
-    bonus: priority pipeline: score per unit of confidence, rad.
-    urgency: priority pipeline: score per second of arrival time, rad/s (earlier first).
-    alpha: the neighbour effect's weight in [0, 1]; None: the pipeline's default.
+    decision: how they bid (``agents.defender_core.DecisionSettings``: pipeline,
+        confidence, bonus, urgency, alpha).
     """
 
     observation: Literal["partial", "full"] = "partial"
     model: Annotated[str, MaxLen(4096)] = ""
-    pipeline: Literal["priority", "paper"] = "priority"
-    confidence: Literal["soft", "hard"] = "soft"
-    bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
-    urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
-    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] | None = None
+    decision: DecisionSettings = field(default_factory=DecisionSettings)
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
@@ -72,13 +65,8 @@ class TeamConfig:
     def zones(self) -> int:
         return OBSERVATION_ZONES[self.observation]
 
-    @property
-    def needs_calibration(self) -> bool:
-        return self.pipeline == "priority" and self.confidence == "soft"
-
-    def defender_settings(self) -> DefenderSettings:
-        return DefenderSettings(zones=self.zones, pipeline=self.pipeline, confidence=self.confidence,
-                                bonus=self.bonus, urgency=self.urgency, alpha=self.alpha)
+    def defender_settings(self, encoding: EncodingParams = EncodingParams()) -> DefenderSettings:
+        return DefenderSettings(zones=self.zones, decision=self.decision, encoding=encoding)
 
 
 @dataclass(frozen=True)
@@ -177,19 +165,20 @@ class RunConfig:
     # ------------------------------------------------------------------ derived
 
     def digest(self) -> str:
-        """Digest of everything that decides results (not the wall clock, not Zenoh endpoints)."""
+        """Digest of everything every process must agree on: not the wall clock, not the
+        Zenoh settings, not where a host keeps the model file (each process logs its digest)."""
         d = self.to_dict()
-        del d["clock"], d["zenoh"]
+        del d["clock"], d["zenoh"], d["team"]["model"]
         return config_digest(d)
 
     def episode_config(self, episode: int) -> EpisodeConfig:
-        """The world's config of episode ``episode`` (crash faults apply to episode 0 only)."""
-        return EpisodeConfig(run_id=self.run_id, seed=self.seed, episode=episode, sensing_zones=self.team.zones,
-                             tick_s=self.tick_s, channel=self.channel, max_cbba_rounds=self.max_cbba_rounds,
-                             replan_s=self.replan_s, replan_on_sight=self.replan_on_sight,
-                             round_s=self.round_s,
-                             timing_mode=self.timing, kills=self.kills if episode == 0 else (),
-                             config_digest=self.digest())
+        """The world's config of episode ``episode`` (``worldsim.world_core.episode_config``:
+        crash faults in episode 0, the killed defenders dead afterwards)."""
+        template = EpisodeConfig(run_id=self.run_id, seed=self.seed, episode=0, sensing_zones=self.team.zones,
+                                 tick_s=self.tick_s, channel=self.channel, max_cbba_rounds=self.max_cbba_rounds,
+                                 replan_s=self.replan_s, replan_on_sight=self.replan_on_sight, round_s=self.round_s,
+                                 timing_mode=self.timing, kills=self.kills, config_digest=self.digest())
+        return episode_config(template, episode)
 
     def scenarios(self) -> list[Scenario]:
         """Episode e plays ``episode_scenario(world, seed, e)``, as the in-process studies do."""

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from protocol.errors import ConfigError
+
 from .artifacts import load_model_for, resolve_model_path
 from .evaluation import PolicySpec, success_of
 from .report import Figure, Panel, Series, Table, mean_3sigma, provenance
@@ -50,11 +52,20 @@ class StudySettings:
     models: dict[str, str | None] = field(default_factory=dict)
     workers: int = 1
 
+    def __post_init__(self) -> None:
+        for name, low in (("episodes", 1), ("seed", 0), ("workers", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(f"--{name}: must be an integer >= {low}, got {value!r}")
+        object.__setattr__(self, "_checked", {})
+
     def model(self, mode: str) -> str:
-        """The model path of ``mode``, checked now (one clear error, not one in a worker)."""
-        path = resolve_model_path(mode, self.models.get(mode))
-        load_model_for(mode, path, calibrated=True)
-        return str(path)
+        """The model path of ``mode``, checked once (one clear error, not one in a worker)."""
+        if mode not in self._checked:
+            path = resolve_model_path(mode, self.models.get(mode))
+            load_model_for(mode, path, calibrated=True)
+            self._checked[mode] = str(path)
+        return self._checked[mode]
 
     def dsl(self, mode: str, **changes) -> PolicySpec:
         """The DSL with the network of ``mode`` (priority pipeline defaults unless changed)."""
@@ -76,8 +87,8 @@ class StudySettings:
 def _defaults() -> dict:
     d = PolicySpec("dsl")
     return {"bonus": d.bonus, "urgency": d.urgency, "replan_s": d.replan_s, "replan_on_sight": d.replan_on_sight,
-            "alpha_priority": d.defender_settings().neighbour_alpha,
-            "alpha_paper": replace(d, pipeline="paper").defender_settings().neighbour_alpha}
+            "alpha_priority": d.decision.neighbour_alpha,
+            "alpha_paper": replace(d, pipeline="paper").decision.neighbour_alpha}
 
 
 def table1(s: StudySettings) -> Table:
@@ -124,6 +135,9 @@ def table2(s: StudySettings) -> Table:
 
 
 def scalability(s: StudySettings, teams: list[int]) -> Table:
+    for size in teams:
+        if size < 1:
+            raise ConfigError(f"--teams: a team needs at least one defender, got {size}")
     rows = []
     for size in teams:
         row = [size, s.mean(PolicySpec("expert"), size), s.mean(PolicySpec("optimal"), size)]
@@ -143,10 +157,8 @@ def scalability(s: StudySettings, teams: list[int]) -> Table:
 
 def alpha_sweep(s: StudySettings, alphas: list[float]) -> Table:
     """The neighbour-effect weight in both pipelines (the paper's at t = 0, the priority one re-deciding)."""
-    rows = []
-    for a in alphas:
-        rows.append([a] + [s.mean(s.dsl(mode, alpha=a, **extra)) for extra in (PAPER, {})
-                           for mode in ("partial", "full")])
+    cells = [[s.dsl(mode, alpha=a, **extra) for extra in (PAPER, {}) for mode in ("partial", "full")] for a in alphas]
+    rows = [[a] + [s.mean(spec) for spec in specs] for a, specs in zip(alphas, cells)]
     best = {name: rows[int(np.argmax([(r[i] + r[i + 1]) / 2 for r in rows]))][0]
             for i, name in ((1, "paper"), (3, "priority"))}
     figure = Figure((Panel(0, (Series(1, "paper, partial"), Series(2, "paper, full", "-s"),
@@ -164,6 +176,11 @@ def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float
     all-seen labels. Rows: every (bonus, urgency) at the default decision times, then every
     (replan_s, on sight) at the best (bonus, urgency) of the network."""
     d = _defaults()
+    for b in bonuses:  # every cell's settings are valid before the first cell runs
+        for u in urgencies:
+            s.dsl("partial", bonus=b, urgency=u)
+    for replan_s, sight in replans:
+        s.dsl("partial", replan_s=replan_s, replan_on_sight=sight)
     rows = []
 
     def row(bonus, urgency, replan_s, sight):

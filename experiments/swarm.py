@@ -34,12 +34,11 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from protocol.errors import ConfigError
-
 from .artifacts import load_model_for, resolve_model_path
+from .processes import check_zenoh_config
 from .run_config import RunConfig
 
 __all__ = ["launch", "free_port", "Proc", "start_process", "stop_processes", "SwarmError", "REPO"]
@@ -138,10 +137,15 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     other observation mode; ``SwarmError`` if the world fails or the wall timeout expires.
     Every started process is ended by pid before this returns or raises.
     """
-    model = resolve_model_path(config.team.observation, config.team.model)
-    load_model_for(config.team.observation, model, config.team.needs_calibration)
-    if config.zenoh.config_file and not Path(config.zenoh.config_file).is_file():
-        raise ConfigError(f"zenoh.config_file: no such file {config.zenoh.config_file!r}")
+    model = resolve_model_path(config.team.observation, config.team.model).resolve()
+    load_model_for(config.team.observation, model, config.team.decision.needs_calibration)
+    zenoh_file = config.zenoh.config_file
+    if zenoh_file:
+        check_zenoh_config(config.zenoh)
+        zenoh_file = str(Path(zenoh_file).resolve())
+    # the processes start in the repository: every path they read is absolute
+    config = replace(config, team=replace(config.team, model=str(model)),
+                     zenoh=replace(config.zenoh, config_file=zenoh_file))
     out = (Path(out) / config.run_id).resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
     run_file = out / "run.json"

@@ -11,8 +11,8 @@ After training, the network's margins are calibrated (per-zone Platt scaling,
 the validation seed (default 2, ``calibration_scenarios`` scenarios), so its
 ``predict_proba`` is a probability the priority pipeline can use as a confidence. With
 ``select_episodes`` > 0 the weights of the epoch with the best held-out DSL success (the
-default pipeline on that many validation episodes) are kept: epochs chosen by what the
-network is for, not by label accuracy.
+default pipeline on that many episodes of another held-out seed, default 3) are kept:
+epochs chosen by what the network is for, not by label accuracy.
 
 The model file records its parameters, the observation mode, the data set's digest, the
 calibration and selection and the code version, so a defender of another observation
@@ -90,27 +90,31 @@ def _calibration_data(ds_meta: dict, mode: str, seed: int, n_scenarios: int) -> 
     return held.X_test, held.Y_test
 
 
-def _held_out_dsl(model: MLCSefron, mode: str, X_cal, Y_cal, seed: int, episodes: int, workers: int) -> float:
+def _held_out_dsl(model: MLCSefron, mode: str, X_cal, Y_cal, seed: int, episodes: int, workers: int,
+                  encoding: dict | None) -> float:
     """The default DSL's mean success on validation episodes with ``model`` (calibrated on X_cal, Y_cal)."""
-    from .evaluation import PolicySpec, success_of
+    from .evaluation import PolicySpec, forget_model, success_of
 
     model.calibrate(X_cal, Y_cal)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "epoch.npz"
-        model.save(path, {"observation_mode": mode})
-        return float(success_of(PolicySpec("dsl", mode, str(path)), episodes, seed, workers=workers).mean())
+        model.save(path, {"observation_mode": mode, "encoding": encoding})
+        try:
+            return float(success_of(PolicySpec("dsl", mode, str(path)), episodes, seed, workers=workers).mean())
+        finally:
+            forget_model(path)
 
 
 def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, order_seed: int | None = 0,
                update_rule: str = "toolbox", margin_ms: float = 0.2, oversample_seed: int | None = None,
                holdout: int = 0, progress: Callable[[int, int, float], None] | None = None,
                n_train: int = 0, calibration_seed: int = 2, calibration_scenarios: int = 300,
-               select_episodes: int = 0, workers: int = 1) -> tuple[MLCSefron, dict]:
+               select_episodes: int = 0, workers: int = 1, select_seed: int = 3) -> tuple[MLCSefron, dict]:
     """Train on the data set file ``data`` (of observation ``mode``), calibrate, and write the
     model to ``out``; returns the model and its metadata. ``n_train`` > 0 uses only the
     first N training samples; ``holdout`` > 0 keeps the last N of them out and records
     their label accuracy per epoch; ``select_episodes`` > 0 keeps the epoch with the best
-    held-out DSL success (module doc)."""
+    held-out DSL success on episodes of ``select_seed`` (module doc)."""
     if not data.exists():
         raise ConfigError(f"{data}: no data set; run `dpdp generate` first")
     ds = load_dataset(data)
@@ -137,7 +141,8 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
     def on_epoch(epoch: int, n_epochs: int, acc: float) -> None:
         if select_episodes:
             m = model_ref[0]
-            curve.append(_held_out_dsl(m, mode, X_cal, Y_cal, calibration_seed, select_episodes, workers))
+            curve.append(_held_out_dsl(m, mode, X_cal, Y_cal, select_seed, select_episodes, workers,
+                                       ds.meta.get("config", {}).get("encoding")))
             if curve[-1] > best.get("dsl", -1.0):
                 best.update(dsl=curve[-1], epoch=epoch, weights=m.weights_.copy(), thresholds=m.thresholds_.copy())
         if progress is not None:
@@ -147,7 +152,8 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
                                  on_model=model_ref.append)
     if select_episodes:
         model.weights_, model.thresholds_ = best["weights"], best["thresholds"]
-        summary.update(selected_epoch=best["epoch"], held_out_dsl_success=curve, select_episodes=select_episodes)
+        summary.update(selected_epoch=best["epoch"], held_out_dsl_success=curve, select_episodes=select_episodes,
+                       select_seed=select_seed)
     model.calibrate(X_cal, Y_cal)
     P = model.predict_proba(X_cal)
     meta = {
@@ -218,6 +224,9 @@ def training_table(mode: str, data: Path, candidates: list[TrainingCandidate], s
     from .label_studies import micro_f1
     from .report import Table
 
+    if select_episodes < 1:
+        raise ConfigError(f"--select-episodes must be >= 1 for the training study, got {select_episodes}")
+    X_cal, Y_cal = _calibration_data(load_dataset(data).meta, mode, calibration_seed, calibration_scenarios)
     rows = []
     for c in candidates:
         with tempfile.TemporaryDirectory() as d:
@@ -226,7 +235,6 @@ def training_table(mode: str, data: Path, candidates: list[TrainingCandidate], s
                                      0 if c.oversample else None, n_train=c.n_train, calibration_seed=calibration_seed,
                                      calibration_scenarios=calibration_scenarios, select_episodes=select_episodes,
                                      workers=workers)
-        X_cal, Y_cal = _calibration_data(load_dataset(data).meta, mode, calibration_seed, calibration_scenarios)
         f1 = micro_f1(Y_cal, model.predict_proba(X_cal) > 0.5)
         rows.append([c.update_rule, c.margin_ms, meta["train_samples"], str(c.oversample), str(c.order_seed),
                      meta["selected_epoch"], c.epochs, f1, meta["calibration"]["log_loss"],
@@ -234,9 +242,9 @@ def training_table(mode: str, data: Path, candidates: list[TrainingCandidate], s
         report(f"{c}: epoch {meta['selected_epoch']}/{c.epochs}, micro-F1 {f1:.3f}, log-loss "
                f"{meta['calibration']['log_loss']:.4f}, held-out DSL {rows[-1][9]:.2f} %")
     return Table(f"training_{mode}", f"Training the {mode}-observation MLC-SEFRON: held-out quality per configuration "
-                 f"({select_episodes} validation episodes of seed {calibration_seed} per epoch)",
+                 f"({select_episodes} held-out episodes of seed 3 per epoch)",
                  ["update rule", "T_m (ms)", "train samples", "SMOTE", "order seed", "selected epoch", "epochs",
                   "micro-F1", "log-loss", "held-out DSL %", "train + select s"], rows,
-                 "Micro-F1 of p > 0.5 and log-loss are on the calibration set (validation seed); held-out DSL % is "
-                 "the default pipeline's success with the network at the selected epoch.",
+                 f"Micro-F1 of p > 0.5 and log-loss are on the calibration set (seed {calibration_seed}); held-out "
+                 "DSL % is the default pipeline's success with the network at the selected epoch (seed 3).",
                  extra={"data": str(data), "data_digest": file_digest(data)})

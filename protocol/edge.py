@@ -119,21 +119,24 @@ async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
     await bus.declare_liveliness(token_key)
     error: BaseException | None = None
     result: T | None = None
-    async with asyncio.TaskGroup() as tg:
-        tasks = [tg.create_task(_forward(sub, inbox, tag)) for tag, sub in subs]
-        tasks += [tg.create_task(h(inbox)) for h in helpers]
-        try:
-            result = await body(inbox)
-        except BaseException as exc:  # noqa: BLE001 - re-raised below, after the farewell
-            error = exc
-        finally:
-            if farewell is not None:
-                try:
-                    await farewell(error)
-                except Exception as exc:  # noqa: BLE001 - the bus may already be gone
-                    logging.getLogger("protocol.edge").warning("farewell failed: %s", exc)
-            for t in tasks:
-                t.cancel()
+    try:
+        async with asyncio.TaskGroup() as tg:
+            tasks = [tg.create_task(_forward(sub, inbox, tag)) for tag, sub in subs]
+            tasks += [tg.create_task(h(inbox)) for h in helpers]
+            try:
+                result = await body(inbox)
+            except BaseException as exc:  # noqa: BLE001 - re-raised below, after the farewell
+                error = exc
+            finally:
+                if farewell is not None:
+                    try:
+                        await farewell(error)
+                    except Exception as exc:  # noqa: BLE001 - the bus may already be gone
+                        logging.getLogger("protocol.edge").warning("farewell failed: %s", exc)
+                for t in tasks:
+                    t.cancel()
+    except BaseExceptionGroup as group:  # a helper failed (and cancelled the body): raise its error
+        raise group.exceptions[0] from None
     if error is not None:
         raise error
     return result

@@ -28,6 +28,8 @@ import math
 import numpy as np
 
 __all__ = [
+    "OBSERVATION_ZONES",
+    "MODE_OF_ZONES",
     "FEASIBILITY_TOL",
     "leg_feasible",
     "arc_from_angle",
@@ -42,6 +44,11 @@ __all__ = [
     "wrap_angle",
 ]
 
+
+#: Zones a defender observes in each observation mode (paper: 15 of 36 segments, 150 deg,
+#: for partial observation; all 36 for full), and the mode of a zone count.
+OBSERVATION_ZONES = {"partial": 15, "full": 36}
+MODE_OF_ZONES = {m: mode for mode, m in OBSERVATION_ZONES.items()}
 
 #: Slack, in seconds, when comparing a travel time with a time budget (float round-off).
 FEASIBILITY_TOL = 1e-9

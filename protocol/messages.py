@@ -89,13 +89,16 @@ class Hello(_Msg):
     """defender -> world, on ``to_world/<id>``: a defender process has joined.
 
     defender_id: the id this process plays. observation_mode: "partial" (own zones only)
-    or "full". model_digest: digest of the loaded network weights. pid: OS process id.
+    or "full". model_digest: digest of the loaded network weights (logged). config_digest:
+    digest of the run config the defender started from (the world refuses one that differs
+    from its own). pid: OS process id.
     """
 
     KIND: ClassVar[str] = "hello"
     defender_id: DefenderId
     observation_mode: Literal["partial", "full"]
     model_digest: Digest
+    config_digest: Digest
     pid: Annotated[int, Bounds(ge=1, le=2**31 - 1)]
 
 
@@ -103,7 +106,8 @@ class Hello(_Msg):
 class Welcome(_Msg):
     """world -> all, on ``world``: join acknowledgement for ``defender_id``.
 
-    accepted: False when the id is taken or the model digest does not match; reason says why.
+    accepted: False when the id is out of range or taken, the observation mode or the run
+    config digest differs from the world's, or the defender was lost earlier; reason says why.
     """
 
     KIND: ClassVar[str] = "welcome"
@@ -133,7 +137,7 @@ class EpisodeStart(_Msg):
     config_digest: Digest
     n_defenders: Annotated[int, Bounds(ge=1, le=1_000_000)]
     n_segments: Annotated[int, Bounds(ge=1, le=1_000_000)]
-    defender_speed: Annotated[float, Bounds(ge=0.0)]
+    defender_speed: Annotated[float, Bounds(gt=0.0)]
     tick_s: Annotated[float, Bounds(gt=0.0)]
     channel: ChannelParams
     max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)]
@@ -308,7 +312,7 @@ class EpisodeEnd(_Msg):
     """world -> all, on ``world``: the episode is over.
 
     captured / total: intruders captured / spawned. success_percent: 100 * captured /
-    total (0 when total is 0), in [0, 100]. record_digest: digest of the episode record.
+    total (100 when total is 0: nothing got through), in [0, 100]. record_digest: digest of the episode record.
     """
 
     KIND: ClassVar[str] = "episode_end"

@@ -270,6 +270,9 @@ class InMemoryBus(Bus):
         self._tokens.clear()
 
 
+_ENDPOINT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "serial"})
+
+
 @dataclass(frozen=True)
 class ZenohConfig:
     """How to open one Zenoh session.
@@ -293,3 +296,11 @@ class ZenohConfig:
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
+
+    def _check(self) -> None:
+        for name in ("listen", "connect"):
+            for i, endpoint in enumerate(getattr(self, name)):
+                proto, sep, address = endpoint.partition("/")
+                if not sep or not address or proto not in _ENDPOINT_PROTOCOLS:
+                    raise ConfigError(f"{name}[{i}]: {endpoint!r} is not an endpoint <protocol>/<address> with a "
+                                      f"protocol of {sorted(_ENDPOINT_PROTOCOLS)}")

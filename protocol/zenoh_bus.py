@@ -28,6 +28,7 @@ import json
 import threading
 import zenoh
 
+from .errors import ConfigError
 from .transport import Bus, Subscription, Token, ZenohConfig, validate_key_expr
 
 __all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
@@ -83,7 +84,10 @@ class ZenohBus(Bus):
             raise RuntimeError("ZenohBus already started or closed")
         self._loop = asyncio.get_running_loop()
         conf = build_config(self.cfg)
-        self._session = await asyncio.to_thread(zenoh.open, conf)
+        try:
+            self._session = await asyncio.to_thread(zenoh.open, conf)
+        except zenoh.ZError as exc:  # e.g. an endpoint it cannot listen on: the user's to fix
+            raise ConfigError(f"zenoh: cannot open a session: {' '.join(str(exc).split())}") from None
 
     async def __aenter__(self) -> "ZenohBus":
         if self._session is None:

@@ -78,5 +78,22 @@ def test_core_modules_do_no_io():
                      lambda p, ms: set() if rel(p) in EDGES else {m for m in ms if m.split(".")[0] in IO}) == []
 
 
-def test_argparse_lives_in_experiments_only():
-    assert offenders(["agents", "worldsim", "protocol"], lambda p, ms: {m for m in ms if m == "argparse"}) == []
+def test_argparse_lives_in_the_commands_only():
+    """Flags are parsed by the CLI and the commands; every library takes typed configs."""
+    def rule(p, ms):
+        if rel(p) == "experiments/cli.py" or rel(p).startswith("experiments/commands/"):
+            return set()
+        return {m for m in ms if m == "argparse"}
+    assert offenders(PACKAGES, rule) == []
+
+
+#: The core modules that read or write files (model files and scenario files); no other does.
+FILE_EDGES = {"agents/_sefron_io.py", "worldsim/scenario.py"}
+FILE_CALLS = ("open(", ".read_text(", ".write_text(", ".read_bytes(", ".write_bytes(", "np.load(", "np.savez")
+
+
+def test_core_modules_touch_no_files_but_the_listed_ones():
+    assert all((ROOT / e).exists() for e in FILE_EDGES)
+    bad = [rel(p) for pkg in ("agents", "worldsim", "protocol") for p in modules(pkg)
+           if rel(p) not in FILE_EDGES | EDGES and any(c in p.read_text() for c in FILE_CALLS)]
+    assert bad == []

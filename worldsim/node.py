@@ -10,8 +10,8 @@ only moves bytes, keeps the clocks and writes files:
    range or held by another live process is refused (``accepted=False``). Episodes start
    when every defender 0..n-1 has been welcomed **and** its liveliness token is seen (a
    defender declares its token after its subscriptions, so its subscriptions are routed).
-2. Episodes: publish the core's outputs (``Outgoing.to == "world"`` -> ``world``, ``"obs"``
-   -> ``obs/<target>``), feed every valid defender message to ``WorldCore.handle``, call
+2. Episodes: publish the core's outputs (``Broadcast`` -> ``world``, ``ToDefender`` ->
+   ``obs/<defender>``), feed every valid defender message to ``WorldCore.handle``, call
    ``step()`` when ``ready`` (lock-step: at once; real-time: tick k+1 ends at wall time
    ``t0 + (k+1) * tick_s / time_scale``, or later if the core is still waiting), and call
    ``defender_lost(i)`` when defender i's token disappears.
@@ -47,19 +47,18 @@ from protocol import keys, schema
 from protocol.codec import encode
 from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.errors import ConfigError
+from protocol.geometry import MODE_OF_ZONES
 from protocol.messages import AuctionEnd, Hello, Leave, Observation, Plan, RoundDone, RoundGo, Welcome
 from protocol.schema import Bounds
 from protocol.transport import Bus
 
 from .scenario import Scenario
-from .world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput
+from .world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput, episode_config
 
-__all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "MODE_OF_ZONES", "run_world", "episode_record"]
+__all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episode_record"]
 
 log = logging.getLogger("worldsim.node")
 
-#: sensing zones m -> the observation mode a defender's network must have been trained for.
-MODE_OF_ZONES = {15: "partial", 36: "full"}
 _FROM_DEFENDER = (Hello, RoundDone, Plan, Leave)
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
 
@@ -122,9 +121,10 @@ def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | No
 
 
 class _World:
-    def __init__(self, bus: Bus, run_id: str, n: int, mode: str, settings: WorldSettings,
+    def __init__(self, bus: Bus, run_id: str, n: int, mode: str, config_digest: str, settings: WorldSettings,
                  events: Callable[[dict], None] | None) -> None:
         self.bus, self.run_id, self.n, self.mode, self.s = bus, run_id, n, mode, settings
+        self.config_digest = config_digest
         self.events = events or (lambda ev: None)
         self.inbox = Inbox()
         self.bad = Complaints(log)
@@ -135,6 +135,7 @@ class _World:
         self.core: WorldCore | None = None
         self.last_progress = time.monotonic()
         self.handled = 0
+        self._counted: tuple[int, dict, int, float] = (0, {}, 0, -float("inf"))  # at the end of the last episode
         # wall timing of CBBA rounds (measurement only): [tick, round, wall s] per round played;
         # round 0 runs from the decision's first Observation, round r >= 1 from RoundGo(r),
         # to the core's next RoundGo / AuctionEnd (every RoundDone of the round handled).
@@ -223,7 +224,12 @@ class _World:
         self.handled += 1
         self.last_progress = time.monotonic()
         if self.core is not None:
-            await self.publish(self.core.handle(msg))
+            try:
+                outs = self.core.handle(msg)
+            except Exception as exc:  # noqa: BLE001 - a valid-looking message the core cannot use: count, go on
+                self.bad(key, f"core: {type(exc).__name__}: {exc}")
+                return
+            await self.publish(outs)
 
     async def _on_hello(self, msg: Hello) -> None:
         i = msg.defender_id
@@ -232,6 +238,8 @@ class _World:
             reason = f"defender id {i} out of range 0..{self.n - 1}"
         elif msg.observation_mode != self.mode:
             reason = f"observation mode {msg.observation_mode!r}, the world runs {self.mode!r}"
+        elif msg.config_digest != self.config_digest:
+            reason = f"run config digest {msg.config_digest!r}, the world's is {self.config_digest!r}"
         elif i in self.welcomed and self.welcomed[i] != msg.pid and i in self.present:
             reason = f"defender id {i} is taken by pid {self.welcomed[i]}"
         elif i in self.dead:
@@ -326,10 +334,14 @@ class _World:
             if steps % 16 == 0:
                 await asyncio.sleep(0)  # let the subscribers' callbacks reach the inbox
         wall = time.monotonic() - t0
-        lost_at = {str(i): t for i, t in sorted(self.lost_at.items())}
-        rec = episode_record(core, self.run_id, wall, {"lost_at_mono": lost_at, "garbage": self.bad.count,
-                                                        "garbage_by_reason": dict(sorted(self.bad.by_reason.items())),
-                                                        "messages_handled": self.handled,
+        # counts since the previous episode ended (episode 0: since the run started, join included)
+        count0, garbage0, handled0, since = self._counted
+        lost_at = {str(i): t for i, t in sorted(self.lost_at.items()) if t >= since}
+        garbage = {k: v - garbage0.get(k, 0) for k, v in sorted(self.bad.by_reason.items()) if v > garbage0.get(k, 0)}
+        self._counted = (self.bad.count, dict(self.bad.by_reason), self.handled, time.monotonic())
+        rec = episode_record(core, self.run_id, wall, {"lost_at_mono": lost_at, "garbage": self.bad.count - count0,
+                                                        "garbage_by_reason": garbage,
+                                                        "messages_handled": self.handled - handled0,
                                                         "round_wall_s": self.round_wall})
         self.events({"event": "episode_end", "episode": config.episode, "success": core.success,
                      "mono": time.monotonic()})
@@ -357,14 +369,14 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
     out_dir = Path(settings.out_dir) if settings.out_dir else None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-    w = _World(bus, run_id, n_defenders, MODE_OF_ZONES[config.sensing_zones], settings, events)
+    w = _World(bus, run_id, n_defenders, MODE_OF_ZONES[config.sensing_zones], config.config_digest, settings, events)
     records: list[dict] = []
 
     async def body(inbox: Inbox) -> list[dict]:
         w.inbox = inbox
         await w.join()
         for e, sc in enumerate(scenarios):
-            rec = await w.episode(sc, dataclasses.replace(config, episode=e, kills=config.kills if e == 0 else ()))
+            rec = await w.episode(sc, episode_config(config, e))
             records.append(rec)
             if out_dir is not None:
                 (out_dir / f"episode_{e:04d}.json").write_text(json.dumps(rec, indent=1))

@@ -26,7 +26,8 @@ the state of the decision under way is one ``Decision`` record.
    Decisions over time: with ``replan_s`` > 0 the world re-decides at the first tick
    boundary at least ``replan_s`` after the last decision, and with ``replan_on_sight``
    whenever some defender sees a live intruder it was never shown before (partial
-   observation: defenders move, zones come into view). Crash faults
+   observation: defenders move, zones come into view); neither opens while the last
+   decision's plans are still waiting to take effect (``round_s``). Crash faults
    (``EpisodeConfig.kills``) are decided here: the first ``step()`` at or after a kill
    time returns a ``KillRequest`` instead of advancing time.
 5. After the last arrival the world publishes ``EpisodeEnd`` with the success % and the
@@ -40,6 +41,7 @@ message latency costs simulated time.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from dataclasses import dataclass, field
@@ -61,7 +63,7 @@ from .motion import Trajectory, captors, fly_chain
 from .observation import live_intruders, observe, seen_intruders
 from .scenario import Scenario
 
-__all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "WorldPhase", "Decision",
+__all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "episode_config", "WorldPhase", "Decision",
            "Broadcast", "ToDefender", "KillRequest",
            "WorldOutput", "WorldCore", "EpisodeRecord"]
 
@@ -98,6 +100,8 @@ class EpisodeConfig:
         timing_mode: "lockstep" or "realtime".
         kills: crash faults ((defender, time_s), ...): the defender dies at the first tick
             boundary at or after time_s (s of simulated time) where the world is flying.
+        absent: defenders dead from the start (killed in an earlier episode of the run;
+            ``episode_config``).
         config_digest: digest of the full run configuration (recorded, sent in EpisodeStart).
     """
 
@@ -113,6 +117,7 @@ class EpisodeConfig:
     round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
     timing_mode: Literal["lockstep", "realtime"] = "lockstep"
     kills: tuple[_Kill, ...] = ()
+    absent: tuple[Annotated[int, Bounds(ge=0)], ...] = ()
     config_digest: Annotated[str, MaxLen(128)] = ""
 
     def __post_init__(self) -> None:
@@ -123,6 +128,16 @@ class EpisodeConfig:
         """Rounds without change that end an auction: 1 + the largest delay in rounds."""
         links = [self.channel.default_link] + [lp for _, lp in self.channel.per_link]
         return 1 + max(lp.latency_rounds if lp.latency_kind != "none" else 0 for lp in links)
+
+
+def episode_config(template: EpisodeConfig, episode: int) -> EpisodeConfig:
+    """Episode ``episode`` of a run configured by ``template``: the crash faults happen in
+    episode 0, and the defenders killed there stay dead (``absent``) in every later one,
+    as the processes of a swarm do. The one rule for both drivers."""
+    if episode == 0:
+        return dataclasses.replace(template, episode=0)
+    dead = sorted({i for i, _ in template.kills} | set(template.absent))
+    return dataclasses.replace(template, episode=episode, kills=(), absent=tuple(dead))
 
 
 @dataclass(frozen=True)
@@ -210,19 +225,17 @@ class EpisodeRecord:
 class WorldCore:
     """One episode's world. Feed it messages with ``handle``; call ``step`` when ``ready``."""
 
-    def __init__(self, scenario: Scenario, config: EpisodeConfig, defender_ids: list[int] | None = None) -> None:
+    def __init__(self, scenario: Scenario, config: EpisodeConfig) -> None:
         if not 1 <= config.sensing_zones <= scenario.n_segments:
             raise ConfigError(f"sensing_zones must be in 1..{scenario.n_segments}, got {config.sensing_zones}")
         self.scenario = scenario
         self.config = config
         n = scenario.n_defenders
-        ids = list(range(n)) if defender_ids is None else sorted(defender_ids)
-        if ids != list(range(n)):
-            raise ConfigError(f"defender ids must be 0..{n - 1}, got {ids}")
-        for i, _ in config.kills:
+        ids = list(range(n))
+        for i in [k for k, _ in config.kills] + list(config.absent):
             if i >= n:
-                raise ConfigError(f"kills: no defender {i} in a team of {n}")
-        self.alive: list[int] = ids
+                raise ConfigError(f"kills / absent: no defender {i} in a team of {n}")
+        self.alive: list[int] = [i for i in ids if i not in config.absent]
         self.tick = 0
         self.time = 0.0
         self.n_ticks = max(1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0)
@@ -233,6 +246,7 @@ class WorldCore:
             i: fly_chain(float(segment_centre(scenario.defenders[i], scenario.n_segments)), 0.0, [], [],
                          scenario.defender_speed, scenario.n_segments) for i in ids}
         self.record = EpisodeRecord()
+        self.record.lost.extend((0, i) for i in sorted(set(config.absent)))
         self.phase = WorldPhase.IDLE
         self.decision: Decision | None = None
         self._kills = sorted((float(t), int(i)) for i, t in config.kills)  # not yet requested
@@ -442,9 +456,13 @@ class WorldCore:
         if self.tick >= self.n_ticks or (sc.n_intruders and self.resolved.all()):
             return out + self._end()
         if self.phase is WorldPhase.FLYING:
+            # a periodic or sighting decision waits until the agreed plans are in effect (with
+            # round_s > 0 they take effect late); a loss re-decides at once
+            settled = self._pending is None
             last = self.decision.time_s if self.decision is not None else 0.0
-            periodic = cfg.replan_s > 0 and self.time >= last + cfg.replan_s - 1e-9
-            if self._replan_pending or periodic or (cfg.replan_on_sight and self._first_sightings()):
+            periodic = settled and cfg.replan_s > 0 and self.time >= last + cfg.replan_s - 1e-9
+            sighted = settled and cfg.replan_on_sight and self._first_sightings()
+            if self._replan_pending or periodic or sighted:
                 out += self._open_decision()
         return out
 

@@ -19,6 +19,7 @@ import time
 
 from protocol.channel import link_name
 from protocol.errors import ConfigError
+from worldsim.params import WorldParams
 
 from ..run_config import RunConfig
 
@@ -99,14 +100,18 @@ def _set(doc: dict, path: str, value) -> None:
     doc[last] = value
 
 
-def run_config_from_args(args: argparse.Namespace) -> RunConfig:
-    """The validated ``RunConfig`` of ``--config`` (if any) with every given flag applied."""
+def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -> RunConfig:
+    """The validated ``RunConfig`` of ``--config`` (if any) with every given flag applied.
+
+    Without a run id a launcher makes one up; processes started by hand must be told
+    (``name_the_run``), or they would never find each other."""
     doc = RunConfig.load(args.config).to_dict() if args.config else {}
     simple = {"run_id": "run_id", "defenders": "world.n_defenders", "episodes": "episodes",
-              "observation": "team.observation", "model": "team.model", "pipeline": "team.pipeline",
-              "confidence": "team.confidence", "bonus": "team.bonus", "urgency": "team.urgency", "seed": "seed",
+              "observation": "team.observation", "model": "team.model", "pipeline": "team.decision.pipeline",
+              "confidence": "team.decision.confidence", "bonus": "team.decision.bonus",
+              "urgency": "team.decision.urgency", "seed": "seed",
               "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
-              "alpha": "team.alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
+              "alpha": "team.decision.alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
               "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s",
               "wall_timeout": "clock.wall_timeout_s", "mode": "zenoh.mode", "lease_ms": "zenoh.lease_ms",
               "zenoh_config": "zenoh.config_file"}
@@ -114,25 +119,32 @@ def run_config_from_args(args: argparse.Namespace) -> RunConfig:
         value = getattr(args, flag, None)
         if value is not None:
             _set(doc, path, value)
-    if "world" in doc and "n_defenders" in doc["world"] and doc["world"]["n_defenders"] > doc["world"].get(
-            "n_segments", 36):
-        _set(doc, "world.distinct_defender_segments", False)  # teams larger than the circle share segments
+    if args.defenders is not None:
+        n_segments = doc.get("world", {}).get("n_segments", WorldParams().n_segments)
+        if args.defenders > n_segments:  # teams larger than the circle share segments (as WorldParams.for_team)
+            _set(doc, "world.distinct_defender_segments", False)
     if args.kill:
         _set(doc, "kills", [list(k) for k in args.kill])
     rounds, ms, kind = args.latency_rounds, args.latency_ms, args.latency_kind
     if rounds is not None or ms is not None or kind is not None:
-        rounds = rounds or 0
-        ms = ms or 0.0
-        kind = kind or "fixed"
-        latency = {"latency_kind": kind if (rounds > 0 or ms > 0) else "none", "latency_rounds": rounds,
-                   "latency_ms": ms if kind == "fixed" else 0.0, "latency_ms_max": ms}
-        doc.setdefault("channel", {}).update(latency)
+        # only the given keys change; the kind follows: fixed unless told (or configured) uniform,
+        # "none" when no latency is left
+        channel = doc.setdefault("channel", {})
+        kind = kind or (channel.get("latency_kind") if channel.get("latency_kind", "none") != "none" else "fixed")
+        if rounds is not None:
+            channel["latency_rounds"] = rounds
+        if ms is not None:
+            channel["latency_ms"], channel["latency_ms_max"] = (ms if kind == "fixed" else 0.0), ms
+        some = channel.get("latency_rounds", 0) > 0 or channel.get("latency_ms_max", 0.0) > 0
+        channel["latency_kind"] = kind if some else "none"
     if args.link_loss:
         base = {k: v for k, v in doc.get("channel", {}).items() if k.startswith("latency")}
         per_link = dict(doc.get("channel", {}).get("per_link", []))
         per_link.update({name: {**base, "loss": p} for name, p in args.link_loss})
         _set(doc, "channel.per_link", sorted([k, v] for k, v in per_link.items()))
     if "run_id" not in doc:
+        if name_the_run:
+            raise ConfigError("--run-id or --config is needed: every process of a run must name the same run")
         doc["run_id"] = f"swarm-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
     return RunConfig.from_doc(doc)
 

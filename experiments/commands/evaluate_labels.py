@@ -8,7 +8,7 @@ from protocol.errors import ConfigError
 
 from ..artifacts import default_dataset_path, load_model_for, resolve_model_path
 from ..label_studies import zone_label_table
-from ..report import write_table
+from ..report import provenance, write_table
 
 __all__ = ["add_arguments", "run"]
 
@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{data}: no data set; run `dpdp generate` first")
         path = resolve_model_path(mode, args.model)
         table = zone_label_table(mode, load_model_for(mode, path), path, data, args.limit)
-        files = write_table(table, args.out_dir, {})
+        files = write_table(table, args.out_dir, provenance({mode: path}))
         f1 = table.column(3)
         print(f"{mode}: label accuracy {table.extra['label_accuracy']:.4f}; F1 per zone {min(f1):.3f} .. "
               f"{max(f1):.3f} -> {', '.join(map(str, files))}")

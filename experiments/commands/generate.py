@@ -1,4 +1,4 @@
-"""``dpdp generate``: the paper's data set, both observation modes from one pass."""
+"""``dpdp generate``: the training data sets of both observation modes (``experiments.dataset``)."""
 
 from __future__ import annotations
 

@@ -6,8 +6,7 @@ import argparse
 
 from ..artifacts import load_model_for, resolve_model_path
 from ..label_studies import operating_point_table
-from ..provenance import code_version
-from ..report import print_rows, write_table
+from ..report import print_rows, provenance, write_table
 from ._flags import floats
 
 __all__ = ["add_arguments", "run"]
@@ -32,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
         table, best = operating_point_table(mode, model, path, floats(args.biases, "--biases"), args.validation_seed,
                                             args.validation_scenarios, args.dsl_episodes)
         print_rows(table, digits=4)
-        files = write_table(table, args.out_dir, {"code_version": code_version()})
+        files = write_table(table, args.out_dir, provenance({mode: path}))
         print(f"{mode}: best micro-F1 at bias {best} ms -> {files[0]}")
         if args.write:
             model.decision_bias_ms = best

@@ -9,8 +9,7 @@ import os
 from pathlib import Path
 
 from ..artifacts import default_dataset_path
-from ..provenance import code_version
-from ..report import print_rows, write_table
+from ..report import print_rows, provenance, write_table
 from ..training import TrainingCandidate, training_table
 
 __all__ = ["add_arguments", "run"]
@@ -38,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
     table = training_table(args.observation, data, [TrainingCandidate.parse(c) for c in args.candidates.split()],
                            args.select_episodes, args.calibration_seed, args.calibration_scenarios, args.workers)
     print_rows(table, digits=4)
-    files = write_table(table, args.out_dir, {"code_version": code_version(), "candidates": args.candidates})
+    files = write_table(table, args.out_dir, provenance(candidates=args.candidates, select_episodes=args.select_episodes,
+                                                        calibration_seed=args.calibration_seed,
+                                                        calibration_scenarios=args.calibration_scenarios))
     print(f"-> {', '.join(map(str, files))}")
     return 0

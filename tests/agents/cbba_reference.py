@@ -1,6 +1,7 @@
 """Reference drivers of CBBA that only the tests use: the synchronous round driver
-(``run_cbba``), the centralised sequential greedy oracle (``sequential_greedy``, SGA) and
-communication-graph helpers. Theorem 1 of Choi, Brunet, How (2009): with a DMG score and
+(``run_cbba``), the centralised sequential greedy oracle (``sequential_greedy``, SGA),
+communication-graph helpers, a whole-path feasibility check and the single-candidate
+form of a score. Theorem 1 of Choi, Brunet, How (2009): with a DMG score and
 a connected graph of diameter D, synchronous CBBA converges within min(N_t, L_t N_a) D
 rounds to the SGA assignment.
 """
@@ -16,6 +17,7 @@ import numpy as np
 from agents.cbba import (NO_WINNER, AgentState, _pick, bundle_phase, consensus_phase, initial_state, make_message,
                          same_decisions)
 from agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, Score, Task, TaskTable
+from protocol.geometry import arc_between, leg_feasible
 
 
 def neighbour_lists(graph, n_agents: int) -> tuple[tuple[int, ...], ...]:
@@ -241,3 +243,27 @@ def sequential_greedy(agents: Sequence[AgentSpec], tasks: Sequence[Task], score:
         bids=bids,
         order=tuple(order),
     )
+
+
+def path_feasible(agent: AgentSpec, path: Sequence[Task], n_segments: int) -> bool:
+    """True when ``path`` is in (arrival_time, task_id) order and every leg satisfies
+    d(prev, s_j) / speed <= t_j - t_prev, starting from the agent's start at t = 0."""
+    prev_seg, prev_t, prev_key = None, 0.0, None
+    for task in path:
+        key = (task.arrival_time, task.task_id)
+        if prev_key is not None and not prev_key < key:
+            return False
+        d = agent.first_leg(task.segment, n_segments) if prev_seg is None else arc_between(prev_seg, task.segment,
+                                                                                          n_segments)
+        if not leg_feasible(d, agent.speed, task.arrival_time - prev_t):
+            return False
+        prev_seg, prev_t, prev_key = task.segment, task.arrival_time, key
+    return True
+
+
+def best_insertion(score: Score, agent: AgentSpec, path: Sequence[Task], task: Task) -> tuple[float, int]:
+    """Single-candidate form of ``score.best_insertions`` on Task objects: (bid, insertion index)."""
+    table = TaskTable.from_tasks([*path, task])
+    bids, idx = score.best_insertions(agent, table.positions([t.task_id for t in path]), table,
+                                      table.positions([task.task_id]))
+    return float(bids[0]), int(idx[0])

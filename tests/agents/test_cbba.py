@@ -8,10 +8,10 @@ import pytest
 
 from agents.cbba import (NO_WINNER, CBBAMessage, _table_action, bundle_phase, consensus_phase, initial_state,
                          make_message, same_decisions)
-from agents.cbba_tasks import (BID_EPS, NO_BID, AgentSpec, PaperCostScore, PriorityScore, Task, TaskTable,
-                               path_feasible)
+from agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, PaperCostScore, PriorityScore, Task, TaskTable
 
-from cbba_reference import graph_components, graph_diameter, neighbour_lists, round_bound, run_cbba, sequential_greedy
+from cbba_reference import (best_insertion, graph_components, graph_diameter, neighbour_lists, path_feasible,
+                            round_bound, run_cbba, sequential_greedy)
 
 N_SEG = 36
 W = 2 * math.pi / N_SEG
@@ -106,8 +106,8 @@ def stale_block_explains(res, sga, agents, tasks, score):
         if state.y[ypos[t]] < bid_star - BID_EPS or (abs(state.y[ypos[t]] - bid_star) <= BID_EPS and t > j)
     ]
     high = [by_id[t] for t in path if t not in low]
-    blocked, _ = score.best_insertion(spec[a], [by_id[t] for t in path], by_id[j])
-    free, _ = score.best_insertion(spec[a], high, by_id[j])
+    blocked, _ = best_insertion(score, spec[a], [by_id[t] for t in path], by_id[j])
+    free, _ = best_insertion(score, spec[a], high, by_id[j])
     return bool(low) and blocked == NO_BID and free == pytest.approx(bid_star)
 
 
@@ -411,7 +411,7 @@ def test_paper_cost_label_weight_can_flip_the_winner():
     score = PaperCostScore({0: {5: 1.0}, 1: {5: 2.0}}, n_segments=N_SEG)
     res = run_cbba(agents, [task], score, line(2))
     assert res.winners == {5: 0}
-    bid, idx = score.best_insertion(agents[1], [], task)
+    bid, idx = best_insertion(score, agents[1], [], task)
     assert (bid, idx) == (pytest.approx(10.0 - 4 * W), 0)
 
 
@@ -420,11 +420,11 @@ def test_paper_cost_leg_starts_at_previous_task():
     a = AgentSpec(0, 0, 1.0, (1, 2, 3))
     score = PaperCostScore({0: {1: 1.0, 2: 1.5, 3: 1.0}}, n_segments=N_SEG, base=0.0)
     A, B, C = Task(1, 5, 2.0), Task(2, 7, 5.0), Task(3, 1, 1.0)
-    assert score.best_insertion(a, [A], B) == (pytest.approx(-1.5 * 2 * W), 1)
+    assert best_insertion(score, a, [A], B) == (pytest.approx(-1.5 * 2 * W), 1)
     # C before A: leg from the start (arc 1w), and C -> A must stay feasible (4w <= 1 s)
-    assert score.best_insertion(a, [A], C) == (pytest.approx(-1.0 * W), 0)
+    assert best_insertion(score, a, [A], C) == (pytest.approx(-1.0 * W), 0)
     # too far: seg 20 at t=1 from seg 0 needs 16w = 2.79 s
-    assert score.best_insertion(a, [], Task(3, 20, 1.0))[0] == NO_BID
+    assert best_insertion(score, a, [], Task(3, 20, 1.0))[0] == NO_BID
 
 
 def test_paper_cost_random_instances_converge_conflict_free_warped():
@@ -444,7 +444,7 @@ def test_paper_cost_random_instances_converge_conflict_free_warped():
 def test_paper_cost_missing_label_raises():
     score = PaperCostScore({0: {1: 1.0}}, n_segments=N_SEG)
     with pytest.raises(KeyError):
-        score.best_insertion(AgentSpec(0, 0, 1.0, (1, 2)), [], Task(2, 3, 5.0))
+        best_insertion(score, AgentSpec(0, 0, 1.0, (1, 2)), [], Task(2, 3, 5.0))
     with pytest.raises(ValueError):
         PaperCostScore({0: {1: -1.0}})
 

@@ -11,7 +11,8 @@ that bid). Under the priority pipeline it bids bonus * p + 2 pi - d - urgency * 
 import numpy as np
 import pytest
 
-from agents.defender_core import SHARE_ROUND, DefenderCore, DefenderPhase, DefenderSettings, PeerOut, WorldOut
+from agents.defender_core import (SHARE_ROUND, DecisionSettings, DefenderCore, DefenderPhase, DefenderSettings, PeerOut,
+                                  WorldOut)
 from protocol.channel import ChannelParams, LinkParams
 from protocol.geometry import arc_between, segment_centre
 from protocol.messages import (AuctionEnd, Bids, EpisodeStart, Observation, Plan, RoundDone, RoundGo,
@@ -33,7 +34,7 @@ class Present:
         return 0.8 * self.predict(X)
 
 
-PAPER = DefenderSettings(pipeline="paper", alpha=0.0)
+PAPER = DefenderSettings(decision=DecisionSettings(pipeline="paper", alpha=0.0))
 
 
 def start(channel=ChannelParams(), alive=(0, 1)):
@@ -158,15 +159,15 @@ def test_the_fates_of_shared_observations_use_their_own_channel_slot():
 def test_settings_are_checked():
     from protocol.errors import ConfigError
     with pytest.raises(ConfigError, match="pipeline"):
-        DefenderSettings(pipeline="best")
+        DecisionSettings(pipeline="best")
     with pytest.raises(ConfigError, match="urgency: must be >= 0"):
-        DefenderSettings(urgency=-1.0)
+        DecisionSettings(urgency=-1.0)
 
 
 def test_priority_pipeline_bids_on_every_known_intruder_with_its_confidence():
     """Defender 0 also bids on intruder 2, known only from defender 1's shared observation
     (segment 6, 4 s), with no bonus (outside its view); its first leg starts mid-segment."""
-    settings = DefenderSettings(bonus=2.0, urgency=3.0, confidence="soft", alpha=0.0)
+    settings = DefenderSettings(decision=DecisionSettings(bonus=2.0, urgency=3.0, confidence="soft", alpha=0.0))
     core = DefenderCore(0, Present(), settings)
     core.handle(start())
     angle = HOME + 0.02
@@ -183,3 +184,27 @@ def test_priority_pipeline_bids_on_every_known_intruder_with_its_confidence():
     assert bids.task_ids == (0, 1, 2) and bids.z == (0, 0, 0)
     np.testing.assert_allclose(bids.y, [value(0.8, 1, 2.0), value(0.8, 4, 3.0), value(0.0, 6, 4.0)])
     np.testing.assert_allclose(core.labels, 0.8 * np.array([0] * 8 + [1, 0, 0, 1, 0, 0, 0]))
+
+
+def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
+    """Valid on the wire, wrong for this episode: a segment off the circle, a winner outside
+    the team, an observation that leaves us out. Each is counted; nothing raises."""
+    core = DefenderCore(0, Present(), PAPER)
+    core.handle(start())
+    bad_obs = [Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=36,
+                           defenders=(), intruders=(), auction_ids=(), alive=(0, 1)),
+               Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=0,
+                           defenders=(), intruders=((0, 40, 1.0),), auction_ids=(0,), alive=(0, 1)),
+               Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=0,
+                           defenders=(), intruders=(), auction_ids=(), alive=(1,)),
+               Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=0,
+                           defenders=((7, 3),), intruders=(), auction_ids=(), alive=(0, 1, 7))]
+    for obs in bad_obs:
+        assert core.handle(obs) == []
+    assert core.ignored == 4 and core.decision is None
+    core.handle(observation())
+    assert core.handle(SharedObservation(sender=1, episode=0, tick=0, intruders=((1, 99, 3.0),))) == []
+    core.handle(shared())
+    assert core.handle(peer_bids(z=(5, -1))) == []  # defender 5 is not in this run
+    assert core.ignored == 6 and core.phase is DefenderPhase.BIDDING
+    assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]

@@ -1,9 +1,11 @@
 """The in-process driver of WorldCore + DefenderCores."""
 
+import math
+
 import numpy as np
 import pytest
 
-from agents.defender_core import DefenderSettings
+from agents.defender_core import DecisionSettings, DefenderSettings
 from experiments.inprocess import run_episode
 from protocol.channel import ChannelParams
 from worldsim.episode import execute_plans
@@ -42,7 +44,7 @@ def test_world_flies_the_agreed_plans_exactly_like_execute_plans(m):
 def test_no_labels_no_bids_no_captures_except_in_passing():
     """The paper's pipeline gates the tasks by the labels: no label, no bid."""
     sc = scenario(0)
-    r = run_episode(sc, NoZones(15), EpisodeConfig(**ONCE), DefenderSettings(pipeline="paper"))
+    r = run_episode(sc, NoZones(15), EpisodeConfig(**ONCE), DefenderSettings(decision=DecisionSettings(pipeline="paper")))
     assert all(p == () for p in r.record.plans.values())
     # defenders that never move capture only intruders arriving in their own segments
     own = set(sc.defenders.tolist())
@@ -131,3 +133,17 @@ def test_realtime_world_keeps_flying_during_an_auction():
     for i in rt.alive:
         rt.handle(Plan(sender=i, episode=0, tick=0, intruder_ids=()))
     assert rt.phase is WorldPhase.FLYING and rt.record.decisions == [(0, 1)]
+
+
+def test_slow_auctions_and_periodic_re_decisions_still_apply_every_decision():
+    """With round_s x rounds longer than replan_s, each decision's plans take effect before
+    the next periodic decision opens (a decision never discards plans still pending)."""
+    sc = scenario(0)
+    r = run_episode(sc, PresentZones(15), EpisodeConfig(round_s=0.5, replan_s=1.0, replan_on_sight=False))
+    ticks = [t for t, _ in r.record.decisions]
+    assert len(ticks) >= 3
+    for (t0, rounds), t1 in zip(r.record.decisions, ticks[1:]):
+        applied = t0 + math.ceil(rounds * 0.5 / 0.1 - 1e-9)  # ticks until the plans take effect
+        assert t1 >= max(applied, t0 + 10)
+    fast = run_episode(sc, PresentZones(15), EpisodeConfig(replan_s=1.0, replan_on_sight=False))
+    assert r.success <= fast.success and r.record.plans

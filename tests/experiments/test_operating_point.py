@@ -32,7 +32,7 @@ def test_operating_point_writes_the_best_bias(tmp_path, capsys):
     assert prov["chosen_bias_ms"] == float(best["bias_ms"])
     assert MLCSefron.load(path).decision_bias_ms == float(best["bias_ms"])
     # the DSL column is the in-process DSL with that bias on validation scenarios 0, 1 of seed 2
-    from agents.defender_core import DefenderSettings
+    from agents.defender_core import DecisionSettings, DefenderSettings
     from experiments.inprocess import run_episode
     from worldsim.params import WorldParams
     from worldsim.scenario import episode_scenario
@@ -42,6 +42,6 @@ def test_operating_point_writes_the_best_bias(tmp_path, capsys):
         model.decision_bias_ms = float(r["bias_ms"])
         runs = [run_episode(episode_scenario(WorldParams(), 2, k), model,
                             EpisodeConfig(seed=2, episode=k, sensing_zones=15, replan_s=0.0, replan_on_sight=False),
-                            DefenderSettings(pipeline="paper", alpha=0.0)).success
+                            DefenderSettings(decision=DecisionSettings(pipeline="paper", alpha=0.0))).success
                 for k in range(2)]
         assert float(r["dsl_alpha0"]) == pytest.approx(np.mean(runs), abs=1e-4)

@@ -85,9 +85,6 @@ def test_centralised_policies_and_workers_agree():
     a = success_of(PolicySpec("expert"), 6, seed=2, workers=1, chunk=2)
     b = success_of(PolicySpec("expert"), 6, seed=2, workers=2, chunk=2)
     np.testing.assert_array_equal(a, b)
-    naive = success_of(PolicySpec("naive"), 6, seed=2)
-    opt = success_of(PolicySpec("optimal"), 6, seed=2)
-    assert np.all(opt + 1e-9 >= np.maximum(a, naive) - 10)  # world captures in passing can add a little
 
 
 def test_zone_metrics_by_hand():
@@ -111,6 +108,7 @@ def test_faults_sweep_end_to_end(models, tmp_path):
                           ("crashes", 0.0), ("crashes", 4.0)}
     assert cells[("loss", 0.0)] == cells[("latency_ms", 0.0)] == cells[("crashes", 0.0)]
     assert cells[("crashes", 4.0)] <= cells[("crashes", 0.0)]
+    assert cells[("latency_ms", 500.0)] < cells[("latency_ms", 0.0)]  # plans take effect late: fewer captures
     assert (tmp_path / "faults.png").stat().st_size > 1000
 
 

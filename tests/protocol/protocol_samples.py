@@ -9,7 +9,8 @@ from protocol.messages import (
 )
 
 SAMPLES = {
-    "hello": Hello(defender_id=3, observation_mode="partial", model_digest="sha256:ab12", pid=4242),
+    "hello": Hello(defender_id=3, observation_mode="partial", model_digest="sha256:ab12", config_digest="cfg:9f",
+                   pid=4242),
     "welcome": Welcome(defender_id=3, accepted=True, reason=""),
     "episode_start": EpisodeStart(
         run_id="run-7", episode=2, seed=12345, config_digest="cfg:9f", n_defenders=4, n_segments=36,

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import itertools
 import os
 
@@ -17,7 +16,7 @@ from protocol.transport import InMemoryHub
 from worldsim.node import WorldSettings, run_world
 from worldsim.params import WorldParams
 from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig
+from worldsim.world_core import EpisodeConfig, episode_config
 
 _ids = itertools.count()
 
@@ -45,7 +44,7 @@ def inprocess(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones:
     model = MLCSefron.load(model_path)
     out = []
     for e, sc in enumerate(scenarios(n, episodes, cfg.seed)):
-        r = run_episode(sc, model, dataclasses.replace(cfg, episode=e, kills=cfg.kills if e == 0 else ()),
+        r = run_episode(sc, model, episode_config(cfg, e),
                         DefenderSettings(zones=zones))
         out.append({"success": r.success, "tick_digests": r.record.tick_digests, "record_digest": r.record.digest(),
                     "lost": [list(x) for x in r.record.lost]})

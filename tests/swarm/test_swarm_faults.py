@@ -34,21 +34,23 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models, tmp_path):
     run_id = unique_run_id("kill")
-    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "1", "--seed", "5",
+    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2", "--seed", "5",
                         "--kill", "1@1.0", "--replan-s", "0", "--no-replan-on-sight")
     (kill,) = summary["kills"]
     assert kill["defender"] == 1 and kill["tick"] == 10 and kill["time_s"] == pytest.approx(1.0)
     assert kill["detected_after_s"] is not None and 0 <= kill["detected_after_s"] < 1.0
     assert summary["defender_exit_codes"]["1"] == -signal.SIGKILL
     assert summary["defender_exit_codes"]["0"] == 0 and summary["defender_exit_codes"]["2"] == 0
-    (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
-    assert rec["ended"] and rec["lost"] == [[10, 1]]
-    assert [d[0] for d in rec["decisions"]] == [0, 11]  # the survivors re-decided at the next tick
-    # the lock-step kill point is the in-process runner's, so the run replays exactly
-    (ref,) = inprocess(3, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=5, kills=((1, 1.0),),
-                                                                  replan_s=0.0, replan_on_sight=False))
-    assert first_difference(ref["tick_digests"], rec["tick_digests"]) is None
-    assert rec["record_digest"] == ref["record_digest"] and ref["lost"] == [[10, 1]]
+    recs = json.loads((tmp_path / run_id / "results.json").read_text())
+    assert all(r["ended"] for r in recs) and recs[0]["lost"] == [[10, 1]]
+    assert [d[0] for d in recs[0]["decisions"]] == [0, 11]  # the survivors re-decided at the next tick
+    assert recs[1]["lost"] == [[0, 1]]  # and the dead defender stays dead in the next episode
+    # the lock-step kill point is the in-process runner's, so the run replays exactly, episode by episode
+    ref = inprocess(3, 2, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=5, kills=((1, 1.0),),
+                                                                replan_s=0.0, replan_on_sight=False))
+    for a, b in zip(ref, recs):
+        assert first_difference(a["tick_digests"], b["tick_digests"]) is None
+        assert b["record_digest"] == a["record_digest"] and a["lost"] == b["lost"]
 
 
 def _garbage(run_id: str, target: int, rng: np.random.Generator) -> list[tuple[str, bytes]]:
@@ -61,7 +63,7 @@ def _garbage(run_id: str, target: int, rng: np.random.Generator) -> list[tuple[s
                             intruders=(), auction_ids=(), alive=(0, 1, 2))
     forged = Bids(sender=2, episode=0, tick=0, round=0, task_ids=(), y=(), z=(), s_agents=(0, 1, 2),
                   s_times=(0.0, 0.0, 0.0), changed=False)
-    hello = Hello(defender_id=target, observation_mode="partial", model_digest="x", pid=1)
+    hello = Hello(defender_id=target, observation_mode="partial", model_digest="x", config_digest="", pid=1)
     out = []
     for k in range(20):
         junk = rng.bytes(int(rng.integers(0, 64)))
@@ -214,7 +216,8 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
                                          tmp_path))
         for i in range(2):
             procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--id", str(i), "--model", tiny_models["partial"],
-                                                           "--run-id", run_id, "--defenders", "2", "--connect", ep,
+                                                           "--run-id", run_id, "--defenders", "2", "--timing",
+                                                           "realtime", "--connect", ep,
                                                            "--stats", str(tmp_path / f"d{i}.json")), tmp_path))
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):
@@ -245,7 +248,8 @@ def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
                                               WorldSettings(progress_timeout_s=0.3)))
         await asyncio.sleep(0)
         await mute.publish(keys.to_world_key(run_id, 0),
-                           encode(Hello(defender_id=0, observation_mode="partial", model_digest="", pid=1)))
+                           encode(Hello(defender_id=0, observation_mode="partial", model_digest="", config_digest="",
+                                        pid=1)))
         t0 = time.monotonic()
         with pytest.raises(EpisodeTimeout, match=r"episode 0: no progress for 0.3 s at tick 0 \(phase auction\); "
                                                  r"waiting for round_done of round 0 from \[0\]"):
@@ -290,7 +294,8 @@ def test_frozen_defender_is_declared_lost_after_about_the_lease_and_the_run_ends
             assert p.popen.wait(timeout=10) == 0, swarm._tail(p.log_path)
         recs = json.loads((out / "results.json").read_text())
         assert len(recs) == 3 and all(r["ended"] for r in recs)
-        detected = recs[-1]["lost_at_mono"]["1"] - t_stop
+        (lost_at,) = [r["lost_at_mono"]["1"] for r in recs if "1" in r["lost_at_mono"]]  # in the episode it died
+        detected = lost_at - t_stop
         assert 0.3 < detected < 1.5, detected  # frozen: about the lease (a killed process: a few ms)
         assert any(d == 1 for r in recs for _t, d in r["lost"])
         assert [d for _t, d in recs[-1]["lost"]] == [1]
@@ -303,3 +308,31 @@ def test_frozen_defender_is_declared_lost_after_about_the_lease_and_the_run_ends
                 except ProcessLookupError:
                     pass
         swarm.stop_processes(procs)
+
+
+def test_world_refuses_a_defender_started_from_another_run_config(tiny_models):
+    """Same run id, different config (here another seed): the world says so and waits on."""
+    run_id = unique_run_id("digest")
+    model = MLCSefron.load(tiny_models["partial"])
+
+    async def main():
+        hub = InMemoryHub()
+        d = asyncio.create_task(run_defender(hub.endpoint(), run_id, 0, model, DefenderSettings(),
+                                             NodeSettings(hello_period_s=0.05, config_digest="other")))
+        w = asyncio.create_task(run_world(hub.endpoint(), run_id, scenarios(1, 1, 0),
+                                          EpisodeConfig(run_id=run_id, config_digest="mine"), 1,
+                                          WorldSettings(join_timeout_s=0.5)))
+        with pytest.raises(Refused, match="run config digest 'other', the world's is 'mine'"):
+            await d
+        from worldsim.node import JoinTimeout
+        with pytest.raises(JoinTimeout):
+            await w
+
+    asyncio.run(asyncio.wait_for(main(), 20))
+
+
+def test_processes_started_by_hand_must_name_their_run(tmp_path):
+    for command in (["world"], ["defender", "--id", "0"]):
+        proc = subprocess.run([sys.executable, *dpdp(*command)], capture_output=True, text=True, timeout=60, cwd=REPO)
+        assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+            f"dpdp {command[0]}: error: --run-id or --config is needed: every process of a run must name the same run"]
