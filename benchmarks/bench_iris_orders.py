@@ -11,7 +11,7 @@ reported figure does not rest on one order. Two kinds of order, ``--orders`` see
 
 Accuracy is measured after the last epoch on the whole train / test file (misses count as
 errors), as the toolbox does. Data: the toolbox's iris_train_1.csv / iris_test_1.csv in
-``--dir`` (default ``$DPDP_IRIS_DIR`` or ../shared/data/mc_sefron_iris).
+``--dir`` (default ``$DPDP_IRIS_DIR`` or tests/data/mc_sefron_iris, kept in this repository).
 
     .venv/bin/python benchmarks/bench_iris_orders.py              # 20 orders, 100 epochs (~15 s)
     .venv/bin/python benchmarks/bench_iris_orders.py --orders 100
@@ -32,7 +32,7 @@ from agents.sefron import SefronParams
 
 __all__ = ["load_split", "accuracy_after_training", "main"]
 
-DEFAULT_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mc_sefron_iris"))
+DEFAULT_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "tests" / "data" / "mc_sefron_iris"))
 
 
 def load_split(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -63,6 +63,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--orders", type=int, default=20, help="seeded orders per kind (seeds 0 .. orders-1)")
     ap.add_argument("--epochs", type=int, default=100)
     args = ap.parse_args(argv)
+    missing = [f for f in ("iris_train_1.csv", "iris_test_1.csv") if not (args.dir / f).is_file()]
+    if missing:
+        ap.exit(2, f"bench_iris_orders: {', '.join(missing)} not in {args.dir}; put the toolbox's iris files from "
+                   "github.com/Abeegithan/MC-SEFRON there, or pass --dir / set DPDP_IRIS_DIR\n")
 
     train = load_split(args.dir / "iris_train_1.csv")
     test = load_split(args.dir / "iris_test_1.csv")

@@ -6,9 +6,9 @@ population encoder (6 fields, overlap 0.7, ``PopulationEncoder.encode``: no re-s
 its constants (``SefronParams()`` defaults), its file order, no shuffling, 100 epochs.
 Accuracies are measured as the toolbox does: after each epoch, on the whole set.
 
-The data files are public test data but are not part of this repository: the test reads
-them from ``$DPDP_IRIS_DIR``, by default ``<repo>/../shared/data/mc_sefron_iris``, and is
-skipped when they are absent. Random presentation orders: ``benchmarks/bench_iris_orders.py``.
+The data files are public test data, kept byte for byte in ``tests/data/mc_sefron_iris``
+(its README names the source; ``$DPDP_IRIS_DIR`` points elsewhere) and checked by their
+SHA-256. Random presentation orders: ``benchmarks/bench_iris_orders.py``.
 """
 
 import hashlib
@@ -22,7 +22,7 @@ from agents.mc_sefron import MCSefron
 from agents.population import PopulationEncoder
 from agents.sefron import SefronParams
 
-IRIS_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[3] / "shared" / "data" / "mc_sefron_iris"))
+IRIS_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "data" / "mc_sefron_iris"))
 SHA256 = {  # the files of the toolbox's repository (commit 6fe6c34)
     "iris_train_1.csv": "17b17d82d13e8b3b48e1f92a889eba666d85ede9a324ad56cc5b1526ee87f458",
     "iris_test_1.csv": "4e7e5cd186777a6f15772b7493f6e4c34da115a603587d953452a71e76fb4e09",
@@ -31,9 +31,6 @@ SHA256 = {  # the files of the toolbox's repository (commit 6fe6c34)
 
 def load_split(name: str) -> tuple[np.ndarray, np.ndarray]:
     path = IRIS_DIR / name
-    if not path.exists():
-        pytest.skip(f"toolbox iris file {path} not found: copy iris_train_1.csv and iris_test_1.csv from "
-                    "github.com/Abeegithan/MC-SEFRON there, or set DPDP_IRIS_DIR")
     raw = path.read_bytes()
     assert hashlib.sha256(raw).hexdigest() == SHA256[name], f"{path} is not the toolbox's file (sha256 differs)"
     table = np.loadtxt(path, delimiter=",")
