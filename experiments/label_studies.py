@@ -4,7 +4,8 @@
   split of a data set, with the paper's figure (three curves over the zones).
 - ``operating_point_table``: the decision bias b (label 1 iff t(assign) < t(do not
   assign) + b) against label accuracy, macro-F1 and micro-F1 on a validation set of its
-  own seed (default 2; training used seed 0, the reported tables use seed 1), and
+  own seed (default 2; training used seed 0, the reported tables use seed 1) holding the
+  views at t = 0 (the paper's data: the gate pipeline decides once, at t = 0), and
   optionally the DSL success on validation scenarios (the paper's pipeline, whose gate
   the bias moves, deciding once at t = 0 as the paper does); the chosen bias is the one with the best micro-F1 (a classifier
   criterion, not the DSL's).
@@ -65,8 +66,9 @@ def operating_point_table(mode: str, model: MLCSefron, model_path: Path, biases:
                           validation_seed: int = 2, validation_scenarios: int = 1000,
                           dsl_episodes: int = 100) -> tuple[Table, float]:
     """The bias sweep of ``model`` (module doc); returns the table and the chosen bias (ms)."""
-    ds = generate_dataset(DatasetConfig(n_scenarios=validation_scenarios, n_train=0, seed=validation_seed),
-                          (mode,))[mode]
+    # the views the paper's pipeline decides on: t = 0 only (the paper's data), whatever the training data
+    ds = generate_dataset(DatasetConfig(n_scenarios=validation_scenarios, n_train=0, seed=validation_seed,
+                                        replan_s=0.0, replan_on_sight=False), (mode,))[mode]
     m = OBSERVATION_ZONES[mode]
     # the bias only moves the decision, not the spikes: decide on grid steps, as predict does
     steps = np.round(model.first_spike_times(ds.X_test) / model.params.dt).astype(np.int64)

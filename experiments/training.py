@@ -41,10 +41,11 @@ from .provenance import code_version, file_digest
 
 __all__ = ["DEFAULT_EPOCHS", "train_model", "train_file", "log_loss", "TrainingCandidate", "training_table"]
 
-#: Epochs with the best held-out label accuracy under the toolbox rule with T_m = 0.2 ms:
-#: ``dpdp train --observation MODE --epochs 20 --holdout 2000 --out /tmp/m.npz`` (README;
-#: full observation is flat from epoch 5 on, within 0.002 of its best).
-DEFAULT_EPOCHS = {"partial": 6, "full": 12}
+#: Epochs of the shipped models (toolbox rule, T_m = 0.2 ms), from ``dpdp training-study``
+#: (results/training_<mode>.md): every candidate's held-out DSL success lies within 0.5
+#: points (the noise of 100 episodes), so the default is the configuration with the best
+#: held-out log-loss of the calibrated confidence, which is what the priority pipeline uses.
+DEFAULT_EPOCHS = {"partial": 6, "full": 6}
 
 
 def train_model(X: np.ndarray, Y: np.ndarray, epochs: int, order_seed: int | None, oversample_seed: int | None,

@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--update-rule", choices=list(UPDATE_RULES), default="toolbox",
                    help="toolbox: each zone's neuron pair trained as the authors' MC-SEFRON toolbox does "
                         "(default, it converges on this data); paper: eqs. d1/d2 as printed")
-    p.add_argument("--margin", type=float, default=0.2, help="T_m, ms (sefron.md default 0.05)")
+    p.add_argument("--margin", type=float, default=0.2, help="T_m, the spike-time margin, ms (default 0.2: results/training_<mode>.md; the paper's 0.05 is measured there)")
     p.add_argument("--oversample", action="store_true", help="balance rare zones with spike-aware SMOTE (paper)")
     p.add_argument("--oversample-seed", type=int, default=0)
     p.add_argument("--holdout", type=int, default=0,
