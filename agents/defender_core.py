@@ -82,8 +82,11 @@ class Labeller(Protocol):
 
 
 #: Bonus (rad) per unit of confidence and urgency (rad/s) of the priority pipeline, chosen
-#: on validation scenarios of seed 2 (``dpdp priority-sweep``; results/priority_sweep.md).
-DEFAULT_BONUS = 1.0
+#: on 200 validation scenarios of seed 2 (``dpdp priority-sweep``; results/priority_sweep.md):
+#: the best mean over both modes; urgency decides (0 -> 30 rad/s: +4.3 points), a larger
+#: bonus only costs. Re-deciding every 0.5 s instead of 1 s (DEFAULT_REPLAN_S) was 0.07
+#: points better there, below the noise of 200 episodes, for twice the decisions.
+DEFAULT_BONUS = 0.5
 DEFAULT_URGENCY = 30.0
 #: Neighbour-effect weight per pipeline: the paper's pipeline's from ``dpdp alpha-sweep
 #: --seed 2`` (results/alpha_sweep.md), the priority pipeline's from ``dpdp priority-sweep``.

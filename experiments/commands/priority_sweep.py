@@ -16,9 +16,9 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_study_flags(p, episodes=200)
     p.set_defaults(seed=2)
-    p.add_argument("--bonuses", default="0.25,0.5,1,2,4", help="rad per unit of confidence")
-    p.add_argument("--urgencies", default="0,10,30,100", help="rad per second of arrival time")
-    p.add_argument("--replans", default="0:off,0.5:off,1:off,2:off,1:on",
+    p.add_argument("--bonuses", default="0.5,2,8", help="rad per unit of confidence")
+    p.add_argument("--urgencies", default="0,3,10,30", help="rad per second of arrival time")
+    p.add_argument("--replans", default="0.5:off,1:on,2:off",
                    help="decision times to compare at the best weights: REPLAN_S:on|off (on: also on first sightings)")
 
 
