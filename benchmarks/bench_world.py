@@ -1,7 +1,9 @@
-"""Benchmark of the d-PDP core: expert and exact optimum per scenario, full data set generation.
+"""Benchmark of the d-PDP core: expert and exact optimum per scenario, data set generation.
 
-Prints medians of several runs (these machines are noisy). Target: the 50,000-sample
-data set (10,000 scenarios, both observation modes) in at most 10 s on 2 cores.
+Prints medians of several runs (these machines are noisy). Target: the paper's
+50,000-sample data set (10,000 scenarios at t = 0, both observation modes) in at most
+10 s on 2 cores. Also times the default data set of ``dpdp generate`` (3,000 expert
+rollouts re-deciding every second, ~120,000 samples per mode), once.
 
     python benchmarks/bench_world.py [--quick]
 """
@@ -45,12 +47,18 @@ def main() -> None:
     gen = []
     for _ in range(args.repeats):
         t = time.perf_counter()
-        generate_dataset(DatasetConfig(n_scenarios=n_gen, n_train=min(10_000, n_gen * 5)), ("partial", "full"),
-                         workers=workers)
+        generate_dataset(DatasetConfig(n_scenarios=n_gen, n_train=min(10_000, n_gen * 5), replan_s=0.0,
+                                       replan_on_sight=False), ("partial", "full"), workers=workers)
         gen.append(time.perf_counter() - t)
-    print(f"data set, {n_gen} scenarios x 5 defenders, both modes, {workers} workers: "
+    print(f"paper's data set (t = 0), {n_gen} scenarios x 5 defenders, both modes, {workers} workers: "
           f"median {statistics.median(gen):.2f} s  (runs {', '.join(f'{x:.2f}' for x in gen)}; target <= 10 s "
           f"for 10,000)")
+    config = DatasetConfig(n_scenarios=300, n_train=10_000) if args.quick else DatasetConfig()
+    t = time.perf_counter()
+    ds = generate_dataset(config, ("partial", "full"), workers=workers)["partial"]
+    print(f"default data set (rollouts every {config.replan_s} s), {config.n_scenarios} scenarios, both modes, "
+          f"{workers} workers: {time.perf_counter() - t:.2f} s for {ds.X_train.shape[0] + ds.X_test.shape[0]} "
+          "samples per mode (one run)")
 
 
 if __name__ == "__main__":

@@ -134,7 +134,7 @@ def scenario_samples(config: DatasetConfig, mode: str, k: int) -> tuple[np.ndarr
     """Every sample of scenario k's teacher rollout: (X (d, 2m), Y (d, m)), decision-major."""
     sc = episode_scenario(config.world, config.seed, k)
     m = OBSERVATION_ZONES[mode]
-    _, decided = teacher_episode(sc, config.episode_config(mode, k), config.teacher)
+    _, decided = teacher_episode(sc, config.episode_config(mode, k), config.teacher, samples_only=True)
     rows = [sample_of(d.observation, d.plan, sc.intruder_segments, sc.n_segments, m, config.encoding)
             for d in decided]
     return (np.stack([x for x, _ in rows]) if rows else np.zeros((0, 2 * m)),

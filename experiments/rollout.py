@@ -42,14 +42,23 @@ def teacher_plans(world: WorldCore, teacher: str) -> dict[int, tuple[int, ...]]:
     return {i: tuple(int(live[j]) for j in plans[row]) for row, i in enumerate(alive)}
 
 
-def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "expert") -> tuple[float, list[Decided]]:
-    """Fly ``scenario`` under ``config`` with the teacher deciding centrally (module doc)."""
+def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "expert",
+                    samples_only: bool = False) -> tuple[float | None, list[Decided]]:
+    """Fly ``scenario`` under ``config`` with the teacher deciding centrally (module doc).
+
+    ``samples_only``: the caller wants only the decisions, so the episode stops as soon as
+    no further decision can come (a config that re-decides neither over time nor on
+    sight decides once, at t = 0: the paper's data set); the success is then None.
+    """
     if config.kills or config.timing_mode != "lockstep":
         raise ConfigError("a teacher rollout runs lock-step, without crash faults")
     world = WorldCore(scenario, config)
     decided: list[Decided] = []
     pending = world.start()
+    decides_once = samples_only and not config.replan_s and not config.replan_on_sight
     while not world.ended:
+        if decides_once and decided:
+            return None, decided
         observations = {o.defender: o.msg for o in pending if isinstance(o, ToDefender)}
         if world.phase is WorldPhase.AUCTION:
             plans = teacher_plans(world, teacher)

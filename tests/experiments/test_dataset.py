@@ -115,3 +115,23 @@ def test_rollout_sampling_labels_every_decision_with_the_re_solved_teacher():
         np.testing.assert_array_equal(Y[-1], zone_labels(d.observation.own_segment, 15, segs, 36))
         # later decisions see defenders mid-flight and intruders nearer: earlier intruder spikes
         assert np.nanmax(X[-5:, 15:]) < np.nanmax(X0[:, 15:])
+
+
+def test_t0_rollouts_stop_after_their_one_decision_with_the_same_samples():
+    """The paper's data (replan_s = 0, no on-sight): sampling stops after the one decision
+    at t = 0 and gives exactly the decisions of the whole rollout."""
+    from experiments.rollout import teacher_episode
+
+    config = DatasetConfig(n_scenarios=20, n_train=0, replan_s=0.0, replan_on_sight=False)
+    for k in range(20):
+        sc = episode_scenario(config.world, config.seed, k)
+        for mode in ("partial", "full"):
+            success, whole = teacher_episode(sc, config.episode_config(mode, k))
+            none, sampled = teacher_episode(sc, config.episode_config(mode, k), samples_only=True)
+            assert none is None and 0.0 <= success <= 100.0
+            assert sampled == whole and len(sampled) == len(sc.defenders)
+    # re-deciding configs keep flying: more than one decision per defender
+    redecide = DatasetConfig(n_scenarios=1, n_train=0)
+    sc = episode_scenario(redecide.world, redecide.seed, 0)
+    _, sampled = teacher_episode(sc, redecide.episode_config("partial", 0), samples_only=True)
+    assert len(sampled) > len(sc.defenders)
