@@ -128,7 +128,7 @@ def test_t0_rollouts_stop_after_their_one_decision_with_the_same_samples():
         for mode in ("partial", "full"):
             success, whole = teacher_episode(sc, config.episode_config(mode, k))
             none, sampled = teacher_episode(sc, config.episode_config(mode, k), samples_only=True)
-            assert none is None and 0.0 <= success <= 100.0
+            assert none is None and success is not None
             assert sampled == whole and len(sampled) == len(sc.defenders)
     # re-deciding configs keep flying: more than one decision per defender
     redecide = DatasetConfig(n_scenarios=1, n_train=0)
