@@ -54,8 +54,10 @@ import numpy as np
 from protocol import schema
 from protocol.channel import Fate, link_fate
 from protocol.errors import ConfigError
-from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
+from protocol.keys import KeyInfo
+from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
                                RoundGo, SharedObservation)
+from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds
 
 from .cbba import NO_WINNER, AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
@@ -64,12 +66,23 @@ from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 
 __all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_URGENCY", "DefenderCore", "DecisionSettings", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
-           "DefenderOutput", "SHARE_ROUND"]
+           "DefenderOutput", "SHARE_ROUND", "MAX_EARLY", "MAX_EARLY_PER_SENDER", "MAX_AHEAD_S"]
 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
 SHARE_ROUND = 1_000_000
-#: Messages of a future tick kept until that tick's Observation arrives.
+#: Messages of a future tick kept until that tick's Observation arrives: in all, and per sender
+#: (a peer is at most one decision ahead: one shared observation and its round-0 bids).
 MAX_EARLY = 10_000
+MAX_EARLY_PER_SENDER = 64
+#: A message may name a tick at most this many simulated seconds after the latest tick the
+#: defender knows of (its decisions, captures); a bound, not a timeout.
+MAX_AHEAD_S = 3600.0
+#: The kinds a DefenderCore takes, the ones kept when early, and the EpisodeStart fields
+#: that stay the same for a whole run.
+_CORE_KINDS = (EpisodeStart, Observation, SharedObservation, Bids, RoundGo, AuctionEnd, Capture, EpisodeEnd)
+_EARLY_KINDS = (Observation, SharedObservation, Bids)
+_RUN_CONSTANTS = ("run_id", "seed", "config_digest", "n_defenders", "tick_s", "channel", "max_cbba_rounds",
+                  "timing_mode")
 
 
 class Labeller(Protocol):
@@ -182,7 +195,8 @@ class DecisionState:
     channel fates by (slot, sender). Once the auction starts: ``table``, ``agent``,
     ``score``, the CBBA ``cbba`` state, the ``round`` being played, ``inbox`` (bids by the
     round they are due in), ``expected`` (the (sender, sent round) pairs due per round),
-    and ``pending_bids`` (bids that arrived before the auction started).
+    ``pending_bids`` (bids that arrived before the auction started) and ``received`` (the
+    (sender, sent round) pairs taken, so a second copy is a duplicate).
     """
 
     obs: Observation
@@ -199,6 +213,7 @@ class DecisionState:
     inbox: dict[int, list[tuple[int, int, Bids]]] = field(default_factory=dict)
     expected: dict[int, set[tuple[int, int]]] = field(default_factory=dict)
     pending_bids: list[Bids] = field(default_factory=list)
+    received: set[tuple[int, int]] = field(default_factory=set)
 
     @property
     def neighbours(self) -> list[int]:
@@ -206,22 +221,44 @@ class DecisionState:
 
 
 class DefenderCore:
-    """One defender. ``handle(msg)`` returns the messages to send; it never raises on
-    messages that are merely stale or unexpected (they are counted in ``ignored``)."""
+    """One defender. ``handle(msg, origin)`` returns the messages to send.
 
-    def __init__(self, defender_id: int, model: Labeller, settings: DefenderSettings = DefenderSettings()) -> None:
+    Every field of every message is checked against what the defender knows before it
+    touches any state (docs/protocol.md §8): the key it came on (``origin``, when the
+    driver knows it), the run, the episode, the decision's tick, round, alive set and
+    task universe, ``n_segments``. A message that fails is dropped and counted in
+    ``rejections`` under one reason (``protocol.rejections.REASONS``); nothing a peer sends
+    raises out of ``handle``. Losses decided by the channel model are counted in
+    ``dropped`` (they are not rejections).
+
+    ``run_id`` / ``config_digest``: when given, an ``EpisodeStart`` must carry them.
+    """
+
+    def __init__(self, defender_id: int, model: Labeller, settings: DefenderSettings = DefenderSettings(),
+                 run_id: str | None = None, config_digest: str | None = None) -> None:
         self.id = int(defender_id)
         self.model = model
         self.settings = settings
+        self.run_id = run_id
+        self.config_digest = config_digest
         self.phase = DefenderPhase.IDLE
         self.start: EpisodeStart | None = None
         self.decision: DecisionState | None = None
-        self.ignored = 0
+        self.episode_ended = False  # the EpisodeEnd of ``start.episode`` was accepted
+        self.rejections = Rejections()
         self.dropped = 0
         self.plan: tuple[int, ...] = ()
-        self._early: list[Message] = []
+        self._early: list[Message] = []  # messages of a later tick or episode, in arrival order
+        self._tick_seen = 0  # the latest world tick known in this episode (decisions, captures)
+        self._intruders_seen: set[int] = set()  # every auction id of this episode's decisions
+        self._captured: set[int] = set()
 
     # ------------------------------------------------------------------ queries
+
+    @property
+    def ignored(self) -> int:
+        """Messages dropped by a check (``rejections.total``)."""
+        return self.rejections.total
 
     @property
     def labels(self) -> np.ndarray | None:
@@ -240,73 +277,173 @@ class DefenderCore:
             d.fates[key] = link_fate(s.channel, s.seed, s.episode, d.obs.tick, rnd, sender, self.id)
         return d.fates[key]
 
+    def vet_start(self, msg: EpisodeStart) -> str | None:
+        """Why ``msg`` cannot start the next episode (a rejection reason), or None.
+
+        It must name our run (``run_id``, ``config_digest`` when the core was given them),
+        and after a first episode: be the very next episode, come after the EpisodeEnd of
+        the current one, and keep every run constant (seed, run id, config digest, team
+        size, tick, channel, round cap, timing mode). Pure: the node asks before it holds
+        the episode's messages behind its mesh gate.
+        """
+        if self.run_id is not None and msg.run_id != self.run_id:
+            return "wrong_run"
+        if self.config_digest is not None and msg.config_digest != self.config_digest:
+            return "config_mismatch"
+        prev = self.start
+        if prev is None:
+            return None
+        if msg.episode < prev.episode:
+            return "stale_episode"
+        if msg.episode == prev.episode:
+            return "duplicate"
+        if msg.episode > prev.episode + 1:
+            return "future_episode"
+        if not self.episode_ended:
+            return "out_of_turn"
+        if any(getattr(msg, f) != getattr(prev, f) for f in _RUN_CONSTANTS):
+            return "config_mismatch"
+        return None
+
     # ------------------------------------------------------------------ messages
 
-    def handle(self, msg: Message) -> list[DefenderOutput]:
+    def handle(self, msg: Message, origin: KeyInfo | None = None) -> list[DefenderOutput]:
+        """The messages to send in answer to ``msg``; ``origin``: the key it arrived on
+        (None: the driver routes messages itself, as the in-process runner does)."""
+        try:
+            return self._handle(msg, origin)
+        except Exception as exc:  # noqa: BLE001 - last resort: every check above should have caught it
+            self.rejections.last_error = f"{type(msg).__name__}: {type(exc).__name__}: {exc}"
+            return self.rejections.add("internal_error")
+
+    def _handle(self, msg: Message, origin: KeyInfo | None) -> list[DefenderOutput]:
+        reject = self.rejections.add
+        problem = origin_problem(msg, origin)
+        if problem is not None:
+            return reject(problem)
+        if not isinstance(msg, _CORE_KINDS):
+            return reject("wrong_key")  # Hello / RoundDone / Plan are the world's; Welcome / Leave the node's
         if isinstance(msg, EpisodeStart):
-            self.start = msg
-            self.plan = ()
-            self.decision = None
-            self.phase = DefenderPhase.WAITING
-            early = [e for e in self._early if getattr(e, "episode", -1) == msg.episode]
-            self._early = [e for e in self._early if getattr(e, "episode", -1) > msg.episode]
-            out: list[DefenderOutput] = []
-            for e in early:
-                out += self.handle(e)
-            return out
-        episode = getattr(msg, "episode", None)
-        if episode is not None and (self.start is None or episode > self.start.episode):
-            return self._keep_early(msg)  # sent after an EpisodeStart that has not reached us yet
-        if self.start is None or episode != self.start.episode:
-            self.ignored += 1
+            return self._on_start(msg)
+        s = self.start
+        if s is None:
+            return self._keep_early(msg) if isinstance(msg, _EARLY_KINDS) else reject("out_of_turn")
+        if msg.episode < s.episode:
+            return reject("stale_episode")
+        if msg.episode > s.episode + 1:
+            return reject("future_episode")
+        if msg.episode == s.episode + 1:  # its EpisodeStart has not reached us yet
+            return self._keep_early(msg) if isinstance(msg, _EARLY_KINDS) else reject("future_episode")
+        if isinstance(msg, EpisodeEnd):
+            if self.episode_ended:
+                return reject("duplicate")
+            self.episode_ended = True
             return []
         if isinstance(msg, Observation):
-            if msg.defender_id != self.id or not self._fits_episode(msg):
-                self.ignored += 1
-                return []
             return self._on_observation(msg)
-        if isinstance(msg, EpisodeEnd):
-            return []
-        tick = getattr(msg, "tick", None)
+        if msg.tick > self._tick_seen + self._ahead_ticks():
+            return reject("future_tick")
+        if isinstance(msg, Capture):
+            return self._on_capture(msg)
+        if isinstance(msg, (SharedObservation, Bids)):
+            if msg.sender == self.id or msg.sender >= s.n_defenders or msg.sender not in s.alive:
+                return reject("unknown_defender")
+            if isinstance(msg, Bids) and msg.round >= s.max_cbba_rounds:
+                return reject("future_round")
         d = self.decision
-        if isinstance(msg, (SharedObservation, Bids)) and tick is not None and (d is None or tick > d.obs.tick):
-            return self._keep_early(msg)  # a peer got its Observation first; replay after ours
-        if d is None or tick != d.obs.tick:
-            self.ignored += 1
-            return []
+        if d is None or msg.tick > d.obs.tick:
+            if isinstance(msg, (SharedObservation, Bids)):
+                return self._keep_early(msg)  # a peer got its Observation first; replay after ours
+            return reject("future_tick" if d is not None else "out_of_turn")
+        if msg.tick < d.obs.tick:
+            return reject("stale_tick")
         if isinstance(msg, SharedObservation):
             return self._on_shared(msg)
         if isinstance(msg, Bids):
             return self._on_bids(msg)
         if isinstance(msg, RoundGo):
             return self._on_round_go(msg)
-        if isinstance(msg, AuctionEnd):
-            self.plan = tuple(d.cbba.path) if d.cbba is not None else ()
-            self.phase = DefenderPhase.PLANNED
-            return [WorldOut(Plan(sender=self.id, episode=self.start.episode, tick=d.obs.tick,
-                                  intruder_ids=self.plan))]
-        self.ignored += 1
-        return []
+        return self._on_auction_end(msg)
 
-    def _fits_episode(self, obs: Observation) -> bool:
-        """An Observation names only segments of this circle, defenders of this team, and us
-        among the alive (what the schema cannot know; anything else is ignored, not fatal)."""
-        s = self.start
-        segments = [obs.own_segment] + [seg for _, seg in obs.defenders] + [seg for _, seg, _ in obs.intruders]
-        return (self.id in obs.alive and all(seg < s.n_segments for seg in segments)
-                and all(d < s.n_defenders for d in obs.alive) and all(d in obs.alive for d, _ in obs.defenders))
+    def _ahead_ticks(self) -> int:
+        """How many ticks past the latest known one a message may name (``MAX_AHEAD_S``)."""
+        return int(min(MAX_AHEAD_S / self.start.tick_s, 1e12))
+
+    def _on_start(self, msg: EpisodeStart) -> list[DefenderOutput]:
+        reason = self.vet_start(msg)
+        if reason is not None:
+            return self.rejections.add(reason)
+        self.start = msg
+        self.plan = ()
+        self.decision = None
+        self.episode_ended = False
+        self._tick_seen = 0
+        self._intruders_seen = set()
+        self._captured = set()
+        self.phase = DefenderPhase.WAITING
+        early = [e for e in self._early if e.episode == msg.episode]
+        for _ in range(sum(1 for e in self._early if e.episode < msg.episode)):
+            self.rejections.add("stale_episode")  # kept for an episode that never started here
+        self._early = [e for e in self._early if e.episode > msg.episode]
+        out: list[DefenderOutput] = []
+        for e in early:
+            out += self.handle(e)
+        return out
 
     def _keep_early(self, msg: Message) -> list[DefenderOutput]:
-        if len(self._early) < MAX_EARLY:
-            self._early.append(msg)
-        else:
-            self.ignored += 1
+        """Keep a message of a later tick (or episode) until its Observation arrives (then
+        it is checked like any other): ``MAX_EARLY_PER_SENDER`` per sender, ``MAX_EARLY``
+        in all, ticks and rounds within the episode's bounds."""
+        s = self.start
+        if s is not None:
+            base = self._tick_seen if msg.episode == s.episode else 0
+            if msg.tick > base + self._ahead_ticks():
+                return self.rejections.add("future_tick")
+            if isinstance(msg, Bids) and msg.round >= s.max_cbba_rounds:
+                return self.rejections.add("future_round")
+        if isinstance(msg, Bids) and msg.round > 0 and (self.decision is None or msg.tick > self.decision.obs.tick):
+            return self.rejections.add("future_round")  # a peer ahead of us has played round 0 at most
+        sender = getattr(msg, "sender", -1)
+        if (len(self._early) >= MAX_EARLY
+                or sum(1 for e in self._early if getattr(e, "sender", -1) == sender) >= MAX_EARLY_PER_SENDER):
+            return self.rejections.add("early_overflow")
+        self._early.append(msg)
         return []
 
+    def _observation_problem(self, obs: Observation) -> str | None:
+        """What the schema cannot know about an Observation: it is ours and of a new tick,
+        its time fits its tick, and it names only segments of this circle and defenders
+        of this team that take part in the decision, us among them."""
+        s, d = self.start, self.decision
+        if obs.defender_id != self.id or self.id not in obs.alive:
+            return "wrong_addressee"
+        if d is not None and obs.tick < d.obs.tick:
+            return "stale_tick"
+        if d is not None and obs.tick == d.obs.tick:
+            return "duplicate"
+        if obs.tick > self._tick_seen + self._ahead_ticks():
+            return "future_tick"
+        if abs(obs.time_s - obs.tick * s.tick_s) > 1e-9 * max(1.0, obs.time_s):
+            return "time_mismatch"
+        if (any(j >= s.n_defenders or j not in s.alive for j in obs.alive)
+                or any(j == self.id or j not in obs.alive for j, _ in obs.defenders)):
+            return "unknown_defender"
+        n = s.n_segments
+        if obs.own_segment >= n or any(seg >= n for _, seg in obs.defenders) or any(seg >= n for _, seg, _ in obs.intruders):
+            return "segment_out_of_range"
+        return None
+
     def _on_observation(self, obs: Observation) -> list[DefenderOutput]:
+        problem = self._observation_problem(obs)
+        if problem is not None:
+            return self.rejections.add(problem)
         n, m = self.start.n_segments, self.settings.zones
+        self._tick_seen = max(self._tick_seen, obs.tick)
+        self._intruders_seen.update(obs.auction_ids)
         mine = [e for e in self._early if e.episode == obs.episode]
         early = [e for e in mine if e.tick == obs.tick]
+        for _ in range(sum(1 for e in mine if e.tick < obs.tick)):
+            self.rejections.add("stale_tick")  # kept for a decision that never came here
         self._early = [e for e in self._early if e.episode > obs.episode or e.tick > obs.tick]
         x = encode_observation(n, m, obs.own_segment, [s for _, s in obs.defenders], [s for _, s, _ in obs.intruders],
                                [t for _, _, t in obs.intruders], self.settings.encoding)[None, :]
@@ -324,15 +461,40 @@ class DefenderCore:
             out += self.handle(e)
         return out
 
+    def _on_capture(self, msg: Capture) -> list[DefenderOutput]:
+        """A capture changes nothing a defender decides; it is checked all the same (a
+        known intruder, captured once, by a defender of the team, within its tick)."""
+        s = self.start
+        if self.decision is None:
+            return self.rejections.add("out_of_turn")
+        if msg.intruder_id not in self._intruders_seen:
+            return self.rejections.add("unknown_intruder")
+        if msg.defender_id >= s.n_defenders or msg.defender_id not in s.alive:
+            return self.rejections.add("unknown_defender")
+        lo, hi = msg.tick * s.tick_s, (msg.tick + 1) * s.tick_s
+        if not lo - 1e-9 * max(1.0, lo) <= msg.time_s <= hi + 1e-9 * max(1.0, hi):
+            return self.rejections.add("time_mismatch")
+        if msg.intruder_id in self._captured:
+            return self.rejections.add("duplicate")
+        self._captured.add(msg.intruder_id)
+        self._tick_seen = max(self._tick_seen, msg.tick)
+        return []
+
     def _on_shared(self, msg: SharedObservation) -> list[DefenderOutput]:
         d = self.decision
         n = self.start.n_segments
-        if msg.sender not in d.neighbours or msg.sender in d.shared or any(seg >= n for _, seg, _ in msg.intruders):
-            self.ignored += 1
-            return []
+        if msg.sender not in d.neighbours:
+            return self.rejections.add("unknown_defender")
+        if any(seg >= n for _, seg, _ in msg.intruders):
+            return self.rejections.add("segment_out_of_range")
+        universe = set(d.obs.auction_ids)
+        if any(i not in universe for i, _, _ in msg.intruders):
+            return self.rejections.add("unknown_intruder")
         if msg.sender not in d.expect_shared:
             self.dropped += 1  # the channel model lost it
             return []
+        if msg.sender in d.shared:
+            return self.rejections.add("duplicate")
         d.shared[msg.sender] = msg
         return self._maybe_start_auction()
 
@@ -394,28 +556,43 @@ class DefenderCore:
         self.phase = DefenderPhase.BIDDING
         return [PeerOut(bids)] + self._maybe_consensus()
 
-    def _on_bids(self, msg: Bids) -> list[DefenderOutput]:
+    def _bids_problem(self, msg: Bids) -> str | None:
+        """Bids fit the auction: a neighbour's, of a round that can come now, over the
+        auction's tasks and agents, naming only alive winners, stamped no later than sent."""
         d = self.decision
         if msg.sender not in d.neighbours:
-            self.ignored += 1
-            return []
+            return "unknown_defender"
+        if msg.round > d.round + 1:
+            return "future_round"  # a peer is at most one round ahead (it needs our RoundDone)
+        if msg.task_ids != d.obs.auction_ids or msg.s_agents != d.obs.alive:
+            return "task_mismatch"
+        if any(w != NO_WINNER and w not in d.obs.alive for w in msg.z):
+            return "unknown_defender"
+        if any(t > msg.round for t in msg.s_times):
+            return "future_timestamp"  # lock-step stamps: the round of the consensus that set them
+        return None
+
+    def _on_bids(self, msg: Bids) -> list[DefenderOutput]:
+        d = self.decision
+        problem = self._bids_problem(msg)
+        if problem is not None:
+            return self.rejections.add(problem)
         if d.cbba is None:  # our auction starts once the shared observations are in
+            if any(b.sender == msg.sender and b.round == msg.round for b in d.pending_bids):
+                return self.rejections.add("duplicate")
             d.pending_bids.append(msg)
             return []
         f = self._fate(msg.round, msg.sender)
         if f.dropped:
             self.dropped += 1
             return []
-        if (msg.task_ids != d.cbba.task_ids or msg.s_agents != d.cbba.agent_ids
-                or any(w != NO_WINNER and w not in d.obs.alive for w in msg.z)):
-            self.ignored += 1
-            return []
         due = msg.round + f.delay_rounds
-        box = d.inbox.setdefault(due, [])
-        if any(s == msg.sender and r == msg.round for s, r, _ in box):
-            self.ignored += 1  # duplicate
-            return []
-        box.append((msg.sender, msg.round, msg))
+        if (msg.sender, msg.round) in d.received:
+            return self.rejections.add("duplicate")
+        if due < d.round or (due == d.round and self.phase is not DefenderPhase.BIDDING):
+            return self.rejections.add("stale_round")  # its round's consensus is over
+        d.received.add((msg.sender, msg.round))
+        d.inbox.setdefault(due, []).append((msg.sender, msg.round, msg))
         return self._maybe_consensus()
 
     def _maybe_consensus(self) -> list[DefenderOutput]:
@@ -444,7 +621,31 @@ class DefenderCore:
 
     def _on_round_go(self, msg: RoundGo) -> list[DefenderOutput]:
         d = self.decision
-        if self.phase is not DefenderPhase.ROUND_DONE or msg.round != d.round + 1:
-            self.ignored += 1
-            return []
-        return self._play_round(msg.round)
+        if msg.round >= self.start.max_cbba_rounds or msg.round > d.round + 1:
+            problem = "future_round"
+        elif msg.round < d.round:
+            problem = "stale_round"
+        elif msg.round == d.round:
+            problem = "duplicate"
+        elif self.phase is not DefenderPhase.ROUND_DONE:
+            problem = "out_of_turn"  # round d.round + 1 before we finished d.round (or before round 0)
+        else:
+            return self._play_round(msg.round)
+        return self.rejections.add(problem)
+
+    def _on_auction_end(self, msg: AuctionEnd) -> list[DefenderOutput]:
+        d = self.decision
+        if msg.round > d.round:
+            problem = "future_round"
+        elif msg.round < d.round:
+            problem = "stale_round"
+        elif self.phase is DefenderPhase.PLANNED:
+            problem = "duplicate"
+        elif self.phase is not DefenderPhase.ROUND_DONE:
+            problem = "out_of_turn"
+        else:
+            self.plan = tuple(d.cbba.path)
+            self.phase = DefenderPhase.PLANNED
+            return [WorldOut(Plan(sender=self.id, episode=self.start.episode, tick=d.obs.tick,
+                                  intruder_ids=self.plan))]
+        return self.rejections.add(problem)

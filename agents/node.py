@@ -7,12 +7,15 @@ module only moves bytes:
    declare ``alive/defender/<id>`` (so whoever sees the token also has our subscriptions),
    then publish ``Hello`` every ``hello_period_s`` until the ``Welcome`` with our id
    (``accepted=False``: raise ``Refused`` with the world's reason).
-2. Every message is checked against the key it came on (``world``: the world's kinds;
-   ``obs/<id>``: an Observation addressed to us; ``peer/<j>``: SharedObservation / Bids
-   with ``sender == j``; our own peer key is skipped) and fed to ``DefenderCore.handle``;
-   its outputs go to ``peer/<id>`` (``PeerOut``) and ``to_world/<id>`` (``WorldOut``).
-   Anything undecodable or invalid is logged (rate-limited), counted and dropped; an
-   ``EpisodeStart`` of another run or of an episode not after the last one is invalid.
+2. Every decoded message is fed to ``DefenderCore.handle`` with the key it came on (our
+   own peer key is skipped); the core checks it against the key (``world``: the world's
+   kinds; ``obs/<id>``: an Observation addressed to us; ``peer/<j>``: SharedObservation /
+   Bids with ``sender == j``) and the episode, and counts what it drops by reason
+   (``DefenderCore.rejections``, logged at exit). Its outputs go to ``peer/<id>``
+   (``PeerOut``) and ``to_world/<id>`` (``WorldOut``). Undecodable bytes and unknown keys
+   are logged (rate-limited), counted (``invalid``) and dropped. An ``EpisodeStart`` is
+   vetted by the core (``vet_start``: our run, the next episode, after the last one ended)
+   before the mesh gate holds its episode.
 3. Mesh gate: Zenoh peers do not relay for each other, so our first peer message of an
    episode would be lost if we published before the direct link to a neighbour exists.
    World messages of an episode are therefore held until the liveliness token of every
@@ -23,7 +26,10 @@ module only moves bytes:
    is handed to the core ``link_fate(...).delay_ms`` ms after it arrived (``loop.call_later``);
    drops are decided inside the core. Lock-step mode needs nothing extra.
 5. Exit on the world's ``Leave`` or when the world's token disappears (after a ``Leave``
-   of our own); the caller closes the bus.
+   of our own); the caller closes the bus. The world leaves after the EpisodeEnd of its
+   last episode (or on an error, and then its token goes too), so a world ``Leave`` is
+   honoured only when the core has seen the current episode end; any other is counted
+   (``out_of_turn``) and dropped.
 
 The process entry point (flags, config file, model file, Zenoh session) is
 ``experiments.processes.defender_main``; this module never parses a command line.
@@ -43,8 +49,9 @@ from protocol.channel import link_fate
 from protocol.codec import encode
 from protocol.geometry import MODE_OF_ZONES
 from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
-from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
-                               RoundGo, SharedObservation, Welcome)
+from protocol.keys import KeyInfo
+from protocol.messages import Bids, EpisodeStart, Hello, Leave, SharedObservation, Welcome
+from protocol.rejections import origin_problem
 from protocol.transport import Bus
 
 from .defender_core import SHARE_ROUND, DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
@@ -52,8 +59,6 @@ from .defender_core import SHARE_ROUND, DefenderCore, DefenderSettings, Labeller
 __all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "run_defender"]
 
 log = logging.getLogger("agents.node")
-
-_FROM_WORLD = (Welcome, EpisodeStart, RoundGo, AuctionEnd, Capture, EpisodeEnd, Leave)
 
 
 class Refused(RuntimeError):
@@ -86,12 +91,16 @@ class NodeSettings:
 
 @dataclass
 class NodeStats:
-    """Counters of one defender process. ``invalid``: dropped as undecodable or wrong for
-    their key; ``ignored`` / ``dropped``: the core's (stale, unexpected / channel-model losses)."""
+    """Counters of one defender process. ``invalid``: dropped as undecodable or on a key that
+    is not ours; ``rejected`` / ``rejected_by_reason``: dropped by a check of the core
+    (``protocol.rejections.REASONS``; ``ignored`` is the same total, kept for older
+    readers); ``dropped``: channel-model losses."""
 
     handled: int = 0
     invalid: int = 0
     invalid_by_reason: dict[str, int] = field(default_factory=dict)
+    rejected: int = 0
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
     ignored: int = 0
     dropped: int = 0
     delayed: int = 0
@@ -100,15 +109,16 @@ class NodeStats:
     exit_reason: str = ""
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "ignored", "dropped",
-                                              "delayed", "sent", "episodes", "exit_reason")}
+        return {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "rejected",
+                                              "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
+                                              "episodes", "exit_reason")}
 
 
 class _Defender:
     def __init__(self, bus: Bus, run_id: str, me: int, model: Labeller, settings: DefenderSettings,
                  node: NodeSettings) -> None:
         self.bus, self.run_id, self.me, self.node = bus, run_id, me, node
-        self.core = DefenderCore(me, model, settings)
+        self.core = DefenderCore(me, model, settings, run_id=run_id, config_digest=node.config_digest)
         self.mode = MODE_OF_ZONES.get(settings.zones)
         if self.mode is None:
             raise ValueError(f"zones must be one of {sorted(MODE_OF_ZONES)}, got {settings.zones}")
@@ -131,10 +141,10 @@ class _Defender:
         self.stats.invalid_by_reason = dict(self.complaints.by_reason)
 
     # ------------------------------------------------------------------ output
-    async def feed(self, msg) -> None:
+    async def feed(self, msg, origin: KeyInfo | None) -> None:
         self.stats.handled += 1
         try:
-            outs = self.core.handle(msg)
+            outs = self.core.handle(msg, origin)
         except Exception as exc:  # noqa: BLE001 - a valid-looking message the core cannot use: count, go on
             self.bad(type(msg).KIND, f"core: {type(exc).__name__}: {exc}")
             return
@@ -148,11 +158,11 @@ class _Defender:
             await self.bus.publish(key, encode(o.msg))
             self.stats.sent += 1
 
-    async def from_world(self, msg) -> None:
+    async def from_world(self, msg, origin: KeyInfo) -> None:
         if self.held is not None:
-            self.held.append(msg)
+            self.held.append((msg, origin))
         else:
-            await self.feed(msg)
+            await self.feed(msg, origin)
 
     # ------------------------------------------------------------------ mesh gate
     def _gate_open(self) -> bool:
@@ -167,8 +177,8 @@ class _Defender:
             log.warning("defender %d: no token of neighbours %s after %.1f s; going on", self.me, missing,
                         self.node.mesh_timeout_s)
         held, self.held = self.held, None
-        for msg in held:
-            await self.feed(msg)
+        for msg, origin in held:
+            await self.feed(msg, origin)
 
     # ------------------------------------------------------------------ input
     async def dispatch(self, item) -> None:
@@ -176,7 +186,7 @@ class _Defender:
         if tag == "live":
             await self._on_live(*value)
         elif tag == "delayed":
-            await self.feed(value)
+            await self.feed(*value)
         elif tag == "gate_timeout":
             if self.start is not None and self.start.episode == value:
                 await self._try_release(force=True)
@@ -212,27 +222,25 @@ class _Defender:
         if msg is None:
             return
         if info.channel == "world":
-            await self._on_world(key, msg)
+            await self._on_world(info, msg)
         elif info.channel == "obs":
-            if info.ident != self.me or not isinstance(msg, Observation) or msg.defender_id != self.me:
-                self.bad(key, f"obs: {type(msg).KIND} not an Observation for defender {self.me}")
-                return
-            await self.from_world(msg)
+            await self.from_world(msg, info)  # the core checks kind, addressee and episode
         elif info.channel == "peer":
             if isinstance(msg, Leave) and msg.role == "defender" and msg.sender == info.ident:
                 return
-            if not isinstance(msg, (SharedObservation, Bids)) or msg.sender != info.ident:
-                self.bad(key, f"peer: {type(msg).KIND} from sender {getattr(msg, 'sender', None)} on the key of "
-                              f"{info.ident}")
-                return
-            await self._on_peer(msg)
+            await self._on_peer(msg, info)
         else:
             self.bad(key, f"key: not subscribed to {info.channel}")
 
-    async def _on_world(self, key: str, msg) -> None:
-        if not isinstance(msg, _FROM_WORLD):
-            self.bad(key, f"world: {type(msg).KIND} is not sent by the world")
-            return
+    def _reject(self, reason: str) -> None:
+        self.core.rejections.add(reason)
+
+    async def _on_world(self, info: KeyInfo, msg) -> None:
+        if isinstance(msg, (Welcome, Leave)):  # the node's kinds; the rest is the core's to check
+            problem = origin_problem(msg, info)
+            if problem is not None:
+                self._reject(problem)
+                return
         if isinstance(msg, Welcome):
             if msg.defender_id == self.me and not self.welcomed.is_set():
                 if not msg.accepted:
@@ -241,36 +249,41 @@ class _Defender:
                 log.info("defender %d welcomed", self.me)
             return
         if isinstance(msg, Leave):
-            if msg.role != "world":
-                self.bad(key, "world: Leave of a defender on the world key")
+            if not self.core.episode_ended:
+                self._reject("out_of_turn")  # mid-episode: a world that fails also loses its token
                 return
             self.done = f"world left: {msg.reason}"
             return
         if isinstance(msg, EpisodeStart):
-            if msg.run_id != self.run_id or (self.start is not None and msg.episode <= self.start.episode):
-                self.bad(key, f"world: EpisodeStart of run {msg.run_id!r} episode {msg.episode} is stale")
+            reason = self.core.vet_start(msg)
+            if reason is not None and self.held is not None:  # the last episode may still be held: feed it
+                await self._try_release(force=True)
+                reason = self.core.vet_start(msg)
+            if reason is not None:
+                self._reject(reason)
                 return
             self.start = msg
             self.stats.episodes += 1
             if self.held is not None:  # an earlier episode's gate: release it first
                 await self._try_release(force=True)
-            self.held = [msg]
+            self.held = [(msg, info)]
             if not self._gate_open():
                 self.inbox.put_later(self.node.mesh_timeout_s, "gate_timeout", msg.episode)
             await self._try_release()
             return
-        await self.from_world(msg)
+        await self.from_world(msg, info)
 
-    async def _on_peer(self, msg) -> None:
+    async def _on_peer(self, msg, info: KeyInfo) -> None:
         s = self.start
-        if s is not None and s.timing_mode == "realtime" and msg.episode == s.episode:
+        if (s is not None and s.timing_mode == "realtime" and isinstance(msg, (SharedObservation, Bids))
+                and msg.sender == info.ident and msg.episode == s.episode):
             slot = msg.round if isinstance(msg, Bids) else SHARE_ROUND
             fate = link_fate(s.channel, s.seed, s.episode, msg.tick, slot, msg.sender, self.me)
             if fate.delay_ms > 0 and not fate.dropped:
                 self.stats.delayed += 1
-                self.inbox.put_later(fate.delay_ms / 1000.0, "delayed", msg)
+                self.inbox.put_later(fate.delay_ms / 1000.0, "delayed", (msg, info))
                 return
-        await self.feed(msg)
+        await self.feed(msg, info)
 
     # ------------------------------------------------------------------ tasks
     async def hello_loop(self, inbox: Inbox) -> None:
@@ -325,5 +338,6 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
                        keys.alive_key(run_id, "defender", d.me), body, helpers=[d.hello_loop], farewell=farewell)
     finally:
         d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped
+        d.stats.rejected, d.stats.rejected_by_reason = d.core.rejections.total, d.core.rejections.by_reason()
         log.info("defender %d exits (%s): %s", d.me, d.stats.exit_reason, json.dumps(d.stats.to_dict()))
     return d.stats

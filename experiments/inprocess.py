@@ -17,7 +17,7 @@ hears nothing more, and the world is told ``defender_lost``.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
@@ -32,7 +32,9 @@ __all__ = ["EpisodeResult", "run_episode"]
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """Outcome of one episode: success %, captures, the world's record and message counts."""
+    """Outcome of one episode: success %, captures, the world's record and message counts
+    (``ignored``: messages the cores' checks dropped, all reasons; ``rejected_by_reason``:
+    the same by reason, world and defenders together)."""
 
     success: float
     captured: int
@@ -41,6 +43,7 @@ class EpisodeResult:
     messages: int
     dropped: int
     ignored: int
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
 
 
 def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
@@ -115,5 +118,14 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
         record=world.record,
         messages=sent,
         dropped=sum(d.dropped for d in defenders),
-        ignored=sum(d.ignored for d in defenders),
+        ignored=sum(d.ignored for d in defenders) + world.rejections.total,
+        rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
     )
+
+
+def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in counts:
+        for k, v in c.items():
+            out[k] = out.get(k, 0) + v
+    return dict(sorted(out.items()))

@@ -19,12 +19,16 @@ only moves bytes, keeps the clocks and writes files:
    ``KillRequest`` the world emits a ``kill_request`` event (the launcher SIGKILLs that
    process) and, in lock-step mode, waits until the token disappears before it steps, so
    a lock-step run with kills replays the in-process run.
-4. Garbage on any subscribed key (undecodable bytes, a kind a defender never sends, a
-   sender that is not the key's id) is logged (rate-limited), counted and dropped.
+4. Garbage on any subscribed key (undecodable bytes, an unknown key) is logged
+   (rate-limited), counted (``garbage``) and dropped. A decoded message is checked against
+   the key it came on (``protocol.rejections.origin_problem``: a kind defenders send, a
+   sender equal to the key's id) and, for RoundDone / Plan, against the episode by
+   ``WorldCore.handle``; what fails is dropped and counted by reason (``rejected``).
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
    run with ``EpisodeTimeout`` naming what it waited for.
 5. Each episode's record (success, captures, per-tick digests, plans, decisions, lost,
-   detection times, and ``round_wall_s``: [tick, round, wall s] of every CBBA round played,
+   detection times, ``garbage`` / ``rejected`` counts by reason since the previous
+   episode ended, and ``round_wall_s``: [tick, round, wall s] of every CBBA round played,
    a measurement only) is written as JSON to ``out_dir``; at the end the world publishes
    ``Leave(role="world")`` (defenders exit on it, or on the world's token disappearing).
 
@@ -48,7 +52,8 @@ from protocol.codec import encode
 from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.errors import ConfigError
 from protocol.geometry import MODE_OF_ZONES
-from protocol.messages import AuctionEnd, Hello, Leave, Observation, Plan, RoundDone, RoundGo, Welcome
+from protocol.messages import AuctionEnd, Hello, Leave, Observation, RoundGo, Welcome
+from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds
 from protocol.transport import Bus
 
@@ -59,7 +64,6 @@ __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episo
 
 log = logging.getLogger("worldsim.node")
 
-_FROM_DEFENDER = (Hello, RoundDone, Plan, Leave)
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
 
 
@@ -128,6 +132,8 @@ class _World:
         self.events = events or (lambda ev: None)
         self.inbox = Inbox()
         self.bad = Complaints(log)
+        self.rejected = Rejections()  # decoded messages dropped by the node's checks (the cores count their own)
+        self._rejected_before: dict[str, int] = {}  # node + core counts up to the end of the last episode
         self.welcomed: dict[int, int] = {}  # id -> pid
         self.present: set[int] = set()
         self.dead: set[int] = set()
@@ -205,13 +211,11 @@ class _World:
         msg = decode_or_complain(key, payload, self.bad)
         if msg is None:
             return
-        if not isinstance(msg, _FROM_DEFENDER):
-            self.bad(key, f"kind: {type(msg).KIND!r} is not sent by defenders")
+        problem = origin_problem(msg, info)
+        if problem is not None:
+            self.rejected.add(problem)
             return
-        sender = msg.defender_id if isinstance(msg, Hello) else msg.sender
-        if sender != info.ident or (isinstance(msg, Leave) and msg.role != "defender"):
-            self.bad(key, f"sender: message of {sender} on the key of {info.ident}")
-            return
+        sender = info.ident
         if isinstance(msg, Hello):
             await self._on_hello(msg)
             return
@@ -219,17 +223,27 @@ class _World:
             log.info("defender %d leaves: %s", msg.sender, msg.reason)
             return
         if sender not in self.welcomed:
-            self.bad(key, f"sender: defender {sender} has not joined")
+            self.rejected.add("unknown_defender")  # has not joined
             return
-        self.handled += 1
-        self.last_progress = time.monotonic()
-        if self.core is not None:
-            try:
-                outs = self.core.handle(msg)
-            except Exception as exc:  # noqa: BLE001 - a valid-looking message the core cannot use: count, go on
-                self.bad(key, f"core: {type(exc).__name__}: {exc}")
-                return
-            await self.publish(outs)
+        if self.core is None:
+            self.rejected.add("out_of_turn")  # before the episodes start
+            return
+        before = self.core.rejections.total
+        outs = self.core.handle(msg, info)  # never raises: what fails a check is counted in core.rejections
+        if self.core.rejections.total == before:  # only an accepted message is progress
+            self.handled += 1
+            self.last_progress = time.monotonic()
+        await self.publish(outs)
+
+    def _rejected_since_last(self, core: WorldCore) -> dict[str, int]:
+        """Rejections by reason since the last episode ended: the node's (cumulative, so
+        a difference) plus those of this episode's core."""
+        node = self.rejected.by_reason()
+        before, self._rejected_before = self._rejected_before, node
+        out = {k: v - before.get(k, 0) for k, v in node.items() if v > before.get(k, 0)}
+        for k, v in core.rejections.by_reason().items():
+            out[k] = out.get(k, 0) + v
+        return dict(sorted(out.items()))
 
     async def _on_hello(self, msg: Hello) -> None:
         i = msg.defender_id
@@ -339,8 +353,11 @@ class _World:
         lost_at = {str(i): t for i, t in sorted(self.lost_at.items()) if t >= since}
         garbage = {k: v - garbage0.get(k, 0) for k, v in sorted(self.bad.by_reason.items()) if v > garbage0.get(k, 0)}
         self._counted = (self.bad.count, dict(self.bad.by_reason), self.handled, time.monotonic())
+        rejected = self._rejected_since_last(core)
         rec = episode_record(core, self.run_id, wall, {"lost_at_mono": lost_at, "garbage": self.bad.count - count0,
                                                         "garbage_by_reason": garbage,
+                                                        "rejected": sum(rejected.values()),
+                                                        "rejected_by_reason": rejected,
                                                         "messages_handled": self.handled - handled0,
                                                         "round_wall_s": self.round_wall})
         self.events({"event": "episode_end", "episode": config.episode, "success": core.success,

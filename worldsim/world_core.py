@@ -54,8 +54,10 @@ from protocol import schema
 from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
 from protocol.geometry import segment_centre, segment_of_angle
+from protocol.keys import KeyInfo
 from protocol.messages import (AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan,
                                RoundDone, RoundGo)
+from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds, MaxLen
 
 from .episode import success_percent
@@ -180,6 +182,7 @@ class WorldPhase(Enum):
 class Decision:
     """The decision under way: opened at ``tick`` (``time_s``) among ``alive``.
 
+    ``auction_ids``: the intruders in play (the task universe every Observation names);
     ``round``: the CBBA round being played; ``quiet``: rounds in a row without change;
     ``done``: RoundDone ``changed`` flags of this round, by defender; ``plans``: the Plans
     received after the auction.
@@ -188,6 +191,7 @@ class Decision:
     tick: int
     time_s: float
     alive: tuple[int, ...]
+    auction_ids: tuple[int, ...] = ()
     round: int = 0
     quiet: int = 0
     done: dict[int, bool] = field(default_factory=dict)
@@ -254,6 +258,7 @@ class WorldCore:
         self._replan_pending = False
         self._pending: dict[int, tuple[int, ...]] | None = None  # agreed plans not yet in effect
         self._apply_at = 0.0
+        self.rejections = Rejections()  # defender messages dropped by a check, by reason
 
     # ------------------------------------------------------------------ queries
 
@@ -334,7 +339,9 @@ class WorldCore:
             return []
         self.phase = WorldPhase.AUCTION
         self._pending = None
-        self.decision = Decision(tick=self.tick, time_s=self.time, alive=tuple(self.alive))
+        live = live_intruders(self.scenario, self.time, self.resolved)
+        self.decision = Decision(tick=self.tick, time_s=self.time, alive=tuple(self.alive),
+                                 auction_ids=tuple(int(j) for j in live))
         out: list[WorldOutput] = []
         for i in self.alive:
             obs = self.observation(i)
@@ -342,20 +349,66 @@ class WorldCore:
             out.append(ToDefender(i, obs))
         return out
 
-    def _current(self, msg) -> bool:
-        d = self.decision
-        return d is not None and msg.episode == self.config.episode and msg.tick == d.tick and msg.sender in self.alive
+    def handle(self, msg: Message, origin: KeyInfo | None = None) -> list[WorldOutput]:
+        """Process a defender's message (``origin``: the key it came on, None when the driver
+        routes messages itself). Every field is checked against the episode first
+        (docs/protocol.md §8); a message that fails is dropped and counted in
+        ``rejections``; nothing a defender sends raises out of here."""
+        try:
+            return self._handle(msg, origin)
+        except Exception as exc:  # noqa: BLE001 - last resort: every check should have caught it
+            self.rejections.last_error = f"{type(msg).__name__}: {type(exc).__name__}: {exc}"
+            return self.rejections.add("internal_error")
 
-    def handle(self, msg: Message) -> list[WorldOutput]:
-        """Process a defender's message; stale or unexpected ones are ignored (returns [])."""
-        if (isinstance(msg, RoundDone) and self.phase is WorldPhase.AUCTION and self._current(msg)
-                and msg.round == self.decision.round):
-            self.decision.done[msg.sender] = msg.changed
+    def _problem(self, msg: RoundDone | Plan) -> str | None:
+        """Checks common to RoundDone and Plan: this episode, a live team member, the
+        decision under way (its tick; RoundDone: its round)."""
+        d = self.decision
+        if msg.episode < self.config.episode:
+            return "stale_episode"
+        if msg.episode > self.config.episode:
+            return "future_episode"
+        if msg.sender >= self.scenario.n_defenders or msg.sender not in self.alive:
+            return "unknown_defender"
+        if d is None:
+            return "out_of_turn"
+        if msg.tick < d.tick:
+            return "stale_tick"
+        if msg.tick > d.tick:
+            return "future_tick"
+        return None
+
+    def _handle(self, msg: Message, origin: KeyInfo | None) -> list[WorldOutput]:
+        reject = self.rejections.add
+        problem = origin_problem(msg, origin)
+        if problem is not None:
+            return reject(problem)
+        if not isinstance(msg, (RoundDone, Plan)):
+            return reject("wrong_key")  # Hello / Leave are the node's; the rest are not the world's to hear
+        problem = self._problem(msg)
+        if problem is not None:
+            return reject(problem)
+        d = self.decision
+        if isinstance(msg, RoundDone):
+            if msg.round < d.round:
+                return reject("stale_round")
+            if msg.round > d.round:
+                return reject("future_round")
+            if msg.sender in d.done:
+                return reject("duplicate")
+            if self.phase is not WorldPhase.AUCTION:
+                return reject("out_of_turn")  # the decision was abandoned (a loss)
+            d.done[msg.sender] = msg.changed
             return self._maybe_next_round()
-        if isinstance(msg, Plan) and self.phase is WorldPhase.PLANNING and self._current(msg):
-            self.decision.plans[msg.sender] = tuple(msg.intruder_ids)
-            return self._maybe_fly()
-        return []
+        if msg.sender in d.plans:
+            return reject("duplicate")
+        if self.phase is not WorldPhase.PLANNING:
+            return reject("out_of_turn")
+        universe = set(d.auction_ids)
+        if any(j not in universe for j in msg.intruder_ids):
+            return reject("unknown_intruder")
+        d.plans[msg.sender] = tuple(msg.intruder_ids)
+        return self._maybe_fly()
 
     def _maybe_next_round(self) -> list[WorldOutput]:
         d = self.decision

@@ -144,10 +144,10 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
 
 def test_the_fates_of_shared_observations_use_their_own_channel_slot():
     from protocol.channel import link_fate
-    core = DefenderCore(0, Present(), PAPER)
     lossy = ChannelParams(loss=0.5)
     seen = set()
     for seed in range(20):
+        core = DefenderCore(0, Present(), PAPER)  # one run per seed (a run's seed never changes)
         core.handle(EpisodeStart(**{**start(lossy).__dict__, "seed": seed}))
         core.handle(observation())
         dropped = link_fate(lossy, seed, 0, 0, SHARE_ROUND, 1, 0).dropped

@@ -103,13 +103,17 @@ def test_flooded_agents_keep_working_and_count_the_garbage(tiny_models):
     recs, stats = inmemory(3, 2, tiny_models["partial"], cfg, flood=flood)
     for a, b in zip(ref, recs):
         assert first_difference(a["tick_digests"], b["tick_digests"]) is None
-    # defender 1 hears the world key, its obs key and peer/0: every item of ``junk``
-    assert stats[1].invalid == len(junk)
-    assert stats[1].invalid_by_reason["decode"] == 60
+    # defender 1 hears the world key, its obs key and peer/0: every item of ``junk``; the
+    # undecodable ones are invalid, the well-formed ones rejected by its core, each for its reason
+    assert stats[1].invalid == 60 and stats[1].invalid_by_reason == {"decode": 60}
+    assert stats[1].rejected_by_reason == {"wrong_key": 4, "wrong_run": 1, "wrong_addressee": 1,
+                                           "sender_key_mismatch": 1}
+    assert stats[1].rejected == len(junk) - 60
     # defender 0 skips its own peer key and never hears obs/1
-    assert stats[0].invalid == len([k for k, _ in junk if k.endswith("/world")])
-    # the world hears every to_world key (the '/x' one is a bad key, the rest bad messages)
-    assert recs[0]["garbage"] == len(wjunk)
+    assert stats[0].invalid == 20 and stats[0].rejected_by_reason == {"wrong_key": 2, "wrong_run": 1}
+    # the world hears every to_world key (the '/x' one is a bad key, random bytes do not decode,
+    # a Welcome is not a defender's and defender 2 does not speak on defender 1's key)
+    assert recs[0]["garbage"] == 11 and recs[0]["rejected_by_reason"] == {"sender_key_mismatch": 1, "wrong_key": 1}
 
 
 def test_zenoh_flood_during_a_swarm_run(tiny_models, tmp_path):
