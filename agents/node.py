@@ -50,7 +50,7 @@ from protocol.codec import encode
 from protocol.geometry import MODE_OF_ZONES
 from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.keys import KeyInfo
-from protocol.messages import Bids, EpisodeStart, Hello, Leave, SharedObservation, Welcome
+from protocol.messages import Bids, EpisodeEnd, EpisodeStart, Hello, Leave, SharedObservation, Welcome
 from protocol.rejections import origin_problem
 from protocol.transport import Bus
 
@@ -255,23 +255,37 @@ class _Defender:
             self.done = f"world left: {msg.reason}"
             return
         if isinstance(msg, EpisodeStart):
-            reason = self.core.vet_start(msg)
-            if reason is not None and self.held is not None:  # the last episode may still be held: feed it
+            reason = self._vet_held(msg)
+            if reason is None and self.held is not None:  # the last episode's gate: release it first
                 await self._try_release(force=True)
+            if reason is None:
                 reason = self.core.vet_start(msg)
             if reason is not None:
                 self._reject(reason)
                 return
             self.start = msg
             self.stats.episodes += 1
-            if self.held is not None:  # an earlier episode's gate: release it first
-                await self._try_release(force=True)
             self.held = [(msg, info)]
             if not self._gate_open():
                 self.inbox.put_later(self.node.mesh_timeout_s, "gate_timeout", msg.episode)
             await self._try_release()
             return
         await self.from_world(msg, info)
+
+    def _vet_held(self, msg: EpisodeStart) -> str | None:
+        """While the mesh gate still holds the current episode the core lags behind, so the
+        held messages judge a new EpisodeStart: one of an episode not after ours is a
+        replay, and the next one can only follow the held EpisodeEnd of ours. None: let
+        the core judge (``DefenderCore.vet_start``) once the held messages are fed."""
+        if self.held is None or self.start is None:
+            return None
+        if msg.episode < self.start.episode:
+            return "stale_episode"
+        if msg.episode == self.start.episode:
+            return "duplicate"
+        if not any(isinstance(m, EpisodeEnd) and m.episode == self.start.episode for m, _ in self.held):
+            return "out_of_turn"
+        return None
 
     async def _on_peer(self, msg, info: KeyInfo) -> None:
         s = self.start
