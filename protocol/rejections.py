@@ -70,10 +70,10 @@ class Rejections:
         self._by_reason: dict[str, int] = {}
         self.last_error = ""  # repr of the last internal error, for diagnosis
 
-    def add(self, reason: str) -> list:
+    def add(self, reason: str, count: int = 1) -> list:
         if reason not in REASONS:
             raise ValueError(f"unknown rejection reason {reason!r}")
-        self._by_reason[reason] = self._by_reason.get(reason, 0) + 1
+        self._by_reason[reason] = self._by_reason.get(reason, 0) + count
         return []
 
     @property

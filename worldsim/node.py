@@ -133,7 +133,8 @@ class _World:
         self.inbox = Inbox()
         self.bad = Complaints(log)
         self.rejected = Rejections()  # decoded messages dropped by the node's checks (the cores count their own)
-        self._rejected_before: dict[str, int] = {}  # node + core counts up to the end of the last episode
+        self._rejected_before: dict[str, int] = {}  # the node's counts in the records so far
+        self._core_counted: dict[str, int] = {}  # the last core's counts in its record
         self.welcomed: dict[int, int] = {}  # id -> pid
         self.present: set[int] = set()
         self.dead: set[int] = set()
@@ -241,7 +242,8 @@ class _World:
         node = self.rejected.by_reason()
         before, self._rejected_before = self._rejected_before, node
         out = {k: v - before.get(k, 0) for k, v in node.items() if v > before.get(k, 0)}
-        for k, v in core.rejections.by_reason().items():
+        self._core_counted = core.rejections.by_reason()
+        for k, v in self._core_counted.items():
             out[k] = out.get(k, 0) + v
         return dict(sorted(out.items()))
 
@@ -313,6 +315,10 @@ class _World:
                 await self.publish(c.defender_lost(i))
 
     async def episode(self, scenario: Scenario, config: EpisodeConfig) -> dict:
+        if self.core is not None:  # what the last episode's core rejected after its record: the next record's
+            for k, v in self.core.rejections.by_reason().items():
+                if v > self._core_counted.get(k, 0):
+                    self.rejected.add(k, v - self._core_counted.get(k, 0))
         core = WorldCore(scenario, config)
         for i in sorted(self.dead):
             core.defender_lost(i)
