@@ -54,13 +54,26 @@ class EncodingParams:
         return np.round(frac * self.window_ms / self.dt_ms) * self.dt_ms
 
 
+def _segments(values, n_segments: int, what: str) -> np.ndarray:
+    seg = np.asarray(values, dtype=np.int64).reshape(-1)
+    if seg.size and (seg.min() < 0 or seg.max() >= n_segments):
+        raise ValueError(f"{what} segment out of range 0..{n_segments - 1}: {seg.tolist()}")
+    return seg
+
+
 def segment_channels(n_segments: int, defender_segments, intruder_segments, times_to_arrival,
                      params: EncodingParams) -> tuple[np.ndarray, np.ndarray]:
-    """Per-segment channel values: defender spikes (0 or NaN) and intruder spikes (ms or NaN)."""
+    """Per-segment channel values: defender spikes (0 or NaN) and intruder spikes (ms or NaN).
+
+    Raises ValueError for a segment outside 0..n_segments-1 (numpy would wrap a negative
+    index silently); receivers check segments before they get here (docs/protocol.md §8).
+    """
+    dseg = _segments(defender_segments, n_segments, "defender")
+    iseg = _segments(intruder_segments, n_segments, "intruder")
     dch = np.full(n_segments, np.nan)
-    dch[np.asarray(defender_segments, dtype=np.int64)] = 0.0
+    dch[dseg] = 0.0
     ich = np.full(n_segments, np.inf)
-    np.minimum.at(ich, np.asarray(intruder_segments, dtype=np.int64), params.spike_time(times_to_arrival))
+    np.minimum.at(ich, iseg, params.spike_time(times_to_arrival))
     ich[np.isinf(ich)] = np.nan
     return dch, ich
 

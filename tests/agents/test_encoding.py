@@ -80,3 +80,10 @@ def test_the_defender_road_and_the_data_set_road_give_the_same_spikes():
             for i, model in enumerate(models):
                 np.testing.assert_array_equal(model.seen[0][0], X[i])
             assert all(np.isfinite(x).sum() >= 1 for x in X)
+
+
+def test_segments_off_the_circle_are_refused_not_wrapped():
+    import pytest
+    for d, i in (([36], [1]), ([0], [36]), ([-1], [1]), ([0], [-1])):
+        with pytest.raises(ValueError, match="segment out of range 0..35"):
+            segment_channels(36, d, i, [1.0], ENC)
