@@ -42,7 +42,7 @@ from protocol import keys
 from protocol.channel import link_fate
 from protocol.codec import encode
 from protocol.geometry import MODE_OF_ZONES
-from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
+from protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
                                RoundGo, SharedObservation, Welcome)
 from protocol.transport import Bus
@@ -106,8 +106,9 @@ class NodeStats:
 
 class _Defender:
     def __init__(self, bus: Bus, run_id: str, me: int, model: Labeller, settings: DefenderSettings,
-                 node: NodeSettings) -> None:
+                 node: NodeSettings, guard: Guard) -> None:
         self.bus, self.run_id, self.me, self.node = bus, run_id, me, node
+        self.guard = guard
         self.core = DefenderCore(me, model, settings)
         self.mode = MODE_OF_ZONES.get(settings.zones)
         if self.mode is None:
@@ -145,8 +146,11 @@ class _Defender:
                 key = keys.to_world_key(self.run_id, self.me)
             else:  # pragma: no cover - the core returns only these two
                 raise TypeError(f"unexpected core output {o!r}")
-            await self.bus.publish(key, encode(o.msg))
+            await self.send(key, o.msg)
             self.stats.sent += 1
+
+    async def send(self, key: str, msg) -> None:
+        await self.bus.publish(key, self.guard.seal(key, encode(msg)))
 
     async def from_world(self, msg) -> None:
         if self.held is not None:
@@ -207,7 +211,8 @@ class _Defender:
             return
         if info.channel == "peer" and info.ident == self.me:
             return  # our own broadcast
-        msg = decode_or_complain(key, payload, self.complaints)
+        payload = self.guard.open_or_complain(key, payload, self.complaints)
+        msg = None if payload is None else decode_or_complain(key, payload, self.complaints)
         self._sync_invalid()
         if msg is None:
             return
@@ -274,11 +279,10 @@ class _Defender:
 
     # ------------------------------------------------------------------ tasks
     async def hello_loop(self, inbox: Inbox) -> None:
-        hello = encode(Hello(defender_id=self.me, observation_mode=self.mode, model_digest=self.node.model_digest,
-                             config_digest=self.node.config_digest,
-                             pid=os.getpid()))
+        hello = Hello(defender_id=self.me, observation_mode=self.mode, model_digest=self.node.model_digest,
+                      config_digest=self.node.config_digest, pid=os.getpid())
         while not self.welcomed.is_set():
-            await self.bus.publish(keys.to_world_key(self.run_id, self.me), hello)
+            await self.send(keys.to_world_key(self.run_id, self.me), hello)
             try:
                 await asyncio.wait_for(self.welcomed.wait(), self.node.hello_period_s)
             except TimeoutError:
@@ -299,13 +303,16 @@ class _Defender:
 
 async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
                        settings: DefenderSettings = DefenderSettings(),
-                       node: NodeSettings = NodeSettings()) -> NodeStats:
+                       node: NodeSettings = NodeSettings(), guard: Guard = Guard()) -> NodeStats:
     """Play defender ``defender_id`` of run ``run_id`` until the world leaves (see module doc).
+
+    ``guard`` seals every payload published and opens every payload heard (an
+    authenticated run, ``protocol.auth``; the default passes payloads through).
 
     Returns the counters; raises ``Refused`` / ``JoinTimeout``. The caller closes the bus.
     """
     keys.validate_run_id(run_id)
-    d = _Defender(bus, run_id, int(defender_id), model, settings, node)
+    d = _Defender(bus, run_id, int(defender_id), model, settings, node, guard)
 
     async def body(inbox: Inbox) -> str:
         d.stats.exit_reason = await d.main_loop(inbox)
@@ -315,8 +322,7 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
         if error is not None:
             d.stats.exit_reason = f"error: {type(error).__name__}: {error}"
         reason = "done" if d.stats.exit_reason.startswith("world left") else d.stats.exit_reason
-        await bus.publish(keys.to_world_key(run_id, d.me), encode(Leave(role="defender", sender=d.me,
-                                                                         reason=reason[:256])))
+        await d.send(keys.to_world_key(run_id, d.me), Leave(role="defender", sender=d.me, reason=reason[:256]))
 
     try:
         await run_node(bus, [Listen("data", keys.world_key(run_id)), Listen("data", keys.obs_key(run_id, d.me)),

@@ -25,7 +25,11 @@ from protocol.errors import ConfigError
 from protocol.transport import ZenohConfig
 from worldsim.node import EpisodeTimeout, JoinTimeout, run_world
 
+from protocol.auth import Member
+from protocol.edge import Guard
+
 from .artifacts import encoding_of, load_model_for, resolve_model_path
+from .credentials import load_guard
 from .provenance import file_digest
 from .run_config import RunConfig
 
@@ -45,12 +49,24 @@ def check_zenoh_config(zenoh: ZenohConfig) -> None:
         raise ConfigError(f"zenoh: {' '.join(str(exc).split())}") from None
 
 
+def guard_of(config: RunConfig, member: Member, credentials: str | None) -> Guard:
+    """The Guard of one process: its keys from ``credentials`` if the run authenticates
+    (none given: ``ConfigError``), else a pass-through."""
+    if not config.authenticate:
+        return Guard()
+    if not credentials:
+        raise ConfigError(f"run {config.run_id!r} authenticates its messages: give {member}'s --credentials DIR "
+                          f"(made by dpdp credentials or dpdp swarm), or run every process with --no-authenticate")
+    return load_guard(credentials, member, config.run_id)
+
+
 def world_main(config: RunConfig, out_dir: str | None = None, status: str | None = None,
-               log_level: str = "INFO") -> int:
+               log_level: str = "INFO", credentials: str | None = None) -> int:
     """Run the world of ``config`` until its last episode; records go to ``out_dir``."""
     from protocol.zenoh_bus import ZenohBus
 
     check_zenoh_config(config.zenoh)
+    guard = guard_of(config, Member("world", 0), credentials)
     setup_logging("world", log_level)
     scenarios = config.scenarios()
     episode_config = config.episode_config(0)
@@ -65,7 +81,7 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
         async with ZenohBus(config.zenoh) as bus:
             try:
                 return await run_world(bus, config.run_id, scenarios, episode_config, config.world.n_defenders,
-                                       settings, events)
+                                       settings, events, guard)
             finally:
                 await asyncio.sleep(0.1)  # let the Leave reach the defenders before the session closes
 
@@ -83,7 +99,8 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
     return 0
 
 
-def defender_main(config: RunConfig, defender_id: int, stats: str | None = None, log_level: str = "INFO") -> int:
+def defender_main(config: RunConfig, defender_id: int, stats: str | None = None, log_level: str = "INFO",
+                  credentials: str | None = None) -> int:
     """Play defender ``defender_id`` of ``config`` until the world leaves."""
     from protocol.zenoh_bus import ZenohBus
 
@@ -92,6 +109,7 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     path = resolve_model_path(config.team.observation, config.team.model)
     model = load_model_for(config.team.observation, path, config.team.decision.needs_calibration)  # else ConfigError, exit 2
     check_zenoh_config(config.zenoh)
+    guard = guard_of(config, Member("defender", defender_id), credentials)
     setup_logging(f"defender-{defender_id}", log_level)
     node = NodeSettings(join_timeout_s=config.clock.join_timeout_s, model_digest=file_digest(path),
                         config_digest=config.digest())
@@ -99,7 +117,7 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     async def amain() -> NodeStats:
         async with ZenohBus(config.zenoh) as bus:
             return await run_defender(bus, config.run_id, defender_id, model,
-                                      config.team.defender_settings(encoding_of(model)), node)
+                                      config.team.defender_settings(encoding_of(model)), node, guard)
 
     rc, result = 0, None
     try:

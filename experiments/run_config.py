@@ -11,8 +11,10 @@ Sections: ``world`` (the scenario distribution and team size, ``worldsim.params`
 ``team`` (what the defenders observe, which network, how they bid), the episode's
 decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``replan_s``,
 ``replan_on_sight``, ``round_s``, ``kills``), ``channel`` (the seeded channel model, ``protocol.channel``),
-``clock`` (wall-clock timeouts: never change what the algorithm decides) and ``zenoh``
-(the session settings shared by every process; each process adds its own endpoints).
+``clock`` (wall-clock timeouts: never change what the algorithm decides), ``zenoh``
+(the session settings shared by every process; each process adds its own endpoints) and
+``authenticate`` (every payload sealed with the process's Ed25519 key and opened against
+the run's roster, ``protocol.auth``; each process is given its credentials directory).
 """
 
 from __future__ import annotations
@@ -111,6 +113,7 @@ class RunConfig:
     channel: ChannelParams = field(default_factory=ChannelParams)
     clock: ClockConfig = field(default_factory=ClockConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    authenticate: bool = True
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)

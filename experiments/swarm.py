@@ -38,6 +38,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .artifacts import load_model_for, resolve_model_path
+from .credentials import make_credentials
 from .processes import check_zenoh_config
 from .run_config import RunConfig
 
@@ -150,6 +151,10 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     (out / "logs").mkdir(parents=True, exist_ok=True)
     run_file = out / "run.json"
     config.write(run_file)
+    creds: list[str] = []
+    if config.authenticate:  # fresh keys per run; each process reads the roster and its own key
+        make_credentials(out / "credentials", config.run_id, config.world.n_defenders)
+        creds = ["--credentials", str(out / "credentials")]
     endpoint = f"tcp/127.0.0.1:{port or free_port()}"
     peers = list(connect) or [endpoint]
     world_listen = [endpoint] if config.zenoh.mode == "peer" else []
@@ -163,13 +168,13 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     joined_at = None
     try:
         world = start_process("world", dpdp_argv("world", "--config", str(run_file), "--out", str(out),
-                                                 "--status", str(status), *_endpoint_flags("--listen", world_listen),
+                                                 "--status", str(status), *creds, *_endpoint_flags("--listen", world_listen),
                                                  *_endpoint_flags("--connect", connect)), out / "logs")
         procs.append(world)
         for i in range(config.world.n_defenders):
             listen = ["tcp/127.0.0.1:0"] if config.zenoh.mode == "peer" else []
             p = start_process(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
-                                                         "--stats", str(out / f"defender_{i}.json"),
+                                                         "--stats", str(out / f"defender_{i}.json"), *creds,
                                                          *_endpoint_flags("--listen", listen),
                                                          *_endpoint_flags("--connect", peers)), out / "logs")
             procs.append(p)

@@ -12,6 +12,9 @@ core, and publishes what the core returns. What both nodes need is here, once:
 - ``key_or_complain`` / ``alive_or_complain`` / ``decode_or_complain``: a key, a
   liveliness key or bytes to what they name, or a counted, rate-limited complaint
   (``Complaints``): a node that receives garbage logs it, counts it and keeps going.
+- ``Guard``: what an authenticated run does to every payload (``protocol.auth``): seal
+  what a node publishes, open what it hears before decoding; a payload that fails is a
+  counted ``auth/<reason>`` complaint. ``Guard()`` (no keys) passes payloads through.
 - ``setup_logging``: one log format for every process.
 """
 
@@ -27,12 +30,13 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from . import keys
+from .auth import AuthRejected, Opener, Sealer
 from .codec import decode
 from .errors import ProtocolError
 from .messages import Message
 from .transport import Bus, Subscription
 
-__all__ = ["Complaints", "Inbox", "Listen", "run_node", "key_or_complain", "alive_or_complain", "decode_or_complain",
+__all__ = ["Complaints", "Guard", "Inbox", "Listen", "run_node", "key_or_complain", "alive_or_complain", "decode_or_complain",
            "setup_logging"]
 
 T = TypeVar("T")
@@ -167,6 +171,36 @@ def decode_or_complain(key: str, payload: bytes, complaints: Complaints) -> Mess
     except ProtocolError as exc:
         complaints(key, f"decode: {type(exc).__name__}: {exc}")
         return None
+
+
+@dataclass(frozen=True)
+class Guard:
+    """Seals a node's payloads and opens what it hears (module doc). Both or neither:
+    ``Guard()`` is an unauthenticated run (tests, in-memory buses)."""
+
+    sealer: Sealer | None = None
+    opener: Opener | None = None
+
+    def __post_init__(self) -> None:
+        if (self.sealer is None) != (self.opener is None):
+            raise ValueError("a Guard needs both a sealer and an opener, or neither")
+
+    @property
+    def on(self) -> bool:
+        return self.sealer is not None
+
+    def seal(self, key: str, payload: bytes) -> bytes:
+        return payload if self.sealer is None else self.sealer.seal(key, payload)
+
+    def open_or_complain(self, key: str, payload: bytes, complaints: Complaints) -> bytes | None:
+        """The payload inside ``payload``'s seal, or None after an ``auth/<reason>`` complaint."""
+        if self.opener is None:
+            return payload
+        try:
+            return self.opener.unseal(key, payload)
+        except AuthRejected as exc:
+            complaints(key, f"auth/{exc}")
+            return None
 
 
 def setup_logging(who: str, level: str = "INFO") -> None:

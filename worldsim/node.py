@@ -45,10 +45,10 @@ from typing import Annotated, Callable, Sequence
 
 from protocol import keys, schema
 from protocol.codec import encode
-from protocol.edge import Complaints, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
+from protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.errors import ConfigError
 from protocol.geometry import MODE_OF_ZONES
-from protocol.messages import AuctionEnd, Hello, Leave, Observation, Plan, RoundDone, RoundGo, Welcome
+from protocol.messages import AuctionEnd, Hello, Leave, Message, Observation, Plan, RoundDone, RoundGo, Welcome
 from protocol.schema import Bounds
 from protocol.transport import Bus
 
@@ -122,8 +122,9 @@ def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | No
 
 class _World:
     def __init__(self, bus: Bus, run_id: str, n: int, mode: str, config_digest: str, settings: WorldSettings,
-                 events: Callable[[dict], None] | None) -> None:
+                 events: Callable[[dict], None] | None, guard: Guard) -> None:
         self.bus, self.run_id, self.n, self.mode, self.s = bus, run_id, n, mode, settings
+        self.guard = guard
         self.config_digest = config_digest
         self.events = events or (lambda ev: None)
         self.inbox = Inbox()
@@ -164,7 +165,10 @@ class _World:
             if isinstance(o.msg, (Observation, RoundGo, AuctionEnd)):
                 self._time_rounds(o.msg)
             key = keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender) else keys.world_key(self.run_id)
-            await self.bus.publish(key, encode(o.msg))
+            await self.send(key, o.msg)
+
+    async def send(self, key: str, msg: Message) -> None:
+        await self.bus.publish(key, self.guard.seal(key, encode(msg)))
 
     async def dispatch(self, item) -> None:
         tag, (key, value) = item
@@ -201,6 +205,9 @@ class _World:
             return
         if info.channel != "to_world" or info.ident is None:
             self.bad(key, f"key: not a to_world key: {key!r}")
+            return
+        payload = self.guard.open_or_complain(key, payload, self.bad)
+        if payload is None:
             return
         msg = decode_or_complain(key, payload, self.bad)
         if msg is None:
@@ -249,8 +256,7 @@ class _World:
         elif i not in self.welcomed:
             self.welcomed[i] = msg.pid
             log.info("defender %d joined (pid %d, model %s)", i, msg.pid, msg.model_digest)
-        await self.bus.publish(keys.world_key(self.run_id),
-                               encode(Welcome(defender_id=i, accepted=not reason, reason=reason)))
+        await self.send(keys.world_key(self.run_id), Welcome(defender_id=i, accepted=not reason, reason=reason))
 
     # ------------------------------------------------------------------ phases
     async def join(self) -> None:
@@ -352,13 +358,15 @@ class _World:
 
 async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config: EpisodeConfig, n_defenders: int,
                     settings: WorldSettings = WorldSettings(),
-                    events: Callable[[dict], None] | None = None) -> list[dict]:
+                    events: Callable[[dict], None] | None = None, guard: Guard = Guard()) -> list[dict]:
     """Run ``scenarios`` as episodes 0, 1, ... (``config`` with ``episode`` replaced) and return
     their records (see ``episode_record``); writes them to ``settings.out_dir`` if set.
 
     ``events`` receives progress events (``joined``, ``episode_start``, ``kill_request``,
     ``episode_end``; each a dict with ``mono`` = ``time.monotonic()``). Always publishes
     ``Leave(role="world")`` at the end, also on errors; the caller closes the bus.
+    ``guard`` seals every payload published and opens every payload heard (an
+    authenticated run, ``protocol.auth``; the default passes payloads through).
     """
     keys.validate_run_id(run_id)
     if config.sensing_zones not in MODE_OF_ZONES:
@@ -369,7 +377,8 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
     out_dir = Path(settings.out_dir) if settings.out_dir else None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-    w = _World(bus, run_id, n_defenders, MODE_OF_ZONES[config.sensing_zones], config.config_digest, settings, events)
+    w = _World(bus, run_id, n_defenders, MODE_OF_ZONES[config.sensing_zones], config.config_digest, settings, events,
+               guard)
     records: list[dict] = []
 
     async def body(inbox: Inbox) -> list[dict]:
@@ -384,7 +393,7 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
 
     async def farewell(error: BaseException | None) -> None:
         reason = "done" if error is None else f"error: {type(error).__name__}: {error}"[:256]
-        await bus.publish(keys.world_key(run_id), encode(Leave(role="world", sender=0, reason=reason)))
+        await w.send(keys.world_key(run_id), Leave(role="world", sender=0, reason=reason))
 
     try:
         return await run_node(bus, [Listen("data", keys.to_world_wildcard(run_id)),

@@ -91,6 +91,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["peer", "client"], help="Zenoh session mode (default peer)")
     p.add_argument("--lease-ms", type=int, help="transport/link/tx/lease, ms (default 1000)")
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file, loaded first (multicast is forced off)")
+    p.add_argument("--authenticate", action=argparse.BooleanOptionalAction, default=None,
+                   help="seal every message with the process's Ed25519 key and refuse messages not sealed by "
+                        "the run's members (default on)")
 
 
 def _set(doc: dict, path: str, value) -> None:
@@ -114,7 +117,7 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
               "alpha": "team.decision.alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
               "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s",
               "wall_timeout": "clock.wall_timeout_s", "mode": "zenoh.mode", "lease_ms": "zenoh.lease_ms",
-              "zenoh_config": "zenoh.config_file"}
+              "zenoh_config": "zenoh.config_file", "authenticate": "authenticate"}
     for flag, path in simple.items():
         value = getattr(args, flag, None)
         if value is not None:
@@ -150,9 +153,12 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
 
 
 def add_endpoint_flags(p: argparse.ArgumentParser) -> None:
-    """One process's own Zenoh endpoints (they replace those of the run config)."""
+    """One process's own Zenoh endpoints (they replace those of the run config) and credentials."""
     p.add_argument("--listen", action="append", help="endpoint to listen on (repeatable)")
     p.add_argument("--connect", action="append", help="endpoint to connect to (repeatable)")
+    p.add_argument("--credentials", metavar="DIR",
+                   help="the run's credentials (roster.json and this process's key; see dpdp credentials); "
+                        "needed unless the run is --no-authenticate")
 
 
 def with_endpoints(config: RunConfig, args: argparse.Namespace, default_listen: list[str]) -> RunConfig:

@@ -21,4 +21,4 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = with_endpoints(run_config_from_args(args, name_the_run=True), args, ["tcp/127.0.0.1:7447"])
-    return world_main(config, args.out, args.status, args.log_level)
+    return world_main(config, args.out, args.status, args.log_level, args.credentials)
