@@ -18,6 +18,7 @@ from agents.defender_core import DefenderSettings
 from agents.mlc_sefron import MLCSefron
 from agents.node import NodeSettings, Refused, run_defender
 from experiments import swarm
+from experiments.credentials import make_credentials
 from protocol import keys
 from protocol.channel import ChannelParams
 from protocol.codec import encode
@@ -211,13 +212,16 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
     status = tmp_path / "status.jsonl"
     procs = []
     try:
+        creds = tmp_path / "credentials"
+        make_credentials(creds, run_id, 2)
         procs.append(swarm.start_process("world", dpdp("world", "--run-id", run_id, "--defenders", "2",
-                                                       "--timing", "realtime", "--listen", ep, "--status", str(status)),
+                                                       "--timing", "realtime", "--listen", ep, "--status", str(status),
+                                                       "--credentials", str(creds)),
                                          tmp_path))
         for i in range(2):
             procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--id", str(i), "--model", tiny_models["partial"],
                                                            "--run-id", run_id, "--defenders", "2", "--timing",
-                                                           "realtime", "--connect", ep,
+                                                           "realtime", "--connect", ep, "--credentials", str(creds),
                                                            "--stats", str(tmp_path / f"d{i}.json")), tmp_path))
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):
@@ -276,11 +280,15 @@ def test_frozen_defender_is_declared_lost_after_about_the_lease_and_the_run_ends
         config.write_text(f'run_id = "{run_id}"\nepisodes = 3\nseed = 2\n[world]\nn_defenders = 3\n'
                           f'[team]\nmodel = "{tiny_models["partial"]}"\n'
                           '[clock]\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n[zenoh]\nlease_ms = 1000\n')
+        creds = tmp_path / "credentials"
+        make_credentials(creds, run_id, 3)
         procs.append(swarm.start_process("world", dpdp("world", "--config", str(config), "--listen", ep,
-                                                       "--status", str(status), "--out", str(out)), tmp_path))
+                                                       "--status", str(status), "--out", str(out),
+                                                       "--credentials", str(creds)), tmp_path))
         for i in range(3):
             procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--config", str(config), "--id", str(i),
-                                                           "--connect", ep, "--stats", str(tmp_path / f"d{i}.json")),
+                                                           "--connect", ep, "--stats", str(tmp_path / f"d{i}.json"),
+                                                           "--credentials", str(creds)),
                                              tmp_path))
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):

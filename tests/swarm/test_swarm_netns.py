@@ -90,6 +90,9 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
     ep_a, ep_b = f"tcp/{addr_a}:{PORT}", f"tcp/{addr_b}:{PORT}"
     run_id = unique_run_id("netns")
     out = tmp_path / "out"
+    creds = tmp_path / "credentials"
+    assert subprocess.run([sys.executable, "-m", "experiments.cli", "credentials", "--run-id", run_id, "--defenders",
+                           str(N), "--out", str(creds)], cwd=str(REPO), capture_output=True).returncode == 0
     procs: dict[str, subprocess.Popen] = {}
     logs: dict[str, Path] = {}
 
@@ -117,7 +120,8 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
         start("router_b", ns_b, ["-m", "experiments.cli", "router", "--listen", ep_b, "--connect", ep_a])
         _wait(lambda: _listening(ns_b, addr_b, PORT), deadline, "router B to listen", procs)
         run = ["--run-id", run_id, "--defenders", str(N), "--episodes", "1", "--seed", str(SEED), "--mode", "client",
-               "--model", tiny_models["partial"], "--timeout", "15", "--join-timeout", "25"]
+               "--model", tiny_models["partial"], "--timeout", "15", "--join-timeout", "25",
+               "--credentials", str(creds)]
         start("world", ns_a, ["-m", "experiments.cli", "world", *run, "--connect", ep_a, "--out", str(out)])
         for i in range(N):
             start(f"defender_{i}", ns_b, ["-m", "experiments.cli", "defender", "--id", str(i), *run, "--connect", ep_b,
