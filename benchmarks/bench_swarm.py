@@ -5,7 +5,9 @@ Prints medians of several runs (these machines are noisy):
 (a) wall s per episode of a 5-defender lock-step swarm (``experiments.swarm.launch``; from
     the world's ``EpisodeStart`` to its last tick, so process start-up and join are
     excluded and reported separately) against the same episodes in-process
-    (``experiments.inprocess.run_episode``). Target: ratio <= 3.
+    (``experiments.inprocess.run_episode``). Target: ratio <= 3. The same swarm with
+    ``--no-authenticate`` (launches interleaved) gives the cost of sealing and opening
+    every message (``protocol.auth``). Target: at most 10 % of the episode wall time.
 (b) one CBBA round over Zenoh (the world's ``round_wall_s``: ``RoundGo(r)`` published ->
     every ``RoundDone(r)`` handled, rounds r >= 1; round 0 also holds the observation
     exchange and is shown apart) against a bare pub/sub round trip between two processes
@@ -305,8 +307,11 @@ def main() -> None:
               f"{os.cpu_count()} cores; {repeats} swarm launches x {episodes} episodes, seed {seed}")
 
         # (a) episodes, swarm vs in-process
-        sw_med, startups, rounds, rounds0, ok = [], [], [], [], True
+        sw_med, startups, rounds, rounds0, ok, plain_med = [], [], [], [], True, []
         for k in range(repeats):
+            plain = launch(model, tmpd / "a", 5, episodes, seed, "--no-authenticate")
+            plain_med.append(statistics.median(plain["episode_wall_s"]))
+            ok &= plain["record_digests"] == inprocess_walls(model, 5, episodes, seed)[1]
             s = launch(model, tmpd / "a", 5, episodes, seed)
             sw_med.append(statistics.median(s["episode_wall_s"]))
             startups.append(s["join_s"])
@@ -323,6 +328,9 @@ def main() -> None:
         print(f"(a) 5 defenders, lock-step, per episode: swarm median {a_sw:.3f} s (launch medians "
               f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio {a_sw / a_ip:.2f}x "
               f"(target <= 3x); record digests equal: {ok}")
+        a_plain = statistics.median(plain_med)
+        print(f"    authentication: unauthenticated swarm median {a_plain:.3f} s ({fmt(plain_med)}); sealed "
+              f"{a_sw:.3f} s: overhead {100 * (a_sw / a_plain - 1):+.1f} % (target <= 10 %)")
         print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
               f"({fmt(startups, nd=2)})")
 

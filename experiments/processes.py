@@ -134,11 +134,12 @@ def router_main(zenoh: ZenohConfig) -> int:
     """A Zenoh router (there is no zenohd package here) until SIGTERM or Ctrl-C."""
     from protocol.zenoh_bus import run_router
 
+    check_zenoh_config(zenoh)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         print(f"dpdp router: listening on {list(zenoh.listen)}, connected to {list(zenoh.connect)}", flush=True)
-        run_router(zenoh.listen, zenoh.connect, lease_ms=zenoh.lease_ms, stop=stop)
+        run_router(zenoh.listen, zenoh.connect, lease_ms=zenoh.lease_ms, stop=stop, config_file=zenoh.config_file)
     finally:
         signal.signal(signal.SIGTERM, previous)
     return 0

@@ -165,10 +165,10 @@ def open_router(listen: tuple[str, ...] | list[str], connect: tuple[str, ...] | 
 
 
 def run_router(listen: tuple[str, ...] | list[str], connect: tuple[str, ...] | list[str] = (),
-               *, lease_ms: int = 1000, stop: threading.Event | None = None) -> None:
+               *, lease_ms: int = 1000, stop: threading.Event | None = None, config_file: str | None = None) -> None:
     """Run a router until ``stop`` is set (or KeyboardInterrupt); always closes the session."""
     stop = stop or threading.Event()
-    session = open_router(listen, connect, lease_ms=lease_ms)
+    session = open_router(listen, connect, lease_ms=lease_ms, config_file=config_file)
     try:
         while not stop.wait(0.2):
             pass

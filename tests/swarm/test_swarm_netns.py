@@ -1,11 +1,15 @@
-"""A swarm across two network namespaces joined by a veth pair, through two Zenoh routers.
+"""A swarm across two network namespaces joined by a veth pair, through two Zenoh routers,
+over mutual TLS, with authenticated messages: the README's multi-host recipe.
 
 Namespace A holds router A and the world (client of router A); namespace B holds router B
 (connected to router A over the veth link) and three defenders (clients of router B). This
 is the multi-host layout of docs/protocol.md §4 (one router per host, routers linked,
 processes as clients of their local router) with the two "hosts" on one kernel. Every
 address is a private /30 that exists only inside the two namespaces, so nothing leaves
-them. The episode must end with the in-process run's record digest for the same seed.
+them. Every link is TLS with certificates of one CA (``dpdp certificates``) and every
+message is sealed with the run's keys (``dpdp credentials``). The episode must end with
+the in-process run's record digest for the same seed, and a session without a
+certificate (and one speaking plain TCP) must be refused by router B.
 
 Needs root and ``ip netns``; marked slow (``pytest -m slow``).
 """
@@ -59,6 +63,36 @@ def _listening(ns: str, addr: str, port: int) -> bool:
     return r.returncode == 0 and f"{addr}:{port}" in r.stdout
 
 
+_PROBE = """
+import json, sys, zenoh
+from protocol.transport import ZenohConfig
+from protocol.zenoh_bus import build_config
+endpoint, config_file = sys.argv[1], sys.argv[2] or None
+conf = build_config(ZenohConfig(mode="client", connect=(endpoint,), config_file=config_file))
+try:
+    zenoh.open(conf).close()
+    print("connected")
+except Exception as exc:
+    print(" ".join(str(exc).split())[:300], file=sys.stderr)
+    print("refused")
+"""
+
+
+def _outsider_refused(ns: str, addr: str, certs: Path) -> dict[str, str]:
+    """What router B (mTLS, listening on ``addr``) says to three clients in its namespace."""
+    bare = certs / "no_certificate.json5"
+    bare.write_text(json.dumps({"transport": {"link": {"protocols": ["tls"],
+                                                       "tls": {"root_ca_certificate": str(certs / "ca.pem")}}}}))
+    tries = {"no certificate": (f"tls/{addr}:{PORT}", str(bare)), "plain tcp": (f"tcp/{addr}:{PORT}", ""),
+             "certificate of the CA": (f"tls/{addr}:{PORT}", str(certs / "b.json5"))}
+    out = {}
+    for what, (endpoint, conf) in tries.items():
+        r = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c", _PROBE, endpoint, conf],
+                           capture_output=True, text=True, timeout=30, cwd=str(REPO))
+        out[what] = (r.stdout.strip().splitlines() or [f"exit {r.returncode}"])[-1]
+    return out
+
+
 def _wait(cond, deadline: float, what: str, procs: dict) -> None:
     while not cond():
         for name, p in procs.items():
@@ -87,12 +121,17 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
     veth_a, veth_b = f"dpa{pid}"[:15], f"dpb{pid}"[:15]
     net = 16 + pid % 200  # 10.213.<net>.0/30: exists only inside the two namespaces
     addr_a, addr_b = f"10.213.{net}.1", f"10.213.{net}.2"
-    ep_a, ep_b = f"tcp/{addr_a}:{PORT}", f"tcp/{addr_b}:{PORT}"
+    ep_a, ep_b = f"tls/{addr_a}:{PORT}", f"tls/{addr_b}:{PORT}"
     run_id = unique_run_id("netns")
     out = tmp_path / "out"
     creds = tmp_path / "credentials"
     assert subprocess.run([sys.executable, "-m", "experiments.cli", "credentials", "--run-id", run_id, "--defenders",
                            str(N), "--out", str(creds)], cwd=str(REPO), capture_output=True).returncode == 0
+    certs = tmp_path / "certs"
+    assert subprocess.run([sys.executable, "-m", "experiments.cli", "certificates", "--out", str(certs),
+                           "--host", f"a={addr_a}", "--host", f"b={addr_b}"], cwd=str(REPO),
+                          capture_output=True).returncode == 0
+    tls_a, tls_b = str(certs / "a.json5"), str(certs / "b.json5")
     procs: dict[str, subprocess.Popen] = {}
     logs: dict[str, Path] = {}
 
@@ -115,16 +154,19 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
         _ip("-n", ns_a, "link", "set", veth_a, "up")
         _ip("-n", ns_b, "link", "set", veth_b, "up")
 
-        start("router_a", ns_a, ["-m", "experiments.cli", "router", "--listen", ep_a])
+        start("router_a", ns_a, ["-m", "experiments.cli", "router", "--listen", ep_a, "--zenoh-config", tls_a])
         _wait(lambda: _listening(ns_a, addr_a, PORT), deadline, "router A to listen", procs)
-        start("router_b", ns_b, ["-m", "experiments.cli", "router", "--listen", ep_b, "--connect", ep_a])
+        start("router_b", ns_b, ["-m", "experiments.cli", "router", "--listen", ep_b, "--connect", ep_a,
+                                 "--zenoh-config", tls_b])
         _wait(lambda: _listening(ns_b, addr_b, PORT), deadline, "router B to listen", procs)
         run = ["--run-id", run_id, "--defenders", str(N), "--episodes", "1", "--seed", str(SEED), "--mode", "client",
                "--model", tiny_models["partial"], "--timeout", "15", "--join-timeout", "25",
                "--credentials", str(creds)]
-        start("world", ns_a, ["-m", "experiments.cli", "world", *run, "--connect", ep_a, "--out", str(out)])
+        start("world", ns_a, ["-m", "experiments.cli", "world", *run, "--connect", ep_a, "--out", str(out),
+                              "--zenoh-config", tls_a])
         for i in range(N):
             start(f"defender_{i}", ns_b, ["-m", "experiments.cli", "defender", "--id", str(i), *run, "--connect", ep_b,
+                                          "--zenoh-config", tls_b,
                                           "--stats", str(tmp_path / f"defender_{i}.json")])
         world = procs["world"]
         try:
@@ -138,6 +180,7 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
                 assert p.wait(timeout=max(1.0, min(10.0, deadline - time.monotonic()))) == 0, _tail(logs[f"defender_{i}"])
             except subprocess.TimeoutExpired:
                 raise AssertionError(f"defender {i} did not exit: {_tail(logs[f'defender_{i}'])}") from None
+        refused = _outsider_refused(ns_b, addr_b, certs)  # the routers are still up
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -160,6 +203,7 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
     listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10).stdout
     assert ns_a not in listed and ns_b not in listed
 
+    assert refused == {"no certificate": "refused", "plain tcp": "refused", "certificate of the CA": "connected"}
     (rec,) = json.loads((out / "results.json").read_text())
     (ref,) = inprocess(N, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=SEED))
     assert rec["ended"] and len(rec["tick_digests"]) > 10
