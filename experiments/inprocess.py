@@ -16,23 +16,33 @@ hears nothing more, and the world is told ``defender_lost``.
 
 from __future__ import annotations
 
+import json
+import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
 from agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
 from protocol.codec import decode, encode
+from protocol.errors import ConfigError
 from worldsim.scenario import Scenario
-from worldsim.world_core import Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, WorldCore
+from worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, WorldCore,
+                                 episode_doc)
 
-__all__ = ["EpisodeResult", "run_episode"]
+if TYPE_CHECKING:
+    from .run_config import RunConfig
+
+__all__ = ["EpisodeResult", "run_episode", "run_inprocess"]
 
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """Outcome of one episode: success %, captures, the world's record and message counts."""
+    """Outcome of one episode: success %, captures, the world's record and message counts;
+    ``doc`` is the episode file the world process would write for it
+    (``worldsim.world_core.episode_doc``, without the wall-clock measurements)."""
 
     success: float
     captured: int
@@ -41,6 +51,7 @@ class EpisodeResult:
     messages: int
     dropped: int
     ignored: int
+    doc: dict
 
 
 def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
@@ -116,4 +127,43 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
         messages=sent,
         dropped=sum(d.dropped for d in defenders),
         ignored=sum(d.ignored for d in defenders),
+        doc=episode_doc(world),
     )
+
+
+def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
+    """Run ``config``'s episodes with this driver and write the run directory a swarm run
+    writes (``<out>/<run_id>/``: ``run.json``, ``episode_NNNN.json``, ``results.json``,
+    ``summary.json``); returns the summary. Lock-step only (real-time results come from
+    wall-clock latency, which only the processes have). The episode files equal those of
+    the lock-step swarm run of the same config, but for the world process's wall-clock
+    measurements (``experiments.episode_record.MEASUREMENTS``)."""
+    from .artifacts import encoding_of, load_model_for, resolve_model_path
+    from .episode_record import write_episodes
+
+    if config.timing != "lockstep":
+        raise ConfigError("timing: the in-process driver runs lock-step only; use the swarm for --timing realtime")
+    model_path = resolve_model_path(config.team.observation, config.team.model).resolve()
+    model = load_model_for(config.team.observation, model_path, config.team.decision.needs_calibration)
+    settings = config.team.defender_settings(encoding_of(model))
+    run_dir = (Path(out) / config.run_id).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config.write(run_dir / "run.json")
+    t0 = time.monotonic()
+    docs = []
+    for e, sc in enumerate(config.scenarios()):
+        t = time.monotonic()
+        r = run_episode(sc, model, config.episode_config(e), settings)
+        docs.append({**r.doc, "wall_s": time.monotonic() - t})
+    write_episodes(run_dir, docs)
+    successes = [d["success"] for d in docs]
+    summary = {
+        "run_id": config.run_id, "out": str(run_dir), "driver": "in-process", "defenders": config.world.n_defenders,
+        "episodes": len(docs), "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
+        "round_s": config.round_s, "model": str(model_path), "config_digest": config.digest(),
+        "success": successes, "mean_success": sum(successes) / len(successes),
+        "episode_wall_s": [d["wall_s"] for d in docs], "total_wall_s": time.monotonic() - t0, "join_s": None,
+        "record_digests": [d["record_digest"] for d in docs], "kills": [],
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

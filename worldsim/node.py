@@ -23,9 +23,9 @@ only moves bytes, keeps the clocks and writes files:
    sender that is not the key's id) is logged (rate-limited), counted and dropped.
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
    run with ``EpisodeTimeout`` naming what it waited for.
-5. Each episode's record (success, captures, per-tick digests, plans, decisions, lost,
-   detection times, and ``round_wall_s``: [tick, round, wall s] of every CBBA round played,
-   a measurement only) is written as JSON to ``out_dir``; at the end the world publishes
+5. Each episode's record (``world_core.episode_doc``: the scenario, success, captures and
+   misses, per-tick digests and positions, every decision, lost; plus detection times,
+   and ``round_wall_s``: [tick, round, wall s] of every CBBA round played, a measurement only) is written as JSON to ``out_dir``; at the end the world publishes
    ``Leave(role="world")`` (defenders exit on it, or on the world's token disappearing).
 
 The process entry point (flags, config file, Zenoh session) is
@@ -35,7 +35,6 @@ The process entry point (flags, config file, Zenoh session) is
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 import logging
 import time
@@ -53,7 +52,7 @@ from protocol.schema import Bounds
 from protocol.transport import Bus
 
 from .scenario import Scenario
-from .world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput, episode_config
+from .world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput, episode_config, episode_doc
 
 __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episode_record"]
 
@@ -96,26 +95,12 @@ class WorldSettings:
 
 
 def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | None = None) -> dict:
-    """The JSON-able record of a finished (or aborted) episode."""
-    rec = core.record
-    out = {
-        "run_id": run_id,
-        "episode": core.config.episode,
-        "seed": core.config.seed,
-        "config": dataclasses.asdict(core.config),
-        "n_defenders": core.scenario.n_defenders,
-        "success": core.success,
-        "captured": int((core.captor >= 0).sum()),
-        "total": core.scenario.n_intruders,
-        "ended": core.ended,
-        "record_digest": rec.digest(),
-        "tick_digests": list(rec.tick_digests),
-        "captures": [[t, j, i] for t, j, i in rec.captures],
-        "plans": {str(i): list(p) for i, p in sorted(rec.plans.items())},
-        "decisions": [list(d) for d in rec.decisions],
-        "lost": [list(x) for x in rec.lost],
-        "wall_s": wall_s,
-    }
+    """The JSON-able record of a finished (or aborted) episode: ``episode_doc(core)`` (the
+    part both drivers write alike), the wall time and the world process's ``extra``
+    measurements."""
+    out = episode_doc(core)
+    out["run_id"] = run_id
+    out["wall_s"] = wall_s
     out.update(extra or {})
     return out
 

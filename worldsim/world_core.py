@@ -61,11 +61,11 @@ from protocol.schema import Bounds, MaxLen
 from .episode import success_percent
 from .motion import Trajectory, captors, fly_chain
 from .observation import live_intruders, observe, seen_intruders
-from .scenario import Scenario
+from .scenario import Scenario, ScenarioDoc
 
 __all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "episode_config", "WorldPhase", "Decision",
            "Broadcast", "ToDefender", "KillRequest",
-           "WorldOutput", "WorldCore", "EpisodeRecord"]
+           "WorldOutput", "WorldCore", "EpisodeRecord", "DecisionEntry", "POSITION_DECIMALS", "episode_doc"]
 
 
 #: Decisions over time used by default: every second; re-deciding also on first sightings
@@ -202,15 +202,58 @@ class Decision:
         return f"phase {phase.value}"
 
 
+#: Defenders' angles in the record are rounded to this many decimals (1e-6 rad).
+POSITION_DECIMALS = 6
+
+
+@dataclass
+class DecisionEntry:
+    """One decision as it happened: opened at ``tick`` (``time_s`` s) among ``alive``;
+    ``rounds`` CBBA rounds played (0: abandoned before its auction ended, after a loss);
+    ``applied_tick``: the tick at whose start its plans took effect (-1: never);
+    ``plans``: the chains flown from then on (after duplicate and stale tasks were removed),
+    one per defender of ``alive`` that was still alive then, by defender id."""
+
+    tick: int
+    time_s: float
+    alive: tuple[int, ...]
+    rounds: int = 0
+    applied_tick: int = -1
+    plans: dict[int, tuple[int, ...]] = field(default_factory=dict)
+
+    def to_doc(self) -> dict:
+        return {"tick": self.tick, "time_s": self.time_s, "alive": list(self.alive), "rounds": self.rounds,
+                "applied_tick": self.applied_tick, "plans": {str(i): list(p) for i, p in sorted(self.plans.items())}}
+
+
 @dataclass
 class EpisodeRecord:
-    """What the episode did: per-tick digests, captures (time, intruder, defender), plans."""
+    """What the episode did, enough on its own to replay it as a picture.
+
+    ``tick_digests``: one sha256 digest per tick (angles, captors, alive set after the tick);
+    ``captures``: (arrival time s, intruder, defender); ``misses``: (arrival time s, intruder)
+    of every intruder that reached the perimeter uncaptured; ``plans``: the chains in effect
+    at the end; ``decisions``: (tick, rounds played) per auction that ended; ``lost``:
+    (tick, defender) per defender lost (tick 0 for defenders absent from the start; a lost
+    defender never rejoins: the world refuses it). ``scenario``: the scenario as its file
+    format (``Scenario.to_dict``); ``tick_s``: s per tick; ``positions[k]``: every defender's
+    unwrapped angle (rad, rounded to ``POSITION_DECIMALS``) at t = k * tick_s, k = 0..ticks;
+    ``decision_log``: every decision opened (``DecisionEntry``).
+
+    ``digest()`` covers the tick digests, captures, decisions, losses and final plans (the
+    positions enter through the tick digests); it is what the drivers compare.
+    """
 
     tick_digests: list[str] = field(default_factory=list)
     captures: list[tuple[float, int, int]] = field(default_factory=list)
     plans: dict[int, tuple[int, ...]] = field(default_factory=dict)
     decisions: list[tuple[int, int]] = field(default_factory=list)  # (tick, rounds played)
     lost: list[tuple[int, int]] = field(default_factory=list)  # (tick, defender)
+    scenario: dict = field(default_factory=dict)
+    tick_s: float = 0.1
+    positions: list[tuple[float, ...]] = field(default_factory=list)
+    misses: list[tuple[float, int]] = field(default_factory=list)
+    decision_log: list[DecisionEntry] = field(default_factory=list)
 
     def digest(self) -> str:
         h = hashlib.sha256()
@@ -220,6 +263,122 @@ class EpisodeRecord:
             h.update(f"{t!r}:{j}:{i};".encode())
         h.update(repr((self.decisions, self.lost, sorted(self.plans.items()))).encode())
         return h.hexdigest()[:32]
+
+    def to_doc(self) -> dict:
+        """The record as JSON-able lists and maps (the keys of an episode file)."""
+        return {
+            "scenario": self.scenario,
+            "tick_s": self.tick_s,
+            "tick_digests": list(self.tick_digests),
+            "captures": [[t, j, i] for t, j, i in self.captures],
+            "misses": [[t, j] for t, j in self.misses],
+            "plans": {str(i): list(p) for i, p in sorted(self.plans.items())},
+            "decisions": [list(d) for d in self.decisions],
+            "decision_log": [d.to_doc() for d in self.decision_log],
+            "lost": [list(x) for x in self.lost],
+            "positions": [list(p) for p in self.positions],
+        }
+
+    @classmethod
+    def from_doc(cls, doc: dict, where: str = "record") -> "EpisodeRecord":
+        """The record of an episode file's keys (``to_doc``; other keys are ignored).
+
+        Raises ``ConfigError`` naming the key for a missing key (a record written before
+        records held the scenario and positions), a mistyped value, an intruder or defender
+        id out of range, or positions that do not match the team or the ticks.
+        """
+        if not isinstance(doc, dict):
+            raise ConfigError(f"{where}: expected an object, got {type(doc).__name__}")
+        missing = [k for k in _RecordDoc.KEYS if k not in doc]
+        if missing:
+            raise ConfigError(f"{where}: missing key(s) {missing} (written by an older version? re-run it)")
+        plans = doc["plans"]
+        body = {k: doc[k] for k in _RecordDoc.KEYS if k != "plans"}
+        body["decision_log"] = [dict(d, plans=_plan_pairs(d.get("plans"), f"{where}.decision_log[{n}].plans"))
+                                if isinstance(d, dict) else d for n, d in enumerate(doc["decision_log"])] \
+            if isinstance(doc["decision_log"], list) else doc["decision_log"]
+        body["plans"] = _plan_pairs(plans, f"{where}.plans")
+        r = schema.from_doc(_RecordDoc, body, where)
+        sc = r.scenario
+        n, m = len(sc.defenders), len(sc.intruders)
+        bad = ([f"captures[{k}]" for k, (_, j, i) in enumerate(r.captures) if not (0 <= j < m and 0 <= i < n)]
+               + [f"misses[{k}]" for k, (_, j) in enumerate(r.misses) if not 0 <= j < m]
+               + [f"lost[{k}]" for k, (_, i) in enumerate(r.lost) if not 0 <= i < n]
+               + [f"positions[{k}]" for k, p in enumerate(r.positions) if len(p) != n])
+        if bad:
+            raise ConfigError(f"{where}.{bad[0]}: id or length out of range for {n} defenders and {m} intruders")
+        if len(r.positions) != len(r.tick_digests) + 1:
+            raise ConfigError(f"{where}.positions: {len(r.positions)} rows for {len(r.tick_digests)} ticks "
+                              f"(expected ticks + 1)")
+        return cls(tick_digests=list(r.tick_digests), captures=[tuple(c) for c in r.captures],
+                   plans={i: tuple(p) for i, p in r.plans}, decisions=[tuple(d) for d in r.decisions],
+                   lost=[tuple(x) for x in r.lost], scenario=schema.to_wire(sc), tick_s=r.tick_s,
+                   positions=[tuple(p) for p in r.positions], misses=[tuple(x) for x in r.misses],
+                   decision_log=[DecisionEntry(d.tick, d.time_s, d.alive, d.rounds, d.applied_tick, dict(d.plans))
+                                 for d in r.decision_log])
+
+
+def _plan_pairs(plans, where: str):
+    """{"<defender>": [intruder, ...]} -> [[defender, [intruder, ...]], ...] (for the schema)."""
+    if not isinstance(plans, dict):
+        raise ConfigError(f"{where}: expected an object of defender id -> intruder ids")
+    try:
+        return sorted([int(k), v] for k, v in plans.items())
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: keys must be defender ids, got {sorted(map(str, plans))}") from None
+
+
+_Id = Annotated[int, Bounds(ge=0)]
+_Time = Annotated[float, Bounds(ge=0.0)]
+_Plans = tuple[tuple[_Id, tuple[_Id, ...]], ...]
+
+
+@dataclass(frozen=True)
+class _DecisionDoc:
+    tick: _Id
+    time_s: _Time
+    alive: tuple[_Id, ...]
+    rounds: _Id
+    applied_tick: Annotated[int, Bounds(ge=-1)]
+    plans: _Plans
+
+
+@dataclass(frozen=True)
+class _RecordDoc:
+    """The schema of ``EpisodeRecord.to_doc`` (plans as [defender, chain] pairs)."""
+
+    KEYS = ("scenario", "tick_s", "tick_digests", "captures", "misses", "plans", "decisions", "decision_log", "lost",
+            "positions")
+    scenario: ScenarioDoc
+    tick_s: Annotated[float, Bounds(gt=0.0)]
+    tick_digests: tuple[str, ...]
+    captures: tuple[tuple[_Time, _Id, _Id], ...]
+    misses: tuple[tuple[_Time, _Id], ...]
+    plans: _Plans
+    decisions: tuple[tuple[_Id, _Id], ...]
+    decision_log: tuple[_DecisionDoc, ...]
+    lost: tuple[tuple[_Id, _Id], ...]
+    positions: tuple[tuple[float, ...], ...]
+
+
+def episode_doc(core: WorldCore) -> dict:
+    """The driver-independent part of an episode file: run, config, outcome and the record
+    (``EpisodeRecord.to_doc``). Both drivers write this (the world process adds wall-clock
+    measurements), so the same lock-step run gives the same document."""
+    rec = core.record
+    return {
+        "run_id": core.config.run_id,
+        "episode": core.config.episode,
+        "seed": core.config.seed,
+        "config": dataclasses.asdict(core.config),
+        "n_defenders": core.scenario.n_defenders,
+        "success": core.success,
+        "captured": int((core.captor >= 0).sum()),
+        "total": core.scenario.n_intruders,
+        "ended": core.ended,
+        "record_digest": rec.digest(),
+        **rec.to_doc(),
+    }
 
 
 class WorldCore:
@@ -245,8 +404,9 @@ class WorldCore:
         self.traj: dict[int, Trajectory] = {
             i: fly_chain(float(segment_centre(scenario.defenders[i], scenario.n_segments)), 0.0, [], [],
                          scenario.defender_speed, scenario.n_segments) for i in ids}
-        self.record = EpisodeRecord()
+        self.record = EpisodeRecord(scenario=scenario.to_dict(), tick_s=config.tick_s)
         self.record.lost.extend((0, i) for i in sorted(set(config.absent)))
+        self._record_positions()
         self.phase = WorldPhase.IDLE
         self.decision: Decision | None = None
         self._kills = sorted((float(t), int(i)) for i, t in config.kills)  # not yet requested
@@ -299,6 +459,9 @@ class WorldCore:
             timing_mode=cfg.timing_mode, alive=tuple(self.alive))
         return [Broadcast(start)] + self._open_decision()
 
+    def _record_positions(self) -> None:
+        self.record.positions.append(tuple(round(self.angle(i, self.time), POSITION_DECIMALS) for i in sorted(self.traj)))
+
     def angles(self) -> dict[int, float]:
         """Every defender's angle now, rad (unwrapped)."""
         return {i: self.angle(i, self.time) for i in sorted(self.traj)}
@@ -335,6 +498,7 @@ class WorldCore:
         self.phase = WorldPhase.AUCTION
         self._pending = None
         self.decision = Decision(tick=self.tick, time_s=self.time, alive=tuple(self.alive))
+        self.record.decision_log.append(DecisionEntry(self.tick, self.time, tuple(self.alive)))
         out: list[WorldOutput] = []
         for i in self.alive:
             obs = self.observation(i)
@@ -367,6 +531,7 @@ class WorldCore:
         if d.quiet >= self.config.quiet_rounds or d.round + 1 >= self.config.max_cbba_rounds:
             self.phase = WorldPhase.PLANNING
             self.record.decisions.append((d.tick, d.round + 1))
+            self.record.decision_log[-1].rounds = d.round + 1
             return [Broadcast(AuctionEnd(episode=ep, tick=d.tick, round=d.round))]
         d.round += 1
         d.done = {}
@@ -387,12 +552,15 @@ class WorldCore:
     def _apply_plans(self) -> None:
         sc = self.scenario
         plans, self._pending = self._pending, None
+        entry = self.record.decision_log[-1]
+        entry.applied_tick = self.tick
         taken: set[int] = set()
         for i in self.alive:  # sorted; a task claimed twice goes to the lower id
             chain = [j for j in plans[i] if 0 <= j < sc.n_intruders and not self.resolved[j] and j not in taken]
             taken.update(chain)
             chain.sort(key=lambda j: (sc.arrival_times[j], j))
             self.record.plans[i] = tuple(chain)
+            entry.plans[i] = tuple(chain)
             idx = np.asarray(chain, dtype=np.int64)
             self.traj[i] = fly_chain(self.angle(i, self.time), self.time, sc.intruder_segments[idx],
                                      sc.arrival_times[idx], sc.defender_speed, sc.n_segments)
@@ -440,7 +608,9 @@ class WorldCore:
         who = captors(angles, sc.intruder_segments[due], sc.n_segments)
         self.resolved[due] = True
         for j, row in zip(due.tolist(), who.tolist()):
-            if row >= 0:
+            if row < 0:
+                self.record.misses.append((float(sc.arrival_times[j]), j))
+            else:
                 tj, i = float(sc.arrival_times[j]), int(alive[row])
                 self.captor[j] = i
                 self.record.captures.append((tj, j, i))
@@ -453,6 +623,7 @@ class WorldCore:
         angles = np.array([self.angle(i, t1) for i in sorted(self.traj)], dtype=np.float64)
         h = hashlib.sha256(angles.tobytes() + self.captor.tobytes() + np.array(self.alive, np.int64).tobytes())
         self.record.tick_digests.append(h.hexdigest()[:16])
+        self._record_positions()
         if self.tick >= self.n_ticks or (sc.n_intruders and self.resolved.all()):
             return out + self._end()
         if self.phase is WorldPhase.FLYING:

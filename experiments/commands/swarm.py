@@ -1,4 +1,6 @@
-"""``dpdp swarm``: run episodes as a swarm of processes over Zenoh (world + N defenders)."""
+"""``dpdp swarm``: run episodes as a swarm of processes over Zenoh (world + N defenders);
+``--in-process`` runs the same lock-step episodes in this process and writes the same run
+directory."""
 
 from __future__ import annotations
 
@@ -6,6 +8,7 @@ import argparse
 import signal
 import sys
 
+from ..inprocess import run_inprocess
 from ..swarm import SwarmError, launch
 from ._flags import add_run_flags, run_config_from_args
 
@@ -19,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=0, help="the world's port on 127.0.0.1 (default: a free one)")
     p.add_argument("--out", default="runs", help="results go to OUT/<run_id>/ (default runs/)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    p.add_argument("--in-process", action="store_true",
+                   help="run the same lock-step episodes in this process (no Zenoh, no processes); "
+                        "writes the same run directory")
 
 
 def _interrupt(signum, frame) -> None:
@@ -27,6 +33,14 @@ def _interrupt(signum, frame) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = run_config_from_args(args)
+    if args.in_process:
+        s = run_inprocess(config, args.out)
+        if not args.quiet:
+            for e, (succ, w) in enumerate(zip(s["success"], s["episode_wall_s"])):
+                print(f"episode {e}: success {succ:.1f} %  ({w:.3f} s wall)")
+        print(f"in-process {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
+              f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s; results in {s['out']}")
+        return 0
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         s = launch(config, args.out, args.port, tuple(args.connect))

@@ -1,0 +1,110 @@
+"""Episode files on disk: the one place that writes and reads ``<run>/episode_NNNN.json``.
+
+A run directory (what ``dpdp swarm`` writes, with or without ``--in-process``) holds
+``run.json`` (the ``RunConfig``), one ``episode_NNNN.json`` per episode and
+``results.json`` (the list of all of them). An episode file is
+``worldsim.world_core.episode_doc`` (run, config, outcome and the ``EpisodeRecord``:
+scenario, positions per tick, every decision, capture, miss and loss), plus, from the
+world process, wall-clock measurements (``MEASUREMENTS``) that never change what happened.
+
+Reading validates the file (``EpisodeRecord.from_doc``) and checks that the record still
+has the digest it was written with; every problem is one ``ConfigError`` line naming the
+file: no such directory, no episode files, no such episode, not JSON, a missing or
+mistyped key, an edited record.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from protocol.errors import ConfigError
+from worldsim.world_core import EpisodeRecord
+
+__all__ = ["MEASUREMENTS", "EpisodeFile", "episode_path", "episode_numbers", "read_episode", "write_episodes",
+           "same_run_part"]
+
+#: Keys of an episode file that are wall-clock measurements of the world process: they
+#: differ between drivers and between runs; everything else is the same for the same
+#: lock-step run.
+MEASUREMENTS = ("wall_s", "lost_at_mono", "garbage", "garbage_by_reason", "messages_handled", "round_wall_s")
+
+
+@dataclass(frozen=True)
+class EpisodeFile:
+    """One episode file read back: where it is, its document and its validated record."""
+
+    path: Path
+    doc: dict
+    record: EpisodeRecord
+
+    @property
+    def episode(self) -> int:
+        return int(self.doc.get("episode", 0))
+
+    @property
+    def success(self) -> float:
+        return float(self.doc["success"])
+
+
+def episode_path(run_dir: str | Path, episode: int) -> Path:
+    return Path(run_dir) / f"episode_{episode:04d}.json"
+
+
+def episode_numbers(run_dir: str | Path) -> list[int]:
+    """The episodes a run directory holds (sorted); ConfigError if it is not a run directory."""
+    d = Path(run_dir)
+    if not d.is_dir():
+        raise ConfigError(f"{d}: no such run directory")
+    found = []
+    for f in d.glob("episode_*.json"):
+        stem = f.stem.removeprefix("episode_")
+        if stem.isdigit():
+            found.append(int(stem))
+    if not found:
+        raise ConfigError(f"{d}: not a run directory (no episode_NNNN.json files)")
+    return sorted(found)
+
+
+def read_episode(run_dir: str | Path, episode: int = 0) -> EpisodeFile:
+    """Read and validate episode ``episode`` of a run directory (module doc for the errors)."""
+    numbers = episode_numbers(run_dir)
+    if episode not in numbers:
+        held = f"{numbers[0]}..{numbers[-1]}" if numbers == list(range(numbers[0], numbers[-1] + 1)) else str(numbers)
+        raise ConfigError(f"{run_dir}: no episode {episode} (the run holds episodes {held})")
+    path = episode_path(run_dir, episode)
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from exc
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected an object, got {type(doc).__name__}")
+    record = EpisodeRecord.from_doc(doc, where=str(path))
+    if "record_digest" in doc and record.digest() != doc["record_digest"]:
+        raise ConfigError(f"{path}: the record does not match its record_digest (edited?)")
+    for key in ("success", "episode"):
+        if not isinstance(doc.get(key), (int, float)) or isinstance(doc.get(key), bool):
+            raise ConfigError(f"{path}: {key}: missing or not a number")
+    return EpisodeFile(path, doc, record)
+
+
+def write_episodes(run_dir: str | Path, docs: list[dict]) -> list[Path]:
+    """Write ``episode_NNNN.json`` per document and ``results.json`` (all of them), as the
+    world process does; returns the episode files."""
+    d = Path(run_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for e, doc in enumerate(docs):
+        p = episode_path(d, e)
+        p.write_text(json.dumps(doc, indent=1))
+        paths.append(p)
+    (d / "results.json").write_text(json.dumps(docs, indent=1))
+    return paths
+
+
+def same_run_part(doc: dict) -> dict:
+    """The document without its ``MEASUREMENTS``: what two drivers of one lock-step run share."""
+    return {k: v for k, v in doc.items() if k not in MEASUREMENTS}
