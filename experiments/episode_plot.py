@@ -23,7 +23,8 @@ Top view (``write_animation``): the paper's Fig. 3 seen from above, one frame pe
 the unit circle (the perimeter) cut into its segments, each intruder on the ray of its
 segment at radius 1 + v_I (t_j - t) while it is outside the perimeter, each defender at
 its angle with its sensing window (the segments of ``protocol.geometry.zone_segments``)
-shaded in its colour; arrived intruders stay on the perimeter, filled or hollow.
+shaded in its colour (a lost defender: a cross where it was lost, no window); arrived
+intruders stay on the perimeter, filled or hollow.
 
 Figures are built on ``matplotlib.figure.Figure`` with the Agg canvas (no pyplot state).
 """
@@ -355,7 +356,7 @@ def top_view_frames(record: EpisodeRecord, params: AnimationParams = AnimationPa
         lost_at.setdefault(i, tick)
     colours = [defender_colour(i, n_def) for i in range(n_def)]
     R = params.view_radius
-    fig = _figure(7.4, 5.6)
+    fig = _figure(7.8, 5.6)
     ax = fig.add_subplot()
     ax.set_aspect("equal")
     ax.set_xlim(-R, R)
@@ -381,7 +382,8 @@ def top_view_frames(record: EpisodeRecord, params: AnimationParams = AnimationPa
                Line2D([], [], marker="o", linestyle="", markerfacecolor="0.45", markeredgecolor="0.45",
                       label="captured (captor's colour)"),
                Line2D([], [], marker="o", linestyle="", markerfacecolor="none", markeredgecolor=_MISSED_EDGE,
-                      label="got through")]
+                      label="got through"),
+               Line2D([], [], marker="x", linestyle="", color="0.3", label="defender lost")]
     ax.legend(handles=legend, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False)
     title = ax.set_title("", fontsize=9)
 
@@ -390,14 +392,17 @@ def top_view_frames(record: EpisodeRecord, params: AnimationParams = AnimationPa
         out = {"defenders": [], "windows": [], "intruders": []}
         for i in range(n_def):
             gone = i in lost_at and (lost_at[i] == 0 or k > lost_at[i])
-            if gone:
-                defenders[i].set_data([], [])
+            if gone:  # a cross where it was lost (nothing for a defender absent from the start)
+                a = pos[lost_at[i], i]
+                defenders[i].set_marker("x")
+                defenders[i].set_data(*(([math.cos(a)], [math.sin(a)]) if lost_at[i] > 0 else ([], [])))
                 wedges[i].set_theta1(0)
                 wedges[i].set_theta2(0)
                 out["defenders"].append(None)
                 out["windows"].append(None)
                 continue
             a = pos[k, i]
+            defenders[i].set_marker("s")
             defenders[i].set_data([math.cos(a)], [math.sin(a)])
             c = int(segment_of_angle(a, n))
             first = c - central_zone(m)
@@ -431,7 +436,9 @@ def top_view_frames(record: EpisodeRecord, params: AnimationParams = AnimationPa
         arrived.set_edgecolors(edge)
         got = sum(1 for _, j, _ in record.captures if arrivals[j] <= t)
         done = int((arrivals <= t).sum())
-        title.set_text(f"t = {t:4.1f} s   captured {got} of {done} arrived ({arrivals.size} in all)")
+        lost = [f"D{i}" for i in range(n_def) if out["defenders"][i] is None]
+        title.set_text(f"t = {t:4.1f} s   captured {got} of {done} arrived ({arrivals.size} in all)"
+                       + (f"   lost: {', '.join(lost)}" if lost else ""))
         return out
 
     return fig, draw
