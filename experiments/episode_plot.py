@@ -178,7 +178,7 @@ def run_head(doc: dict) -> str:
     shape it (timing, observation, channel, crash faults)."""
     cfg = doc.get("config") or {}
     ch = cfg.get("channel") or {}
-    bits = [cfg.get("timing_mode", "lockstep").replace("lockstep", "lock-step"),
+    bits = [{"lockstep": "lock-step", "realtime": "real-time"}.get(cfg.get("timing_mode"), "?"),
             f"{cfg.get('sensing_zones', '?')} zones seen"]
     if ch.get("loss"):
         bits.append(f"loss {ch['loss']:g}")

@@ -174,3 +174,10 @@ def test_solve_plot_draws_expert_optimum_and_dsl_side_by_side(tmp_path, capsys):
     assert pics[0].success == pytest.approx(execute_plans(sc, expert_plans(sc)).success)
     assert len(pics[2].decisions) == 8  # the DSL re-decided every second
     assert all(len(p.lines) == 5 and len(p.intruders) == sc.n_intruders for p in pics)
+
+
+def test_the_readme_example_redraws_from_its_committed_record():
+    ep = read_episode("docs/figures/example-lossy", 0)
+    pic = picture_of_record(ep.record, "example")
+    assert ep.doc["config"]["channel"]["loss"] == 0.2 and pic.losses == ((3.0, 2),)
+    assert pic.success == ep.success == pytest.approx(100 * 24 / 33)
