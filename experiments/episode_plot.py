@@ -52,7 +52,7 @@ from worldsim.world_core import EpisodeRecord
 
 __all__ = ["EpisodePicture", "AnimationParams", "defender_colour", "wrapped_line", "picture_of_record",
            "picture_of_plans", "run_head", "scenario_pictures", "draw_space_time", "legend_handles",
-           "space_time_figure", "comparison_figure", "top_view_frames", "write_animation"]
+           "space_time_figure", "comparison_figure", "save_figure", "top_view_frames", "write_animation"]
 
 _MISSED_EDGE = "black"
 
@@ -213,6 +213,9 @@ def scenario_pictures(scenario: Scenario, observation: str = "partial", model_pa
     pics = [picture_of_plans(scenario, execute_plans(scenario, solve(scenario)), name, t_end)
             for name, solve in (("expert (t = 0)", expert_plans), ("exact optimum (t = 0)", optimal_plans))]
     team = TeamConfig(observation=observation)
+    if team.zones > scenario.n_segments:
+        raise ConfigError(f"the DSL's {observation} observation covers {team.zones} segments; the scenario has only "
+                          f"{scenario.n_segments}")
     model = load_model_for(observation, resolve_model_path(observation, model_path), team.decision.needs_calibration)
     r = run_episode(scenario, model, EpisodeConfig(sensing_zones=team.zones), team.defender_settings(encoding_of(model)))
     pics.append(picture_of_record(r.record, f"DSL ({observation}, in-process)"))
@@ -320,6 +323,20 @@ class AnimationParams:
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
+
+
+def save_figure(fig: Figure, path: str | Path) -> None:
+    """Write ``fig`` (format from the suffix, e.g. .png); an unwritable path is a ConfigError."""
+    _check_writable(Path(path))
+    try:
+        fig.savefig(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: cannot write the figure: {exc}") from None
+
+
+def _check_writable(path: Path) -> None:
+    if not path.parent.is_dir():
+        raise ConfigError(f"{path}: no such directory {str(path.parent)!r}")
 
 
 def _writer(path: Path, fps: float):
@@ -448,6 +465,7 @@ def write_animation(record: EpisodeRecord, path: str | Path, params: AnimationPa
     """Write the top view, one frame per tick, to a .gif (Pillow) or .mp4 (ffmpeg) file;
     returns the number of frames."""
     path = Path(path)
+    _check_writable(path)
     writer = _writer(path, params.fps)
     fig, draw = top_view_frames(record, params)
     frames = len(record.positions)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..episode_plot import AnimationParams, picture_of_record, run_head, space_time_figure, write_animation
+from ..episode_plot import AnimationParams, picture_of_record, run_head, save_figure, space_time_figure, write_animation
 from ..episode_record import read_episode
 
 __all__ = ["add_arguments", "run"]
@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     ep = read_episode(args.run_dir, args.episode)
     doc = ep.doc
     out = Path(args.out) if args.out else Path(args.run_dir) / f"episode_{ep.episode:04d}.png"
-    space_time_figure(picture_of_record(ep.record, run_head(doc))).savefig(out)
+    save_figure(space_time_figure(picture_of_record(ep.record, run_head(doc))), out)
     print(f"run {doc.get('run_id', '?')}, episode {ep.episode}: success {ep.success:.1f} % -> {out}")
     if args.animate:
         zones = int(doc.get("config", {}).get("sensing_zones", AnimationParams().sensing_zones))

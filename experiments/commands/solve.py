@@ -25,6 +25,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     r = solve_file(args.scenario, args.policy, one_intruder_per_segment=not args.allow_shared_segments)
     sc = r["scenario"]
+    pics = None
+    if args.plot:  # before printing anything: a scenario the DSL cannot play is one error line
+        from ..episode_plot import scenario_pictures
+
+        pics = scenario_pictures(sc, args.observation, args.model)
     if args.json:
         print(json.dumps({k: r[k] for k in ("policy", "plans", "captured", "success")}))
     else:
@@ -34,13 +39,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"  defender {i} (seg {sc.defenders[i]}): {steps or '-'}")
         print(f"captured: {r['captured']}")
         print(f"success: {r['success']:.2f} %")
-    if args.plot:
-        from ..episode_plot import comparison_figure, scenario_pictures
+    if pics is not None:
+        from ..episode_plot import comparison_figure, save_figure
 
-        pics = scenario_pictures(sc, args.observation, args.model)
-        comparison_figure(pics, f"{args.scenario}: {sc.n_defenders} defenders, {sc.n_intruders} intruders, "
-                                f"{sc.n_segments} segments").savefig(args.plot)
+        save_figure(comparison_figure(pics, f"{args.scenario}: {sc.n_defenders} defenders, {sc.n_intruders} "
+                                            f"intruders, {sc.n_segments} segments"), args.plot)
         if not args.json:
-            print(f"diagrams ({', '.join(f'{p.title.split(chr(58))[0]} {p.success:.1f} %' for p in pics)}) "
-                  f"-> {args.plot}")
+            for p in pics:
+                print(f"  {p.title}")
+            print(f"diagrams -> {args.plot}")
     return 0

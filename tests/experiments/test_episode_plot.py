@@ -159,6 +159,8 @@ def test_bad_run_directory_or_episode_is_one_line_and_exit_2(short_run, tmp_path
     (bad / "episode_0000.json").write_text(json.dumps(doc))
     assert "does not match its record_digest" in err(str(bad))
     assert ".gif" in err(str(short_run), "--out", str(tmp_path / "x.png"), "--animate", str(tmp_path / "x.avi"))
+    assert "no such directory" in err(str(short_run), "--out", str(tmp_path / "nodir" / "x.png"))
+    assert "cannot write the figure" in err(str(short_run), "--out", str(tmp_path / "x.nosuchformat"))
 
 
 def test_solve_plot_draws_expert_optimum_and_dsl_side_by_side(tmp_path, capsys):
@@ -167,13 +169,20 @@ def test_solve_plot_draws_expert_optimum_and_dsl_side_by_side(tmp_path, capsys):
     save_scenario(sc, f)
     png = tmp_path / "cmp.png"
     assert main(["solve", "--scenario", str(f), "--plot", str(png)]) == 0
-    assert f"-> {png}" in capsys.readouterr().out and _image(png)[0] == "PNG"
+    out = capsys.readouterr().out
+    assert f"diagrams -> {png}" in out and "  DSL (partial, in-process): success" in out and _image(png)[0] == "PNG"
     pics = scenario_pictures(sc)
     assert [p.title.split(":")[0] for p in pics] == ["expert (t = 0)", "exact optimum (t = 0)",
                                                      "DSL (partial, in-process)"]
     assert pics[0].success == pytest.approx(execute_plans(sc, expert_plans(sc)).success)
     assert len(pics[2].decisions) == 8  # the DSL re-decided every second
     assert all(len(p.lines) == 5 and len(p.intruders) == sc.n_intruders for p in pics)
+    small = {"n_segments": 12, "defender_speed": 1.0, "defenders": [0, 6], "intruders": [{"segment": 2,
+                                                                                         "arrival_time": 1.0}]}
+    f.write_text(json.dumps(small))
+    assert main(["solve", "--scenario", str(f), "--json", "--plot", str(png)]) == 2
+    out = capsys.readouterr()
+    assert "covers 15 segments; the scenario has only 12" in out.err and out.out == ""
 
 
 def test_the_readme_example_redraws_from_its_committed_record():
