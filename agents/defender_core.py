@@ -224,7 +224,7 @@ class DefenderCore:
     """One defender. ``handle(msg, origin)`` returns the messages to send.
 
     Every field of every message is checked against what the defender knows before it
-    touches any state (docs/protocol.md §8): the key it came on (``origin``, when the
+    touches any state (docs/protocol.md §9): the key it came on (``origin``, when the
     driver knows it), the run, the episode, the decision's tick, round, alive set and
     task universe, ``n_segments``. A message that fails is dropped and counted in
     ``rejections`` under one reason (``protocol.rejections.REASONS``); nothing a peer sends

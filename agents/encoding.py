@@ -66,7 +66,7 @@ def segment_channels(n_segments: int, defender_segments, intruder_segments, time
     """Per-segment channel values: defender spikes (0 or NaN) and intruder spikes (ms or NaN).
 
     Raises ValueError for a segment outside 0..n_segments-1 (numpy would wrap a negative
-    index silently); receivers check segments before they get here (docs/protocol.md §8).
+    index silently); receivers check segments before they get here (docs/protocol.md §9).
     """
     dseg = _segments(defender_segments, n_segments, "defender")
     iseg = _segments(intruder_segments, n_segments, "intruder")

@@ -31,10 +31,13 @@ COMMANDS: dict[str, str] = {
     "priority-sweep": "the priority pipeline's bonus, urgency and decision times on validation scenarios",
     "ablation": "DSL pipelines crossed with network, expert and all-seen labels",
     "faults": "DSL success under message loss, latency and crashed defenders",
+    "show": "draw an episode of a run directory: space-time diagram (PNG), top-view animation (GIF)",
     "swarm": "run episodes as a swarm of processes over Zenoh (world + N defenders)",
     "world": "start the world-simulator process alone (multi-host runs)",
     "defender": "start one defender process alone (multi-host runs)",
     "router": "run a Zenoh router (there is no zenohd package here)",
+    "credentials": "make the Ed25519 keys and roster of a run across machines",
+    "certificates": "make a CA and mutual-TLS certificates (with Zenoh configs) for the hosts of a run",
 }
 """subcommand -> help; the module is ``experiments.commands.<name with - as _>``."""
 

@@ -16,25 +16,35 @@ hears nothing more, and the world is told ``defender_lost``.
 
 from __future__ import annotations
 
+import json
+import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
 from agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
 from protocol.codec import decode, encode
+from protocol.errors import ConfigError
 from worldsim.scenario import Scenario
-from worldsim.world_core import Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, WorldCore
+from worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, WorldCore,
+                                 episode_doc)
 
-__all__ = ["EpisodeResult", "run_episode"]
+if TYPE_CHECKING:
+    from .run_config import RunConfig
+
+__all__ = ["EpisodeResult", "run_episode", "run_inprocess"]
 
 
 @dataclass(frozen=True)
 class EpisodeResult:
     """Outcome of one episode: success %, captures, the world's record and message counts
     (``ignored``: messages the cores' checks dropped, all reasons; ``rejected_by_reason``:
-    the same by reason, world and defenders together)."""
+    the same by reason, world and defenders together); ``doc`` is the episode file the world
+    process would write for it (``worldsim.world_core.episode_doc``, without the wall-clock
+    measurements)."""
 
     success: float
     captured: int
@@ -43,6 +53,7 @@ class EpisodeResult:
     messages: int
     dropped: int
     ignored: int
+    doc: dict
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
 
 
@@ -119,6 +130,7 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
         messages=sent,
         dropped=sum(d.dropped for d in defenders),
         ignored=sum(d.ignored for d in defenders) + world.rejections.total,
+        doc=episode_doc(world),
         rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
     )
 
@@ -129,3 +141,41 @@ def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:
         for k, v in c.items():
             out[k] = out.get(k, 0) + v
     return dict(sorted(out.items()))
+
+
+def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
+    """Run ``config``'s episodes with this driver and write the run directory a swarm run
+    writes (``<out>/<run_id>/``: ``run.json``, ``episode_NNNN.json``, ``results.json``,
+    ``summary.json``); returns the summary. Lock-step only (real-time results come from
+    wall-clock latency, which only the processes have). The episode files equal those of
+    the lock-step swarm run of the same config, but for the world process's wall-clock
+    measurements (``experiments.episode_record.MEASUREMENTS``)."""
+    from .artifacts import encoding_of, load_model_for, resolve_model_path
+    from .episode_record import write_episodes
+
+    if config.timing != "lockstep":
+        raise ConfigError("timing: the in-process driver runs lock-step only; use the swarm for --timing realtime")
+    model_path = resolve_model_path(config.team.observation, config.team.model).resolve()
+    model = load_model_for(config.team.observation, model_path, config.team.decision.needs_calibration)
+    settings = config.team.defender_settings(encoding_of(model))
+    run_dir = (Path(out) / config.run_id).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config.write(run_dir / "run.json")
+    t0 = time.monotonic()
+    docs = []
+    for e, sc in enumerate(config.scenarios()):
+        t = time.monotonic()
+        r = run_episode(sc, model, config.episode_config(e), settings)
+        docs.append({**r.doc, "wall_s": time.monotonic() - t})
+    write_episodes(run_dir, docs)
+    successes = [d["success"] for d in docs]
+    summary = {
+        "run_id": config.run_id, "out": str(run_dir), "driver": "in-process", "defenders": config.world.n_defenders,
+        "episodes": len(docs), "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
+        "round_s": config.round_s, "model": str(model_path), "config_digest": config.digest(),
+        "success": successes, "mean_success": sum(successes) / len(successes),
+        "episode_wall_s": [d["wall_s"] for d in docs], "total_wall_s": time.monotonic() - t0, "join_s": None,
+        "record_digests": [d["record_digest"] for d in docs], "kills": [],
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

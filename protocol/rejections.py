@@ -7,7 +7,7 @@ is the episode a receiver is in (``n_segments``, the team, the alive set, the au
 the current episode / tick / round) or the key a message arrived on. Those checks belong
 to the receiver's core (``agents.defender_core.DefenderCore``, ``worldsim.world_core.WorldCore``);
 a message that fails one is counted here under a short, stable reason and dropped
-(docs/protocol.md §8 lists every check).
+(docs/protocol.md §9 lists every check).
 
 ``origin_problem(msg, origin)`` is the key rule: ``origin`` is the parsed key the message
 arrived on (``protocol.keys.KeyInfo``; the edge knows it, the in-process runner passes
@@ -24,7 +24,7 @@ from .messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hell
 
 __all__ = ["REASONS", "Rejections", "origin_problem", "KEY_OF_KIND"]
 
-#: Every reason a receiver may count, with what it means (docs/protocol.md §8).
+#: Every reason a receiver may count, with what it means (docs/protocol.md §9).
 REASONS: Mapping[str, str] = {
     "wrong_key": "the kind is not carried on this key (e.g. a world kind from a defender's key)",
     "sender_key_mismatch": "the claimed sender is not the process whose key the message came on",

@@ -95,7 +95,10 @@ def test_forgeries_over_the_in_memory_bus_are_rejected_and_change_nothing(tiny_m
 
 def test_forgeries_from_an_outside_zenoh_session_in_a_live_swarm(tiny_models, tmp_path):
     """The outsider listens first and the swarm connects to it (as in the flood test), sees
-    defender 0's first Observation and publishes the forgeries once."""
+    defender 0's first Observation and publishes the forgeries once. The run is not
+    authenticated (``--no-authenticate``): these are the receivers' own checks, which hold
+    without authentication (in an authenticated run the seals drop every forgery first,
+    tests/swarm/test_swarm_auth.py)."""
     from experiments import swarm
     from protocol.zenoh_bus import ZenohBus
 
@@ -121,7 +124,7 @@ def test_forgeries_from_an_outside_zenoh_session_in_a_live_swarm(tiny_models, tm
     try:
         assert ready.wait(10)
         summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2",
-                            "--seed", "3", "--connect", f"tcp/127.0.0.1:{port}")
+                            "--seed", "3", "--connect", f"tcp/127.0.0.1:{port}", "--no-authenticate")
     finally:
         th.join(15)
     assert done.is_set()
