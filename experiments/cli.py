@@ -36,7 +36,7 @@ COMMANDS: dict[str, str] = {
     "world": "start the world-simulator process alone (multi-host runs)",
     "defender": "start one defender process alone (multi-host runs)",
     "router": "run a Zenoh router (there is no zenohd package here)",
-    "credentials": "make the Ed25519 keys and roster of a run across machines",
+    "credentials": "make the X25519 keys and roster of a run across machines",
     "certificates": "make a CA and mutual-TLS certificates (with Zenoh configs) for the hosts of a run",
 }
 """subcommand -> help; the module is ``experiments.commands.<name with - as _>``."""

@@ -1,4 +1,4 @@
-"""A run's credentials on disk: one Ed25519 key per process and the roster of public keys.
+"""A run's credentials on disk: one X25519 key per process and the roster of public keys.
 
 Layout of a credentials directory (made by ``make_credentials``; ``dpdp swarm`` makes a
 fresh one per run under ``runs/<id>/credentials``, ``dpdp credentials`` makes one for a
@@ -21,7 +21,7 @@ import os
 import time
 from pathlib import Path
 
-from protocol.auth import Member, Opener, Roster, Sealer, new_private_key, private_bytes, private_from_bytes, public_bytes
+from protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, private_bytes, private_from_bytes, public_bytes
 from protocol.edge import Guard
 from protocol.errors import ConfigError
 
@@ -52,7 +52,9 @@ def make_credentials(directory: str | Path, run_id: str, n_defenders: int) -> Ro
         raise ConfigError(str(exc)) from None
     for m, k in private.items():
         _write_private(key_file(directory, m), private_bytes(k).hex())
-    (directory / "roster.json").write_text(json.dumps(roster.to_doc(), indent=1) + "\n")
+    tmp = directory / "roster.json.tmp"
+    tmp.write_text(json.dumps(roster.to_doc(), indent=1) + "\n")
+    tmp.replace(directory / "roster.json")  # last and atomically: a roster on disk has its keys beside it
     return roster
 
 
@@ -71,8 +73,7 @@ def load_guard(directory: str | Path, member: Member, run_id: str) -> Guard:
         raise ConfigError(f"{roster_path}: not a roster: {exc}") from None
     if roster.run_id != run_id:
         raise ConfigError(f"{roster_path}: the roster is of run {roster.run_id!r}, this is run {run_id!r}")
-    public = roster.public_key(member)
-    if public is None:
+    if not roster.has(member):
         raise ConfigError(f"{roster_path}: {member} is not in the roster ({len(roster.defenders)} defenders)")
     path = key_file(directory, member)
     try:
@@ -81,6 +82,8 @@ def load_guard(directory: str | Path, member: Member, run_id: str) -> Guard:
         raise ConfigError(f"{path}: cannot read the private key of {member}: {exc.strerror}") from None
     except ValueError as exc:
         raise ConfigError(f"{path}: not a private key: {exc}") from None
-    if public_bytes(key) != public_bytes(public):
-        raise ConfigError(f"{path}: this key is not the key of {member} in {roster_path}")
-    return Guard(Sealer(member, key, time.time_ns()), Opener(roster))
+    try:
+        ring = Keyring.derive(member, key, roster)
+    except ValueError:
+        raise ConfigError(f"{path}: this key is not the key of {member} in {roster_path}") from None
+    return Guard(Sealer(ring, time.time_ns()), Opener(ring))

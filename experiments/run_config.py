@@ -13,8 +13,9 @@ decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``replan_s``,
 ``replan_on_sight``, ``round_s``, ``kills``), ``channel`` (the seeded channel model, ``protocol.channel``),
 ``clock`` (wall-clock timeouts: never change what the algorithm decides), ``zenoh``
 (the session settings shared by every process; each process adds its own endpoints) and
-``authenticate`` (every payload sealed with the process's Ed25519 key and opened against
-the run's roster, ``protocol.auth``; each process is given its credentials directory).
+``authenticate`` (every payload sealed with MACs under the process's pairwise keys and
+checked against the run's roster, ``protocol.auth``; each process is given its
+credentials directory).
 """
 
 from __future__ import annotations

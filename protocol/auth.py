@@ -1,53 +1,75 @@
 """Authenticated messages: who may speak on which key, and no message twice.
 
 Every payload a run's process publishes is *sealed* (``Sealer.seal``) and every payload
-it hears is *opened* (``Opener.unseal``) before it is decoded. A sealed frame is::
+it hears is *unsealed* (``Opener.unseal``) before it is decoded. The seal is an
+*authenticator*: a vector of message authentication codes, one per member of the run,
+as PBFT (Castro and Liskov, OSDI 1999) uses instead of signatures, because a MAC is
+cheap where a signature check is not: on this 2-core machine (loaded) an Ed25519
+verification with ``cryptography`` took 100-145 us, an HMAC-SHA256 of 300 bytes 1.6 us,
+and sealing every message with Ed25519 cost a 5-defender swarm 27 % of its episode wall
+time (``benchmarks/bench_swarm.py``, which prints this overhead for the seal below).
 
-    MAGIC (4 bytes "DPA1") | role (1: 0 world, 1 defender) | id (u32) | seq (u64)
-    | Ed25519 signature (64) | payload
+Keys. Every member (the world and each defender) holds a static X25519 key pair; the
+run's ``Roster`` holds every member's public key. Members a and b share the pairwise key
 
-all big-endian. The signature covers ``MAGIC | role | id | seq | key | 0x00 | payload``,
-so a frame is bound to the key it was published on (the run id is in the key: a frame of
-another run or another key does not verify). ``Opener.unseal`` accepts a frame only if
+    K(a, b) = HKDF-SHA256(X25519(a, b), info = "dpdp-auth-v2|<run_id>|<lo>|<hi>")
 
-1. it is a frame at all (else ``unsigned``),
-2. its signer is in the run's ``Roster`` (else ``unknown_signer``),
-3. its signer owns the key (``world`` and ``obs/*`` belong to the world, ``to_world/<i>``
-   and ``peer/<i>`` to defender i; else ``wrong_signer``: one member speaking for another),
-4. the signature verifies with the signer's public key (else ``bad_signature``),
-5. its sequence number was not seen before from that signer (else ``replay``): each
-   process numbers its frames from a start it chooses (the edge uses the wall clock in
-   ns, so a restarted process continues above its earlier numbers); the opener keeps,
-   per signer, the highest number seen and the numbers seen within ``REPLAY_WINDOW``
-   below it, and refuses a number it has seen or one older than the window.
+(``lo`` < ``hi`` their roster indices: the world is 0, defender i is i + 1), which nobody
+else can compute. A sealed frame is::
 
-What this protects and what it does not is stated in docs/protocol.md (threat model).
-Keys are Ed25519 (RFC 8032) from the ``cryptography`` package; nothing here is home-made
-cryptography. Pure: no files, no clocks (``experiments.credentials`` reads and writes keys).
+    MAGIC "DPA2" | role u8 (0 world, 1 defender) | id u32 | seq u64 | n u16 | n tags of 16 bytes | payload
+
+big-endian, ``n`` the roster size; tag j = HMAC-SHA256(K(sender, member j), d)[:16] with
+d = SHA-256(head | key | 0x00 | payload), ``head`` the bytes before the tags and ``key``
+the Zenoh key the frame is published on (so a frame moved to another key, or to another
+run, does not verify); the sender's own tag is zero. ``Opener.unseal`` accepts a frame
+only if
+
+1. it is a frame of this roster's size at all (else ``unsealed``),
+2. its sender is in the run's roster (else ``unknown_sender``),
+3. its sender owns the key (``world`` and ``obs/*`` belong to the world, ``to_world/<i>``
+   and ``peer/<i>`` to defender i, keys of another run to nobody; else ``wrong_sender``:
+   one member speaking for another),
+4. the receiver's own tag verifies (else ``forged``): only the sender and the receiver
+   hold their pairwise key, so no third member and no outsider can make it,
+5. its sequence number was not seen before from that sender (else ``replay``): each
+   process numbers its frames upwards from a start it chooses (the edge uses the wall
+   clock in ns, so a restarted process continues above its earlier numbers); the opener
+   keeps, per sender, the highest number seen and the numbers seen within
+   ``REPLAY_WINDOW`` below it, and refuses a number it has seen or one older than that.
+
+What this protects and what it does not is in docs/protocol.md §8. The primitives are
+X25519 (RFC 7748) and HKDF (RFC 5869) from the ``cryptography`` package and HMAC-SHA256
+from the standard library; nothing here is home-made cryptography. Pure: no files, no
+clocks (``experiments.credentials`` reads and writes keys).
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
 from dataclasses import dataclass, field
 
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
+from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from . import keys
 from .errors import ProtocolError
 
-__all__ = ["MAGIC", "REPLAY_WINDOW", "REASONS", "AuthRejected", "Member", "Roster", "Sealer", "Opener",
-           "new_private_key", "public_bytes", "private_bytes", "private_from_bytes"]
+__all__ = ["MAGIC", "REPLAY_WINDOW", "REASONS", "TAG_BYTES", "AuthRejected", "Member", "Roster", "Keyring",
+           "Sealer", "Opener", "key_owner", "new_private_key", "public_bytes", "private_bytes",
+           "private_from_bytes"]
 
-MAGIC = b"DPA1"
-_HEAD = struct.Struct(">4sBIQ")  # magic, role, id, seq
-_SIG = 64
+MAGIC = b"DPA2"
+TAG_BYTES = 16
+_HEAD = struct.Struct(">4sBIQH")  # magic, role, id, seq, n tags
 _ROLES = {"world": 0, "defender": 1}
 _ROLE_NAMES = {v: k for k, v in _ROLES.items()}
 REPLAY_WINDOW = 1 << 16
-"""Sequence numbers this far below a signer's highest are refused outright (``replay``)."""
-REASONS = ("unsigned", "unknown_signer", "wrong_signer", "bad_signature", "replay")
+"""Sequence numbers this far below a sender's highest are refused outright (``replay``)."""
+REASONS = ("unsealed", "unknown_sender", "wrong_sender", "forged", "replay")
 """Every reason ``Opener.unseal`` can give, in the order the checks run."""
 
 
@@ -74,61 +96,69 @@ class Member:
         if self.role == "world" and self.ident != 0:
             raise ValueError("the world's id is 0")
 
+    @property
+    def index(self) -> int:
+        """Position in the roster: the world 0, defender i at i + 1."""
+        return 0 if self.role == "world" else self.ident + 1
+
     def __str__(self) -> str:
         return "world" if self.role == "world" else f"defender {self.ident}"
 
 
-def new_private_key() -> Ed25519PrivateKey:
-    return Ed25519PrivateKey.generate()
+def new_private_key() -> X25519PrivateKey:
+    return X25519PrivateKey.generate()
 
 
-def public_bytes(key: Ed25519PrivateKey | Ed25519PublicKey) -> bytes:
+def public_bytes(key: X25519PrivateKey | X25519PublicKey) -> bytes:
     """The 32 raw bytes of a public key (of a private key: its public half)."""
-    from cryptography.hazmat.primitives import serialization
-
-    pub = key.public_key() if isinstance(key, Ed25519PrivateKey) else key
+    pub = key.public_key() if isinstance(key, X25519PrivateKey) else key
     return pub.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
 
 
-def private_bytes(key: Ed25519PrivateKey) -> bytes:
-    """The 32 raw bytes of a private key (RFC 8032 seed)."""
-    from cryptography.hazmat.primitives import serialization
-
+def private_bytes(key: X25519PrivateKey) -> bytes:
+    """The 32 raw bytes of a private key."""
     return key.private_bytes(serialization.Encoding.Raw, serialization.PrivateFormat.Raw,
                              serialization.NoEncryption())
 
 
-def private_from_bytes(raw: bytes) -> Ed25519PrivateKey:
+def private_from_bytes(raw: bytes) -> X25519PrivateKey:
     if len(raw) != 32:
-        raise ValueError(f"an Ed25519 private key is 32 bytes, got {len(raw)}")
-    return Ed25519PrivateKey.from_private_bytes(raw)
+        raise ValueError(f"an X25519 private key is 32 bytes, got {len(raw)}")
+    return X25519PrivateKey.from_private_bytes(raw)
 
 
 @dataclass(frozen=True)
 class Roster:
     """The public keys of a run's members: the world's and one per defender id.
 
-    ``defenders[i]`` is defender i's 32-byte public key. The launcher makes a fresh roster
-    per run (``experiments.credentials``); every process of the run holds the same one.
+    ``defenders[i]`` is defender i's 32-byte X25519 public key. The launcher makes a fresh
+    roster per run (``experiments.credentials``); every process of the run holds the same.
     """
 
     run_id: str
     world: bytes
     defenders: tuple[bytes, ...]
-    _keys: dict = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         keys.validate_run_id(self.run_id)
         for who, raw in [("world", self.world)] + [(f"defender {i}", d) for i, d in enumerate(self.defenders)]:
             if not isinstance(raw, bytes) or len(raw) != 32:
                 raise ValueError(f"roster: the public key of {who} must be 32 bytes")
-        built = {Member("world", 0): Ed25519PublicKey.from_public_bytes(self.world)}
-        built.update({Member("defender", i): Ed25519PublicKey.from_public_bytes(d)
-                      for i, d in enumerate(self.defenders)})
-        object.__setattr__(self, "_keys", built)
 
-    def public_key(self, member: Member) -> Ed25519PublicKey | None:
-        return self._keys.get(member)
+    @property
+    def size(self) -> int:
+        return 1 + len(self.defenders)
+
+    def has(self, member: Member) -> bool:
+        return member.role == "world" or member.ident < len(self.defenders)
+
+    def public_key(self, member: Member) -> bytes | None:
+        if not self.has(member):
+            return None
+        return self.world if member.role == "world" else self.defenders[member.ident]
+
+    def members(self) -> list[Member]:
+        return [Member("world", 0)] + [Member("defender", i) for i in range(len(self.defenders))]
 
     def to_doc(self) -> dict:
         return {"run_id": self.run_id, "world": self.world.hex(), "defenders": [d.hex() for d in self.defenders]}
@@ -162,28 +192,59 @@ def key_owner(key: str, run_id: str) -> Member | None:
     return None
 
 
-def _signed(head: bytes, key: str, payload: bytes) -> bytes:
-    return b"".join((head, key.encode(), b"\x00", payload))
+@dataclass(frozen=True)
+class Keyring:
+    """One member's pairwise keys with every member of the roster (module doc, Keys)."""
+
+    member: Member
+    roster: Roster
+    pairwise: tuple[bytes, ...] = field(repr=False)
+
+    @classmethod
+    def derive(cls, member: Member, private_key: X25519PrivateKey, roster: Roster) -> "Keyring":
+        """ValueError if ``member`` is not in ``roster`` or ``private_key`` is not its key."""
+        if roster.public_key(member) != public_bytes(private_key):
+            raise ValueError(f"the private key is not the key of {member} in the roster of run {roster.run_id}")
+        pair = []
+        for other in roster.members():
+            if other == member:
+                pair.append(b"")
+                continue
+            shared = private_key.exchange(X25519PublicKey.from_public_bytes(roster.public_key(other)))
+            lo, hi = sorted((member.index, other.index))
+            info = f"dpdp-auth-v2|{roster.run_id}|{lo}|{hi}".encode()
+            pair.append(HKDF(algorithm=hashes.SHA256(), length=32, salt=None, info=info).derive(shared))
+        return cls(member, roster, tuple(pair))
+
+
+def _digest(head: bytes, key: str, payload: bytes) -> bytes:
+    return hashlib.sha256(b"".join((head, key.encode(), b"\x00", payload))).digest()
+
+
+_ZERO_TAG = bytes(TAG_BYTES)
 
 
 class Sealer:
     """Seals one member's payloads: ``seal(key, payload)`` -> frame (module doc)."""
 
-    def __init__(self, member: Member, private_key: Ed25519PrivateKey, start_seq: int) -> None:
+    def __init__(self, keyring: Keyring, start_seq: int) -> None:
         if not 0 <= start_seq < 2**63:
             raise ValueError(f"start_seq must be in [0, 2**63), got {start_seq}")
-        self.member = member
-        self._key = private_key
+        self.member = keyring.member
+        self._ring = keyring
         self._seq = int(start_seq)
 
     def seal(self, key: str, payload: bytes) -> bytes:
         self._seq += 1
-        head = _HEAD.pack(MAGIC, _ROLES[self.member.role], self.member.ident, self._seq)
-        return b"".join((head, self._key.sign(_signed(head, key, payload)), payload))
+        m = self.member
+        head = _HEAD.pack(MAGIC, _ROLES[m.role], m.ident, self._seq, len(self._ring.pairwise))
+        d = _digest(head, key, payload)
+        tags = [hmac.digest(k, d, "sha256")[:TAG_BYTES] if k else _ZERO_TAG for k in self._ring.pairwise]
+        return b"".join((head, *tags, payload))
 
 
 class _Window:
-    """Sequence numbers seen from one signer (module doc, rule 5)."""
+    """Sequence numbers seen from one sender (module doc, rule 5)."""
 
     __slots__ = ("top", "seen")
 
@@ -204,33 +265,40 @@ class _Window:
 
 
 class Opener:
-    """Opens frames for one receiver against the run's roster: ``unseal(key, frame)`` ->
-    payload, or ``AuthRejected`` with the reason (module doc)."""
+    """Unseals frames for one receiver: ``unseal(key, frame)`` -> payload, or
+    ``AuthRejected`` with the reason (module doc)."""
 
-    def __init__(self, roster: Roster) -> None:
-        self.roster = roster
+    def __init__(self, keyring: Keyring) -> None:
+        self._ring = keyring
+        self._roster = keyring.roster
+        self._n = keyring.roster.size
+        self._start = _HEAD.size + self._n * TAG_BYTES
+        self._mine = _HEAD.size + keyring.member.index * TAG_BYTES
         self._windows: dict[Member, _Window] = {}
 
     def unseal(self, key: str, frame: bytes) -> bytes:
-        if len(frame) < _HEAD.size + _SIG or frame[:4] != MAGIC:
-            raise AuthRejected("unsigned", f"{len(frame)} bytes without a dpdp seal")
-        magic, role, ident, seq = _HEAD.unpack_from(frame)
+        if len(frame) < self._start or frame[:4] != MAGIC:
+            raise AuthRejected("unsealed", f"{len(frame)} bytes without a dpdp seal")
+        _magic, role, ident, seq, n = _HEAD.unpack_from(frame)
+        if n != self._n:
+            raise AuthRejected("unsealed", f"a seal of {n} tags, the run has {self._n} members")
         if role not in _ROLE_NAMES or (role == 0 and ident != 0):
-            raise AuthRejected("unknown_signer", f"role {role} id {ident}")
-        signer = Member(_ROLE_NAMES[role], ident)
-        public = self.roster.public_key(signer)
-        if public is None:
-            raise AuthRejected("unknown_signer", f"{signer} is not in the roster of run {self.roster.run_id}")
-        owner = key_owner(key, self.roster.run_id)
-        if owner != signer:
-            raise AuthRejected("wrong_signer", f"{signer} sealed a message on the key of {owner or 'nobody'}")
-        head, sig, payload = frame[:_HEAD.size], frame[_HEAD.size:_HEAD.size + _SIG], frame[_HEAD.size + _SIG:]
-        try:
-            public.verify(sig, _signed(head, key, payload))
-        except InvalidSignature:
-            raise AuthRejected("bad_signature", f"the seal of {signer} does not verify") from None
-        window = self._windows.setdefault(signer, _Window())
+            raise AuthRejected("unknown_sender", f"role {role} id {ident}")
+        sender = Member(_ROLE_NAMES[role], ident)
+        if not self._roster.has(sender):
+            raise AuthRejected("unknown_sender", f"{sender} is not in the roster of run {self._roster.run_id}")
+        owner = key_owner(key, self._roster.run_id)
+        if owner != sender:
+            raise AuthRejected("wrong_sender", f"{sender} sealed a message on the key of {owner or 'nobody'}")
+        k = self._ring.pairwise[sender.index]
+        if not k:
+            raise AuthRejected("forged", "a frame in our own name")
+        payload = frame[self._start:]
+        want = hmac.digest(k, _digest(frame[:_HEAD.size], key, payload), "sha256")[:TAG_BYTES]
+        if not hmac.compare_digest(want, frame[self._mine:self._mine + TAG_BYTES]):
+            raise AuthRejected("forged", f"the tag of {sender} for {self._ring.member} does not verify")
+        window = self._windows.setdefault(sender, _Window())
         if not window.fresh(seq):
-            raise AuthRejected("replay", f"{signer} sequence number {seq} seen before (highest {window.top})")
+            raise AuthRejected("replay", f"{sender} sequence number {seq} seen before (highest {window.top})")
         window.add(seq)
         return payload

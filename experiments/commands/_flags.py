@@ -92,7 +92,7 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lease-ms", type=int, help="transport/link/tx/lease, ms (default 1000)")
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file, loaded first (multicast is forced off)")
     p.add_argument("--authenticate", action=argparse.BooleanOptionalAction, default=None,
-                   help="seal every message with the process's Ed25519 key and refuse messages not sealed by "
+                   help="seal every message with the process's pairwise keys (MACs) and refuse messages not sealed by "
                         "the run's members (default on)")
 
 

@@ -1,4 +1,4 @@
-"""``dpdp credentials``: fresh Ed25519 keys and the roster of one run (for a run across
+"""``dpdp credentials``: fresh X25519 keys and the roster of one run (for a run across
 machines; ``dpdp swarm`` makes its own per run). Copy ``roster.json`` and each process's
 own key file to its host and start it with ``--credentials DIR``."""
 

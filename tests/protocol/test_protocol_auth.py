@@ -2,138 +2,183 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import struct
 
 import pytest
 
 from protocol import keys
-from protocol.auth import (MAGIC, REPLAY_WINDOW, AuthRejected, Member, Opener, Roster, Sealer, new_private_key,
-                           public_bytes)
+from protocol.auth import (MAGIC, REPLAY_WINDOW, TAG_BYTES, AuthRejected, Keyring, Member, Opener, Roster, Sealer,
+                           new_private_key, public_bytes)
 from protocol.codec import decode, encode
 from protocol.edge import Complaints, Guard
 from tests.protocol.protocol_samples import SAMPLES
 
 RUN = "auth-test"
 WORLD = Member("world", 0)
+D = [Member("defender", i) for i in range(3)]
 
 
 @pytest.fixture(scope="module")
 def team():
     """(roster, {member: private key}) of a world and 3 defenders."""
-    private = {WORLD: new_private_key(), **{Member("defender", i): new_private_key() for i in range(3)}}
-    roster = Roster(RUN, public_bytes(private[WORLD]), tuple(public_bytes(private[Member("defender", i)])
-                                                              for i in range(3)))
+    private = {WORLD: new_private_key(), **{d: new_private_key() for d in D}}
+    roster = Roster(RUN, public_bytes(private[WORLD]), tuple(public_bytes(private[d]) for d in D))
     return roster, private
 
 
-def sealer(team, member, start=1000):
-    return Sealer(member, team[1][member], start)
+def ring(team, member) -> Keyring:
+    return Keyring.derive(member, team[1][member], team[0])
 
 
-def reason(opener: Opener, key: str, frame: bytes) -> str:
+def sealer(team, member, start=1000) -> Sealer:
+    return Sealer(ring(team, member), start)
+
+
+def opener(team, member) -> Opener:
+    return Opener(ring(team, member))
+
+
+def reason(o: Opener, key: str, frame: bytes) -> str:
     with pytest.raises(AuthRejected) as err:
-        opener.unseal(key, frame)
+        o.unseal(key, frame)
     return err.value.reason
 
 
-def test_every_member_seals_on_its_own_keys_and_the_payload_comes_back(team):
-    roster, _ = team
-    opener = Opener(roster)
+def test_pairwise_keys_agree_and_differ_per_pair(team):
+    rings = {m: ring(team, m) for m in [WORLD, *D]}
+    for a in rings:
+        for b in rings:
+            if a != b:
+                assert rings[a].pairwise[b.index] == rings[b].pairwise[a.index]
+                assert len(rings[a].pairwise[b.index]) == 32
+    all_keys = {rings[a].pairwise[b.index] for a in rings for b in rings if a != b}
+    assert len(all_keys) == 6  # 4 members: 6 pairs, 6 different keys
+
+
+def test_every_receiver_unseals_what_a_member_sealed_on_its_own_keys(team):
     for msg in SAMPLES.values():
         payload = encode(msg)
-        for member, key in [(WORLD, keys.world_key(RUN)), (WORLD, keys.obs_key(RUN, 2)),
-                            (Member("defender", 1), keys.peer_key(RUN, 1)),
-                            (Member("defender", 2), keys.to_world_key(RUN, 2))]:
+        for member, key, receivers in [(WORLD, keys.world_key(RUN), D), (WORLD, keys.obs_key(RUN, 2), D[2:]),
+                                       (D[1], keys.peer_key(RUN, 1), [D[0], D[2]]),
+                                       (D[2], keys.to_world_key(RUN, 2), [WORLD])]:
             frame = sealer(team, member).seal(key, payload)
-            assert len(frame) == 4 + 1 + 4 + 8 + 64 + len(payload)
+            assert len(frame) == 4 + 1 + 4 + 8 + 2 + 4 * TAG_BYTES + len(payload)
             assert frame[:4] == MAGIC
-            assert decode(opener.unseal(key, frame)) == msg
-            opener = Opener(roster)  # the same start number again: a fresh receiver
+            for r in receivers:
+                assert decode(opener(team, r).unseal(key, frame)) == msg
+
+
+def test_the_tag_is_the_hmac_of_the_digest_under_the_pairwise_key(team):
+    """Golden construction: tag j = HMAC-SHA256(K(sender, j), SHA-256(head | key | 0 | payload))[:16]."""
+    key = keys.peer_key(RUN, 0)
+    frame = sealer(team, D[0], start=41).seal(key, b"hello")
+    head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 4)
+    assert frame[:len(head)] == head
+    d = hashlib.sha256(head + key.encode() + b"\x00" + b"hello").digest()
+    k01 = ring(team, D[0]).pairwise[D[1].index]
+    tag_of_d1 = frame[len(head) + 2 * TAG_BYTES:len(head) + 3 * TAG_BYTES]
+    assert tag_of_d1 == hmac.digest(k01, d, "sha256")[:TAG_BYTES]
+    assert frame[len(head) + TAG_BYTES:len(head) + 2 * TAG_BYTES] == bytes(TAG_BYTES)  # its own slot
 
 
 def test_each_rejection_reason(team):
-    roster, private = team
-    opener = Opener(roster)
+    roster, _ = team
+    o = opener(team, D[1])
     peer0 = keys.peer_key(RUN, 0)
     payload = encode(next(iter(SAMPLES.values())))
-    good = sealer(team, Member("defender", 0)).seal(peer0, payload)
-    # not a frame: the bare message, or a truncated frame
-    assert reason(opener, peer0, payload) == "unsigned"
-    assert reason(opener, peer0, good[:70]) == "unsigned"
-    # a signer outside the roster: an outsider's own key under a made-up id, a role byte that is no role
-    outsider = Sealer(Member("defender", 7), new_private_key(), 5).seal(keys.peer_key(RUN, 7), payload)
-    assert reason(opener, keys.peer_key(RUN, 7), outsider) == "unknown_signer"
-    assert reason(opener, peer0, good[:4] + b"\x02" + good[5:]) == "unknown_signer"
-    # one member speaking for another: defender 1 on defender 0's key, a defender on the world's keys
-    assert reason(opener, peer0, sealer(team, Member("defender", 1)).seal(peer0, payload)) == "wrong_signer"
-    for key in (keys.world_key(RUN), keys.obs_key(RUN, 0)):
-        assert reason(opener, key, sealer(team, Member("defender", 0)).seal(key, payload)) == "wrong_signer"
-    assert reason(opener, peer0, sealer(team, WORLD).seal(peer0, payload)) == "wrong_signer"
-    # an outsider claiming to be defender 0 (its own key), a flipped payload byte, a frame moved to another key
-    forged = Sealer(Member("defender", 0), new_private_key(), 10**12).seal(peer0, payload)
-    assert reason(opener, peer0, forged) == "bad_signature"
-    assert reason(opener, peer0, good[:-1] + bytes([good[-1] ^ 1])) == "bad_signature"
+    good = sealer(team, D[0]).seal(peer0, payload)
+    # not a frame: the bare message, a truncated frame, a frame of a 5-member run
+    assert reason(o, peer0, payload) == "unsealed"
+    assert reason(o, peer0, good[:40]) == "unsealed"
+    assert reason(o, peer0, good[:17] + b"\x00\x05" + good[19:] + bytes(TAG_BYTES)) == "unsealed"
+    # a sender outside the roster, a role byte that is no role
+    big_private = {m: new_private_key() for m in [WORLD] + [Member("defender", i) for i in range(8)]}
+    big = Roster(RUN, public_bytes(big_private[WORLD]), tuple(public_bytes(big_private[Member("defender", i)])
+                                                              for i in range(8)))
+    stranger = Sealer(Keyring.derive(Member("defender", 7), big_private[Member("defender", 7)], big), 5)
+    frame7 = stranger.seal(keys.peer_key(RUN, 7), payload)
+    frame7 = frame7[:17] + struct.pack(">H", 4) + frame7[19:19 + 4 * TAG_BYTES] + frame7[19 + 9 * TAG_BYTES:]
+    assert reason(o, keys.peer_key(RUN, 7), frame7) == "unknown_sender"
+    assert reason(o, peer0, good[:4] + b"\x02" + good[5:]) == "unknown_sender"
+    # one member speaking for another: defender 2 on defender 0's key, a defender on the world's keys
+    assert reason(o, peer0, sealer(team, D[2]).seal(peer0, payload)) == "wrong_sender"
+    for key in (keys.world_key(RUN), keys.obs_key(RUN, 1)):
+        assert reason(o, key, sealer(team, D[0]).seal(key, payload)) == "wrong_sender"
+    assert reason(o, peer0, sealer(team, WORLD).seal(peer0, payload)) == "wrong_sender"
+    # defender 2 (a member) forging defender 0's message to defender 1: it lacks K(0, 1)
+    forged = bytearray(sealer(team, D[2]).seal(keys.peer_key(RUN, 2), payload))
+    forged[5:9] = struct.pack(">I", 0)
+    assert reason(o, peer0, bytes(forged)) == "forged"
+    # an outsider with keys of its own, a flipped payload byte, a frame moved to another key or run
+    outsider = Sealer(Keyring.derive(D[0], big_private[Member("defender", 0)], big), 10**12).seal(peer0, payload)
+    outsider = outsider[:17] + struct.pack(">H", 4) + outsider[19:19 + 4 * TAG_BYTES] + outsider[19 + 9 * TAG_BYTES:]
+    assert reason(o, peer0, outsider) == "forged"
+    assert reason(o, peer0, good[:-1] + bytes([good[-1] ^ 1])) == "forged"
     other_run = keys.peer_key("another-run", 0)
-    of_other_run = sealer(team, Member("defender", 0)).seal(other_run, payload)
-    assert reason(opener, peer0, of_other_run) == "bad_signature"
-    assert reason(opener, other_run, of_other_run) == "wrong_signer"  # nobody of this run owns that key
-    tw = keys.to_world_key(RUN, 0)
-    assert reason(opener, tw, good) == "bad_signature"  # sealed for peer/0, replayed on to_world/0
-    # replay: the good frame twice
-    assert opener.unseal(peer0, good) == payload
-    assert reason(opener, peer0, good) == "replay"
-    assert private  # the fixture's keys were used above
+    of_other_run = sealer(team, D[0]).seal(other_run, payload)
+    assert reason(o, peer0, of_other_run) == "forged"
+    assert reason(o, other_run, of_other_run) == "wrong_sender"  # nobody of this run owns that key
+    assert reason(opener(team, WORLD), keys.to_world_key(RUN, 0), good) == "forged"  # moved to to_world/0
+    # replay: the good frame twice; each receiver keeps its own window
+    assert o.unseal(peer0, good) == payload
+    assert reason(o, peer0, good) == "replay"
+    assert opener(team, D[2]).unseal(peer0, good) == payload
+    assert roster.size == 4
 
 
 def test_replay_window_accepts_reordering_refuses_old_and_seen_numbers(team):
-    roster, _ = team
     key = keys.peer_key(RUN, 2)
-    me = Member("defender", 2)
-    frames = {n: Sealer(me, team[1][me], n - 1).seal(key, b"x%d" % n) for n in
+    frames = {n: sealer(team, D[2], n - 1).seal(key, b"x%d" % n) for n in
               (10, 11, 12, 9, 10 + REPLAY_WINDOW, 10 + REPLAY_WINDOW + 1)}
-    opener = Opener(roster)
-    assert opener.unseal(key, frames[12]) == b"x12"
-    assert opener.unseal(key, frames[10]) == b"x10"  # late but within the window, never seen: accepted
-    assert opener.unseal(key, frames[11]) == b"x11"
-    assert reason(opener, key, frames[10]) == "replay"
-    assert opener.unseal(key, frames[10 + REPLAY_WINDOW + 1]) == b"x%d" % (10 + REPLAY_WINDOW + 1)
-    assert reason(opener, key, frames[9]) == "replay"  # below the window: refused though never seen
-    assert opener.unseal(key, frames[10 + REPLAY_WINDOW]) == b"x%d" % (10 + REPLAY_WINDOW)
+    o = opener(team, D[0])
+    assert o.unseal(key, frames[12]) == b"x12"
+    assert o.unseal(key, frames[10]) == b"x10"  # late but within the window, never seen: accepted
+    assert o.unseal(key, frames[11]) == b"x11"
+    assert reason(o, key, frames[10]) == "replay"
+    assert o.unseal(key, frames[10 + REPLAY_WINDOW + 1]) == b"x%d" % (10 + REPLAY_WINDOW + 1)
+    assert reason(o, key, frames[9]) == "replay"  # below the window: refused though never seen
+    assert o.unseal(key, frames[10 + REPLAY_WINDOW]) == b"x%d" % (10 + REPLAY_WINDOW)
 
 
 def test_a_restarted_process_continues_above_its_old_numbers(team):
     """The edge starts numbering at the wall clock in ns: a restart's numbers are above the old ones."""
-    roster, private = team
     key = keys.to_world_key(RUN, 1)
-    me = Member("defender", 1)
-    opener = Opener(roster)
-    first = Sealer(me, private[me], 1_700_000_000_000_000_000)
+    o = opener(team, WORLD)
+    first = sealer(team, D[1], 1_700_000_000_000_000_000)
     for _ in range(5):
-        opener.unseal(key, first.seal(key, b"a"))
-    restarted = Sealer(me, private[me], 1_700_000_000_500_000_000)
-    assert opener.unseal(key, restarted.seal(key, b"b")) == b"b"
+        o.unseal(key, first.seal(key, b"a"))
+    restarted = sealer(team, D[1], 1_700_000_000_500_000_000)
+    assert o.unseal(key, restarted.seal(key, b"b")) == b"b"
 
 
-def test_sequence_number_is_in_the_signed_bytes(team):
-    roster, _ = team
+def test_sequence_number_is_in_the_authenticated_bytes(team):
     key = keys.peer_key(RUN, 0)
-    frame = sealer(team, Member("defender", 0)).seal(key, b"payload")
-    magic, role, ident, seq = struct.unpack_from(">4sBIQ", frame)
+    frame = sealer(team, D[0]).seal(key, b"payload")
+    seq = struct.unpack_from(">Q", frame, 9)[0]
     bumped = frame[:9] + struct.pack(">Q", seq + 1) + frame[17:]
-    assert reason(Opener(roster), key, bumped) == "bad_signature"
+    assert reason(opener(team, D[1]), key, bumped) == "forged"
+
+
+def test_keyring_refuses_a_key_that_is_not_the_members(team):
+    roster, private = team
+    with pytest.raises(ValueError, match="not the key of defender 1"):
+        Keyring.derive(D[1], private[D[0]], roster)
+    with pytest.raises(ValueError, match="not the key of defender 5"):
+        Keyring.derive(Member("defender", 5), private[D[0]], roster)
 
 
 def test_guard_counts_rejections_by_reason_and_passes_through_when_off(team):
-    roster, _ = team
     c = Complaints(logging.getLogger("test"))
-    guard = Guard(sealer(team, Member("defender", 0)), Opener(roster))
     key = keys.peer_key(RUN, 0)
-    frame = guard.seal(key, b"m")
+    frame = sealer(team, D[0]).seal(key, b"m")
+    guard = Guard(sealer(team, D[1]), opener(team, D[1]))
     assert guard.open_or_complain(key, frame, c) == b"m"
     assert guard.open_or_complain(key, frame, c) is None
     assert guard.open_or_complain(key, b"m", c) is None
-    assert c.by_reason == {"auth/replay": 1, "auth/unsigned": 1}
+    assert c.by_reason == {"auth/replay": 1, "auth/unsealed": 1}
     off = Guard()
     assert off.seal(key, b"m") == b"m" and off.open_or_complain(key, b"m", c) == b"m"
     with pytest.raises(ValueError):

@@ -4,14 +4,14 @@ The attacker listens first and every swarm process connects to it (so it is in t
 from the very start). Throughout the run it
 
 - replays every frame it hears, on the key it heard it on (``replay``),
-- moves every frame it hears to the world key and to peer/0 (``wrong_signer`` /
-  ``bad_signature``: a frame is bound to its key and its signer),
-- publishes well-formed but unsealed messages of every kind on every key (``unsigned``),
-- seals messages with defender 2's real key (it read the run's credentials, as a member
-  gone rogue would) on the world's keys and on defender 0's keys (``wrong_signer``:
+- moves every frame it hears to the world key, peer/0 and to_world/0 (``wrong_sender`` /
+  ``forged``: a frame is bound to its key and its sender),
+- publishes well-formed but unsealed messages of every kind on every key (``unsealed``),
+- seals messages with defender 2's real keys (it read the run's credentials, as a member
+  gone rogue would) on the world's keys and on defender 0's keys (``wrong_sender``:
   one member speaking for another),
-- seals messages as "defender 0" with a key of its own (``bad_signature``) and as a
-  defender id outside the roster (``unknown_signer``).
+- seals messages as "defender 0" and as "the world" with keys of its own (``forged``) and
+  as a defender id outside the roster (``unknown_sender``).
 
 The run must replay the clean in-process run digest for digest, every process must exit 0,
 and the receivers must have counted each kind of rejection.
@@ -25,7 +25,10 @@ import threading
 import time
 
 from protocol import keys
-from protocol.auth import Member, Sealer, new_private_key, private_from_bytes
+import json
+import os
+
+from protocol.auth import Keyring, Member, Roster, Sealer, private_from_bytes
 from protocol.codec import decode, encode
 from protocol.transport import ZenohConfig
 from protocol.zenoh_bus import ZenohBus
@@ -54,16 +57,15 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
     run_id = unique_run_id("auth")
     port = swarm.free_port()
     ready, stop = threading.Event(), threading.Event()
-    sent: dict[str, int] = {"replay": 0, "moved": 0, "unsigned": 0, "rogue": 0, "outsider": 0}
-    key_path = tmp_path / run_id / "credentials" / "defender_2.key"
+    sent: dict[str, int] = {"replay": 0, "moved": 0, "unsealed": 0, "rogue": 0, "outsider": 0}
+    creds = tmp_path / run_id / "credentials"
     P = keys.prefix(run_id)
 
     async def attack():
-        rng_key = new_private_key()
-        impostor = Sealer(Member("defender", 0), rng_key, 1)  # claims to be defender 0, holds another key
-        fake_world = Sealer(Member("world", 0), rng_key, 1)  # claims to be the world
-        stranger = Sealer(Member("defender", 9), rng_key, 1)  # not in the roster of 3
-        rogue = None
+        def made_up(member: Member) -> Sealer:  # a member's name, keys of our own
+            return Sealer(Keyring(member, roster, tuple(os.urandom(32) for _ in range(N + 1))), 1)
+
+        roster = rogue = None
         async with ZenohBus(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",))) as bus:
             heard = await bus.subscribe(keys.run_wildcard(run_id))
             ready.set()
@@ -87,7 +89,7 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
                     sent["replay"] += 1
                     ch = key.split("/")[3]
                     sent[f"heard {ch}"] = sent.get(f"heard {ch}", 0) + 1
-                    for other in (f"{P}/world", f"{P}/peer/0"):
+                    for other in (f"{P}/world", f"{P}/peer/0", f"{P}/to_world/0"):
                         if other != key:
                             await pub(other, frame)
                             sent["moved"] += 1
@@ -96,19 +98,24 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
                     continue  # replay promptly; forge now and then
                 for key, payload in forgeries[::5]:
                     await pub(key, payload)
-                    sent["unsigned"] += 1
-                if rogue is None and key_path.exists():
-                    rogue = Sealer(Member("defender", 2), private_from_bytes(bytes.fromhex(key_path.read_text())),
-                                   time.time_ns())
-                if rogue is not None:
-                    for key, payload in forgeries[::7]:
-                        await pub(key, rogue.seal(key, payload))
-                        sent["rogue"] += 1
+                    sent["unsealed"] += 1
+                if rogue is None and (creds / "roster.json").exists():  # written last, atomically
+                    roster = Roster.from_doc(json.loads((creds / "roster.json").read_text()))
+                    d2 = private_from_bytes(bytes.fromhex((creds / "defender_2.key").read_text()))
+                    rogue = Sealer(Keyring.derive(Member("defender", 2), d2, roster), time.time_ns())
+                    impostor, fake_world = made_up(Member("defender", 0)), made_up(Member("world", 0))
+                    stranger = made_up(Member("defender", 9))  # not in the roster of 3
+                if rogue is None:
+                    continue
+                for key, payload in forgeries[::7]:
+                    await pub(key, rogue.seal(key, payload))
+                    sent["rogue"] += 1
                 for key, payload in forgeries[3::11]:
                     await pub(f"{P}/peer/0", impostor.seal(f"{P}/peer/0", payload))
+                    await pub(f"{P}/to_world/0", impostor.seal(f"{P}/to_world/0", payload))
                     await pub(f"{P}/peer/9", stranger.seal(f"{P}/peer/9", payload))
                     await pub(f"{P}/world", fake_world.seal(f"{P}/world", payload))
-                    sent["outsider"] += 3
+                    sent["outsider"] += 4
 
     th = threading.Thread(target=lambda: asyncio.run(asyncio.wait_for(attack(), 90)), daemon=True)
     th.start()
@@ -123,18 +130,16 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
     assert summary["record_digests"] == [r["record_digest"] for r in ref]
     assert all(code == 0 for code in summary["defender_exit_codes"].values())
     assert all(v > 0 for v in sent.values()), sent
-    import json
     recs = json.loads((tmp_path / run_id / "results.json").read_text())
     world = {}
     for r in recs:
         for reason, n in r["garbage_by_reason"].items():
             world[reason] = world.get(reason, 0) + n
-    for reason in ("auth/replay", "auth/unsigned", "auth/wrong_signer"):
+    for reason in ("auth/replay", "auth/unsealed", "auth/wrong_sender", "auth/forged"):
         assert world.get(reason, 0) > 0, (world, sent)
     for i, s in summary["defender_stats"].items():
         got = s["invalid_by_reason"]
-        for reason in ("auth/replay", "auth/unsigned", "auth/wrong_signer", "auth/bad_signature",
-                       "auth/unknown_signer"):
+        for reason in ("auth/replay", "auth/unsealed", "auth/wrong_sender", "auth/forged", "auth/unknown_sender"):
             assert got.get(reason, 0) > 0, (i, got)
         assert not any(k.startswith(("decode", "core")) for k in got), (i, got)  # nothing unsealed got through
     assert decode  # (imported for readers: every forgery above decodes as a valid message)
