@@ -50,6 +50,7 @@ import hashlib
 import hmac
 import struct
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
@@ -176,6 +177,7 @@ class Roster:
         return cls(doc["run_id"], world, defenders)
 
 
+@lru_cache(maxsize=4096)
 def key_owner(key: str, run_id: str) -> Member | None:
     """The member of run ``run_id`` that may publish on ``key`` (module doc, rule 3); None if
     nobody may (also for any key of another run)."""
@@ -215,6 +217,11 @@ class Keyring:
             info = f"dpdp-auth-v2|{roster.run_id}|{lo}|{hi}".encode()
             pair.append(HKDF(algorithm=hashes.SHA256(), length=32, salt=None, info=info).derive(shared))
         return cls(member, roster, tuple(pair))
+
+
+@lru_cache(maxsize=4096)
+def _member(role: int, ident: int) -> Member:
+    return Member(_ROLE_NAMES[role], ident)
 
 
 def _digest(head: bytes, key: str, payload: bytes) -> bytes:
@@ -284,7 +291,7 @@ class Opener:
             raise AuthRejected("unsealed", f"a seal of {n} tags, the run has {self._n} members")
         if role not in _ROLE_NAMES or (role == 0 and ident != 0):
             raise AuthRejected("unknown_sender", f"role {role} id {ident}")
-        sender = Member(_ROLE_NAMES[role], ident)
+        sender = _member(role, ident)
         if not self._roster.has(sender):
             raise AuthRejected("unknown_sender", f"{sender} is not in the roster of run {self._roster.run_id}")
         owner = key_owner(key, self._roster.run_id)
