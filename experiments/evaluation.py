@@ -16,18 +16,18 @@ Policies (``PolicySpec.name``):
 
 Evaluation scenarios are ``worldsim.scenario.episode_scenario(world, seed, k)`` with the
 evaluation seed (default 1, apart from the data set's seed 0), for a team of
-``n_defenders``; every policy sees the same scenarios. Work is spread over worker
-processes (spawned) in fixed chunks, so results do not depend on the worker count.
+``n_defenders``; every policy sees the same scenarios. Work goes to an executor
+(``experiments.executor``: this process, a local pool or a Dask cluster) in fixed chunks
+whose results are put back in submission order, so results do not depend on the executor.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Callable, Literal
+from typing import Annotated, Callable, Literal, Sequence
 
 import numpy as np
 
@@ -48,10 +48,12 @@ from worldsim.scenario import Scenario, episode_scenario, load_scenario
 from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
 
 from .artifacts import encoding_of, load_model_for, resolve_model_path
+from .executor import InProcess, make_executor, map_ordered
 from .inprocess import run_episode
+from .progress import Progress
 from .rollout import teacher_episode, teacher_plans
 
-__all__ = ["CENTRAL", "REPLANNING", "PolicySpec", "success_of", "solve_file", "SeenLabels", "ExpertLabels",
+__all__ = ["CENTRAL", "REPLANNING", "PolicySpec", "success_of", "successes_of", "solve_file", "SeenLabels", "ExpertLabels",
            "forget_model"]
 
 CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
@@ -219,20 +221,37 @@ def _chunk(args) -> list[float]:
     return [_one(spec, world, seed, k) for k in range(start, stop)]
 
 
+def _resolved(spec: PolicySpec) -> PolicySpec:
+    if spec.name == "dsl" and spec.labels == "network":
+        return dataclasses.replace(spec, model_path=str(resolve_model_path(spec.observation, spec.model_path).resolve()))
+    return spec
+
+
+def successes_of(cells: Sequence[tuple[PolicySpec, WorldParams, int]], n_scenarios: int,
+                 executor: Executor | None = None, progress: Progress | None = None,
+                 chunk: int = 50) -> list[np.ndarray]:
+    """Per-scenario success % of every cell (policy, world, seed) on evaluation scenarios
+    0..n-1: all cells' chunks go to ``executor`` at once (``experiments.executor``; None:
+    this process), and come back in submission order."""
+    jobs = [(_resolved(spec), world, seed, s, min(s + chunk, n_scenarios))
+            for spec, world, seed in cells for s in range(0, n_scenarios, chunk)]
+    parts = map_ordered(executor or InProcess(), _chunk, jobs, progress, sizes=[j[4] - j[3] for j in jobs])
+    per_cell = -(-n_scenarios // chunk)
+    return [np.array([v for p in parts[i * per_cell:(i + 1) * per_cell] for v in p], dtype=np.float64)
+            for i in range(len(cells))]
+
+
 def success_of(spec: PolicySpec, n_scenarios: int, seed: int = 1, world: WorldParams = WorldParams(),
-               n_defenders: int | None = None, workers: int = 1, chunk: int = 50) -> np.ndarray:
-    """Per-scenario success % of ``spec`` on evaluation scenarios 0..n-1."""
+               n_defenders: int | None = None, workers: int = 1, chunk: int = 50,
+               executor: Executor | None = None) -> np.ndarray:
+    """Per-scenario success % of ``spec`` on evaluation scenarios 0..n-1 (on ``executor``,
+    or on a pool of ``workers`` processes opened for this call)."""
     if n_defenders is not None:
         world = world.for_team(n_defenders)
-    if spec.name == "dsl" and spec.labels == "network":
-        spec = dataclasses.replace(spec, model_path=str(resolve_model_path(spec.observation, spec.model_path).resolve()))
-    jobs = [(spec, world, seed, s, min(s + chunk, n_scenarios)) for s in range(0, n_scenarios, chunk)]
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            parts = list(pool.map(_chunk, jobs))
-    else:
-        parts = [_chunk(j) for j in jobs]
-    return np.array([v for p in parts for v in p], dtype=np.float64)
+    if executor is not None:
+        return successes_of([(spec, world, seed)], n_scenarios, executor, chunk=chunk)[0]
+    with make_executor(workers if -(-n_scenarios // chunk) > 1 else 1) as ex:
+        return successes_of([(spec, world, seed)], n_scenarios, ex, chunk=chunk)[0]
 
 
 def solve_file(path: str, policy: str, one_intruder_per_segment: bool = True) -> dict:

@@ -17,6 +17,8 @@ labelled zones) then captures little; the bias trades precision for recall.
 
 from __future__ import annotations
 
+import copy
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +32,11 @@ from worldsim.scenario import episode_scenario
 from worldsim.world_core import EpisodeConfig
 
 from .dataset import DatasetConfig, generate_dataset, load_dataset
+from .evaluation import _model, forget_model
+from .executor import InProcess, map_ordered
 from .inprocess import run_episode
 from .label_metrics import zone_metrics
+from .progress import Progress
 from .provenance import file_digest
 from .report import Figure, Panel, Series, Table
 
@@ -62,37 +67,50 @@ def zone_label_table(mode: str, model: MLCSefron, model_path: Path, data_path: P
                         "label_accuracy": round(m.label_accuracy, 6)})
 
 
+def _bias_chunk(args) -> list[float]:
+    """DSL success of episodes start..stop-1 with the model at ``path`` at decision bias ``bias``
+    (the paper's pipeline deciding once at t = 0, neighbour weight ``alpha``)."""
+    path, mode, bias, alpha, seed, start, stop = args
+    model = copy.copy(_model(path, mode, False))  # the cached network, with this bias
+    model.decision_bias_ms = bias
+    m = OBSERVATION_ZONES[mode]
+    settings = DefenderSettings(zones=m, decision=DecisionSettings(pipeline="paper", alpha=alpha))
+    return [run_episode(episode_scenario(WorldParams(), seed, k), model,
+                        EpisodeConfig(seed=seed, episode=k, sensing_zones=m, replan_s=0.0, replan_on_sight=False),
+                        settings).success for k in range(start, stop)]
+
+
 def operating_point_table(mode: str, model: MLCSefron, model_path: Path, biases: list[float],
                           validation_seed: int = 2, validation_scenarios: int = 1000,
-                          dsl_episodes: int = 100) -> tuple[Table, float]:
-    """The bias sweep of ``model`` (module doc); returns the table and the chosen bias (ms)."""
+                          dsl_episodes: int = 100, executor: Executor | None = None,
+                          progress: bool | None = None, chunk: int = 25) -> tuple[Table, float]:
+    """The bias sweep of ``model`` (module doc); returns the table and the chosen bias (ms).
+    The DSL episodes run on ``executor`` (``experiments.executor``; None: this process)."""
     # the views the paper's pipeline decides on: t = 0 only (the paper's data), whatever the training data
     ds = generate_dataset(DatasetConfig(n_scenarios=validation_scenarios, n_train=0, seed=validation_seed,
                                         replan_s=0.0, replan_on_sight=False), (mode,))[mode]
-    m = OBSERVATION_ZONES[mode]
     # the bias only moves the decision, not the spikes: decide on grid steps, as predict does
     steps = np.round(model.first_spike_times(ds.X_test) / model.params.dt).astype(np.int64)
-    saved_bias = model.decision_bias_ms
+    alphas = (0.0, 0.5)
+    path = str(Path(model_path).resolve())
+    jobs = [(path, mode, float(b), alpha, validation_seed, s, min(s + chunk, dsl_episodes))
+            for b in biases for alpha in alphas for s in range(0, dsl_episodes, chunk)]
+    with Progress(dsl_episodes * len(biases) * len(alphas), f"operating-point {mode}: DSL episodes",
+                  enabled=progress, delay_s=3.0) as bar:
+        try:
+            parts = map_ordered(executor or InProcess(), _bias_chunk, jobs, bar, sizes=[j[6] - j[5] for j in jobs])
+        finally:
+            forget_model(path)  # this process's copy (the file may be rewritten with the chosen bias)
+    per_cell = -(-dsl_episodes // chunk)
+    dsl = [float(np.mean([v for p in parts[i * per_cell:(i + 1) * per_cell] for v in p]))
+           for i in range(len(biases) * len(alphas))] if dsl_episodes else []
     rows = []
-    try:
-        for b in biases:
-            model.decision_bias_ms = b
-            labels = decide(steps, model.params.steps(b))
-            zm = zone_metrics(ds.Y_test, labels)
-            row = [b, zm.label_accuracy, float(zm.f1.mean()), micro_f1(ds.Y_test, labels)]
-            for alpha in (0.0, 0.5):
-                if dsl_episodes:
-                    s = [run_episode(episode_scenario(WorldParams(), validation_seed, k), model,
-                                     EpisodeConfig(seed=validation_seed, episode=k, sensing_zones=m, replan_s=0.0,
-                                                   replan_on_sight=False),
-                                     DefenderSettings(zones=m, decision=DecisionSettings(pipeline="paper", alpha=alpha))).success
-                         for k in range(dsl_episodes)]
-                    row.append(float(np.mean(s)))
-                else:
-                    row.append("")
-            rows.append(row)
-    finally:
-        model.decision_bias_ms = saved_bias
+    for n, b in enumerate(biases):
+        labels = decide(steps, model.params.steps(b))
+        zm = zone_metrics(ds.Y_test, labels)
+        row = [b, zm.label_accuracy, float(zm.f1.mean()), micro_f1(ds.Y_test, labels)]
+        row += dsl[n * len(alphas):(n + 1) * len(alphas)] if dsl_episodes else [""] * len(alphas)
+        rows.append(row)
     best = max(rows, key=lambda r: (r[3], -r[0]))[0]
     table = Table(f"operating_point_{mode}", f"Decision bias of the {mode}-observation MLC-SEFRON "
                   f"(validation seed {validation_seed})",

@@ -21,17 +21,22 @@ Studies: ``table1`` (paper Table I), ``table2`` (Table II), ``scalability`` (Fig
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
+from typing import Mapping, TypeVar
 
 import numpy as np
 
 from protocol.errors import ConfigError
+from protocol.geometry import check_observation
+from worldsim.params import WorldParams
 
 from .artifacts import load_model_for, resolve_model_path
-from .evaluation import PolicySpec, success_of
+from .evaluation import PolicySpec, successes_of
+from .progress import Progress
 from .report import Figure, Panel, Series, Table, mean_3sigma, provenance
 
-__all__ = ["StudySettings", "PAPER", "ONCE", "table1", "table2", "scalability", "alpha_sweep", "priority_sweep",
+__all__ = ["Cell", "StudySettings", "PAPER", "ONCE", "table1", "table2", "scalability", "alpha_sweep", "priority_sweep",
            "ablation", "faults"]
 
 MODES = ("full", "partial")
@@ -39,21 +44,39 @@ MODES = ("full", "partial")
 ONCE = {"replan_s": 0.0, "replan_on_sight": False}
 #: The paper's pipeline as the paper runs it: labels gate the tasks, its cost, t = 0 only.
 PAPER = {"pipeline": "paper", **ONCE}
+#: A study's progress bar appears once it has run this long, s.
+PROGRESS_DELAY_S = 3.0
+K = TypeVar("K")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One cell of a study: ``spec`` on the evaluation scenarios of ``seed`` (None: the
+    study's) with a team of ``n_defenders`` (None: the world's)."""
+
+    spec: PolicySpec
+    n_defenders: int | None = None
+    seed: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
 class StudySettings:
-    """What every study shares: ``episodes`` evaluation scenarios of seed ``seed``, the
-    MLC-SEFRON file per observation mode (``models``; empty: the shipped ones) and the
-    number of worker processes."""
+    """What every study shares: ``episodes`` evaluation scenarios of seed ``seed`` in
+    ``world`` (its team size is the default of every cell), the MLC-SEFRON file per
+    observation mode (``models``; empty: the shipped ones), the executor that runs the
+    scenarios (``experiments.executor``; None: this process) and whether to show progress
+    on stderr (None: when stderr is a terminal; it appears after a few seconds)."""
 
     episodes: int
     seed: int = 1
     models: dict[str, str | None] = field(default_factory=dict)
-    workers: int = 1
+    executor: Executor | None = None
+    world: WorldParams = WorldParams()
+    progress: bool | None = None
+    label: str = "study"
 
     def __post_init__(self) -> None:
-        for name, low in (("episodes", 1), ("seed", 0), ("workers", 1)):
+        for name, low in (("episodes", 1), ("seed", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"--{name}: must be an integer >= {low}, got {value!r}")
@@ -72,16 +95,36 @@ class StudySettings:
         labels = changes.get("labels", "network")
         return PolicySpec("dsl", mode, self.model(mode) if labels == "network" else "", **changes)
 
+    def team(self, n_defenders: int | None) -> WorldParams:
+        """The study's world with a team of ``n_defenders`` (None: the world's own)."""
+        return self.world if n_defenders is None else self.world.for_team(n_defenders)
+
+    def successes(self, cells: Mapping[K, PolicySpec | Cell]) -> dict[K, np.ndarray]:
+        """Per-scenario success % of every cell, all cells run at once on the executor;
+        the keys of ``cells`` in their order."""
+        cells = {k: c if isinstance(c, Cell) else Cell(c) for k, c in cells.items()}
+        worlds = {k: self.team(c.n_defenders) for k, c in cells.items()}
+        for k, c in cells.items():
+            check_observation(c.spec.observation if c.spec.name == "dsl" else "", worlds[k].n_segments)
+        triples = [(c.spec, worlds[k], self.seed if c.seed is None else c.seed) for k, c in cells.items()]
+        with Progress(len(triples) * self.episodes, f"{self.label}: {len(triples)} cells x {self.episodes} scenarios",
+                      enabled=self.progress, delay_s=PROGRESS_DELAY_S) as bar:
+            values = successes_of(triples, self.episodes, self.executor, bar)
+        return dict(zip(cells, values))
+
+    def means(self, cells: Mapping[K, PolicySpec | Cell]) -> dict[K, float]:
+        """Mean success % of every cell (``successes``)."""
+        return {k: float(v.mean()) for k, v in self.successes(cells).items()}
+
     def success(self, spec: PolicySpec, n_defenders: int | None = None, seed: int | None = None) -> np.ndarray:
-        return success_of(spec, self.episodes, self.seed if seed is None else seed, n_defenders=n_defenders,
-                          workers=self.workers)
+        return self.successes({0: Cell(spec, n_defenders, seed)})[0]
 
     def mean(self, spec: PolicySpec, n_defenders: int | None = None, seed: int | None = None) -> float:
         return float(self.success(spec, n_defenders, seed).mean())
 
     def provenance(self, **fields) -> dict:
         models = {mode: resolve_model_path(mode, self.models.get(mode)) for mode in MODES}
-        return provenance(models, episodes=self.episodes, seed=self.seed, **fields)
+        return provenance(models, episodes=self.episodes, seed=self.seed, world=self.world.to_dict(), **fields)
 
 
 def _defaults() -> dict:
@@ -94,13 +137,15 @@ def _defaults() -> dict:
 def table1(s: StudySettings) -> Table:
     """Expert vs the paper's DSL (without / with the neighbour effect) vs the priority DSL
     and its all-seen control, both observation modes (paper Table I)."""
-    expert, optimum = s.mean(PolicySpec("expert")), s.mean(PolicySpec("optimal"))
+    cells = {"expert": PolicySpec("expert"), "optimum": PolicySpec("optimal")}
+    for mode in MODES:
+        cells |= {(mode, "paper"): s.dsl(mode, **PAPER, alpha=0.0), (mode, "paper_nb"): s.dsl(mode, **PAPER),
+                  (mode, "dsl"): s.dsl(mode), (mode, "seen"): s.dsl(mode, labels="seen")}
+    m = s.means(cells)
+    expert, optimum = m["expert"], m["optimum"]
     rows = []
     for mode in MODES:
-        paper = s.mean(s.dsl(mode, **PAPER, alpha=0.0))
-        paper_nb = s.mean(s.dsl(mode, **PAPER))
-        dsl = s.mean(s.dsl(mode))
-        seen = s.mean(s.dsl(mode, labels="seen"))
+        paper, paper_nb, dsl, seen = (m[mode, k] for k in ("paper", "paper_nb", "dsl", "seen"))
         rows.append([f"{mode} observation", expert, paper, paper_nb, dsl, seen, dsl - seen, 100 * dsl / expert,
                      optimum])
     d = _defaults()
@@ -127,7 +172,8 @@ def table2(s: StudySettings) -> Table:
              ("Paper DSL + nb, full observation", s.dsl("full", **PAPER)),
              ("Paper DSL + nb, partial observation", s.dsl("partial", **PAPER)),
              ("Exact optimum (t = 0)", PolicySpec("optimal"))]
-    rows = [[label, *mean_3sigma(s.success(spec))] for label, spec in cells]
+    success = s.successes(dict(cells))
+    rows = [[label, *mean_3sigma(success[label])] for label, _ in cells]
     return Table("table2", f"Table II: success % (mean, 3 sigma) over {s.episodes} runs (seed {s.seed})",
                  ["policy", "mean success %", "3 sigma"], rows,
                  "DSL = the priority pipeline re-deciding over time (Table I); the re-deciding expert plans at the same "
@@ -138,12 +184,12 @@ def scalability(s: StudySettings, teams: list[int]) -> Table:
     for size in teams:
         if size < 1:
             raise ConfigError(f"--teams: a team needs at least one defender, got {size}")
-    rows = []
-    for size in teams:
-        row = [size, s.mean(PolicySpec("expert"), size), s.mean(PolicySpec("optimal"), size)]
-        for mode in ("partial", "full"):
-            row += [s.mean(s.dsl(mode), size), s.mean(s.dsl(mode, labels="seen"), size)]
-        rows.append(row)
+        s.team(size)  # a team larger than the circle is an error now, not after the smaller teams ran
+    specs = [PolicySpec("expert"), PolicySpec("optimal")]
+    for mode in ("partial", "full"):
+        specs += [s.dsl(mode), s.dsl(mode, labels="seen")]
+    m = s.means({(size, i): Cell(spec, size) for size in teams for i, spec in enumerate(specs)})
+    rows = [[size, *(m[size, i] for i in range(len(specs)))] for size in teams]
     panels = tuple(Panel(0, (Series(1, "Expert (STMTA)"), Series(col, "DSL (trained with 5)", "-s"),
                              Series(col + 1, "same pipeline, all seen", "--", color="gray"),
                              Series(2, "Exact optimum", ":", color="black")), "defenders",
@@ -158,7 +204,8 @@ def scalability(s: StudySettings, teams: list[int]) -> Table:
 def alpha_sweep(s: StudySettings, alphas: list[float]) -> Table:
     """The neighbour-effect weight in both pipelines (the paper's at t = 0, the priority one re-deciding)."""
     cells = [[s.dsl(mode, alpha=a, **extra) for extra in (PAPER, {}) for mode in ("partial", "full")] for a in alphas]
-    rows = [[a] + [s.mean(spec) for spec in specs] for a, specs in zip(alphas, cells)]
+    m = s.means({(n, i): spec for n, specs in enumerate(cells) for i, spec in enumerate(specs)})
+    rows = [[a] + [m[n, i] for i in range(len(specs))] for n, (a, specs) in enumerate(zip(alphas, cells))]
     best = {name: rows[int(np.argmax([(r[i] + r[i + 1]) / 2 for r in rows]))][0]
             for i, name in ((1, "paper"), (3, "priority"))}
     figure = Figure((Panel(0, (Series(1, "paper, partial"), Series(2, "paper, full", "-s"),
@@ -181,21 +228,27 @@ def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float
             s.dsl("partial", bonus=b, urgency=u)
     for replan_s, sight in replans:
         s.dsl("partial", replan_s=replan_s, replan_on_sight=sight)
-    rows = []
 
-    def row(bonus, urgency, replan_s, sight):
-        knobs = {"bonus": bonus, "urgency": urgency, "replan_s": replan_s, "replan_on_sight": sight}
-        net = [s.mean(s.dsl(mode, **knobs)) for mode in ("partial", "full")]
-        seen = [s.mean(s.dsl(mode, labels="seen", **knobs)) for mode in ("partial", "full")]
-        return [bonus, urgency, replan_s, str(sight), *net, float(np.mean(net)), *seen, float(np.mean(seen))]
+    def rows_of(settings: list[tuple[float, float, float, bool]]) -> list[list]:
+        """One row per (bonus, urgency, replan_s, on sight), all run as one batch."""
+        cells = {}
+        for n, (bonus, urgency, replan_s, sight) in enumerate(settings):
+            knobs = {"bonus": bonus, "urgency": urgency, "replan_s": replan_s, "replan_on_sight": sight}
+            for mode in ("partial", "full"):
+                cells[n, "net", mode] = s.dsl(mode, **knobs)
+                cells[n, "seen", mode] = s.dsl(mode, labels="seen", **knobs)
+        m = s.means(cells)
+        out = []
+        for n, (bonus, urgency, replan_s, sight) in enumerate(settings):
+            net = [m[n, "net", mode] for mode in ("partial", "full")]
+            seen = [m[n, "seen", mode] for mode in ("partial", "full")]
+            out.append([bonus, urgency, replan_s, str(sight), *net, float(np.mean(net)), *seen, float(np.mean(seen))])
+        return out
 
-    for u in urgencies:
-        for b in bonuses:
-            rows.append(row(b, u, d["replan_s"], d["replan_on_sight"]))
+    rows = rows_of([(b, u, d["replan_s"], d["replan_on_sight"]) for u in urgencies for b in bonuses])
     best = max(rows, key=lambda r: r[6])
-    for replan_s, sight in replans:
-        if (replan_s, str(sight)) != (best[2], best[3]):
-            rows.append(row(best[0], best[1], replan_s, sight))
+    rows += rows_of([(best[0], best[1], replan_s, sight) for replan_s, sight in replans
+                     if (replan_s, str(sight)) != (best[2], best[3])])
     chosen = max(rows, key=lambda r: r[6])
     return Table("priority_sweep", f"Priority pipeline: score weights and decision times ({s.episodes} validation "
                  f"scenarios, seed {s.seed})",
@@ -208,23 +261,26 @@ def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float
 
 def ablation(s: StudySettings) -> Table:
     """The same pipelines with four sources of zone labels, both modes."""
-    expert, optimum = s.mean(PolicySpec("expert")), s.mean(PolicySpec("optimal"))
     variants = [("paper, t = 0, alpha 0", {**PAPER, "alpha": 0.0}), ("paper, t = 0, nb", PAPER),
                 ("priority, t = 0", ONCE), ("priority, re-deciding", {}),
                 ("priority, re-deciding, no urgency", {"urgency": 0.0})]
     sources = [("network", {}), ("network 0/1", {"confidence": "hard"}), ("all seen", {"labels": "seen"}),
                ("expert", {"labels": "expert"})]
+
+    def applicable(extra, src) -> bool:
+        return not (extra.get("pipeline") == "paper" and src.get("confidence") == "hard")  # the paper's is 0/1
+
+    cells = {"expert": PolicySpec("expert"), "optimum": PolicySpec("optimal")}
+    for mode in MODES:
+        cells[mode, "replan"] = PolicySpec("expert-replan", mode)
+        cells |= {(mode, v, i): s.dsl(mode, **extra, **src) for v, (_, extra) in enumerate(variants)
+                  for i, (_, src) in enumerate(sources) if applicable(extra, src)}
+    m = s.means(cells)
     rows = []
     for mode in MODES:
-        replan = s.mean(PolicySpec("expert-replan", mode))
-        for name, extra in variants:
-            cells = []
-            for _, src in sources:
-                if extra.get("pipeline") == "paper" and src.get("confidence") == "hard":
-                    cells.append(float("nan"))  # the paper's pipeline always uses 0/1 labels
-                    continue
-                cells.append(s.mean(s.dsl(mode, **extra, **src)))
-            rows.append([mode, name, *cells, cells[0] - cells[2], expert, replan, optimum])
+        for v, (name, extra) in enumerate(variants):
+            row = [m.get((mode, v, i), float("nan")) for i in range(len(sources))]  # nan: not applicable
+            rows.append([mode, name, *row, row[0] - row[2], m["expert"], m[mode, "replan"], m["optimum"]])
     header = ["observation", "pipeline", "MLC-SEFRON (soft)", "MLC-SEFRON (0/1)", "all seen", "expert labels",
               "learning gain", "expert (t = 0)", "expert (re-deciding)", "optimum"]
     return Table("ablation", f"DSL with four sources of zone labels, success % over {s.episodes} scenarios "
@@ -241,11 +297,13 @@ def faults(s: StudySettings, mode: str, losses: list[float], latencies_ms: list[
     sweeps = [("loss", "loss", losses, lambda v: {"loss": v}),
               ("latency_ms", "latency (ms)", latencies_ms, lambda v: {"round_s": v / 1000.0}),
               ("crashes", "defenders killed", crashes, lambda v: {"kills": v})]
+    cells = {(key, n, k): Cell(replace(base, **change(v)), seed=s.seed + k)
+             for key, _, values, change in sweeps for n, v in enumerate(values) for k in range(seeds)}
+    m = s.means(cells)
     rows = []
-    for key, _, values, change in sweeps:
-        for v in values:
-            spec = replace(base, **change(v))
-            per_seed = [s.mean(spec, seed=s.seed + k) for k in range(seeds)]
+    for key, _, values, _ in sweeps:
+        for n, v in enumerate(values):
+            per_seed = [m[key, n, k] for k in range(seeds)]
             rows.append([key, v, float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed)])
     panels = tuple(Panel(1, (Series(2, yerr=3),), label, f"DSL success % ({mode})" if n == 0 else "",
                          where=lambda r, key=key: r[0] == key, legend=False)

@@ -27,9 +27,12 @@ import math
 
 import numpy as np
 
+from .errors import ConfigError
+
 __all__ = [
     "OBSERVATION_ZONES",
     "MODE_OF_ZONES",
+    "check_observation",
     "FEASIBILITY_TOL",
     "leg_feasible",
     "arc_from_angle",
@@ -49,6 +52,24 @@ __all__ = [
 #: for partial observation; all 36 for full), and the mode of a zone count.
 OBSERVATION_ZONES = {"partial": 15, "full": 36}
 MODE_OF_ZONES = {m: mode for mode, m in OBSERVATION_ZONES.items()}
+
+
+def check_observation(mode: str, n_segments: int) -> None:
+    """Raise ``ConfigError`` unless a defender observing in ``mode`` fits a circle of
+    ``n_segments``.
+
+    Partial observation is 15 zones around the defender whatever the circle (on 72
+    segments they span 75 degrees, not 150; the network is not retrained). Full observation
+    means every segment, and its network has 2 x 36 inputs: it serves only the paper's
+    36-segment circle. ``mode`` "" (a centralised policy) fits every circle.
+    """
+    if mode == "full" and n_segments != OBSERVATION_ZONES["full"]:
+        raise ConfigError(f"full observation sees all {n_segments} segments, but the full-observation network has "
+                          f"{OBSERVATION_ZONES['full']} zones (the paper's {OBSERVATION_ZONES['full']}-segment circle); "
+                          f"use --observation partial or --segments {OBSERVATION_ZONES['full']}")
+    if mode == "partial" and n_segments < OBSERVATION_ZONES["partial"]:
+        raise ConfigError(f"partial observation sees {OBSERVATION_ZONES['partial']} zones, more than the "
+                          f"{n_segments} segments of the circle")
 
 #: Slack, in seconds, when comparing a travel time with a time budget (float round-off).
 FEASIBILITY_TOL = 1e-9

@@ -31,7 +31,8 @@ class WorldParams:
     """The d-PDP world and its scenario distribution.
 
     Attributes:
-        n_segments: segments of the unit circle (paper: 36).
+        n_segments: segments of the unit circle (paper: 36; ``--segments``). A team larger
+            than 36 needs a larger circle: defenders start in distinct segments.
         n_defenders: team size (paper: 5).
         arrival_rate: Poisson rate of intruder arrivals, 1/s (paper: 4).
         horizon: length of the arrival window, s (paper: 8).
@@ -42,7 +43,7 @@ class WorldParams:
             radius 1 + intruder_speed * t_j so that it reaches the perimeter at t_j.
     """
 
-    n_segments: Annotated[int, Bounds(ge=2, le=1_000_000)] = 36
+    n_segments: Annotated[int, Bounds(ge=3, le=1_000_000)] = 36
     n_defenders: Annotated[int, Bounds(ge=1, le=1_000_000)] = 5
     arrival_rate: _Positive = 4.0
     horizon: _Positive = 8.0
@@ -57,14 +58,14 @@ class WorldParams:
     def _check(self) -> None:
         if self.distinct_defender_segments and self.n_defenders > self.n_segments:
             raise ConfigError(
-                f"n_defenders={self.n_defenders} distinct defenders do not fit in {self.n_segments} segments"
+                f"n_defenders={self.n_defenders} distinct defenders do not fit in {self.n_segments} segments: "
+                f"a team of {self.n_defenders} needs --segments {self.n_defenders} or more"
             )
 
     def for_team(self, n_defenders: int) -> "WorldParams":
-        """The same world with another team size; teams larger than the circle share segments."""
-        return dataclasses.replace(self, n_defenders=n_defenders,
-                                   distinct_defender_segments=self.distinct_defender_segments
-                                   and n_defenders <= self.n_segments)
+        """The same world with another team size (a team larger than the circle is a
+        ``ConfigError``, unless the world lets defenders share segments)."""
+        return dataclasses.replace(self, n_defenders=n_defenders)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "WorldParams":

@@ -7,7 +7,8 @@ validated once (``RunConfig.from_doc``): a bad value is one ``ConfigError`` line
 the field, before any process starts.
 
 ``add_endpoint_flags`` / ``zenoh_of``: one process's own Zenoh endpoints.
-``add_study_flags``: what every paper study takes (scenarios, seed, models, workers).
+``add_study_flags``: what every paper study takes (scenarios, seed, models, ``--segments``,
+and the executor group: ``--workers`` / ``--dask ADDRESS`` / ``--progress``).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from worldsim.params import WorldParams
 from ..run_config import RunConfig
 
 __all__ = ["add_run_flags", "run_config_from_args", "add_endpoint_flags", "with_endpoints", "add_study_flags",
-           "run_study", "floats", "ints"]
+           "add_executor_flags", "executor_of", "add_world_flags", "world_of", "run_study", "floats", "ints"]
 
 
 def _kill_spec(text: str) -> tuple[int, float]:
@@ -53,7 +54,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="run config file (run.json from a launcher, or .toml with the same keys); "
                                     "the flags below override its keys")
     p.add_argument("--run-id", help="run id ([A-Za-z0-9_.-]{1,64}; default swarm-<date>-<time>-<pid>)")
-    p.add_argument("--defenders", type=int, help="team size N (default 5)")
+    p.add_argument("--defenders", type=int, help="team size N (default 5; at most --segments)")
+    p.add_argument("--segments", type=int, help="segments of the circle (default 36; a team larger than 36 needs "
+                                                "more; full observation needs 36)")
     p.add_argument("--episodes", type=int, help="episodes E (default 1)")
     p.add_argument("--observation", choices=["partial", "full"], help="default partial")
     p.add_argument("--model", help="MLC-SEFRON model file (default experiments/models/mlc_sefron_<mode>.npz)")
@@ -109,7 +112,7 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
     Without a run id a launcher makes one up; processes started by hand must be told
     (``name_the_run``), or they would never find each other."""
     doc = RunConfig.load(args.config).to_dict() if args.config else {}
-    simple = {"run_id": "run_id", "defenders": "world.n_defenders", "episodes": "episodes",
+    simple = {"run_id": "run_id", "defenders": "world.n_defenders", "segments": "world.n_segments", "episodes": "episodes",
               "observation": "team.observation", "model": "team.model", "pipeline": "team.decision.pipeline",
               "confidence": "team.decision.confidence", "bonus": "team.decision.bonus",
               "urgency": "team.decision.urgency", "seed": "seed",
@@ -122,10 +125,6 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
         value = getattr(args, flag, None)
         if value is not None:
             _set(doc, path, value)
-    if args.defenders is not None:
-        n_segments = doc.get("world", {}).get("n_segments", WorldParams().n_segments)
-        if args.defenders > n_segments:  # teams larger than the circle share segments (as WorldParams.for_team)
-            _set(doc, "world.distinct_defender_segments", False)
     if args.kill:
         _set(doc, "kills", [list(k) for k in args.kill])
     rounds, ms, kind = args.latency_rounds, args.latency_ms, args.latency_kind
@@ -169,6 +168,36 @@ def with_endpoints(config: RunConfig, args: argparse.Namespace, default_listen: 
     return config.with_zenoh(listen=tuple(listen), connect=tuple(connect))
 
 
+def add_executor_flags(p: argparse.ArgumentParser) -> None:
+    """Where the scenarios of a study run (``experiments.executor``), and its progress bar."""
+    g = p.add_argument_group("executor")
+    g.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="local worker processes (1: run in this process)")
+    g.add_argument("--dask", metavar="ADDRESS",
+                   help="run the scenarios on the Dask distributed cluster whose scheduler is at ADDRESS "
+                        "(e.g. tcp://10.0.0.5:8786; needs the 'distributed' package; --workers is then ignored)")
+    g.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress on stderr (default: when stderr is a terminal, after a few seconds)")
+
+
+def executor_of(args: argparse.Namespace):
+    """The executor of ``--workers`` / ``--dask`` (a context manager)."""
+    from ..executor import make_executor
+
+    return make_executor(args.workers, args.dask)
+
+
+def add_world_flags(p: argparse.ArgumentParser) -> None:
+    """The world of the evaluation scenarios (``WorldParams``) where it can change."""
+    p.add_argument("--segments", type=int, default=WorldParams().n_segments,
+                   help="segments of the circle (default 36; teams larger than that need more; full observation "
+                        "needs 36)")
+
+
+def world_of(args: argparse.Namespace) -> WorldParams:
+    return WorldParams(n_segments=args.segments)
+
+
 def add_study_flags(p: argparse.ArgumentParser, episodes: int) -> None:
     """What every paper study takes."""
     p.add_argument("--episodes", type=int, default=episodes, help="evaluation scenarios per cell")
@@ -176,18 +205,24 @@ def add_study_flags(p: argparse.ArgumentParser, episodes: int) -> None:
     p.add_argument("--model-partial", help="MLC-SEFRON for partial observation (default: the shipped one)")
     p.add_argument("--model-full", help="MLC-SEFRON for full observation (default: the shipped one)")
     p.add_argument("--out-dir", default="results")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    add_world_flags(p)
+    add_executor_flags(p)
 
 
 def run_study(args: argparse.Namespace, study, **kwargs) -> int:
-    """The one template of every study command: settings from the study flags, the study,
-    its rows printed, its files written under ``--out-dir``."""
+    """The one template of every study command: settings from the study flags, the study
+    on the executor of ``--workers`` / ``--dask``, its rows printed, its files written
+    under ``--out-dir``."""
     from ..report import print_rows, write_table
     from ..studies import StudySettings
 
-    settings = StudySettings(args.episodes, args.seed, {"partial": args.model_partial, "full": args.model_full},
-                             args.workers)
-    table = study(settings, **kwargs)
+    models = {"partial": args.model_partial, "full": args.model_full}
+    world = world_of(args)
+    StudySettings(args.episodes, args.seed, models, world=world)  # bad settings fail before any executor starts
+    with executor_of(args) as executor:
+        settings = StudySettings(args.episodes, args.seed, models, executor, world, args.progress,
+                                 label=args.command)
+        table = study(settings, **kwargs)
     print_rows(table)
     files = write_table(table, args.out_dir, settings.provenance())
     print(f"-> {', '.join(str(f) for f in files)}")
