@@ -4,8 +4,9 @@
 
 - ``dask`` given: a client of an existing Dask distributed cluster at that address
   (``distributed.Client.get_executor()``; the package is optional and imported only
-  here, only then). Its workers must import this project at the same version, and see
-  the model files at the same paths (a shared file system, or the same checkout);
+  here, only then). Its workers must import this project at the same code version
+  (checked on connecting), and see the model files at the same paths (a shared file
+  system, or the same checkout);
 - ``workers`` > 1: a local pool of that many spawned processes;
 - otherwise: ``InProcess``, every job run in this process, one after the other.
 
@@ -27,7 +28,7 @@ from protocol.errors import ConfigError
 
 from .progress import Progress
 
-__all__ = ["InProcess", "make_executor", "map_ordered", "DASK_CONNECT_TIMEOUT_S"]
+__all__ = ["InProcess", "make_executor", "map_ordered", "worker_code_version", "DASK_CONNECT_TIMEOUT_S"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -56,22 +57,58 @@ def _dask_client(address: str, timeout_s: float):
         raise ConfigError("--dask needs the 'distributed' package: pip install 'dask[distributed]' "
                           "(or the project's [dask] extra)") from None
     try:
-        return Client(address, timeout=timeout_s, set_as_default=False)
+        client = Client(address, timeout=timeout_s, set_as_default=False)
     except Exception as exc:  # noqa: BLE001 - any failure to connect is one line for the user
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ConfigError(f"--dask {address}: cannot reach a Dask scheduler within {timeout_s:g} s ({first})") from None
+        raise ConfigError(f"--dask {address}: cannot reach a Dask scheduler within {timeout_s:g} s "
+                          f"({_first_line(exc)})") from None
+    try:
+        _check_workers(client, address, timeout_s)
+    except BaseException:
+        client.close()
+        raise
+    return client
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+def worker_code_version() -> str:
+    """The code version a worker runs (``experiments.provenance.code_version``)."""
+    from .provenance import code_version
+
+    return code_version()
+
+
+def _check_workers(client, address: str, timeout_s: float) -> None:
+    """At least one worker, and every worker imports this project at this code version."""
+    from .provenance import code_version
+
+    try:
+        client.wait_for_workers(1, timeout=timeout_s)
+    except Exception:  # noqa: BLE001
+        raise ConfigError(f"--dask {address}: the cluster has no workers (waited {timeout_s:g} s)") from None
+    try:
+        versions = client.run(worker_code_version)
+    except Exception as exc:  # noqa: BLE001 - typically a worker that cannot import this project
+        raise ConfigError(f"--dask {address}: a worker cannot run this project ({_first_line(exc)}); install it "
+                          "on every worker") from None
+    mine = code_version()
+    other = sorted({v for v in versions.values() if v != mine})
+    if other:
+        raise ConfigError(f"--dask {address}: workers run code version {', '.join(other)}, this process {mine}")
 
 
 @contextmanager
-def make_executor(workers: int = 1, dask: str | None = None,
-                  timeout_s: float = DASK_CONNECT_TIMEOUT_S) -> Iterator[Executor]:
-    """The executor of ``--workers`` / ``--dask`` (module doc), closed on exit."""
+def make_executor(workers: int = 1, dask: str | None = None, timeout_s: float | None = None) -> Iterator[Executor]:
+    """The executor of ``--workers`` / ``--dask`` (module doc), closed on exit; connecting
+    to the scheduler waits ``timeout_s`` (default ``DASK_CONNECT_TIMEOUT_S``)."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"--workers: must be an integer >= 1, got {workers!r}")
     if dask is not None:
         if not dask.strip():
             raise ConfigError("--dask: expected a scheduler address such as tcp://10.0.0.5:8786")
-        client = _dask_client(dask, timeout_s)
+        client = _dask_client(dask, DASK_CONNECT_TIMEOUT_S if timeout_s is None else timeout_s)
         try:
             with client.get_executor(pure=False) as executor:
                 yield executor

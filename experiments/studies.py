@@ -65,7 +65,8 @@ class StudySettings:
     ``world`` (its team size is the default of every cell), the MLC-SEFRON file per
     observation mode (``models``; empty: the shipped ones), the executor that runs the
     scenarios (``experiments.executor``; None: this process) and whether to show progress
-    on stderr (None: when stderr is a terminal; it appears after a few seconds)."""
+    on stderr (None: when stderr is a terminal; it appears after a few seconds), labelled
+    ``label``. ``chunk`` scenarios of one cell make one job; results do not depend on it."""
 
     episodes: int
     seed: int = 1
@@ -74,9 +75,10 @@ class StudySettings:
     world: WorldParams = WorldParams()
     progress: bool | None = None
     label: str = "study"
+    chunk: int = 50
 
     def __post_init__(self) -> None:
-        for name, low in (("episodes", 1), ("seed", 0)):
+        for name, low in (("episodes", 1), ("seed", 0), ("chunk", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"--{name}: must be an integer >= {low}, got {value!r}")
@@ -109,7 +111,7 @@ class StudySettings:
         triples = [(c.spec, worlds[k], self.seed if c.seed is None else c.seed) for k, c in cells.items()]
         with Progress(len(triples) * self.episodes, f"{self.label}: {len(triples)} cells x {self.episodes} scenarios",
                       enabled=self.progress, delay_s=PROGRESS_DELAY_S) as bar:
-            values = successes_of(triples, self.episodes, self.executor, bar)
+            values = successes_of(triples, self.episodes, self.executor, bar, self.chunk)
         return dict(zip(cells, values))
 
     def means(self, cells: Mapping[K, PolicySpec | Cell]) -> dict[K, float]:
