@@ -31,13 +31,15 @@ def mean_success(world: WorldParams, policy, n_scenarios: int, seed: int) -> tup
 
 
 def calibrate_speed(n_scenarios: int = 2000, seed: int = 12345, target: float = 85.0, lo: float = 0.6,
-                    hi: float = 2.0, steps: int = 12, report: Callable[[str], None] = print) -> dict:
+                    hi: float = 2.0, steps: int = 12, report: Callable[[str], None] = print,
+                    world: WorldParams = WorldParams()) -> dict:
     """Bisect ``defender_speed`` (rad/s) for the expert's ``target`` success on scenarios
-    0..n-1 of ``seed``; returns the speed (rounded to 1e-3) and both policies' success there."""
+    0..n-1 of ``seed`` in ``world`` (its speed is the one changed); returns the speed
+    (rounded to 1e-3) and both policies' success there."""
     if n_scenarios < 1 or seed < 0 or steps < 1 or not 0 < lo < hi:
         raise ConfigError(f"calibrate needs --scenarios >= 1, --seed >= 0, --steps >= 1 and 0 < --lo < --hi; got "
                           f"{n_scenarios}, {seed}, {steps}, {lo}, {hi}")
-    base = WorldParams()
+    base = world
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
         s, _ = mean_success(dataclasses.replace(base, defender_speed=mid), expert_plans, n_scenarios, seed)

@@ -37,7 +37,7 @@ import numpy as np
 from agents.encoding import EncodingParams, encode_observation, zone_labels
 from protocol import schema
 from protocol.errors import ConfigError
-from protocol.geometry import OBSERVATION_ZONES
+from protocol.geometry import OBSERVATION_ZONES, check_observation
 from protocol.messages import Observation
 from protocol.schema import Bounds
 from worldsim.params import WorldParams
@@ -94,7 +94,8 @@ class DatasetConfig:
 
     @classmethod
     def load(cls, path: str | Path | None, overrides: dict | None = None) -> "DatasetConfig":
-        """The ``[dataset]`` table of a TOML file (None: defaults), with non-None ``overrides``."""
+        """The ``[dataset]`` table of a TOML file (None: defaults), with non-None ``overrides``
+        (a dict value overrides keys of that nested table, e.g. ``{"world": {"n_segments": 72}}``)."""
         data = {}
         if path:
             doc = load_toml(path)
@@ -102,7 +103,11 @@ class DatasetConfig:
             if unknown:
                 raise ConfigError(f"{path}: unknown table(s) {unknown}; expected [dataset]")
             data = dict(doc.get("dataset", {}))
-        data.update({k: v for k, v in (overrides or {}).items() if v is not None})
+        for key, value in (overrides or {}).items():
+            if isinstance(value, dict):  # a nested table (world, encoding): only its given keys change
+                value = {**data.get(key, {}), **{k: v for k, v in value.items() if v is not None}} or None
+            if value is not None:
+                data[key] = value
         return cls.from_dict(data)
 
     def to_dict(self) -> dict:
@@ -156,6 +161,7 @@ def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: 
     for mode in modes:
         if mode not in OBSERVATION_ZONES:
             raise ConfigError(f"observation mode must be one of {sorted(OBSERVATION_ZONES)}, got {mode!r}")
+        check_observation(mode, config.world.n_segments)
     chunk = 250
     jobs = [(config, tuple(modes), s, min(s + chunk, config.n_scenarios)) for s in range(0, config.n_scenarios, chunk)]
     parts = []

@@ -30,7 +30,7 @@ from agents.encoding import EncodingParams
 from protocol import keys, schema
 from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
-from protocol.geometry import OBSERVATION_ZONES
+from protocol.geometry import OBSERVATION_ZONES, check_observation
 from protocol.schema import Bounds, MaxLen
 from protocol.transport import ZenohConfig
 from worldsim.node import WorldSettings
@@ -123,6 +123,7 @@ class RunConfig:
             keys.validate_run_id(self.run_id)
         except ValueError as exc:
             raise ConfigError(f"run_id: {exc}") from None
+        check_observation(self.team.observation, self.world.n_segments)
         for i, _ in self.kills:
             if i >= self.world.n_defenders:
                 raise ConfigError(f"kills: no defender {i} in a team of {self.world.n_defenders}")

@@ -28,7 +28,7 @@ from typing import Mapping, TypeVar
 import numpy as np
 
 from protocol.errors import ConfigError
-from protocol.geometry import check_observation
+from protocol.geometry import OBSERVATION_ZONES, check_observation
 from worldsim.params import WorldParams
 
 from .artifacts import load_model_for, resolve_model_path
@@ -187,11 +187,14 @@ def scalability(s: StudySettings, teams: list[int]) -> Table:
         if size < 1:
             raise ConfigError(f"--teams: a team needs at least one defender, got {size}")
         s.team(size)  # a team larger than the circle is an error now, not after the smaller teams ran
-    specs = [PolicySpec("expert"), PolicySpec("optimal")]
-    for mode in ("partial", "full"):
-        specs += [s.dsl(mode), s.dsl(mode, labels="seen")]
-    m = s.means({(size, i): Cell(spec, size) for size in teams for i, spec in enumerate(specs)})
-    rows = [[size, *(m[size, i] for i in range(len(specs)))] for size in teams]
+    # full observation exists only on the paper's circle: on another its columns are nan
+    modes = [mode for mode in ("partial", "full") if mode != "full" or s.world.n_segments == OBSERVATION_ZONES["full"]]
+    specs = {"expert": PolicySpec("expert"), "optimal": PolicySpec("optimal")}
+    for mode in modes:
+        specs |= {("dsl", mode): s.dsl(mode), ("seen", mode): s.dsl(mode, labels="seen")}
+    m = s.means({(size, k): Cell(spec, size) for size in teams for k, spec in specs.items()})
+    columns = ["expert", "optimal", ("dsl", "partial"), ("seen", "partial"), ("dsl", "full"), ("seen", "full")]
+    rows = [[size, *(m.get((size, k), float("nan")) for k in columns)] for size in teams]
     panels = tuple(Panel(0, (Series(1, "Expert (STMTA)"), Series(col, "DSL (trained with 5)", "-s"),
                              Series(col + 1, "same pipeline, all seen", "--", color="gray"),
                              Series(2, "Exact optimum", ":", color="black")), "defenders",
@@ -199,7 +202,8 @@ def scalability(s: StudySettings, teams: list[int]) -> Table:
                    for col, title in ((3, "(a) partial observation"), (5, "(b) full observation")))
     return Table("scalability", f"Scalability: success % vs team size ({s.episodes} scenarios each, seed {s.seed})",
                  ["defenders", "expert", "optimum", "DSL partial", "all seen partial", "DSL full", "all seen full"],
-                 rows, "DSL networks were trained with 5 defenders and not retrained.",
+                 rows, "DSL networks were trained with 5 defenders on 36 segments and not retrained"
+                 f"{'' if 'full' in modes else f'; full observation needs the 36-segment circle (nan on {s.world.n_segments})'}.",
                  Figure(panels, size=(9.0, 3.6), sharey=True), extra={"teams": teams, "defaults": _defaults()})
 
 

@@ -58,8 +58,8 @@ class WorldParams:
     def _check(self) -> None:
         if self.distinct_defender_segments and self.n_defenders > self.n_segments:
             raise ConfigError(
-                f"n_defenders={self.n_defenders} distinct defenders do not fit in {self.n_segments} segments: "
-                f"a team of {self.n_defenders} needs --segments {self.n_defenders} or more"
+                f"n_defenders: {self.n_defenders} defenders do not fit in {self.n_segments} segments (each starts "
+                f"in its own); a team of {self.n_defenders} needs --segments {self.n_defenders} or more"
             )
 
     def for_team(self, n_defenders: int) -> "WorldParams":

@@ -195,7 +195,9 @@ def add_world_flags(p: argparse.ArgumentParser) -> None:
 
 
 def world_of(args: argparse.Namespace) -> WorldParams:
-    return WorldParams(n_segments=args.segments)
+    """The world of ``--segments`` (and ``--defenders`` where the command has it)."""
+    defenders = getattr(args, "defenders", None)
+    return WorldParams(n_segments=args.segments, n_defenders=WorldParams().n_defenders if defenders is None else defenders)
 
 
 def add_study_flags(p: argparse.ArgumentParser, episodes: int) -> None:

@@ -20,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--replan-on-sight", action=argparse.BooleanOptionalAction, default=None,
                    help="the rollout also re-decides when a defender first sees an intruder")
     p.add_argument("--seed", type=int)
+    p.add_argument("--segments", type=int, help="segments of the circle (default 36; full observation needs 36)")
+    p.add_argument("--defenders", type=int, help="team size (default 5)")
     p.add_argument("--observation", choices=["partial", "full", "both"], default="both")
     p.add_argument("--out-dir", default="data", help="writes dataset_<mode>.npz here")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
@@ -27,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     overrides = {"n_scenarios": args.scenarios, "n_train": args.train, "teacher": args.teacher, "seed": args.seed,
-                 "replan_s": args.replan_s, "replan_on_sight": args.replan_on_sight}
+                 "replan_s": args.replan_s, "replan_on_sight": args.replan_on_sight,
+                 "world": {"n_segments": args.segments, "n_defenders": args.defenders}}
     modes = ("partial", "full") if args.observation == "both" else (args.observation,)
     for line in generate_files(args.config, overrides, modes, args.out_dir, args.workers):
         print(line)

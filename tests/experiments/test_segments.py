@@ -1,0 +1,69 @@
+"""``--segments``: teams larger than the paper's 36 get a larger circle, every defender
+starts in its own segment, and a team that does not fit (or a full-observation network on
+another circle) is one clear line and exit 2, never silently shared segments."""
+
+import pytest
+
+from experiments.cli import build_parser, main
+from experiments.commands._flags import run_config_from_args
+from experiments.evaluation import PolicySpec, SeenLabels, success_of
+from experiments.inprocess import run_episode
+from protocol.errors import ConfigError
+from worldsim.params import WorldParams
+
+
+def config_of(*flags):
+    return run_config_from_args(build_parser().parse_args(["swarm", "--run-id", "t-seg", *flags]))
+
+
+def test_segments_72_defenders_40_run_in_process_each_in_its_own_segment():
+    cfg = config_of("--segments", "72", "--defenders", "40", "--episodes", "3", "--replan-s", "0",
+                    "--no-replan-on-sight")
+    assert (cfg.world.n_segments, cfg.world.n_defenders, cfg.world.distinct_defender_segments) == (72, 40, True)
+    scenarios = cfg.scenarios()
+    for sc in scenarios:
+        assert sc.n_segments == 72 and len(set(sc.defenders.tolist())) == 40
+        assert sc.defenders.min() >= 0 and sc.defenders.max() < 72
+    r = run_episode(scenarios[0], SeenLabels(cfg.team.zones), cfg.episode_config(0), cfg.team.defender_settings())
+    assert r.total == scenarios[0].n_intruders > 0 and 0.0 <= r.success <= 100.0
+    assert len(r.record.tick_digests) > 0
+    # the centralised expert on the same 72-segment world (the studies' road)
+    assert success_of(PolicySpec("expert"), 2, seed=cfg.seed, world=cfg.world).shape == (2,)
+
+
+def test_a_team_larger_than_the_circle_is_an_error_not_shared_segments():
+    with pytest.raises(ConfigError, match="40 defenders do not fit in 36 segments.*needs --segments 40"):
+        config_of("--defenders", "40")
+    with pytest.raises(ConfigError, match="do not fit in 36 segments"):
+        WorldParams().for_team(37)
+    assert WorldParams(n_segments=40).for_team(40).distinct_defender_segments
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["swarm", "--defenders", "40"], "world.n_defenders: 40 defenders do not fit in 36 segments"),
+    (["swarm", "--segments", "2"], "world.n_segments: must be >= 3, got 2"),
+    (["swarm", "--segments", "72", "--defenders", "73"], "73 defenders do not fit in 72 segments"),
+    (["swarm", "--segments", "72", "--observation", "full"], "full observation is 36 zones .* not the 72 segments"),
+    (["swarm", "--segments", "10"], "partial observation sees 15 zones, more than the 10 segments"),
+    (["world", "--segments", "72", "--defenders", "80", "--run-id", "x"], "80 defenders do not fit in 72"),
+    (["defender", "--id", "0", "--segments", "0", "--run-id", "x"], "n_segments: must be >= 3"),
+    (["table1", "--segments", "72", "--episodes", "1"], "full observation is 36 zones .* not the 72 segments"),
+    (["scalability", "--teams", "5,40", "--episodes", "1"], "40 defenders do not fit in 36 segments"),
+    (["faults", "--segments", "-1", "--episodes", "1"], "n_segments: must be >= 3, got -1"),
+    (["generate", "--segments", "72", "--scenarios", "1"], "full observation is 36 zones"),
+    (["calibrate", "--defenders", "40", "--scenarios", "1"], "40 defenders do not fit in 36 segments"),
+])
+def test_bad_segments_are_one_line_and_exit_2(argv, message, capsys, tmp_path):
+    out = ["--out-dir", str(tmp_path)] if argv[0] in ("table1", "scalability", "faults", "generate") else []
+    assert main([*argv, *out]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"dpdp {argv[0]}: error: ")
+    assert __import__("re").search(message, err), err
+
+
+def test_scalability_on_a_larger_circle_has_nan_full_columns(tmp_path):
+    assert main(["scalability", "--segments", "40", "--teams", "3", "--episodes", "1", "--workers", "1",
+                 "--out-dir", str(tmp_path)]) == 0
+    lines = (tmp_path / "scalability.csv").read_text().splitlines()
+    row = lines[2].split(",")
+    assert row[0] == "3" and row[5:] == ["nan", "nan"] and all(v != "nan" for v in row[1:5])
