@@ -13,13 +13,15 @@ Prints medians of several runs (these machines are noisy):
     exchange and is shown apart) against a bare pub/sub round trip between two processes
     on loopback with ``ZenohBus`` (peer mode, the swarm's settings). Target: ratio <= 5.
 (c) the largest team that completes lock-step episodes on this machine: N = 10, 20, 30,
-    36, 40, 50 (teams larger than the 36 segments share starting segments,
-    ``WorldParams.for_team``); wall s per episode, start-up, peak RSS per process.
+    36, 40, 50, 70, 100 (``--teams``); a team larger than the paper's 36 segments gets the
+    smallest circle that holds it, ``--segments N``, each defender in its own segment); wall
+    s per episode, join time (launch until every defender joined) in total and per
+    defender, peak RSS per process.
 
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
 
-    python benchmarks/bench_swarm.py [--quick] [--repeats K]
+    python benchmarks/bench_swarm.py [--quick] [--repeats K] [--teams 10,20,...] [--teams-only]
 """
 
 from __future__ import annotations
@@ -107,10 +109,16 @@ class RssSampler:
 
 # ---------------------------------------------------------------------------- runs
 
+def segments_for(n: int) -> int:
+    """The circle of a team of n: the paper's 36 segments, or the smallest that holds the team."""
+    return max(WorldParams().n_segments, n)
+
+
 def launch(model: str, out: Path, n: int, episodes: int, seed: int, *extra: str) -> dict:
     p = argparse.ArgumentParser()
     swarm_command.add_arguments(p)
     args = p.parse_args(["--model", model, "--out", str(out), "--defenders", str(n), "--episodes", str(episodes),
+                         "--segments", str(segments_for(n)),
                          "--seed", str(seed), "--quiet", "--join-timeout", "150", "--timeout", "60",
                          "--wall-timeout", str(200 + 60 * episodes), *extra])
     return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
@@ -119,7 +127,7 @@ def launch(model: str, out: Path, n: int, episodes: int, seed: int, *extra: str)
 def inprocess_walls(model: str, n: int, episodes: int, seed: int) -> tuple[list[float], list[str]]:
     m = MLCSefron.load(model)
     walls, digests = [], []
-    world = WorldParams().for_team(n)
+    world = WorldParams(n_segments=segments_for(n)).for_team(n)
     for e, sc in enumerate(episode_scenario(world, seed, k) for k in range(episodes)):
         t = time.perf_counter()
         r = run_episode(sc, m, EpisodeConfig(run_id="bench", seed=seed, episode=e), DefenderSettings(zones=15))
@@ -285,6 +293,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer episodes and runs; teams N = 10, 20 only")
     ap.add_argument("--repeats", type=int, default=0, help="swarm launches for (a)/(b) (default 3, quick 2)")
+    ap.add_argument("--teams", help="team sizes of (c), comma-separated (default 10,20,30,36,40,50,70,100; "
+                                    "quick 10,20)")
+    ap.add_argument("--teams-only", action="store_true", help="run (c) only")
     ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
     ap.add_argument("--mesh-node", nargs=4, metavar=("ENDPOINT", "PREFIX", "ID", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -297,7 +308,8 @@ def main() -> None:
         return
     repeats = args.repeats or (2 if args.quick else 3)
     episodes = 3 if args.quick else 5
-    teams = [10, 20] if args.quick else [10, 20, 30, 36, 40, 50]
+    teams = ([int(v) for v in args.teams.split(",")] if args.teams else
+             [10, 20] if args.quick else [10, 20, 30, 36, 40, 50, 70, 100])
     seed = 11
     with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
         tmpd = Path(tmp)
@@ -306,51 +318,52 @@ def main() -> None:
         print(f"model: {model if shipped.exists() else 'tiny (conftest recipe, trained in a temp dir)'}; "
               f"{os.cpu_count()} cores; {repeats} swarm launches x {episodes} episodes, seed {seed}")
 
-        # (a) episodes, swarm vs in-process
-        sw_med, startups, rounds, rounds0, ok, plain_med = [], [], [], [], True, []
-        for k in range(repeats):
-            plain = launch(model, tmpd / "a", 5, episodes, seed, "--no-authenticate")
-            plain_med.append(statistics.median(plain["episode_wall_s"]))
-            ok &= plain["record_digests"] == inprocess_walls(model, 5, episodes, seed)[1]
-            s = launch(model, tmpd / "a", 5, episodes, seed)
-            sw_med.append(statistics.median(s["episode_wall_s"]))
-            startups.append(s["join_s"])
-            recs = json.loads((Path(s["out"]) / "results.json").read_text())
-            for rec in recs:
-                rounds += [w for _t, r, w in rec["round_wall_s"] if r >= 1]
-                rounds0 += [w for _t, r, w in rec["round_wall_s"] if r == 0]
-            ip_digests = inprocess_walls(model, 5, episodes, seed)[1]
-            ok &= s["record_digests"] == ip_digests
-        ip_med = []
-        for _ in range(repeats):
-            ip_med.append(statistics.median(inprocess_walls(model, 5, episodes, seed)[0]))
-        a_sw, a_ip = statistics.median(sw_med), statistics.median(ip_med)
-        print(f"(a) 5 defenders, lock-step, per episode: swarm median {a_sw:.3f} s (launch medians "
-              f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio {a_sw / a_ip:.2f}x "
-              f"(target <= 3x); record digests equal: {ok}")
-        a_plain = statistics.median(plain_med)
-        print(f"    authentication: unauthenticated swarm median {a_plain:.3f} s ({fmt(plain_med)}); sealed "
-              f"{a_sw:.3f} s: overhead {100 * (a_sw / a_plain - 1):+.1f} % (target <= 10 %)")
-        print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
-              f"({fmt(startups, nd=2)})")
+        if not args.teams_only:
+            # (a) episodes, swarm vs in-process
+            sw_med, startups, rounds, rounds0, ok, plain_med = [], [], [], [], True, []
+            for k in range(repeats):
+                plain = launch(model, tmpd / "a", 5, episodes, seed, "--no-authenticate")
+                plain_med.append(statistics.median(plain["episode_wall_s"]))
+                ok &= plain["record_digests"] == inprocess_walls(model, 5, episodes, seed)[1]
+                s = launch(model, tmpd / "a", 5, episodes, seed)
+                sw_med.append(statistics.median(s["episode_wall_s"]))
+                startups.append(s["join_s"])
+                recs = json.loads((Path(s["out"]) / "results.json").read_text())
+                for rec in recs:
+                    rounds += [w for _t, r, w in rec["round_wall_s"] if r >= 1]
+                    rounds0 += [w for _t, r, w in rec["round_wall_s"] if r == 0]
+                ip_digests = inprocess_walls(model, 5, episodes, seed)[1]
+                ok &= s["record_digests"] == ip_digests
+            ip_med = []
+            for _ in range(repeats):
+                ip_med.append(statistics.median(inprocess_walls(model, 5, episodes, seed)[0]))
+            a_sw, a_ip = statistics.median(sw_med), statistics.median(ip_med)
+            print(f"(a) 5 defenders, lock-step, per episode: swarm median {a_sw:.3f} s (launch medians "
+                  f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio {a_sw / a_ip:.2f}x "
+                  f"(target <= 3x); record digests equal: {ok}")
+            a_plain = statistics.median(plain_med)
+            print(f"    authentication: unauthenticated swarm median {a_plain:.3f} s ({fmt(plain_med)}); sealed "
+                  f"{a_sw:.3f} s: overhead {100 * (a_sw / a_plain - 1):+.1f} % (target <= 10 %)")
+            print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
+                  f"({fmt(startups, nd=2)})")
 
-        # (b) one CBBA round vs a bare round trip
-        rtt_runs = [bare_rtt(300 if args.quick else 1000) for _ in range(repeats)]
-        rtt = statistics.median([statistics.median(r) for r in rtt_runs])
-        allr = sorted(x for r in rtt_runs for x in r)
-        rnd = statistics.median(rounds)
-        print(f"(b) bare ZenohBus pub/sub round trip, 2 processes, loopback, peer mode: median {rtt * 1e3:.3f} ms "
-              f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; p90 "
-              f"{allr[int(0.9 * len(allr))] * 1e3:.3f} ms)")
-        print(f"    one CBBA round in the 5-defender swarm (RoundGo -> all RoundDone, rounds >= 1, n = {len(rounds)}): "
-              f"median {rnd * 1e3:.3f} ms, p90 {sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms; ratio "
-              f"{rnd / rtt:.2f}x (target <= 5x)")
-        mesh = [statistics.median(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
-        print(f"    the round's message pattern without computation (coordinator -> 5 processes -> each "
-              f"broadcasts, waits for the 4 others -> done): median {statistics.median(mesh) * 1e3:.3f} ms "
-              f"(runs {fmt(mesh, 'ms', 1e3)}); CBBA round / this = {rnd / statistics.median(mesh):.2f}x")
-        print(f"    round 0 (observation + shared observations + first bids, n = {len(rounds0)}): median "
-              f"{statistics.median(rounds0) * 1e3:.3f} ms")
+            # (b) one CBBA round vs a bare round trip
+            rtt_runs = [bare_rtt(300 if args.quick else 1000) for _ in range(repeats)]
+            rtt = statistics.median([statistics.median(r) for r in rtt_runs])
+            allr = sorted(x for r in rtt_runs for x in r)
+            rnd = statistics.median(rounds)
+            print(f"(b) bare ZenohBus pub/sub round trip, 2 processes, loopback, peer mode: median {rtt * 1e3:.3f} ms "
+                  f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; p90 "
+                  f"{allr[int(0.9 * len(allr))] * 1e3:.3f} ms)")
+            print(f"    one CBBA round in the 5-defender swarm (RoundGo -> all RoundDone, rounds >= 1, n = {len(rounds)}): "
+                  f"median {rnd * 1e3:.3f} ms, p90 {sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms; ratio "
+                  f"{rnd / rtt:.2f}x (target <= 5x)")
+            mesh = [statistics.median(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
+            print(f"    the round's message pattern without computation (coordinator -> 5 processes -> each "
+                  f"broadcasts, waits for the 4 others -> done): median {statistics.median(mesh) * 1e3:.3f} ms "
+                  f"(runs {fmt(mesh, 'ms', 1e3)}); CBBA round / this = {rnd / statistics.median(mesh):.2f}x")
+            print(f"    round 0 (observation + shared observations + first bids, n = {len(rounds0)}): median "
+                  f"{statistics.median(rounds0) * 1e3:.3f} ms")
 
         # (c) largest team
         print("(c) team size on this machine (lock-step, peer mode, "
@@ -362,15 +375,16 @@ def main() -> None:
                 with RssSampler() as rss:
                     s = launch(model, tmpd / "c", n, e, seed)
             except (swarm.SwarmError, OSError) as exc:
-                print(f"    N = {n}: FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
+                print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
                 continue
             ip = statistics.median(inprocess_walls(model, n, e, seed)[0])
             peaks = sorted(rss.peak_kb.values())
             mb = [x / 1024 for x in peaks]
             ep = statistics.median(s["episode_wall_s"])
-            print(f"    N = {n}: completed {s['episodes']}/{e} episodes, all defenders exit 0: "
-                  f"{all(c == 0 for c in s['defender_exit_codes'].values())}; per episode {ep:.3f} s "
-                  f"(in-process {ip:.3f} s, ratio {ep / ip:.1f}x); start-up {s['join_s']:.2f} s; total "
+            print(f"    N = {n} ({segments_for(n)} segments): completed {s['episodes']}/{e} episodes, all defenders "
+                  f"exit 0: {all(c == 0 for c in s['defender_exit_codes'].values())}; per episode {ep:.3f} s "
+                  f"(in-process {ip:.3f} s, ratio {ep / ip:.1f}x); join {s['join_s']:.2f} s "
+                  f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
                   f"max {max(mb):.0f} MB ({len(mb)} processes sampled)")
 
