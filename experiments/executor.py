@@ -130,7 +130,7 @@ def map_ordered(executor: Executor, fn: Callable[[T], R], items: Sequence[T], pr
     items = list(items)
     sizes = [1] * len(items) if sizes is None else list(sizes)
     done = 0
-    if isinstance(executor, InProcess) or len(items) <= 1:
+    if isinstance(executor, InProcess):
         out = []
         for item, size in zip(items, sizes):
             out.append(fn(item))

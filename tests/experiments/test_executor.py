@@ -46,6 +46,38 @@ def test_results_come_back_in_submission_order_not_completion_order():
     assert map_ordered(InProcess(), _slow_square, range(5)) == [0, 1, 4, 9, 16]
 
 
+class _Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_progress_shows_done_total_rate_and_eta_after_its_delay(monkeypatch):
+    clock = _Clock()
+    monkeypatch.setattr("experiments.progress.time.perf_counter", clock)
+    out = io.StringIO()  # not a terminal: whole lines, at most one per line_every_s
+    with Progress(40, "table1", enabled=True, stream=out, delay_s=3.0, line_every_s=10.0) as bar:
+        clock.t += 1.0
+        bar.update(5)
+        assert out.getvalue() == ""  # quick work stays quiet
+        clock.t += 3.0
+        bar.update(10)
+        clock.t += 1.0
+        bar.update(12)  # too soon after the last line
+        clock.t += 1.0
+        bar.update(20)
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("table1 [#######-----------------------] 10/40 4.0s 2.5/s eta 12.0s")
+    assert lines[1].startswith("table1 [###############---------------] 20/40 6.0s 3.33/s eta 6.0s")
+    assert len(lines) == 2
+    quiet = io.StringIO()
+    with Progress(3, "x", stream=quiet) as bar:  # not a terminal and not forced: nothing
+        bar.update(3)
+    assert quiet.getvalue() == ""
+
+
 def _fails(x: int) -> int:
     if x == 2:
         raise ConfigError("job 2 failed")
