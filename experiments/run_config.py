@@ -13,8 +13,9 @@ decision rules (``timing``, ``tick_s``, ``max_cbba_rounds``, ``replan_s``,
 ``replan_on_sight``, ``round_s``, ``kills``), ``channel`` (the seeded channel model, ``protocol.channel``),
 ``clock`` (wall-clock timeouts: never change what the algorithm decides), ``zenoh``
 (the session settings shared by every process; each process adds its own endpoints) and
-``authenticate`` (every payload sealed with the process's Ed25519 key and opened against
-the run's roster, ``protocol.auth``; each process is given its credentials directory).
+``authenticate`` (every payload sealed with MACs under the process's pairwise keys and
+checked against the run's roster, ``protocol.auth``; each process is given its
+credentials directory).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from agents.encoding import EncodingParams
 from protocol import keys, schema
 from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
-from protocol.geometry import OBSERVATION_ZONES
+from protocol.geometry import OBSERVATION_ZONES, check_observation
 from protocol.schema import Bounds, MaxLen
 from protocol.transport import ZenohConfig
 from worldsim.node import WorldSettings
@@ -123,6 +124,7 @@ class RunConfig:
             keys.validate_run_id(self.run_id)
         except ValueError as exc:
             raise ConfigError(f"run_id: {exc}") from None
+        check_observation(self.team.observation, self.world.n_segments)
         for i, _ in self.kills:
             if i >= self.world.n_defenders:
                 raise ConfigError(f"kills: no defender {i} in a team of {self.world.n_defenders}")
