@@ -25,10 +25,11 @@ from worldsim.world_core import EpisodeRecord
 __all__ = ["MEASUREMENTS", "EpisodeFile", "episode_path", "episode_numbers", "read_episode", "write_episodes",
            "same_run_part"]
 
-#: Keys of an episode file that are wall-clock measurements of the world process: they
-#: differ between drivers and between runs; everything else is the same for the same
-#: lock-step run.
-MEASUREMENTS = ("wall_s", "lost_at_mono", "garbage", "garbage_by_reason", "messages_handled", "round_wall_s")
+#: Keys of an episode file that are measurements of the world process (wall clock, and
+#: what it heard and dropped: garbage, rejected messages): they differ between drivers and
+#: between runs; everything else is the same for the same lock-step run.
+MEASUREMENTS = ("wall_s", "lost_at_mono", "garbage", "garbage_by_reason", "rejected", "rejected_by_reason",
+                "messages_handled", "round_wall_s")
 
 
 @dataclass(frozen=True)

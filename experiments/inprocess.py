@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
@@ -40,9 +40,11 @@ __all__ = ["EpisodeResult", "run_episode", "run_inprocess"]
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """Outcome of one episode: success %, captures, the world's record and message counts;
-    ``doc`` is the episode file the world process would write for it
-    (``worldsim.world_core.episode_doc``, without the wall-clock measurements)."""
+    """Outcome of one episode: success %, captures, the world's record and message counts
+    (``ignored``: messages the cores' checks dropped, all reasons; ``rejected_by_reason``:
+    the same by reason, world and defenders together); ``doc`` is the episode file the world
+    process would write for it (``worldsim.world_core.episode_doc``, without the wall-clock
+    measurements)."""
 
     success: float
     captured: int
@@ -52,6 +54,7 @@ class EpisodeResult:
     dropped: int
     ignored: int
     doc: dict
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
 
 
 def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
@@ -126,9 +129,18 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
         record=world.record,
         messages=sent,
         dropped=sum(d.dropped for d in defenders),
-        ignored=sum(d.ignored for d in defenders),
+        ignored=sum(d.ignored for d in defenders) + world.rejections.total,
         doc=episode_doc(world),
+        rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
     )
+
+
+def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in counts:
+        for k, v in c.items():
+            out[k] = out.get(k, 0) + v
+    return dict(sorted(out.items()))
 
 
 def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
