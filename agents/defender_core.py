@@ -324,6 +324,8 @@ class DefenderCore:
         if not isinstance(msg, _CORE_KINDS):
             return reject("wrong_key")  # Hello / RoundDone / Plan are the world's; Welcome / Leave the node's
         if isinstance(msg, EpisodeStart):
+            if origin is not None and origin.channel == "obs" and origin.ident != self.id:
+                return reject("wrong_addressee")  # a catch-up start (returning defender) for another defender
             return self._on_start(msg)
         s = self.start
         if s is None:

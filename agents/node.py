@@ -25,8 +25,15 @@ module only moves bytes:
 4. Real-time mode (``EpisodeStart.timing_mode == "realtime"``): each incoming peer message
    is handed to the core ``link_fate(...).delay_ms`` ms after it arrived (``loop.call_later``);
    drops are decided inside the core. Lock-step mode needs nothing extra.
-5. Exit on the world's ``Leave`` or when the world's token disappears (after a ``Leave``
-   of our own); the caller closes the bus. The world leaves after the EpisodeEnd of its
+5. Exit on the world's ``Leave``, or when the world's token has been gone for
+   ``rejoin_grace_s`` (after a ``Leave`` of our own); the caller closes the bus.
+6. Partitions heal: when the world's token comes back within the grace period (a healed
+   link, a world that lost us), we say ``Hello`` again and, once welcomed back, start
+   over with a fresh core from the next ``EpisodeStart`` the world sends: the world sends
+   a lost defender that returns the current episode's ``EpisodeStart`` on its ``obs`` key
+   and readmits it at its next decision (``WorldCore.defender_rejoined``); between
+   episodes, the next broadcast one. A restarted process (same id, same keys) joins the
+   same way. The world leaves after the EpisodeEnd of its
    last episode (or on an error, and then its token goes too), so a world ``Leave`` is
    honoured only when the core has seen the current episode end; any other is counted
    (``out_of_turn``) and dropped.
@@ -78,12 +85,15 @@ class NodeSettings:
         join_timeout_s: give up (``JoinTimeout``) without a Welcome after this many s.
         mesh_timeout_s: release held world messages after this many s even if some
             neighbour's token has not been seen (see module doc, mesh gate).
+        rejoin_grace_s: how long to wait for a world whose token went before giving up
+            (see module doc, partitions heal).
         model_digest: sent in Hello (digest of the model file).
         config_digest: sent in Hello (digest of the run config this process started from).
     """
 
     hello_period_s: float = 0.5
     join_timeout_s: float = 60.0
+    rejoin_grace_s: float = 30.0
     mesh_timeout_s: float = 10.0
     model_digest: str = ""
     config_digest: str = ""
@@ -106,12 +116,13 @@ class NodeStats:
     delayed: int = 0
     sent: int = 0
     episodes: int = 0
+    rejoins: int = 0
     exit_reason: str = ""
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "rejected",
                                               "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
-                                              "episodes", "exit_reason")}
+                                              "episodes", "rejoins", "exit_reason")}
 
 
 class _Defender:
@@ -132,6 +143,24 @@ class _Defender:
         self.held: list | None = None  # world messages held by the mesh gate
         self.complaints = Complaints(log, f"defender {self.me}", burst=5)
         self.done: str | None = None
+        self.need_hello = asyncio.Event()  # set: say Hello until welcomed (at the start, and after a partition)
+        self.need_hello.set()
+        self.ever_welcomed = False
+        self.world_gone: int | None = None  # generation of the world's absence, None while its token is here
+        self.rejoining = False  # welcomed back: the next EpisodeStart starts a fresh core
+        self._settings = settings
+        self._dropped_before = 0
+
+    def _fresh_core(self) -> None:
+        """Start over after a partition (module doc, 6): a new core, the counters kept."""
+        old = self.core
+        self.core = DefenderCore(self.me, old.model, self._settings, run_id=self.run_id,
+                                 config_digest=self.node.config_digest)
+        self.core.rejections = old.rejections
+        self._dropped_before += old.dropped
+        self.start, self.held, self.rejoining = None, None, False
+        self.stats.rejoins += 1
+        log.info("defender %d starts over with a fresh core", self.me)
 
     def bad(self, key: str, reason: str) -> None:
         self.complaints(key, reason)
@@ -194,6 +223,9 @@ class _Defender:
         elif tag == "gate_timeout":
             if self.start is not None and self.start.episode == value:
                 await self._try_release(force=True)
+        elif tag == "world_grace":
+            if self.world_gone == value:
+                self.done = self.done or f"world token gone for {self.node.rejoin_grace_s:g} s"
         else:
             await self._on_data(*value)
 
@@ -204,8 +236,17 @@ class _Defender:
             return
         role, i = parsed
         if role == "world":
-            if not alive:
-                self.done = self.done or "world token gone"
+            if not alive and self.world_gone is None:
+                self.world_gone = generation = time.monotonic_ns()
+                log.warning("defender %d: the world's token is gone; waiting up to %g s for it", self.me,
+                            self.node.rejoin_grace_s)
+                self.inbox.put_later(self.node.rejoin_grace_s, "world_grace", generation)
+            elif alive and self.world_gone is not None:
+                self.world_gone = None
+                if self.ever_welcomed:  # the world is back: join it again
+                    log.info("defender %d: the world is back; saying Hello again", self.me)
+                    self.welcomed.clear()
+                    self.need_hello.set()
             return
         if i == self.me:
             return
@@ -229,6 +270,9 @@ class _Defender:
         if info.channel == "world":
             await self._on_world(info, msg)
         elif info.channel == "obs":
+            if isinstance(msg, EpisodeStart) and info.ident == self.me:
+                await self._on_world(info, msg)  # a returning defender's catch-up (module doc, 6)
+                return
             await self.from_world(msg, info)  # the core checks kind, addressee and episode
         elif info.channel == "peer":
             if isinstance(msg, Leave) and msg.role == "defender" and msg.sender == info.ident:
@@ -251,7 +295,9 @@ class _Defender:
                 if not msg.accepted:
                     raise Refused(f"the world refused defender {self.me}: {msg.reason}")
                 self.welcomed.set()
-                log.info("defender %d welcomed", self.me)
+                self.rejoining = self.ever_welcomed
+                self.ever_welcomed = True
+                log.info("defender %d welcomed%s", self.me, " back" if self.rejoining else "")
             return
         if isinstance(msg, Leave):
             if not self.core.episode_ended:
@@ -260,6 +306,8 @@ class _Defender:
             self.done = f"world left: {msg.reason}"
             return
         if isinstance(msg, EpisodeStart):
+            if self.rejoining and msg.run_id == self.run_id and (self.start is None or msg.episode >= self.start.episode):
+                self._fresh_core()  # welcomed back: this episode (the world's catch-up, or the next) starts us over
             reason = self._vet_held(msg)
             if reason is None and self.held is not None:  # the last episode's gate: release it first
                 await self._try_release(force=True)
@@ -308,18 +356,21 @@ class _Defender:
     async def hello_loop(self, inbox: Inbox) -> None:
         hello = Hello(defender_id=self.me, observation_mode=self.mode, model_digest=self.node.model_digest,
                       config_digest=self.node.config_digest, pid=os.getpid())
-        while not self.welcomed.is_set():
-            await self.send(keys.to_world_key(self.run_id, self.me), hello)
-            try:
-                await asyncio.wait_for(self.welcomed.wait(), self.node.hello_period_s)
-            except TimeoutError:
-                pass
+        while True:
+            await self.need_hello.wait()
+            while not self.welcomed.is_set():
+                await self.send(keys.to_world_key(self.run_id, self.me), hello)
+                try:
+                    await asyncio.wait_for(self.welcomed.wait(), self.node.hello_period_s)
+                except TimeoutError:
+                    pass
+            self.need_hello.clear()
 
     async def main_loop(self, inbox: Inbox) -> str:
         self.inbox = inbox
         deadline = time.monotonic() + self.node.join_timeout_s
         while self.done is None:
-            timeout = None if self.welcomed.is_set() else deadline - time.monotonic()
+            timeout = None if self.ever_welcomed else deadline - time.monotonic()
             try:
                 item = await inbox.get(timeout)
             except TimeoutError:
@@ -357,7 +408,7 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
                              Listen("live", keys.alive_wildcard(run_id), liveliness=True)],
                        keys.alive_key(run_id, "defender", d.me), body, helpers=[d.hello_loop], farewell=farewell)
     finally:
-        d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped
+        d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped + d._dropped_before
         d.stats.rejected, d.stats.rejected_by_reason = d.core.rejections.total, d.core.rejections.by_reason()
         log.info("defender %d exits (%s): %s", d.me, d.stats.exit_reason, json.dumps(d.stats.to_dict()))
     return d.stats

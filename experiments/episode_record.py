@@ -23,12 +23,12 @@ from protocol.errors import ConfigError
 from worldsim.world_core import EpisodeRecord
 
 __all__ = ["MEASUREMENTS", "EpisodeFile", "episode_path", "episode_numbers", "read_episode", "write_episodes",
-           "same_run_part"]
+           "same_run_part", "team_report", "team_line"]
 
 #: Keys of an episode file that are measurements of the world process (wall clock, and
 #: what it heard and dropped: garbage, rejected messages): they differ between drivers and
 #: between runs; everything else is the same for the same lock-step run.
-MEASUREMENTS = ("wall_s", "lost_at_mono", "garbage", "garbage_by_reason", "rejected", "rejected_by_reason",
+MEASUREMENTS = ("wall_s", "lost_at_mono", "team_events", "garbage", "garbage_by_reason", "rejected", "rejected_by_reason",
                 "messages_handled", "round_wall_s")
 
 
@@ -109,3 +109,36 @@ def write_episodes(run_dir: str | Path, docs: list[dict]) -> list[Path]:
 def same_run_part(doc: dict) -> dict:
     """The document without its ``MEASUREMENTS``: what two drivers of one lock-step run share."""
     return {k: v for k, v in doc.items() if k not in MEASUREMENTS}
+
+
+def team_report(docs: list[dict], n_defenders: int) -> dict:
+    """The team over a run's episode documents: its size at the start and at the end, and
+    every loss and rejoin (episode, tick, simulated time s, defender), from the records
+    (so both drivers report the same). A defender absent from the start of an episode
+    because it was lost in an earlier one is not lost again."""
+    losses, rejoins, down = [], [], set()
+    end = list(range(n_defenders))
+    for d in docs:
+        tick_s, e = d["tick_s"], d["episode"]
+        events = sorted([(t, 0, i) for t, i in d["lost"]] + [(t, 1, i) for t, i in d.get("rejoined", [])])
+        for t, kind, i in events:
+            ev = {"episode": e, "tick": t, "time_s": round(t * tick_s, 6), "defender": i}
+            if kind == 0 and i not in down:
+                down.add(i)
+                losses.append(ev)
+            elif kind == 1:
+                down.discard(i)
+                rejoins.append(ev)
+        end = d.get("alive_at_end", end)
+    return {"start": n_defenders, "end": len(end), "alive_at_end": list(end), "losses": losses, "rejoins": rejoins}
+
+
+def team_line(team: dict) -> str:
+    """One line on the team for a run's last line ("" when nobody was ever lost)."""
+    if not team["losses"]:
+        return ""
+    lost = ", ".join(f"d{x['defender']} (ep {x['episode']}, {x['time_s']:g} s)" for x in team["losses"])
+    back = ", ".join(f"d{x['defender']} (ep {x['episode']}, {x['time_s']:g} s)" for x in team["rejoins"])
+    head = (f"team ENDED WITH {team['end']} OF {team['start']} DEFENDERS" if team["end"] < team["start"]
+            else f"team whole at the end ({team['end']} of {team['start']})")
+    return f"{head}; lost: {lost}" + (f"; rejoined: {back}" if back else "")

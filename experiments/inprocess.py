@@ -151,7 +151,7 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
     the lock-step swarm run of the same config, but for the world process's wall-clock
     measurements (``experiments.episode_record.MEASUREMENTS``)."""
     from .artifacts import encoding_of, load_model_for, resolve_model_path
-    from .episode_record import write_episodes
+    from .episode_record import team_report, write_episodes
 
     if config.timing != "lockstep":
         raise ConfigError("timing: the in-process driver runs lock-step only; use the swarm for --timing realtime")
@@ -176,6 +176,7 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
         "success": successes, "mean_success": sum(successes) / len(successes),
         "episode_wall_s": [d["wall_s"] for d in docs], "total_wall_s": time.monotonic() - t0, "join_s": None,
         "record_digests": [d["record_digest"] for d in docs], "kills": [],
+        "team": team_report(docs, config.world.n_defenders),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -81,6 +81,8 @@ class ClockConfig:
     progress_timeout_s: the world aborts an episode after this long without a valid
         defender message while it waits for defenders.
     kill_wait_s: lock-step: how long the world waits for a requested kill to be seen.
+    rejoin_grace_s: how long a defender waits for a world whose token went (a partition,
+        a world that died) before it exits; a world back in time readmits it.
     wall_timeout_s: the launcher aborts the whole swarm after this long (0: 120 + 60 per episode).
     """
 
@@ -88,6 +90,7 @@ class ClockConfig:
     join_timeout_s: _Seconds = 60.0
     progress_timeout_s: _Seconds = 30.0
     kill_wait_s: _Seconds = 10.0
+    rejoin_grace_s: _Seconds = 30.0
     wall_timeout_s: Annotated[float, Bounds(ge=0.0, lt=1e7)] = 0.0
 
     def __post_init__(self) -> None:

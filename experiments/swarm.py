@@ -39,6 +39,7 @@ from pathlib import Path
 
 from .artifacts import load_model_for, resolve_model_path
 from .credentials import make_credentials
+from .episode_record import team_report
 from .processes import check_zenoh_config
 from .run_config import RunConfig
 
@@ -227,6 +228,8 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         "record_digests": [rec["record_digest"] for rec in records], "kills": kills,
         "defender_exit_codes": {str(i): p.popen.returncode for i, p in pids.items()},
         "defender_stats": stats,
+        "team": team_report(records, config.world.n_defenders),
+        "team_events": [ev for rec in records for ev in rec.get("team_events", [])],
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

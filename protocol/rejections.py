@@ -100,7 +100,8 @@ def _claimed_sender(msg: Message) -> int | None:
 def origin_problem(msg: Message, origin: KeyInfo | None) -> str | None:
     """Why ``msg`` may not arrive on key ``origin`` (a reason), or None when it may.
 
-    World kinds only on the world's keys (``world``; observations on ``obs/<d>``),
+    World kinds only on the world's keys (``world``; observations on ``obs/<d>``, and an
+    ``EpisodeStart`` there too: the catch-up of a defender that returns mid-episode),
     defender kinds only on the sending defender's own key (``to_world/<d>`` or
     ``peer/<d>``) with ``sender`` (Hello: ``defender_id``) equal to d; a Leave's role
     must match the key's (world: ``world`` key, sender 0; defender: its own key).
@@ -115,6 +116,8 @@ def origin_problem(msg: Message, origin: KeyInfo | None) -> str | None:
         if origin.channel not in ("to_world", "peer"):
             return "wrong_key"
         return None if msg.sender == origin.ident else "sender_key_mismatch"
+    if isinstance(msg, EpisodeStart) and origin.channel == "obs":
+        return None
     channel, _ = KEY_OF_KIND.get(type(msg), (None, None))
     if channel != origin.channel:
         return "wrong_key"

@@ -126,6 +126,8 @@ class _World:
         self.present: set[int] = set()
         self.dead: set[int] = set()
         self.lost_at: dict[int, float] = {}
+        # losses and rejoins since the last episode record: event, defender, episode, tick, time_s, mono
+        self.team_events: list[dict] = []
         self.core: WorldCore | None = None
         self.last_progress = time.monotonic()
         self.handled = 0
@@ -187,10 +189,7 @@ class _World:
                 del self.welcomed[i]  # may join again before the episodes start
                 log.info("defender %d left before the episodes started", i)
                 return
-            self.dead.add(i)
-            log.info("defender %d lost (token gone) at tick %d", i, self.core.tick)
-            self.last_progress = time.monotonic()
-            await self.publish(self.core.defender_lost(i))
+            await self._lose(i, "token gone")
 
     async def _on_data(self, key: str, payload: bytes) -> None:
         info = key_or_complain(key, self.bad)
@@ -240,6 +239,34 @@ class _World:
             out[k] = out.get(k, 0) + v
         return dict(sorted(out.items()))
 
+    def _team_event(self, event: str, i: int) -> None:
+        c = self.core
+        ev = {"event": event, "defender": i, "episode": c.config.episode, "tick": c.tick, "time_s": c.time,
+              "mono": time.monotonic()}
+        self.team_events.append(ev)
+        self.events(dict(ev, event=f"defender_{event}"))
+
+    async def _lose(self, i: int, why: str) -> None:
+        """Defender i is lost (its token went, or a requested kill was not seen in time)."""
+        if i in self.dead:
+            return
+        self.dead.add(i)
+        self.lost_at.setdefault(i, time.monotonic())
+        log.info("defender %d lost (%s) at tick %d", i, why, self.core.tick)
+        self._team_event("lost", i)
+        self.last_progress = time.monotonic()
+        await self.publish(self.core.defender_lost(i))
+
+    async def _readmit(self, i: int, pid: int) -> None:
+        """Lost defender i is back (a healed partition, a restarted process): it takes part
+        from the core's next decision on (``WorldCore.defender_rejoined``)."""
+        self.dead.discard(i)
+        self.welcomed[i] = pid
+        log.info("defender %d rejoined (pid %d) at tick %d", i, pid, self.core.tick)
+        self._team_event("rejoined", i)
+        self.last_progress = time.monotonic()
+        await self.publish(self.core.defender_rejoined(i))
+
     async def _on_hello(self, msg: Hello) -> None:
         i = msg.defender_id
         reason = ""
@@ -249,12 +276,12 @@ class _World:
             reason = f"observation mode {msg.observation_mode!r}, the world runs {self.mode!r}"
         elif msg.config_digest != self.config_digest:
             reason = f"run config digest {msg.config_digest!r}, the world's is {self.config_digest!r}"
-        elif i in self.welcomed and self.welcomed[i] != msg.pid and i in self.present:
+        elif i in self.welcomed and i not in self.dead and self.welcomed[i] != msg.pid and i in self.present:
             reason = f"defender id {i} is taken by pid {self.welcomed[i]}"
-        elif i in self.dead:
-            reason = f"defender {i} was lost; rejoining is not supported"
         if reason:
             log.warning("refused Hello of defender %d (pid %d): %s", i, msg.pid, reason)
+        elif i in self.dead:
+            await self._readmit(i, msg.pid)
         elif i not in self.welcomed:
             self.welcomed[i] = msg.pid
             log.info("defender %d joined (pid %d, model %s)", i, msg.pid, msg.model_digest)
@@ -303,8 +330,7 @@ class _World:
             except TimeoutError:
                 log.warning("defender %d still alive %.1f s after its kill request; declaring it lost",
                             i, self.s.kill_wait_s)
-                self.dead.add(i)
-                await self.publish(c.defender_lost(i))
+                await self._lose(i, "kill not seen")
 
     async def episode(self, scenario: Scenario, config: EpisodeConfig) -> dict:
         if self.core is not None:  # what the last episode's core rejected after its record: the next record's
@@ -352,7 +378,9 @@ class _World:
         garbage = {k: v - garbage0.get(k, 0) for k, v in sorted(self.bad.by_reason.items()) if v > garbage0.get(k, 0)}
         self._counted = (self.bad.count, dict(self.bad.by_reason), self.handled, time.monotonic())
         rejected = self._rejected_since_last(core)
-        rec = episode_record(core, self.run_id, wall, {"lost_at_mono": lost_at, "garbage": self.bad.count - count0,
+        team_events, self.team_events = self.team_events, []
+        rec = episode_record(core, self.run_id, wall, {"lost_at_mono": lost_at, "team_events": team_events,
+                                                        "garbage": self.bad.count - count0,
                                                         "garbage_by_reason": garbage,
                                                         "rejected": sum(rejected.values()),
                                                         "rejected_by_reason": rejected,

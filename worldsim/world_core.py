@@ -23,6 +23,9 @@ the state of the decision under way is one ``Decision`` record.
    publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion).
 4. A defender that dies (``defender_lost``) drops out: its plan is discarded and, at the
    next tick, a new decision re-auctions everything still in play among the survivors.
+   One that comes back (``defender_rejoined``: a healed partition, a restarted process)
+   is sent the episode's ``EpisodeStart`` on its own key at once and takes part from the
+   next decision on; until then it hovers where it was lost.
    Decisions over time: with ``replan_s`` > 0 the world re-decides at the first tick
    boundary at least ``replan_s`` after the last decision, and with ``replan_on_sight``
    whenever some defender sees a live intruder it was never shown before (partial
@@ -238,14 +241,16 @@ class EpisodeRecord:
     ``captures``: (arrival time s, intruder, defender); ``misses``: (arrival time s, intruder)
     of every intruder that reached the perimeter uncaptured; ``plans``: the chains in effect
     at the end; ``decisions``: (tick, rounds played) per auction that ended; ``lost``:
-    (tick, defender) per defender lost (tick 0 for defenders absent from the start; a lost
-    defender never rejoins: the world refuses it). ``scenario``: the scenario as its file
+    (tick, defender) per defender lost (tick 0 for defenders absent from the start);
+    ``rejoined``: (tick, defender) per lost defender that came back (it takes part from the
+    next decision on); ``alive_at_end``: the defenders alive when the episode ended (those
+    that came back included). ``scenario``: the scenario as its file
     format (``Scenario.to_dict``); ``tick_s``: s per tick; ``positions[k]``: every defender's
     unwrapped angle (rad, rounded to ``POSITION_DECIMALS``) at t = k * tick_s, k = 0..ticks;
     ``decision_log``: every decision opened (``DecisionEntry``).
 
-    ``digest()`` covers the tick digests, captures, decisions, losses and final plans (the
-    positions enter through the tick digests); it is what the drivers compare.
+    ``digest()`` covers the tick digests, captures, decisions, losses, rejoins and final
+    plans (the positions enter through the tick digests); it is what the drivers compare.
     """
 
     tick_digests: list[str] = field(default_factory=list)
@@ -258,6 +263,8 @@ class EpisodeRecord:
     positions: list[tuple[float, ...]] = field(default_factory=list)
     misses: list[tuple[float, int]] = field(default_factory=list)
     decision_log: list[DecisionEntry] = field(default_factory=list)
+    rejoined: list[tuple[int, int]] = field(default_factory=list)  # (tick, defender)
+    alive_at_end: tuple[int, ...] = ()
 
     def digest(self) -> str:
         h = hashlib.sha256()
@@ -266,6 +273,8 @@ class EpisodeRecord:
         for t, j, i in self.captures:
             h.update(f"{t!r}:{j}:{i};".encode())
         h.update(repr((self.decisions, self.lost, sorted(self.plans.items()))).encode())
+        if self.rejoined:  # (absent from the digests of runs without rejoins, as before rejoins existed)
+            h.update(repr(self.rejoined).encode())
         return h.hexdigest()[:32]
 
     def to_doc(self) -> dict:
@@ -280,6 +289,8 @@ class EpisodeRecord:
             "decisions": [list(d) for d in self.decisions],
             "decision_log": [d.to_doc() for d in self.decision_log],
             "lost": [list(x) for x in self.lost],
+            "rejoined": [list(x) for x in self.rejoined],
+            "alive_at_end": list(self.alive_at_end),
             "positions": [list(p) for p in self.positions],
         }
 
@@ -298,6 +309,8 @@ class EpisodeRecord:
             raise ConfigError(f"{where}: missing key(s) {missing} (written by an older version? re-run it)")
         plans = doc["plans"]
         body = {k: doc[k] for k in _RecordDoc.KEYS if k != "plans"}
+        for k, default in _RecordDoc.OPTIONAL.items():  # absent from files written before rejoins existed
+            body[k] = doc.get(k, default)
         body["decision_log"] = [dict(d, plans=_plan_pairs(d.get("plans"), f"{where}.decision_log[{n}].plans"))
                                 if isinstance(d, dict) else d for n, d in enumerate(doc["decision_log"])] \
             if isinstance(doc["decision_log"], list) else doc["decision_log"]
@@ -308,6 +321,8 @@ class EpisodeRecord:
         bad = ([f"captures[{k}]" for k, (_, j, i) in enumerate(r.captures) if not (0 <= j < m and 0 <= i < n)]
                + [f"misses[{k}]" for k, (_, j) in enumerate(r.misses) if not 0 <= j < m]
                + [f"lost[{k}]" for k, (_, i) in enumerate(r.lost) if not 0 <= i < n]
+               + [f"rejoined[{k}]" for k, (_, i) in enumerate(r.rejoined) if not 0 <= i < n]
+               + [f"alive_at_end[{k}]" for k, i in enumerate(r.alive_at_end) if not 0 <= i < n]
                + [f"positions[{k}]" for k, p in enumerate(r.positions) if len(p) != n])
         if bad:
             raise ConfigError(f"{where}.{bad[0]}: id or length out of range for {n} defenders and {m} intruders")
@@ -319,7 +334,8 @@ class EpisodeRecord:
                    lost=[tuple(x) for x in r.lost], scenario=schema.to_wire(sc), tick_s=r.tick_s,
                    positions=[tuple(p) for p in r.positions], misses=[tuple(x) for x in r.misses],
                    decision_log=[DecisionEntry(d.tick, d.time_s, d.alive, d.rounds, d.applied_tick, dict(d.plans))
-                                 for d in r.decision_log])
+                                 for d in r.decision_log],
+                   rejoined=[tuple(x) for x in r.rejoined], alive_at_end=tuple(r.alive_at_end))
 
 
 def _plan_pairs(plans, where: str):
@@ -363,6 +379,9 @@ class _RecordDoc:
     decision_log: tuple[_DecisionDoc, ...]
     lost: tuple[tuple[_Id, _Id], ...]
     positions: tuple[tuple[float, ...], ...]
+    rejoined: tuple[tuple[_Id, _Id], ...] = ()
+    alive_at_end: tuple[_Id, ...] = ()
+    OPTIONAL = {"rejoined": [], "alive_at_end": []}
 
 
 def episode_doc(core: WorldCore) -> dict:
@@ -419,6 +438,8 @@ class WorldCore:
         self._pending: dict[int, tuple[int, ...]] | None = None  # agreed plans not yet in effect
         self._apply_at = 0.0
         self.rejections = Rejections()  # defender messages dropped by a check, by reason
+        self._returning: set[int] = set()  # lost defenders back, taking part from the next decision
+        self._start: EpisodeStart | None = None
 
     # ------------------------------------------------------------------ queries
 
@@ -462,6 +483,7 @@ class WorldCore:
             n_defenders=sc.n_defenders, n_segments=sc.n_segments, defender_speed=sc.defender_speed,
             tick_s=cfg.tick_s, channel=cfg.channel, max_cbba_rounds=cfg.max_cbba_rounds,
             timing_mode=cfg.timing_mode, alive=tuple(self.alive))
+        self._start = start
         return [Broadcast(start)] + self._open_decision()
 
     def _record_positions(self) -> None:
@@ -497,6 +519,9 @@ class WorldCore:
 
     def _open_decision(self) -> list[WorldOutput]:
         self._replan_pending = False
+        if self._returning:
+            self.alive = sorted(set(self.alive) | self._returning)
+            self._returning.clear()
         if not self.alive:
             self.phase = WorldPhase.FLYING
             return []
@@ -620,6 +645,10 @@ class WorldCore:
 
     def defender_lost(self, i: int) -> list[WorldOutput]:
         """Defender i died: it stops, its plan is void, survivors re-decide at the next tick."""
+        if i in self._returning and not self.ended:  # back, and lost again before it took part
+            self._returning.discard(i)
+            self.record.lost.append((self.tick, i))
+            return []
         if i not in self.alive or self.ended:
             return []
         self.alive.remove(i)
@@ -633,6 +662,20 @@ class WorldCore:
             self.phase = WorldPhase.FLYING  # abandon this decision; re-decide after one tick
         self._replan_pending = True
         return []
+
+    def defender_rejoined(self, i: int) -> list[WorldOutput]:
+        """Lost defender i is back (a healed partition, a restarted process): it is sent this
+        episode's ``EpisodeStart`` on its own key (the alive set: the defenders alive now and
+        it) and takes part from the next decision on, which opens at the next tick, or when
+        the decision under way has ended. Nothing for a defender that is alive, unknown, or
+        back already, or once the episode has ended."""
+        if self.ended or self._start is None or not 0 <= i < self.scenario.n_defenders or i in self.alive \
+                or i in self._returning:
+            return []
+        self._returning.add(i)
+        self.record.rejoined.append((self.tick, i))
+        self._replan_pending = True
+        return [ToDefender(i, dataclasses.replace(self._start, alive=tuple(sorted({*self.alive, i}))))]
 
     # ------------------------------------------------------------------ time
 
@@ -692,6 +735,7 @@ class WorldCore:
 
     def _end(self) -> list[WorldOutput]:
         self.phase = WorldPhase.ENDED
+        self.record.alive_at_end = tuple(sorted({*self.alive, *self._returning}))
         total = self.scenario.n_intruders
         captured = int((self.captor >= 0).sum())
         return [Broadcast(EpisodeEnd(episode=self.config.episode, captured=captured, total=total,

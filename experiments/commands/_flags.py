@@ -89,6 +89,8 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
                    help="crash fault: SIGKILL that defender at that simulated time of episode 0")
     p.add_argument("--timeout", type=float, help="abort after this many wall s without progress (default 30)")
     p.add_argument("--join-timeout", type=float, help="wall s to wait for every defender (default 60)")
+    p.add_argument("--rejoin-grace", type=float, help="wall s a defender waits for a world whose token went "
+                                                      "before it exits (default 30); a world back in time readmits it")
     p.add_argument("--wall-timeout", type=float, help="abort the whole swarm after this many wall s "
                                                       "(default 120 + 60 per episode)")
     p.add_argument("--mode", choices=["peer", "client"], help="Zenoh session mode (default peer)")
@@ -118,7 +120,7 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
               "urgency": "team.decision.urgency", "seed": "seed",
               "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
               "alpha": "team.decision.alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
-              "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s",
+              "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s", "rejoin_grace": "clock.rejoin_grace_s",
               "wall_timeout": "clock.wall_timeout_s", "mode": "zenoh.mode", "lease_ms": "zenoh.lease_ms",
               "zenoh_config": "zenoh.config_file", "authenticate": "authenticate"}
     for flag, path in simple.items():

@@ -9,6 +9,7 @@ import signal
 import sys
 
 from ..inprocess import run_inprocess
+from ..episode_record import team_line
 from ..swarm import SwarmError, launch
 from ._flags import add_run_flags, run_config_from_args
 
@@ -39,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
             for e, (succ, w) in enumerate(zip(s["success"], s["episode_wall_s"])):
                 print(f"episode {e}: success {succ:.1f} %  ({w:.3f} s wall)")
         print(f"in-process {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
-              f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s; results in {s['out']}")
+              f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s; results in {s['out']}"
+              + _team(s))
         return 0
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
@@ -58,5 +60,10 @@ def run(args: argparse.Namespace) -> int:
                   f"world saw it after {'?' if d is None else f'{d * 1000:.1f} ms'}")
     print(f"swarm {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
           f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s (join {s['join_s'] or 0:.2f} s); "
-          f"results in {s['out']}")
+          f"results in {s['out']}" + _team(s))
     return 0
+
+
+def _team(summary: dict) -> str:
+    line = team_line(summary["team"])
+    return f"; {line}" if line else ""

@@ -187,8 +187,10 @@ bad(r(START, episode=BIG), WORLD, "future_episode")
 bad(r(START, episode=EP + 1), WORLD, "out_of_turn")
 bad(r(START, run_id="other"), WORLD, "wrong_run")
 bad(r(START, config_digest="other"), WORLD, "config_mismatch")
-for wrong in (PEER1, OBS0, TO_WORLD0):
+for wrong in (PEER1, TO_WORLD0):
     bad(START, wrong, "wrong_key")
+bad(START, OBS0, "duplicate")  # on our obs key: a returning defender's catch-up, vetted like any start
+bad(START, OBS1, "wrong_addressee")
 
 # kinds that are not a DefenderCore's to take (the node's Welcome / Leave, the world's inbox)
 bad(Welcome(defender_id=0, accepted=False, reason="forged"), WORLD, "wrong_key")

@@ -226,6 +226,7 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
             procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--id", str(i), "--model", tiny_models["partial"],
                                                            "--run-id", run_id, "--defenders", "2", "--timing",
                                                            "realtime", "--connect", ep, "--credentials", str(creds),
+                                                           "--rejoin-grace", "1",
                                                            "--stats", str(tmp_path / f"d{i}.json")), tmp_path))
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):
@@ -235,9 +236,9 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
         t_kill = time.monotonic()
         for p in procs[1:]:
             assert p.popen.wait(timeout=10) == 0
-        assert time.monotonic() - t_kill < 3.0
+        assert 1.0 < time.monotonic() - t_kill < 4.0  # they waited the grace period (1 s) for the world
         for i in range(2):
-            assert json.loads((tmp_path / f"d{i}.json").read_text())["exit_reason"] == "world token gone"
+            assert json.loads((tmp_path / f"d{i}.json").read_text())["exit_reason"] == "world token gone for 1 s"
     finally:
         swarm.stop_processes(procs)
 
