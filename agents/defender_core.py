@@ -249,6 +249,7 @@ class DefenderCore:
         self.dropped = 0
         self.plan: tuple[int, ...] = ()
         self._early: list[Message] = []  # messages of a later tick or episode, in arrival order
+        self._team: set[int] = set()  # the defenders of the episode (EpisodeStart.alive and readmitted ones)
         self._tick_seen = 0  # the latest world tick known in this episode (decisions, captures)
         self._intruders_seen: set[int] = set()  # every auction id of this episode's decisions
         self._captured: set[int] = set()
@@ -348,7 +349,10 @@ class DefenderCore:
         if isinstance(msg, Capture):
             return self._on_capture(msg)
         if isinstance(msg, (SharedObservation, Bids)):
-            if msg.sender == self.id or msg.sender >= s.n_defenders or msg.sender not in s.alive:
+            d = self.decision
+            later = d is None or msg.tick > d.obs.tick  # of a decision to come: its observation may
+            # readmit the sender (WorldCore.defender_rejoined), so only the run's team size bounds it
+            if msg.sender == self.id or msg.sender >= s.n_defenders or (msg.sender not in self._team and not later):
                 return reject("unknown_defender")
             if isinstance(msg, Bids) and msg.round >= s.max_cbba_rounds:
                 return reject("future_round")
@@ -376,6 +380,7 @@ class DefenderCore:
         if reason is not None:
             return self.rejections.add(reason)
         self.start = msg
+        self._team = set(msg.alive)  # the episode's defenders: the start's, and every readmitted one
         self.plan = ()
         self.decision = None
         self.episode_ended = False
@@ -427,7 +432,9 @@ class DefenderCore:
             return "future_tick"
         if abs(obs.time_s - obs.tick * s.tick_s) > 1e-9 * max(1.0, obs.time_s):
             return "time_mismatch"
-        if (any(j >= s.n_defenders or j not in s.alive for j in obs.alive)
+        # any defender of the run: one lost (or absent at the start) may be readmitted
+        # (WorldCore.defender_rejoined), so a decision's alive set need not be the start's
+        if (any(j >= s.n_defenders for j in obs.alive)
                 or any(j == self.id or j not in obs.alive for j, _ in obs.defenders)):
             return "unknown_defender"
         n = s.n_segments
@@ -440,6 +447,7 @@ class DefenderCore:
         if problem is not None:
             return self.rejections.add(problem)
         n, m = self.start.n_segments, self.settings.zones
+        self._team.update(obs.alive)  # a defender readmitted by the world takes part from this decision
         self._tick_seen = max(self._tick_seen, obs.tick)
         self._intruders_seen.update(obs.auction_ids)
         mine = [e for e in self._early if e.episode == obs.episode]
@@ -471,7 +479,7 @@ class DefenderCore:
             return self.rejections.add("out_of_turn")
         if msg.intruder_id not in self._intruders_seen:
             return self.rejections.add("unknown_intruder")
-        if msg.defender_id >= s.n_defenders or msg.defender_id not in s.alive:
+        if msg.defender_id >= s.n_defenders or msg.defender_id not in self._team:
             return self.rejections.add("unknown_defender")
         lo, hi = msg.tick * s.tick_s, (msg.tick + 1) * s.tick_s
         if not lo - 1e-9 * max(1.0, lo) <= msg.time_s <= hi + 1e-9 * max(1.0, hi):

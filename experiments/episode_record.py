@@ -113,16 +113,23 @@ def same_run_part(doc: dict) -> dict:
 
 def team_report(docs: list[dict], n_defenders: int) -> dict:
     """The team over a run's episode documents: its size at the start and at the end, and
-    every loss and rejoin (episode, tick, simulated time s, defender), from the records
-    (so both drivers report the same). A defender absent from the start of an episode
-    because it was lost in an earlier one is not lost again."""
+    every loss and rejoin (episode, tick, simulated time s, defender). The world process's
+    ``team_events`` say when it lost or readmitted a defender, also between episodes; the
+    in-process driver's records (crash faults only) give the same from ``lost`` /
+    ``rejoined``. A defender absent from an episode's start because it was lost in an
+    earlier one is not lost again."""
     losses, rejoins, down = [], [], set()
     end = list(range(n_defenders))
     for d in docs:
-        tick_s, e = d["tick_s"], d["episode"]
-        events = sorted([(t, 0, i) for t, i in d["lost"]] + [(t, 1, i) for t, i in d.get("rejoined", [])])
-        for t, kind, i in events:
-            ev = {"episode": e, "tick": t, "time_s": round(t * tick_s, 6), "defender": i}
+        if "team_events" in d:
+            events = [(0 if ev["event"] == "lost" else 1, ev["tick"], ev["time_s"], ev["defender"])
+                      for ev in d["team_events"]]
+        else:
+            events = sorted([(0, t, t * d["tick_s"], i) for t, i in d["lost"]]
+                            + [(1, t, t * d["tick_s"], i) for t, i in d.get("rejoined", [])],
+                            key=lambda x: (x[1], x[0], x[3]))
+        for kind, t, time_s, i in events:
+            ev = {"episode": d["episode"], "tick": t, "time_s": round(time_s, 6), "defender": i}
             if kind == 0 and i not in down:
                 down.add(i)
                 losses.append(ev)

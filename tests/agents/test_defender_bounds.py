@@ -164,7 +164,7 @@ bad(r(OBS, defender_id=1), OBS1, "wrong_addressee", BEFORE_OBS)
 bad(r(OBS, defender_id=1), OBS0, "wrong_addressee", BEFORE_OBS)
 bad(OBS, OBS1, "wrong_addressee", BEFORE_OBS)
 bad(r(OBS, alive=(1,)), OBS0, "wrong_addressee", BEFORE_OBS)
-bad(r(OBS, alive=(0, 1, 2)), OBS0, "unknown_defender", BEFORE_OBS)  # 2 is not in the episode's alive set
+# (alive=(0, 1, 2) is valid: defender 2, absent at the start, readmitted by the world; see test_swarm_rejoin)
 bad(r(OBS, alive=(0, 1, 7)), OBS0, "unknown_defender", BEFORE_OBS)  # 7 is not in the team
 bad(r(OBS, defenders=((2, 3),)), OBS0, "unknown_defender", BEFORE_OBS)  # not in this decision
 bad(r(OBS, defenders=((0, 0), (1, 3))), OBS0, "unknown_defender", BEFORE_OBS)  # ourselves
@@ -457,3 +457,28 @@ def test_non_finite_floats_never_reach_a_core(kind):
             data = msgpack.packb({"v": PROTOCOL_VERSION, "k": kind, "b": _set(body, path, x)}, use_bin_type=True)
             with pytest.raises(MalformedMessage):
                 decode(data)
+
+
+def test_a_defender_readmitted_by_the_world_is_a_neighbour_from_its_decision_on():
+    """Defender 2 is absent from the episode's start (lost earlier) and readmitted: the world's
+    next observation names it alive. Its shared observation may arrive before ours (a peer got
+    its Observation first): it is kept, and counts once the observation names it."""
+    c = core()
+    assert c.handle(START, WORLD) == []
+    assert c.handle(r(SHARED, sender=2, intruders=()), PEER2) == []  # kept for the decision to come
+    assert c.rejections.by_reason() == {}
+    obs = r(OBS, alive=(0, 1, 2), defenders=((1, 3), (2, 30)))
+    out = c.handle(obs, OBS0)
+    assert [type(o.msg).__name__ for o in out] == ["SharedObservation"]
+    bids = c.handle(SHARED, PEER1)  # both neighbours have shared now: the first bids go out
+    assert [type(o.msg).__name__ for o in bids] == ["Bids"] and bids[0].msg.s_agents == (0, 1, 2)
+    assert c.rejections.by_reason() == {}
+    # not readmitted: the kept message is dropped when the observation does not name it
+    c = core()
+    c.handle(START, WORLD)
+    c.handle(r(SHARED, sender=2, intruders=()), PEER2)
+    c.handle(OBS, OBS0)
+    assert c.rejections.by_reason() == {"unknown_defender": 1}
+    # a message of the decision under way from a defender it does not name: dropped at once
+    c.handle(r(SHARED, sender=2, intruders=()), PEER2)
+    assert c.rejections.by_reason() == {"unknown_defender": 2}
