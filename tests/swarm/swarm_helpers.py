@@ -95,3 +95,35 @@ def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
 def dpdp(*argv: str) -> list[str]:
     """The argv of ``python -m experiments.cli ...`` for ``swarm.start_process``."""
     return ["-m", "experiments.cli", *argv]
+
+
+def start_by_hand(tmp_path, run_id: str, n: int, toml_body: str, status, out) -> list:
+    """A run started process by process, as across machines: the run config written as
+    ``run.toml`` (``run_id`` line first, then ``toml_body``), fresh credentials, the world
+    listening on a free port with ``--status`` / ``--out``, n defenders connecting to it
+    (``--stats tmp_path/d<i>.json``). Returns the ``swarm.Proc``s, the world first, once
+    its first episode has started; the caller ends them (``swarm.stop_processes``)."""
+    import time
+
+    from experiments.credentials import make_credentials
+
+    ep = f"tcp/127.0.0.1:{swarm.free_port()}"
+    config = tmp_path / "run.toml"
+    config.write_text(f'run_id = "{run_id}"\n{toml_body}')
+    creds = tmp_path / "credentials"
+    make_credentials(creds, run_id, n)
+    common = ["--config", str(config), "--credentials", str(creds)]
+    procs = [swarm.start_process("world", dpdp("world", *common, "--listen", ep, "--status", str(status),
+                                               "--out", str(out)), tmp_path)]
+    try:
+        for i in range(n):
+            procs.append(swarm.start_process(f"d{i}", dpdp("defender", *common, "--id", str(i), "--connect", ep,
+                                                           "--stats", str(tmp_path / f"d{i}.json")), tmp_path))
+        deadline = time.monotonic() + 30
+        while "episode_start" not in (status.read_text() if status.exists() else ""):
+            assert time.monotonic() < deadline, "the episode did not start"
+            time.sleep(0.01)
+    except BaseException:
+        swarm.stop_processes(procs)
+        raise
+    return procs

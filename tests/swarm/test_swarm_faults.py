@@ -28,7 +28,7 @@ from protocol.zenoh_bus import ZenohBus
 from worldsim.node import WorldSettings, run_world
 from worldsim.world_core import EpisodeConfig
 
-from swarm_helpers import dpdp, first_difference, inmemory, inprocess, scenarios, swarm_run, unique_run_id
+from swarm_helpers import dpdp, first_difference, inmemory, inprocess, scenarios, start_by_hand, swarm_run, unique_run_id
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -277,28 +277,12 @@ def test_frozen_defender_is_declared_lost_after_about_the_lease_and_the_run_ends
     """SIGSTOP one defender (its sockets stay open, so only the 1000 ms link lease can tell):
     the world declares it lost within 1.5 s, the survivors finish every episode, exit 0."""
     run_id = unique_run_id("frozen")
-    ep = f"tcp/127.0.0.1:{swarm.free_port()}"
     status, out = tmp_path / "status.jsonl", tmp_path / "out"
-    procs = []
-    try:
-        config = tmp_path / "run.toml"
-        config.write_text(f'run_id = "{run_id}"\nepisodes = 3\nseed = 2\n[world]\nn_defenders = 3\n'
+    procs = start_by_hand(tmp_path, run_id, 3, f'episodes = 3\nseed = 2\n[world]\nn_defenders = 3\n'
                           f'[team]\nmodel = "{tiny_models["partial"]}"\n'
-                          '[clock]\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n[zenoh]\nlease_ms = 1000\n')
-        creds = tmp_path / "credentials"
-        make_credentials(creds, run_id, 3)
-        procs.append(swarm.start_process("world", dpdp("world", "--config", str(config), "--listen", ep,
-                                                       "--status", str(status), "--out", str(out),
-                                                       "--credentials", str(creds)), tmp_path))
-        for i in range(3):
-            procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--config", str(config), "--id", str(i),
-                                                           "--connect", ep, "--stats", str(tmp_path / f"d{i}.json"),
-                                                           "--credentials", str(creds)),
-                                             tmp_path))
-        deadline = time.monotonic() + 30
-        while "episode_start" not in (status.read_text() if status.exists() else ""):
-            assert time.monotonic() < deadline, "the episode did not start"
-            time.sleep(0.01)
+                          '[clock]\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n[zenoh]\nlease_ms = 1000\n',
+                          status, out)
+    try:
         victim = procs[2]  # defender 1
         os.kill(victim.pid, signal.SIGSTOP)
         t_stop = time.monotonic()

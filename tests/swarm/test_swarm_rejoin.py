@@ -24,14 +24,13 @@ from agents.defender_core import DefenderSettings
 from agents.mlc_sefron import MLCSefron
 from agents.node import NodeSettings, run_defender
 from experiments import swarm
-from experiments.credentials import make_credentials
 from experiments.episode_record import team_report
 from protocol.messages import EpisodeStart, Observation
 from protocol.transport import InMemoryHub
 from worldsim.node import WorldSettings, run_world
 from worldsim.world_core import EpisodeConfig, ToDefender, WorldCore, WorldPhase
 
-from swarm_helpers import dpdp, inprocess, scenarios, unique_run_id
+from swarm_helpers import inprocess, scenarios, start_by_hand, unique_run_id
 
 
 def _play_until(core: WorldCore, tick: int) -> None:
@@ -153,28 +152,12 @@ def test_frozen_defender_is_lost_then_rejoins_when_it_runs_again(tiny_models, tm
     session reconnects, the world's token is back for it, it says Hello, the world readmits
     it, and the team is whole at the end of the run."""
     run_id = unique_run_id("thaw")
-    ep = f"tcp/127.0.0.1:{swarm.free_port()}"
     status, out = tmp_path / "status.jsonl", tmp_path / "out"
-    procs = []
-    try:
-        config = tmp_path / "run.toml"
-        config.write_text(f'run_id = "{run_id}"\nepisodes = 6\nseed = 2\ntiming = "realtime"\n[world]\nn_defenders = 3\n'
+    procs = start_by_hand(tmp_path, run_id, 3, f'episodes = 6\nseed = 2\ntiming = "realtime"\n[world]\nn_defenders = 3\n'
                           f'[team]\nmodel = "{tiny_models["partial"]}"\n'
                           '[clock]\ntime_scale = 4.0\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n'
-                          'rejoin_grace_s = 20.0\n[zenoh]\nlease_ms = 1000\n')
-        creds = tmp_path / "credentials"
-        make_credentials(creds, run_id, 3)
-        procs.append(swarm.start_process("world", dpdp("world", "--config", str(config), "--listen", ep,
-                                                       "--status", str(status), "--out", str(out),
-                                                       "--credentials", str(creds)), tmp_path))
-        for i in range(3):
-            procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--config", str(config), "--id", str(i),
-                                                           "--connect", ep, "--stats", str(tmp_path / f"d{i}.json"),
-                                                           "--credentials", str(creds)), tmp_path))
-        deadline = time.monotonic() + 30
-        while "episode_start" not in (status.read_text() if status.exists() else ""):
-            assert time.monotonic() < deadline, "the episode did not start"
-            time.sleep(0.01)
+                          'rejoin_grace_s = 20.0\n[zenoh]\nlease_ms = 1000\n', status, out)
+    try:
         time.sleep(0.5)
         victim = procs[2]  # defender 1
         os.kill(victim.pid, signal.SIGSTOP)
