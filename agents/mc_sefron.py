@@ -53,6 +53,22 @@ def earliest_class(t_steps: np.ndarray, no_spike: int) -> np.ndarray:
     return np.where(fired, idx, NO_SPIKE)
 
 
+def _desired_times(t_hat: np.ndarray, c: np.ndarray, td: int, tm: int, tp: int) -> np.ndarray:
+    """Desired firing steps (b, C) of samples with firing steps t_hat (b, C) and correct neurons c (b,).
+
+    Toolbox rule (module docstring, sefron.md section 4), with t_c = t_hat[c]: the wrong
+    neurons firing before ``t_c + T_m`` get ``min(T_post, t_c + T_m)``; if there is any,
+    the correct neuron gets ``T_d`` when ``t_c > T_d``; every other entry stays ``t_hat``.
+    """
+    b = np.arange(t_hat.shape[0])
+    tc = t_hat[b, c]
+    early = t_hat < (tc + tm)[:, None]
+    early[b, c] = False
+    t_ref = np.where(early, np.minimum(tp, tc + tm)[:, None], t_hat)
+    t_ref[b, c] = np.where(early.any(axis=1) & (tc > td), td, tc)
+    return t_ref
+
+
 def _validate_classes(y: object, n_samples: int) -> np.ndarray:
     if not isinstance(y, np.ndarray):
         raise TypeError(f"y must be a numpy array of class labels, got {type(y).__name__}")
@@ -119,30 +135,17 @@ class MCSefron:
         self.classes_, self.weights_, self.thresholds_ = classes, W, theta
         self.n_inputs_, self.init_sample_ = n_in, init_sample
         self.history_ = history = []
-        samples = sf.active_inputs(S)
+        trainer = sf.OnlineTrainer(S, W, theta, p)
         td, tm, tp = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
+
+        def targets(rows: np.ndarray, t_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            c = yi[rows]
+            return _desired_times(t_hat, c, td, tm, tp), earliest_class(t_hat, tp) == c
+
         for epoch in range(p.epochs):
             if epoch > 0:
                 order = order_of_epoch()
-            n_correct = 0
-            for row in order:
-                act, s = samples[row]
-                t_hat = sf.fire(sf.potentials(W, act, s, p), theta)
-                c = yi[row]
-                n_correct += int(earliest_class(t_hat, tp) == c)
-                tc = t_hat[c]
-                late = t_hat < tc + tm
-                late[c] = False
-                if not late.any():
-                    continue
-                t_ref = t_hat.copy()
-                if tc > td:
-                    t_ref[c] = td
-                t_ref[late] = min(tp, tc + tm)
-                neurons = np.flatnonzero((t_ref != t_hat) & np.isfinite(theta))
-                if neurons.size:
-                    amp = sf.update_amplitudes(theta[neurons], s, t_hat[neurons], t_ref[neurons], p)
-                    sf.apply_update(W, neurons, act, s, amp, p)
+            n_correct = trainer.epoch(order, targets)
             acc = n_correct / float(n)
             history.append(acc)
             if progress is not None:

@@ -153,7 +153,6 @@ class MLCSefron:
         orders = self._order(n, rng)
         first_order = next(orders)
         init_sample = self._initialise(W, theta, S, Yb, first_order)
-        samples = sf.active_inputs(S)
 
         # Expose the (in-place updated) state while fitting, so ``progress`` may call
         # ``predict`` on held-out data after each epoch.
@@ -163,35 +162,27 @@ class MLCSefron:
         self.calibration_ = None
         td, tm, tpost = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
         toolbox = self.update_rule == "toolbox"
+        trainer = sf.OnlineTrainer(S, W, theta, p)
+
+        def targets(rows: np.ndarray, t_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            ta, tn, y = t_hat[:, 0::2], t_hat[:, 1::2], Yb[rows]
+            wrong = (ta < tn) != y
+            if toolbox:  # the wrong neuron of the pair is not behind the correct one by T_m
+                update = np.where(y, tn < ta + tm, ta < tn + tm)
+                tda, tdn = _desired_times_toolbox(ta, tn, y, td, tm, tpost)
+            else:  # misclassified labels
+                update = wrong
+                tda, tdn = _desired_times(ta, tn, y, td, tm)
+            t_ref = np.empty_like(t_hat)
+            t_ref[:, 0::2] = np.where(update, tda, ta)
+            t_ref[:, 1::2] = np.where(update, tdn, tn)
+            return t_ref, L - np.count_nonzero(wrong, axis=1)
+
         order = first_order
         for epoch in range(p.epochs):
             if epoch > 0:
                 order = next(orders)
-            n_correct = 0
-            for row in order:
-                act, s = samples[row]
-                t_hat = sf.fire(sf.potentials(W, act, s, p), theta)
-                ta, tn = t_hat[0::2], t_hat[1::2]
-                y = Yb[row]
-                wrong = (ta < tn) != y
-                n_wrong = int(np.count_nonzero(wrong))
-                n_correct += L - n_wrong
-                if toolbox:
-                    # the wrong neuron of the pair is not behind the correct one by T_m
-                    j = np.flatnonzero(np.where(y, tn < ta + tm, ta < tn + tm))
-                    if j.size == 0:
-                        continue
-                    neurons, t_now, t_ref = _desired_times_toolbox(j, ta[j], tn[j], y[j], td, tm, tpost)
-                else:
-                    if n_wrong == 0:
-                        continue
-                    j = np.flatnonzero(wrong)
-                    neurons, t_now, t_ref = _desired_times(j, ta[j], tn[j], y[j], td, tm)
-                keep = np.isfinite(theta[neurons]) & (t_ref != t_now)
-                if keep.any():
-                    neurons = neurons[keep]
-                    amp = sf.update_amplitudes(theta[neurons], s, t_now[keep], t_ref[keep], p)
-                    sf.apply_update(W, neurons, act, s, amp, p)
+            n_correct = trainer.epoch(order, targets)
             acc = n_correct / float(n * L)
             history.append(acc)
             if progress is not None:
@@ -360,35 +351,30 @@ def decide(t_pair: np.ndarray, bias=0) -> np.ndarray:
     return (t_pair[..., 0::2] < t_pair[..., 1::2] + bias).astype(np.uint8)
 
 
-def _desired_times(j, ta, tn, y, td: int, tm: int):
-    """Desired firing times (steps) of both neurons of misclassified labels j (paper eqs. d1, d2).
+def _desired_times(ta, tn, y, td: int, tm: int):
+    """Desired firing steps (t^d_a, t^d_n) of label pairs with times ta, tn and labels y (paper eqs. d1, d2).
 
-    Returns (neurons, t_hat, t_ref), each (2 * len(j),): assign neurons first, then the others.
+    Elementwise over any shape; meaningful for misclassified labels (the only ones updated):
+    escaped intruder (y = 1): ``t^d_a = min(t_a, T_d)``, ``t^d_n = max(t_n, t^d_a + T_m)``;
+    incorrect assignment (y = 0): ``t^d_n = min(t_n, T_d)``, ``t^d_a = max(t_a, t^d_n + T_m)``.
     """
-    esc = y.astype(bool)  # escaped intruder: should assign, did not
+    esc = np.asarray(y).astype(bool)  # escaped intruder: should assign, did not
     tda_esc = np.minimum(ta, td)
     tdn_esc = np.maximum(tn, tda_esc + tm)
     tdn_inc = np.minimum(tn, td)
     tda_inc = np.maximum(ta, tdn_inc + tm)
-    tda = np.where(esc, tda_esc, tda_inc)
-    tdn = np.where(esc, tdn_esc, tdn_inc)
-    neurons = np.concatenate([2 * j, 2 * j + 1])
-    return neurons, np.concatenate([ta, tn]), np.concatenate([tda, tdn])
+    return np.where(esc, tda_esc, tda_inc), np.where(esc, tdn_esc, tdn_inc)
 
 
-def _desired_times_toolbox(j, ta, tn, y, td: int, tm: int, tpost: int):
-    """Desired times (steps) of both neurons of labels j under the MC-SEFRON toolbox rule.
+def _desired_times_toolbox(ta, tn, y, td: int, tm: int, tpost: int):
+    """Desired firing steps (t^d_a, t^d_n) of label pairs under the MC-SEFRON toolbox rule.
 
-    Per pair, with c the correct neuron (assign if y = 1) and w the wrong one:
+    Elementwise; with c the correct neuron (assign if y = 1) and w the wrong one:
     ``t^d_c = T_d`` if ``t_c > T_d`` else ``t_c``; ``t^d_w = min(T_post, t_c + T_m)``
-    (toolbox MC_SEFRON.m; only called for labels with ``t_w < t_c + T_m``).
-    Returns (neurons, t_hat, t_ref) laid out as ``_desired_times``.
+    (toolbox MC_SEFRON.m; applied to labels with ``t_w < t_c + T_m`` only).
     """
-    esc = y.astype(bool)
+    esc = np.asarray(y).astype(bool)
     tc = np.where(esc, ta, tn)
     tdc = np.where(tc > td, td, tc)
     tdw = np.minimum(tpost, tc + tm)
-    tda = np.where(esc, tdc, tdw)
-    tdn = np.where(esc, tdw, tdc)
-    neurons = np.concatenate([2 * j, 2 * j + 1])
-    return neurons, np.concatenate([ta, tn]), np.concatenate([tda, tdn])
+    return np.where(esc, tdc, tdw), np.where(esc, tdw, tdc)

@@ -72,7 +72,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from functools import lru_cache
-from typing import Annotated
+from typing import Annotated, Callable
 
 import numpy as np
 
@@ -102,6 +102,8 @@ __all__ = [
     "initial_weights",
     "update_amplitudes",
     "apply_update",
+    "TargetsFn",
+    "OnlineTrainer",
 ]
 
 SILENT = -1
@@ -326,7 +328,8 @@ def weight_read_steps(s: np.ndarray) -> np.ndarray:
     return np.maximum(np.asarray(s) - 1, 0)
 
 
-def potentials(weights: np.ndarray, inputs: np.ndarray, steps: np.ndarray, params: SefronParams) -> np.ndarray:
+def potentials(weights: np.ndarray, inputs: np.ndarray, steps: np.ndarray, params: SefronParams,
+               neurons: np.ndarray | None = None, eps: np.ndarray | None = None) -> np.ndarray:
     """v_k(t) = sum_i w_ki(read(s_i)) eps(t - s_i) over the output grid t = 0 .. T_post.
 
     Args:
@@ -334,13 +337,19 @@ def potentials(weights: np.ndarray, inputs: np.ndarray, steps: np.ndarray, param
         inputs: (..., n) input indices (broadcast against ``steps``), e.g. ``arange(n_inputs)``
             for whole rows or a sample's active inputs.
         steps: (..., n) spike steps of those inputs; SILENT ones contribute 0.
+        neurons: (n_k,) the neurons to evaluate; None = all (n_k = n_neurons).
+        eps: ``tables(params).eps_rows[steps]`` when the caller has it already (the
+            training loop precomputes it once per presentation order); same values.
     Returns:
-        (..., n_neurons, n_t) float64.
+        (..., n_k, n_t) float64.
     """
-    w = weights[:, inputs, weight_read_steps(steps)]  # (n_neurons, ..., n)
-    if w.ndim > 2:
-        w = np.moveaxis(w, 0, -2)
-    return w @ tables(params).eps_rows[steps]
+    inputs, read = np.asarray(inputs), weight_read_steps(steps)
+    k = np.arange(weights.shape[0]) if neurons is None else np.asarray(neurons)
+    # gathered as (..., n, n_k) and used transposed: a neuron-strided matrix, the layout
+    # numpy gives ``weights[:, inputs, read]`` (so every caller gets the same BLAS call,
+    # the same rounding, whichever neurons or samples it asks for)
+    w = np.swapaxes(weights[k, inputs[..., None], read[..., None]], -1, -2)  # (..., n_k, n)
+    return w @ (tables(params).eps_rows[steps] if eps is None else eps)
 
 
 def fire(v: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
@@ -474,8 +483,137 @@ def apply_update(weights: np.ndarray, neurons: np.ndarray, inputs: np.ndarray, s
     """In place (eq. fin_update): ``weights[k, i, q] += amplitudes[a, i] G(q - s_i)`` for k = neurons[a].
 
     ``inputs`` (n,) and their spike steps ``s`` (n,) as given to ``update_amplitudes``;
-    amplitudes (len(neurons), n). One row block per neuron (no per-synapse loop).
+    amplitudes (len(neurons), n). One row block per neuron (no per-synapse loop; a loop
+    over neurons of (n, n_q) blocks is ~3x faster here than one (k, n, n_q) fancy-indexed
+    block, which leaves the caches).
     """
     g = tables(params).gauss_rows[np.asarray(s, dtype=np.int64)]  # (n, n_q)
     for a, k in enumerate(neurons):
         weights[k, inputs] += amplitudes[a][:, None] * g
+
+
+# ---------------------------------------------------------------------------------------
+# Online training: one sample at a time, forward passes batched over samples
+
+
+TargetsFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""targets(rows (b,), t_hat (b, n_neurons)) -> (t_ref (b, n_neurons), n_correct (b,)).
+
+A head's learning rule, vectorised over samples: the desired firing steps of every
+neuron for each sample (``t_ref == t_hat`` where a neuron is to be left alone) and the
+number of correct outputs of each sample (for the online accuracy)."""
+
+
+class OnlineTrainer:
+    """Online (per-sample) SEFRON training with batched, cached forward passes.
+
+    The learning rule is strictly sequential: sample r is judged with the weights left by
+    samples before it. Yet most samples change no weight (on iris after the first epochs,
+    one update per epoch of 75 samples), and a forward pass depends only on the weights
+    of the neuron it evaluates. So ``epoch`` evaluates the firing times of a *chunk* of
+    upcoming samples in one batched product, applies the head's rule to all of them at
+    once (``TargetsFn``), and takes the first sample whose rule changes a weight: the
+    samples before it are done (their weights were the current ones), that sample is
+    updated (``update_amplitudes``, ``apply_update``), and the walk goes on after it.
+    Firing times are cached per (sample, neuron) together with the neuron's weight
+    version, so a later chunk recomputes only neurons updated since (the others' times
+    are exactly what a fresh pass would give). The chunk doubles while no update is found
+    and shrinks to the last run between updates (MLC-SEFRON updates most samples: chunks
+    of one, i.e. the plain per-sample loop).
+
+    The result is the same sequence of updates as the plain per-sample loop: same
+    samples, same firing times, same weights (the potentials are the same sums, only
+    batched; ``tests/agents/test_sefron_speed.py`` checks it).
+
+    Per fit, once: each sample's active inputs padded to a common width (SILENT padding
+    contributes 0, its kernel row is zeros), their weight read steps, and, when it fits
+    ``eps_budget_bytes``, the kernel rows ``eps(t - s_i)`` of every sample in presentation
+    order (so a chunk's kernel block is a view, not a gather).
+
+    Args:
+        S: (n, n_inputs) snapped spike steps (``snap_to_grid``).
+        weights: (n_neurons, n_inputs, n_q) float64, updated in place.
+        thresholds: (n_neurons,) float64 (+inf: uninitialised, never fires, never updated).
+    """
+
+    def __init__(self, S: np.ndarray, weights: np.ndarray, thresholds: np.ndarray, params: SefronParams,
+                 max_chunk: int | None = None, eps_budget_bytes: int = 32 << 20) -> None:
+        S = np.asarray(S, dtype=np.int64)
+        n, n_in = S.shape
+        self.params, self.weights, self.thresholds = params, weights, thresholds
+        on = S != SILENT
+        self.n_active = on.sum(axis=1)
+        width = max(1, int(self.n_active.max()))
+        # active inputs first, in input order; padding: input 0 at SILENT (contributes 0)
+        idx = np.argsort(~on, axis=1, kind="stable")[:, :width]
+        steps = np.take_along_axis(S, idx, axis=1)
+        self.inputs = np.where(steps != SILENT, idx, 0)
+        self.steps = steps
+        n_neu = weights.shape[0]
+        self.max_chunk = max_chunk or _chunk_size(width, n_neu, params)
+        self._keep_eps = n * width * params.n_t * 8 <= eps_budget_bytes
+        self._order: np.ndarray | None = None
+        self.t_hat = np.zeros((n, n_neu), dtype=np.int64)
+        self.stamp = np.full((n, n_neu), -1, dtype=np.int64)  # weight version of each cached time
+        self.version = np.zeros(n_neu, dtype=np.int64)
+        self._chunk = 1
+
+    def _arrange(self, order: np.ndarray) -> None:
+        """Lay the samples' inputs out in presentation order (no-op when the order is unchanged)."""
+        if self._order is not None and np.array_equal(order, self._order):
+            return
+        self._order = order = np.array(order, dtype=np.int64)
+        self._inputs_o = self.inputs[order]
+        self._steps_o = self.steps[order]
+        self._eps_o = tables(self.params).eps_rows[self._steps_o] if self._keep_eps else None
+
+    def _firing_steps(self, a: int, b: int) -> np.ndarray:
+        """(b - a, n_neurons) firing steps of the samples at positions a..b-1 under the current weights."""
+        rows = self._order[a:b]
+        stale = np.flatnonzero((self.stamp[rows] != self.version).any(axis=0))
+        if stale.size == 1 and self.version.size > 1:
+            # two rows at least: numpy computes a one-row product as a vector product,
+            # whose rounding may differ from the matrix product of a full pass
+            stale = np.array([stale[0], (stale[0] + 1) % self.version.size])
+        if stale.size:
+            width = int(self.n_active[rows].max())  # drop the padding no sample of the chunk needs
+            steps = self._steps_o[a:b, :width]
+            eps = self._eps_o[a:b, :width] if self._eps_o is not None else None
+            v = potentials(self.weights, self._inputs_o[a:b, :width], steps, self.params,
+                           neurons=None if stale.size == self.version.size else stale, eps=eps)
+            cols = rows[:, None], stale
+            self.t_hat[cols] = fire(v, self.thresholds[stale])
+            self.stamp[cols] = self.version[stale]
+        return self.t_hat[rows]
+
+    def update(self, row: int, neurons: np.ndarray, t_hat: np.ndarray, t_ref: np.ndarray) -> None:
+        """The SEFRON update of ``neurons`` on sample ``row`` towards ``t_ref`` (eqs. error, update, fin_update)."""
+        m = self.n_active[row]
+        act, s = self.inputs[row, :m], self.steps[row, :m]
+        amp = update_amplitudes(self.thresholds[neurons], s, t_hat, t_ref, self.params)
+        apply_update(self.weights, neurons, act, s, amp, self.params)
+        self.version[neurons] += 1
+
+    def epoch(self, order: np.ndarray, targets: TargetsFn) -> int:
+        """Present the samples in ``order`` once, updating as ``targets`` says; returns the
+        number of correct outputs (each sample judged before its own update)."""
+        self._arrange(order)
+        n, pos, n_correct = self._order.shape[0], 0, 0
+        finite = np.isfinite(self.thresholds)
+        while pos < n:
+            end = min(n, pos + self._chunk)
+            rows = self._order[pos:end]
+            t_hat = self._firing_steps(pos, end)
+            t_ref, correct = targets(rows, t_hat)
+            changes = (t_ref != t_hat) & finite
+            hit = np.flatnonzero(changes.any(axis=1))
+            done = int(hit[0]) + 1 if hit.size else end - pos
+            n_correct += int(correct[:done].sum())
+            if hit.size:
+                j = done - 1
+                neurons = np.flatnonzero(changes[j])
+                self.update(int(rows[j]), neurons, t_hat[j, neurons], t_ref[j, neurons])
+            pos += done
+            # next chunk: the run just seen if it ended in an update, twice as long if not
+            self._chunk = min(self.max_chunk, done if hit.size else 2 * done)
+        return n_correct

@@ -44,14 +44,16 @@ def test_desired_times_paper_equations():
     # label 1 escaped, assign already early: t_a = 1.5 >= t_n = 1.2 -> t^d_a = 150, t^d_n = 155
     # label 2 incorrect assignment (c=0): t_a = 1.0 < t_n = 3.0 -> t^d_n = 200, t^d_a = 205
     # label 3 incorrect, t_n already early and far: t_a = 0.5 < t_n = 1.0 -> t^d_n = 100, t^d_a = 105
-    j = np.array([0, 1, 2, 3])
     ta = np.array([250, 150, 100, 50])
     tn = np.array([100, 120, 300, 100])
     y = np.array([1, 1, 0, 0])
-    neurons, t_now, t_ref = _desired_times(j, ta, tn, y, 200, 5)
-    np.testing.assert_array_equal(neurons, [0, 2, 4, 6, 1, 3, 5, 7])
-    np.testing.assert_array_equal(t_now, np.concatenate([ta, tn]))
-    np.testing.assert_array_equal(t_ref, [200, 150, 205, 105, 205, 155, 200, 100])
+    tda, tdn = _desired_times(ta, tn, y, 200, 5)
+    np.testing.assert_array_equal(tda, [200, 150, 205, 105])
+    np.testing.assert_array_equal(tdn, [205, 155, 200, 100])
+    # elementwise: a batch of samples (b, L) gives the same per entry
+    tda2, tdn2 = _desired_times(np.stack([ta, ta]), np.stack([tn, tn]), np.stack([y, y]), 200, 5)
+    np.testing.assert_array_equal(tda2, [tda, tda])
+    np.testing.assert_array_equal(tdn2, [tdn, tdn])
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -179,14 +181,12 @@ def test_desired_times_toolbox_rule():
     # label 1 (c=1) a early (150) keeps 150; n -> 155
     # label 2 (c=0) correct n never fired (400) -> t^d_n = 200; wrong a -> min(400, 405) = 400
     # label 3 (c=0) correct but inside the margin: n at 100, a at 103 -> t^d_n = 100, t^d_a = 105
-    j = np.array([0, 1, 2, 3])
     ta = np.array([250, 150, 100, 103])
     tn = np.array([100, 120, 400, 100])
     y = np.array([1, 1, 0, 0])
-    neurons, t_now, t_ref = _desired_times_toolbox(j, ta, tn, y, 200, 5, 400)
-    np.testing.assert_array_equal(neurons, [0, 2, 4, 6, 1, 3, 5, 7])
-    np.testing.assert_array_equal(t_now, np.concatenate([ta, tn]))
-    np.testing.assert_array_equal(t_ref, [200, 150, 400, 105, 255, 155, 200, 100])
+    tda, tdn = _desired_times_toolbox(ta, tn, y, 200, 5, 400)
+    np.testing.assert_array_equal(tda, [200, 150, 400, 105])
+    np.testing.assert_array_equal(tdn, [255, 155, 200, 100])
 
 
 def _one_label_times(model, x):
