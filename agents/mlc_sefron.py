@@ -173,9 +173,9 @@ class MLCSefron:
             else:  # misclassified labels
                 update = wrong
                 tda, tdn = _desired_times(ta, tn, y, td, tm)
-            t_ref = np.empty_like(t_hat)
-            t_ref[:, 0::2] = np.where(update, tda, ta)
-            t_ref[:, 1::2] = np.where(update, tdn, tn)
+            t_ref = t_hat.copy()
+            t_ref[:, 0::2][update] = tda[update]
+            t_ref[:, 1::2][update] = tdn[update]
             return t_ref, L - np.count_nonzero(wrong, axis=1)
 
         order = first_order

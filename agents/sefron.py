@@ -344,11 +344,13 @@ def potentials(weights: np.ndarray, inputs: np.ndarray, steps: np.ndarray, param
         (..., n_k, n_t) float64.
     """
     inputs, read = np.asarray(inputs), weight_read_steps(steps)
-    k = np.arange(weights.shape[0]) if neurons is None else np.asarray(neurons)
-    # gathered as (..., n, n_k) and used transposed: a neuron-strided matrix, the layout
-    # numpy gives ``weights[:, inputs, read]`` (so every caller gets the same BLAS call,
-    # the same rounding, whichever neurons or samples it asks for)
-    w = np.swapaxes(weights[k, inputs[..., None], read[..., None]], -1, -2)  # (..., n_k, n)
+    if neurons is None:
+        w = np.moveaxis(weights[:, inputs, read], 0, -2)  # (..., n_neurons, n)
+    else:
+        # the same layout as above, (..., n, n_k) in memory (numpy puts the indexed axes
+        # first), so that every caller gets the same BLAS call and the same rounding
+        k = np.asarray(neurons)
+        w = np.swapaxes(weights[k, inputs[..., None], read[..., None]], -1, -2)  # (..., n_k, n)
     return w @ (tables(params).eps_rows[steps] if eps is None else eps)
 
 
@@ -570,20 +572,31 @@ class OnlineTrainer:
     def _firing_steps(self, a: int, b: int) -> np.ndarray:
         """(b - a, n_neurons) firing steps of the samples at positions a..b-1 under the current weights."""
         rows = self._order[a:b]
-        stale = np.flatnonzero((self.stamp[rows] != self.version).any(axis=0))
-        if stale.size == 1 and self.version.size > 1:
+        stale = (self.stamp[rows] != self.version).any(axis=0)
+        n_stale = int(np.count_nonzero(stale))
+        if n_stale == 0:
+            return self.t_hat[rows]
+        width = int(self.n_active[rows].max())  # drop the padding no sample of the chunk needs
+        steps = self._steps_o[a:b, :width]
+        eps = self._eps_o[a:b, :width] if self._eps_o is not None else None
+        inputs = self._inputs_o[a:b, :width]
+        if n_stale == stale.size:  # every neuron (MLC-SEFRON: the rule updates most samples)
+            if b - a == 1:  # one sample (the usual MLC-SEFRON chunk): its 2-D product, no batch axis
+                v = potentials(self.weights, inputs[0], steps[0], self.params, eps=None if eps is None else eps[0])
+                t = fire(v, self.thresholds)[None]
+            else:
+                t = fire(potentials(self.weights, inputs, steps, self.params, eps=eps), self.thresholds)
+            self.t_hat[rows], self.stamp[rows] = t, self.version
+            return t
+        neurons = np.flatnonzero(stale)
+        if neurons.size == 1:
             # two rows at least: numpy computes a one-row product as a vector product,
             # whose rounding may differ from the matrix product of a full pass
-            stale = np.array([stale[0], (stale[0] + 1) % self.version.size])
-        if stale.size:
-            width = int(self.n_active[rows].max())  # drop the padding no sample of the chunk needs
-            steps = self._steps_o[a:b, :width]
-            eps = self._eps_o[a:b, :width] if self._eps_o is not None else None
-            v = potentials(self.weights, self._inputs_o[a:b, :width], steps, self.params,
-                           neurons=None if stale.size == self.version.size else stale, eps=eps)
-            cols = rows[:, None], stale
-            self.t_hat[cols] = fire(v, self.thresholds[stale])
-            self.stamp[cols] = self.version[stale]
+            neurons = np.array([neurons[0], (neurons[0] + 1) % stale.size])
+        v = potentials(self.weights, inputs, steps, self.params, neurons=neurons, eps=eps)
+        cols = rows[:, None], neurons
+        self.t_hat[cols] = fire(v, self.thresholds[neurons])
+        self.stamp[cols] = self.version[neurons]
         return self.t_hat[rows]
 
     def update(self, row: int, neurons: np.ndarray, t_hat: np.ndarray, t_ref: np.ndarray) -> None:

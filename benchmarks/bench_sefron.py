@@ -1,12 +1,17 @@
-"""Benchmark of the MLC-SEFRON head on d-PDP-shaped synthetic data.
+"""Benchmark of the SEFRON heads (issue 10, "Learning fast").
 
-Prints the median over several runs of: seconds per training epoch on 10,000 samples of
-72 inputs / 36 labels (full observation: 36 defender channels, ~5 spiking at 0 ms; 36
-intruder channels, ~31 spiking uniformly in [0, 3] ms), single-observation prediction
-latency (median over many calls), and peak traced memory of training (tracemalloc).
+Prints the median over several runs of: seconds per MLC-SEFRON training epoch on 10,000
+samples of 72 inputs / 36 labels (``--data``: the first 10,000 training samples of a
+full-observation data set from ``dpdp generate``; else synthetic ones shaped like it: 36
+defender channels, ~5 spiking at 0 ms; 36 intruder channels, ~31 spiking uniformly in
+[0, 3] ms), single-observation prediction latency (median over many calls), peak traced
+memory of training (tracemalloc), and the MC-SEFRON iris fit of ``bench_iris_fit``
+(toolbox split, 100 epochs, median of 5 fits, ratio to the Octave toolbox's 10.5 s).
 
-    .venv/bin/python benchmarks/bench_sefron.py          # full (targets: <= 5 s/epoch, <= 1 ms)
-    .venv/bin/python benchmarks/bench_sefron.py --quick  # short run
+Run from the repository root (so that this checkout's packages are imported):
+
+    python -m benchmarks.bench_sefron --data data/dataset_full.npz  # targets: <= 5 s/epoch, <= 1 ms, >= 100x
+    python -m benchmarks.bench_sefron --quick                       # short run
 """
 
 from __future__ import annotations
@@ -23,11 +28,17 @@ import statistics  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
 
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
 import numpy as np  # noqa: E402
 
 from agents.mlc_sefron import MLCSefron  # noqa: E402
 from agents.sefron import SefronParams  # noqa: E402
 from protocol.geometry import central_zone  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # also when run as a script
+from bench_iris_fit import TOOLBOX_SECONDS, iris_fit_times  # noqa: E402
 
 __all__ = ["synthetic_full_observation", "main"]
 
@@ -66,6 +77,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="update rule (default: the one dpdp train uses)")
     ap.add_argument("--margin", type=float, default=0.2, help="T_m, ms (dpdp train's default)")
     ap.add_argument("--data", help="a full-observation data set from dpdp generate instead of synthetic samples")
+    ap.add_argument("--no-iris", action="store_true", help="skip the MC-SEFRON iris fit timing")
     args = ap.parse_args(argv)
 
     n = 2000 if args.quick else 10_000
@@ -121,6 +133,13 @@ def main(argv: list[str] | None = None) -> None:
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     print(f"peak traced memory of one training epoch: {peak / 2**20:.1f} MiB (tracemalloc)")
+
+    if not args.no_iris:
+        times, _ = iris_fit_times(5)
+        med = statistics.median(times)
+        print(f"MC-SEFRON iris fit (toolbox split, 100 epochs): median {med:.4f} s over {len(times)} fits, "
+              f"{TOOLBOX_SECONDS / med:.0f}x faster than the toolbox's {TOOLBOX_SECONDS} s; target >= 100x "
+              f"(<= {TOOLBOX_SECONDS / 100:.3f} s)")
 
 
 if __name__ == "__main__":

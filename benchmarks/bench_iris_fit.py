@@ -1,0 +1,145 @@
+"""Wall time of the MC-SEFRON fit on the toolbox's iris split (issue 10, "Learning fast").
+
+The setting of ``tests/agents/test_sefron_iris.py``: the toolbox's iris_train_1.csv (75
+rows, 24 population-coded inputs, 3 classes), file order, toolbox constants, 100 epochs.
+The Octave toolbox takes 10.5 s for this fit; the target is >= 100x faster (<= 0.105 s)
+on one core. Prints the median of ``--runs`` fits, its ratio to 10.5 s, the accuracies
+(which must stay the published 98.67 / 97.33 %) and the one-sample prediction latency.
+
+``--ablate`` also measures what each ingredient buys:
+
+- the trainer's look-ahead (``sefron.OnlineTrainer`` evaluating chunks of upcoming
+  samples in one batched product) against chunks of one sample (``max_chunk=1``; the
+  per-(sample, neuron) cache of unchanged neurons' firing times still works there);
+- float32 against float64 for the two kernels that dominate training (the batched
+  forward product of an iris chunk, one MLC-SEFRON update block); float32 is *not*
+  used: float64 meets the targets with results bitwise equal to the per-sample loop.
+
+Run from the repository root (so that this checkout's packages are imported):
+
+    python -m benchmarks.bench_iris_fit             # 7 fits
+    python -m benchmarks.bench_iris_fit --ablate
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core, as the target states
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+import timeit  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from agents import sefron as sf  # noqa: E402
+from agents.mc_sefron import MCSefron  # noqa: E402
+from agents.population import PopulationEncoder  # noqa: E402
+from agents.sefron import SefronParams  # noqa: E402
+
+__all__ = ["TOOLBOX_SECONDS", "load_split", "iris_fit_times", "main"]
+
+TOOLBOX_SECONDS = 10.5  # the Octave toolbox's fit of this split (issue 10)
+DEFAULT_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "tests" / "data" / "mc_sefron_iris"))
+
+
+def load_split(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(spike times (n, 24) ms, classes (n,)) of one toolbox iris file, toolbox encoder."""
+    table = np.loadtxt(path, delimiter=",")
+    return PopulationEncoder().encode(table[:, :-1]), table[:, -1].astype(np.int64)
+
+
+def iris_fit_times(runs: int, folder: Path = DEFAULT_DIR, epochs: int = 100) -> tuple[list[float], MCSefron]:
+    """Wall times (s) of ``runs`` fits of the toolbox split, and the last fitted model."""
+    X, y = load_split(folder / "iris_train_1.csv")
+    params = SefronParams(epochs=epochs)
+    MCSefron(SefronParams(epochs=1)).fit(X, y)  # warm the lookup tables and imports
+    times, model = [], None
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        model = MCSefron(params).fit(X, y)
+        times.append(time.perf_counter() - t0)
+    return times, model
+
+
+def _chunks_of_one(runs: int, folder: Path) -> list[float]:
+    """Fit times with the trainer's look-ahead switched off (max_chunk=1)."""
+    original = sf.OnlineTrainer
+
+    class OneByOne(original):
+        def __init__(self, *args, **kwargs):
+            kwargs["max_chunk"] = 1
+            super().__init__(*args, **kwargs)
+
+    sf.OnlineTrainer = OneByOne
+    try:
+        return iris_fit_times(runs, folder)[0]
+    finally:
+        sf.OnlineTrainer = original
+
+
+def _kernel_seconds(fn, number: int = 50) -> float:
+    return min(timeit.repeat(fn, number=number, repeat=5)) / number
+
+
+def _float32_kernels() -> list[str]:
+    """Best-of-5 timings of the two dominant training kernels in float64 and float32."""
+    rng = np.random.default_rng(0)
+    lines = []
+    for dtype in (np.float64, np.float32):
+        w = rng.normal(size=(75, 3, 24)).astype(dtype)  # an iris chunk: 75 samples, 3 neurons
+        eps = rng.normal(size=(75, 24, 401)).astype(dtype)
+        W = rng.normal(size=(72, 72, 301)).astype(dtype)  # an MLC update: 12 neurons x 22 inputs
+        neurons, inputs = np.arange(0, 72, 6), np.sort(rng.choice(72, 22, replace=False))
+        amp, g = rng.normal(size=(12, 22)).astype(dtype), rng.normal(size=(22, 301)).astype(dtype)
+
+        def update():
+            for a, k in enumerate(neurons):
+                W[k, inputs] += amp[a][:, None] * g
+
+        lines.append(f"  {np.dtype(dtype).name}: iris chunk forward product {1e6 * _kernel_seconds(lambda: w @ eps):7.1f} us, "
+                     f"MLC update block {1e6 * _kernel_seconds(update):7.1f} us")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=7, help="fits to time (median reported; >= 5)")
+    ap.add_argument("--dir", type=Path, default=DEFAULT_DIR, help="folder with the toolbox's iris csv files")
+    ap.add_argument("--ablate", action="store_true", help="also time chunks of one and float32 kernels")
+    args = ap.parse_args(argv)
+
+    times, model = iris_fit_times(args.runs, args.dir)
+    med = statistics.median(times)
+    Xtr, ytr = load_split(args.dir / "iris_train_1.csv")
+    Xte, yte = load_split(args.dir / "iris_test_1.csv")
+    acc_tr = 100.0 * float((model.predict(Xtr) == ytr).mean())
+    acc_te = 100.0 * float((model.predict(Xte) == yte).mean())
+    print(f"iris fit (toolbox split, 75 samples, 100 epochs): median {med:.4f} s over {len(times)} fits "
+          f"[{', '.join(f'{t:.4f}' for t in times)}]")
+    print(f"  {TOOLBOX_SECONDS / med:.0f}x faster than the Octave toolbox's {TOOLBOX_SECONDS} s; "
+          f"target >= 100x (<= {TOOLBOX_SECONDS / 100:.3f} s)")
+    print(f"  train / test accuracy {acc_tr:.2f} / {acc_te:.2f} % (published 98.67 / 97.33 %)")
+    lat = []
+    for i in range(500):
+        xi = Xte[i % 75: i % 75 + 1]
+        t0 = time.perf_counter()
+        model.predict(xi)
+        lat.append(time.perf_counter() - t0)
+    print(f"  predict (1 sample): median {1e3 * statistics.median(lat):.3f} ms over {len(lat)} calls; target <= 1 ms")
+
+    if args.ablate:
+        one = statistics.median(_chunks_of_one(args.runs, args.dir))
+        print(f"ablation: no look-ahead (max_chunk=1, chunks of one sample; cache on): median {one:.4f} s "
+              f"-> batched forward passes are {one / med:.2f}x faster")
+        print("ablation: float32 vs float64 kernels (best of 5; float32 not used):")
+        for line in _float32_kernels():
+            print(line)
+
+
+if __name__ == "__main__":
+    main()
