@@ -168,14 +168,14 @@ class MLCSefron:
             ta, tn, y = t_hat[:, 0::2], t_hat[:, 1::2], Yb[rows]
             wrong = (ta < tn) != y
             if toolbox:  # the wrong neuron of the pair is not behind the correct one by T_m
-                update = np.where(y, tn < ta + tm, ta < tn + tm)
+                update = np.where(y, tn - ta, ta - tn) < tm
                 tda, tdn = _desired_times_toolbox(ta, tn, y, td, tm, tpost)
             else:  # misclassified labels
                 update = wrong
                 tda, tdn = _desired_times(ta, tn, y, td, tm)
             t_ref = t_hat.copy()
-            t_ref[:, 0::2][update] = tda[update]
-            t_ref[:, 1::2][update] = tdn[update]
+            t_ref[:, 0::2] = np.where(update, tda, ta)
+            t_ref[:, 1::2] = np.where(update, tdn, tn)
             return t_ref, L - np.count_nonzero(wrong, axis=1)
 
         order = first_order
@@ -373,8 +373,8 @@ def _desired_times_toolbox(ta, tn, y, td: int, tm: int, tpost: int):
     ``t^d_c = T_d`` if ``t_c > T_d`` else ``t_c``; ``t^d_w = min(T_post, t_c + T_m)``
     (toolbox MC_SEFRON.m; applied to labels with ``t_w < t_c + T_m`` only).
     """
-    esc = np.asarray(y).astype(bool)
+    esc = np.asarray(y, dtype=bool)
     tc = np.where(esc, ta, tn)
-    tdc = np.where(tc > td, td, tc)
-    tdw = np.minimum(tpost, tc + tm)
+    tdc = np.minimum(tc, td)  # T_d if t_c > T_d, else t_c
+    tdw = np.minimum(tc + tm, tpost)
     return np.where(esc, tdc, tdw), np.where(esc, tdw, tdc)

@@ -62,6 +62,13 @@ Equations (paper, section "MLC-SEFRON Architecture & Learning Algorithm"; sefron
   ``e_k = theta_k / V_u(t_ref) - theta_k / V_u(t_hat)``,
   ``w_ki(q) += lambda u_i(t_ref) e_k G(q - s_i)``.
 
+Training loop (``OnlineTrainer``, shared by both heads): the rule is online (each sample is
+judged with the weights its predecessors left), but forward passes are batched over the
+upcoming samples and firing times are cached per (sample, neuron) until that neuron's
+weights change; the heads only supply their rule, vectorised over samples. The updates,
+their order and the weights are bitwise those of the plain per-sample loop
+(``tests/agents/test_sefron_speed.py``). Everything stays float64.
+
 Guards (not in the papers, whose data never hit them): a sample with no input strictly
 before ``T_d`` cannot initialise a neuron (``V_u(T_d) = 0``, ``can_initialise``); an update
 whose ``V_u(t_ref)`` or ``V_u(t_hat)`` is 0 (no input before that time) is skipped
@@ -345,7 +352,9 @@ def potentials(weights: np.ndarray, inputs: np.ndarray, steps: np.ndarray, param
     """
     inputs, read = np.asarray(inputs), weight_read_steps(steps)
     if neurons is None:
-        w = np.moveaxis(weights[:, inputs, read], 0, -2)  # (..., n_neurons, n)
+        w = weights[:, inputs, read]  # (n_neurons, ..., n)
+        if w.ndim > 2:
+            w = np.moveaxis(w, 0, -2)  # (..., n_neurons, n)
     else:
         # the same layout as above, (..., n, n_k) in memory (numpy puts the indexed axes
         # first), so that every caller gets the same BLAS call and the same rounding
