@@ -49,8 +49,7 @@ def earliest_class(t_steps: np.ndarray, no_spike: int) -> np.ndarray:
     """
     t_steps = np.asarray(t_steps)
     idx = np.argmin(t_steps, axis=-1)  # argmin returns the first minimum
-    fired = np.take_along_axis(t_steps, idx[..., None], axis=-1)[..., 0] != no_spike
-    return np.where(fired, idx, NO_SPIKE)
+    return np.where(t_steps.min(axis=-1) != no_spike, idx, NO_SPIKE)
 
 
 def _desired_times(t_hat: np.ndarray, c: np.ndarray, td: int, tm: int, tp: int) -> np.ndarray:

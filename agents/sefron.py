@@ -528,9 +528,9 @@ class OnlineTrainer:
     updated (``update_amplitudes``, ``apply_update``), and the walk goes on after it.
     Firing times are cached per (sample, neuron) together with the neuron's weight
     version, so a later chunk recomputes only neurons updated since (the others' times
-    are exactly what a fresh pass would give). The chunk doubles while no update is found
-    and shrinks to the last run between updates (MLC-SEFRON updates most samples: chunks
-    of one, i.e. the plain per-sample loop).
+    are exactly what a fresh pass would give). The chunk size is halved after an update and
+    doubled after a chunk without one (MLC-SEFRON updates most samples: chunks of one;
+    iris after the first epochs: two chunks per epoch).
 
     The result is the same sequence of updates as the plain per-sample loop: same
     samples, same firing times, same weights (the potentials are the same sums, only
@@ -636,6 +636,6 @@ class OnlineTrainer:
                 neurons = np.flatnonzero(changes[j])
                 self.update(int(rows[j]), neurons, t_hat[j, neurons], t_ref[j, neurons])
             pos += done
-            # next chunk: the run just seen if it ended in an update, twice as long if not
-            self._chunk = min(self.max_chunk, done if hit.size else 2 * done)
+            # chunk size: halved after an update, doubled after a chunk without one
+            self._chunk = max(1, self._chunk // 2) if hit.size else min(self.max_chunk, 2 * self._chunk)
         return n_correct
