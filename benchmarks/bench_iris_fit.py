@@ -53,16 +53,22 @@ def load_split(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return PopulationEncoder().encode(table[:, :-1]), table[:, -1].astype(np.int64)
 
 
-def iris_fit_times(runs: int, folder: Path = DEFAULT_DIR, epochs: int = 100) -> tuple[list[float], MCSefron]:
-    """Wall times (s) of ``runs`` fits of the toolbox split, and the last fitted model."""
+def iris_fit_times(runs: int, folder: Path = DEFAULT_DIR, epochs: int = 100,
+                   cpu: list[float] | None = None) -> tuple[list[float], MCSefron]:
+    """Wall times (s) of ``runs`` fits of the toolbox split, and the last fitted model.
+
+    ``cpu``: if given, the process CPU times of the fits are appended to it (on a shared,
+    loaded machine they show what one core of its own would take)."""
     X, y = load_split(folder / "iris_train_1.csv")
     params = SefronParams(epochs=epochs)
     MCSefron(SefronParams(epochs=1)).fit(X, y)  # warm the lookup tables and imports
     times, model = [], None
     for _ in range(runs):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         model = MCSefron(params).fit(X, y)
         times.append(time.perf_counter() - t0)
+        if cpu is not None:
+            cpu.append(time.process_time() - c0)
     return times, model
 
 
@@ -113,14 +119,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ablate", action="store_true", help="also time chunks of one and float32 kernels")
     args = ap.parse_args(argv)
 
-    times, model = iris_fit_times(args.runs, args.dir)
+    cpu: list[float] = []
+    times, model = iris_fit_times(args.runs, args.dir, cpu=cpu)
     med = statistics.median(times)
     Xtr, ytr = load_split(args.dir / "iris_train_1.csv")
     Xte, yte = load_split(args.dir / "iris_test_1.csv")
     acc_tr = 100.0 * float((model.predict(Xtr) == ytr).mean())
     acc_te = 100.0 * float((model.predict(Xte) == yte).mean())
     print(f"iris fit (toolbox split, 75 samples, 100 epochs): median {med:.4f} s over {len(times)} fits "
-          f"[{', '.join(f'{t:.4f}' for t in times)}]")
+          f"[{', '.join(f'{t:.4f}' for t in times)}]; CPU time median {statistics.median(cpu):.4f} s")
     print(f"  {TOOLBOX_SECONDS / med:.0f}x faster than the Octave toolbox's {TOOLBOX_SECONDS} s; "
           f"target >= 100x (<= {TOOLBOX_SECONDS / 100:.3f} s)")
     print(f"  train / test accuracy {acc_tr:.2f} / {acc_te:.2f} % (published 98.67 / 97.33 %)")

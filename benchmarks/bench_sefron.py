@@ -97,22 +97,25 @@ def main(argv: list[str] | None = None) -> None:
           f"{np.isfinite(X).sum(1).mean():.1f} active inputs/sample, label density {Y.mean():.3f}")
 
     per_epoch: list[float] = []
+    cpu_per_epoch: list[float] = []
     acc_last = 0.0
     model = None
     for _ in range(runs):
-        ticks: list[float] = []
+        ticks: list[tuple[float, float]] = []
 
         def progress(epoch: int, n_epochs: int, acc: float) -> None:
-            ticks.append(time.perf_counter())
+            ticks.append((time.perf_counter(), time.process_time()))
 
         model = MLCSefron(params, update_rule=args.rule)
-        t0 = time.perf_counter()
+        t0 = (time.perf_counter(), time.process_time())
         model.fit(X, Y, progress=progress)
         stamps = [t0] + ticks
-        per_epoch.extend(b - a for a, b in zip(stamps[:-1], stamps[1:]))
+        per_epoch.extend(b[0] - a[0] for a, b in zip(stamps[:-1], stamps[1:]))
+        cpu_per_epoch.extend(b[1] - a[1] for a, b in zip(stamps[:-1], stamps[1:]))
         acc_last = model.history_[-1]
     print(f"train: median {statistics.median(per_epoch):.3f} s/epoch over {len(per_epoch)} epochs "
-          f"({n} samples; online label accuracy after {epochs} epochs {acc_last:.4f}); target <= 5 s for 10,000")
+          f"(CPU time {statistics.median(cpu_per_epoch):.3f} s; {n} samples; online label accuracy after "
+          f"{epochs} epochs {acc_last:.4f}); target <= 5 s for 10,000")
 
     assert model is not None
     n_calls = 300 if args.quick else 2000
@@ -135,9 +138,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"peak traced memory of one training epoch: {peak / 2**20:.1f} MiB (tracemalloc)")
 
     if not args.no_iris:
-        times, _ = iris_fit_times(5)
+        cpu: list[float] = []
+        times, _ = iris_fit_times(5, cpu=cpu)
         med = statistics.median(times)
-        print(f"MC-SEFRON iris fit (toolbox split, 100 epochs): median {med:.4f} s over {len(times)} fits, "
+        print(f"MC-SEFRON iris fit (toolbox split, 100 epochs): median {med:.4f} s over {len(times)} fits "
+              f"(CPU time {statistics.median(cpu):.4f} s), "
               f"{TOOLBOX_SECONDS / med:.0f}x faster than the toolbox's {TOOLBOX_SECONDS} s; target >= 100x "
               f"(<= {TOOLBOX_SECONDS / 100:.3f} s)")
 
