@@ -321,11 +321,15 @@ def main() -> None:
         if not args.teams_only:
             # (a) episodes, swarm vs in-process
             sw_med, startups, rounds, rounds0, ok, plain_med = [], [], [], [], True, []
-            for k in range(repeats):
-                plain = launch(model, tmpd / "a", 5, episodes, seed, "--no-authenticate")
+            ref_digests = inprocess_walls(model, 5, episodes, seed)[1]
+            for k in range(repeats):  # sealed and unsealed launches back to back, their order alternating
+                pair = {}
+                for sealed in ((True, False) if k % 2 else (False, True)):
+                    pair[sealed] = launch(model, tmpd / "a", 5, episodes, seed,
+                                          *(() if sealed else ("--no-authenticate",)))
+                    ok &= pair[sealed]["record_digests"] == ref_digests
+                plain, s = pair[False], pair[True]
                 plain_med.append(statistics.median(plain["episode_wall_s"]))
-                ok &= plain["record_digests"] == inprocess_walls(model, 5, episodes, seed)[1]
-                s = launch(model, tmpd / "a", 5, episodes, seed)
                 sw_med.append(statistics.median(s["episode_wall_s"]))
                 startups.append(s["join_s"])
                 recs = json.loads((Path(s["out"]) / "results.json").read_text())
@@ -342,8 +346,10 @@ def main() -> None:
                   f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio {a_sw / a_ip:.2f}x "
                   f"(target <= 3x); record digests equal: {ok}")
             a_plain = statistics.median(plain_med)
+            pairs = [a / b for a, b in zip(sw_med, plain_med)]
             print(f"    authentication: unauthenticated swarm median {a_plain:.3f} s ({fmt(plain_med)}); sealed "
-                  f"{a_sw:.3f} s: overhead {100 * (a_sw / a_plain - 1):+.1f} % (target <= 10 %)")
+                  f"{a_sw:.3f} s: overhead {100 * (a_sw / a_plain - 1):+.1f} % of the medians, median of the "
+                  f"{len(pairs)} back-to-back pairs {100 * (statistics.median(pairs) - 1):+.1f} % (target <= 10 %)")
             print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
                   f"({fmt(startups, nd=2)})")
 
