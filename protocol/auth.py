@@ -5,9 +5,10 @@ it hears is *unsealed* (``Opener.unseal``) before it is decoded. The seal is an
 *authenticator*: a vector of message authentication codes, one per member of the run,
 as PBFT (Castro and Liskov, OSDI 1999) uses instead of signatures, because a MAC is
 cheap where a signature check is not: on this 2-core machine (loaded) an Ed25519
-verification with ``cryptography`` took 100-145 us, an HMAC-SHA256 of 300 bytes 1.6 us,
-and sealing every message with Ed25519 cost a 5-defender swarm 27 % of its episode wall
-time (``benchmarks/bench_swarm.py``, which prints this overhead for the seal below).
+verification with ``cryptography`` took 100-145 us, a keyed BLAKE2b of 350 bytes 0.8 us
+(an HMAC-SHA256 1.7-2.3 us), and sealing every message with Ed25519 cost a 5-defender
+swarm 27 % of its episode wall time (``benchmarks/bench_swarm.py`` prints this overhead
+for the seal below).
 
 Keys. Every member (the world and each defender) holds a static X25519 key pair; the
 run's ``Roster`` holds every member's public key. Members a and b share the pairwise key
@@ -17,15 +18,17 @@ run's ``Roster`` holds every member's public key. Members a and b share the pair
 (``lo`` < ``hi`` their roster indices: the world is 0, defender i is i + 1), which nobody
 else can compute. A sealed frame is::
 
-    MAGIC "DPA2" | role u8 (0 world, 1 defender) | id u32 | seq u64 | n u16 | n tags of 16 bytes | payload
+    MAGIC "DPA3" | role u8 (0 world, 1 defender) | id u32 | seq u64 | n u16 | n tags of 16 bytes | payload
 
-big-endian, ``n`` the roster size; tag j = HMAC-SHA256(K(sender, member j), d)[:16] with
-d = SHA-256(head | key | 0x00 | payload), ``head`` the bytes before the tags and ``key``
-the Zenoh key the frame is published on (so a frame moved to another key, or to another
-run, does not verify); the sender's own tag is zero. ``Opener.unseal`` accepts a frame
-only if
+big-endian. The tags are for the receivers of the key (``receivers``): on ``world`` and
+``peer/<i>``, one per defender, by id (the sender's own slot zero); on ``obs/<i>`` one,
+for defender i; on ``to_world/<i>`` one, for the world. Tag j = BLAKE2b-128 keyed with
+K(sender, receiver j) (RFC 7693's MAC mode) of head | key | 0x00 | payload, ``head`` the
+19 bytes before the tags and
+``key`` the Zenoh key the frame is published on (so a frame moved to another key, or to
+another run, does not verify). ``Opener.unseal`` accepts a frame only if
 
-1. it is a frame of this roster's size at all (else ``unsealed``),
+1. it is a frame with as many tags as its key has receivers (else ``unsealed``),
 2. its sender is in the run's roster (else ``unknown_sender``),
 3. its sender owns the key (``world`` and ``obs/*`` belong to the world, ``to_world/<i>``
    and ``peer/<i>`` to defender i, keys of another run to nobody; else ``wrong_sender``:
@@ -39,15 +42,15 @@ only if
    ``REPLAY_WINDOW`` below it, and refuses a number it has seen or one older than that.
 
 What this protects and what it does not is in docs/protocol.md §8. The primitives are
-X25519 (RFC 7748) and HKDF (RFC 5869) from the ``cryptography`` package and HMAC-SHA256
-from the standard library; nothing here is home-made cryptography. Pure: no files, no
+X25519 (RFC 7748) and HKDF (RFC 5869) from the ``cryptography`` package and keyed BLAKE2b
+(RFC 7693) from the standard library; nothing here is home-made cryptography. Pure: no files, no
 clocks (``experiments.credentials`` reads and writes keys).
 """
 
 from __future__ import annotations
 
-import hashlib
 import hmac
+from hashlib import blake2b
 import struct
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -63,11 +66,10 @@ __all__ = ["MAGIC", "REPLAY_WINDOW", "REASONS", "TAG_BYTES", "AuthRejected", "Me
            "Sealer", "Opener", "key_owner", "new_private_key", "public_bytes", "private_bytes",
            "private_from_bytes"]
 
-MAGIC = b"DPA2"
+MAGIC = b"DPA3"
 TAG_BYTES = 16
 _HEAD = struct.Struct(">4sBIQH")  # magic, role, id, seq, n tags
 _ROLES = {"world": 0, "defender": 1}
-_ROLE_NAMES = {v: k for k, v in _ROLES.items()}
 REPLAY_WINDOW = 1 << 16
 """Sequence numbers this far below a sender's highest are refused outright (``replay``)."""
 REASONS = ("unsealed", "unknown_sender", "wrong_sender", "forged", "replay")
@@ -220,12 +222,22 @@ class Keyring:
 
 
 @lru_cache(maxsize=4096)
-def _member(role: int, ident: int) -> Member:
-    return Member(_ROLE_NAMES[role], ident)
+def receivers(key: str, run_id: str, n_defenders: int) -> tuple[Member, ...]:
+    """Who a frame on ``key`` carries tags for (module doc), in tag order; () for a key
+    nobody of run ``run_id`` publishes on."""
+    if key_owner(key, run_id) is None:
+        return ()
+    info = keys.parse_key(key)
+    if info.channel == "obs":
+        return (Member("defender", info.ident),)
+    if info.channel == "to_world":
+        return (Member("world", 0),)
+    return tuple(Member("defender", i) for i in range(n_defenders))
 
 
-def _digest(head: bytes, key: str, payload: bytes) -> bytes:
-    return hashlib.sha256(b"".join((head, key.encode(), b"\x00", payload))).digest()
+@lru_cache(maxsize=4096)
+def _key_bytes(key: str) -> bytes:
+    return key.encode() + b"\x00"
 
 
 _ZERO_TAG = bytes(TAG_BYTES)
@@ -240,13 +252,18 @@ class Sealer:
         self.member = keyring.member
         self._ring = keyring
         self._seq = int(start_seq)
+        self._role = _ROLES[keyring.member.role]
+        self._n = len(keyring.roster.defenders)
+        self._run = keyring.roster.run_id
 
     def seal(self, key: str, payload: bytes) -> bytes:
         self._seq += 1
-        m = self.member
-        head = _HEAD.pack(MAGIC, _ROLES[m.role], m.ident, self._seq, len(self._ring.pairwise))
-        d = _digest(head, key, payload)
-        tags = [hmac.digest(k, d, "sha256")[:TAG_BYTES] if k else _ZERO_TAG for k in self._ring.pairwise]
+        to = receivers(key, self._run, self._n)
+        head = _HEAD.pack(MAGIC, self._role, self.member.ident, self._seq, len(to))
+        signed = b"".join((head, _key_bytes(key), payload))
+        pair = self._ring.pairwise
+        tags = [_ZERO_TAG if r == self.member else blake2b(signed, key=pair[r.index], digest_size=TAG_BYTES).digest()
+                for r in to]
         return b"".join((head, *tags, payload))
 
 
@@ -278,33 +295,49 @@ class Opener:
     def __init__(self, keyring: Keyring) -> None:
         self._ring = keyring
         self._roster = keyring.roster
-        self._n = keyring.roster.size
-        self._start = _HEAD.size + self._n * TAG_BYTES
-        self._mine = _HEAD.size + keyring.member.index * TAG_BYTES
-        self._windows: dict[Member, _Window] = {}
+        self._n = len(keyring.roster.defenders)
+        me = keyring.member
+        # (role byte, id) -> (member, our pairwise key with it, its replay window); us excluded
+        self._senders = {(_ROLES[m.role], m.ident): (m, keyring.pairwise[m.index], _Window())
+                         for m in keyring.roster.members() if m != me}
+        self._keys: dict[str, tuple[int, int, Member | None, bytes]] = {}  # key -> (tags, our slot, owner, bytes)
+
+    def _key(self, key: str) -> tuple[int, int, Member | None, bytes]:
+        plan = self._keys.get(key)
+        if plan is None:
+            to = receivers(key, self._roster.run_id, self._n)
+            me = self._ring.member
+            plan = (len(to), to.index(me) if me in to else -1, key_owner(key, self._roster.run_id), _key_bytes(key))
+            if len(self._keys) >= 4096:  # keys of a flood: keep the table bounded
+                self._keys.clear()
+            self._keys[key] = plan
+        return plan
 
     def unseal(self, key: str, frame: bytes) -> bytes:
-        if len(frame) < self._start or frame[:4] != MAGIC:
+        if len(frame) < _HEAD.size or frame[:4] != MAGIC:
             raise AuthRejected("unsealed", f"{len(frame)} bytes without a dpdp seal")
         _magic, role, ident, seq, n = _HEAD.unpack_from(frame)
-        if n != self._n:
-            raise AuthRejected("unsealed", f"a seal of {n} tags, the run has {self._n} members")
-        if role not in _ROLE_NAMES or (role == 0 and ident != 0):
-            raise AuthRejected("unknown_sender", f"role {role} id {ident}")
-        sender = _member(role, ident)
-        if not self._roster.has(sender):
-            raise AuthRejected("unknown_sender", f"{sender} is not in the roster of run {self._roster.run_id}")
-        owner = key_owner(key, self._roster.run_id)
+        n_tags, slot, owner, key_bytes = self._key(key)
+        start = _HEAD.size + n * TAG_BYTES
+        if n != n_tags or len(frame) < start:
+            raise AuthRejected("unsealed", f"a seal of {n} tags in {len(frame)} bytes, the key has {n_tags} "
+                                           f"receivers")
+        known = self._senders.get((role, ident))
+        if known is None:
+            if (role, ident) == (_ROLES[self._ring.member.role], self._ring.member.ident):
+                raise AuthRejected("forged", f"a frame in our own name ({self._ring.member})")
+            raise AuthRejected("unknown_sender", f"role {role} id {ident} is not in the roster of run "
+                                                 f"{self._roster.run_id}")
+        sender, k, window = known
         if owner != sender:
             raise AuthRejected("wrong_sender", f"{sender} sealed a message on the key of {owner or 'nobody'}")
-        k = self._ring.pairwise[sender.index]
-        if not k:
-            raise AuthRejected("forged", "a frame in our own name")
-        payload = frame[self._start:]
-        want = hmac.digest(k, _digest(frame[:_HEAD.size], key, payload), "sha256")[:TAG_BYTES]
-        if not hmac.compare_digest(want, frame[self._mine:self._mine + TAG_BYTES]):
+        if slot < 0:
+            raise AuthRejected("forged", f"a frame of {sender} on {key} holds no tag for {self._ring.member}")
+        at = _HEAD.size + slot * TAG_BYTES
+        payload = frame[start:]
+        want = blake2b(b"".join((frame[:_HEAD.size], key_bytes, payload)), key=k, digest_size=TAG_BYTES).digest()
+        if not hmac.compare_digest(want, frame[at:at + TAG_BYTES]):
             raise AuthRejected("forged", f"the tag of {sender} for {self._ring.member} does not verify")
-        window = self._windows.setdefault(sender, _Window())
         if not window.fresh(seq):
             raise AuthRejected("replay", f"{sender} sequence number {seq} seen before (highest {window.top})")
         window.add(seq)

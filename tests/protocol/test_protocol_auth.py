@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import logging
+from hashlib import blake2b
 import struct
 
 import pytest
@@ -61,27 +60,33 @@ def test_pairwise_keys_agree_and_differ_per_pair(team):
 def test_every_receiver_unseals_what_a_member_sealed_on_its_own_keys(team):
     for msg in SAMPLES.values():
         payload = encode(msg)
-        for member, key, receivers in [(WORLD, keys.world_key(RUN), D), (WORLD, keys.obs_key(RUN, 2), D[2:]),
-                                       (D[1], keys.peer_key(RUN, 1), [D[0], D[2]]),
-                                       (D[2], keys.to_world_key(RUN, 2), [WORLD])]:
+        for member, key, receivers, n_tags in [(WORLD, keys.world_key(RUN), D, 3), (WORLD, keys.obs_key(RUN, 2), D[2:], 1),
+                                               (D[1], keys.peer_key(RUN, 1), [D[0], D[2]], 3),
+                                               (D[2], keys.to_world_key(RUN, 2), [WORLD], 1)]:
             frame = sealer(team, member).seal(key, payload)
-            assert len(frame) == 4 + 1 + 4 + 8 + 2 + 4 * TAG_BYTES + len(payload)
+            assert len(frame) == 4 + 1 + 4 + 8 + 2 + n_tags * TAG_BYTES + len(payload)
             assert frame[:4] == MAGIC
             for r in receivers:
                 assert decode(opener(team, r).unseal(key, frame)) == msg
 
 
 def test_the_tag_is_the_hmac_of_the_digest_under_the_pairwise_key(team):
-    """Golden construction: tag j = HMAC-SHA256(K(sender, j), SHA-256(head | key | 0 | payload))[:16]."""
+    """Golden construction: on a peer key one tag per defender by id, tag j = BLAKE2b-128
+    keyed with K(sender, defender j) of head | key | 0 | payload, the sender's own zero;
+    on to_world one tag, the world's."""
     key = keys.peer_key(RUN, 0)
     frame = sealer(team, D[0], start=41).seal(key, b"hello")
-    head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 4)
-    assert frame[:len(head)] == head
-    d = hashlib.sha256(head + key.encode() + b"\x00" + b"hello").digest()
+    head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 3)
+    assert frame[:len(head)] == head and frame.endswith(b"hello") and len(frame) == len(head) + 3 * TAG_BYTES + 5
     k01 = ring(team, D[0]).pairwise[D[1].index]
-    tag_of_d1 = frame[len(head) + 2 * TAG_BYTES:len(head) + 3 * TAG_BYTES]
-    assert tag_of_d1 == hmac.digest(k01, d, "sha256")[:TAG_BYTES]
-    assert frame[len(head) + TAG_BYTES:len(head) + 2 * TAG_BYTES] == bytes(TAG_BYTES)  # its own slot
+    tag_of_d1 = frame[len(head) + TAG_BYTES:len(head) + 2 * TAG_BYTES]
+    assert tag_of_d1 == blake2b(head + key.encode() + b"\x00" + b"hello", key=k01, digest_size=16).digest()
+    assert frame[len(head):len(head) + TAG_BYTES] == bytes(TAG_BYTES)  # its own slot
+    key = keys.to_world_key(RUN, 0)
+    frame = sealer(team, D[0], start=41).seal(key, b"plan")
+    head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 1)
+    k0w = ring(team, D[0]).pairwise[WORLD.index]
+    assert frame == head + blake2b(head + key.encode() + b"\x00" + b"plan", key=k0w, digest_size=16).digest() + b"plan"
 
 
 def test_each_rejection_reason(team):
@@ -90,17 +95,17 @@ def test_each_rejection_reason(team):
     peer0 = keys.peer_key(RUN, 0)
     payload = encode(next(iter(SAMPLES.values())))
     good = sealer(team, D[0]).seal(peer0, payload)
-    # not a frame: the bare message, a truncated frame, a frame of a 5-member run
+    # not a frame: the bare message, a truncated frame, a frame with tags for 5 defenders
     assert reason(o, peer0, payload) == "unsealed"
     assert reason(o, peer0, good[:40]) == "unsealed"
-    assert reason(o, peer0, good[:17] + b"\x00\x05" + good[19:] + bytes(TAG_BYTES)) == "unsealed"
+    assert reason(o, peer0, good[:17] + b"\x00\x05" + good[19:] + bytes(2 * TAG_BYTES)) == "unsealed"
     # a sender outside the roster, a role byte that is no role
     big_private = {m: new_private_key() for m in [WORLD] + [Member("defender", i) for i in range(8)]}
     big = Roster(RUN, public_bytes(big_private[WORLD]), tuple(public_bytes(big_private[Member("defender", i)])
                                                               for i in range(8)))
     stranger = Sealer(Keyring.derive(Member("defender", 7), big_private[Member("defender", 7)], big), 5)
     frame7 = stranger.seal(keys.peer_key(RUN, 7), payload)
-    frame7 = frame7[:17] + struct.pack(">H", 4) + frame7[19:19 + 4 * TAG_BYTES] + frame7[19 + 9 * TAG_BYTES:]
+    frame7 = frame7[:17] + struct.pack(">H", 3) + frame7[19:19 + 3 * TAG_BYTES] + frame7[19 + 8 * TAG_BYTES:]
     assert reason(o, keys.peer_key(RUN, 7), frame7) == "unknown_sender"
     assert reason(o, peer0, good[:4] + b"\x02" + good[5:]) == "unknown_sender"
     # one member speaking for another: defender 2 on defender 0's key, a defender on the world's keys
@@ -114,14 +119,18 @@ def test_each_rejection_reason(team):
     assert reason(o, peer0, bytes(forged)) == "forged"
     # an outsider with keys of its own, a flipped payload byte, a frame moved to another key or run
     outsider = Sealer(Keyring.derive(D[0], big_private[Member("defender", 0)], big), 10**12).seal(peer0, payload)
-    outsider = outsider[:17] + struct.pack(">H", 4) + outsider[19:19 + 4 * TAG_BYTES] + outsider[19 + 9 * TAG_BYTES:]
+    outsider = outsider[:17] + struct.pack(">H", 3) + outsider[19:19 + 3 * TAG_BYTES] + outsider[19 + 8 * TAG_BYTES:]
     assert reason(o, peer0, outsider) == "forged"
     assert reason(o, peer0, good[:-1] + bytes([good[-1] ^ 1])) == "forged"
     other_run = keys.peer_key("another-run", 0)
     of_other_run = sealer(team, D[0]).seal(other_run, payload)
-    assert reason(o, peer0, of_other_run) == "forged"
+    assert reason(o, peer0, of_other_run) == "unsealed"  # no receiver of this run: no tags
     assert reason(o, other_run, of_other_run) == "wrong_sender"  # nobody of this run owns that key
-    assert reason(opener(team, WORLD), keys.to_world_key(RUN, 0), good) == "forged"  # moved to to_world/0
+    assert reason(opener(team, WORLD), keys.to_world_key(RUN, 0), good) == "unsealed"  # moved: 3 tags, 1 expected
+    moved = sealer(team, D[0]).seal(keys.to_world_key(RUN, 1), payload)  # defender 0's frame on to_world/1
+    assert reason(opener(team, WORLD), keys.to_world_key(RUN, 1), moved) == "wrong_sender"
+    tw0 = sealer(team, D[0]).seal(keys.to_world_key(RUN, 0), payload)  # only the world has a tag in it
+    assert reason(o, keys.to_world_key(RUN, 0), tw0) == "forged"
     # replay: the good frame twice; each receiver keeps its own window
     assert o.unseal(peer0, good) == payload
     assert reason(o, peer0, good) == "replay"
