@@ -4,11 +4,11 @@ Every payload a run's process publishes is *sealed* (``Sealer.seal``) and every 
 it hears is *unsealed* (``Opener.unseal``) before it is decoded. The seal is an
 *authenticator*: a vector of message authentication codes, one per member of the run,
 as PBFT (Castro and Liskov, OSDI 1999) uses instead of signatures, because a MAC is
-cheap where a signature check is not: on this 2-core machine (loaded) an Ed25519
-verification with ``cryptography`` took 100-145 us, a keyed BLAKE2b of 350 bytes 0.8 us
-(an HMAC-SHA256 1.7-2.3 us), and sealing every message with Ed25519 cost a 5-defender
-swarm 27 % of its episode wall time (``benchmarks/bench_swarm.py`` prints this overhead
-for the seal below).
+cheap where a signature check is not: an Ed25519 verification with ``cryptography``
+takes about 100 us on this machine, a keyed BLAKE2b of 350 bytes 0.8 us (an HMAC-SHA256
+2 us; ``benchmarks/bench_auth.py``), and sealing every message with Ed25519 cost a
+5-defender swarm 27 % of its episode wall time (``benchmarks/bench_swarm.py`` prints the
+overhead of the seal below).
 
 Keys. Every member (the world and each defender) holds a static X25519 key pair; the
 run's ``Roster`` holds every member's public key. Members a and b share the pairwise key
