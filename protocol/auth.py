@@ -260,9 +260,9 @@ class Sealer:
         self._seq += 1
         to = receivers(key, self._run, self._n)
         head = _HEAD.pack(MAGIC, self._role, self.member.ident, self._seq, len(to))
-        signed = b"".join((head, _key_bytes(key), payload))
+        covered = b"".join((head, _key_bytes(key), payload))
         pair = self._ring.pairwise
-        tags = [_ZERO_TAG if r == self.member else blake2b(signed, key=pair[r.index], digest_size=TAG_BYTES).digest()
+        tags = [_ZERO_TAG if r == self.member else blake2b(covered, key=pair[r.index], digest_size=TAG_BYTES).digest()
                 for r in to]
         return b"".join((head, *tags, payload))
 
