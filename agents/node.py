@@ -26,17 +26,17 @@ module only moves bytes:
    is handed to the core ``link_fate(...).delay_ms`` ms after it arrived (``loop.call_later``);
    drops are decided inside the core. Lock-step mode needs nothing extra.
 5. Exit on the world's ``Leave``, or when the world's token has been gone for
-   ``rejoin_grace_s`` (after a ``Leave`` of our own); the caller closes the bus.
+   ``rejoin_grace_s`` (after a ``Leave`` of our own); the caller closes the bus. The
+   world leaves after the EpisodeEnd of its last episode (or on an error, and then its
+   token goes too), so a world ``Leave`` is honoured only when the core has seen the
+   current episode end; any other is counted (``out_of_turn``) and dropped.
 6. Partitions heal: when the world's token comes back within the grace period (a healed
    link, a world that lost us), we say ``Hello`` again and, once welcomed back, start
    over with a fresh core from the next ``EpisodeStart`` the world sends: the world sends
    a lost defender that returns the current episode's ``EpisodeStart`` on its ``obs`` key
    and readmits it at its next decision (``WorldCore.defender_rejoined``); between
    episodes, the next broadcast one. A restarted process (same id, same keys) joins the
-   same way. The world leaves after the EpisodeEnd of its
-   last episode (or on an error, and then its token goes too), so a world ``Leave`` is
-   honoured only when the core has seen the current episode end; any other is counted
-   (``out_of_turn``) and dropped.
+   same way.
 
 The process entry point (flags, config file, model file, Zenoh session) is
 ``experiments.processes.defender_main``; this module never parses a command line.

@@ -14,7 +14,10 @@ only moves bytes, keeps the clocks and writes files:
    ``obs/<defender>``), feed every valid defender message to ``WorldCore.handle``, call
    ``step()`` when ``ready`` (lock-step: at once; real-time: tick k+1 ends at wall time
    ``t0 + (k+1) * tick_s / time_scale``, or later if the core is still waiting), and call
-   ``defender_lost(i)`` when defender i's token disappears.
+   ``defender_lost(i)`` when defender i's token disappears. A lost defender that says
+   ``Hello`` again (a healed partition, a restarted process: any pid) is welcomed and
+   readmitted (``defender_rejoined(i)``: the catch-up ``EpisodeStart`` on its obs key,
+   alive from the core's next decision; between episodes, alive in the next one).
 3. Crash faults (``EpisodeConfig.kills``, decided by the core): on the core's
    ``KillRequest`` the world emits a ``kill_request`` event (the launcher SIGKILLs that
    process) and, in lock-step mode, waits until the token disappears before it steps, so
@@ -27,7 +30,8 @@ only moves bytes, keeps the clocks and writes files:
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
    run with ``EpisodeTimeout`` naming what it waited for.
 5. Each episode's record (``world_core.episode_doc``: the scenario, success, captures and
-   misses, per-tick digests and positions, every decision, lost; plus detection times,
+   misses, per-tick digests and positions, every decision, lost and rejoined; plus
+   ``team_events`` (every loss and readmission: episode, tick, time, wall time), detection times,
    ``garbage`` / ``rejected`` counts by reason since the previous episode ended, and
    ``round_wall_s``: [tick, round, wall s] of every CBBA round played, a measurement only)
    is written as JSON to ``out_dir``; at the end the world publishes
@@ -184,7 +188,7 @@ class _World:
             return
         self.present.discard(i)
         if i in self.welcomed:
-            self.lost_at.setdefault(i, time.monotonic())
+            self.lost_at[i] = time.monotonic()  # its latest loss (each record keeps those of its episode)
             if self.core is None:
                 del self.welcomed[i]  # may join again before the episodes start
                 log.info("defender %d left before the episodes started", i)
@@ -251,7 +255,7 @@ class _World:
         if i in self.dead:
             return
         self.dead.add(i)
-        self.lost_at.setdefault(i, time.monotonic())
+        self.lost_at[i] = time.monotonic()  # its latest loss (each record keeps those of its episode)
         log.info("defender %d lost (%s) at tick %d", i, why, self.core.tick)
         self._team_event("lost", i)
         self.last_progress = time.monotonic()
