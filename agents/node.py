@@ -148,13 +148,12 @@ class _Defender:
         self.ever_welcomed = False
         self.world_gone: int | None = None  # generation of the world's absence, None while its token is here
         self.rejoining = False  # welcomed back: the next EpisodeStart starts a fresh core
-        self._settings = settings
         self._dropped_before = 0
 
     def _fresh_core(self) -> None:
         """Start over after a partition (module doc, 6): a new core, the counters kept."""
         old = self.core
-        self.core = DefenderCore(self.me, old.model, self._settings, run_id=self.run_id,
+        self.core = DefenderCore(self.me, old.model, old.settings, run_id=self.run_id,
                                  config_digest=self.node.config_digest)
         self.core.rejections = old.rejections
         self._dropped_before += old.dropped

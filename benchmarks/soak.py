@@ -115,8 +115,7 @@ async def _flood(endpoint: str, run_id: str, roster_file: str, stop_file: str) -
 
 # ---------------------------------------------------------------------------- the soak
 
-def soak(out: Path, episodes: int, restart_every: int, seed: int, hang_s: float, model: str,
-         flood: bool = True) -> dict:
+def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, flood: bool = True) -> dict:
     run_id = f"soak-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
     doc = {"run_id": run_id, "seed": seed, "episodes": episodes, "world": {"n_defenders": 5},
            "team": {"model": model},
@@ -212,7 +211,7 @@ def main() -> int:
     model = str(resolve_model_path("partial", args.model).resolve())
     print(f"soak: {args.episodes} lock-step episodes, 5 defenders, loss 0.1, delay 0..1 round, a restart every "
           f"{args.restart_every} episodes, an outside flooder; seed {args.seed}", flush=True)
-    r = soak(args.out, args.episodes, args.restart_every, args.seed, args.hang_s, model, flood=not args.no_flood)
+    r = soak(args.out, args.episodes, args.restart_every, args.seed, model, flood=not args.no_flood)
     recs, config = r["records"], r["config"]
     long = [(x["episode"], round(x["wall_s"], 2)) for x in recs if x["wall_s"] > args.hang_s]
     hangs = len(long) + (0 if r["world_rc"] == 0 else 1)

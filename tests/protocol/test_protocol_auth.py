@@ -90,7 +90,6 @@ def test_the_tag_is_the_hmac_of_the_digest_under_the_pairwise_key(team):
 
 
 def test_each_rejection_reason(team):
-    roster, _ = team
     o = opener(team, D[1])
     peer0 = keys.peer_key(RUN, 0)
     payload = encode(next(iter(SAMPLES.values())))
@@ -135,7 +134,6 @@ def test_each_rejection_reason(team):
     assert o.unseal(peer0, good) == payload
     assert reason(o, peer0, good) == "replay"
     assert opener(team, D[2]).unseal(peer0, good) == payload
-    assert roster.size == 4
 
 
 def test_replay_window_accepts_reordering_refuses_old_and_seen_numbers(team):

@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
+import os
 import threading
 import time
 
 from protocol import keys
-import json
-import os
-
 from protocol.auth import Keyring, Member, Roster, Sealer, private_from_bytes
 from protocol.codec import decode, encode
 from protocol.transport import ZenohConfig
@@ -142,4 +141,5 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
         for reason in ("auth/replay", "auth/unsealed", "auth/wrong_sender", "auth/forged", "auth/unknown_sender"):
             assert got.get(reason, 0) > 0, (i, got)
         assert not any(k.startswith(("decode", "core")) for k in got), (i, got)  # nothing unsealed got through
-    assert decode  # (imported for readers: every forgery above decodes as a valid message)
+    # the unsealed forgeries were well-formed messages of every kind: only their seal was missing
+    assert {type(decode(p)).KIND for _, p in _forgeries(run_id)} == set(SAMPLES)
