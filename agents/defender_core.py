@@ -25,15 +25,24 @@ One decision (docs/protocol.md):
      the tasks: only intruders in segments with l_eff > 0 (neighbour effect, "no
      intruder, no label"; agents.effective_labels), bid with the paper's cost
      l_eff * arc(S', s_j) (``PaperCostScore``, bid warping).
-3. CBBA (agents.cbba), one round per ``RoundGo``: bundle phase, ``Bids`` to neighbours,
-   consensus over the bids due this round (sorted by sender, then by sent round), then
-   ``RoundDone`` to the world. ``AuctionEnd`` -> its ``Plan`` (the CBBA path).
+3. CBBA (agents.cbba), rounds paced by the defenders themselves (docs/protocol.md §6.2):
+   round r is the bundle phase and ``Bids`` to neighbours, then, once every bid due in
+   round r is in, consensus over them (sorted by sender, then by sent round) and
+   ``RoundDone(r)`` to the world; round r + 1 starts as soon as every neighbour's bids
+   of round r have been heard (those the channel model drops too), so no defender is
+   ever more than one round ahead of another, up to ``max_cbba_rounds``. Playing on
+   before the world's verdict is speculative: the path after each round's consensus is
+   kept, and ``AuctionEnd(r)`` -> its ``Plan`` is the path after round r, exactly what a
+   defender that waited for the verdict would send. Bids of rounds after the end are
+   "late" (counted in ``late``, not rejections). A defender alone knows the verdict
+   itself and stops after ``quiet_rounds`` rounds without change.
 
 Phases (``DefenderPhase``): IDLE (no episode) -> WAITING (for an Observation) ->
 SHARING (waiting for the expected shared observations) -> BIDDING (round r played,
-waiting for the bids due in r) -> ROUND_DONE (waiting for RoundGo / AuctionEnd) ->
-PLANNED (Plan sent) -> WAITING ... Everything about the decision under way lives in one
-``DecisionState`` record, replaced at each Observation.
+waiting for the bids due in r) -> ROUND_DONE (round r done; waiting for the neighbours'
+bids of round r, or for AuctionEnd at the round cap) -> BIDDING (r + 1) ... -> PLANNED
+(Plan sent, on AuctionEnd in either phase) -> WAITING ... Everything about the decision
+under way lives in one ``DecisionState`` record, replaced at each Observation.
 
 Lock-step channel model: the receiver decides the fate of every peer message with
 ``protocol.channel.link_fate`` from (seed, episode, tick, round, sender, receiver):
@@ -56,7 +65,7 @@ from protocol.channel import Fate, link_fate
 from protocol.errors import ConfigError
 from protocol.keys import KeyInfo
 from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
-                               RoundGo, SharedObservation)
+                               SharedObservation)
 from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds
 
@@ -71,7 +80,8 @@ __all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_URGENCY", "DefenderCore", 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
 SHARE_ROUND = 1_000_000
 #: Messages of a future tick kept until that tick's Observation arrives: in all, and per sender
-#: (a peer is at most one decision ahead: one shared observation and its round-0 bids).
+#: on top of one decision's bids (a peer is at most one decision ahead: one shared
+#: observation and its bids of up to ``max_cbba_rounds`` rounds).
 MAX_EARLY = 10_000
 MAX_EARLY_PER_SENDER = 64
 #: A message may name a tick at most this many simulated seconds after the latest tick the
@@ -79,7 +89,7 @@ MAX_EARLY_PER_SENDER = 64
 MAX_AHEAD_S = 3600.0
 #: The kinds a DefenderCore takes, the ones kept when early, and the EpisodeStart fields
 #: that stay the same for a whole run.
-_CORE_KINDS = (EpisodeStart, Observation, SharedObservation, Bids, RoundGo, AuctionEnd, Capture, EpisodeEnd)
+_CORE_KINDS = (EpisodeStart, Observation, SharedObservation, Bids, AuctionEnd, Capture, EpisodeEnd)
 _EARLY_KINDS = (Observation, SharedObservation, Bids)
 _RUN_CONSTANTS = ("run_id", "seed", "config_digest", "n_defenders", "tick_s", "channel", "max_cbba_rounds",
                   "timing_mode")
@@ -195,8 +205,12 @@ class DecisionState:
     channel fates by (slot, sender). Once the auction starts: ``table``, ``agent``,
     ``score``, the CBBA ``cbba`` state, the ``round`` being played, ``inbox`` (bids by the
     round they are due in), ``expected`` (the (sender, sent round) pairs due per round),
-    ``pending_bids`` (bids that arrived before the auction started) and ``received`` (the
-    (sender, sent round) pairs taken, so a second copy is a duplicate).
+    ``pending_bids`` (bids that arrived before the auction started), ``received`` (the
+    (sender, sent round) pairs taken, so a second copy is a duplicate), ``paths`` (the
+    CBBA path after each round's consensus: the plan if the auction ends there),
+    ``end_round`` (the round the world ended the auction after, once it did), ``heard``
+    (the latest round each neighbour sent bids of, whether the channel drops them or not)
+    and ``quiet`` (our rounds in a row without change).
     """
 
     obs: Observation
@@ -214,6 +228,10 @@ class DecisionState:
     expected: dict[int, set[tuple[int, int]]] = field(default_factory=dict)
     pending_bids: list[Bids] = field(default_factory=list)
     received: set[tuple[int, int]] = field(default_factory=set)
+    paths: dict[int, tuple[int, ...]] = field(default_factory=dict)
+    end_round: int | None = None
+    heard: dict[int, int] = field(default_factory=dict)
+    quiet: int = 0
 
     @property
     def neighbours(self) -> list[int]:
@@ -229,7 +247,8 @@ class DefenderCore:
     task universe, ``n_segments``. A message that fails is dropped and counted in
     ``rejections`` under one reason (``protocol.rejections.REASONS``); nothing a peer sends
     raises out of ``handle``. Losses decided by the channel model are counted in
-    ``dropped`` (they are not rejections).
+    ``dropped``, and bids of rounds a peer played on after the auction ended (speculation,
+    module doc) in ``late``; neither is a rejection.
 
     ``run_id`` / ``config_digest``: when given, an ``EpisodeStart`` must carry them.
     """
@@ -247,12 +266,14 @@ class DefenderCore:
         self.episode_ended = False  # the EpisodeEnd of ``start.episode`` was accepted
         self.rejections = Rejections()
         self.dropped = 0
+        self.late = 0
         self.plan: tuple[int, ...] = ()
         self._early: list[Message] = []  # messages of a later tick or episode, in arrival order
         self._team: set[int] = set()  # the defenders of the episode (EpisodeStart.alive and readmitted ones)
         self._tick_seen = 0  # the latest world tick known in this episode (decisions, captures)
         self._intruders_seen: set[int] = set()  # every auction id of this episode's decisions
         self._captured: set[int] = set()
+        self._ended: dict[tuple[int, int], int] = {}  # (episode, tick) -> the round its auction ended after
 
     # ------------------------------------------------------------------ queries
 
@@ -332,7 +353,7 @@ class DefenderCore:
         if s is None:
             return self._keep_early(msg) if isinstance(msg, _EARLY_KINDS) else reject("out_of_turn")
         if msg.episode < s.episode:
-            return reject("stale_episode")
+            return self._late_or(msg, "stale_episode")
         if msg.episode > s.episode + 1:
             return reject("future_episode")
         if msg.episode == s.episode + 1:  # its EpisodeStart has not reached us yet
@@ -362,14 +383,25 @@ class DefenderCore:
                 return self._keep_early(msg)  # a peer got its Observation first; replay after ours
             return reject("future_tick" if d is not None else "out_of_turn")
         if msg.tick < d.obs.tick:
-            return reject("stale_tick")
+            return self._late_or(msg, "stale_tick")
         if isinstance(msg, SharedObservation):
             return self._on_shared(msg)
         if isinstance(msg, Bids):
             return self._on_bids(msg)
-        if isinstance(msg, RoundGo):
-            return self._on_round_go(msg)
         return self._on_auction_end(msg)
+
+    def _late_or(self, msg: Message, reason: str) -> list[DefenderOutput]:
+        """Bids of an auction that ended here (an earlier decision, or the last one of the
+        previous episode), due after its last round, are late: a peer played on before it
+        heard the end (module doc, 3). Anything else is rejected for ``reason``."""
+        end = self._ended.get((msg.episode, msg.tick)) if isinstance(msg, Bids) else None
+        if end is not None and msg.round < self.start.max_cbba_rounds:
+            s = self.start  # the channel and the seed are run constants
+            f = link_fate(s.channel, s.seed, msg.episode, msg.tick, msg.round, msg.sender, self.id)
+            if msg.round + f.delay_rounds > end:
+                self.late += 1
+                return []
+        return self.rejections.add(reason)
 
     def _ahead_ticks(self) -> int:
         """How many ticks past the latest known one a message may name (``MAX_AHEAD_S``)."""
@@ -387,6 +419,7 @@ class DefenderCore:
         self._tick_seen = 0
         self._intruders_seen = set()
         self._captured = set()
+        self._ended = {k: r for k, r in self._ended.items() if k[0] == msg.episode - 1}
         self.phase = DefenderPhase.WAITING
         early = [e for e in self._early if e.episode == msg.episode]
         for _ in range(sum(1 for e in self._early if e.episode < msg.episode)):
@@ -409,7 +442,7 @@ class DefenderCore:
             if isinstance(msg, Bids) and msg.round >= s.max_cbba_rounds:
                 return self.rejections.add("future_round")
         if isinstance(msg, Bids) and msg.round > 0 and (self.decision is None or msg.tick > self.decision.obs.tick):
-            return self.rejections.add("future_round")  # a peer ahead of us has played round 0 at most
+            return self.rejections.add("future_round")  # round 1 needs our round-0 bids (module doc, 3)
         sender = getattr(msg, "sender", -1)
         if (len(self._early) >= MAX_EARLY
                 or sum(1 for e in self._early if getattr(e, "sender", -1) == sender) >= MAX_EARLY_PER_SENDER):
@@ -543,9 +576,10 @@ class DefenderCore:
         pending, d.pending_bids = d.pending_bids, []
         for b in pending:
             out += self._on_bids(b)
-        return out
+        return out + self._advance()
 
     def _play_round(self, rnd: int) -> list[DefenderOutput]:
+        """Round ``rnd``'s bundle phase: the bids to broadcast (consensus comes in ``_advance``)."""
         d = self.decision
         d.round = rnd
         before = d.cbba
@@ -564,7 +598,7 @@ class DefenderCore:
                     due.add((j, r_sent))
         d.expected[rnd] = due
         self.phase = DefenderPhase.BIDDING
-        return [PeerOut(bids)] + self._maybe_consensus()
+        return [PeerOut(bids)]
 
     def _bids_problem(self, msg: Bids) -> str | None:
         """Bids fit the auction: a neighbour's, of a round that can come now, over the
@@ -573,7 +607,7 @@ class DefenderCore:
         if msg.sender not in d.neighbours:
             return "unknown_defender"
         if msg.round > d.round + 1:
-            return "future_round"  # a peer is at most one round ahead (it needs our RoundDone)
+            return "future_round"  # a peer is at most one round ahead (module doc, 3)
         if msg.task_ids != d.obs.auction_ids or msg.s_agents != d.obs.alive:
             return "task_mismatch"
         if any(w != NO_WINNER and w not in d.obs.alive for w in msg.z):
@@ -592,27 +626,57 @@ class DefenderCore:
                 return self.rejections.add("duplicate")
             d.pending_bids.append(msg)
             return []
+        d.heard[msg.sender] = max(d.heard.get(msg.sender, -1), msg.round)  # it has finished round - 1
         f = self._fate(msg.round, msg.sender)
         if f.dropped:
             self.dropped += 1
-            return []
+            return self._advance()
         due = msg.round + f.delay_rounds
         if (msg.sender, msg.round) in d.received:
             return self.rejections.add("duplicate")
+        if d.end_round is not None and due > d.end_round:
+            self.late += 1  # the peer played on before it heard the end (module doc, 3)
+            return []
         if due < d.round or (due == d.round and self.phase is not DefenderPhase.BIDDING):
             return self.rejections.add("stale_round")  # its round's consensus is over
         d.received.add((msg.sender, msg.round))
         d.inbox.setdefault(due, []).append((msg.sender, msg.round, msg))
-        return self._maybe_consensus()
+        return self._advance()
 
-    def _maybe_consensus(self) -> list[DefenderOutput]:
+    def _advance(self) -> list[DefenderOutput]:
+        """Play on as far as the messages in allow (module doc, 3): finish the round whose due
+        bids are all in (consensus, ``RoundDone``), start the next one when ``_may_play_on``."""
+        out: list[DefenderOutput] = []
         d = self.decision
-        if self.phase is not DefenderPhase.BIDDING:
-            return []
+        while True:
+            if self.phase is DefenderPhase.BIDDING and self._round_complete():
+                out += self._consensus()
+            elif self.phase is DefenderPhase.ROUND_DONE and self._may_play_on():
+                out += self._play_round(d.round + 1)
+            else:
+                return out
+
+    def _round_complete(self) -> bool:
+        d = self.decision
+        have = {(s, r) for s, r, _ in d.inbox.get(d.round, [])}
+        return d.expected[d.round] <= have
+
+    def _may_play_on(self) -> bool:
+        """Round r done: play r + 1 before the world's verdict unless the auction has ended,
+        the cap is reached, or some neighbour has not yet sent its bids of round r (heard,
+        whether or not the channel model drops them: so no defender is ever more than one
+        round ahead of another). Alone, the verdict is ours to know: stop once our own last
+        ``quiet_rounds`` rounds changed nothing (the world's rule, docs/protocol.md §6.2)."""
+        d, s = self.decision, self.start
+        if d.end_round is not None or d.round + 1 >= s.max_cbba_rounds:
+            return False
+        if not d.neighbours:
+            return d.quiet < s.channel.quiet_rounds
+        return all(d.heard.get(j, -1) >= d.round for j in d.neighbours)
+
+    def _consensus(self) -> list[DefenderOutput]:
+        d = self.decision
         rnd = d.round
-        have = {(s, r) for s, r, _ in d.inbox.get(rnd, [])}
-        if not d.expected[rnd] <= have:
-            return []
         self.phase = DefenderPhase.ROUND_DONE
         before = d.cbba
         # one consensus call per sent round keeps "at most one message per neighbour" per call
@@ -625,37 +689,29 @@ class DefenderCore:
         if not groups:
             state = consensus_phase(state, [], now=float(rnd + 1))
         d.cbba = state
+        d.paths[rnd] = tuple(state.path)
         changed = d.changed_in_bundle or not same_decisions(before, state)
+        d.quiet = 0 if changed else d.quiet + 1
         return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
                                    changed=changed))]
 
-    def _on_round_go(self, msg: RoundGo) -> list[DefenderOutput]:
-        d = self.decision
-        if msg.round >= self.start.max_cbba_rounds or msg.round > d.round + 1:
-            problem = "future_round"
-        elif msg.round < d.round:
-            problem = "stale_round"
-        elif msg.round == d.round:
-            problem = "duplicate"
-        elif self.phase is not DefenderPhase.ROUND_DONE:
-            problem = "out_of_turn"  # round d.round + 1 before we finished d.round (or before round 0)
-        else:
-            return self._play_round(msg.round)
-        return self.rejections.add(problem)
-
     def _on_auction_end(self, msg: AuctionEnd) -> list[DefenderOutput]:
+        """The world ended the auction after round ``msg.round`` (it has every RoundDone of
+        it, ours too): the plan is our path after that round's consensus, however many
+        rounds we played on since."""
         d = self.decision
-        if msg.round > d.round:
+        if msg.round >= self.start.max_cbba_rounds or msg.round > d.round:
             problem = "future_round"
-        elif msg.round < d.round:
-            problem = "stale_round"
         elif self.phase is DefenderPhase.PLANNED:
-            problem = "duplicate"
-        elif self.phase is not DefenderPhase.ROUND_DONE:
-            problem = "out_of_turn"
+            problem = "duplicate" if msg.round == d.end_round else "out_of_turn"
+        elif msg.round not in d.paths:
+            problem = "out_of_turn"  # a round we have not finished cannot have ended
         else:
-            self.plan = tuple(d.cbba.path)
+            d.end_round = msg.round
+            self.plan = d.paths[msg.round]
             self.phase = DefenderPhase.PLANNED
+            self._ended[(self.start.episode, d.obs.tick)] = msg.round
+            d.inbox.clear()
             return [WorldOut(Plan(sender=self.id, episode=self.start.episode, tick=d.obs.tick,
                                   intruder_ids=self.plan))]
         return self.rejections.add(problem)

@@ -75,7 +75,11 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
         raise ValueError(f"need {n} models, got {len(models)}")
     defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
     alive = set(range(n))
-    queue: deque[tuple[int, object]] = deque()  # (receiver, message); receiver -1 is the world
+    # (receiver, message); receiver -1 is the world. Messages to and from the world go first,
+    # so its verdict on a round overtakes the rounds the defenders play on meanwhile
+    # (agents.defender_core module doc, 3); with ``delivery_rng`` one queue in random order.
+    queue: deque[tuple[int, object]] = deque()
+    control: deque[tuple[int, object]] = queue if delivery_rng is not None else deque()
     sent = 0
 
     def from_world(outs) -> None:
@@ -85,11 +89,11 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
                 from_world(world.defender_lost(o.defender))
             elif isinstance(o, ToDefender):
                 if o.defender in alive:
-                    queue.append((o.defender, decode(encode(o.msg))))
+                    control.append((o.defender, decode(encode(o.msg))))
             elif isinstance(o, Broadcast):
                 msg = decode(encode(o.msg))
                 for i in sorted(alive):
-                    queue.append((i, msg))
+                    control.append((i, msg))
             else:  # pragma: no cover - WorldCore returns only these
                 raise TypeError(f"unexpected world output {o!r}")
 
@@ -97,7 +101,7 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
         for o in outs:
             msg = decode(encode(o.msg))
             if isinstance(o, WorldOut):
-                queue.append((-1, msg))
+                control.append((-1, msg))
             elif isinstance(o, PeerOut):
                 for j in sorted(alive):
                     if j != i:
@@ -105,10 +109,10 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
 
     from_world(world.start())
     while True:
-        while queue:
+        while queue or control:
             if delivery_rng is not None and len(queue) > 1:
                 queue.rotate(-int(delivery_rng.integers(len(queue))))
-            target, msg = queue.popleft()
+            target, msg = (control or queue).popleft()
             sent += 1
             if sent > max_messages:
                 raise RuntimeError(f"episode exceeded {max_messages} messages (tick {world.tick})")

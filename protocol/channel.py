@@ -126,6 +126,13 @@ class ChannelParams:
             return self.default_link
         return self._overrides.get(link_name(sender, receiver), self.default_link)
 
+    @cached_property
+    def quiet_rounds(self) -> int:
+        """CBBA rounds without change that end an auction (docs/protocol.md §6.2): 1 + the
+        largest delay in rounds of any link, so a delayed bid can still land."""
+        links = [self.default_link] + [lp for _, lp in self.per_link]
+        return 1 + max(lp.latency_rounds if lp.latency_kind != "none" else 0 for lp in links)
+
 
 @dataclass(frozen=True)
 class Fate:

@@ -3,8 +3,10 @@
 A node is an edge around a sans-I/O core: it hears samples from a ``Bus``, feeds the
 core, and publishes what the core returns. What both nodes need is here, once:
 
-- ``Inbox``: one asyncio queue of ``(tag, item)`` for everything a node hears, fed by
-  ``forward`` tasks (one per subscription) and by timers (``call_later``).
+- ``Inbox``: one asyncio queue of ``(tag, item)`` for everything a node hears, fed
+  straight from each subscription (``Subscription.forward``: a sample is queued here in
+  the Zenoh callback's ``call_soon_threadsafe``, no task in between) and by timers
+  (``call_later``).
 - ``run_node``: the lifecycle. Subscribe first, then declare our liveliness token (so
   whoever sees the token also has our subscriptions routed), run the node's body and
   its helper coroutines under one ``asyncio.TaskGroup``, always run the farewell (a
@@ -21,6 +23,7 @@ core, and publishes what the core returns. What both nodes need is here, once:
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import math
 import sys
@@ -34,7 +37,7 @@ from .auth import AuthRejected, Opener, Sealer
 from .codec import decode
 from .errors import ProtocolError
 from .messages import Message
-from .transport import Bus, Subscription
+from .transport import Bus
 
 __all__ = ["Complaints", "Guard", "Inbox", "Listen", "run_node", "key_or_complain", "alive_or_complain", "decode_or_complain",
            "setup_logging"]
@@ -103,11 +106,6 @@ class Listen:
     liveliness: bool = False
 
 
-async def _forward(sub: Subscription, inbox: Inbox, tag: str) -> None:
-    async for item in sub:
-        inbox.put(tag, item)
-
-
 async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
                    body: Callable[[Inbox], Awaitable[T]],
                    helpers: Sequence[Callable[[Inbox], Awaitable[Any]]] = (),
@@ -124,9 +122,10 @@ async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
     error: BaseException | None = None
     result: T | None = None
     try:
+        for tag, sub in subs:
+            sub.forward(functools.partial(inbox.put, tag))
         async with asyncio.TaskGroup() as tg:
-            tasks = [tg.create_task(_forward(sub, inbox, tag)) for tag, sub in subs]
-            tasks += [tg.create_task(h(inbox)) for h in helpers]
+            tasks = [tg.create_task(h(inbox)) for h in helpers]
             try:
                 result = await body(inbox)
             except BaseException as exc:  # noqa: BLE001 - re-raised below, after the farewell

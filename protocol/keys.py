@@ -6,7 +6,7 @@ Layout (``<P>`` = ``dpdp/v<PROTOCOL_VERSION>/<run_id>``):
 key                                    publisher -> subscriber     messages
 =====================================  ==========================  =======================
 ``<P>/world``                          world -> all defenders      EpisodeStart, Welcome,
-                                                                   RoundGo, AuctionEnd,
+                                                                   AuctionEnd,
                                                                    Capture, EpisodeEnd, Leave
 ``<P>/obs/<defender_id>``              world -> that defender      Observation
 ``<P>/to_world/<defender_id>``         defender -> world           Hello, RoundDone, Plan,

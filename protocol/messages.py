@@ -33,7 +33,6 @@ __all__ = [
     "SharedObservation",
     "Bids",
     "RoundDone",
-    "RoundGo",
     "AuctionEnd",
     "Plan",
     "Capture",
@@ -242,7 +241,8 @@ class Bids(_Msg):
 
 @dataclass(frozen=True)
 class RoundDone(_Msg):
-    """defender -> world, on ``to_world/<sender>``: the sender finished CBBA round ``round``.
+    """defender -> world, on ``to_world/<sender>``: the sender finished CBBA round ``round``
+    (and is already playing the next one: defenders pace the rounds themselves).
 
     changed: its state changed in that round (the world ends the auction when no alive
     defender changed).
@@ -257,19 +257,10 @@ class RoundDone(_Msg):
 
 
 @dataclass(frozen=True)
-class RoundGo(_Msg):
-    """world -> all, on ``world``: start CBBA round ``round`` of (episode, tick)."""
-
-    KIND: ClassVar[str] = "round_go"
-    episode: NonNeg
-    tick: NonNeg
-    round: NonNeg
-
-
-@dataclass(frozen=True)
 class AuctionEnd(_Msg):
     """world -> all, on ``world``: the auction of (episode, tick) ended after round ``round``
-    (the last round played); defenders now send their ``Plan``."""
+    (every alive defender reported it); defenders now send their ``Plan``: their path after
+    that round, whatever rounds they played since."""
 
     KIND: ClassVar[str] = "auction_end"
     episode: NonNeg
@@ -339,14 +330,14 @@ class Leave(_Msg):
 
 
 Message = Union[
-    Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone, RoundGo,
+    Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone,
     AuctionEnd, Plan, Capture, EpisodeEnd, Leave,
 ]
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.KIND: cls
     for cls in (
-        Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone, RoundGo,
+        Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone,
         AuctionEnd, Plan, Capture, EpisodeEnd, Leave,
     )
 }

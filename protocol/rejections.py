@@ -20,7 +20,7 @@ from collections.abc import Mapping
 
 from .keys import KeyInfo
 from .messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Message, Observation,
-                       Plan, RoundDone, RoundGo, SharedObservation, Welcome)
+                       Plan, RoundDone, SharedObservation, Welcome)
 
 __all__ = ["REASONS", "Rejections", "origin_problem", "KEY_OF_KIND"]
 
@@ -54,7 +54,7 @@ KEY_OF_KIND: Mapping[type, tuple[str, str]] = {
     Hello: ("to_world", "defender"), RoundDone: ("to_world", "defender"), Plan: ("to_world", "defender"),
     SharedObservation: ("peer", "defender"), Bids: ("peer", "defender"),
     Observation: ("obs", "world"),
-    Welcome: ("world", "world"), EpisodeStart: ("world", "world"), RoundGo: ("world", "world"),
+    Welcome: ("world", "world"), EpisodeStart: ("world", "world"),
     AuctionEnd: ("world", "world"), Capture: ("world", "world"), EpisodeEnd: ("world", "world"),
 }
 

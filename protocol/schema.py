@@ -80,6 +80,17 @@ def _hints(cls: type) -> dict[str, Any]:
     return h
 
 
+_FIELD_FNS: dict[tuple[type, str], tuple[tuple[str, Any], ...]] = {}
+
+
+def _field_fns(cls: type, mode: str) -> tuple[tuple[str, Any], ...]:
+    """(field name, compiled checker) of every field of ``cls`` in ``mode`` (cached per class)."""
+    fns = _FIELD_FNS.get((cls, mode))
+    if fns is None:
+        fns = _FIELD_FNS[(cls, mode)] = tuple((name, _compiled(tp, mode)) for name, tp in _hints(cls).items())
+    return fns
+
+
 def _fail(path: str, reason: str) -> typing.NoReturn:
     raise MalformedMessage(path or "<body>", reason)
 
@@ -115,6 +126,33 @@ def _check_bounds(x: float, b: Bounds | None, path: str) -> None:
         _fail(path, f"must be > {_num(b.gt)}, got {x!r}")
     if b.lt is not None and not x < b.lt:
         _fail(path, f"must be < {_num(b.lt)}, got {x!r}")
+
+
+def _int_range(b: Bounds | None) -> tuple[int | float, int | float]:
+    """The closed range an int must lie in: 64 bits and ``b``'s bounds (for the fast checks)."""
+    lo, hi = _INT_MIN, _INT_MAX
+    if b is not None:
+        for v, strict in ((b.ge, False), (b.gt, True)):
+            if v is not None:
+                lo = max(lo, math.floor(v) + 1 if strict or v != math.floor(v) else v)
+        for v, strict in ((b.le, False), (b.lt, True)):
+            if v is not None:
+                hi = min(hi, math.ceil(v) - 1 if strict or v != math.ceil(v) else v)
+    return lo, hi
+
+
+def _float_range(b: Bounds | None):
+    """Two predicates: x is not below ``b``'s lower bound / not above its upper one."""
+    if b is None:
+        return (lambda x: True), (lambda x: True)
+    ge, gt, le, lt = b.ge, b.gt, b.le, b.lt
+
+    def low_ok(x: float) -> bool:
+        return (ge is None or x >= ge) and (gt is None or x > gt)
+
+    def high_ok(x: float) -> bool:
+        return (le is None or x <= le) and (lt is None or x < lt)
+    return low_ok, high_ok
 
 
 _MODES = ("python", "wire", "doc")
@@ -173,6 +211,13 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
             if bounds is not None:
                 _check_bounds(v, bounds, path)
             return v
+        lo, hi = _int_range(bounds)
+
+        def many_ints(seq):  # the common case at once; None: check item by item (for the error)
+            if all(type(x) is int for x in seq) and (not seq or (lo <= min(seq) and max(seq) <= hi)):
+                return tuple(seq)
+            return None
+        check_int.many = many_ints
         return check_int
     if tp is float:
         num_types = (int, float) if wire else (int, float, np.integer, np.floating)
@@ -185,6 +230,15 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
             v = float(value)
             _check_bounds(v, bounds, path)
             return v
+        lo, hi = _float_range(bounds)
+        special = bounds is not None and (bounds.allow_nan or bounds.allow_inf)
+
+        def many_floats(seq):  # all floats, finite, within bounds; None: check item by item
+            if (special or not all(type(x) is float for x in seq) or not all(map(math.isfinite, seq))
+                    or (seq and not (lo(min(seq)) and hi(max(seq))))):
+                return None
+            return tuple(seq)
+        check_float.many = many_floats
         return check_float
     if tp is str:
         lim = maxlen or MaxLen(_DEFAULT_MAX_STR)
@@ -237,11 +291,17 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         if len(args) == 2 and args[1] is Ellipsis:
             item = _compiled(args[0], mode)
 
+            many = getattr(item, "many", None)
+
             def check_seq(value, path):
                 seq = as_seq(value, path)
                 if maxlen is not None and not maxlen.min <= len(seq) <= maxlen.max:
                     _fail(path, f"expected {maxlen.min}..{maxlen.max} items, got {len(seq)}"
                           if len(seq) > maxlen.max or maxlen.min > 1 else "expected a non-empty list")
+                if many is not None:
+                    fast = many(seq)
+                    if fast is not None:
+                        return fast
                 return tuple([item(x, f"{path}[{i}]") for i, x in enumerate(seq)])
             return check_seq
         items = [_compiled(a, mode) for a in args]
@@ -276,8 +336,8 @@ def validate(obj: Any, error: type[DpdpError] | None = None) -> None:
     that type instead, with the same text.
     """
     try:
-        for name, tp in _hints(type(obj)).items():
-            object.__setattr__(obj, name, _compiled(tp, "python")(getattr(obj, name), name))
+        for name, fn in _field_fns(type(obj), "python"):
+            object.__setattr__(obj, name, fn(getattr(obj, name), name))
         check = getattr(obj, "_check", None)
         if check is not None:
             check()
@@ -297,10 +357,10 @@ def from_wire(cls: type, body: Any, path: str = "") -> Any:
         if not isinstance(key, str) or key not in hints:
             _fail(f"{prefix}{key}", "unexpected field")
     values = {}
-    for name, tp in hints.items():
+    for name, fn in _field_fns(cls, "wire"):
         if name not in body:
             _fail(f"{prefix}{name}", "missing field")
-        values[name] = _compiled(tp, "wire")(body[name], f"{prefix}{name}")
+        values[name] = fn(body[name], f"{prefix}{name}")
     # The values are already canonical: set them without a second normalization pass,
     # then run the cross-field rules.
     obj = object.__new__(cls)
@@ -355,10 +415,15 @@ def from_doc(cls: type, data: Any, where: str = "") -> Any:
         raise ConfigError(str(exc)) from None
 
 
+_PLAIN = frozenset({int, float, str, bool, bytes, type(None)})
+
+
 def to_wire(value: Any) -> Any:
     """Plain msgpack-ready form: dataclass -> map in field order, tuple -> list."""
+    if type(value) in _PLAIN:
+        return value
+    if isinstance(value, tuple):
+        return [x if type(x) in _PLAIN else to_wire(x) for x in value]
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: to_wire(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple):
-        return [to_wire(x) for x in value]
     return value

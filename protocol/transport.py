@@ -94,6 +94,7 @@ class Subscription(Generic[T]):
         self.queue: asyncio.Queue[T] = asyncio.Queue()
         self.closed = False
         self._on_close: list = []
+        self._sink = None
 
     async def get(self) -> T:
         """Next sample (waits)."""
@@ -109,9 +110,20 @@ class Subscription(Generic[T]):
     async def __anext__(self) -> T:
         return await self.queue.get()
 
+    def forward(self, sink) -> None:
+        """Hand every sample to ``sink(item)`` (called in the event loop) instead of the queue,
+        starting with those already queued: one hop less per message than a task reading
+        the queue (``protocol.edge.run_node``)."""
+        while not self.queue.empty():
+            sink(self.queue.get_nowait())
+        self._sink = sink
+
     def _deliver(self, item: T) -> None:
         if not self.closed:
-            self.queue.put_nowait(item)
+            if self._sink is not None:
+                self._sink(item)
+            else:
+                self.queue.put_nowait(item)
 
     def close(self) -> None:
         """Stop delivery and release the underlying subscriber."""

@@ -56,13 +56,14 @@ from protocol.codec import encode
 from protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.errors import ConfigError
 from protocol.geometry import MODE_OF_ZONES
-from protocol.messages import AuctionEnd, Hello, Leave, Message, Observation, RoundGo, Welcome
+from protocol.messages import Hello, Leave, Message, Observation, Welcome
 from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds
 from protocol.transport import Bus
 
 from .scenario import Scenario
-from .world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput, episode_config, episode_doc
+from .world_core import (EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput, WorldPhase, episode_config,
+                         episode_doc)
 
 __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episode_record"]
 
@@ -137,32 +138,33 @@ class _World:
         self.handled = 0
         self._counted: tuple[int, dict, int, float] = (0, {}, 0, -float("inf"))  # at the end of the last episode
         # wall timing of CBBA rounds (measurement only): [tick, round, wall s] per round played;
-        # round 0 runs from the decision's first Observation, round r >= 1 from RoundGo(r),
-        # to the core's next RoundGo / AuctionEnd (every RoundDone of the round handled).
+        # round 0 runs from the decision's first Observation to the RoundDone that completes
+        # it (the last alive defender's), round r >= 1 from the completion of round r - 1 to
+        # its own (the defenders pace the rounds; this is the time between completions).
         self.round_wall: list[list] = []
         self._round_open: tuple[int, int, float] | None = None
 
     # ------------------------------------------------------------------ I/O
-    def _time_rounds(self, msg) -> None:
-        now = time.monotonic()
-        if isinstance(msg, Observation):
-            if self._round_open is None:
-                self._round_open = (msg.tick, 0, now)
+    def _time_rounds(self) -> None:
+        """After a message handled: record the rounds of the decision under way it completed."""
+        d, now = self.core.decision, time.monotonic()
+        if self._round_open is None or d is None or d.tick != self._round_open[0]:
             return
-        if self._round_open is not None:
-            tick, r, t0 = self._round_open
-            self.round_wall.append([tick, r, now - t0])
-            self._round_open = None
-        if isinstance(msg, RoundGo):
-            self._round_open = (msg.tick, msg.round, now)
+        tick, r, t0 = self._round_open
+        ended = self.core.phase is WorldPhase.PLANNING
+        last = d.round if ended else d.round - 1
+        for k in range(r, last + 1):
+            self.round_wall.append([tick, k, now - t0])
+            t0 = now
+        self._round_open = None if ended else (tick, last + 1, t0)
 
     async def publish(self, outs: list[WorldOutput]) -> None:
         for o in outs:
             if isinstance(o, KillRequest):
                 await self._kill(o.defender, self.core.config.timing_mode == "realtime")
                 continue
-            if isinstance(o.msg, (Observation, RoundGo, AuctionEnd)):
-                self._time_rounds(o.msg)
+            if isinstance(o.msg, Observation) and (self._round_open is None or self._round_open[0] != o.msg.tick):
+                self._round_open = (o.msg.tick, 0, time.monotonic())
             key = keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender) else keys.world_key(self.run_id)
             await self.send(key, o.msg)
 
@@ -230,6 +232,7 @@ class _World:
         if self.core.rejections.total == before:  # only an accepted message is progress
             self.handled += 1
             self.last_progress = time.monotonic()
+            self._time_rounds()
         await self.publish(outs)
 
     def _rejected_since_last(self, core: WorldCore) -> dict[str, int]:

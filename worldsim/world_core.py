@@ -13,11 +13,14 @@ the state of the decision under way is one ``Decision`` record.
 
 1. ``start()`` emits ``EpisodeStart`` and opens the first decision at tick 0.
 2. A decision sends every alive defender its ``Observation`` (what its sensing range of
-   m zones covers, plus the auction's task universe and the alive set), then acts as the
-   CBBA round barrier: when every alive defender reported ``RoundDone`` for round r, it
-   ends the auction (``AuctionEnd``) if nobody changed in the last ``quiet_rounds``
-   rounds (1 + the channel's maximum delay in rounds, so a delayed bid can still land)
-   or the round cap is reached, else it starts round r+1 (``RoundGo``).
+   m zones covers, plus the auction's task universe and the alive set), then judges the
+   CBBA rounds the defenders pace themselves: when every alive defender reported
+   ``RoundDone`` for round r (rounds complete in order; a defender may report later
+   rounds first), it ends the auction after r (``AuctionEnd``) if nobody changed in the
+   last ``quiet_rounds`` rounds (1 + the channel's maximum delay in rounds, so a delayed
+   bid can still land) or the round cap is reached; else it waits for round r + 1,
+   which the defenders are already playing. RoundDones of rounds after the end are late
+   (``late``, not rejections).
 3. When every alive defender sent its ``Plan``, the world flies the plans
    (``worldsim.motion``), one tick of ``tick_s`` simulated seconds per ``step()``, and
    publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion).
@@ -58,8 +61,7 @@ from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
 from protocol.geometry import segment_centre, segment_of_angle
 from protocol.keys import KeyInfo
-from protocol.messages import (AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan,
-                               RoundDone, RoundGo)
+from protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone
 from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds, MaxLen
 
@@ -130,9 +132,9 @@ class EpisodeConfig:
 
     @property
     def quiet_rounds(self) -> int:
-        """Rounds without change that end an auction: 1 + the largest delay in rounds."""
-        links = [self.channel.default_link] + [lp for _, lp in self.channel.per_link]
-        return 1 + max(lp.latency_rounds if lp.latency_kind != "none" else 0 for lp in links)
+        """Rounds without change that end an auction: 1 + the largest delay in rounds
+        (``ChannelParams.quiet_rounds``)."""
+        return self.channel.quiet_rounds
 
 
 def episode_config(template: EpisodeConfig, episode: int) -> EpisodeConfig:
@@ -186,9 +188,10 @@ class Decision:
     """The decision under way: opened at ``tick`` (``time_s``) among ``alive``.
 
     ``auction_ids``: the intruders in play (the task universe every Observation names);
-    ``round``: the CBBA round being played; ``quiet``: rounds in a row without change;
-    ``done``: RoundDone ``changed`` flags of this round, by defender; ``plans``: the Plans
-    received after the auction.
+    ``round``: the first CBBA round not yet complete (every alive defender's RoundDone),
+    then the round the auction ended after; ``quiet``: rounds in a row without change;
+    ``done``: RoundDone ``changed`` flags by round (this one and later ones), by defender;
+    ``plans``: the Plans received after the auction.
     """
 
     tick: int
@@ -197,13 +200,14 @@ class Decision:
     auction_ids: tuple[int, ...] = ()
     round: int = 0
     quiet: int = 0
-    done: dict[int, bool] = field(default_factory=dict)
+    done: dict[int, dict[int, bool]] = field(default_factory=dict)
     plans: dict[int, tuple[int, ...]] = field(default_factory=dict)
 
     def waiting_for(self, phase: WorldPhase, alive: list[int]) -> str:
         """Who the world waits for, in words (for timeouts)."""
         if phase is WorldPhase.AUCTION:
-            return f"round_done of round {self.round} from {[i for i in alive if i not in self.done]}"
+            done = self.done.get(self.round, {})
+            return f"round_done of round {self.round} from {[i for i in alive if i not in done]}"
         if phase is WorldPhase.PLANNING:
             return f"plans from {[i for i in alive if i not in self.plans]}"
         return f"phase {phase.value}"
@@ -438,6 +442,8 @@ class WorldCore:
         self._pending: dict[int, tuple[int, ...]] | None = None  # agreed plans not yet in effect
         self._apply_at = 0.0
         self.rejections = Rejections()  # defender messages dropped by a check, by reason
+        self.late = 0  # RoundDones of rounds played after their auction ended (not rejections)
+        self._ended: dict[int, int] = {}  # tick -> the round its auction ended after
         self._returning: set[int] = set()  # lost defenders back, taking part from the next decision
         self._start: EpisodeStart | None = None
 
@@ -562,7 +568,7 @@ class WorldCore:
         if d is None:
             return "out_of_turn"
         if msg.tick < d.tick:
-            return "stale_tick"
+            return "late" if isinstance(msg, RoundDone) and msg.round > self._ended.get(msg.tick, 1 << 62) else "stale_tick"
         if msg.tick > d.tick:
             return "future_tick"
         return None
@@ -575,19 +581,25 @@ class WorldCore:
         if not isinstance(msg, (RoundDone, Plan)):
             return reject("wrong_key")  # Hello / Leave are the node's; the rest are not the world's to hear
         problem = self._problem(msg)
+        if problem == "late":
+            self.late += 1
+            return []
         if problem is not None:
             return reject(problem)
         d = self.decision
         if isinstance(msg, RoundDone):
+            if msg.round >= self.config.max_cbba_rounds:
+                return reject("future_round")
+            if d.tick in self._ended and msg.round > self._ended[d.tick]:
+                self.late += 1  # played on before it heard the end
+                return []
             if msg.round < d.round:
                 return reject("stale_round")
-            if msg.round > d.round:
-                return reject("future_round")
-            if msg.sender in d.done:
+            if msg.sender in d.done.get(msg.round, {}):
                 return reject("duplicate")
             if self.phase is not WorldPhase.AUCTION:
                 return reject("out_of_turn")  # the decision was abandoned (a loss)
-            d.done[msg.sender] = msg.changed
+            d.done.setdefault(msg.round, {})[msg.sender] = msg.changed
             return self._maybe_next_round()
         if msg.sender in d.plans:
             return reject("duplicate")
@@ -600,20 +612,19 @@ class WorldCore:
         return self._maybe_fly()
 
     def _maybe_next_round(self) -> list[WorldOutput]:
+        """Judge every round that is complete, in order (module doc, 2)."""
         d = self.decision
-        if any(i not in d.done for i in self.alive):
-            return []
-        changed = any(d.done[i] for i in self.alive)
-        d.quiet = 0 if changed else d.quiet + 1
-        ep = self.config.episode
-        if d.quiet >= self.config.quiet_rounds or d.round + 1 >= self.config.max_cbba_rounds:
-            self.phase = WorldPhase.PLANNING
-            self.record.decisions.append((d.tick, d.round + 1))
-            self.record.decision_log[-1].rounds = d.round + 1
-            return [Broadcast(AuctionEnd(episode=ep, tick=d.tick, round=d.round))]
-        d.round += 1
-        d.done = {}
-        return [Broadcast(RoundGo(episode=ep, tick=d.tick, round=d.round))]
+        while self.alive and all(i in d.done.get(d.round, {}) for i in self.alive):
+            flags = d.done[d.round]
+            d.quiet = 0 if any(flags[i] for i in self.alive) else d.quiet + 1
+            if d.quiet >= self.config.quiet_rounds or d.round + 1 >= self.config.max_cbba_rounds:
+                self.phase = WorldPhase.PLANNING
+                self._ended[d.tick] = d.round
+                self.record.decisions.append((d.tick, d.round + 1))
+                self.record.decision_log[-1].rounds = d.round + 1
+                return [Broadcast(AuctionEnd(episode=self.config.episode, tick=d.tick, round=d.round))]
+            d.round += 1
+        return []
 
     def _maybe_fly(self) -> list[WorldOutput]:
         d = self.decision
@@ -660,6 +671,8 @@ class WorldCore:
             self._pending.pop(i, None)
         if self.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING):
             self.phase = WorldPhase.FLYING  # abandon this decision; re-decide after one tick
+            if self.decision.tick not in self._ended:
+                self._ended[self.decision.tick] = -1  # the rounds still reported are late
         self._replan_pending = True
         return []
 

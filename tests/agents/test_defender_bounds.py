@@ -5,8 +5,9 @@ under its exact reason, the outputs exactly those of the run without it, nothing
 The script is one decision of defender 0 (team of 3, defenders 0 and 1 alive) at tick 5 of
 episode 3 on the 36-segment circle, as in tests/agents/test_defender_core.py: the world's
 EpisodeStart and Observation, defender 1's shared observation and bids of rounds 0 and 1,
-the world's RoundGo(1), AuctionEnd(1), a Capture and the EpisodeEnd, each delivered with
-the key it travels on (``origin``), as the defender node delivers it.
+the world's AuctionEnd(1) (the defender has played round 2 on its own by then), a Capture
+and the EpisodeEnd, each delivered with the key it travels on (``origin``), as the defender
+node delivers it.
 """
 
 from __future__ import annotations
@@ -22,12 +23,12 @@ import pytest
 from agents.defender_core import (MAX_EARLY_PER_SENDER, DecisionSettings, DefenderCore, DefenderPhase,
                                   DefenderSettings, PeerOut, WorldOut)
 from protocol import keys, schema
-from protocol.channel import ChannelParams
+from protocol.channel import ChannelParams, LinkParams
 from protocol.codec import PROTOCOL_VERSION, decode
 from protocol.errors import MalformedMessage
 from protocol.geometry import arc_between, segment_centre
 from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation, Plan,
-                               RoundDone, RoundGo, SharedObservation, Welcome)
+                               RoundDone, SharedObservation, Welcome)
 from protocol.rejections import REASONS
 
 from tests.protocol.protocol_samples import SAMPLES
@@ -64,14 +65,13 @@ OBS = Observation(episode=EP, tick=T, time_s=0.5, defender_id=0, own_angle=HOME,
 SHARED = SharedObservation(sender=1, episode=EP, tick=T, intruders=((1, 4, 3.0),))
 BIDS0 = Bids(sender=1, episode=EP, tick=T, round=0, task_ids=(0, 1), y=(0.0, 0.0), z=(-1, -1), s_agents=(0, 1),
              s_times=(0.0, 0.0), changed=False)
-GO1 = RoundGo(episode=EP, tick=T, round=1)
 BIDS1 = dataclasses.replace(BIDS0, round=1, y=(Y0, Y1), z=(0, 0), s_times=(1.0, 1.0))
 END1 = AuctionEnd(episode=EP, tick=T, round=1)
 CAPTURE = Capture(episode=EP, tick=8, time_s=0.85, intruder_id=0, defender_id=0)
 EP_END = EpisodeEnd(episode=EP, captured=1, total=2, success_percent=50.0, record_digest="")
 
-SCRIPT = [(START, WORLD), (OBS, OBS0), (SHARED, PEER1), (BIDS0, PEER1), (GO1, WORLD), (BIDS1, PEER1), (END1, WORLD),
-          (CAPTURE, WORLD), (EP_END, WORLD)]
+SCRIPT = [(START, WORLD), (OBS, OBS0), (SHARED, PEER1), (BIDS0, PEER1), (BIDS1, PEER1), (END1, WORLD), (CAPTURE, WORLD),
+          (EP_END, WORLD)]
 
 
 def my_bids(rnd, s_times, changed):
@@ -81,9 +81,8 @@ def my_bids(rnd, s_times, changed):
 
 CLEAN = [[], [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))],
          [my_bids(0, (0.0, 0.0), True)],
-         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True))],
-         [my_bids(1, (1.0, 1.0), False)],
-         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False))],
+         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True)), my_bids(1, (1.0, 1.0), False)],
+         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False)), my_bids(2, (2.0, 2.0), False)],
          [WorldOut(Plan(sender=0, episode=EP, tick=T, intruder_ids=(0, 1)))],
          [], []]
 
@@ -97,7 +96,7 @@ def r(msg, **kw):
 
 
 # (message, origin, reason, first, last): inserted before SCRIPT[k] for k in first..last
-ANY, AFTER_OBS = (1, 8), (2, 8)
+ANY, AFTER_OBS = (1, 7), (2, 7)
 MUTATIONS = []
 
 
@@ -131,29 +130,28 @@ bad(r(BIDS0, s_agents=(0, 1, 2), s_times=(0.0,) * 3), PEER1, "task_mismatch")
 bad(r(BIDS0, s_agents=(1,), s_times=(0.0,)), PEER1, "task_mismatch")
 for s in ((1.0, 0.0), (0.0, 1e300)):
     bad(r(BIDS0, s_times=s), PEER1, "future_timestamp")
-for rnd in (5, 100, BIG):  # 100 = max_cbba_rounds
+for rnd in (5, 100, BIG):  # a peer is at most one round ahead; 100 = max_cbba_rounds
     bad(r(BIDS0, round=rnd), PEER1, "future_round")
 
-for base in (GO1, END1, CAPTURE, EP_END):  # what every world broadcast shares
+for base in (END1, CAPTURE, EP_END):  # what every world broadcast shares
     for wrong in (PEER1, TO_WORLD0, OBS0):
         bad(base, wrong, "wrong_key")
     bad(r(base, episode=EP - 1), WORLD, "stale_episode")
     bad(r(base, episode=EP + 1), WORLD, "future_episode")  # the next episode's EpisodeStart comes first
     bad(r(base, episode=BIG), WORLD, "future_episode")
-for base in (GO1, END1, CAPTURE):
+for base in (END1, CAPTURE):
     bad(r(base, tick=BIG), WORLD, "future_tick")
-for base in (GO1, END1):
-    bad(r(base, tick=T - 1), WORLD, "stale_tick", AFTER_OBS)
-    bad(r(base, tick=T + 1), WORLD, "future_tick", AFTER_OBS)
-    for rnd in (7, 100, BIG):
-        bad(r(base, round=rnd), WORLD, "future_round", AFTER_OBS)
+bad(r(END1, tick=T - 1), WORLD, "stale_tick", AFTER_OBS)
+bad(r(END1, tick=T + 1), WORLD, "future_tick", AFTER_OBS)
+for rnd in (7, 100, BIG):
+    bad(r(END1, round=rnd), WORLD, "future_round", AFTER_OBS)
 bad(r(CAPTURE, intruder_id=5), WORLD, "unknown_intruder", AFTER_OBS)
 bad(r(CAPTURE, defender_id=2), WORLD, "unknown_defender", AFTER_OBS)
 bad(r(CAPTURE, defender_id=10**6), WORLD, "unknown_defender", AFTER_OBS)
 for t in (0.75, 0.95):  # tick 8 is (0.8, 0.9]
     bad(r(CAPTURE, time_s=t), WORLD, "time_mismatch", AFTER_OBS)
-bad(CAPTURE, WORLD, "duplicate", (8, 8))
-bad(EP_END, WORLD, "duplicate", (9, 9))
+bad(CAPTURE, WORLD, "duplicate", (7, 7))
+bad(EP_END, WORLD, "duplicate", (8, 8))
 
 # observations: the field checks before ours arrives (a later one starts a new decision)
 BEFORE_OBS = (1, 1)
@@ -288,10 +286,14 @@ def test_segment_n_minus_1_and_the_largest_ids_and_rounds_are_accepted():
 def test_a_round_at_the_cap_minus_one_is_played_and_the_cap_is_not():
     start = r(START, max_cbba_rounds=2)
     c = core()
-    for msg, origin in [(start, WORLD), (OBS, OBS0), (SHARED, PEER1), (BIDS0, PEER1)]:
+    for msg, origin in [(start, WORLD), (OBS, OBS0), (SHARED, PEER1)]:
         c.handle(msg, origin)
-    assert c.handle(GO1, WORLD) == CLEAN[4]  # round 1 = max - 1
-    assert c.handle(r(GO1, round=2), WORLD) == [] and c.rejections.by_reason() == {"future_round": 1}
+    assert c.handle(BIDS0, PEER1) == CLEAN[3]  # round 1 = max - 1 is played at once
+    assert c.handle(BIDS1, PEER1) == CLEAN[4][:1]  # round 1 done, no round 2: wait for the verdict
+    assert c.phase is DefenderPhase.ROUND_DONE
+    assert c.handle(r(END1, round=2), WORLD) == [] and c.rejections.by_reason() == {"future_round": 1}
+    assert c.handle(r(BIDS1, round=2), PEER1) == [] and c.rejections["future_round"] == 2
+    assert c.handle(END1, WORLD) == CLEAN[5]
 
 
 def test_a_tick_within_the_bound_waits_and_one_past_it_is_refused():
@@ -389,25 +391,70 @@ def test_a_forged_bid_first_is_dropped_if_it_does_not_fit_and_a_real_copy_is_a_d
     assert c.rejections.by_reason() == {"duplicate": 1, "unknown_defender": 1}
 
 
-def test_round_go_and_auction_end_out_of_turn():
+def test_auction_end_only_after_a_round_we_finished():
     c = core()
     for msg, origin in SCRIPT[:2]:
         c.handle(msg, origin)
-    assert c.handle(r(GO1, round=0), WORLD) == []  # before round 0 is played (we are sharing)
-    assert c.handle(r(END1, round=0), WORLD) == []  # no round played yet
+    assert c.handle(r(END1, round=0), WORLD) == []  # no round played yet (we are sharing)
     c.handle(SHARED, PEER1)  # round 0 is played, bids of 1 awaited
-    assert c.handle(GO1, WORLD) == [] and c.handle(r(END1, round=0), WORLD) == []
-    assert c.rejections.by_reason() == {"future_round": 1, "out_of_turn": 3}
-    assert c.handle(BIDS0, PEER1) == CLEAN[3] and c.handle(GO1, WORLD) == CLEAN[4]
-    assert c.handle(r(GO1, round=0), WORLD) == [] and c.handle(GO1, WORLD) == []
-    assert c.rejections["stale_round"] == 1 and c.rejections["duplicate"] == 1
+    assert c.handle(r(END1, round=0), WORLD) == [] and c.handle(END1, WORLD) == []
+    assert c.rejections.by_reason() == {"future_round": 2, "out_of_turn": 1}
+    assert c.handle(BIDS0, PEER1) == CLEAN[3]  # round 0 done, round 1 under way
+    assert c.handle(END1, WORLD) == [] and c.rejections["out_of_turn"] == 2
+    # the world may end after round 0 although we play round 1: the plan is the path after round 0
+    plan0 = c.decision.paths[0]
+    assert c.handle(r(END1, round=0), WORLD) == [WorldOut(Plan(sender=0, episode=EP, tick=T, intruder_ids=plan0))]
+    assert c.handle(r(END1, round=0), WORLD) == [] and c.rejections["duplicate"] == 1
+    assert c.handle(END1, WORLD) == [] and c.rejections["out_of_turn"] == 3
+
+
+def test_rounds_after_the_end_are_late_not_rejected():
+    """Defenders pace the rounds themselves: bids of rounds after the auction's end come
+    from peers that played on before they heard it (agents.defender_core module doc, 3)."""
+    c = core()
+    outs = [c.handle(m, o) for m, o in SCRIPT[:6]]
+    assert outs == CLEAN[:6] and c.decision.round == 2
+    assert c.handle(r(BIDS1, round=2, s_times=(2.0, 2.0)), PEER1) == []  # this tick, after the end
+    assert c.late == 1 and c.rejections.total == 0
+    assert c.handle(r(BIDS1, round=3), PEER1) == [] and c.late == 2  # it heard our round 2
+    assert c.handle(r(BIDS1, round=4), PEER1) == [] and c.rejections.by_reason() == {"future_round": 1}
+    # and after the next decision's observation
+    c.handle(r(OBS, tick=T + 1, time_s=0.6), OBS0)
+    assert c.handle(r(BIDS1, round=2, s_times=(2.0, 2.0)), PEER1) == [] and c.late == 3
+    assert c.handle(r(BIDS1, round=1), PEER1) == [] and c.rejections["stale_tick"] == 1
+
+
+def test_a_round_starts_only_once_every_neighbour_sent_the_last_one_dropped_or_not():
+    """Defender 1's bids never reach defender 0 (the channel drops them): 0 finishes each
+    round alone but plays the next one only when 1's bids of the last one were heard."""
+    cut = r(START, channel=ChannelParams(per_link={"1->0": LinkParams(loss=1.0)}))
+    c = core()
+    c.handle(cut, WORLD)
+    out = c.handle(OBS, OBS0)  # 1's shared observation is dropped: round 0 is played and done at once
+    assert [type(o.msg).__name__ for o in out] == ["SharedObservation", "Bids", "RoundDone"]
+    assert c.phase is DefenderPhase.ROUND_DONE and c.decision.round == 0
+    out = c.handle(BIDS0, PEER1)  # dropped, but heard: round 1 may start, and is done at once
+    assert [(type(o.msg).__name__, o.msg.round) for o in out] == [("Bids", 1), ("RoundDone", 1)]
+    assert c.dropped == 1 and c.decision.round == 1 and c.phase is DefenderPhase.ROUND_DONE
+    assert c.handle(r(END1, round=0), WORLD) == [WorldOut(Plan(sender=0, episode=EP, tick=T,
+                                                                intruder_ids=c.decision.paths[0]))]
+
+
+def test_alone_a_defender_stops_after_its_quiet_rounds():
+    c = core()
+    c.handle(r(START, alive=(0,)), WORLD)
+    out = c.handle(r(OBS, alive=(0,), defenders=()), OBS0)
+    # round 0 changes (first bids), round 1 does not: the world ends after round 1, so no round 2
+    assert [(type(o.msg).__name__, getattr(o.msg, "round", None)) for o in out] == [
+        ("SharedObservation", None), ("Bids", 0), ("RoundDone", 0), ("Bids", 1), ("RoundDone", 1)]
+    assert [o.msg.changed for o in out[2::2]] == [True, False] and c.phase is DefenderPhase.ROUND_DONE
 
 
 def test_world_kinds_before_any_episode_are_out_of_turn_and_peer_ones_wait():
     c = core()
-    for m in (GO1, END1, CAPTURE, EP_END):
+    for m in (END1, CAPTURE, EP_END):
         assert c.handle(m, WORLD) == []
-    assert c.rejections.by_reason() == {"out_of_turn": 4}
+    assert c.rejections.by_reason() == {"out_of_turn": 3}
     assert c.handle(SHARED, PEER1) == [] and c.handle(BIDS0, PEER1) == []
     c.handle(START, WORLD)
     assert c.handle(OBS, OBS0) == CLEAN[1] + CLEAN[2] + CLEAN[3]

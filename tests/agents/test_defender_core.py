@@ -15,8 +15,7 @@ from agents.defender_core import (SHARE_ROUND, DecisionSettings, DefenderCore, D
                                   WorldOut)
 from protocol.channel import ChannelParams, LinkParams
 from protocol.geometry import arc_between, segment_centre
-from protocol.messages import (AuctionEnd, Bids, EpisodeStart, Observation, Plan, RoundDone, RoundGo,
-                               SharedObservation)
+from protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, Plan, RoundDone, SharedObservation
 
 N = 36
 SPEED = 1.1
@@ -76,13 +75,13 @@ def test_one_decision_step_by_step():
     np.testing.assert_array_equal(core.labels, [0] * 8 + [1, 0, 0, 1, 0, 0, 0])  # zones 8 and 11
     out = core.handle(shared())
     assert out == [my_bids(0, (0.0, 0.0), True)] and core.phase is DefenderPhase.BIDDING
-    out = core.handle(peer_bids())
-    assert out == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
-    assert core.phase is DefenderPhase.ROUND_DONE
-    out = core.handle(RoundGo(episode=0, tick=0, round=1))
-    assert out == [my_bids(1, (1.0, 1.0), False)]
+    out = core.handle(peer_bids())  # round 0 done: report it and play round 1 at once
+    assert out == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+                   my_bids(1, (1.0, 1.0), False)]
+    assert core.phase is DefenderPhase.BIDDING and core.decision.round == 1
     assert core.handle(peer_bids(rnd=1, y=(Y0, Y1), z=(0, 0), s=(1.0, 1.0))) == [
-        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False))]
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False)), my_bids(2, (2.0, 2.0), False)]
+    assert core.decision.paths == {0: (0, 1), 1: (0, 1)}
     assert core.handle(AuctionEnd(episode=0, tick=0, round=1)) == [
         WorldOut(Plan(sender=0, episode=0, tick=0, intruder_ids=(0, 1)))]
     assert core.phase is DefenderPhase.PLANNED and core.plan == (0, 1)
@@ -97,7 +96,8 @@ def test_early_messages_are_replayed_in_order_after_our_observation():
     out = core.handle(observation())
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
                    my_bids(0, (0.0, 0.0), True),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
+                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+                   my_bids(1, (1.0, 1.0), False)]
     assert core.ignored == 0
 
 
@@ -111,7 +111,12 @@ def test_a_shared_observation_the_channel_drops_is_not_waited_for():
                    my_bids(0, (0.0, 0.0), True),
                    WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
     assert core.decision.expect_shared == frozenset()
-    assert core.handle(shared()) == [] and core.handle(peer_bids()) == []
+    assert core.handle(shared()) == []
+    # its round-0 bids are dropped too, but heard: defender 1 has played round 0, so round 1 may start
+    assert core.handle(peer_bids()) == [
+        PeerOut(Bids(sender=0, episode=0, tick=0, round=1, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0), s_agents=(0, 1),
+                     s_times=(1.0, 0.0), changed=False)),
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False))]
     assert core.dropped == 2 and core.ignored == 0
 
 
@@ -120,8 +125,8 @@ def test_stale_and_out_of_turn_messages_are_ignored_and_counted():
     core.handle(start())
     core.handle(observation(tick=5))
     assert core.handle(shared(tick=4)) == []  # an earlier decision
-    assert core.handle(RoundGo(episode=0, tick=5, round=1)) == []  # no round 0 played yet
-    assert core.handle(RoundGo(episode=0, tick=3, round=1)) == []
+    assert core.handle(AuctionEnd(episode=0, tick=5, round=0)) == []  # no round 0 played yet
+    assert core.handle(AuctionEnd(episode=0, tick=3, round=1)) == []
     assert core.ignored == 3 and core.phase is DefenderPhase.SHARING
     other = Observation(episode=0, tick=5, time_s=0.5, defender_id=1, own_angle=0.6, own_segment=3, defenders=(),
                         intruders=(),
@@ -134,10 +139,14 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
     core.handle(start())
     core.handle(observation())
     out = core.handle(observation(tick=21, alive=(0,)))
+    # alone it knows the world's verdict: round 1 changes nothing, so it ends after round 1
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=21, intruders=MINE)),
                    PeerOut(Bids(sender=0, episode=0, tick=21, round=0, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
                                 s_agents=(0,), s_times=(0.0,), changed=True)),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True))]
+                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True)),
+                   PeerOut(Bids(sender=0, episode=0, tick=21, round=1, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
+                                s_agents=(0,), s_times=(1.0,), changed=False)),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=1, changed=False))]
     # the lost peer's late messages are not from a neighbour any more
     assert core.handle(peer_bids(tick=21)) == [] and core.ignored == 1
 
@@ -207,4 +216,5 @@ def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
     core.handle(shared())
     assert core.handle(peer_bids(z=(5, -1))) == []  # defender 5 is not in this run
     assert core.ignored == 6 and core.phase is DefenderPhase.BIDDING
-    assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
+    assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+                                        my_bids(1, (1.0, 1.0), False)]

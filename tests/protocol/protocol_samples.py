@@ -5,7 +5,7 @@ from __future__ import annotations
 from protocol.channel import ChannelParams, LinkParams
 from protocol.messages import (
     AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation, Plan,
-    RoundDone, RoundGo, SharedObservation, Welcome,
+    RoundDone, SharedObservation, Welcome,
 )
 
 SAMPLES = {
@@ -29,7 +29,6 @@ SAMPLES = {
         s_agents=(0, 1, 3), s_times=(2.0, 3.0, 1.0), changed=True,
     ),
     "round_done": RoundDone(sender=1, episode=2, tick=7, round=3, changed=False),
-    "round_go": RoundGo(episode=2, tick=7, round=4),
     "auction_end": AuctionEnd(episode=2, tick=7, round=4),
     "plan": Plan(sender=1, episode=2, tick=7, intruder_ids=(11, 4)),
     "capture": Capture(episode=2, tick=9, time_s=0.45, intruder_id=11, defender_id=1),

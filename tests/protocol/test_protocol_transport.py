@@ -10,7 +10,7 @@ import pytest
 
 from protocol import keys
 from protocol.codec import decode, encode
-from protocol.messages import RoundGo
+from protocol.messages import AuctionEnd
 from protocol.transport import InMemoryHub, key_expr_intersects, validate_key_expr
 from protocol.zenoh_bus import zenoh_intersects
 
@@ -81,12 +81,12 @@ def test_pubsub_wildcards_and_order():
         await d1.publish(keys.peer_key(r, 1), b"p1")  # own messages come back, as in zenoh
         await d2.publish(keys.peer_key(r, 2), b"p2-b")
         await world.publish(keys.obs_key(r, 2), b"o2")
-        await world.publish(keys.obs_key(r, 1), encode(RoundGo(episode=0, tick=1, round=2)))
+        await world.publish(keys.obs_key(r, 1), encode(AuctionEnd(episode=0, tick=1, round=2)))
         got = [peers1.get_nowait() for _ in range(3)]
         assert got == [(keys.peer_key(r, 2), b"p2-a"), (keys.peer_key(r, 1), b"p1"), (keys.peer_key(r, 2), b"p2-b")]
         assert peers1.queue.empty()
         key, payload = await obs1.get()
-        assert key == keys.obs_key(r, 1) and decode(payload) == RoundGo(episode=0, tick=1, round=2)
+        assert key == keys.obs_key(r, 1) and decode(payload) == AuctionEnd(episode=0, tick=1, round=2)
         assert obs1.queue.empty()
         assert everything.queue.qsize() == 5
         assert other_run.queue.empty()

@@ -52,7 +52,7 @@ def next_message(w: WorldCore):
     the first alive defender not yet done, then a Plan each (auction ids dealt round-robin)."""
     d = w.decision
     if w.phase is WorldPhase.AUCTION:
-        i = next(i for i in w.alive if i not in d.done)
+        i = next(i for i in w.alive if i not in d.done.get(d.round, {}))
         return RoundDone(sender=i, episode=EP, tick=d.tick, round=d.round, changed=d.round == 0)
     i = next(i for i in w.alive if i not in d.plans)
     k = w.alive.index(i)
@@ -113,20 +113,20 @@ def mutations(msg, w: WorldCore):
     for j in dead:
         out.append((r(msg, sender=j), to_world(j), "unknown_defender"))
     if isinstance(msg, RoundDone):
-        out += [(r(msg, round=d.round + 1), to_world(i), "future_round"),
+        out += [(r(msg, round=w.config.max_cbba_rounds), to_world(i), "future_round"),
                 (r(msg, round=BIG), to_world(i), "future_round"),
                 (Plan(sender=i, episode=EP, tick=d.tick, intruder_ids=()), to_world(i), "out_of_turn")]
         if d.round > 0:
             out.append((r(msg, round=d.round - 1), to_world(i), "stale_round"))
-        for j in d.done:  # one RoundDone per defender and round
-            out.append((r(msg, sender=j, changed=not d.done[j]), to_world(j), "duplicate"))
+        for j, changed in d.done.get(d.round, {}).items():  # one RoundDone per defender and round
+            out.append((r(msg, sender=j, changed=not changed), to_world(j), "duplicate"))
     else:
         universe = set(d.auction_ids)
         gone = [j for j in range(w.scenario.n_intruders) if j not in universe]
         out += [(r(msg, intruder_ids=msg.intruder_ids + (w.scenario.n_intruders,)), to_world(i), "unknown_intruder"),
                 (r(msg, intruder_ids=(BIG,)), to_world(i), "unknown_intruder"),
-                (RoundDone(sender=i, episode=EP, tick=d.tick, round=d.round + 1, changed=True), to_world(i),
-                 "future_round"),
+                (RoundDone(sender=i, episode=EP, tick=d.tick, round=w.config.max_cbba_rounds, changed=True),
+                 to_world(i), "future_round"),
                 (RoundDone(sender=i, episode=EP, tick=d.tick, round=d.round, changed=True), to_world(i), "duplicate")]
         if gone:  # an intruder no longer in play (captured or arrived) is not in this auction
             out.append((r(msg, intruder_ids=(gone[0],)), to_world(i), "unknown_intruder"))
@@ -194,10 +194,35 @@ def test_a_forged_round_done_cannot_end_a_round_twice_or_for_the_dead():
     w.start()
     w.handle(RoundDone(sender=0, episode=EP, tick=0, round=0, changed=True), to_world(0))
     w.handle(RoundDone(sender=0, episode=EP, tick=0, round=0, changed=False), to_world(0))  # first one stands
-    assert w.decision.done == {0: True} and w.rejections.by_reason() == {"duplicate": 1}
+    assert w.decision.done == {0: {0: True}} and w.rejections.by_reason() == {"duplicate": 1}
     w.defender_lost(1)
     w.handle(RoundDone(sender=1, episode=EP, tick=0, round=0, changed=False), to_world(1))
     assert w.rejections["unknown_defender"] == 1
+
+
+def test_rounds_complete_in_order_and_rounds_after_the_end_are_late():
+    """Defenders pace the rounds (docs/protocol.md §6.2): a RoundDone of a later round may
+    come first; the world judges rounds in order; RoundDones of rounds played after the
+    end are late (counted, not rejected), also after the next decision opened."""
+    sc, cfg = scenario(4), config()
+    w = WorldCore(sc, cfg)
+    w.start()
+    team = w.alive
+    assert w.handle(RoundDone(sender=team[0], episode=EP, tick=0, round=1, changed=False), to_world(team[0])) == []
+    for i in team[1:]:
+        w.handle(RoundDone(sender=i, episode=EP, tick=0, round=0, changed=True), to_world(i))
+    assert w.round == 0 and w.phase is WorldPhase.AUCTION  # team[0]'s round 0 is missing
+    for i in team[1:]:
+        w.handle(RoundDone(sender=i, episode=EP, tick=0, round=1, changed=False), to_world(i))
+    out = w.handle(RoundDone(sender=team[0], episode=EP, tick=0, round=0, changed=True), to_world(team[0]))
+    # round 0 changed, round 1 did not: both judged at once, the auction ends after round 1
+    assert [type(o.msg).__name__ for o in out] == ["AuctionEnd"] and out[0].msg.round == 1
+    assert w.record.decisions == [(0, 2)]
+    for i in team:
+        assert w.handle(RoundDone(sender=i, episode=EP, tick=0, round=2, changed=False), to_world(i)) == []
+    assert w.late == len(team) and w.rejections.total == 0
+    assert w.handle(RoundDone(sender=team[0], episode=EP, tick=0, round=1, changed=False), to_world(team[0])) == []
+    assert w.rejections.by_reason() == {"duplicate": 1}
 
 
 def test_nothing_raises_out_of_the_world_core():
