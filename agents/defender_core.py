@@ -55,6 +55,7 @@ Shared observations use round index ``SHARE_ROUND`` and are subject to loss only
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from enum import Enum
 from typing import Annotated, Literal, Protocol, Union
 
@@ -224,6 +225,7 @@ class DecisionState:
     cbba: AgentState | None = None
     round: int = -1
     changed_in_bundle: bool = False
+    consensus_changed: bool = True
     inbox: dict[int, list[tuple[int, int, Bids]]] = field(default_factory=dict)
     expected: dict[int, set[tuple[int, int]]] = field(default_factory=dict)
     pending_bids: list[Bids] = field(default_factory=list)
@@ -233,9 +235,10 @@ class DecisionState:
     heard: dict[int, int] = field(default_factory=dict)
     quiet: int = 0
 
-    @property
-    def neighbours(self) -> list[int]:
-        return [j for j in self.obs.alive if j != self.obs.defender_id]
+    @cached_property
+    def neighbours(self) -> tuple[int, ...]:
+        """The other defenders of the decision (the alive set without us)."""
+        return tuple(j for j in self.obs.alive if j != self.obs.defender_id)
 
 
 class DefenderCore:
@@ -288,8 +291,8 @@ class DefenderCore:
         return None if self.decision is None else self.decision.labels
 
     @property
-    def neighbours(self) -> list[int]:
-        return [] if self.decision is None else self.decision.neighbours
+    def neighbours(self) -> tuple[int, ...]:
+        return () if self.decision is None else self.decision.neighbours
 
     def _fate(self, rnd: int, sender: int) -> Fate:
         d = self.decision
@@ -579,12 +582,19 @@ class DefenderCore:
         return out + self._advance()
 
     def _play_round(self, rnd: int) -> list[DefenderOutput]:
-        """Round ``rnd``'s bundle phase: the bids to broadcast (consensus comes in ``_advance``)."""
+        """Round ``rnd``'s bundle phase: the bids to broadcast (consensus comes in ``_advance``).
+
+        After a consensus that changed nothing the state is the last bundle phase's output,
+        and the bundle phase is idempotent (``agents.cbba.bundle_phase``; a property test
+        in tests/agents/test_cbba.py): it is not run again."""
         d = self.decision
         d.round = rnd
-        before = d.cbba
-        d.cbba = bundle_phase(d.cbba, d.agent, d.table, d.score)
-        d.changed_in_bundle = not same_decisions(before, d.cbba)
+        if rnd == 0 or d.consensus_changed:
+            before = d.cbba
+            d.cbba = bundle_phase(d.cbba, d.agent, d.table, d.score)
+            d.changed_in_bundle = not same_decisions(before, d.cbba)
+        else:
+            d.changed_in_bundle = False
         m = make_message(d.cbba)
         bids = Bids(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
                     task_ids=d.cbba.task_ids, y=m.y, z=m.z, s_agents=d.cbba.agent_ids, s_times=m.s,
@@ -690,7 +700,8 @@ class DefenderCore:
             state = consensus_phase(state, [], now=float(rnd + 1))
         d.cbba = state
         d.paths[rnd] = tuple(state.path)
-        changed = d.changed_in_bundle or not same_decisions(before, state)
+        d.consensus_changed = not same_decisions(before, state)
+        changed = d.changed_in_bundle or d.consensus_changed
         d.quiet = 0 if changed else d.quiet + 1
         return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
                                    changed=changed))]

@@ -8,10 +8,12 @@ Prints medians of several runs (these machines are noisy):
     (``experiments.inprocess.run_episode``). Target: ratio <= 3. The same swarm with
     ``--no-authenticate`` (launches interleaved) gives the cost of sealing and opening
     every message (``protocol.auth``). Target: at most 10 % of the episode wall time.
-(b) one CBBA round over Zenoh (the world's ``round_wall_s``: ``RoundGo(r)`` published ->
-    every ``RoundDone(r)`` handled, rounds r >= 1; round 0 also holds the observation
-    exchange and is shown apart) against a bare pub/sub round trip between two processes
-    on loopback with ``ZenohBus`` (peer mode, the swarm's settings). Target: ratio <= 5.
+(b) one CBBA round over Zenoh (the world's ``round_wall_s``: from the completion of round
+    r - 1 (its last RoundDone handled) to that of round r, rounds r >= 1, the defenders
+    pacing the rounds themselves; round 0 also holds the observation exchange and is
+    shown apart) against a bare pub/sub round trip between two processes on loopback
+    with ``ZenohBus`` (peer mode, the swarm's settings). Target: ratio <= 5. The same
+    message pattern without any computation is shown for scale.
 (c) the largest team that completes lock-step episodes on this machine: N = 10, 20, 30,
     36, 40, 50, 70, 100 (``--teams``); a team larger than the paper's 36 segments gets the
     smallest circle that holds it, ``--segments N``, each defender in its own segment); wall
@@ -196,41 +198,48 @@ def bare_rtt(n: int) -> list[float]:
     return asyncio.run(_ping(n, f"bench-rtt-{os.getpid()}"))
 
 
-# (b') the CBBA round's message pattern with no computation: go -> every node broadcasts to
-# its peers -> each waits for the n-1 others -> done to the coordinator (n + 1 processes).
+# (b') the CBBA round's message pattern with no computation, as the defenders pace rounds
+# (docs/protocol.md §6.2): on "go" every node broadcasts round 0 to its peers; a node that
+# has heard the n-1 others' round k sends "done k" to the coordinator and broadcasts round
+# k + 1 at once (n + 1 processes). One round: the time between two completions (all n
+# "done k") at the coordinator, the figure the world's round_wall_s measures.
 
 async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
+    from protocol.edge import Inbox, Listen, run_node
     from protocol.transport import ZenohConfig
     from protocol.zenoh_bus import ZenohBus
 
-    async with ZenohBus(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(endpoint,))) as bus:
-        inbox: asyncio.Queue = asyncio.Queue()
-        subs = [await bus.subscribe(f"{prefix}/go"), await bus.subscribe(f"{prefix}/peer/*")]
-        for sub in subs:
-            asyncio.get_running_loop().create_task(_pump(sub, inbox))
-        await bus.declare_liveliness(f"{prefix}/alive/{me}")
-        heard: dict[int, set[int]] = {}
-        go: set[int] = set()
+    async def body(inbox: Inbox) -> None:
+        heard: dict[int, set[int]] = {}  # round (numbered across auctions) -> peers heard
+        playing = -1  # the round this node broadcast last
+        last = -1  # the auction's last round
+
+        async def play(k: int) -> None:
+            nonlocal playing
+            playing = k
+            await bus.publish(f"{prefix}/peer/{me}", k.to_bytes(8, "little") + me.to_bytes(8, "little") + bytes(197))
+
         while True:
-            key, payload = await inbox.get()
+            _tag, (key, payload) = await inbox.get()
             if payload == b"stop":
                 return
-            seq, sender = int.from_bytes(payload[:8], "little"), int.from_bytes(payload[8:16], "little")
-            if key.endswith("/go"):
-                go.add(seq)
-                await bus.publish(f"{prefix}/peer/{me}", seq.to_bytes(8, "little") + me.to_bytes(8, "little")
-                                  + bytes(197))
-            elif sender != me:
-                heard.setdefault(seq, set()).add(sender)
-            if seq in go and len(heard.get(seq, ())) == n - 1:
-                go.discard(seq)
-                del heard[seq]
-                await bus.publish(f"{prefix}/done/{me}", payload[:8])
+            k, other = int.from_bytes(payload[:8], "little"), int.from_bytes(payload[8:16], "little")
+            if key.endswith("/go"):  # rounds k .. other - 1
+                last = other - 1
+                await play(k)
+            elif other != me:
+                heard.setdefault(k, set()).add(other)
+            while playing >= 0 and len(heard.get(playing, ())) == n - 1:
+                await bus.publish(f"{prefix}/done/{me}", playing.to_bytes(8, "little"))
+                heard.pop(playing)
+                if playing >= last:
+                    playing = -1
+                    break
+                await play(playing + 1)
 
-
-async def _pump(sub, inbox: asyncio.Queue) -> None:
-    async for item in sub:
-        inbox.put_nowait(item)
+    async with ZenohBus(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(endpoint,))) as bus:
+        await run_node(bus, [Listen("data", f"{prefix}/go"), Listen("data", f"{prefix}/peer/*")],
+                       f"{prefix}/alive/{me}", body)
 
 
 async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
@@ -249,28 +258,36 @@ async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
                 seen.add((await asyncio.wait_for(live.get(), 60))[0])
             await asyncio.sleep(1.0)  # let gossip finish the peer mesh
 
-            async def one(seq: int, timeout: float) -> float:
-                t = time.perf_counter()
-                await bus.publish(f"{prefix}/go", seq.to_bytes(8, "little") + bytes(205))
-                got = 0
-                while got < n:
-                    _key, payload = await asyncio.wait_for(done.get(), timeout)
-                    got += int.from_bytes(payload[:8], "little") == seq
-                return time.perf_counter() - t
+            base = 0
 
-            seq = 0
-            while True:  # warm-up until a round completes
-                seq += 1
+            async def auction(k_rounds: int, timeout: float) -> list[float]:
+                """Completion times of the next k_rounds rounds (s after the go)."""
+                nonlocal base
+                first, base = base, base + k_rounds
+                t = time.perf_counter()
+                await bus.publish(f"{prefix}/go", first.to_bytes(8, "little") + base.to_bytes(8, "little") + bytes(197))
+                count, ends = [0] * k_rounds, []
+                while len(ends) < k_rounds:
+                    _key, payload = await asyncio.wait_for(done.get(), timeout)
+                    k = int.from_bytes(payload[:8], "little") - first
+                    if 0 <= k < k_rounds:
+                        count[k] += 1
+                    while len(ends) < k_rounds and count[len(ends)] == n:
+                        ends.append(time.perf_counter() - t)
+                return ends
+
+            while True:  # warm-up until an auction completes (a put before routing is lost)
                 try:
-                    await one(seq, 1.0)
+                    await auction(3, 1.0)
                     break
                 except TimeoutError:
-                    continue
+                    await asyncio.sleep(0.2)
             out = []
-            for _ in range(rounds):
-                seq += 1
-                out.append(await one(seq, 5.0))
-                await asyncio.sleep(0.002)
+            per = 10  # rounds per auction, as in a decision of the swarm
+            while len(out) < rounds:
+                ends = await auction(per, 5.0)
+                out += [b - a for a, b in zip(ends, ends[1:])]
+                await asyncio.sleep(0.005)
             await bus.publish(f"{prefix}/go", b"stop")
             await bus.publish(f"{prefix}/peer/stop", b"stop")
             for k in kids:
@@ -357,17 +374,23 @@ def main() -> None:
             rtt_runs = [bare_rtt(300 if args.quick else 1000) for _ in range(repeats)]
             rtt = statistics.median([statistics.median(r) for r in rtt_runs])
             allr = sorted(x for r in rtt_runs for x in r)
-            rnd = statistics.median(rounds)
+            # rounds are pipelined (a defender may be one round ahead), so completions come in
+            # bursts: the figure is the mean, all rounds >= 1 of all decisions pooled
+            rnd = statistics.fmean(rounds)
             print(f"(b) bare ZenohBus pub/sub round trip, 2 processes, loopback, peer mode: median {rtt * 1e3:.3f} ms "
                   f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; p90 "
                   f"{allr[int(0.9 * len(allr))] * 1e3:.3f} ms)")
-            print(f"    one CBBA round in the 5-defender swarm (RoundGo -> all RoundDone, rounds >= 1, n = {len(rounds)}): "
-                  f"median {rnd * 1e3:.3f} ms, p90 {sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms; ratio "
+            print(f"    one CBBA round in the 5-defender swarm (completion of round r-1 -> of round r at the world, "
+                  f"rounds >= 1, n = {len(rounds)}): "
+                  f"mean {rnd * 1e3:.3f} ms (median {statistics.median(rounds) * 1e3:.3f} ms, p90 "
+                  f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms); ratio of the mean to the round trip "
                   f"{rnd / rtt:.2f}x (target <= 5x)")
-            mesh = [statistics.median(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
-            print(f"    the round's message pattern without computation (coordinator -> 5 processes -> each "
-                  f"broadcasts, waits for the 4 others -> done): median {statistics.median(mesh) * 1e3:.3f} ms "
-                  f"(runs {fmt(mesh, 'ms', 1e3)}); CBBA round / this = {rnd / statistics.median(mesh):.2f}x")
+            mesh = [statistics.fmean(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
+            print(f"    the round's message pattern without computation (5 processes pace rounds: each "
+                  f"broadcasts, waits for the 4 others, reports done to a 6th and goes on): mean, median of runs "
+                  f"{statistics.median(mesh) * 1e3:.3f} ms (runs {fmt(mesh, 'ms', 1e3)}; "
+                  f"{statistics.median(mesh) / rtt:.2f}x the round trip); CBBA round / this = "
+                  f"{rnd / statistics.median(mesh):.2f}x")
             print(f"    round 0 (observation + shared observations + first bids, n = {len(rounds0)}): median "
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
 

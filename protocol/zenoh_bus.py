@@ -12,7 +12,7 @@ Rules (measured, /work/shared/design/zenoh_notes.md):
 - A subscriber callback does one thing: ``loop.call_soon_threadsafe(queue.put_nowait, item)``
   with ``item = (str(sample.key_expr), sample.payload.to_bytes())`` (liveliness: the key and
   ``sample.kind == PUT``). No decoding, blocking or Zenoh calls in callbacks.
-- ``publish`` uses ``Session.put`` with the configured congestion control: "drop" (Zenoh's
+- ``publish`` puts through one declared ``Publisher`` per key with the configured congestion control: "drop" (Zenoh's
   default; a ``put`` never blocks the loop, a message can be dropped only when a peer's
   queue is full) or "block" (never dropped; a ``put`` may block up to Zenoh's
   ``wait_before_close`` when a peer stalls).
@@ -32,6 +32,10 @@ from .errors import ConfigError
 from .transport import Bus, Subscription, Token, ZenohConfig, validate_key_expr
 
 __all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
+
+#: Publishers a bus keeps declared (a declared publisher's put skips the per-put key lookup:
+#: 13 us instead of 25 us per put on an idle loopback, measured with 4 subscribers).
+_MAX_PUBLISHERS = 256
 
 
 def build_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -70,6 +74,7 @@ class ZenohBus(Bus):
         self._subs: list[Subscription] = []
         self._closed = False
         self._cc = zenoh.CongestionControl.BLOCK if cfg.congestion == "block" else zenoh.CongestionControl.DROP
+        self._publishers: dict[str, zenoh.Publisher] = {}  # one per key published on (routing cached)
 
     @classmethod
     async def open(cls, cfg: ZenohConfig) -> "ZenohBus":
@@ -105,8 +110,14 @@ class ZenohBus(Bus):
         return str(self.session.zid())
 
     async def publish(self, key: str, payload: bytes) -> None:
-        validate_key_expr(key, concrete=True)
-        self.session.put(key, bytes(payload), congestion_control=self._cc, express=self.cfg.express)
+        pub = self._publishers.get(key)
+        if pub is None:
+            validate_key_expr(key, concrete=True)
+            if len(self._publishers) >= _MAX_PUBLISHERS:  # a node publishes on a few keys; bound it anyway
+                self._publishers.pop(next(iter(self._publishers))).undeclare()
+            pub = self._publishers[key] = self.session.declare_publisher(key, congestion_control=self._cc,
+                                                                         express=self.cfg.express)
+        pub.put(bytes(payload))
 
     async def subscribe(self, key_expr: str) -> Subscription[tuple[str, bytes]]:
         validate_key_expr(key_expr)
@@ -152,6 +163,7 @@ class ZenohBus(Bus):
             sub.closed = True  # no undeclare one by one: closing the session does it
         session, self._session = self._session, None
         self._entities.clear()
+        self._publishers.clear()
         if session is not None:
             session.close()
 

@@ -552,3 +552,28 @@ def test_priority_score_with_confidences_and_start_angles_equals_sga(urgency):
         equal += check_against_sga(res, agents, tasks, score)
     # the rest differ by stale blocks, each one explained (check_against_sga asserts it)
     assert equal == {0.0: EQUAL_URGENCY_0, 30.0: EQUAL_URGENCY_30}[urgency]
+
+
+def test_bundle_phase_is_idempotent_on_every_state_an_auction_reaches():
+    """bundle_phase(bundle_phase(x)) makes the same decisions as bundle_phase(x): its loop
+    stops only when no candidate qualifies, and a second call starts from that same point.
+    DefenderCore relies on it to skip the bundle phase after a consensus that changed
+    nothing (agents.defender_core, _play_round)."""
+    checked = 0
+    for seed in range(120):
+        rng = np.random.default_rng([seed, 31])
+        agents, tasks = random_instance(rng, max_bundle=None if seed % 3 else int(rng.integers(1, 4)))
+        table = TaskTable.from_tasks(tasks)
+        score = DMG if seed % 2 else PaperCostScore({a.agent_id: {t: 1.0 for t in a.allowed} for a in agents}, N_SEG)
+        ids, tids = [a.agent_id for a in agents], table.ids.tolist()
+        states = [initial_state(a.agent_id, tids, ids) for a in agents]
+        for r in range(1, 8):  # complete graph, lock-step rounds, as in run_cbba
+            bid = [bundle_phase(st, a, table, score) for st, a in zip(states, agents)]
+            for b, a in zip(bid, agents):
+                again = bundle_phase(b, a, table, score)
+                assert same_decisions(again, b) and np.array_equal(again.s, b.s), (seed, r, a.agent_id)
+                checked += 1
+            msgs = [make_message(b) for b in bid]
+            states = [consensus_phase(bid[p], [msgs[q] for q in range(len(agents)) if q != p], float(r))
+                      for p in range(len(agents))]
+    assert checked > 3000
