@@ -28,21 +28,22 @@ One decision (docs/protocol.md):
 3. CBBA (agents.cbba), rounds paced by the defenders themselves (docs/protocol.md §6.2):
    round r is the bundle phase and ``Bids`` to neighbours, then, once every bid due in
    round r is in, consensus over them (sorted by sender, then by sent round) and
-   ``RoundDone(r)`` to the world; round r + 1 starts as soon as every neighbour's bids
-   of round r have been heard (those the channel model drops too), so no defender is
-   ever more than one round ahead of another, up to ``max_cbba_rounds``. Playing on
-   before the world's verdict is speculative: the path after each round's consensus is
-   kept, and ``AuctionEnd(r)`` -> its ``Plan`` is the path after round r, exactly what a
-   defender that waited for the verdict would send. Bids of rounds after the end are
-   "late" (counted in ``late``, not rejections). A defender alone knows the verdict
-   itself and stops after ``quiet_rounds`` rounds without change.
+   ``RoundDone(r)`` to the world; round r + 1 starts, up to ``max_cbba_rounds``, when
+   every neighbour's bids of round r have been heard (those the channel model drops
+   too: no defender is ever more than one round ahead of another) and the auction
+   surely goes on: we changed in its last ``quiet_rounds`` rounds, a neighbour's bids
+   say it did, or a neighbour already plays r + 1 (``_goes_on``). Otherwise the world's
+   ``AuctionEnd(r)`` comes: the ``Plan`` is the path after round r (kept per round).
+   Nothing waits for the world between rounds, and no round is played that the world
+   will not use. Bids of an auction that ended here, read after its end (dropped by the
+   channel, or a peer's), are "late" (counted in ``late``, not rejections).
 
 Phases (``DefenderPhase``): IDLE (no episode) -> WAITING (for an Observation) ->
 SHARING (waiting for the expected shared observations) -> BIDDING (round r played,
 waiting for the bids due in r) -> ROUND_DONE (round r done; waiting for the neighbours'
-bids of round r, or for AuctionEnd at the round cap) -> BIDDING (r + 1) ... -> PLANNED
-(Plan sent, on AuctionEnd in either phase) -> WAITING ... Everything about the decision
-under way lives in one ``DecisionState`` record, replaced at each Observation.
+bids of round r and a sign that the auction goes on, or for AuctionEnd) -> BIDDING
+(r + 1) ... -> PLANNED (Plan sent on AuctionEnd) -> WAITING ... Everything about the
+decision under way lives in one ``DecisionState`` record, replaced at each Observation.
 
 Lock-step channel model: the receiver decides the fate of every peer message with
 ``protocol.channel.link_fate`` from (seed, episode, tick, round, sender, receiver):
@@ -210,8 +211,9 @@ class DecisionState:
     (sender, sent round) pairs taken, so a second copy is a duplicate), ``paths`` (the
     CBBA path after each round's consensus: the plan if the auction ends there),
     ``end_round`` (the round the world ended the auction after, once it did), ``heard``
-    (the latest round each neighbour sent bids of, whether the channel drops them or not)
-    and ``quiet`` (our rounds in a row without change).
+    (the latest round each neighbour sent bids of, whether the channel drops them or not),
+    ``changed_heard`` (the rounds some neighbour's bids said its bundle changed in) and
+    ``quiet`` (our rounds in a row without change).
     """
 
     obs: Observation
@@ -233,6 +235,7 @@ class DecisionState:
     paths: dict[int, tuple[int, ...]] = field(default_factory=dict)
     end_round: int | None = None
     heard: dict[int, int] = field(default_factory=dict)
+    changed_heard: set[int] = field(default_factory=set)
     quiet: int = 0
 
     @cached_property
@@ -395,15 +398,12 @@ class DefenderCore:
 
     def _late_or(self, msg: Message, reason: str) -> list[DefenderOutput]:
         """Bids of an auction that ended here (an earlier decision, or the last one of the
-        previous episode), due after its last round, are late: a peer played on before it
-        heard the end (module doc, 3). Anything else is rejected for ``reason``."""
-        end = self._ended.get((msg.episode, msg.tick)) if isinstance(msg, Bids) else None
-        if end is not None and msg.round < self.start.max_cbba_rounds:
-            s = self.start  # the channel and the seed are run constants
-            f = link_fate(s.channel, s.seed, msg.episode, msg.tick, msg.round, msg.sender, self.id)
-            if msg.round + f.delay_rounds > end:
-                self.late += 1
-                return []
+        previous episode) are late: a peer played on before it heard the end (module doc,
+        3), or the channel dropped them and they were read after it. Anything else is
+        rejected for ``reason``."""
+        if isinstance(msg, Bids) and (msg.episode, msg.tick) in self._ended and msg.round < self.start.max_cbba_rounds:
+            self.late += 1  # (of a round up to the end: one the channel dropped, read after the end)
+            return []
         return self.rejections.add(reason)
 
     def _ahead_ticks(self) -> int:
@@ -637,6 +637,8 @@ class DefenderCore:
             d.pending_bids.append(msg)
             return []
         d.heard[msg.sender] = max(d.heard.get(msg.sender, -1), msg.round)  # it has finished round - 1
+        if msg.changed:
+            d.changed_heard.add(msg.round)  # so the auction goes on after that round (_goes_on)
         f = self._fate(msg.round, msg.sender)
         if f.dropped:
             self.dropped += 1
@@ -672,17 +674,29 @@ class DefenderCore:
         return d.expected[d.round] <= have
 
     def _may_play_on(self) -> bool:
-        """Round r done: play r + 1 before the world's verdict unless the auction has ended,
-        the cap is reached, or some neighbour has not yet sent its bids of round r (heard,
-        whether or not the channel model drops them: so no defender is ever more than one
-        round ahead of another). Alone, the verdict is ours to know: stop once our own last
-        ``quiet_rounds`` rounds changed nothing (the world's rule, docs/protocol.md §6.2)."""
+        """Round r done: play r + 1 once every neighbour's bids of round r were heard (whether
+        or not the channel model drops them: so no defender is ever more than one round
+        ahead of another) and the auction surely goes on (``_goes_on``); never after the
+        world's end or at the round cap."""
         d, s = self.decision, self.start
         if d.end_round is not None or d.round + 1 >= s.max_cbba_rounds:
             return False
-        if not d.neighbours:
-            return d.quiet < s.channel.quiet_rounds
-        return all(d.heard.get(j, -1) >= d.round for j in d.neighbours)
+        return all(d.heard.get(j, -1) >= d.round for j in d.neighbours) and self._goes_on()
+
+    def _goes_on(self) -> bool:
+        """True when the world cannot end the auction after round r (it ends when no
+        defender changed in the last q = ``quiet_rounds`` rounds, docs/protocol.md §6.2):
+        we changed in one of them; or a neighbour's bids of one of them say its bundle
+        changed; or a neighbour already plays round r + 1 (it knew). When none holds we
+        wait: either the world ends the auction, or the defender that changed (it knows)
+        plays r + 1 and its bids tell us. So nobody plays a round the world will not want
+        (no speculation), and no round waits for a message from the world."""
+        d, q = self.decision, self.start.channel.quiet_rounds
+        if d.quiet < q:
+            return True
+        if any(k in d.changed_heard for k in range(d.round - q + 1, d.round + 1)):
+            return True
+        return any(d.heard.get(j, -1) > d.round for j in d.neighbours)
 
     def _consensus(self) -> list[DefenderOutput]:
         d = self.decision

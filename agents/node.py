@@ -402,7 +402,8 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
         await d.send(keys.to_world_key(run_id, d.me), Leave(role="defender", sender=d.me, reason=reason[:256]))
 
     try:
-        await run_node(bus, [Listen("data", keys.world_key(run_id)), Listen("data", keys.obs_key(run_id, d.me)),
+        await run_node(bus, [Listen("data", keys.world_key(run_id), urgent=True),
+                             Listen("data", keys.obs_key(run_id, d.me), urgent=True),
                              Listen("data", keys.peer_wildcard(run_id)),
                              Listen("live", keys.alive_wildcard(run_id), liveliness=True)],
                        keys.alive_key(run_id, "defender", d.me), body, helpers=[d.hello_loop], farewell=farewell)

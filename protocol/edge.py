@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import itertools
 import logging
 import math
 import sys
@@ -68,13 +69,20 @@ class Complaints:
 
 
 class Inbox:
-    """Everything a node hears, in arrival order: ``(tag, item)`` pairs."""
+    """Everything a node hears: ``(tag, item)`` pairs in arrival order, except that urgent
+    ones (``put_urgent``: a defender's world keys) overtake the others waiting. A sans-I/O
+    core never depends on arrival order; the world's verdict read first saves the rounds
+    a defender would play on meanwhile (agents.defender_core module doc, 3)."""
 
     def __init__(self) -> None:
-        self.queue: asyncio.Queue = asyncio.Queue()
+        self.queue: asyncio.PriorityQueue = asyncio.PriorityQueue()
+        self._seq = itertools.count()
 
     def put(self, tag: str, item: Any) -> None:
-        self.queue.put_nowait((tag, item))
+        self.queue.put_nowait((1, next(self._seq), (tag, item)))
+
+    def put_urgent(self, tag: str, item: Any) -> None:
+        self.queue.put_nowait((0, next(self._seq), (tag, item)))
 
     def put_later(self, delay_s: float, tag: str, item: Any) -> None:
         """Put ``(tag, item)`` after ``delay_s`` seconds (a timer of the running loop)."""
@@ -83,15 +91,15 @@ class Inbox:
     async def get(self, timeout: float | None = None) -> tuple[str, Any]:
         """The next item; ``TimeoutError`` after ``timeout`` s (None: wait forever)."""
         if timeout is None:
-            return await self.queue.get()
-        return await asyncio.wait_for(self.queue.get(), max(timeout, 0.0))
+            return (await self.queue.get())[2]
+        return (await asyncio.wait_for(self.queue.get(), max(timeout, 0.0)))[2]
 
     def drain(self) -> list[tuple[str, Any]]:
         """Every item already queued, without waiting."""
         items = []
         while True:
             try:
-                items.append(self.queue.get_nowait())
+                items.append(self.queue.get_nowait()[2])
             except asyncio.QueueEmpty:
                 return items
 
@@ -99,11 +107,13 @@ class Inbox:
 @dataclass(frozen=True)
 class Listen:
     """One subscription of a node: samples of ``key_expr`` reach the inbox tagged ``tag``
-    (liveliness: ``(key, alive)`` items; data: ``(key, payload)`` items)."""
+    (liveliness: ``(key, alive)`` items; data: ``(key, payload)`` items); ``urgent`` ones
+    overtake the others waiting (``Inbox.put_urgent``)."""
 
     tag: str
     key_expr: str
     liveliness: bool = False
+    urgent: bool = False
 
 
 async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
@@ -116,14 +126,14 @@ async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
     cancellation); a failing farewell is logged, never masks the body's error.
     """
     inbox = Inbox()
-    subs = [(ln.tag, await (bus.liveliness_events(ln.key_expr) if ln.liveliness else bus.subscribe(ln.key_expr)))
+    subs = [(ln, await (bus.liveliness_events(ln.key_expr) if ln.liveliness else bus.subscribe(ln.key_expr)))
             for ln in listens]
     await bus.declare_liveliness(token_key)
     error: BaseException | None = None
     result: T | None = None
     try:
-        for tag, sub in subs:
-            sub.forward(functools.partial(inbox.put, tag))
+        for ln, sub in subs:
+            sub.forward(functools.partial(inbox.put_urgent if ln.urgent else inbox.put, ln.tag))
         async with asyncio.TaskGroup() as tg:
             tasks = [tg.create_task(h(inbox)) for h in helpers]
             try:

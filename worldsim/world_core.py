@@ -19,7 +19,8 @@ the state of the decision under way is one ``Decision`` record.
    rounds first), it ends the auction after r (``AuctionEnd``) if nobody changed in the
    last ``quiet_rounds`` rounds (1 + the channel's maximum delay in rounds, so a delayed
    bid can still land) or the round cap is reached; else it waits for round r + 1,
-   which the defenders are already playing. RoundDones of rounds after the end are late
+   which the defenders start by themselves (agents.defender_core module doc, 3).
+   RoundDones of rounds after the end, or of a decision a loss abandoned, are late
    (``late``, not rejections).
 3. When every alive defender sent its ``Plan``, the world flies the plans
    (``worldsim.motion``), one tick of ``tick_s`` simulated seconds per ``step()``, and

@@ -5,8 +5,9 @@ under its exact reason, the outputs exactly those of the run without it, nothing
 The script is one decision of defender 0 (team of 3, defenders 0 and 1 alive) at tick 5 of
 episode 3 on the 36-segment circle, as in tests/agents/test_defender_core.py: the world's
 EpisodeStart and Observation, defender 1's shared observation and bids of rounds 0 and 1,
-the world's AuctionEnd(1) (the defender has played round 2 on its own by then), a Capture
-and the EpisodeEnd, each delivered with the key it travels on (``origin``), as the defender
+the world's AuctionEnd(1) (round 0 changed our bids, so we play round 1 at once; round 1
+changed nothing anywhere we know of, so we wait for the world), a Capture and the
+EpisodeEnd, each delivered with the key it travels on (``origin``), as the defender
 node delivers it.
 """
 
@@ -82,7 +83,7 @@ def my_bids(rnd, s_times, changed):
 CLEAN = [[], [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))],
          [my_bids(0, (0.0, 0.0), True)],
          [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True)), my_bids(1, (1.0, 1.0), False)],
-         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False)), my_bids(2, (2.0, 2.0), False)],
+         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False))],
          [WorldOut(Plan(sender=0, episode=EP, tick=T, intruder_ids=(0, 1)))],
          [], []]
 
@@ -289,7 +290,7 @@ def test_a_round_at_the_cap_minus_one_is_played_and_the_cap_is_not():
     for msg, origin in [(start, WORLD), (OBS, OBS0), (SHARED, PEER1)]:
         c.handle(msg, origin)
     assert c.handle(BIDS0, PEER1) == CLEAN[3]  # round 1 = max - 1 is played at once
-    assert c.handle(BIDS1, PEER1) == CLEAN[4][:1]  # round 1 done, no round 2: wait for the verdict
+    assert c.handle(r(BIDS1, changed=True), PEER1) == CLEAN[4]  # no round 2 although 1 changed: the cap
     assert c.phase is DefenderPhase.ROUND_DONE
     assert c.handle(r(END1, round=2), WORLD) == [] and c.rejections.by_reason() == {"future_round": 1}
     assert c.handle(r(BIDS1, round=2), PEER1) == [] and c.rejections["future_round"] == 2
@@ -408,20 +409,39 @@ def test_auction_end_only_after_a_round_we_finished():
     assert c.handle(END1, WORLD) == [] and c.rejections["out_of_turn"] == 3
 
 
-def test_rounds_after_the_end_are_late_not_rejected():
-    """Defenders pace the rounds themselves: bids of rounds after the auction's end come
-    from peers that played on before they heard it (agents.defender_core module doc, 3)."""
+def test_bids_of_an_ended_auction_are_late_not_rejected():
+    """Bids of an auction that ended here, read after the end (a peer's last round, or
+    bids the channel dropped), are counted as late (agents.defender_core module doc, 3)."""
     c = core()
     outs = [c.handle(m, o) for m, o in SCRIPT[:6]]
-    assert outs == CLEAN[:6] and c.decision.round == 2
+    assert outs == CLEAN[:6] and c.decision.round == 1
     assert c.handle(r(BIDS1, round=2, s_times=(2.0, 2.0)), PEER1) == []  # this tick, after the end
     assert c.late == 1 and c.rejections.total == 0
-    assert c.handle(r(BIDS1, round=3), PEER1) == [] and c.late == 2  # it heard our round 2
-    assert c.handle(r(BIDS1, round=4), PEER1) == [] and c.rejections.by_reason() == {"future_round": 1}
+    assert c.handle(r(BIDS1, round=3), PEER1) == [] and c.rejections.by_reason() == {"future_round": 1}
     # and after the next decision's observation
     c.handle(r(OBS, tick=T + 1, time_s=0.6), OBS0)
-    assert c.handle(r(BIDS1, round=2, s_times=(2.0, 2.0)), PEER1) == [] and c.late == 3
-    assert c.handle(r(BIDS1, round=1), PEER1) == [] and c.rejections["stale_tick"] == 1
+    assert c.handle(r(BIDS1, round=2, s_times=(2.0, 2.0)), PEER1) == [] and c.late == 2
+    assert c.handle(r(BIDS1, round=1), PEER1) == [] and c.late == 3  # any bid of an ended auction
+    assert c.handle(r(BIDS1, tick=T - 1), PEER1) == [] and c.rejections["stale_tick"] == 1  # not ended here
+
+
+def test_a_round_goes_on_only_when_the_auction_surely_does():
+    """After a round that changed nothing we know of, a defender waits: for AuctionEnd, or
+    for a neighbour's bids of the next round (that neighbour changed: it knows), or of this
+    round saying its bundle changed."""
+    for trigger in (r(BIDS1, round=2, s_times=(2.0, 2.0)), r(BIDS1, changed=True)):
+        c = core()
+        for m, o in SCRIPT[:4]:
+            c.handle(m, o)
+        if trigger.round == 2:
+            assert c.handle(BIDS1, PEER1) == CLEAN[4] and c.phase is DefenderPhase.ROUND_DONE
+            out = c.handle(trigger, PEER1)  # defender 1 plays round 2: so do we (and its bids finish it)
+            assert out == [my_bids(2, (2.0, 2.0), False),
+                           WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=2, changed=False))]
+        else:
+            out = c.handle(trigger, PEER1)  # its bundle changed in round 1: round 2 will come
+            assert out == CLEAN[4] + [my_bids(2, (2.0, 2.0), False)]
+        assert c.rejections.total == 0
 
 
 def test_a_round_starts_only_once_every_neighbour_sent_the_last_one_dropped_or_not():
@@ -433,7 +453,7 @@ def test_a_round_starts_only_once_every_neighbour_sent_the_last_one_dropped_or_n
     out = c.handle(OBS, OBS0)  # 1's shared observation is dropped: round 0 is played and done at once
     assert [type(o.msg).__name__ for o in out] == ["SharedObservation", "Bids", "RoundDone"]
     assert c.phase is DefenderPhase.ROUND_DONE and c.decision.round == 0
-    out = c.handle(BIDS0, PEER1)  # dropped, but heard: round 1 may start, and is done at once
+    out = c.handle(BIDS0, PEER1)  # dropped, but heard: round 1 may start (round 0 changed), done at once
     assert [(type(o.msg).__name__, o.msg.round) for o in out] == [("Bids", 1), ("RoundDone", 1)]
     assert c.dropped == 1 and c.decision.round == 1 and c.phase is DefenderPhase.ROUND_DONE
     assert c.handle(r(END1, round=0), WORLD) == [WorldOut(Plan(sender=0, episode=EP, tick=T,

@@ -80,7 +80,7 @@ def test_one_decision_step_by_step():
                    my_bids(1, (1.0, 1.0), False)]
     assert core.phase is DefenderPhase.BIDDING and core.decision.round == 1
     assert core.handle(peer_bids(rnd=1, y=(Y0, Y1), z=(0, 0), s=(1.0, 1.0))) == [
-        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False)), my_bids(2, (2.0, 2.0), False)]
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False))]  # nothing changed: wait
     assert core.decision.paths == {0: (0, 1), 1: (0, 1)}
     assert core.handle(AuctionEnd(episode=0, tick=0, round=1)) == [
         WorldOut(Plan(sender=0, episode=0, tick=0, intruder_ids=(0, 1)))]
