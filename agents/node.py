@@ -38,6 +38,13 @@ module only moves bytes:
    episodes, the next broadcast one. A restarted process (same id, same keys) joins the
    same way.
 
+7. Lost messages: Zenoh drops a put whose peer queue stays full (congestion control
+   "drop"; a hundred processes on two cores can make it). In lock-step mode a decision
+   that hears nothing for ``resend_after_s`` (1 s) publishes our last messages of it again
+   (the shared observation and the last two rounds' bids: no neighbour is more than one
+   round behind; and every RoundDone and the Plan of the decision: the world may lag any
+   number of rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
+
 The process entry point (flags, config file, model file, Zenoh session) is
 ``experiments.processes.defender_main``; this module never parses a command line.
 """
@@ -61,11 +68,17 @@ from protocol.messages import Bids, EpisodeEnd, EpisodeStart, Hello, Leave, Shar
 from protocol.rejections import origin_problem
 from protocol.transport import Bus
 
-from .defender_core import SHARE_ROUND, DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
+from .defender_core import SHARE_ROUND, DefenderCore, DefenderPhase, DefenderSettings, Labeller, PeerOut, WorldOut
 
 __all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "run_defender"]
 
 log = logging.getLogger("agents.node")
+
+#: The phases of a decision under way (a resend may unblock them) and how many of our last
+#: peer messages of it a resend repeats (the shared observation and two rounds of bids: no
+#: neighbour is more than one round behind us).
+_DECIDING = (DefenderPhase.SHARING, DefenderPhase.BIDDING, DefenderPhase.ROUND_DONE)
+RESEND_LAST = 3
 
 
 class Refused(RuntimeError):
@@ -87,6 +100,8 @@ class NodeSettings:
             neighbour's token has not been seen (see module doc, mesh gate).
         rejoin_grace_s: how long to wait for a world whose token went before giving up
             (see module doc, partitions heal).
+        resend_after_s: in the middle of a decision, send our last messages again after
+            this many s without hearing anything (module doc, 7).
         model_digest: sent in Hello (digest of the model file).
         config_digest: sent in Hello (digest of the run config this process started from).
     """
@@ -95,6 +110,7 @@ class NodeSettings:
     join_timeout_s: float = 60.0
     rejoin_grace_s: float = 30.0
     mesh_timeout_s: float = 10.0
+    resend_after_s: float = 1.0
     model_digest: str = ""
     config_digest: str = ""
 
@@ -115,6 +131,7 @@ class NodeStats:
     dropped: int = 0
     delayed: int = 0
     sent: int = 0
+    resent: int = 0
     episodes: int = 0
     rejoins: int = 0
     exit_reason: str = ""
@@ -122,7 +139,7 @@ class NodeStats:
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "rejected",
                                               "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
-                                              "episodes", "rejoins", "exit_reason")}
+                                              "resent", "episodes", "rejoins", "exit_reason")}
 
 
 class _Defender:
@@ -149,6 +166,8 @@ class _Defender:
         self.world_gone: int | None = None  # generation of the world's absence, None while its token is here
         self.rejoining = False  # welcomed back: the next EpisodeStart starts a fresh core
         self._dropped_before = 0
+        self.recent_peer: list = []  # (key, msg): our last peer messages of the decision under way
+        self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones, Plan)
 
     def _fresh_core(self) -> None:
         """Start over after a partition (module doc, 6): a new core, the counters kept."""
@@ -180,12 +199,33 @@ class _Defender:
         for o in outs:
             if isinstance(o, PeerOut):
                 key = keys.peer_key(self.run_id, self.me)
+                if isinstance(o.msg, SharedObservation):
+                    self.recent_peer, self.recent_world = [], []  # a new decision
+                self.recent_peer = (self.recent_peer + [(key, o.msg)])[-RESEND_LAST:]
             elif isinstance(o, WorldOut):
                 key = keys.to_world_key(self.run_id, self.me)
+                self.recent_world.append((key, o.msg))
             else:  # pragma: no cover - the core returns only these two
                 raise TypeError(f"unexpected core output {o!r}")
             await self.send(key, o.msg)
             self.stats.sent += 1
+
+    def _waiting_in_decision(self) -> bool:
+        """A lock-step decision under way waits for others (a lost message would stall it)."""
+        s, c = self.start, self.core
+        return (self.ever_welcomed and s is not None and s.timing_mode == "lockstep" and self.held is None
+                and (c.phase in _DECIDING or (c.phase is DefenderPhase.PLANNED and not c.episode_ended)))
+
+    async def resend(self) -> None:
+        """Nothing heard for ``resend_after_s`` in the middle of a decision: publish our last
+        messages of it again (module doc, 7). A copy the receiver already had is one of its
+        ``duplicate`` rejections; a lost one unblocks the decision."""
+        self.stats.resent += 1
+        log.warning("defender %d: nothing heard for %g s in phase %s; sending our last %d messages again",
+                    self.me, self.node.resend_after_s, self.core.phase.value,
+                    len(self.recent_peer) + len(self.recent_world))
+        for key, msg in self.recent_peer + self.recent_world:
+            await self.send(key, msg)
 
     async def send(self, key: str, msg) -> None:
         await self.bus.publish(key, self.guard.seal(key, encode(msg)))
@@ -369,10 +409,14 @@ class _Defender:
         self.inbox = inbox
         deadline = time.monotonic() + self.node.join_timeout_s
         while self.done is None:
-            timeout = None if self.ever_welcomed else deadline - time.monotonic()
+            deciding = self._waiting_in_decision()
+            timeout = self.node.resend_after_s if deciding else None if self.ever_welcomed else deadline - time.monotonic()
             try:
                 item = await inbox.get(timeout)
             except TimeoutError:
+                if deciding:
+                    await self.resend()
+                    continue
                 raise JoinTimeout(f"defender {self.me}: no Welcome within {self.node.join_timeout_s} s") from None
             await self.dispatch(item)
         return self.done

@@ -18,7 +18,7 @@ Prints medians of several runs (these machines are noisy):
     36, 40, 50, 70, 100 (``--teams``); a team larger than the paper's 36 segments gets the
     smallest circle that holds it, ``--segments N``, each defender in its own segment); wall
     s per episode, join time (launch until every defender joined) in total and per
-    defender, peak RSS per process.
+    defender, peak RSS per process. Teams over 50 run with ``--lease-ms 5000``.
 
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
@@ -111,6 +111,12 @@ class RssSampler:
 
 # ---------------------------------------------------------------------------- runs
 
+#: Zenoh lease for teams over 50: with the default 1 s, a full mesh of 100 processes on 2
+#: cores (about 5 % CPU each just idling in it) starved the world past its lease while
+#: they joined, and its token flapped.
+BIG_TEAM_LEASE_MS = 5000
+
+
 def segments_for(n: int) -> int:
     """The circle of a team of n: the paper's 36 segments, or the smallest that holds the team."""
     return max(WorldParams().n_segments, n)
@@ -121,8 +127,9 @@ def launch(model: str, out: Path, n: int, episodes: int, seed: int, *extra: str)
     swarm_command.add_arguments(p)
     args = p.parse_args(["--model", model, "--out", str(out), "--defenders", str(n), "--episodes", str(episodes),
                          "--segments", str(segments_for(n)),
-                         "--seed", str(seed), "--quiet", "--join-timeout", "150", "--timeout", "60",
-                         "--wall-timeout", str(200 + 60 * episodes), *extra])
+                         "--seed", str(seed), "--quiet", "--join-timeout", str(max(150, 4 * n)), "--timeout", "60",
+                         "--wall-timeout", str(600 + 600 * episodes), *(("--lease-ms", str(BIG_TEAM_LEASE_MS))
+                                                                       if n > 50 else ()), *extra])
     return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
 
 

@@ -44,6 +44,12 @@ from .provenance import config_digest
 __all__ = ["TeamConfig", "ClockConfig", "RunConfig"]
 
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
+#: Default timeouts for big teams (wall s per defender): the join (0.66 s per defender
+#: measured for a team of 40 on 2 cores, about 1.2 s for 100) and one lock-step episode
+#: (0.6 s per defender for the team of 40 on 40 segments; it grows faster than linearly),
+#: with a wide margin (benchmarks/bench_swarm.py).
+JOIN_S_PER_DEFENDER = 1.5
+EPISODE_S_PER_DEFENDER = 4.0
 _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
 
@@ -77,17 +83,20 @@ class ClockConfig:
     """Wall-clock behaviour (s of wall time, except ``time_scale``); never changes results.
 
     time_scale: real-time mode: simulated seconds per wall second.
-    join_timeout_s: how long the world and each defender wait for everyone to join.
+    join_timeout_s: how long the world and each defender wait for everyone to join (0:
+        ``JOIN_S_PER_DEFENDER`` per defender, at least 60 s; ``RunConfig.join_timeout_s``).
     progress_timeout_s: the world aborts an episode after this long without a valid
         defender message while it waits for defenders.
     kill_wait_s: lock-step: how long the world waits for a requested kill to be seen.
     rejoin_grace_s: how long a defender waits for a world whose token went (a partition,
         a world that died) before it exits; a world back in time readmits it.
-    wall_timeout_s: the launcher aborts the whole swarm after this long (0: 120 + 60 per episode).
+    wall_timeout_s: the launcher aborts the whole swarm after this long (0: 120 s, the join
+        timeout, and per episode ``EPISODE_S_PER_DEFENDER`` per defender, at least 60 s;
+        ``RunConfig.wall_timeout_s``).
     """
 
     time_scale: Annotated[float, Bounds(gt=0.0, le=1e6)] = 1.0
-    join_timeout_s: _Seconds = 60.0
+    join_timeout_s: Annotated[float, Bounds(ge=0.0, lt=1e7)] = 0.0
     progress_timeout_s: _Seconds = 30.0
     kill_wait_s: _Seconds = 10.0
     rejoin_grace_s: _Seconds = 30.0
@@ -192,9 +201,24 @@ class RunConfig:
         """Episode e plays ``episode_scenario(world, seed, e)``, as the in-process studies do."""
         return [episode_scenario(self.world, self.seed, e) for e in range(self.episodes)]
 
+    @property
+    def join_timeout_s(self) -> float:
+        """The join timeout in use: ``clock.join_timeout_s``, or by default 60 s, or
+        ``JOIN_S_PER_DEFENDER`` per defender for a larger team (the launcher starts them
+        a few at a time, experiments.swarm.START_WINDOW)."""
+        return self.clock.join_timeout_s or max(60.0, JOIN_S_PER_DEFENDER * self.world.n_defenders)
+
+    @property
+    def wall_timeout_s(self) -> float:
+        """The launcher's limit on the whole swarm: ``clock.wall_timeout_s``, or by default
+        120 s plus the join timeout plus, per episode, 60 s or ``EPISODE_S_PER_DEFENDER`` per
+        defender, whichever is larger."""
+        per_episode = max(60.0, EPISODE_S_PER_DEFENDER * self.world.n_defenders)
+        return self.clock.wall_timeout_s or 120.0 + self.join_timeout_s + per_episode * self.episodes
+
     def world_settings(self, out_dir: str | None = None) -> WorldSettings:
         c = self.clock
-        return WorldSettings(time_scale=c.time_scale, join_timeout_s=c.join_timeout_s,
+        return WorldSettings(time_scale=c.time_scale, join_timeout_s=self.join_timeout_s,
                              progress_timeout_s=c.progress_timeout_s, kill_wait_s=c.kill_wait_s, out_dir=out_dir)
 
     def with_zenoh(self, **changes) -> "RunConfig":

@@ -113,6 +113,12 @@ def _endpoint_flags(flag: str, endpoints) -> list[str]:
     return [x for e in endpoints for x in (flag, e)]
 
 
+#: Defenders the launcher lets start at once (started, not yet welcomed by the world): the
+#: join stays about linear in the team size instead of an import storm that starves the
+#: world's liveliness lease (a team of 100 on 2 cores lost its world that way).
+START_WINDOW = 4 * (os.cpu_count() or 2)
+
+
 def _read_events(path: Path, offset: int) -> tuple[list[dict], int]:
     if not path.exists():
         return [], offset
@@ -159,7 +165,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     endpoint = f"tcp/127.0.0.1:{port or free_port()}"
     peers = list(connect) or [endpoint]
     world_listen = [endpoint] if config.zenoh.mode == "peer" else []
-    wall_timeout = config.clock.wall_timeout_s or (120.0 + 60.0 * config.episodes)
+    wall_timeout = config.wall_timeout_s
     status = out / "status.jsonl"
     status.write_text("")
     procs: list[Proc] = []
@@ -172,7 +178,17 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                                                  "--status", str(status), *creds, *_endpoint_flags("--listen", world_listen),
                                                  *_endpoint_flags("--connect", connect)), out / "logs")
         procs.append(world)
+        offset, welcomed = 0, set()
         for i in range(config.world.n_defenders):
+            # at most START_WINDOW defenders starting at once (started, not yet welcomed): a
+            # hundred Python processes importing at once starve the world past its lease
+            while i - len(welcomed) >= START_WINDOW:
+                if (world.popen.poll() is not None or time.monotonic() - t0 > wall_timeout
+                        or any(p.popen.poll() not in (None, 0) for p in pids.values())):
+                    break  # the main loop below reports it
+                events, offset = _read_events(status, offset)
+                welcomed.update(ev["defender"] for ev in events if ev["event"] == "welcomed")
+                time.sleep(0.01)
             listen = ["tcp/127.0.0.1:0"] if config.zenoh.mode == "peer" else []
             p = start_process(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
                                                          "--stats", str(out / f"defender_{i}.json"), *creds,
@@ -180,7 +196,6 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                                                          *_endpoint_flags("--connect", peers)), out / "logs")
             procs.append(p)
             pids[i] = p
-        offset = 0
         while world.popen.poll() is None:
             if time.monotonic() - t0 > wall_timeout:
                 raise SwarmError(f"wall timeout: the swarm did not finish within {wall_timeout} s")

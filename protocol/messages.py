@@ -125,7 +125,8 @@ class EpisodeStart(_Msg):
     tick_s: simulated seconds per tick (> 0). channel: the channel model
     (``protocol.channel``). max_cbba_rounds: cap on CBBA rounds per tick (>= 1).
     timing_mode: "lockstep" (logical
-    ticks and rounds, world barrier) or "realtime" (wall-clock paced, latency in ms).
+    ticks and rounds, the channel model decided by the receiver) or "realtime"
+    (wall-clock paced, latency in ms).
     alive: ids of defenders taking part, strictly increasing, each < n_defenders.
     """
 

@@ -28,7 +28,10 @@ only moves bytes, keeps the clocks and writes files:
    sender equal to the key's id) and, for RoundDone / Plan, against the episode by
    ``WorldCore.handle``; what fails is dropped and counted by reason (``rejected``).
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
-   run with ``EpisodeTimeout`` naming what it waited for.
+   run with ``EpisodeTimeout`` naming what it waited for. Before that, in lock-step
+   mode, every ``resend_after_s`` (1 s) of silence in a decision the world publishes the
+   decision's observations and its AuctionEnd again (a put Zenoh dropped; the defenders
+   resend theirs the same way, agents.node, 7).
 5. Each episode's record (``world_core.episode_doc``: the scenario, success, captures and
    misses, per-tick digests and positions, every decision, lost and rejoined; plus
    ``team_events`` (every loss and readmission: episode, tick, time, wall time), detection times,
@@ -56,7 +59,7 @@ from protocol.codec import encode
 from protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.errors import ConfigError
 from protocol.geometry import MODE_OF_ZONES
-from protocol.messages import Hello, Leave, Message, Observation, Welcome
+from protocol.messages import AuctionEnd, Hello, Leave, Message, Observation, Welcome
 from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds
 from protocol.transport import Bus
@@ -91,6 +94,9 @@ class WorldSettings:
             waits for defenders, after which the run is aborted (``EpisodeTimeout``).
         kill_wait_s: lock-step: wall seconds to wait for a requested kill to be seen; then
             the defender is declared lost anyway (and a warning is logged).
+        resend_after_s: lock-step: in the middle of a decision, send the decision's
+            observations (and the auction's end, once sent) again after this many wall s
+            without hearing anything (``_resend``).
         out_dir: where episode records are written (None: nowhere).
     """
 
@@ -98,6 +104,7 @@ class WorldSettings:
     join_timeout_s: _Seconds = 60.0
     progress_timeout_s: _Seconds = 30.0
     kill_wait_s: _Seconds = 10.0
+    resend_after_s: _Seconds = 1.0
     out_dir: str | None = None
 
     def __post_init__(self) -> None:
@@ -143,6 +150,8 @@ class _World:
         # its own (the defenders pace the rounds; this is the time between completions).
         self.round_wall: list[list] = []
         self._round_open: tuple[int, int, float] | None = None
+        self._decision_sent: list[tuple[str, Message]] = []  # the decision's observations and AuctionEnd
+        self.resent = 0
 
     # ------------------------------------------------------------------ I/O
     def _time_rounds(self) -> None:
@@ -166,6 +175,10 @@ class _World:
             if isinstance(o.msg, Observation) and (self._round_open is None or self._round_open[0] != o.msg.tick):
                 self._round_open = (o.msg.tick, 0, time.monotonic())
             key = keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender) else keys.world_key(self.run_id)
+            if isinstance(o.msg, (Observation, AuctionEnd)):  # what a resend repeats (_resend)
+                if isinstance(o.msg, Observation) and any(m.tick != o.msg.tick for _, m in self._decision_sent):
+                    self._decision_sent = []
+                self._decision_sent.append((key, o.msg))
             await self.send(key, o.msg)
 
     async def send(self, key: str, msg: Message) -> None:
@@ -292,6 +305,7 @@ class _World:
         elif i not in self.welcomed:
             self.welcomed[i] = msg.pid
             log.info("defender %d joined (pid %d, model %s)", i, msg.pid, msg.model_digest)
+            self.events({"event": "welcomed", "defender": i, "pid": msg.pid, "mono": time.monotonic()})
         await self.send(keys.world_key(self.run_id), Welcome(defender_id=i, accepted=not reason, reason=reason))
 
     # ------------------------------------------------------------------ phases
@@ -310,14 +324,32 @@ class _World:
 
     async def _wait_one(self) -> None:
         """Wait for and dispatch one inbox item; EpisodeTimeout after the progress timeout."""
+        c = self.core
         remaining = self.last_progress + self.s.progress_timeout_s - time.monotonic()
+        resend = c.config.timing_mode == "lockstep" and c.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING)
         try:
-            item = await self.inbox.get(remaining)
+            item = await self.inbox.get(min(remaining, self.s.resend_after_s) if resend else remaining)
         except TimeoutError:
-            c = self.core
+            if resend and time.monotonic() < self.last_progress + self.s.progress_timeout_s:
+                await self._resend()
+                return
             raise EpisodeTimeout(f"episode {c.config.episode}: no progress for {self.s.progress_timeout_s} s at "
                                  f"tick {c.tick} (phase {c.phase.value}); waiting for {c.waiting_for()}") from None
         await self.dispatch(item)
+
+    async def _resend(self) -> None:
+        """Nothing heard for ``resend_after_s`` while the decision waits: a message may have
+        been lost on the way (Zenoh drops a put whose peer queue stays full, as a hundred
+        processes on two cores can make it): publish the decision's observations of the
+        defenders still alive, and its AuctionEnd once sent, again. A defender that had them
+        counts a ``duplicate``; the defenders resend theirs the same way (agents.node)."""
+        d = self.core.decision
+        again = [(k, m) for k, m in self._decision_sent if not isinstance(m, Observation) or m.defender_id in self.core.alive]
+        self.resent += 1
+        log.warning("nothing heard for %g s at tick %d (waiting for %s); sending the decision's %d messages again",
+                    self.s.resend_after_s, d.tick, self.core.waiting_for(), len(again))
+        for key, msg in again:
+            await self.send(key, msg)
 
     async def _kill(self, i: int, realtime: bool) -> None:
         c = self.core

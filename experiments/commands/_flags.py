@@ -88,11 +88,13 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kill", action="append", type=_kill_spec, metavar="DEFENDER@SECONDS",
                    help="crash fault: SIGKILL that defender at that simulated time of episode 0")
     p.add_argument("--timeout", type=float, help="abort after this many wall s without progress (default 30)")
-    p.add_argument("--join-timeout", type=float, help="wall s to wait for every defender (default 60)")
+    p.add_argument("--join-timeout", type=float, help="wall s to wait for every defender (default 60, or 1.5 "
+                                                      "per defender for teams over 40)")
     p.add_argument("--rejoin-grace", type=float, help="wall s a defender waits for a world whose token went "
                                                       "before it exits (default 30); a world back in time readmits it")
     p.add_argument("--wall-timeout", type=float, help="abort the whole swarm after this many wall s "
-                                                      "(default 120 + 60 per episode)")
+                                                      "(default 120 + the join timeout + per episode 60, "
+                                                      "or 4 per defender for teams over 15)")
     p.add_argument("--mode", choices=["peer", "client"], help="Zenoh session mode (default peer)")
     p.add_argument("--lease-ms", type=int, help="transport/link/tx/lease, ms (default 1000)")
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file, loaded first (multicast is forced off)")

@@ -8,6 +8,7 @@ from experiments.cli import build_parser, main
 from experiments.commands._flags import run_config_from_args
 from experiments.evaluation import PolicySpec, SeenLabels, success_of
 from experiments.inprocess import run_episode
+from experiments.run_config import ClockConfig, RunConfig
 from protocol.errors import ConfigError
 from worldsim.params import WorldParams
 
@@ -67,3 +68,17 @@ def test_scalability_on_a_larger_circle_has_nan_full_columns(tmp_path):
     lines = (tmp_path / "scalability.csv").read_text().splitlines()
     row = lines[2].split(",")
     assert row[0] == "3" and row[5:] == ["nan", "nan"] and all(v != "nan" for v in row[1:5])
+
+
+def test_default_timeouts_grow_with_the_team_and_explicit_ones_stand():
+    """A team of 100 joins a few defenders at a time (experiments.swarm.START_WINDOW): the
+    default join and wall timeouts scale with it (run_config.JOIN_S_PER_DEFENDER,
+    EPISODE_S_PER_DEFENDER); small teams keep 60 s; an explicit value is used as given."""
+    small = RunConfig(world=WorldParams().for_team(5))
+    assert small.join_timeout_s == 60.0 and small.wall_timeout_s == 120.0 + 60.0 + 60.0
+    big = RunConfig(episodes=2, world=WorldParams(n_segments=100).for_team(100))
+    assert big.join_timeout_s == 150.0 and big.wall_timeout_s == 120.0 + 150.0 + 2 * 400.0
+    fixed = RunConfig(world=WorldParams(n_segments=100).for_team(100), clock=ClockConfig(join_timeout_s=7.0,
+                                                                                          wall_timeout_s=9.0))
+    assert fixed.join_timeout_s == 7.0 and fixed.wall_timeout_s == 9.0
+    assert fixed.world_settings().join_timeout_s == 7.0

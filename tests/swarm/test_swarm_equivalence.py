@@ -96,3 +96,39 @@ def test_per_link_loss_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_path
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert summary["episodes"] == 1
     _assert_same(ref, [rec], "Zenoh processes, per-link loss")
+
+
+@pytest.mark.parametrize("lost", ["bids", "round_done", "observation", "auction_end"])
+def test_a_message_lost_on_the_way_is_sent_again_and_the_run_is_unchanged(lost, tiny_models, monkeypatch):
+    """The bus loses one real message (as Zenoh drops a put whose peer queue stays full):
+    after 1 s of silence the decision's messages are published again (agents.node 7,
+    worldsim.node 4), the run completes equal to the in-process one, and the copies a
+    receiver already had are its ``duplicate`` rejections."""
+    from protocol.codec import decode
+    from protocol.transport import Subscription
+
+    kinds = {"bids": "bids", "round_done": "round_done", "observation": "observation", "auction_end": "auction_end"}
+    gone: list = []
+    deliver = Subscription._deliver
+
+    def lossy(self, item):
+        key, payload = item
+        if not gone and isinstance(payload, bytes) and "/alive/" not in key:
+            try:
+                msg = decode(payload)
+            except Exception:  # noqa: BLE001 - not ours to judge here
+                msg = None
+            if msg is not None and type(msg).KIND == kinds[lost] and getattr(msg, "tick", 0) > 0:
+                gone.append((key, msg))  # the first one of that kind after tick 0, to one receiver
+                return
+        deliver(self, item)
+
+    monkeypatch.setattr(Subscription, "_deliver", lossy)
+    cfg = EpisodeConfig(run_id=unique_run_id(f"lost-{lost}"), seed=SEED)
+    ref = inprocess(N, 1, tiny_models["partial"], cfg)
+    mem, stats = inmemory(N, 1, tiny_models["partial"], cfg)
+    assert len(gone) == 1, "the bus lost nothing"
+    _assert_same(ref, mem, f"in-memory bus, one {lost} lost")
+    resent = sum(s.resent for s in stats)
+    assert resent >= 1 or lost in ("observation", "auction_end")  # the world resends those
+    assert all(set(s.rejected_by_reason) <= {"duplicate", "stale_round", "stale_tick", "out_of_turn"} for s in stats)

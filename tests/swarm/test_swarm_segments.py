@@ -1,5 +1,7 @@
 """``dpdp swarm --segments 72``: the circle reaches the world and every defender process;
-the lock-step swarm episode equals the in-process run of the same RunConfig, digest for digest."""
+the lock-step swarm episode equals the in-process run of the same RunConfig, digest for digest.
+The launcher starts the defenders a window at a time (here one: each after the last was
+welcomed), as it does for big teams."""
 
 from __future__ import annotations
 
@@ -12,7 +14,8 @@ from experiments.inprocess import run_episode
 from swarm_helpers import first_difference, swarm_run, unique_run_id
 
 
-def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path):
+def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path, monkeypatch):
+    from experiments import swarm
     from experiments.cli import build_parser
     from experiments.commands._flags import run_config_from_args
 
@@ -24,6 +27,7 @@ def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path):
     assert sc.n_segments == 72 and len(set(sc.defenders.tolist())) == 4
     model = MLCSefron.load(tiny_models["partial"])
     ref = run_episode(sc, model, cfg.episode_config(0), cfg.team.defender_settings(encoding_of(model)))
+    monkeypatch.setattr(swarm, "START_WINDOW", 1)
     summary = swarm_run(tmp_path, tiny_models["partial"], run_id, *flags)
     assert summary["episodes"] == 1
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
@@ -31,3 +35,5 @@ def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path):
     assert rec["record_digest"] == ref.record.digest() and rec["success"] == ref.success
     run = json.loads((tmp_path / run_id / "run.json").read_text())
     assert run["world"]["n_segments"] == 72
+    events = [json.loads(line) for line in (tmp_path / run_id / "status.jsonl").read_text().splitlines()]
+    assert [e["defender"] for e in events if e["event"] == "welcomed"] == [0, 1, 2, 3]  # one at a time, in order
