@@ -40,7 +40,8 @@ module only moves bytes:
 
 7. Lost messages: Zenoh drops a put whose peer queue stays full (congestion control
    "drop"; a hundred processes on two cores can make it). In lock-step mode a decision
-   that hears nothing for ``resend_after_s`` (1 s) publishes our last messages of it again
+   that hears nothing for ``resend_after_s`` (1 s; then 2, 4, ... 16 s while nothing
+   comes) publishes our last messages of it again
    (the shared observation and the last two rounds' bids: no neighbour is more than one
    round behind; and every RoundDone and the Plan of the decision: the world may lag any
    number of rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
@@ -79,6 +80,9 @@ log = logging.getLogger("agents.node")
 #: neighbour is more than one round behind us).
 _DECIDING = (DefenderPhase.SHARING, DefenderPhase.BIDDING, DefenderPhase.ROUND_DONE)
 RESEND_LAST = 3
+#: A resend waits twice as long as the last one, up to this many times ``resend_after_s``
+#: (a big team on two cores may be silent for seconds without anything lost).
+RESEND_BACKOFF_MAX = 16
 
 
 class Refused(RuntimeError):
@@ -408,16 +412,19 @@ class _Defender:
     async def main_loop(self, inbox: Inbox) -> str:
         self.inbox = inbox
         deadline = time.monotonic() + self.node.join_timeout_s
+        wait = self.node.resend_after_s  # doubles after each resend, back to the start on any message
         while self.done is None:
             deciding = self._waiting_in_decision()
-            timeout = self.node.resend_after_s if deciding else None if self.ever_welcomed else deadline - time.monotonic()
+            timeout = wait if deciding else None if self.ever_welcomed else deadline - time.monotonic()
             try:
                 item = await inbox.get(timeout)
             except TimeoutError:
                 if deciding:
                     await self.resend()
+                    wait = min(2 * wait, RESEND_BACKOFF_MAX * self.node.resend_after_s)
                     continue
                 raise JoinTimeout(f"defender {self.me}: no Welcome within {self.node.join_timeout_s} s") from None
+            wait = self.node.resend_after_s
             await self.dispatch(item)
         return self.done
 

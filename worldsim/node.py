@@ -29,7 +29,7 @@ only moves bytes, keeps the clocks and writes files:
    ``WorldCore.handle``; what fails is dropped and counted by reason (``rejected``).
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
    run with ``EpisodeTimeout`` naming what it waited for. Before that, in lock-step
-   mode, every ``resend_after_s`` (1 s) of silence in a decision the world publishes the
+   mode, after ``resend_after_s`` (1 s; then 2, 4, ... 16 s) of silence in a decision the world publishes the
    decision's observations and its AuctionEnd again (a put Zenoh dropped; the defenders
    resend theirs the same way, agents.node, 7).
 5. Each episode's record (``world_core.episode_doc``: the scenario, success, captures and
@@ -152,6 +152,7 @@ class _World:
         self._round_open: tuple[int, int, float] | None = None
         self._decision_sent: list[tuple[str, Message]] = []  # the decision's observations and AuctionEnd
         self.resent = 0
+        self._resend_wait = settings.resend_after_s  # doubles after each resend (16x at most), reset by any message
 
     # ------------------------------------------------------------------ I/O
     def _time_rounds(self) -> None:
@@ -328,13 +329,15 @@ class _World:
         remaining = self.last_progress + self.s.progress_timeout_s - time.monotonic()
         resend = c.config.timing_mode == "lockstep" and c.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING)
         try:
-            item = await self.inbox.get(min(remaining, self.s.resend_after_s) if resend else remaining)
+            item = await self.inbox.get(min(remaining, self._resend_wait) if resend else remaining)
         except TimeoutError:
             if resend and time.monotonic() < self.last_progress + self.s.progress_timeout_s:
                 await self._resend()
+                self._resend_wait = min(2 * self._resend_wait, 16 * self.s.resend_after_s)  # back off
                 return
             raise EpisodeTimeout(f"episode {c.config.episode}: no progress for {self.s.progress_timeout_s} s at "
                                  f"tick {c.tick} (phase {c.phase.value}); waiting for {c.waiting_for()}") from None
+        self._resend_wait = self.s.resend_after_s
         await self.dispatch(item)
 
     async def _resend(self) -> None:
