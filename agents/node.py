@@ -228,8 +228,11 @@ class _Defender:
         log.warning("defender %d: nothing heard for %g s in phase %s; sending our last %d messages again",
                     self.me, self.node.resend_after_s, self.core.phase.value,
                     len(self.recent_peer) + len(self.recent_world))
-        for key, msg in self.recent_peer + self.recent_world:
-            await self.send(key, msg)
+        try:
+            for key, msg in self.recent_peer + self.recent_world:
+                await self.send(key, msg)
+        except RuntimeError as exc:  # the bus closed under us: the node is ending
+            log.info("defender %d: resend stopped: %s", self.me, exc)
 
     async def send(self, key: str, msg) -> None:
         await self.bus.publish(key, self.guard.seal(key, encode(msg)))

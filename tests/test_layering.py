@@ -14,9 +14,22 @@ EDGES = {"protocol/transport.py", "protocol/edge.py", "protocol/zenoh_bus.py", "
 IO = {"asyncio", "time", "socket", "subprocess", "zenoh", "multiprocessing", "threading", "signal"}
 
 
+def parse(path: Path) -> ast.Module:
+    """``ast.parse`` of the file. CPython 3.11's AST converter keeps one recursion counter
+    for the whole interpreter (python/cpython#106905), so a thread an earlier test left
+    running can make it raise a spurious ``SystemError``; the parse is then done again."""
+    src = path.read_text()
+    for _ in range(3):
+        try:
+            return ast.parse(src)
+        except SystemError:
+            continue
+    return ast.parse(src)
+
+
 def imports(path: Path) -> set[str]:
     """Absolute module names imported by ``path`` (relative imports resolved)."""
-    tree = ast.parse(path.read_text())
+    tree = parse(path)
     pkg = path.relative_to(ROOT).parent.parts
     out = set()
     for node in ast.walk(tree):
