@@ -40,8 +40,9 @@ module only moves bytes:
 
 7. Lost messages: Zenoh drops a put whose peer queue stays full (congestion control
    "drop"; a hundred processes on two cores can make it). In lock-step mode a decision
-   that hears nothing for ``resend_after_s`` (1 s; then 2, 4, ... 16 s while nothing
-   comes) publishes our last messages of it again
+   that has not moved for ``resend_after_s`` (1 s; then 2, 4, ... 16 s until it moves;
+   messages that move nothing, such as others' resends, do not count) publishes our last
+   messages of it again
    (the shared observation and the last two rounds' bids: no neighbour is more than one
    round behind; and every RoundDone and the Plan of the decision: the world may lag any
    number of rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
@@ -221,11 +222,11 @@ class _Defender:
                 and (c.phase in _DECIDING or (c.phase is DefenderPhase.PLANNED and not c.episode_ended)))
 
     async def resend(self) -> None:
-        """Nothing heard for ``resend_after_s`` in the middle of a decision: publish our last
+        """The decision has not moved for ``resend_after_s`` (then twice as long, ...): publish our last
         messages of it again (module doc, 7). A copy the receiver already had is one of its
         ``duplicate`` rejections; a lost one unblocks the decision."""
         self.stats.resent += 1
-        log.warning("defender %d: nothing heard for %g s in phase %s; sending our last %d messages again",
+        log.warning("defender %d: no progress for %g s or more in phase %s; sending our last %d messages again",
                     self.me, self.node.resend_after_s, self.core.phase.value,
                     len(self.recent_peer) + len(self.recent_world))
         try:
@@ -415,20 +416,26 @@ class _Defender:
     async def main_loop(self, inbox: Inbox) -> str:
         self.inbox = inbox
         deadline = time.monotonic() + self.node.join_timeout_s
-        wait = self.node.resend_after_s  # doubles after each resend, back to the start on any message
+        # resend when the decision has not moved for ``wait`` s (messages that move nothing, like
+        # others' resends, do not count); ``wait`` doubles after each resend, back on progress
+        wait, since, state = self.node.resend_after_s, time.monotonic(), None
         while self.done is None:
             deciding = self._waiting_in_decision()
-            timeout = wait if deciding else None if self.ever_welcomed else deadline - time.monotonic()
+            now = time.monotonic()
+            timeout = max(0.0, since + wait - now) if deciding else None if self.ever_welcomed else deadline - now
             try:
                 item = await inbox.get(timeout)
             except TimeoutError:
                 if deciding:
                     await self.resend()
-                    wait = min(2 * wait, RESEND_BACKOFF_MAX * self.node.resend_after_s)
+                    since, wait = time.monotonic(), min(2 * wait, RESEND_BACKOFF_MAX * self.node.resend_after_s)
                     continue
                 raise JoinTimeout(f"defender {self.me}: no Welcome within {self.node.join_timeout_s} s") from None
-            wait = self.node.resend_after_s
             await self.dispatch(item)
+            d = self.core.decision
+            now_state = (self.core.phase, None if d is None else (d.obs.tick, d.round))
+            if now_state != state:
+                state, since, wait = now_state, time.monotonic(), self.node.resend_after_s
         return self.done
 
 

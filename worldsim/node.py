@@ -29,7 +29,7 @@ only moves bytes, keeps the clocks and writes files:
    ``WorldCore.handle``; what fails is dropped and counted by reason (``rejected``).
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
    run with ``EpisodeTimeout`` naming what it waited for. Before that, in lock-step
-   mode, after ``resend_after_s`` (1 s; then 2, 4, ... 16 s) of silence in a decision the world publishes the
+   mode, after ``resend_after_s`` (1 s; then 2, 4, ... 16 s) without an accepted message in a decision the world publishes the
    decision's observations and its AuctionEnd again (a put Zenoh dropped; the defenders
    resend theirs the same way, agents.node, 7).
 5. Each episode's record (``world_core.episode_doc``: the scenario, success, captures and
@@ -152,7 +152,9 @@ class _World:
         self._round_open: tuple[int, int, float] | None = None
         self._decision_sent: list[tuple[str, Message]] = []  # the decision's observations and AuctionEnd
         self.resent = 0
-        self._resend_wait = settings.resend_after_s  # doubles after each resend (16x at most), reset by any message
+        # resend when nothing was accepted for _resend_wait s since _resend_since; the wait doubles
+        # after each resend (16x at most) and starts over with the next accepted message
+        self._resend_wait, self._resend_since = settings.resend_after_s, time.monotonic()
 
     # ------------------------------------------------------------------ I/O
     def _time_rounds(self) -> None:
@@ -326,18 +328,22 @@ class _World:
     async def _wait_one(self) -> None:
         """Wait for and dispatch one inbox item; EpisodeTimeout after the progress timeout."""
         c = self.core
-        remaining = self.last_progress + self.s.progress_timeout_s - time.monotonic()
+        now = time.monotonic()
+        remaining = self.last_progress + self.s.progress_timeout_s - now
         resend = c.config.timing_mode == "lockstep" and c.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING)
+        if self.last_progress > self._resend_since:  # an accepted message since: start over
+            self._resend_since, self._resend_wait = self.last_progress, self.s.resend_after_s
         try:
-            item = await self.inbox.get(min(remaining, self._resend_wait) if resend else remaining)
+            item = await self.inbox.get(min(remaining, max(0.0, self._resend_since + self._resend_wait - now))
+                                        if resend else remaining)
         except TimeoutError:
             if resend and time.monotonic() < self.last_progress + self.s.progress_timeout_s:
                 await self._resend()
+                self._resend_since = time.monotonic()
                 self._resend_wait = min(2 * self._resend_wait, 16 * self.s.resend_after_s)  # back off
                 return
             raise EpisodeTimeout(f"episode {c.config.episode}: no progress for {self.s.progress_timeout_s} s at "
                                  f"tick {c.tick} (phase {c.phase.value}); waiting for {c.waiting_for()}") from None
-        self._resend_wait = self.s.resend_after_s
         await self.dispatch(item)
 
     async def _resend(self) -> None:
@@ -349,8 +355,8 @@ class _World:
         d = self.core.decision
         again = [(k, m) for k, m in self._decision_sent if not isinstance(m, Observation) or m.defender_id in self.core.alive]
         self.resent += 1
-        log.warning("nothing heard for %g s at tick %d (waiting for %s); sending the decision's %d messages again",
-                    self.s.resend_after_s, d.tick, self.core.waiting_for(), len(again))
+        log.warning("nothing accepted for %g s at tick %d (waiting for %s); sending the decision's %d messages again",
+                    self._resend_wait, d.tick, self.core.waiting_for(), len(again))
         for key, msg in again:
             await self.send(key, msg)
 

@@ -66,8 +66,10 @@ async def _inmemory(n, episodes, model_path, cfg, zones, flood, settings):
         if flooder is not None:
             await flooder
     finally:
-        for t in defenders + ([flooder] if flooder else []):
+        tasks = defenders + ([flooder] if flooder else [])
+        for t in tasks:
             t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)  # let them end before their buses close
         for b in buses + [wbus]:
             await b.close()
     return recs, stats
