@@ -23,7 +23,7 @@ Prints medians of several runs (these machines are noisy):
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
 
-    python benchmarks/bench_swarm.py [--quick] [--repeats K] [--teams 10,20,...] [--teams-only]
+    python benchmarks/bench_swarm.py [--quick] [--repeats K] [--teams 10,20,...] [--teams-only] [--via-router]
 """
 
 from __future__ import annotations
@@ -320,6 +320,8 @@ def main() -> None:
     ap.add_argument("--teams", help="team sizes of (c), comma-separated (default 10,20,30,36,40,50,70,100; "
                                     "quick 10,20)")
     ap.add_argument("--teams-only", action="store_true", help="run (c) only")
+    ap.add_argument("--via-router", action="store_true", help="(c) in client mode through one `dpdp router` "
+                                                              "(the router is a child of this script)")
     ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
     ap.add_argument("--mesh-node", nargs=4, metavar=("ENDPOINT", "PREFIX", "ID", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -402,14 +404,22 @@ def main() -> None:
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
 
         # (c) largest team
-        print("(c) team size on this machine (lock-step, peer mode, "
+        router, via = None, ()
+        if args.via_router:  # client mode through one router (routers relay; peers do not)
+            ep = f"tcp/127.0.0.1:{swarm.free_port()}"
+            router = subprocess.Popen([sys.executable, "-m", "experiments.cli", "router", "--listen", ep],
+                                      cwd=str(REPO), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, start_new_session=True)
+            time.sleep(3.0)
+            via = ("--mode", "client", "--connect", ep)
+        print(f"(c) team size on this machine (lock-step, {'client mode via one router' if router else 'peer mode'}, "
               f"{1 if args.quick else 2} episodes each):")
         for n in teams:
             e = 1 if args.quick else 2
             t0 = time.monotonic()
             try:
                 with RssSampler() as rss:
-                    s = launch(model, tmpd / "c", n, e, seed)
+                    s = launch(model, tmpd / "c", n, e, seed, *via)
             except (swarm.SwarmError, OSError) as exc:
                 print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
                 continue
@@ -423,6 +433,9 @@ def main() -> None:
                   f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
                   f"max {max(mb):.0f} MB ({len(mb)} processes sampled)")
+        if router is not None:
+            router.terminate()
+            router.wait(10)
 
 
 if __name__ == "__main__":
