@@ -402,7 +402,7 @@ class DefenderCore:
         3), or the channel dropped them and they were read after it. Anything else is
         rejected for ``reason``."""
         if isinstance(msg, Bids) and (msg.episode, msg.tick) in self._ended and msg.round < self.start.max_cbba_rounds:
-            self.late += 1  # (of a round up to the end: one the channel dropped, read after the end)
+            self.late += 1
             return []
         return self.rejections.add(reason)
 

@@ -107,7 +107,6 @@ def test_a_message_lost_on_the_way_is_sent_again_and_the_run_is_unchanged(lost, 
     from protocol.codec import decode
     from protocol.transport import Subscription
 
-    kinds = {"bids": "bids", "round_done": "round_done", "observation": "observation", "auction_end": "auction_end"}
     gone: list = []
     deliver = Subscription._deliver
 
@@ -118,7 +117,7 @@ def test_a_message_lost_on_the_way_is_sent_again_and_the_run_is_unchanged(lost, 
                 msg = decode(payload)
             except Exception:  # noqa: BLE001 - not ours to judge here
                 msg = None
-            if msg is not None and type(msg).KIND == kinds[lost] and getattr(msg, "tick", 0) > 0:
+            if msg is not None and type(msg).KIND == lost and getattr(msg, "tick", 0) > 0:
                 gone.append((key, msg))  # the first one of that kind after tick 0, to one receiver
                 return
         deliver(self, item)
