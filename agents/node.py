@@ -40,9 +40,9 @@ module only moves bytes:
 
 7. Lost messages: Zenoh drops a put whose peer queue stays full (congestion control
    "drop"; a hundred processes on two cores can make it). In lock-step mode a decision
-   that has not moved for ``resend_after_s`` (1 s; then 2, 4, ... 16 s until it moves;
-   messages that move nothing, such as others' resends, do not count) publishes our last
-   messages of it again
+   that has not moved for ``resend_after_s`` (1 s; then 2, 4, ... 16 s until it moves:
+   a new phase, round or tick, or a neighbour's shared observation or bids taken; copies,
+   such as others' resends, do not count) publishes our last messages of it again
    (the shared observation and the last two rounds' bids: no neighbour is more than one
    round behind; and every RoundDone and the Plan of the decision: the world may lag any
    number of rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
@@ -433,7 +433,9 @@ class _Defender:
                 raise JoinTimeout(f"defender {self.me}: no Welcome within {self.node.join_timeout_s} s") from None
             await self.dispatch(item)
             d = self.core.decision
-            now_state = (self.core.phase, None if d is None else (d.obs.tick, d.round))
+            # moved: a new phase, round or tick, or a new shared observation or bids taken (a
+            # round of a team of 100 takes seconds: its messages keep coming meanwhile)
+            now_state = (self.core.phase, None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)))
             if now_state != state:
                 state, since, wait = now_state, time.monotonic(), self.node.resend_after_s
         return self.done

@@ -18,12 +18,14 @@ Prints medians of several runs (these machines are noisy):
     36, 40, 50, 70, 100 (``--teams``); a team larger than the paper's 36 segments gets the
     smallest circle that holds it, ``--segments N``, each defender in its own segment); wall
     s per episode, join time (launch until every defender joined) in total and per
-    defender, peak RSS per process. Teams over 50 run with ``--lease-ms 5000``.
+    defender, peak RSS per process. Every setting is ``dpdp swarm``'s default (timeouts and
+    link lease grow with the team; teams over ``experiments.swarm.MESH_MAX_DEFENDERS`` run
+    in client mode through a router the launcher starts); ``--client`` runs every team so.
 
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
 
-    python benchmarks/bench_swarm.py [--quick] [--repeats K] [--teams 10,20,...] [--teams-only] [--via-router]
+    python benchmarks/bench_swarm.py [--quick] [--repeats K] [--teams 10,20,...] [--teams-only] [--client]
 """
 
 from __future__ import annotations
@@ -111,12 +113,6 @@ class RssSampler:
 
 # ---------------------------------------------------------------------------- runs
 
-#: Zenoh lease for teams over 50: with the default 1 s, a full mesh of 100 processes on 2
-#: cores (about 5 % CPU each just idling in it) starved the world past its lease while
-#: they joined, and its token flapped.
-BIG_TEAM_LEASE_MS = 5000
-
-
 def segments_for(n: int) -> int:
     """The circle of a team of n: the paper's 36 segments, or the smallest that holds the team."""
     return max(WorldParams().n_segments, n)
@@ -126,10 +122,7 @@ def launch(model: str, out: Path, n: int, episodes: int, seed: int, *extra: str)
     p = argparse.ArgumentParser()
     swarm_command.add_arguments(p)
     args = p.parse_args(["--model", model, "--out", str(out), "--defenders", str(n), "--episodes", str(episodes),
-                         "--segments", str(segments_for(n)),
-                         "--seed", str(seed), "--quiet", "--join-timeout", str(max(150, 4 * n)), "--timeout", "60",
-                         "--wall-timeout", str(600 + 600 * episodes), *(("--lease-ms", str(BIG_TEAM_LEASE_MS))
-                                                                       if n > 50 else ()), *extra])
+                         "--segments", str(segments_for(n)), "--seed", str(seed), "--quiet", *extra])
     return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
 
 
@@ -320,8 +313,8 @@ def main() -> None:
     ap.add_argument("--teams", help="team sizes of (c), comma-separated (default 10,20,30,36,40,50,70,100; "
                                     "quick 10,20)")
     ap.add_argument("--teams-only", action="store_true", help="run (c) only")
-    ap.add_argument("--via-router", action="store_true", help="(c) in client mode through one `dpdp router` "
-                                                              "(the router is a child of this script)")
+    ap.add_argument("--client", action="store_true", help="(c) every team in client mode through the "
+                                                          "launcher's router (default: teams over 50 only)")
     ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
     ap.add_argument("--mesh-node", nargs=4, metavar=("ENDPOINT", "PREFIX", "ID", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -404,15 +397,10 @@ def main() -> None:
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
 
         # (c) largest team
-        router, via = None, ()
-        if args.via_router:  # client mode through one router (routers relay; peers do not)
-            ep = f"tcp/127.0.0.1:{swarm.free_port()}"
-            router = subprocess.Popen([sys.executable, "-m", "experiments.cli", "router", "--listen", ep],
-                                      cwd=str(REPO), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL, start_new_session=True)
-            time.sleep(3.0)
-            via = ("--mode", "client", "--connect", ep)
-        print(f"(c) team size on this machine (lock-step, {'client mode via one router' if router else 'peer mode'}, "
+        via = ("--mode", "client") if args.client else ()
+        how = ("client mode through the launcher's router" if args.client else
+               f"peer mode up to {swarm.MESH_MAX_DEFENDERS}, then client mode through the launcher's router")
+        print(f"(c) team size on this machine (lock-step, {how}, every setting dpdp swarm's default, "
               f"{1 if args.quick else 2} episodes each):")
         for n in teams:
             e = 1 if args.quick else 2
@@ -423,19 +411,20 @@ def main() -> None:
             except (swarm.SwarmError, OSError) as exc:
                 print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
                 continue
-            ip = statistics.median(inprocess_walls(model, n, e, seed)[0])
+            ip_walls, ip_digests = inprocess_walls(model, n, e, seed)
+            ip = statistics.median(ip_walls)
+            resent = sum((st or {}).get("resent", 0) for st in s["defender_stats"].values())
             peaks = sorted(rss.peak_kb.values())
             mb = [x / 1024 for x in peaks]
             ep = statistics.median(s["episode_wall_s"])
-            print(f"    N = {n} ({segments_for(n)} segments): completed {s['episodes']}/{e} episodes, all defenders "
-                  f"exit 0: {all(c == 0 for c in s['defender_exit_codes'].values())}; per episode {ep:.3f} s "
+            print(f"    N = {n} ({segments_for(n)} segments, {s['topology']}): completed {s['episodes']}/{e} episodes, "
+                  f"all defenders exit 0: {all(c == 0 for c in s['defender_exit_codes'].values())}; defenders lost "
+                  f"{len(s['team']['losses'])}, resends {resent}; record digests equal the in-process run: "
+                  f"{s['record_digests'] == ip_digests}; per episode {ep:.3f} s "
                   f"(in-process {ip:.3f} s, ratio {ep / ip:.1f}x); join {s['join_s']:.2f} s "
                   f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
                   f"max {max(mb):.0f} MB ({len(mb)} processes sampled)")
-        if router is not None:
-            router.terminate()
-            router.wait(10)
 
 
 if __name__ == "__main__":

@@ -53,8 +53,17 @@ def build_parser(commands: dict[str, str] = COMMANDS) -> argparse.ArgumentParser
     return parser
 
 
+def _commands_for(argv: list[str]) -> dict[str, str]:
+    """The subcommands whose modules the parser needs: only the one named first in
+    ``argv`` when it is one (a process of a team of 100 then imports neither matplotlib
+    nor scipy: 0.5 s instead of 1.2 s of CPU at start), else all (help, errors)."""
+    first = argv[0] if argv else None
+    return {first: COMMANDS[first]} if first in COMMANDS else COMMANDS
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_commands_for(argv)).parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except DpdpError as exc:

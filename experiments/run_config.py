@@ -33,7 +33,7 @@ from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
 from protocol.geometry import OBSERVATION_ZONES, check_observation
 from protocol.schema import Bounds, MaxLen
-from protocol.transport import ZenohConfig
+from protocol.transport import DEFAULT_LEASE_MS, ZenohConfig
 from worldsim.node import WorldSettings
 from worldsim.params import WorldParams
 from worldsim.scenario import Scenario, episode_scenario
@@ -50,6 +50,11 @@ _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
 #: faster than linearly), with a wide margin (benchmarks/bench_swarm.py).
 JOIN_S_PER_DEFENDER = 1.5
 EPISODE_S_PER_DEFENDER = 4.0
+#: The default link lease per defender (ms, at least ``DEFAULT_LEASE_MS``): in round 0 a
+#: team of 100 on 2 cores starves the sessions' keep-alive threads past a 1 s lease (every
+#: token went at once, 1 run) while 5 s held (3 runs); crash detection of a frozen process
+#: slows with it (0.75x the lease), a killed one is still seen in a few ms.
+LEASE_MS_PER_DEFENDER = 50
 _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
 
@@ -207,6 +212,13 @@ class RunConfig:
         ``JOIN_S_PER_DEFENDER`` per defender for a larger team (the launcher starts them
         a few at a time, experiments.swarm.START_WINDOW)."""
         return self.clock.join_timeout_s or max(60.0, JOIN_S_PER_DEFENDER * self.world.n_defenders)
+
+    @property
+    def lease_ms(self) -> int:
+        """The link lease of the run's sessions: ``zenoh.lease_ms``, or by default
+        ``LEASE_MS_PER_DEFENDER`` per defender, at least ``DEFAULT_LEASE_MS`` (1 s up to 20
+        defenders, 5 s for 100)."""
+        return self.zenoh.lease_ms or max(DEFAULT_LEASE_MS, LEASE_MS_PER_DEFENDER * self.world.n_defenders)
 
     @property
     def wall_timeout_s(self) -> float:

@@ -2,12 +2,18 @@
 
 ``launch(config)`` validates what it can before starting anything (the model file and
 its observation mode), writes ``run.json`` (the config) under ``<out>/<run_id>/``, then
-starts one world process (``dpdp world --config run.json``, peer mode, listening on a
-free ``tcp/127.0.0.1:<port>``, multicast off) and N defender processes (``dpdp defender
---config run.json --id i``, peer mode, listening on ``tcp/127.0.0.1:0`` and connecting to
-the world; gossip meshes them), each with ``subprocess.Popen([sys.executable, ...],
-start_new_session=True)``. With ``connect`` every process connects to those endpoints
-instead (e.g. the local router of a multi-host run).
+starts one world process (``dpdp world --config run.json``) and N defender processes
+(``dpdp defender --config run.json --id i``), each with ``subprocess.Popen([sys.executable,
+...], start_new_session=True)``, multicast scouting off, connected in one of three
+topologies (``topology``):
+
+- ``mesh`` (peer mode, teams up to ``MESH_MAX_DEFENDERS``): the world listens on a free
+  ``tcp/127.0.0.1:<port>``, every defender listens on ``tcp/127.0.0.1:0`` and connects to
+  the world; gossip meshes them.
+- ``router`` (client mode; larger teams, or ``mode="client"``): the launcher first starts
+  a router (``dpdp router``) on that port and everyone connects to it as a client.
+- ``given``: with ``connect`` every process connects to those endpoints instead (e.g. the
+  local router of a multi-host run).
 
 Outputs under ``<out>/<run_id>/``: ``run.json``, ``episode_NNNN.json`` and ``results.json``
 (the world's records), ``status.jsonl`` (the world's progress events), ``defender_<i>.json``
@@ -73,13 +79,28 @@ class Proc:
         return self.popen.pid
 
 
-def start_process(name: str, argv: list[str], log_dir: Path) -> Proc:
-    """Start ``python <argv>`` in its own session, output to ``log_dir/<name>.log``."""
+#: Niceness of the defender processes; the world and the router keep the launcher's. With
+#: more busy defenders than cores the kernel shares the CPU by weight, and the processes
+#: everyone waits for (the router forwards every message of a client-mode run, the world
+#: paces the episode) then get about ten times a defender's share instead of 1/(N+2) of
+#: the machine: a team of 100 starved its router until links timed out (1 run).
+DEFENDER_NICE = 10
+
+
+def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0) -> Proc:
+    """Start ``python <argv>`` in its own session, output to ``log_dir/<name>.log``, ``nice``
+    steps below the launcher's priority (set before the child starts any thread: the
+    interpreter is still importing when ``Popen`` returns, and threads inherit it)."""
     log_path = log_dir / f"{name}.log"
     with open(log_path, "ab") as log:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         popen = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                  cwd=str(REPO), env=env, start_new_session=True)
+    if nice:
+        try:
+            os.setpriority(os.PRIO_PROCESS, popen.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+        except OSError:  # already gone: the launcher reports its exit
+            pass
     return Proc(name, popen, log_path)
 
 
@@ -118,6 +139,39 @@ def _endpoint_flags(flag: str, endpoints) -> list[str]:
 #: world's liveliness lease (a team of 100 on 2 cores lost its world that way).
 START_WINDOW = 4 * (os.cpu_count() or 2)
 
+#: The largest team the launcher runs as a full peer mesh. Zenoh peers do not relay, so
+#: every one of the N(N-1)/2 links must form; a team of 100 in peer mode (4,950 links, 2
+#: cores) stalled in 3 of 3 runs waiting for messages that never came. Larger teams run
+#: in client mode through a router the launcher starts (routers relay; N links).
+MESH_MAX_DEFENDERS = 10
+
+
+def topology(n_defenders: int, mode: str, connect: tuple[str, ...] = ()) -> str:
+    """How the launcher connects the run's processes: ``"given"`` (every process connects
+    to ``connect``, e.g. the local router of a multi-host run), ``"router"`` (client mode
+    through a router the launcher starts: asked for with ``mode="client"``, or a peer team
+    of more than ``MESH_MAX_DEFENDERS``) or ``"mesh"`` (peer mode; the world listens, the
+    defenders connect to it and gossip meshes them)."""
+    if connect:
+        return "given"
+    if mode == "client" or n_defenders > MESH_MAX_DEFENDERS:
+        return "router"
+    return "mesh"
+
+
+def _wait_listening(port: int, proc: Proc, timeout_s: float = 30.0) -> None:
+    """Return once something accepts TCP connections on 127.0.0.1:``port``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.popen.poll() is not None:
+            raise SwarmError(f"the router exited with code {proc.popen.returncode}; see {proc.log_path}: "
+                             f"{_tail(proc.log_path)}")
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise SwarmError(f"the router did not listen on 127.0.0.1:{port} within {timeout_s} s; see {proc.log_path}")
+
 
 def _read_events(path: Path, offset: int) -> tuple[list[dict], int]:
     if not path.exists():
@@ -151,9 +205,11 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     if zenoh_file:
         check_zenoh_config(config.zenoh)
         zenoh_file = str(Path(zenoh_file).resolve())
+    topo = topology(config.world.n_defenders, config.zenoh.mode, connect)
     # the processes start in the repository: every path they read is absolute
     config = replace(config, team=replace(config.team, model=str(model)),
-                     zenoh=replace(config.zenoh, config_file=zenoh_file))
+                     zenoh=replace(config.zenoh, config_file=zenoh_file,
+                                   mode="client" if topo == "router" else config.zenoh.mode))
     out = (Path(out) / config.run_id).resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
     run_file = out / "run.json"
@@ -162,9 +218,11 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     if config.authenticate:  # fresh keys per run; each process reads the roster and its own key
         make_credentials(out / "credentials", config.run_id, config.world.n_defenders)
         creds = ["--credentials", str(out / "credentials")]
-    endpoint = f"tcp/127.0.0.1:{port or free_port()}"
+    port = port or free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
     peers = list(connect) or [endpoint]
-    world_listen = [endpoint] if config.zenoh.mode == "peer" else []
+    world_listen = [endpoint] if topo == "mesh" else []
+    world_connect = {"given": list(connect), "router": [endpoint], "mesh": []}[topo]
     wall_timeout = config.wall_timeout_s
     status = out / "status.jsonl"
     status.write_text("")
@@ -173,10 +231,17 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     kills: list[dict] = []
     t0 = time.monotonic()
     joined_at = None
+    router = None
     try:
+        if topo == "router":
+            zconf = ["--zenoh-config", config.zenoh.config_file] if config.zenoh.config_file else []
+            router = start_process("router", dpdp_argv("router", "--listen", endpoint, "--lease-ms",
+                                                       str(config.lease_ms), *zconf), out / "logs")
+            procs.append(router)
+            _wait_listening(port, router)
         world = start_process("world", dpdp_argv("world", "--config", str(run_file), "--out", str(out),
                                                  "--status", str(status), *creds, *_endpoint_flags("--listen", world_listen),
-                                                 *_endpoint_flags("--connect", connect)), out / "logs")
+                                                 *_endpoint_flags("--connect", world_connect)), out / "logs")
         procs.append(world)
         offset, welcomed = 0, set()
         for i in range(config.world.n_defenders):
@@ -193,7 +258,8 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
             p = start_process(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
                                                          "--stats", str(out / f"defender_{i}.json"), *creds,
                                                          *_endpoint_flags("--listen", listen),
-                                                         *_endpoint_flags("--connect", peers)), out / "logs")
+                                                         *_endpoint_flags("--connect", peers)), out / "logs",
+                              nice=DEFENDER_NICE)
             procs.append(p)
             pids[i] = p
         while world.popen.poll() is None:
@@ -217,7 +283,9 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         if world.popen.returncode != 0:
             raise SwarmError(f"the world exited with code {world.popen.returncode}; see {world.log_path}: "
                              f"{_tail(world.log_path)}")
-        deadline = time.monotonic() + 5.0
+        # the defenders leave once the world has ended the run; a big team on 2 cores
+        # needs a while to close its sessions and interpreters (0.1 s of CPU each, say)
+        deadline = time.monotonic() + 5.0 + 0.1 * config.world.n_defenders
         for p in pids.values():
             while p.popen.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.02)
@@ -235,6 +303,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     successes = [rec["success"] for rec in records]
     summary = {
         "run_id": config.run_id, "out": str(out), "defenders": config.world.n_defenders, "episodes": len(records),
+        "topology": topo, "router_pid": router.pid if router else None,
         "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
         "round_s": config.round_s, "model": str(model), "config_digest": config.digest(),
         "success": successes, "mean_success": sum(successes) / len(successes) if successes else None,

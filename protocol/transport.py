@@ -32,6 +32,7 @@ from .schema import Bounds, MaxLen
 __all__ = [
     "Bus",
     "ZenohConfig",
+    "DEFAULT_LEASE_MS",
     "Subscription",
     "Token",
     "InMemoryHub",
@@ -282,6 +283,9 @@ class InMemoryBus(Bus):
         self._tokens.clear()
 
 
+#: The link lease of a session opened on its own (ms): a frozen peer is seen after ~0.75 s.
+DEFAULT_LEASE_MS = 1000
+
 _ENDPOINT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "serial"})
 
 
@@ -292,6 +296,8 @@ class ZenohConfig:
     mode: "peer" | "client" | "router".
     listen / connect: endpoints such as "tcp/127.0.0.1:7447" ("tcp/127.0.0.1:0": any free port).
     lease_ms: ``transport/link/tx/lease``, ms; a silent peer is declared dead after ~0.75x this.
+        0 (the default): ``DEFAULT_LEASE_MS`` for a session opened on its own; the
+        processes of a run use ``RunConfig.lease_ms``, which grows with the team.
     congestion: "drop" | "block" (see ``protocol.zenoh_bus``).
     express: send each ``put`` at once instead of batching (lower latency).
     config_file: optional Zenoh JSON5 config loaded first; the settings above override it
@@ -301,7 +307,7 @@ class ZenohConfig:
     mode: Literal["peer", "client", "router"] = "peer"
     listen: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
     connect: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
-    lease_ms: Annotated[int, Bounds(ge=100, le=600_000)] = 1000
+    lease_ms: Annotated[int, Bounds(ge=0, le=600_000)] = 0
     congestion: Literal["drop", "block"] = "drop"
     express: bool = False
     config_file: str | None = None
@@ -310,6 +316,9 @@ class ZenohConfig:
         schema.validate(self, error=ConfigError)
 
     def _check(self) -> None:
+        if 0 < self.lease_ms < 100:
+            raise ConfigError(f"lease_ms: {self.lease_ms} ms is too short for a link lease; use 100 ms or more, "
+                              f"or 0 for the default")
         for name in ("listen", "connect"):
             for i, endpoint in enumerate(getattr(self, name)):
                 proto, sep, address = endpoint.partition("/")

@@ -29,17 +29,21 @@ import threading
 import zenoh
 
 from .errors import ConfigError
-from .transport import Bus, Subscription, Token, ZenohConfig, validate_key_expr
+from .transport import DEFAULT_LEASE_MS, Bus, Subscription, Token, ZenohConfig, validate_key_expr
 
 __all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
 
 #: Publishers a bus keeps declared (a declared publisher's put skips the per-put key lookup:
 #: 13 us instead of 25 us per put on an idle loopback, measured with 4 subscribers).
 _MAX_PUBLISHERS = 256
+#: Batches (64 KB each) of a link's data queue (Zenoh's default is 2).
+DATA_QUEUE_BATCHES = 16
 
 
 def build_config(cfg: ZenohConfig) -> zenoh.Config:
-    """The ``zenoh.Config`` for ``cfg`` (values inserted as JSON5 strings)."""
+    """The ``zenoh.Config`` for ``cfg`` (values inserted as JSON5 strings). Zenoh's own log
+    goes to the process output when ``RUST_LOG`` says so (e.g. ``RUST_LOG=zenoh=warn``)."""
+    zenoh.try_init_log_from_env()
     conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
 
     def put(key: str, value: object) -> None:
@@ -53,8 +57,13 @@ def build_config(cfg: ZenohConfig) -> zenoh.Config:
         put("listen/endpoints", list(cfg.listen))
     if cfg.connect:
         put("connect/endpoints", list(cfg.connect))
-    put("transport/link/tx/lease", cfg.lease_ms)
+    put("transport/link/tx/lease", cfg.lease_ms or DEFAULT_LEASE_MS)
     put("transport/shared_memory/enabled", False)
+    # room for a round's burst: a router forwards a round's 99 bids of a team of 100 to each
+    # client at once; with Zenoh's default 2 batches (128 KB) per link and DROP it dropped 6-27 %
+    # of such bursts on a loaded machine, with 16 none (benchmarks/bench_burst.py). Lazily
+    # allocated: idle links do not pay for it.
+    put("transport/link/tx/queue/size/data", DATA_QUEUE_BATCHES)
     return conf
 
 

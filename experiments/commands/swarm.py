@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
             d = k["detected_after_s"]
             print(f"killed defender {k['defender']} (pid {k['pid']}) at t = {k['time_s']:.2f} s; "
                   f"world saw it after {'?' if d is None else f'{d * 1000:.1f} ms'}")
-    print(f"swarm {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
+    via = " (client mode through the launcher's router)" if s["topology"] == "router" else ""
+    print(f"swarm {s['run_id']}: {s['defenders']} defenders{via}, {s['episodes']} episodes, mean success "
           f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s (join {s['join_s'] or 0:.2f} s); "
           f"results in {s['out']}" + _team(s))
     return 0

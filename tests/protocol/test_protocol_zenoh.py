@@ -57,6 +57,8 @@ def test_config_forces_multicast_off_and_lease():
     assert json.loads(conf.get_json("mode")) == "peer"
     strat = json.loads(conf.get_json("scouting/gossip/autoconnect_strategy"))
     assert strat["peer"]["to_peer"] == "greater-zid"
+    assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 16  # a round's burst fits
+    assert json.loads(build_config(ZenohConfig()).get_json("transport/link/tx/lease")) == 1000  # 0: the default
     with pytest.raises(ValueError):
         ZenohConfig(lease_ms=10)
 

@@ -205,8 +205,9 @@ def test_realtime_mode_paces_ticks_and_delays_peer_messages(tiny_models):
     n_ticks = len(rec["tick_digests"])
     assert rec["ended"] and 0 <= rec["success"] <= 100
     assert wall >= n_ticks * 0.1 / scale * 0.95  # paced: tick_s / time_scale per tick at least
-    # every peer message was delivered 20 ms late (each defender hears 2 neighbours per phase)
-    assert all(s.delayed > 0 and s.delayed % 2 == 0 for s in stats)
+    # every peer message was delivered 20 ms late: each defender delayed some (not always an
+    # even number: a neighbour's bids of a round the world's next tick cut short may not come)
+    assert all(s.delayed > 0 for s in stats)
 
 
 def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):

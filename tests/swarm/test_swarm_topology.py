@@ -1,0 +1,74 @@
+"""How the launcher connects a run (``experiments.swarm.topology``): a peer mesh for small
+teams, client mode through a router it starts for large ones (Zenoh peers do not relay, a
+router does). Through the router the lock-step episode still equals the in-process run,
+digest for digest, and the router is ended with the rest."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from agents.mlc_sefron import MLCSefron
+from experiments.artifacts import encoding_of
+from experiments.inprocess import run_episode
+from experiments.run_config import RunConfig
+from experiments.swarm import MESH_MAX_DEFENDERS, topology
+from protocol.errors import ConfigError
+from protocol.transport import ZenohConfig
+from worldsim.params import WorldParams
+
+from swarm_helpers import first_difference, swarm_run, unique_run_id
+
+
+def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_win():
+    assert topology(5, "peer") == "mesh"
+    assert topology(MESH_MAX_DEFENDERS, "peer") == "mesh"
+    assert topology(MESH_MAX_DEFENDERS + 1, "peer") == "router"
+    assert topology(100, "peer") == "router"
+    assert topology(3, "client") == "router"  # a client needs a router: the launcher starts one
+    assert topology(100, "client", ("tcp/127.0.0.1:7447",)) == "given"
+    assert topology(3, "peer", ("tcp/127.0.0.1:7447",)) == "given"
+
+
+@pytest.mark.parametrize("n, lease", [(5, 1000), (20, 1000), (21, 1050), (40, 2000), (100, 5000)])
+def test_the_default_lease_grows_with_the_team(n, lease):
+    cfg = RunConfig(world=WorldParams(n_segments=max(36, n)).for_team(n))
+    assert cfg.zenoh.lease_ms == 0 and cfg.lease_ms == lease
+
+
+def test_an_explicit_lease_is_kept_and_a_too_short_one_is_refused():
+    cfg = RunConfig(world=WorldParams(n_segments=100).for_team(100), zenoh=ZenohConfig(lease_ms=1000))
+    assert cfg.lease_ms == 1000
+    with pytest.raises(ConfigError, match="lease_ms: 50 ms is too short"):
+        ZenohConfig(lease_ms=50)
+
+
+def test_a_team_over_the_mesh_limit_runs_through_the_launchers_router(tiny_models, tmp_path, monkeypatch):
+    from experiments import swarm
+    from experiments.cli import build_parser
+    from experiments.commands._flags import run_config_from_args
+
+    monkeypatch.setattr(swarm, "MESH_MAX_DEFENDERS", 2)  # 3 defenders: "big" for this test
+    run_id = unique_run_id("topology")
+    flags = ["--defenders", "3", "--episodes", "1", "--seed", "8"]
+    cfg = run_config_from_args(build_parser().parse_args(["swarm", "--run-id", run_id, "--model",
+                                                          tiny_models["partial"], *flags]))
+    (sc,) = cfg.scenarios()
+    model = MLCSefron.load(tiny_models["partial"])
+    ref = run_episode(sc, model, cfg.episode_config(0), cfg.team.defender_settings(encoding_of(model)))
+    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, *flags)
+    assert summary["topology"] == "router" and summary["episodes"] == 1
+    assert all(code == 0 for code in summary["defender_exit_codes"].values())
+    (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
+    assert first_difference(ref.record.tick_digests, rec["tick_digests"]) is None
+    assert rec["record_digest"] == ref.record.digest()
+    run = json.loads((tmp_path / run_id / "run.json").read_text())
+    assert run["zenoh"]["mode"] == "client"  # every process opened its session as a client
+    log = (tmp_path / run_id / "logs" / "router.log").read_text()
+    assert "dpdp router: listening on ['tcp/127.0.0.1:" in log
+    # the router was one of the launcher's processes and was ended with them
+    pid = summary["router_pid"]
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
