@@ -89,10 +89,18 @@ class Inbox:
         asyncio.get_running_loop().call_later(delay_s, self.put, tag, item)
 
     async def get(self, timeout: float | None = None) -> tuple[str, Any]:
-        """The next item; ``TimeoutError`` after ``timeout`` s (None: wait forever)."""
+        """The next item; ``TimeoutError`` after ``timeout`` s without one (None: wait
+        forever), and at once when ``timeout`` <= 0 even with items queued (a deadline that
+        has passed stays passed, however busy the inbox: a flood cannot hold off a node's
+        timeouts). An item already queued is taken without a task or a timer."""
+        if timeout is not None and timeout <= 0:
+            raise TimeoutError
+        if not self.queue.empty():
+            return self.queue.get_nowait()[2]
         if timeout is None:
             return (await self.queue.get())[2]
-        return (await asyncio.wait_for(self.queue.get(), max(timeout, 0.0)))[2]
+        async with asyncio.timeout(timeout):
+            return (await self.queue.get())[2]
 
     def drain(self) -> list[tuple[str, Any]]:
         """Every item already queued, without waiting."""
