@@ -44,10 +44,10 @@ from .provenance import config_digest
 __all__ = ["TeamConfig", "ClockConfig", "RunConfig"]
 
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
-#: Default timeouts for big teams (wall s per defender): the join (0.71 s per defender
-#: measured for a team of 40 on 2 cores, 1.07 s for 100) and one lock-step episode (0.5 to
-#: 0.8 s per defender for the team of 40 on 40 segments, 0.9 s for 70 on 70; it grows
-#: faster than linearly), with a wide margin (benchmarks/bench_swarm.py).
+#: Default timeouts for big teams (wall s per defender): the join (0.18 to 0.21 s per
+#: defender measured for teams of 10 to 100 on 2 cores) and one lock-step episode (0.4 s
+#: per defender for 40 on 40 segments, 0.7 to 0.8 s for 100 on 100; it grows faster than
+#: linearly), with a wide margin (benchmarks/bench_swarm.py).
 JOIN_S_PER_DEFENDER = 1.5
 EPISODE_S_PER_DEFENDER = 4.0
 #: The default link lease per defender (ms, at least ``DEFAULT_LEASE_MS``): in round 0 a
