@@ -51,10 +51,11 @@ _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
 JOIN_S_PER_DEFENDER = 1.5
 EPISODE_S_PER_DEFENDER = 4.0
 #: The default link lease per defender (ms, at least ``DEFAULT_LEASE_MS``): in round 0 a
-#: team of 100 on 2 cores starves the sessions' keep-alive threads past a 1 s lease (every
-#: token went at once, 1 run) while 5 s held (3 runs); crash detection of a frozen process
-#: slows with it (0.75x the lease), a killed one is still seen in a few ms.
-LEASE_MS_PER_DEFENDER = 50
+#: team of 100 on 2 cores starves the sessions past a 1 s lease (every token went at once,
+#: 1 run), and once past 5 s (4 links went 5.5 s into the episode, 1 run of 4); 10 s is
+#: Zenoh's own default. A frozen process is seen after about 0.75x the lease; a killed one
+#: is still seen in a few ms (the kernel closes its sockets).
+LEASE_MS_PER_DEFENDER = 100
 _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 
 
@@ -216,8 +217,8 @@ class RunConfig:
     @property
     def lease_ms(self) -> int:
         """The link lease of the run's sessions: ``zenoh.lease_ms``, or by default
-        ``LEASE_MS_PER_DEFENDER`` per defender, at least ``DEFAULT_LEASE_MS`` (1 s up to 20
-        defenders, 5 s for 100)."""
+        ``LEASE_MS_PER_DEFENDER`` per defender, at least ``DEFAULT_LEASE_MS`` (1 s up to 10
+        defenders, 10 s for 100)."""
         return self.zenoh.lease_ms or max(DEFAULT_LEASE_MS, LEASE_MS_PER_DEFENDER * self.world.n_defenders)
 
     @property

@@ -32,7 +32,7 @@ def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_wi
     assert topology(3, "peer", ("tcp/127.0.0.1:7447",)) == "given"
 
 
-@pytest.mark.parametrize("n, lease", [(5, 1000), (20, 1000), (21, 1050), (40, 2000), (100, 5000)])
+@pytest.mark.parametrize("n, lease", [(5, 1000), (10, 1000), (11, 1100), (40, 4000), (100, 10000)])
 def test_the_default_lease_grows_with_the_team(n, lease):
     cfg = RunConfig(world=WorldParams(n_segments=max(36, n)).for_team(n))
     assert cfg.zenoh.lease_ms == 0 and cfg.lease_ms == lease
