@@ -1,0 +1,46 @@
+"""A team of 100 on 2 cores with ``dpdp swarm``'s default settings (slow: about 2 minutes
+for the swarm and half a minute for the in-process reference; ``pytest -m slow``).
+
+The launcher runs it in client mode through the router it starts (``topology``), with
+the lease, join and wall timeouts of a team of 100; the lock-step episode equals the
+in-process run of the same ``RunConfig``, digest for digest, and every process exits 0.
+A defender whose link went under the load and was readmitted changes the episode (it
+is then not the in-process one): that is reported, not failed, as a run of 4 with a
+5 s lease once did (README, benchmarks); since the 10 s lease, none of 5 runs lost one."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from agents.mlc_sefron import MLCSefron
+from experiments.artifacts import encoding_of
+from experiments.inprocess import run_episode
+
+from swarm_helpers import first_difference, unique_run_id
+
+pytestmark = pytest.mark.slow
+
+
+def test_a_team_of_100_completes_on_the_defaults_and_equals_the_inprocess_run(tiny_models, tmp_path):
+    from experiments import swarm
+    from experiments.cli import build_parser
+    from experiments.commands._flags import run_config_from_args
+
+    run_id = unique_run_id("hundred")
+    args = build_parser().parse_args(["swarm", "--run-id", run_id, "--model", tiny_models["partial"],
+                                      "--defenders", "100", "--segments", "100", "--seed", "7"])
+    cfg = run_config_from_args(args)
+    assert cfg.lease_ms == 10_000 and cfg.join_timeout_s == 150.0
+    summary = swarm.launch(cfg, tmp_path)
+    assert summary["topology"] == "router" and summary["episodes"] == 1
+    assert all(code == 0 for code in summary["defender_exit_codes"].values())
+    if summary["team"]["losses"]:
+        pytest.xfail(f"links lost under load (readmitted): {summary['team']['losses']}")
+    (sc,) = cfg.scenarios()
+    model = MLCSefron.load(tiny_models["partial"])
+    ref = run_episode(sc, model, cfg.episode_config(0), cfg.team.defender_settings(encoding_of(model)))
+    (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
+    assert first_difference(ref.record.tick_digests, rec["tick_digests"]) is None
+    assert rec["record_digest"] == ref.record.digest() and rec["success"] == ref.success
