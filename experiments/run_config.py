@@ -44,9 +44,9 @@ from .provenance import config_digest
 __all__ = ["TeamConfig", "ClockConfig", "RunConfig"]
 
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
-#: Default timeouts for big teams (wall s per defender): the join (0.18 to 0.21 s per
+#: Default timeouts for big teams (wall s per defender): the join (0.18 to 0.30 s per
 #: defender measured for teams of 10 to 100 on 2 cores) and one lock-step episode (0.4 s
-#: per defender for 40 on 40 segments, 0.7 to 0.8 s for 100 on 100; it grows faster than
+#: per defender for 40 on 40 segments, 0.6 to 0.8 s for 100 on 100; it grows faster than
 #: linearly), with a wide margin (benchmarks/bench_swarm.py).
 JOIN_S_PER_DEFENDER = 1.5
 EPISODE_S_PER_DEFENDER = 4.0

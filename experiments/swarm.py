@@ -83,7 +83,8 @@ class Proc:
 #: more busy defenders than cores the kernel shares the CPU by weight, and the processes
 #: everyone waits for (the router forwards every message of a client-mode run, the world
 #: paces the episode) then get about ten times a defender's share instead of 1/(N+2) of
-#: the machine: a team of 100 starved its router until links timed out (1 run).
+#: the machine (a team of 100 without it lost every link 12 s into its first round, 1 run;
+#: for 5 defenders it changes nothing measurable: 0.354 vs 0.358 s per episode, 6 pairs).
 DEFENDER_NICE = 10
 
 
@@ -142,7 +143,9 @@ START_WINDOW = 4 * (os.cpu_count() or 2)
 #: The largest team the launcher runs as a full peer mesh. Zenoh peers do not relay, so
 #: every one of the N(N-1)/2 links must form; a team of 100 in peer mode (4,950 links, 2
 #: cores) stalled in 3 of 3 runs waiting for messages that never came. Larger teams run
-#: in client mode through a router the launcher starts (routers relay; N links).
+#: in client mode through a router the launcher starts (routers relay; N links), which
+#: also measured faster from 10 defenders up (benchmarks/bench_swarm.py --client); the
+#: default team and the paper's team sizes stay a peer mesh without a router.
 MESH_MAX_DEFENDERS = 10
 
 
