@@ -268,6 +268,9 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         while world.popen.poll() is None:
             if time.monotonic() - t0 > wall_timeout:
                 raise SwarmError(f"wall timeout: the swarm did not finish within {wall_timeout} s")
+            if router is not None and router.popen.poll() is not None:
+                raise SwarmError(f"the router exited with code {router.popen.returncode} before the world ended; see "
+                                 f"{router.log_path}: {_tail(router.log_path)}")
             events, offset = _read_events(status, offset)
             for ev in events:
                 if ev["event"] == "joined" and joined_at is None:

@@ -72,3 +72,39 @@ def test_a_team_over_the_mesh_limit_runs_through_the_launchers_router(tiny_model
     pid = summary["router_pid"]
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
+
+
+def test_a_router_that_dies_ends_the_run_with_an_error_naming_it(tiny_models, tmp_path, monkeypatch):
+    import signal
+    import threading
+    import time
+
+    from experiments import swarm
+
+    started: dict[str, swarm.Proc] = {}
+    real_start = swarm.start_process
+
+    def recording_start(name, argv, log_dir, nice=0):
+        started[name] = p = real_start(name, argv, log_dir, nice)
+        return p
+
+    monkeypatch.setattr(swarm, "start_process", recording_start)
+    run_id = unique_run_id("router-dies")
+
+    def kill_router_once_joined():
+        status = tmp_path / run_id / "status.jsonl"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            if status.exists() and '"episode_start"' in status.read_text():
+                os.kill(started["router"].pid, signal.SIGKILL)
+                return
+            time.sleep(0.02)
+
+    killer = threading.Thread(target=kill_router_once_joined, daemon=True)
+    killer.start()
+    with pytest.raises(swarm.SwarmError, match="the router exited with code -9 before the world ended"):
+        swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "2", "--episodes", "200", "--mode",
+                  "client")
+    killer.join(5)
+    assert started["router"].popen.returncode == -9
+    assert all(p.popen.poll() is not None for p in started.values())  # every process ended
