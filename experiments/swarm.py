@@ -84,7 +84,8 @@ class Proc:
 #: everyone waits for (the router forwards every message of a client-mode run, the world
 #: paces the episode) then get about ten times a defender's share instead of 1/(N+2) of
 #: the machine (a team of 100 without it lost every link 12 s into its first round, 1 run;
-#: for 5 defenders it changes nothing measurable: 0.354 vs 0.358 s per episode, 6 pairs).
+#: for 5 defenders it changes nothing measurable: nice 0 vs 10, 0.370 vs 0.357 s per episode,
+#: 6 interleaved launches each, ``python benchmarks/bench_ab.py --nice 0 10``).
 DEFENDER_NICE = 10
 
 

@@ -1,0 +1,91 @@
+"""A/B of the 5-defender lock-step swarm episode, launches interleaved (these machines drift
+within minutes, so two variants are only comparable launch by launch).
+
+Two kinds of variants:
+
+- ``--revs A B``: two git revisions of this repository, each checked out in a temporary
+  worktree and run there with ``dpdp swarm`` (the same Python environment; a process
+  started in a worktree imports that worktree's code). Answers "did a change, or the
+  machine, move the figure?".
+- ``--nice A B``: this checkout with the defenders at two niceness values
+  (``experiments.swarm.DEFENDER_NICE``).
+
+Each launch plays ``--episodes`` episodes (seed 11, the shipped partial model); prints
+the median per-episode wall time of every launch and the median over launches.
+
+    python benchmarks/bench_ab.py --revs f5a842a HEAD --pairs 6
+    python benchmarks/bench_ab.py --nice 0 10 --pairs 6
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def _median_episode(summary_file: Path) -> float:
+    return statistics.median(json.loads(summary_file.read_text())["episode_wall_s"])
+
+
+def run_rev(tree: Path, out: Path, run_id: str, episodes: int) -> float:
+    subprocess.run([sys.executable, "-m", "experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
+                    "--quiet", "--out", str(out), "--run-id", run_id], cwd=str(tree), check=True,
+                   stdout=subprocess.DEVNULL)
+    return _median_episode(out / run_id / "summary.json")
+
+
+def run_nice(nice: int, out: Path, run_id: str, episodes: int) -> float:
+    from experiments import swarm
+    from experiments.cli import build_parser
+    from experiments.commands._flags import run_config_from_args
+
+    swarm.DEFENDER_NICE = nice
+    args = build_parser().parse_args(["swarm", "--episodes", str(episodes), "--seed", "11", "--run-id", run_id])
+    swarm.launch(run_config_from_args(args), out)
+    return _median_episode(out / run_id / "summary.json")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--revs", nargs=2, metavar=("A", "B"), help="two git revisions")
+    g.add_argument("--nice", nargs=2, type=int, metavar=("A", "B"), help="two defender niceness values")
+    ap.add_argument("--pairs", type=int, default=6, help="launches of each variant (default 6)")
+    ap.add_argument("--episodes", type=int, default=3, help="episodes per launch (default 3)")
+    args = ap.parse_args()
+    names = args.revs or [str(x) for x in args.nice]
+    walls: dict[str, list[float]] = {n: [] for n in names}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        trees = {}
+        try:
+            if args.revs:
+                for i, rev in enumerate(args.revs):
+                    trees[rev] = tmp / f"tree{i}"
+                    subprocess.run(["git", "-C", str(REPO), "worktree", "add", "-q", "--detach", str(trees[rev]), rev],
+                                   check=True)
+            for k in range(args.pairs):
+                for i, name in enumerate(names if k % 2 == 0 else names[::-1]):
+                    run_id = f"ab{k}-{names.index(name)}"
+                    w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes) if args.revs
+                         else run_nice(int(name), tmp / "runs", run_id, args.episodes))
+                    walls[name].append(w)
+        finally:
+            for tree in trees.values():
+                subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)], check=False)
+    what = "revision" if args.revs else "defender nice"
+    for name, xs in walls.items():
+        print(f"{what} {name}: median {statistics.median(xs):.3f} s per episode over {len(xs)} launches "
+              f"({', '.join(f'{x:.3f}' for x in xs)})")
+
+
+if __name__ == "__main__":
+    main()
