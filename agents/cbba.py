@@ -122,17 +122,17 @@ def make_message(state: AgentState) -> CBBAMessage:
     )
 
 
-def _beats(y_a, a, y_b, b):
+def _beats1(y_a: float, a: int, y_b: float, b: int) -> bool:
     """Bid (y_a by agent a) beats (y_b by agent b): larger by more than BID_EPS, or
-    within BID_EPS and a < b. Vectorised over numpy arrays."""
-    return (y_a > y_b + BID_EPS) | ((np.abs(y_a - y_b) <= BID_EPS) & (a < b))
+    within BID_EPS and a < b."""
+    return y_a > y_b + BID_EPS or (abs(y_a - y_b) <= BID_EPS and a < b)
 
 
-def _pick(bids: np.ndarray) -> int:
+def _pick(bids) -> int:
     """Index of the best bid; bids within BID_EPS of the best go to the first (lowest
     id, since candidates are sorted by id)."""
-    best = bids.max()
-    return int(np.flatnonzero(bids >= best - BID_EPS)[0])
+    best = max(bids)
+    return next(k for k, b in enumerate(bids) if b >= best - BID_EPS)
 
 
 def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: Score) -> AgentState:
@@ -152,43 +152,43 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
     limit = table.n if agent.max_bundle is None else agent.max_bundle
     if len(state.bundle) >= limit or not agent.allowed:
         return state
-    allowed_pos = table.positions(agent.allowed)
-    y, z = state.y.copy(), state.z.copy()
+    row = table.row
+    try:
+        allowed_pos = [row[t] for t in agent.allowed]
+        path_pos = [row[t] for t in state.path]
+    except KeyError as exc:
+        raise ValueError(f"unknown task id {exc.args[0]}") from None
+    y, z = state.y.tolist(), state.z.tolist()
     bundle, path = list(state.bundle), list(state.path)
-    path_pos = table.positions(path).tolist()
-    in_bundle = np.zeros(table.n, dtype=bool)
-    in_bundle[path_pos] = True
-    floor = float(np.min(y[path_pos])) if path_pos else math.inf
+    taken = set(path_pos)
+    floor = min(y[p] for p in path_pos) if path_pos else math.inf
     warp = score.warp_bids
     while len(bundle) < limit:
-        cand = allowed_pos[~in_bundle[allowed_pos]]
-        if cand.size == 0:
+        qualifying = []  # (raw, bid, row, insertion index), by task id
+        for pos in allowed_pos:
+            if pos in taken:
+                continue
+            raw, ins = score.best_insertion(agent, path_pos, table, pos)
+            if not math.isfinite(raw):
+                continue
+            bid = min(raw, floor) if warp else raw
+            if z[pos] == NO_WINNER or _beats1(bid, i, y[pos], z[pos]):
+                qualifying.append((raw, bid, pos, ins))
+        if not qualifying:
             break
-        raw, ins = score.best_insertions(agent, np.asarray(path_pos, dtype=np.int64), table, cand)
-        bid = np.minimum(raw, floor) if warp else raw
-        zc = z[cand]
-        qualifies = np.isfinite(raw) & ((zc == NO_WINNER) | _beats(bid, i, y[cand], zc))
-        sel = np.flatnonzero(qualifies)
-        if sel.size == 0:
-            break
-        k = sel[_pick(raw[sel])]
-        pos = int(cand[k])
+        _, bid, pos, ins = qualifying[_pick([q[0] for q in qualifying])]
         tid = table.key[pos]
         bundle.append(tid)
-        path.insert(int(ins[k]), tid)
-        path_pos.insert(int(ins[k]), pos)
-        y[pos], z[pos] = bid[k], i
-        in_bundle[pos] = True
-        floor = min(floor, float(bid[k]))
-    return AgentState(i, state.task_ids, state.agent_ids, _readonly(y), _readonly(z), state.s, tuple(bundle), tuple(path))
+        path.insert(ins, tid)
+        path_pos.insert(ins, pos)
+        y[pos], z[pos] = bid, i
+        taken.add(pos)
+        floor = min(floor, bid)
+    return AgentState(i, state.task_ids, state.agent_ids, _readonly(np.array(y, dtype=np.float64)),
+                      _readonly(np.array(z, dtype=np.int64)), state.s, tuple(bundle), tuple(path))
 
 
 _LEAVE, _UPDATE, _RESET = 0, 1, 2
-
-
-def _beats1(y_a: float, a: int, y_b: float, b: int) -> bool:
-    """Scalar ``_beats``."""
-    return y_a > y_b + BID_EPS or (abs(y_a - y_b) <= BID_EPS and a < b)
 
 
 def _table_action(i, k, y_kj, z_kj, y_ij, z_ij, s_k, s_i, pos) -> int:
@@ -220,7 +220,7 @@ def _table_action(i, k, y_kj, z_kj, y_ij, z_ij, s_k, s_i, pos) -> int:
     none        | none          | leave
 
     Anything not listed: leave. update: (y_ij, z_ij) = (y_kj, z_kj); reset:
-    (y_ij, z_ij) = (0, none). "beats" compares (bid, bidder id) as ``_beats``.
+    (y_ij, z_ij) = (0, none). "beats" compares (bid, bidder id) as ``_beats1``.
     """
     if z_kj == k:  # sender thinks it wins
         if z_ij == i:

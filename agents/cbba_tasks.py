@@ -35,11 +35,12 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
 
-from protocol.geometry import arc_between, arc_from_angle, leg_feasible, segment_centre
+from protocol.geometry import arc_between1, arc_from_angle, arc_from_angle1, leg_feasible1, segment_centre
 
 __all__ = [
     "NO_BID",
@@ -50,7 +51,7 @@ __all__ = [
     "Score",
     "PriorityScore",
     "PaperCostScore",
-    "time_order_insertion",
+    "insertion",
 ]
 
 NO_BID: float = -math.inf
@@ -115,8 +116,17 @@ class AgentSpec:
     def first_leg(self, segments, n_segments: int) -> np.ndarray:
         """Distance (rad) from the start angle (default: the start segment's centre) to the
         centre of each of ``segments`` (``protocol.geometry.arc_from_angle``, as the world)."""
-        start = segment_centre(self.start_segment, n_segments) if self.start_angle is None else self.start_angle
-        return arc_from_angle(start, segments, n_segments)
+        return arc_from_angle(self.start(n_segments), segments, n_segments)
+
+    def first_leg1(self, segment: int, n_segments: int) -> float:
+        """``first_leg`` of one segment (int), as a float."""
+        return arc_from_angle1(self.start(n_segments), segment, n_segments)
+
+    def start(self, n_segments: int) -> float:
+        """Where the first leg starts (rad): ``start_angle``, or the start segment's centre."""
+        if self.start_angle is None:
+            return float(segment_centre(self.start_segment, n_segments))
+        return float(self.start_angle)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -134,6 +144,16 @@ class TaskTable:
     segments: np.ndarray
     times: np.ndarray
     key: tuple[int, ...]
+
+    @cached_property
+    def row(self) -> dict[int, int]:
+        """Row of each task id."""
+        return {t: p for p, t in enumerate(self.key)}
+
+    @cached_property
+    def rows(self) -> tuple[tuple[int, int, float], ...]:
+        """(task id, segment, arrival time) of each row, as plain Python numbers."""
+        return tuple(zip(self.key, self.segments.tolist(), self.times.tolist()))
 
     @classmethod
     def from_tasks(cls, tasks: Sequence[Task]) -> TaskTable:
@@ -162,37 +182,34 @@ class TaskTable:
 # --------------------------------------------------------------------------- scores
 
 
-def time_order_insertion(
-    agent: AgentSpec, path_pos: np.ndarray, table: TaskTable, cand_pos: np.ndarray, n_segments: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Insert each candidate into a time-ordered path at its arrival-time position.
+def insertion(agent: AgentSpec, path_pos: Sequence[int], table: TaskTable, cand: int,
+              n_segments: int) -> tuple[bool, int, int]:
+    """Insert candidate row ``cand`` into a time-ordered path at its arrival-time position.
 
-    ``path_pos``/``cand_pos`` are rows of ``table``; the path must already be feasible.
-    Returns (feasible bool, insertion index int, previous segment S'_i int), one per
-    candidate. The index is the number of path tasks ordered before the candidate by
-    (arrival_time, task_id); feasible means both the leg into the candidate and the
-    leg out of it to the next path task satisfy arc/speed <= time difference.
+    ``path_pos`` are rows of ``table`` (the path, already feasible). Returns (feasible,
+    insertion index, previous segment S'_i). The index is the number of path tasks ordered
+    before the candidate by (arrival_time, task_id); feasible means both the leg into the
+    candidate (from the previous task's segment, or the start angle at t = 0) and the leg
+    out of it to the next path task satisfy arc / speed <= time difference
+    (``protocol.geometry.leg_feasible1``).
     """
-    path_pos = np.asarray(path_pos, dtype=np.int64)
-    cand_pos = np.asarray(cand_pos, dtype=np.int64)
-    n_path = path_pos.shape[0]
-    pt, ps = table.times[path_pos], table.segments[path_pos]
-    ct, cs = table.times[cand_pos], table.segments[cand_pos]
-    idx = np.searchsorted(pt, ct, side="left")
-    ties = np.flatnonzero(np.searchsorted(pt, ct, side="right") > idx)
-    if ties.size:  # equal arrival times: order by task id
-        pid, cid = table.ids[path_pos], table.ids[cand_pos]
-        for c in ties.tolist():
-            idx[c] += int(np.count_nonzero((pt == ct[c]) & (pid < cid[c])))
-    prev_seg = np.concatenate(([agent.start_segment], ps)).astype(np.int64)[idx]
-    prev_t = np.concatenate(([0.0], pt))[idx]
-    d_in = np.where(idx == 0, agent.first_leg(cs, n_segments), arc_between(prev_seg, cs, n_segments))
-    in_ok = leg_feasible(d_in, agent.speed, ct - prev_t)
-    if n_path == 0:
-        return in_ok, idx, prev_seg
-    nxt = np.minimum(idx, n_path - 1)
-    out_ok = leg_feasible(arc_between(cs, ps[nxt], n_segments), agent.speed, pt[nxt] - ct)
-    return in_ok & ((idx >= n_path) | out_ok), idx, prev_seg
+    rows = table.rows
+    cid, cs, ct = rows[cand]
+    idx = 0
+    for p in path_pos:
+        pid, _, pt = rows[p]
+        if pt < ct or (pt == ct and pid < cid):
+            idx += 1
+    if idx == 0:
+        prev_seg = agent.start_segment
+        ok = leg_feasible1(agent.first_leg1(cs, n_segments), agent.speed, ct)
+    else:
+        _, prev_seg, prev_t = rows[path_pos[idx - 1]]
+        ok = leg_feasible1(arc_between1(prev_seg, cs, n_segments), agent.speed, ct - prev_t)
+    if ok and idx < len(path_pos):
+        _, ns, nt = rows[path_pos[idx]]
+        ok = leg_feasible1(arc_between1(cs, ns, n_segments), agent.speed, nt - ct)
+    return ok, idx, prev_seg
 
 
 class Score(ABC):
@@ -205,12 +222,21 @@ class Score(ABC):
     warp_bids: bool = False
 
     @abstractmethod
+    def best_insertion(self, agent: AgentSpec, path_pos: Sequence[int], table: TaskTable,
+                       cand: int) -> tuple[float, int]:
+        """Best marginal score (``NO_BID`` if no feasible insertion) of candidate row
+        ``cand`` of ``table`` and its insertion index into the path, given the agent's
+        current path (rows ``path_pos``, a list of ints)."""
+
     def best_insertions(
         self, agent: AgentSpec, path_pos: np.ndarray, table: TaskTable, cand_pos: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Best marginal score (float64, ``NO_BID`` if no feasible insertion) and its
-        insertion index into the path (int64), for every candidate row ``cand_pos``
-        of ``table``, given the agent's current path (rows ``path_pos``)."""
+        """``best_insertion`` of every candidate row ``cand_pos``: scores (float64) and
+        insertion indices (int64)."""
+        path = [int(p) for p in np.asarray(path_pos).reshape(-1)]
+        best = [self.best_insertion(agent, path, table, int(c)) for c in np.asarray(cand_pos).reshape(-1)]
+        return (np.array([b for b, _ in best], dtype=np.float64).reshape(-1),
+                np.array([i for _, i in best], dtype=np.int64).reshape(-1))
 
 
 @dataclass(frozen=True)
@@ -244,15 +270,17 @@ class PriorityScore(Score):
                 if not (math.isfinite(v) and v >= 0):
                     raise ValueError(f"confidence[{agent_id}][{task_id}]={v!r} must be finite and >= 0")
 
-    def best_insertions(self, agent, path_pos, table, cand_pos):
-        ok, idx, _ = time_order_insertion(agent, path_pos, table, cand_pos, self.n_segments)
-        value = self.reward - agent.first_leg(table.segments[cand_pos], self.n_segments)
+    def best_insertion(self, agent, path_pos, table, cand):
+        ok, idx, _ = insertion(agent, path_pos, table, cand, self.n_segments)
+        if not ok:
+            return NO_BID, idx
+        tid, seg, t = table.rows[cand]
+        value = self.reward - agent.first_leg1(seg, self.n_segments)
         if self.urgency:
-            value = value - self.urgency * table.times[cand_pos]
+            value = value - self.urgency * t
         if self.bonus:
-            conf = self.confidence.get(agent.agent_id, {})
-            value = value + self.bonus * np.array([conf.get(int(t), 0.0) for t in table.ids[cand_pos]])
-        return np.where(ok, value, NO_BID), idx
+            value = value + self.bonus * self.confidence.get(agent.agent_id, {}).get(tid, 0.0)
+        return value, idx
 
 
 @dataclass(frozen=True)
@@ -282,12 +310,13 @@ class PaperCostScore(Score):
                 if not (math.isfinite(v) and v >= 0):
                     raise ValueError(f"l_eff[{agent_id}][{task_id}]={v!r} must be finite and >= 0")
 
-    def best_insertions(self, agent, path_pos, table, cand_pos):
-        ok, idx, prev_seg = time_order_insertion(agent, path_pos, table, cand_pos, self.n_segments)
-        weights = self.l_eff.get(agent.agent_id, {})
+    def best_insertion(self, agent, path_pos, table, cand):
+        ok, idx, prev_seg = insertion(agent, path_pos, table, cand, self.n_segments)
+        tid, seg, _ = table.rows[cand]
         try:
-            lw = np.array([weights[int(t)] for t in table.ids[cand_pos]], dtype=np.float64)
-        except KeyError as exc:
-            raise KeyError(f"no l_eff for agent {agent.agent_id}, task {exc.args[0]}") from None
-        cost = lw * arc_between(prev_seg, table.segments[cand_pos], self.n_segments)
-        return np.where(ok, self.base - cost, NO_BID), idx
+            lw = float(self.l_eff.get(agent.agent_id, {})[tid])
+        except KeyError:
+            raise KeyError(f"no l_eff for agent {agent.agent_id}, task {tid}") from None
+        if not ok:
+            return NO_BID, idx
+        return self.base - lw * arc_between1(prev_seg, seg, self.n_segments), idx

@@ -18,7 +18,10 @@ Conventions (the paper, section "Spike-based representation for d-PDP"):
   (paper, eqs. c^f_ij and c^s_kj). ``leg_feasible`` is the one definition, used by the
   world's motion controller, the solvers and every defender's CBBA.
 
-Everything here is pure and vectorised over numpy arrays.
+Everything here is pure and vectorised over numpy arrays; ``arc_between1``,
+``arc_from_angle1`` and ``leg_feasible1`` are the same rules on plain Python numbers, bit
+for bit (for the hot loops of CBBA; tests/protocol/test_geometry.py checks them against
+the vectorised forms).
 """
 
 from __future__ import annotations
@@ -45,6 +48,9 @@ __all__ = [
     "zone_segments",
     "segment_zone",
     "wrap_angle",
+    "arc_between1",
+    "arc_from_angle1",
+    "leg_feasible1",
 ]
 
 
@@ -141,3 +147,28 @@ def segment_zone(observer_segment: int, segment, m: int, n_segments: int):
     """Zone (0-based) in which ``observer_segment``'s defender sees ``segment``; -1 if unseen."""
     off = np.mod(np.asarray(segment, dtype=np.int64) - observer_segment + central_zone(m), n_segments)
     return np.where(off < m, off, -1)
+
+
+# --------------------------------------------------------------------------- scalar forms
+# The rules above on one plain Python number each (int segments, float angles and
+# times): the same operations in the same order, so the same floats as the vectorised
+# forms (float ``%`` and ``np.mod`` are both fmod with the divisor's sign).
+
+_TWO_PI = 2.0 * math.pi
+
+
+def arc_between1(a: int, b: int, n_segments: int) -> float:
+    """``arc_between`` of two segments (ints)."""
+    d = (b - a) % n_segments
+    return min(d, n_segments - d) * (_TWO_PI / n_segments)
+
+
+def arc_from_angle1(angle: float, segment: int, n_segments: int) -> float:
+    """``arc_from_angle`` of one angle (float, rad) and one segment (int)."""
+    d = ((segment + 0.5) * (_TWO_PI / n_segments) - angle) % _TWO_PI
+    return min(d, _TWO_PI - d)
+
+
+def leg_feasible1(distance: float, speed: float, budget: float) -> bool:
+    """``leg_feasible`` of one leg."""
+    return distance / speed <= budget + FEASIBILITY_TOL

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from protocol.geometry import (arc_between, central_zone, segment_centre, segment_gap, segment_of_angle,
-                               segment_zone, zone_segments)
+from protocol.geometry import (arc_between, arc_between1, arc_from_angle, arc_from_angle1, central_zone, leg_feasible,
+                               leg_feasible1, segment_centre, segment_gap, segment_of_angle, segment_zone, zone_segments)
 
 W = 2 * math.pi / 36
 
@@ -55,3 +55,21 @@ def test_zone_segments_full_covers_every_segment_once():
         assert sorted(segs) == list(range(36))
         assert segs[18] == c
         assert np.all(segment_zone(c, segs, 36, 36) == np.arange(36))
+
+
+@pytest.mark.parametrize("n", [15, 36, 100])
+def test_scalar_forms_are_the_vectorised_rules_bit_for_bit(n):
+    """arc_between1 / arc_from_angle1 / leg_feasible1 (CBBA's hot loop) give exactly the
+    floats and verdicts of the vectorised forms, over many random inputs (angles of any
+    winding, legs on the tolerance's edge)."""
+    rng = np.random.default_rng(n)
+    a, b = rng.integers(0, n, 4000), rng.integers(0, n, 4000)
+    angles = np.concatenate([rng.uniform(-20, 20, 2000), segment_centre(rng.integers(0, n, 2000), n)])
+    vec = arc_between(a, b, n)
+    assert [arc_between1(int(x), int(y), n) for x, y in zip(a, b)] == vec.tolist()
+    vec = arc_from_angle(angles, b, n)
+    assert [arc_from_angle1(float(x), int(y), n) for x, y in zip(angles, b)] == vec.tolist()
+    d, speed = vec, rng.uniform(0.1, 3.0, 4000)
+    budget = np.where(rng.random(4000) < 0.5, d / speed, rng.uniform(0, 3, 4000))  # half exactly on the edge
+    assert [leg_feasible1(float(x), float(v), float(t)) for x, v, t in zip(d, speed, budget)] == \
+        leg_feasible(d, speed, budget).tolist()
