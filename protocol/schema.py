@@ -46,6 +46,7 @@ _INT_MIN = -(2**63)
 _INT_MAX = 2**64 - 1
 _DEFAULT_MAX_STR = 1024
 _MAX_SEQ = 1_000_000
+_JUST_INT, _JUST_FLOAT = frozenset({int}), frozenset({float})
 
 
 @dataclass(frozen=True)
@@ -214,7 +215,7 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         lo, hi = _int_range(bounds)
 
         def many_ints(seq):  # the common case at once; None: check item by item (for the error)
-            if all(type(x) is int for x in seq) and (not seq or (lo <= min(seq) and max(seq) <= hi)):
+            if not seq or (set(map(type, seq)) == _JUST_INT and lo <= min(seq) and max(seq) <= hi):
                 return tuple(seq)
             return None
         check_int.many = many_ints
@@ -234,10 +235,12 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         special = bounds is not None and (bounds.allow_nan or bounds.allow_inf)
 
         def many_floats(seq):  # all floats, finite, within bounds; None: check item by item
-            if (special or not all(type(x) is float for x in seq) or not all(map(math.isfinite, seq))
-                    or (seq and not (lo(min(seq)) and hi(max(seq))))):
+            if special:
                 return None
-            return tuple(seq)
+            if not seq or (set(map(type, seq)) == _JUST_FLOAT and all(map(math.isfinite, seq))
+                           and lo(min(seq)) and hi(max(seq))):
+                return tuple(seq)
+            return None
         check_float.many = many_floats
         return check_float
     if tp is str:
@@ -311,6 +314,17 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
             if len(seq) != len(items):
                 _fail(path, f"expected {len(items)} items, got {len(seq)}")
             return tuple([fn(x, f"{path}[{i}]") for i, (fn, x) in enumerate(zip(items, seq))])
+        columns = [getattr(fn, "many", None) for fn in items]
+        if all(c is not None for c in columns):
+            k = len(items)
+
+            def many_fixed(seq):  # lists / tuples of k items, each column at once; None: check one by one
+                if not all((type(x) is list or type(x) is tuple) and len(x) == k for x in seq):
+                    return None
+                if seq and any(c(col) is None for c, col in zip(columns, zip(*seq))):
+                    return None
+                return tuple([tuple(x) for x in seq])
+            check_fixed.many = many_fixed
         return check_fixed
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         cls = tp
