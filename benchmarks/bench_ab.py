@@ -11,7 +11,9 @@ Two kinds of variants:
   (``experiments.swarm.DEFENDER_NICE``).
 
 Each launch plays ``--episodes`` episodes (seed 11, the shipped partial model); prints
-the median per-episode wall time of every launch and the median over launches.
+the median per-episode wall time of every launch and the median over launches, and the
+mean wall time of one CBBA round (the world's ``round_wall_s``; rounds >= 1, and round 0,
+which also holds the observation exchange) over all launches of a variant.
 
     python benchmarks/bench_ab.py --revs f5a842a HEAD --pairs 6
     python benchmarks/bench_ab.py --nice 0 10 --pairs 6
@@ -33,6 +35,15 @@ sys.path.insert(0, str(REPO))
 
 def _median_episode(summary_file: Path) -> float:
     return statistics.median(json.loads(summary_file.read_text())["episode_wall_s"])
+
+
+def _round_walls(run_dir: Path) -> tuple[list[float], list[float]]:
+    """Wall s of every CBBA round of a run's episodes: (rounds >= 1, rounds 0)."""
+    later, first = [], []
+    for f in sorted(run_dir.glob("episode_*.json")):
+        for _tick, r, w in json.loads(f.read_text())["round_wall_s"]:
+            (later if r >= 1 else first).append(w)
+    return later, first
 
 
 def run_rev(tree: Path, out: Path, run_id: str, episodes: int) -> float:
@@ -63,6 +74,7 @@ def main() -> None:
     args = ap.parse_args()
     names = args.revs or [str(x) for x in args.nice]
     walls: dict[str, list[float]] = {n: [] for n in names}
+    rounds: dict[str, tuple[list[float], list[float]]] = {n: ([], []) for n in names}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         trees = {}
@@ -78,13 +90,18 @@ def main() -> None:
                     w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes) if args.revs
                          else run_nice(int(name), tmp / "runs", run_id, args.episodes))
                     walls[name].append(w)
+                    later, first = _round_walls(tmp / "runs" / run_id)
+                    rounds[name][0].extend(later)
+                    rounds[name][1].extend(first)
         finally:
             for tree in trees.values():
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)], check=False)
     what = "revision" if args.revs else "defender nice"
     for name, xs in walls.items():
+        later, first = rounds[name]
         print(f"{what} {name}: median {statistics.median(xs):.3f} s per episode over {len(xs)} launches "
-              f"({', '.join(f'{x:.3f}' for x in xs)})")
+              f"({', '.join(f'{x:.3f}' for x in xs)}); one CBBA round {1000 * statistics.mean(later):.2f} ms "
+              f"(mean, n = {len(later)}), round 0 {1000 * statistics.mean(first):.2f} ms (n = {len(first)})")
 
 
 if __name__ == "__main__":
