@@ -4,8 +4,8 @@
 its observation mode), writes ``run.json`` (the config) under ``<out>/<run_id>/``, then
 starts one world process (``dpdp world --config run.json``) and N defender processes
 (``dpdp defender --config run.json --id i``), each with ``subprocess.Popen([sys.executable,
-...], start_new_session=True)``, multicast scouting off, connected in one of three
-topologies (``topology``):
+...], process_group=0)`` (``start_process``), multicast scouting off, connected in one of
+three topologies (``topology``):
 
 - ``mesh`` (peer mode, teams up to ``MESH_MAX_DEFENDERS``): the world listens on a free
   ``tcp/127.0.0.1:<port>``, every defender listens on ``tcp/127.0.0.1:0`` and connects to
@@ -90,14 +90,21 @@ DEFENDER_NICE = 10
 
 
 def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0) -> Proc:
-    """Start ``python <argv>`` in its own session, output to ``log_dir/<name>.log``, ``nice``
-    steps below the launcher's priority (set before the child starts any thread: the
-    interpreter is still importing when ``Popen`` returns, and threads inherit it)."""
+    """Start ``python <argv>`` in its own process group, output to ``log_dir/<name>.log``,
+    ``nice`` steps below the launcher's priority (set before the child starts any thread:
+    the interpreter is still importing when ``Popen`` returns, and threads inherit it).
+
+    Its own process group: a terminal's Ctrl-C reaches the launcher only, which ends the
+    rest by pid. The launcher's session, not a new one: Linux with autogroup scheduling
+    (``/proc/sys/kernel/sched_autogroup_enabled``, on here) makes every session one
+    scheduling group that shares the CPU equally with the others, and niceness then
+    counts only inside it, so with a session each the defenders' niceness did nothing
+    and a run of 5 was slower (``python benchmarks/bench_ab.py --revs``)."""
     log_path = log_dir / f"{name}.log"
     with open(log_path, "ab") as log:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         popen = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 cwd=str(REPO), env=env, start_new_session=True)
+                                 cwd=str(REPO), env=env, process_group=0)
     if nice:
         try:
             os.setpriority(os.PRIO_PROCESS, popen.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
