@@ -167,7 +167,7 @@ async def _ping(n: int, prefix: str) -> list[float]:
         pongs = await bus.subscribe(f"{prefix}/pong")
         live = await bus.liveliness_events(f"{prefix}/alive/*")
         child = subprocess.Popen([sys.executable, __file__, "--echo", ep, prefix], cwd=str(REPO),
-                                 stdin=subprocess.DEVNULL, start_new_session=True)
+                                 stdin=subprocess.DEVNULL, process_group=0)
         try:
             await asyncio.wait_for(live.get(), 30)
             payload = bytes(213)  # about the size of a Bids message
@@ -251,7 +251,7 @@ async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
         done = await bus.subscribe(f"{prefix}/done/*")
         live = await bus.liveliness_events(f"{prefix}/alive/*")
         kids = [subprocess.Popen([sys.executable, __file__, "--mesh-node", ep, prefix, str(i), str(n)],
-                                 cwd=str(REPO), stdin=subprocess.DEVNULL, start_new_session=True) for i in range(n)]
+                                 cwd=str(REPO), stdin=subprocess.DEVNULL, process_group=0) for i in range(n)]
         try:
             seen: set[str] = set()
             while len(seen) < n:

@@ -83,9 +83,11 @@ class Proc:
 #: more busy defenders than cores the kernel shares the CPU by weight, and the processes
 #: everyone waits for (the router forwards every message of a client-mode run, the world
 #: paces the episode) then get about ten times a defender's share instead of 1/(N+2) of
-#: the machine (a team of 100 without it lost every link 12 s into its first round, 1 run;
-#: for 5 defenders it changes nothing measurable: nice 0 vs 10, 0.370 vs 0.357 s per episode,
-#: 6 interleaved launches each, ``python benchmarks/bench_ab.py --nice 0 10``).
+#: the machine. For 5 defenders: nice 0 vs 10, 0.347 vs 0.309 s per episode (medians of 8
+#: interleaved launches; the mean CBBA round 4.87 vs 5.41 ms, round 0 23.6 vs 21.0 ms;
+#: ``python benchmarks/bench_ab.py --nice 0 10 --pairs 8``). (Until the launcher kept its
+#: children in its own session, ``start_process``, the niceness had no effect between
+#: processes.)
 DEFENDER_NICE = 10
 
 
