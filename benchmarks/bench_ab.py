@@ -10,7 +10,8 @@ Two kinds of variants:
 - ``--nice A B``: this checkout with the defenders at two niceness values
   (``experiments.swarm.DEFENDER_NICE``).
 
-Each launch plays ``--episodes`` episodes (seed 11, the shipped partial model); prints
+Each launch plays ``--episodes`` episodes of ``--defenders`` defenders (default 5; seed 11, the
+shipped partial model); prints
 the median per-episode wall time of every launch and the median over launches, and the
 mean wall time of one CBBA round (the world's ``round_wall_s``; rounds >= 1, and round 0,
 which also holds the observation exchange) over all launches of a variant.
@@ -46,20 +47,22 @@ def _round_walls(run_dir: Path) -> tuple[list[float], list[float]]:
     return later, first
 
 
-def run_rev(tree: Path, out: Path, run_id: str, episodes: int) -> float:
+def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int) -> float:
     subprocess.run([sys.executable, "-m", "experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
+                    "--defenders", str(defenders),
                     "--quiet", "--out", str(out), "--run-id", run_id], cwd=str(tree), check=True,
                    stdout=subprocess.DEVNULL)
     return _median_episode(out / run_id / "summary.json")
 
 
-def run_nice(nice: int, out: Path, run_id: str, episodes: int) -> float:
+def run_nice(nice: int, out: Path, run_id: str, episodes: int, defenders: int) -> float:
     from experiments import swarm
     from experiments.cli import build_parser
     from experiments.commands._flags import run_config_from_args
 
     swarm.DEFENDER_NICE = nice
-    args = build_parser().parse_args(["swarm", "--episodes", str(episodes), "--seed", "11", "--run-id", run_id])
+    args = build_parser().parse_args(["swarm", "--episodes", str(episodes), "--seed", "11", "--defenders", str(defenders),
+                                          "--run-id", run_id])
     swarm.launch(run_config_from_args(args), out)
     return _median_episode(out / run_id / "summary.json")
 
@@ -71,6 +74,7 @@ def main() -> None:
     g.add_argument("--nice", nargs=2, type=int, metavar=("A", "B"), help="two defender niceness values")
     ap.add_argument("--pairs", type=int, default=6, help="launches of each variant (default 6)")
     ap.add_argument("--episodes", type=int, default=3, help="episodes per launch (default 3)")
+    ap.add_argument("--defenders", type=int, default=5, help="team size (default 5; up to 36 on the default circle)")
     args = ap.parse_args()
     names = args.revs or [str(x) for x in args.nice]
     walls: dict[str, list[float]] = {n: [] for n in names}
@@ -87,8 +91,8 @@ def main() -> None:
             for k in range(args.pairs):
                 for i, name in enumerate(names if k % 2 == 0 else names[::-1]):
                     run_id = f"ab{k}-{names.index(name)}"
-                    w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes) if args.revs
-                         else run_nice(int(name), tmp / "runs", run_id, args.episodes))
+                    w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders) if args.revs
+                         else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
                     walls[name].append(w)
                     later, first = _round_walls(tmp / "runs" / run_id)
                     rounds[name][0].extend(later)
