@@ -50,7 +50,7 @@ def _round_walls(run_dir: Path) -> tuple[list[float], list[float]]:
 def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int) -> float:
     subprocess.run([sys.executable, "-m", "experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
                     "--defenders", str(defenders),
-                    "--quiet", "--out", str(out), "--run-id", run_id], cwd=str(tree), check=True,
+                    "--segments", str(max(36, defenders)), "--quiet", "--out", str(out), "--run-id", run_id], cwd=str(tree), check=True,
                    stdout=subprocess.DEVNULL)
     return _median_episode(out / run_id / "summary.json")
 
@@ -62,7 +62,7 @@ def run_nice(nice: int, out: Path, run_id: str, episodes: int, defenders: int) -
 
     swarm.DEFENDER_NICE = nice
     args = build_parser().parse_args(["swarm", "--episodes", str(episodes), "--seed", "11", "--defenders", str(defenders),
-                                          "--run-id", run_id])
+                                          "--segments", str(max(36, defenders)), "--run-id", run_id])
     swarm.launch(run_config_from_args(args), out)
     return _median_episode(out / run_id / "summary.json")
 
@@ -74,7 +74,7 @@ def main() -> None:
     g.add_argument("--nice", nargs=2, type=int, metavar=("A", "B"), help="two defender niceness values")
     ap.add_argument("--pairs", type=int, default=6, help="launches of each variant (default 6)")
     ap.add_argument("--episodes", type=int, default=3, help="episodes per launch (default 3)")
-    ap.add_argument("--defenders", type=int, default=5, help="team size (default 5; up to 36 on the default circle)")
+    ap.add_argument("--defenders", type=int, default=5, help="team size (default 5; over 36 on a circle of as many segments)")
     args = ap.parse_args()
     names = args.revs or [str(x) for x in args.nice]
     walls: dict[str, list[float]] = {n: [] for n in names}

@@ -79,16 +79,15 @@ class Proc:
         return self.popen.pid
 
 
-#: Niceness of the defender processes; the world and the router keep the launcher's. With
-#: more busy defenders than cores the kernel shares the CPU by weight, and the processes
-#: everyone waits for (the router forwards every message of a client-mode run, the world
-#: paces the episode) then get about ten times a defender's share instead of 1/(N+2) of
-#: the machine. For 5 defenders: nice 0 vs 10, 0.347 vs 0.309 s per episode (medians of 8
-#: interleaved launches; the mean CBBA round 4.87 vs 5.41 ms, round 0 23.6 vs 21.0 ms;
-#: ``python benchmarks/bench_ab.py --nice 0 10 --pairs 8``). (Until the launcher kept its
-#: children in its own session, ``start_process``, the niceness had no effect between
-#: processes.)
-DEFENDER_NICE = 10
+#: Niceness of the defender processes relative to the launcher (the world and the router
+#: keep its priority). 0: measured, a lower priority for the defenders does not pay. A team
+#: of 5, nice 0 vs 10: 0.266 vs 0.269 s per episode (medians of 8 interleaved launches),
+#: the mean CBBA round 3.62 vs 4.30 ms (``python benchmarks/bench_ab.py --nice 0 10
+#: --pairs 8``); a team of 100 (seed 11, one launch each): 72.5 vs 85.6 s per episode, the
+#: mean round 0.95 vs 1.22 s (``python benchmarks/bench_ab.py --nice 0 10 --pairs 1
+#: --defenders 100``; another pair by hand, 72.4 vs 93.8 s): the world and
+#: the router, preferred, preempt a defender at every message instead of serving a batch.
+DEFENDER_NICE = 0
 
 
 def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0) -> Proc:

@@ -14,12 +14,26 @@ from agents.mlc_sefron import MLCSefron
 from experiments.artifacts import encoding_of
 from experiments.inprocess import run_episode
 from experiments.run_config import RunConfig
-from experiments.swarm import MESH_MAX_DEFENDERS, topology
+from experiments.swarm import DEFENDER_NICE, MESH_MAX_DEFENDERS, start_process, stop_processes, topology
 from protocol.errors import ConfigError
 from protocol.transport import ZenohConfig
 from worldsim.params import WorldParams
 
 from swarm_helpers import first_difference, swarm_run, unique_run_id
+
+
+def test_a_started_process_has_its_own_group_in_the_launchers_session(tmp_path):
+    """Own process group: a terminal's Ctrl-C reaches the launcher only. The launcher's
+    session: one scheduling group under Linux autogroup (a session each made each process
+    its own CPU group). Started at the niceness asked for, and ended by pid."""
+    p = start_process("sleeper", ["-c", "import time; time.sleep(30)"], tmp_path, nice=DEFENDER_NICE + 1)
+    try:
+        assert os.getsid(p.pid) == os.getsid(0)
+        assert os.getpgid(p.pid) == p.pid != os.getpgid(0)
+        assert os.getpriority(os.PRIO_PROCESS, p.pid) == os.getpriority(os.PRIO_PROCESS, 0) + DEFENDER_NICE + 1
+    finally:
+        stop_processes([p])
+    assert p.popen.poll() is not None
 
 
 def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_win():
