@@ -85,8 +85,8 @@ class Proc:
 #: the mean CBBA round 3.62 vs 4.30 ms (``python benchmarks/bench_ab.py --nice 0 10
 #: --pairs 8``); a team of 100 (seed 11, one launch each): 72.5 vs 85.6 s per episode, the
 #: mean round 0.95 vs 1.22 s (``python benchmarks/bench_ab.py --nice 0 10 --pairs 1
-#: --defenders 100``; another pair by hand, 72.4 vs 93.8 s): the world and
-#: the router, preferred, preempt a defender at every message instead of serving a batch.
+#: --defenders 100``). Our reading, not measured: a preferred world and router preempt a
+#: defender at every message instead of serving a batch.
 DEFENDER_NICE = 0
 
 
