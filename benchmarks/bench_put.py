@@ -7,9 +7,9 @@ either back to back or with a pause between puts (as a defender does: one or two
 per CBBA round, milliseconds apart), and prints the median and p90 time the call took,
 and how many of the puts every subscriber received.
 
-A put with the link idle wakes Zenoh's transmit thread, which then writes to every
-subscriber's socket; on two cores that thread often runs at once, inside the caller's
-time, so a spaced put costs much more than one of a burst.
+A spaced put costs its caller much more than one of a burst. Our reading (not traced): a
+put with the link idle wakes Zenoh's transmit thread, which then writes to every
+subscriber's socket, and on two cores it often runs at once, inside the caller's time.
 
     python benchmarks/bench_put.py [--subscribers 4] [--puts 400] [--gaps 0,0.002]
 """
