@@ -201,9 +201,7 @@ class _Defender:
         except Exception as exc:  # noqa: BLE001 - a valid-looking message the core cannot use: count, go on
             self.bad(type(msg).KIND, f"core: {type(exc).__name__}: {exc}")
             return
-        # the neighbours' messages first: they gate the next round; the world's only close one
-        # (the core's order is kept within each kind)
-        for o in sorted(outs, key=lambda o: isinstance(o, WorldOut)):
+        for o in outs:
             if isinstance(o, PeerOut):
                 key = keys.peer_key(self.run_id, self.me)
                 if isinstance(o.msg, SharedObservation):
