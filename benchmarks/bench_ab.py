@@ -1,5 +1,5 @@
-"""A/B of the 5-defender lock-step swarm episode, launches interleaved (these machines drift
-within minutes, so two variants are only comparable launch by launch).
+"""A/B of a lock-step swarm episode (5 defenders unless ``--defenders``), launches interleaved
+(these machines drift within minutes, so two variants are only comparable launch by launch).
 
 Two kinds of variants:
 

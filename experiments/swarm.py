@@ -100,7 +100,8 @@ def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0) -> P
     (``/proc/sys/kernel/sched_autogroup_enabled``, on here) makes every session one
     scheduling group that shares the CPU equally with the others, and niceness then
     counts only inside it, so with a session each the defenders' niceness did nothing
-    and a run of 5 was slower (``python benchmarks/bench_ab.py --revs``)."""
+    and a run of 5 was slower (``python benchmarks/bench_ab.py --revs 597dd5b 347d1fa``:
+    0.392 vs 0.355 s per episode, round 0 27.2 vs 21.4 ms)."""
     log_path = log_dir / f"{name}.log"
     with open(log_path, "ab") as log:
         env = dict(os.environ, PYTHONUNBUFFERED="1")

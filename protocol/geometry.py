@@ -20,7 +20,7 @@ Conventions (the paper, section "Spike-based representation for d-PDP"):
 
 Everything here is pure and vectorised over numpy arrays; ``arc_between1``,
 ``arc_from_angle1`` and ``leg_feasible1`` are the same rules on plain Python numbers, bit
-for bit (for the hot loops of CBBA; tests/protocol/test_geometry.py checks them against
+for bit (for the hot loops of CBBA; tests/worldsim/test_geometry.py checks them against
 the vectorised forms).
 """
 
