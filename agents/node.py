@@ -7,7 +7,10 @@ module only moves bytes:
    declare ``alive/defender/<id>`` (so whoever sees the token also has our subscriptions),
    then publish ``Hello`` every ``hello_period_s`` until the ``Welcome`` with our id
    (``accepted=False``: raise ``Refused`` with the world's reason).
-2. Every decoded message is fed to ``DefenderCore.handle`` with the key it came on (our
+2. The inbox serves a handler (``protocol.edge.Inbox.serve``): every message is handled,
+   start to publish, in the loop callback that took it from the subscriptions, with no
+   task woken per message; a watchdog task keeps the join deadline and the resends (7).
+   Every decoded message is fed to ``DefenderCore.handle`` with the key it came on (our
    own peer key is skipped); the core checks it against the key (``world``: the world's
    kinds; ``obs/<id>``: an Observation addressed to us; ``peer/<j>``: SharedObservation /
    Bids with ``sender == j``) and the episode, and counts what it drops by reason
@@ -194,7 +197,7 @@ class _Defender:
         self.stats.invalid_by_reason = dict(self.complaints.by_reason)
 
     # ------------------------------------------------------------------ output
-    async def feed(self, msg, origin: KeyInfo | None) -> None:
+    def feed(self, msg, origin: KeyInfo | None) -> None:
         self.stats.handled += 1
         try:
             outs = self.core.handle(msg, origin)
@@ -212,7 +215,7 @@ class _Defender:
                 self.recent_world.append((key, o.msg))
             else:  # pragma: no cover - the core returns only these two
                 raise TypeError(f"unexpected core output {o!r}")
-            await self.send(key, o.msg)
+            self.send(key, o.msg)
             self.stats.sent += 1
 
     def _waiting_in_decision(self) -> bool:
@@ -221,7 +224,7 @@ class _Defender:
         return (self.ever_welcomed and s is not None and s.timing_mode == "lockstep" and self.held is None
                 and (c.phase in _DECIDING or (c.phase is DefenderPhase.PLANNED and not c.episode_ended)))
 
-    async def resend(self) -> None:
+    def resend(self) -> None:
         """The decision has not moved for ``resend_after_s`` (then twice as long, ...): publish our last
         messages of it again (module doc, 7). A copy the receiver already had is one of its
         ``duplicate`` rejections; a lost one unblocks the decision."""
@@ -231,25 +234,25 @@ class _Defender:
                     len(self.recent_peer) + len(self.recent_world))
         try:
             for key, msg in self.recent_peer + self.recent_world:
-                await self.send(key, msg)
+                self.send(key, msg)
         except RuntimeError as exc:  # the bus closed under us: the node is ending
             log.info("defender %d: resend stopped: %s", self.me, exc)
 
-    async def send(self, key: str, msg) -> None:
-        await self.bus.publish(key, self.guard.seal(key, encode(msg)))
+    def send(self, key: str, msg) -> None:
+        self.bus.publish(key, self.guard.seal(key, encode(msg)))
 
-    async def from_world(self, msg, origin: KeyInfo) -> None:
+    def from_world(self, msg, origin: KeyInfo) -> None:
         if self.held is not None:
             self.held.append((msg, origin))
         else:
-            await self.feed(msg, origin)
+            self.feed(msg, origin)
 
     # ------------------------------------------------------------------ mesh gate
     def _gate_open(self) -> bool:
         need = [j for j in self.start.alive if j != self.me]
         return all(j in self.peers_seen or j in self.peers_gone for j in need)
 
-    async def _try_release(self, force: bool = False) -> None:
+    def _try_release(self, force: bool = False) -> None:
         if self.held is None or not (force or self._gate_open()):
             return
         if force:
@@ -258,25 +261,25 @@ class _Defender:
                         self.node.mesh_timeout_s)
         held, self.held = self.held, None
         for msg, origin in held:
-            await self.feed(msg, origin)
+            self.feed(msg, origin)
 
     # ------------------------------------------------------------------ input
-    async def dispatch(self, item) -> None:
+    def dispatch(self, item) -> None:
         tag, value = item
         if tag == "live":
-            await self._on_live(*value)
+            self._on_live(*value)
         elif tag == "delayed":
-            await self.feed(*value)
+            self.feed(*value)
         elif tag == "gate_timeout":
             if self.start is not None and self.start.episode == value:
-                await self._try_release(force=True)
+                self._try_release(force=True)
         elif tag == "world_grace":
             if self.world_gone == value:
                 self.done = self.done or f"world token gone for {self.node.rejoin_grace_s:g} s"
         else:
-            await self._on_data(*value)
+            self._on_data(*value)
 
-    async def _on_live(self, key: str, alive: bool) -> None:
+    def _on_live(self, key: str, alive: bool) -> None:
         parsed = alive_or_complain(key, self.complaints)
         self._sync_invalid()
         if parsed is None:
@@ -300,9 +303,9 @@ class _Defender:
         (self.peers_seen if alive else self.peers_gone).add(i)
         if alive:
             self.peers_gone.discard(i)
-        await self._try_release()
+        self._try_release()
 
-    async def _on_data(self, key: str, payload: bytes) -> None:
+    def _on_data(self, key: str, payload: bytes) -> None:
         info = key_or_complain(key, self.complaints)
         self._sync_invalid()
         if info is None:
@@ -315,23 +318,23 @@ class _Defender:
         if msg is None:
             return
         if info.channel == "world":
-            await self._on_world(info, msg)
+            self._on_world(info, msg)
         elif info.channel == "obs":
             if isinstance(msg, EpisodeStart) and info.ident == self.me:
-                await self._on_world(info, msg)  # a returning defender's catch-up (module doc, 6)
+                self._on_world(info, msg)  # a returning defender's catch-up (module doc, 6)
                 return
-            await self.from_world(msg, info)  # the core checks kind, addressee and episode
+            self.from_world(msg, info)  # the core checks kind, addressee and episode
         elif info.channel == "peer":
             if isinstance(msg, Leave) and msg.role == "defender" and msg.sender == info.ident:
                 return
-            await self._on_peer(msg, info)
+            self._on_peer(msg, info)
         else:
             self.bad(key, f"key: not subscribed to {info.channel}")
 
     def _reject(self, reason: str) -> None:
         self.core.rejections.add(reason)
 
-    async def _on_world(self, info: KeyInfo, msg) -> None:
+    def _on_world(self, info: KeyInfo, msg) -> None:
         if isinstance(msg, (Welcome, Leave)):  # the node's kinds; the rest is the core's to check
             problem = origin_problem(msg, info)
             if problem is not None:
@@ -357,7 +360,7 @@ class _Defender:
                 self._fresh_core()  # welcomed back: this episode (the world's catch-up, or the next) starts us over
             reason = self._vet_held(msg)
             if reason is None and self.held is not None:  # the last episode's gate: release it first
-                await self._try_release(force=True)
+                self._try_release(force=True)
             if reason is None:
                 reason = self.core.vet_start(msg)
             if reason is not None:
@@ -368,9 +371,9 @@ class _Defender:
             self.held = [(msg, info)]
             if not self._gate_open():
                 self.inbox.put_later(self.node.mesh_timeout_s, "gate_timeout", msg.episode)
-            await self._try_release()
+            self._try_release()
             return
-        await self.from_world(msg, info)
+        self.from_world(msg, info)
 
     def _vet_held(self, msg: EpisodeStart) -> str | None:
         """While the mesh gate still holds the current episode the core lags behind, so the
@@ -387,7 +390,7 @@ class _Defender:
             return "out_of_turn"
         return None
 
-    async def _on_peer(self, msg, info: KeyInfo) -> None:
+    def _on_peer(self, msg, info: KeyInfo) -> None:
         s = self.start
         if (s is not None and s.timing_mode == "realtime" and isinstance(msg, (SharedObservation, Bids))
                 and msg.sender == info.ident and msg.episode == s.episode):
@@ -397,7 +400,7 @@ class _Defender:
                 self.stats.delayed += 1
                 self.inbox.put_later(fate.delay_ms / 1000.0, "delayed", (msg, info))
                 return
-        await self.feed(msg, info)
+        self.feed(msg, info)
 
     # ------------------------------------------------------------------ tasks
     async def hello_loop(self, inbox: Inbox) -> None:
@@ -406,7 +409,7 @@ class _Defender:
         while True:
             await self.need_hello.wait()
             while not self.welcomed.is_set():
-                await self.send(keys.to_world_key(self.run_id, self.me), hello)
+                self.send(keys.to_world_key(self.run_id, self.me), hello)
                 try:
                     await asyncio.wait_for(self.welcomed.wait(), self.node.hello_period_s)
                 except TimeoutError:
@@ -414,31 +417,69 @@ class _Defender:
             self.need_hello.clear()
 
     async def main_loop(self, inbox: Inbox) -> str:
+        """Serve the inbox (``Inbox.serve``: each item handled in the loop callback that
+        took it, no task wake-up per message) until ``done``; the watchdog meanwhile keeps
+        the join deadline and resends a stalled decision (module doc, 7)."""
         self.inbox = inbox
-        deadline = time.monotonic() + self.node.join_timeout_s
+        finished: asyncio.Future[str] = asyncio.get_running_loop().create_future()
         # resend when the decision has not moved for ``wait`` s (messages that move nothing, like
         # others' resends, do not count); ``wait`` doubles after each resend, back on progress
-        wait, since, state = self.node.resend_after_s, time.monotonic(), None
-        while self.done is None:
-            deciding = self._waiting_in_decision()
-            now = time.monotonic()
-            timeout = max(0.0, since + wait - now) if deciding else None if self.ever_welcomed else deadline - now
+        self._wait, self._since, state = self.node.resend_after_s, time.monotonic(), None
+
+        def handle(item) -> None:
+            nonlocal state
+            if finished.done():
+                return
             try:
-                item = await inbox.get(timeout)
-            except TimeoutError:
-                if deciding:
-                    await self.resend()
-                    since, wait = time.monotonic(), min(2 * wait, RESEND_BACKOFF_MAX * self.node.resend_after_s)
-                    continue
-                raise JoinTimeout(f"defender {self.me}: no Welcome within {self.node.join_timeout_s} s") from None
-            await self.dispatch(item)
+                self.dispatch(item)
+            except Exception as exc:  # noqa: BLE001 - Refused and the like end the node, raised by main_loop
+                finished.set_exception(exc)
+                return
             d = self.core.decision
             # moved: a new phase, round or tick, or a new shared observation or bids taken (a
             # round of a team of 100 takes seconds: its messages keep coming meanwhile)
             now_state = (self.core.phase, None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)))
             if now_state != state:
-                state, since, wait = now_state, time.monotonic(), self.node.resend_after_s
-        return self.done
+                state, self._since, self._wait = now_state, time.monotonic(), self.node.resend_after_s
+            if self.done is not None:
+                finished.set_result(self.done)
+
+        def watchdog_ended(task: asyncio.Task) -> None:
+            if not task.cancelled() and task.exception() is not None and not finished.done():
+                finished.set_exception(task.exception())
+
+        inbox.serve(handle)
+        watchdog = asyncio.create_task(self._watchdog(finished))
+        watchdog.add_done_callback(watchdog_ended)
+        try:
+            return await finished
+        finally:
+            watchdog.cancel()
+
+    async def _watchdog(self, finished: asyncio.Future) -> None:
+        """Sleep until the next deadline: the join timeout (``JoinTimeout``) before the first
+        Welcome; in a lock-step decision that waits for others, a resend when it has not
+        moved for ``_wait`` s (then twice as long). Otherwise look again after
+        ``resend_after_s`` (a decision that starts meanwhile has not waited longer)."""
+        deadline = time.monotonic() + self.node.join_timeout_s
+        while not finished.done():
+            now = time.monotonic()
+            if self._waiting_in_decision():
+                due = self._since + self._wait
+                if now >= due:
+                    self.resend()
+                    self._since = time.monotonic()
+                    self._wait = min(2 * self._wait, RESEND_BACKOFF_MAX * self.node.resend_after_s)
+                    continue
+                await asyncio.sleep(due - now)
+            elif not self.ever_welcomed:
+                if now >= deadline:
+                    finished.set_exception(JoinTimeout(f"defender {self.me}: no Welcome within "
+                                                       f"{self.node.join_timeout_s} s"))
+                    return
+                await asyncio.sleep(min(deadline - now, self.node.resend_after_s))
+            else:
+                await asyncio.sleep(self.node.resend_after_s)
 
 
 async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
@@ -462,7 +503,7 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
         if error is not None:
             d.stats.exit_reason = f"error: {type(error).__name__}: {error}"
         reason = "done" if d.stats.exit_reason.startswith("world left") else d.stats.exit_reason
-        await d.send(keys.to_world_key(run_id, d.me), Leave(role="defender", sender=d.me, reason=reason[:256]))
+        d.send(keys.to_world_key(run_id, d.me), Leave(role="defender", sender=d.me, reason=reason[:256]))
 
     try:
         await run_node(bus, [Listen("data", keys.world_key(run_id), urgent=True),

@@ -42,7 +42,7 @@ async def _subscriber(endpoint: str, prefix: str, me: int) -> None:
             while True:
                 _tag, (key, _payload) = await inbox.get()
                 if key.endswith("/stop"):
-                    await bus.publish(f"{prefix}/count/{me}", n.to_bytes(8, "little"))
+                    bus.publish(f"{prefix}/count/{me}", n.to_bytes(8, "little"))
                     await asyncio.sleep(0.2)
                     return
                 n += 1
@@ -66,13 +66,13 @@ async def _measure(k: int, puts: int, gaps: list[float]) -> None:
                 seen.add((await asyncio.wait_for(live.get(), 60))[0])
             await asyncio.sleep(1.0)  # let gossip finish the mesh
             key = f"{prefix}/data"
-            await bus.publish(key, payload)  # declares the publisher
+            bus.publish(key, payload)  # declares the publisher
             sent = 1
             for gap in gaps:
                 took = []
                 for _ in range(puts):
                     t = time.perf_counter()
-                    await bus.publish(key, payload)
+                    bus.publish(key, payload)
                     took.append(time.perf_counter() - t)
                     if gap:
                         await asyncio.sleep(gap)
@@ -81,7 +81,7 @@ async def _measure(k: int, puts: int, gaps: list[float]) -> None:
                 print(f"  pause {gap * 1000:g} ms between puts: publish median {statistics.median(took) * 1e6:.1f} us, "
                       f"p90 {took[int(0.9 * len(took))] * 1e6:.1f} us ({puts} puts)")
                 await asyncio.sleep(0.5)
-            await bus.publish(f"{prefix}/stop", b"")
+            bus.publish(f"{prefix}/stop", b"")
             got = []
             for _ in range(k):
                 got.append(int.from_bytes((await asyncio.wait_for(counts.get(), 30))[1], "little"))

@@ -154,7 +154,7 @@ async def _echo(endpoint: str, prefix: str) -> None:
         async for _key, payload in sub:
             if payload == b"stop":
                 return
-            await bus.publish(f"{prefix}/pong", payload)
+            bus.publish(f"{prefix}/pong", payload)
 
 
 async def _ping(n: int, prefix: str) -> list[float]:
@@ -172,7 +172,7 @@ async def _ping(n: int, prefix: str) -> list[float]:
             await asyncio.wait_for(live.get(), 30)
             payload = bytes(213)  # about the size of a Bids message
             while True:  # a put before the echo's subscription is routed is lost: retry the first
-                await bus.publish(f"{prefix}/ping", payload)
+                bus.publish(f"{prefix}/ping", payload)
                 try:
                     await asyncio.wait_for(pongs.get(), 0.5)
                     break
@@ -181,11 +181,11 @@ async def _ping(n: int, prefix: str) -> list[float]:
             rtts = []
             for _ in range(n):
                 t = time.perf_counter()
-                await bus.publish(f"{prefix}/ping", payload)
+                bus.publish(f"{prefix}/ping", payload)
                 await asyncio.wait_for(pongs.get(), 5)
                 rtts.append(time.perf_counter() - t)
                 await asyncio.sleep(0.001)
-            await bus.publish(f"{prefix}/ping", b"stop")
+            bus.publish(f"{prefix}/ping", b"stop")
             child.wait(10)
             return rtts
         finally:
@@ -217,7 +217,7 @@ async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
         async def play(k: int) -> None:
             nonlocal playing
             playing = k
-            await bus.publish(f"{prefix}/peer/{me}", k.to_bytes(8, "little") + me.to_bytes(8, "little") + bytes(197))
+            bus.publish(f"{prefix}/peer/{me}", k.to_bytes(8, "little") + me.to_bytes(8, "little") + bytes(197))
 
         while True:
             _tag, (key, payload) = await inbox.get()
@@ -230,7 +230,7 @@ async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
             elif other != me:
                 heard.setdefault(k, set()).add(other)
             while playing >= 0 and len(heard.get(playing, ())) == n - 1:
-                await bus.publish(f"{prefix}/done/{me}", playing.to_bytes(8, "little"))
+                bus.publish(f"{prefix}/done/{me}", playing.to_bytes(8, "little"))
                 heard.pop(playing)
                 if playing >= last:
                     playing = -1
@@ -265,7 +265,7 @@ async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
                 nonlocal base
                 first, base = base, base + k_rounds
                 t = time.perf_counter()
-                await bus.publish(f"{prefix}/go", first.to_bytes(8, "little") + base.to_bytes(8, "little") + bytes(197))
+                bus.publish(f"{prefix}/go", first.to_bytes(8, "little") + base.to_bytes(8, "little") + bytes(197))
                 count, ends = [0] * k_rounds, []
                 while len(ends) < k_rounds:
                     _key, payload = await asyncio.wait_for(done.get(), timeout)
@@ -288,8 +288,8 @@ async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
                 ends = await auction(per, 5.0)
                 out += [b - a for a, b in zip(ends, ends[1:])]
                 await asyncio.sleep(0.005)
-            await bus.publish(f"{prefix}/go", b"stop")
-            await bus.publish(f"{prefix}/peer/stop", b"stop")
+            bus.publish(f"{prefix}/go", b"stop")
+            bus.publish(f"{prefix}/peer/stop", b"stop")
             for k in kids:
                 k.wait(10)
             return out

@@ -79,7 +79,7 @@ async def _flood(endpoint: str, run_id: str, roster_file: str, stop_file: str) -
 
         async def pub(key: str, frame: bytes) -> None:
             mine.add(frame)
-            await bus.publish(key, frame)
+            bus.publish(key, frame)
 
         loop = 0
         while not os.path.exists(stop_file):

@@ -3,10 +3,12 @@
 A node is an edge around a sans-I/O core: it hears samples from a ``Bus``, feeds the
 core, and publishes what the core returns. What both nodes need is here, once:
 
-- ``Inbox``: one asyncio queue of ``(tag, item)`` for everything a node hears, fed
-  straight from each subscription (``Subscription.forward``: a sample is queued here in
-  the Zenoh callback's ``call_soon_threadsafe``, no task in between) and by timers
-  (``call_later``).
+- ``Inbox``: one queue of ``(tag, item)`` for everything a node hears, fed straight
+  from each subscription (``Subscription.forward``: a sample is queued here in the Zenoh
+  callback's ``call_soon_threadsafe``, no task in between) and by timers
+  (``call_later``). A node either awaits it (``get``: the world, whose episode is a
+  sequence of waits) or has it serve a handler (``serve``: the defender, whose every
+  message is one step of its core), which saves a task wake-up per message.
 - ``run_node``: the lifecycle. Subscribe first, then declare our liveliness token (so
   whoever sees the token also has our subscriptions routed), run the node's body and
   its helper coroutines under one ``asyncio.TaskGroup``, always run the farewell (a
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import heapq
 import itertools
 import logging
 import math
@@ -72,17 +75,54 @@ class Inbox:
     """Everything a node hears: ``(tag, item)`` pairs in arrival order, except that urgent
     ones (``put_urgent``: a defender's world keys) overtake the others waiting. A sans-I/O
     core never depends on arrival order; the world's verdict read first saves the rounds
-    a defender would play on meanwhile (agents.defender_core module doc, 3)."""
+    a defender would play on meanwhile (agents.defender_core module doc, 3).
+
+    Read it with ``get`` (a task waits for each item) or ``serve(handler)``: then every
+    item goes to ``handler((tag, item))`` in the same order, from a loop callback that
+    takes all the items which arrived meanwhile (one callback per burst, none per item).
+    Waiting costs a task wake-up per message: 129 vs 109 us of the receiver's CPU per
+    message received (``python benchmarks/bench_inbox.py``, medians of 5, on a 2-core
+    machine); a defender hears some 200 messages per episode.
+    """
 
     def __init__(self) -> None:
         self.queue: asyncio.PriorityQueue = asyncio.PriorityQueue()
         self._seq = itertools.count()
+        self._handler: Callable[[tuple[str, Any]], None] | None = None
+        self._heap: list = []  # while serving: (priority, seq, (tag, item))
+        self._drain_due = False
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     def put(self, tag: str, item: Any) -> None:
-        self.queue.put_nowait((1, next(self._seq), (tag, item)))
+        self._push((1, next(self._seq), (tag, item)))
 
     def put_urgent(self, tag: str, item: Any) -> None:
-        self.queue.put_nowait((0, next(self._seq), (tag, item)))
+        self._push((0, next(self._seq), (tag, item)))
+
+    def _push(self, entry: tuple) -> None:
+        if self._handler is None:
+            self.queue.put_nowait(entry)
+            return
+        heapq.heappush(self._heap, entry)
+        if not self._drain_due:
+            self._drain_due = True
+            self._loop.call_soon(self._drain)
+
+    def serve(self, handler: Callable[[tuple[str, Any]], None]) -> None:
+        """From now on hand every item to ``handler``, starting with those already queued
+        (``get`` then waits forever). Call it in the running loop. ``handler`` runs in a
+        loop callback, so it must not raise (the loop would only log the error): a node's
+        handler catches and reports its own."""
+        self._loop = asyncio.get_running_loop()
+        self._handler = handler
+        while not self.queue.empty():
+            self._push(self.queue.get_nowait())
+
+    def _drain(self) -> None:
+        self._drain_due = False
+        heap, handler = self._heap, self._handler
+        while heap:
+            handler(heapq.heappop(heap)[2])
 
     def put_later(self, delay_s: float, tag: str, item: Any) -> None:
         """Put ``(tag, item)`` after ``delay_s`` seconds (a timer of the running loop)."""

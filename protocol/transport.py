@@ -154,8 +154,10 @@ class Bus(abc.ABC):
     """Async transport API shared by every driver. Use as ``async with bus:``."""
 
     @abc.abstractmethod
-    async def publish(self, key: str, payload: bytes) -> None:
-        """Send ``payload`` on the concrete ``key``."""
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` on the concrete ``key``. Synchronous: it hands the payload over
+        and returns (Zenoh's put never waits with congestion control "drop"), so a node
+        can publish from inside a loop callback (``protocol.edge.Inbox.serve``)."""
 
     @abc.abstractmethod
     async def subscribe(self, key_expr: str) -> Subscription[tuple[str, bytes]]:
@@ -235,7 +237,7 @@ class InMemoryBus(Bus):
         if self._closed:
             raise RuntimeError("bus is closed")
 
-    async def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes) -> None:
         self._check_open()
         validate_key_expr(key, concrete=True)
         if not isinstance(payload, (bytes, bytearray)):

@@ -118,7 +118,7 @@ class ZenohBus(Bus):
         """This session's Zenoh id."""
         return str(self.session.zid())
 
-    async def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
             validate_key_expr(key, concrete=True)

@@ -185,7 +185,7 @@ class _World:
             await self.send(key, o.msg)
 
     async def send(self, key: str, msg: Message) -> None:
-        await self.bus.publish(key, self.guard.seal(key, encode(msg)))
+        self.bus.publish(key, self.guard.seal(key, encode(msg)))
 
     async def dispatch(self, item) -> None:
         tag, (key, value) = item

@@ -77,11 +77,11 @@ def test_pubsub_wildcards_and_order():
         obs1 = await d1.subscribe(keys.obs_key(r, 1))
         everything = await world.subscribe(keys.run_wildcard(r))
         other_run = await world.subscribe(keys.run_wildcard("t2"))
-        await d2.publish(keys.peer_key(r, 2), b"p2-a")
-        await d1.publish(keys.peer_key(r, 1), b"p1")  # own messages come back, as in zenoh
-        await d2.publish(keys.peer_key(r, 2), b"p2-b")
-        await world.publish(keys.obs_key(r, 2), b"o2")
-        await world.publish(keys.obs_key(r, 1), encode(AuctionEnd(episode=0, tick=1, round=2)))
+        d2.publish(keys.peer_key(r, 2), b"p2-a")
+        d1.publish(keys.peer_key(r, 1), b"p1")  # own messages come back, as in zenoh
+        d2.publish(keys.peer_key(r, 2), b"p2-b")
+        world.publish(keys.obs_key(r, 2), b"o2")
+        world.publish(keys.obs_key(r, 1), encode(AuctionEnd(episode=0, tick=1, round=2)))
         got = [peers1.get_nowait() for _ in range(3)]
         assert got == [(keys.peer_key(r, 2), b"p2-a"), (keys.peer_key(r, 1), b"p1"), (keys.peer_key(r, 2), b"p2-b")]
         assert peers1.queue.empty()
@@ -99,15 +99,15 @@ def test_pubsub_wildcards_and_order():
         assert seen == ["peer", "peer", "peer", "obs", "obs"]
         # closing a subscription stops delivery; closing a bus refuses use
         peers1.close()
-        await d2.publish(keys.peer_key(r, 2), b"late")
+        d2.publish(keys.peer_key(r, 2), b"late")
         assert peers1.queue.empty()
         await d1.close()
         with pytest.raises(RuntimeError):
-            await d1.publish(keys.peer_key(r, 1), b"x")
+            d1.publish(keys.peer_key(r, 1), b"x")
         with pytest.raises(ValueError):
-            await d2.publish(keys.peer_wildcard(r), b"x")
+            d2.publish(keys.peer_wildcard(r), b"x")
         with pytest.raises(TypeError):
-            await d2.publish(keys.peer_key(r, 2), "str")  # type: ignore[arg-type]
+            d2.publish(keys.peer_key(r, 2), "str")  # type: ignore[arg-type]
         await world.close()
         await d2.close()
 

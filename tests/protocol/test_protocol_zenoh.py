@@ -80,7 +80,7 @@ def test_two_sessions_exchange_and_liveliness():
                 # routes may need a moment after connect: resend until one arrives
                 got = None
                 for _ in range(50):
-                    await agent.publish(keys.peer_key(run_id, 2), encode(bid))
+                    agent.publish(keys.peer_key(run_id, 2), encode(bid))
                     try:
                         got = await asyncio.wait_for(peers.get(), 0.1)
                         break
@@ -183,7 +183,7 @@ def test_clients_through_python_router():
             await a.declare_liveliness(keys.alive_key(run_id, "world", 0))
             assert await _until(alive, lambda e: True, 5.0) == (keys.alive_key(run_id, "world", 0), True)
             for _ in range(50):
-                await a.publish(keys.world_key(run_id), b"\x01")
+                a.publish(keys.world_key(run_id), b"\x01")
                 try:
                     assert await asyncio.wait_for(sub.get(), 0.1) == (keys.world_key(run_id), b"\x01")
                     break

@@ -74,7 +74,7 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
 
             async def pub(key: str, frame: bytes) -> None:
                 done.add(frame)
-                await bus.publish(key, frame)
+                bus.publish(key, frame)
             while not stop.is_set():
                 loop += 1
                 while True:

@@ -78,7 +78,7 @@ def test_forgeries_over_the_in_memory_bus_are_rejected_and_change_nothing(tiny_m
         _, payload = await sub.get()  # defender 0's first Observation: episode 0 is under way
         start = await first_start(world)
         for key, data in forgeries(run_id, start, payload):
-            await bus.publish(key, data)
+            bus.publish(key, data)
         await bus.close()
 
     ref = inprocess(3, 2, tiny_models["partial"], cfg)
@@ -115,7 +115,7 @@ def test_forgeries_from_an_outside_zenoh_session_in_a_live_swarm(tiny_models, tm
             start = await first_start(world)
             await asyncio.sleep(0.05)  # let every defender have its observation
             for key, data in forgeries(run_id, start, payload):
-                await bus.publish(key, data)
+                bus.publish(key, data)
             done.set()
             await asyncio.sleep(1.0)  # keep the session (it routes the swarm's gossip) a moment
 

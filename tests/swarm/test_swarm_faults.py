@@ -97,7 +97,7 @@ def test_flooded_agents_keep_working_and_count_the_garbage(tiny_models):
             await asyncio.sleep(0)
         bus = hub.endpoint()
         for key, payload in junk + wjunk:
-            await bus.publish(key, payload)
+            bus.publish(key, payload)
         await bus.close()
 
     ref = inprocess(3, 2, tiny_models["partial"], cfg)
@@ -134,7 +134,7 @@ def test_zenoh_flood_during_a_swarm_run(tiny_models, tmp_path):
             ready.set()
             while not stop.is_set():
                 for key, payload in _garbage(run_id, 1, rng)[::7] + _world_garbage(run_id, rng)[::3]:
-                    await bus.publish(key, payload)
+                    bus.publish(key, payload)
                     sent["n"] += 1
                 await asyncio.sleep(0.01)
 
@@ -191,6 +191,27 @@ def test_world_refuses_a_defender_of_the_other_mode(tiny_models):
             await w
 
     asyncio.run(asyncio.wait_for(main(), 20))
+
+
+def test_a_defender_without_a_world_gives_up_after_its_join_timeout_saying_hello_meanwhile(tiny_models):
+    """No world: Hello every ``hello_period_s``, then ``JoinTimeout`` at ``join_timeout_s``
+    (the defender's watchdog: its inbox serves a handler, nothing waits on it)."""
+    from agents.node import JoinTimeout
+    run_id = unique_run_id("nojoin")
+    model = MLCSefron.load(tiny_models["partial"])
+
+    async def main():
+        hub = InMemoryHub()
+        ear = await hub.endpoint().subscribe(keys.to_world_wildcard(run_id))
+        t = time.monotonic()
+        with pytest.raises(JoinTimeout, match=r"defender 3: no Welcome within 0.3 s"):
+            await run_defender(hub.endpoint(), run_id, 3, model, DefenderSettings(),
+                               NodeSettings(hello_period_s=0.05, join_timeout_s=0.3))
+        return time.monotonic() - t, ear.queue.qsize()
+
+    waited, heard = asyncio.run(asyncio.wait_for(main(), 20))
+    assert 0.3 <= waited < 1.5
+    assert heard >= 4  # Hellos (and the Leave at the end)
 
 
 def test_realtime_mode_paces_ticks_and_delays_peer_messages(tiny_models):
@@ -257,7 +278,7 @@ def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
                                               EpisodeConfig(run_id=run_id), 1,
                                               WorldSettings(progress_timeout_s=0.3)))
         await asyncio.sleep(0)
-        await mute.publish(keys.to_world_key(run_id, 0),
+        mute.publish(keys.to_world_key(run_id, 0),
                            encode(Hello(defender_id=0, observation_mode="partial", model_digest="", config_digest="",
                                         pid=1)))
         t0 = time.monotonic()

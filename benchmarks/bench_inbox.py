@@ -1,0 +1,129 @@
+"""What receiving one message costs a node process in CPU, by the way its inbox is read.
+
+A publisher process puts 350-byte payloads (a 5-defender ``Bids`` envelope is about that)
+at a steady pace, one every ``--gap`` s (a defender hears a message every few hundred us
+in a round); a receiver process (this one: a ``ZenohBus`` in peer mode, the swarm's
+settings) takes them through ``protocol.edge.Inbox`` in one of two ways:
+
+- ``get``: a task awaits ``Inbox.get(timeout)`` for every item, as the world does (and the
+  defender did until it served its inbox);
+- ``serve``: ``Inbox.serve(handler)``, the handler called from the loop callback that
+  queued the burst, as the defender does.
+
+Both do the same trivial work per item (count it). The figure is the receiver's CPU time
+(user + system, every thread: Zenoh's, the subscriber callback's, the loop's) over the
+publishing window, divided by the messages received; the median of ``--repeats`` runs of
+each way, alternated (these machines drift).
+
+    python benchmarks/bench_inbox.py [--messages 3000] [--gap 0.0004] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from experiments.swarm import free_port  # noqa: E402
+from protocol.edge import Inbox  # noqa: E402
+from protocol.transport import ZenohConfig  # noqa: E402
+from protocol.zenoh_bus import ZenohBus  # noqa: E402
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+async def _publisher(endpoint: str, prefix: str, messages: int, gap: float) -> None:
+    async with ZenohBus(ZenohConfig(connect=(endpoint,))) as bus:
+        live = await bus.liveliness_events(f"{prefix}/alive")
+        await live.get()  # the receiver's subscription is routed
+        await asyncio.sleep(0.3)
+        payload, due = bytes(350), time.perf_counter()
+        for _ in range(messages):
+            bus.publish(f"{prefix}/data", payload)
+            due += gap
+            while time.perf_counter() < due:  # a steady pace; sleeping would be too coarse
+                pass
+        bus.publish(f"{prefix}/stop", b"")
+        await asyncio.sleep(0.3)
+
+
+async def _receive(way: str, messages: int, gap: float) -> float:
+    """CPU us per message received ``way``."""
+    prefix, endpoint = f"bench-inbox-{os.getpid()}-{way}", f"tcp/127.0.0.1:{free_port()}"
+    async with ZenohBus(ZenohConfig(listen=(endpoint,))) as bus:
+        inbox = Inbox()
+        for key in (f"{prefix}/data", f"{prefix}/stop"):
+            (await bus.subscribe(key)).forward(lambda item: inbox.put("data", item))
+        count, first = [0], [None]
+        stopped = asyncio.get_running_loop().create_future()
+
+        def take(item) -> None:
+            _tag, (key, _payload) = item
+            if key.endswith("/stop"):
+                if not stopped.done():
+                    stopped.set_result(_cpu_s())
+                return
+            if count[0] == 0:
+                first[0] = _cpu_s()
+            count[0] += 1
+
+        async def waiter() -> None:
+            while not stopped.done():
+                try:
+                    take(await inbox.get(5.0))
+                except TimeoutError:
+                    continue
+
+        await bus.declare_liveliness(f"{prefix}/alive")
+        pub = subprocess.Popen([sys.executable, __file__, "--publish", endpoint, prefix, str(messages), str(gap)])
+        task = None
+        if way == "serve":
+            inbox.serve(take)
+        else:
+            task = asyncio.create_task(waiter())
+        try:
+            end = await asyncio.wait_for(stopped, 60 + messages * gap * 4)
+        finally:
+            if task is not None:
+                task.cancel()
+            pub.wait(30)
+        if count[0] < messages * 0.99:
+            raise RuntimeError(f"{way}: received {count[0]} of {messages}")
+        return 1e6 * (end - first[0]) / (count[0] - 1)
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--publish":
+        endpoint, prefix, messages, gap = sys.argv[2], sys.argv[3], int(sys.argv[4]), float(sys.argv[5])
+        asyncio.run(_publisher(endpoint, prefix, messages, gap))
+        return
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--messages", type=int, default=3000)
+    ap.add_argument("--gap", type=float, default=0.0004, help="s between two puts")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    res: dict[str, list[float]] = {"get": [], "serve": []}
+    for _ in range(args.repeats):
+        for way in res:
+            res[way].append(asyncio.run(_receive(way, args.messages, args.gap)))
+    print(f"receiver CPU per message ({args.messages} messages of 350 bytes, one every {args.gap * 1e6:.0f} us, "
+          f"peer mode, loopback; median of {args.repeats}):")
+    for way, xs in res.items():
+        print(f"  {way:5s} {statistics.median(xs):6.1f} us  (runs: {', '.join(f'{x:.1f}' for x in xs)})")
+    print(f"  serve saves {statistics.median(res['get']) - statistics.median(res['serve']):.1f} us per message")
+
+
+if __name__ == "__main__":
+    main()
