@@ -17,8 +17,11 @@ Scores (larger is better, ``NO_BID`` = -inf when no feasible insertion exists):
   value counted only when the time-order insertion keeps the path feasible: p_ij is agent
   i's confidence that task j is its own (its classifier's, 0 where it has none), B the
   bonus it is worth (rad), u the urgency (rad/s: an earlier arrival is worth more).
-  Adding tasks only removes feasible insertions, so marginal gains never increase: CBBA
-  equals SGA. With B = u = 0 it is the plain distance reward R - d.
+  Adding tasks only removes feasible insertions (a leg through a new task is no shorter
+  than the leg it replaces: the triangle inequality of arcs, exact up to the feasibility
+  tolerance of 1e-9 s per leg), so marginal gains never increase: CBBA equals SGA
+  (property test in tests/agents/test_cbba.py). With B = u = 0 it is the plain distance
+  reward R - d.
 - ``PaperCostScore`` (the paper's eq. l_ij = l_eff_j * arc(S'_i, s_j), lowest cost wins):
   bid = B - l_eff_ij * arc(S'_i, s_j) with S'_i the segment the defender starts that leg
   from (the task before the insertion point, or its start). Not DMG (the leg's start

@@ -260,6 +260,47 @@ def test_message_order_does_not_matter():
             states = new
 
 
+def test_priority_score_has_diminishing_marginal_gains_a_new_task_only_removes_insertions():
+    """CBBA's convergence to SGA needs DMG (agents.cbba_tasks module doc): a task k added to
+    a feasible path never makes a candidate j feasible that was not, nor raises its value.
+    It holds by the triangle inequality: a leg through k is no shorter than the one it
+    replaces. 400 random instances (with and without a start angle off the centres), every
+    (j, k) pair of tasks outside a greedily built path, with and without bonus and urgency."""
+    rng = np.random.default_rng(20261212)
+    checked = made_feasible = 0
+    for case in range(400):
+        n = int(rng.choice([12, 36, 70]))
+        nt = int(rng.integers(4, 14))
+        tasks = [Task(j, int(rng.integers(n)), float(rng.uniform(0.0, 6.0))) for j in range(nt)]
+        table = TaskTable.from_tasks(tasks)
+        angle = float(rng.uniform(0, 2 * math.pi)) if case % 2 else None
+        agent = AgentSpec(0, int(rng.integers(n)), float(rng.uniform(0.3, 2.0)), tuple(range(nt)), start_angle=angle)
+        conf = {0: {j: float(rng.uniform(0, 1)) for j in range(nt)}}
+        score = PriorityScore(conf, n, float(rng.uniform(0, 3)), float(rng.uniform(0, 0.5))) if case % 3 \
+            else PriorityScore(n_segments=n)
+        path: list[int] = []
+        for j in rng.permutation(nt)[: int(rng.integers(0, nt))]:
+            value, idx = score.best_insertion(agent, path, table, int(j))
+            if value != NO_BID:
+                path.insert(idx, int(j))
+        outside = [j for j in range(nt) if j not in path]
+        for k in outside:
+            k_value, k_idx = score.best_insertion(agent, path, table, k)
+            if k_value == NO_BID:
+                continue
+            longer = path[:k_idx] + [k] + path[k_idx:]
+            assert path_feasible(agent, [tasks[table.key[p]] for p in longer], n)
+            for j in outside:
+                if j == k:
+                    continue
+                before, _ = score.best_insertion(agent, path, table, j)
+                after, _ = score.best_insertion(agent, longer, table, j)
+                assert after <= before, (case, j, k, before, after)
+                checked += 1
+                made_feasible += before != NO_BID and after == NO_BID
+    assert checked > 2000 and made_feasible > 100  # many pairs, and k often does remove j's insertion
+
+
 def test_bundle_phase_hand_built_dmg():
     # start segment 0, speed 1 rad/s; tasks: A seg 3 at t=1 (arc 3w=0.52: ok),
     # B seg 18 at t=2 (arc pi from A: needs 2.6 s > 1 s: infeasible after A),
