@@ -61,6 +61,7 @@ import json
 import logging
 import os
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 from protocol import keys
@@ -87,6 +88,8 @@ RESEND_LAST = 3
 #: A resend waits twice as long as the last one, up to this many times ``resend_after_s``
 #: (a big team on two cores may be silent for seconds without anything lost).
 RESEND_BACKOFF_MAX = 16
+#: ``NodeStats.round_ends`` keeps this many entries (about 5 per decision).
+ROUND_ENDS_KEPT = 100_000
 
 
 class Refused(RuntimeError):
@@ -128,7 +131,13 @@ class NodeStats:
     """Counters of one defender process. ``invalid``: dropped as undecodable or on a key that
     is not ours; ``rejected`` / ``rejected_by_reason``: dropped by a check of the core
     (``protocol.rejections.REASONS``; ``ignored`` is the same total, kept for older
-    readers); ``dropped``: channel-model losses."""
+    readers); ``dropped``: channel-model losses.
+
+    ``round_ends`` (a measurement, in the stats file but not the log line): [episode, tick,
+    round, time.monotonic()] when this defender took the Observation of a decision (round
+    -1) and when it finished the consensus of each round; the last ``ROUND_ENDS_KEPT``.
+    On one machine the clocks of all processes agree, so the time a round ends for the
+    team is the latest of its defenders' (``benchmarks/bench_swarm.py``)."""
 
     handled: int = 0
     invalid: int = 0
@@ -143,11 +152,15 @@ class NodeStats:
     episodes: int = 0
     rejoins: int = 0
     exit_reason: str = ""
+    round_ends: deque = field(default_factory=lambda: deque(maxlen=ROUND_ENDS_KEPT))
 
-    def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "rejected",
-                                              "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
-                                              "resent", "episodes", "rejoins", "exit_reason")}
+    def to_dict(self, timings: bool = True) -> dict:
+        out = {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "rejected",
+                                             "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
+                                             "resent", "episodes", "rejoins", "exit_reason")}
+        if timings:
+            out["round_ends"] = list(self.round_ends)
+        return out
 
 
 class _Defender:
@@ -176,6 +189,7 @@ class _Defender:
         self._dropped_before = 0
         self.recent_peer: list = []  # (key, msg): our last peer messages of the decision under way
         self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones, Plan)
+        self._timed: tuple = (None, -2)  # (episode, tick) of the decision timed, its last round noted
 
     def _fresh_core(self) -> None:
         """Start over after a partition (module doc, 6): a new core, the counters kept."""
@@ -441,6 +455,8 @@ class _Defender:
             now_state = (self.core.phase, None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)))
             if now_state != state:
                 state, self._since, self._wait = now_state, time.monotonic(), self.node.resend_after_s
+                if d is not None:
+                    self._time_rounds(d)
             if self.done is not None:
                 finished.set_result(self.done)
 
@@ -455,6 +471,18 @@ class _Defender:
             return await finished
         finally:
             watchdog.cancel()
+
+    def _time_rounds(self, d) -> None:
+        """Note in ``stats.round_ends`` the decision's Observation and every round whose
+        consensus is done (``DecisionState.paths``) not noted yet."""
+        if self.start is None:
+            return
+        key = (self.start.episode, d.obs.tick)
+        last = self._timed[1] if self._timed[0] == key else -2
+        now = time.monotonic()
+        for r in range(last + 1, len(d.paths)):
+            self.stats.round_ends.append([key[0], key[1], r, now])
+        self._timed = (key, max(last, len(d.paths) - 1))
 
     async def _watchdog(self, finished: asyncio.Future) -> None:
         """Sleep until the next deadline: the join timeout (``JoinTimeout``) before the first
@@ -514,5 +542,5 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
     finally:
         d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped + d._dropped_before
         d.stats.rejected, d.stats.rejected_by_reason = d.core.rejections.total, d.core.rejections.by_reason()
-        log.info("defender %d exits (%s): %s", d.me, d.stats.exit_reason, json.dumps(d.stats.to_dict()))
+        log.info("defender %d exits (%s): %s", d.me, d.stats.exit_reason, json.dumps(d.stats.to_dict(timings=False)))
     return d.stats

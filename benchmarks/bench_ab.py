@@ -13,8 +13,9 @@ Two kinds of variants:
 Each launch plays ``--episodes`` episodes of ``--defenders`` defenders (default 5; seed 11, the
 shipped partial model); prints
 the median per-episode wall time of every launch and the median over launches, and the
-mean wall time of one CBBA round (the world's ``round_wall_s``; rounds >= 1, and round 0,
-which also holds the observation exchange) over all launches of a variant.
+mean wall time of one CBBA round (``bench_swarm.round_walls``, timed by the defenders;
+rounds >= 1, and round 0, which also holds the observation exchange) over all launches of a
+variant.
 
     python benchmarks/bench_ab.py --revs f5a842a HEAD --pairs 6
     python benchmarks/bench_ab.py --nice 0 10 --pairs 6
@@ -38,13 +39,19 @@ def _median_episode(summary_file: Path) -> float:
     return statistics.median(json.loads(summary_file.read_text())["episode_wall_s"])
 
 
-def _round_walls(run_dir: Path) -> tuple[list[float], list[float]]:
-    """Wall s of every CBBA round of a run's episodes: (rounds >= 1, rounds 0)."""
+def _round_walls(run_dir: Path) -> tuple[list[float], list[float], str]:
+    """Wall s of every CBBA round of a run's episodes: (rounds >= 1, rounds 0, how timed).
+    From the defenders' ``round_ends`` (``bench_swarm.round_walls``); a revision before
+    protocol v4 has none, and then the world's ``round_wall_s`` (the completions it heard,
+    one hop later) stands in."""
+    if "round_ends" in json.loads(next(run_dir.glob("defender_*.json")).read_text()):
+        from benchmarks.bench_swarm import round_walls
+        return (*round_walls(run_dir), "defenders")
     later, first = [], []
     for f in sorted(run_dir.glob("episode_*.json")):
         for _tick, r, w in json.loads(f.read_text())["round_wall_s"]:
             (later if r >= 1 else first).append(w)
-    return later, first
+    return later, first, "world"
 
 
 def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int) -> float:
@@ -79,6 +86,7 @@ def main() -> None:
     names = args.revs or [str(x) for x in args.nice]
     walls: dict[str, list[float]] = {n: [] for n in names}
     rounds: dict[str, tuple[list[float], list[float]]] = {n: ([], []) for n in names}
+    timed: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         trees = {}
@@ -94,7 +102,7 @@ def main() -> None:
                     w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders) if args.revs
                          else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
                     walls[name].append(w)
-                    later, first = _round_walls(tmp / "runs" / run_id)
+                    later, first, timed[name] = _round_walls(tmp / "runs" / run_id)
                     rounds[name][0].extend(later)
                     rounds[name][1].extend(first)
         finally:
@@ -105,7 +113,8 @@ def main() -> None:
         later, first = rounds[name]
         print(f"{what} {name}: median {statistics.median(xs):.3f} s per episode over {len(xs)} launches "
               f"({', '.join(f'{x:.3f}' for x in xs)}); one CBBA round {1000 * statistics.mean(later):.2f} ms "
-              f"(mean, n = {len(later)}), round 0 {1000 * statistics.mean(first):.2f} ms (n = {len(first)})")
+              f"(mean, n = {len(later)}), round 0 {1000 * statistics.mean(first):.2f} ms (n = {len(first)}; "
+              f"timed by the {timed[name]})")
 
 
 if __name__ == "__main__":

@@ -8,10 +8,10 @@ Prints medians of several runs (these machines are noisy):
     (``experiments.inprocess.run_episode``). Target: ratio <= 3. The same swarm with
     ``--no-authenticate`` (launches interleaved) gives the cost of sealing and opening
     every message (``protocol.auth``). Target: at most 10 % of the episode wall time.
-(b) one CBBA round over Zenoh (the world's ``round_wall_s``: from the completion of round
-    r - 1 (its last RoundDone handled) to that of round r, rounds r >= 1, the defenders
-    pacing the rounds themselves; round 0 also holds the observation exchange and is
-    shown apart) against a bare pub/sub round trip between two processes on loopback
+(b) one CBBA round over Zenoh (``round_walls``: from the end of round r - 1, when the last
+    defender finished its consensus, to that of round r, rounds r >= 1, the defenders
+    pacing the rounds themselves; round 0, from the first defender taking the decision's
+    Observation, also holds the observation exchange and is shown apart) against a bare pub/sub round trip between two processes on loopback
     with ``ZenohBus`` (peer mode, the swarm's settings). Target: ratio <= 5. The same
     message pattern without any computation is shown for scale.
 (c) the largest team that completes lock-step episodes on this machine: N = 10, 20, 30,
@@ -36,6 +36,7 @@ import dataclasses
 import json
 import os
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
@@ -126,6 +127,31 @@ def launch(model: str, out: Path, n: int, episodes: int, seed: int, *extra: str)
     return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
 
 
+def round_walls(run_dir: Path) -> tuple[list[float], list[float]]:
+    """Wall s of the CBBA rounds of a swarm run, from its defenders' ``round_ends``
+    (``agents.node.NodeStats``; one clock for every process of the machine): round r of a
+    decision ends when the last defender finished its consensus; a round r >= 1 lasts from
+    the end of round r - 1 to its own, round 0 from the first defender taking the
+    decision's Observation. Only the rounds the world used (the episode files'
+    ``decisions``); returns (rounds >= 1, rounds 0)."""
+    ends: dict[tuple[int, int, int], float] = {}
+    for f in sorted(run_dir.glob("defender_*.json")):
+        for e, t, r, m in json.loads(f.read_text())["round_ends"]:
+            k = (e, t, r)
+            ends[k] = min(ends.get(k, m), m) if r < 0 else max(ends.get(k, m), m)
+    later, first = [], []
+    for f in sorted(run_dir.glob("episode_*.json")):
+        rec = json.loads(f.read_text())
+        e = rec["episode"]
+        for t, n in rec["decisions"]:
+            times = [ends.get((e, t, r)) for r in range(-1, n)]
+            if None in times:
+                continue  # a defender lost its stats (or was lost): not a clean measurement
+            first.append(times[1] - times[0])
+            later += [b - a for a, b in zip(times[1:], times[2:])]
+    return later, first
+
+
 def inprocess_walls(model: str, n: int, episodes: int, seed: int) -> tuple[list[float], list[str]]:
     m = MLCSefron.load(model)
     walls, digests = [], []
@@ -200,9 +226,12 @@ def bare_rtt(n: int) -> list[float]:
 
 # (b') the CBBA round's message pattern with no computation, as the defenders pace rounds
 # (docs/protocol.md §6.2): on "go" every node broadcasts round 0 to its peers; a node that
-# has heard the n-1 others' round k sends "done k" to the coordinator and broadcasts round
-# k + 1 at once (n + 1 processes). One round: the time between two completions (all n
-# "done k") at the coordinator, the figure the world's round_wall_s measures.
+# has heard the n-1 others' round k notes the time (time.monotonic, one clock for every
+# process of the machine) and broadcasts round k + 1 at once; after the auction's last
+# round it sends its times to the coordinator in one "done" (as a defender reports only
+# the quiet rounds at the end; n + 1 processes). One round: the time between two
+# completions (round k ends when the last node finished it), as ``round_walls`` measures
+# the swarm's.
 
 async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
     from protocol.edge import Inbox, Listen, run_node
@@ -213,6 +242,7 @@ async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
         heard: dict[int, set[int]] = {}  # round (numbered across auctions) -> peers heard
         playing = -1  # the round this node broadcast last
         last = -1  # the auction's last round
+        times: list[float] = []  # when this node finished each round of the auction
 
         async def play(k: int) -> None:
             nonlocal playing
@@ -225,14 +255,15 @@ async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
                 return
             k, other = int.from_bytes(payload[:8], "little"), int.from_bytes(payload[8:16], "little")
             if key.endswith("/go"):  # rounds k .. other - 1
-                last = other - 1
+                last, times = other - 1, []
                 await play(k)
             elif other != me:
                 heard.setdefault(k, set()).add(other)
             while playing >= 0 and len(heard.get(playing, ())) == n - 1:
-                bus.publish(f"{prefix}/done/{me}", playing.to_bytes(8, "little"))
+                times.append(time.monotonic())
                 heard.pop(playing)
                 if playing >= last:
+                    bus.publish(f"{prefix}/done/{me}", struct.pack(f"<{len(times)}d", *times))
                     playing = -1
                     break
                 await play(playing + 1)
@@ -261,20 +292,16 @@ async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
             base = 0
 
             async def auction(k_rounds: int, timeout: float) -> list[float]:
-                """Completion times of the next k_rounds rounds (s after the go)."""
+                """Completion times (time.monotonic) of the next k_rounds rounds: the latest node's."""
                 nonlocal base
                 first, base = base, base + k_rounds
-                t = time.perf_counter()
                 bus.publish(f"{prefix}/go", first.to_bytes(8, "little") + base.to_bytes(8, "little") + bytes(197))
-                count, ends = [0] * k_rounds, []
-                while len(ends) < k_rounds:
+                reports: list[tuple[float, ...]] = []
+                while len(reports) < n:
                     _key, payload = await asyncio.wait_for(done.get(), timeout)
-                    k = int.from_bytes(payload[:8], "little") - first
-                    if 0 <= k < k_rounds:
-                        count[k] += 1
-                    while len(ends) < k_rounds and count[len(ends)] == n:
-                        ends.append(time.perf_counter() - t)
-                return ends
+                    if len(payload) == 8 * k_rounds:
+                        reports.append(struct.unpack(f"<{k_rounds}d", payload))
+                return [max(r[k] for r in reports) for k in range(k_rounds)]
 
             while True:  # warm-up until an auction completes (a put before routing is lost)
                 try:
@@ -351,10 +378,9 @@ def main() -> None:
                 plain_med.append(statistics.median(plain["episode_wall_s"]))
                 sw_med.append(statistics.median(s["episode_wall_s"]))
                 startups.append(s["join_s"])
-                recs = json.loads((Path(s["out"]) / "results.json").read_text())
-                for rec in recs:
-                    rounds += [w for _t, r, w in rec["round_wall_s"] if r >= 1]
-                    rounds0 += [w for _t, r, w in rec["round_wall_s"] if r == 0]
+                later, first = round_walls(Path(s["out"]))
+                rounds += later
+                rounds0 += first
                 ip_digests = inprocess_walls(model, 5, episodes, seed)[1]
                 ok &= s["record_digests"] == ip_digests
             ip_med = []
@@ -382,18 +408,19 @@ def main() -> None:
             print(f"(b) bare ZenohBus pub/sub round trip, 2 processes, loopback, peer mode: median {rtt * 1e3:.3f} ms "
                   f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; p90 "
                   f"{allr[int(0.9 * len(allr))] * 1e3:.3f} ms)")
-            print(f"    one CBBA round in the 5-defender swarm (completion of round r-1 -> of round r at the world, "
+            print(f"    one CBBA round in the 5-defender swarm (end of round r-1 -> of round r, the last defender's, "
                   f"rounds >= 1, n = {len(rounds)}): "
                   f"mean {rnd * 1e3:.3f} ms (median {statistics.median(rounds) * 1e3:.3f} ms, p90 "
                   f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms); ratio of the mean to the round trip "
                   f"{rnd / rtt:.2f}x (target <= 5x)")
             mesh = [statistics.fmean(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
             print(f"    the round's message pattern without computation (5 processes pace rounds: each "
-                  f"broadcasts, waits for the 4 others, reports done to a 6th and goes on): mean, median of runs "
+                  f"broadcasts, waits for the 4 others and goes on; a 6th collects the times): mean, median of runs "
                   f"{statistics.median(mesh) * 1e3:.3f} ms (runs {fmt(mesh, 'ms', 1e3)}; "
                   f"{statistics.median(mesh) / rtt:.2f}x the round trip); CBBA round / this = "
                   f"{rnd / statistics.median(mesh):.2f}x")
-            print(f"    round 0 (observation + shared observations + first bids, n = {len(rounds0)}): median "
+            print(f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
+                  f"first bids, n = {len(rounds0)}): median "
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
 
         # (c) largest team

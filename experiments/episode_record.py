@@ -29,7 +29,7 @@ __all__ = ["MEASUREMENTS", "EpisodeFile", "episode_path", "episode_numbers", "re
 #: what it heard and dropped: garbage, rejected messages): they differ between drivers and
 #: between runs; everything else is the same for the same lock-step run.
 MEASUREMENTS = ("wall_s", "lost_at_mono", "team_events", "garbage", "garbage_by_reason", "rejected", "rejected_by_reason",
-                "messages_handled", "round_wall_s")
+                "messages_handled", "auction_wall_s")
 
 
 @dataclass(frozen=True)

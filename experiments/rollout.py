@@ -64,9 +64,11 @@ def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "e
             plans = teacher_plans(world, teacher)
             decided += [Decided(observations[i], plans[i]) for i in world.alive]
             d = world.decision
+            r = 0
             while world.phase is WorldPhase.AUCTION:  # quiet rounds end the auction ...
                 for i in world.alive:
-                    world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=d.round, changed=False))
+                    world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=r, changed=False))
+                r += 1
             for i in world.alive:  # ... and the teacher's plans are the defenders' plans
                 world.handle(Plan(sender=i, episode=config.episode, tick=d.tick, intruder_ids=plans[i]))
         pending = world.step()

@@ -36,7 +36,9 @@ only moves bytes, keeps the clocks and writes files:
    misses, per-tick digests and positions, every decision, lost and rejoined; plus
    ``team_events`` (every loss and readmission: episode, tick, time, wall time), detection times,
    ``garbage`` / ``rejected`` counts by reason since the previous episode ended, and
-   ``round_wall_s``: [tick, round, wall s] of every CBBA round played, a measurement only)
+   ``auction_wall_s``: [tick, rounds, wall s] of every auction, from its first Observation
+   published to its AuctionEnd, a measurement only; the defenders time each round, and
+   ``agents.node.NodeStats.round_ends`` says how)
    is written as JSON to ``out_dir``; at the end the world publishes
    ``Leave(role="world")`` (defenders exit on it, or on the world's token disappearing).
 
@@ -144,12 +146,10 @@ class _World:
         self.last_progress = time.monotonic()
         self.handled = 0
         self._counted: tuple[int, dict, int, float] = (0, {}, 0, -float("inf"))  # at the end of the last episode
-        # wall timing of CBBA rounds (measurement only): [tick, round, wall s] per round played;
-        # round 0 runs from the decision's first Observation to the RoundDone that completes
-        # it (the last alive defender's), round r >= 1 from the completion of round r - 1 to
-        # its own (the defenders pace the rounds; this is the time between completions).
-        self.round_wall: list[list] = []
-        self._round_open: tuple[int, int, float] | None = None
+        # wall timing of auctions (measurement only): [tick, rounds, wall s] per auction ended,
+        # from the decision's first Observation published to its AuctionEnd
+        self.auction_wall: list[list] = []
+        self._auction_open: tuple[int, float] | None = None
         self._decision_sent: list[tuple[str, Message]] = []  # the decision's observations and AuctionEnd
         self.resent = 0
         # resend when nothing was accepted for _resend_wait s since _resend_since; the wait doubles
@@ -157,26 +157,17 @@ class _World:
         self._resend_wait, self._resend_since = settings.resend_after_s, time.monotonic()
 
     # ------------------------------------------------------------------ I/O
-    def _time_rounds(self) -> None:
-        """After a message handled: record the rounds of the decision under way it completed."""
-        d, now = self.core.decision, time.monotonic()
-        if self._round_open is None or d is None or d.tick != self._round_open[0]:
-            return
-        tick, r, t0 = self._round_open
-        ended = self.core.phase is WorldPhase.PLANNING
-        last = d.round if ended else d.round - 1
-        for k in range(r, last + 1):
-            self.round_wall.append([tick, k, now - t0])
-            t0 = now
-        self._round_open = None if ended else (tick, last + 1, t0)
-
     async def publish(self, outs: list[WorldOutput]) -> None:
         for o in outs:
             if isinstance(o, KillRequest):
                 await self._kill(o.defender, self.core.config.timing_mode == "realtime")
                 continue
-            if isinstance(o.msg, Observation) and (self._round_open is None or self._round_open[0] != o.msg.tick):
-                self._round_open = (o.msg.tick, 0, time.monotonic())
+            if isinstance(o.msg, Observation) and (self._auction_open is None or self._auction_open[0] != o.msg.tick):
+                self._auction_open = (o.msg.tick, time.monotonic())
+            elif isinstance(o.msg, AuctionEnd) and self._auction_open is not None \
+                    and self._auction_open[0] == o.msg.tick:
+                self.auction_wall.append([o.msg.tick, o.msg.round + 1, time.monotonic() - self._auction_open[1]])
+                self._auction_open = None
             key = keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender) else keys.world_key(self.run_id)
             if isinstance(o.msg, (Observation, AuctionEnd)):  # what a resend repeats (_resend)
                 if isinstance(o.msg, Observation) and any(m.tick != o.msg.tick for _, m in self._decision_sent):
@@ -248,7 +239,6 @@ class _World:
         if self.core.rejections.total == before:  # only an accepted message is progress
             self.handled += 1
             self.last_progress = time.monotonic()
-            self._time_rounds()
         await self.publish(outs)
 
     def _rejected_since_last(self, core: WorldCore) -> dict[str, int]:
@@ -389,7 +379,7 @@ class _World:
         for i in sorted(self.dead):
             core.defender_lost(i)
         self.core = core
-        self.round_wall, self._round_open = [], None
+        self.auction_wall, self._auction_open = [], None
         realtime = config.timing_mode == "realtime"
         wall_tick = config.tick_s / self.s.time_scale
         t0 = time.monotonic()
@@ -433,7 +423,7 @@ class _World:
                                                         "rejected": sum(rejected.values()),
                                                         "rejected_by_reason": rejected,
                                                         "messages_handled": self.handled - handled0,
-                                                        "round_wall_s": self.round_wall})
+                                                        "auction_wall_s": self.auction_wall})
         self.events({"event": "episode_end", "episode": config.episode, "success": core.success,
                      "mono": time.monotonic()})
         log.info("episode %d: success %.1f %% (%d/%d) in %.3f s", config.episode, core.success,

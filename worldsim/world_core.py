@@ -14,14 +14,17 @@ the state of the decision under way is one ``Decision`` record.
 1. ``start()`` emits ``EpisodeStart`` and opens the first decision at tick 0.
 2. A decision sends every alive defender its ``Observation`` (what its sensing range of
    m zones covers, plus the auction's task universe and the alive set), then judges the
-   CBBA rounds the defenders pace themselves: when every alive defender reported
-   ``RoundDone`` for round r (rounds complete in order; a defender may report later
-   rounds first), it ends the auction after r (``AuctionEnd``) if nobody changed in the
-   last ``quiet_rounds`` rounds (1 + the channel's maximum delay in rounds, so a delayed
-   bid can still land) or the round cap is reached; else it waits for round r + 1,
-   which the defenders start by themselves (agents.defender_core module doc, 3).
-   RoundDones of rounds after the end, or of a decision a loss abandoned, are late
-   (``late``, not rejections).
+   CBBA rounds the defenders pace themselves. It ends the auction after round r
+   (``AuctionEnd``) once every alive defender reported ``RoundDone`` with ``changed``
+   false for each of the last ``quiet_rounds`` rounds up to r (1 + the channel's
+   maximum delay in rounds, so a delayed bid can still land), or reported round r at
+   all when r is the last round the cap allows. A defender reports only such rounds
+   (protocol version 4: a round it changed in is no news to the world, which waits for
+   the rounds after it; agents.defender_core module doc, 3); a report with ``changed``
+   true is taken too and only says that round cannot end the auction. The earliest
+   round that meets the rule ends it: nobody plays on after such a round, so no later
+   one can meet it first. RoundDones of rounds after the end, or of a decision a loss
+   abandoned, are late (``late``, not rejections).
 3. When every alive defender sent its ``Plan``, the world flies the plans
    (``worldsim.motion``), one tick of ``tick_s`` simulated seconds per ``step()``, and
    publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion).
@@ -189,10 +192,9 @@ class Decision:
     """The decision under way: opened at ``tick`` (``time_s``) among ``alive``.
 
     ``auction_ids``: the intruders in play (the task universe every Observation names);
-    ``round``: the first CBBA round not yet complete (every alive defender's RoundDone),
-    then the round the auction ended after; ``quiet``: rounds in a row without change;
-    ``done``: RoundDone ``changed`` flags by round (this one and later ones), by defender;
-    ``plans``: the Plans received after the auction.
+    ``round``: the round the auction ended after (0 until it ends); ``done``: RoundDone
+    ``changed`` flags by round, by defender; ``plans``: the Plans received after the
+    auction.
     """
 
     tick: int
@@ -200,15 +202,18 @@ class Decision:
     alive: tuple[int, ...]
     auction_ids: tuple[int, ...] = ()
     round: int = 0
-    quiet: int = 0
     done: dict[int, dict[int, bool]] = field(default_factory=dict)
     plans: dict[int, tuple[int, ...]] = field(default_factory=dict)
 
     def waiting_for(self, phase: WorldPhase, alive: list[int]) -> str:
         """Who the world waits for, in words (for timeouts)."""
         if phase is WorldPhase.AUCTION:
-            done = self.done.get(self.round, {})
-            return f"round_done of round {self.round} from {[i for i in alive if i not in done]}"
+            if not self.done:
+                return f"round_done of a quiet round from {list(alive)} (none reported yet)"
+            r = max(self.done)
+            quiet = [i for i in alive if self.done[r].get(i) is False]
+            return (f"round_done of a quiet round: the latest reported, {r}, is quiet for {quiet}, "
+                    f"not (yet) for {[i for i in alive if i not in quiet]}")
         if phase is WorldPhase.PLANNING:
             return f"plans from {[i for i in alive if i not in self.plans]}"
         return f"phase {phase.value}"
@@ -594,8 +599,6 @@ class WorldCore:
             if d.tick in self._ended and msg.round > self._ended[d.tick]:
                 self.late += 1  # played on before it heard the end
                 return []
-            if msg.round < d.round:
-                return reject("stale_round")
             if msg.sender in d.done.get(msg.round, {}):
                 return reject("duplicate")
             if self.phase is not WorldPhase.AUCTION:
@@ -613,18 +616,26 @@ class WorldCore:
         return self._maybe_fly()
 
     def _maybe_next_round(self) -> list[WorldOutput]:
-        """Judge every round that is complete, in order (module doc, 2)."""
-        d = self.decision
-        while self.alive and all(i in d.done.get(d.round, {}) for i in self.alive):
-            flags = d.done[d.round]
-            d.quiet = 0 if any(flags[i] for i in self.alive) else d.quiet + 1
-            if d.quiet >= self.config.quiet_rounds or d.round + 1 >= self.config.max_cbba_rounds:
+        """End the auction after the earliest round the reports allow (module doc, 2): the
+        last ``quiet_rounds`` rounds up to it quiet for every alive defender, or it is the
+        cap's last round and every alive defender reported it."""
+        d, q, cap = self.decision, self.config.quiet_rounds, self.config.max_cbba_rounds
+        if not self.alive:
+            return []
+
+        def quiet(k: int) -> bool:
+            flags = d.done.get(k, {})
+            return all(flags.get(i) is False for i in self.alive)
+
+        for r in sorted(d.done):
+            capped = r + 1 >= cap and all(i in d.done[r] for i in self.alive)
+            if capped or (r + 1 >= q and all(quiet(k) for k in range(r - q + 1, r + 1))):
+                d.round = r
                 self.phase = WorldPhase.PLANNING
-                self._ended[d.tick] = d.round
-                self.record.decisions.append((d.tick, d.round + 1))
-                self.record.decision_log[-1].rounds = d.round + 1
-                return [Broadcast(AuctionEnd(episode=self.config.episode, tick=d.tick, round=d.round))]
-            d.round += 1
+                self._ended[d.tick] = r
+                self.record.decisions.append((d.tick, r + 1))
+                self.record.decision_log[-1].rounds = r + 1
+                return [Broadcast(AuctionEnd(episode=self.config.episode, tick=d.tick, round=r))]
         return []
 
     def _maybe_fly(self) -> list[WorldOutput]:

@@ -77,9 +77,15 @@ def test_round_s_latency_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_pa
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert rec["config"]["round_s"] == 0.2 and summary["round_s"] == 0.2
     _assert_same(ref, [rec], "Zenoh processes, round_s=0.2")
-    # the world timed every CBBA round it played: one entry per round of each decision
-    assert [r[:2] for r in rec["round_wall_s"]] == [[t, r] for t, n in rec["decisions"] for r in range(n)]
-    assert all(0 < r[2] < 5.0 for r in rec["round_wall_s"])
+    # the world timed every auction ([tick, rounds, wall s]); every defender noted when it took
+    # each decision's Observation (round -1) and finished each of its rounds, in time order
+    assert [r[:2] for r in rec["auction_wall_s"]] == [list(x) for x in rec["decisions"]]
+    assert all(0 < r[2] < 5.0 for r in rec["auction_wall_s"])
+    for i in range(N):
+        ends = json.loads((tmp_path / run_id / f"defender_{i}.json").read_text())["round_ends"]
+        assert [e[3] for e in ends] == sorted(e[3] for e in ends)
+        for t, n in rec["decisions"]:
+            assert {e[2] for e in ends if e[1] == t} >= set(range(-1, n)), (i, t, n)
 
 
 def test_per_link_loss_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_path):

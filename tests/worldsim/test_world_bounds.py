@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from protocol import keys
+from protocol.channel import ChannelParams
 from protocol.messages import (Bids, Hello, Leave, Observation, Plan, RoundDone, SharedObservation)
 from protocol.rejections import REASONS
 from worldsim.params import WorldParams
@@ -48,12 +49,17 @@ def config(**kw):
 
 
 def next_message(w: WorldCore):
-    """The next message a scripted defender sends: RoundDone (changed in round 0 only) of
-    the first alive defender not yet done, then a Plan each (auction ids dealt round-robin)."""
+    """The next message a scripted defender sends: every defender changes in round 0 only;
+    the even ones report round 0 (``changed``: an older or outside defender may), then
+    every one reports round 1 (quiet, as protocol v4 defenders do), then a Plan each
+    (auction ids dealt round-robin)."""
     d = w.decision
     if w.phase is WorldPhase.AUCTION:
-        i = next(i for i in w.alive if i not in d.done.get(d.round, {}))
-        return RoundDone(sender=i, episode=EP, tick=d.tick, round=d.round, changed=d.round == 0)
+        for k, who in ((0, [i for i in w.alive if i % 2 == 0]), (1, w.alive)):
+            i = next((i for i in who if i not in d.done.get(k, {})), None)
+            if i is not None:
+                return RoundDone(sender=i, episode=EP, tick=d.tick, round=k, changed=k == 0)
+        raise AssertionError("the world should have ended the auction")
     i = next(i for i in w.alive if i not in d.plans)
     k = w.alive.index(i)
     return Plan(sender=i, episode=EP, tick=d.tick, intruder_ids=d.auction_ids[k::len(w.alive)])
@@ -116,9 +122,7 @@ def mutations(msg, w: WorldCore):
         out += [(r(msg, round=w.config.max_cbba_rounds), to_world(i), "future_round"),
                 (r(msg, round=BIG), to_world(i), "future_round"),
                 (Plan(sender=i, episode=EP, tick=d.tick, intruder_ids=()), to_world(i), "out_of_turn")]
-        if d.round > 0:
-            out.append((r(msg, round=d.round - 1), to_world(i), "stale_round"))
-        for j, changed in d.done.get(d.round, {}).items():  # one RoundDone per defender and round
+        for j, changed in d.done.get(msg.round, {}).items():  # one RoundDone per defender and round
             out.append((r(msg, sender=j, changed=not changed), to_world(j), "duplicate"))
     else:
         universe = set(d.auction_ids)
@@ -200,29 +204,54 @@ def test_a_forged_round_done_cannot_end_a_round_twice_or_for_the_dead():
     assert w.rejections["unknown_defender"] == 1
 
 
-def test_rounds_complete_in_order_and_rounds_after_the_end_are_late():
-    """Defenders pace the rounds (docs/protocol.md §6.2): a RoundDone of a later round may
-    come first; the world judges rounds in order; RoundDones of rounds played after the
-    end are late (counted, not rejected), also after the next decision opened."""
-    sc, cfg = scenario(4), config()
-    w = WorldCore(sc, cfg)
+def _done(i, rnd, changed=False, tick=0):
+    return RoundDone(sender=i, episode=EP, tick=tick, round=rnd, changed=changed)
+
+
+def test_the_earliest_round_the_reports_allow_ends_the_auction_in_any_order_and_later_rounds_are_late():
+    """Defenders pace the rounds and report the quiet ones (docs/protocol.md §6.2, v4):
+    reports come in any order; one with ``changed`` rules its round out; the earliest
+    round quiet for every alive defender ends the auction, whether or not its earlier
+    rounds were reported; RoundDones of rounds played after the end are late (counted,
+    not rejected); an earlier round heard after the end is out of turn."""
+    w = WorldCore(scenario(4), config())
     w.start()
     team = w.alive
-    assert w.handle(RoundDone(sender=team[0], episode=EP, tick=0, round=1, changed=False), to_world(team[0])) == []
+    assert w.handle(_done(team[0], 1), to_world(team[0])) == []  # a later round first
     for i in team[1:]:
-        w.handle(RoundDone(sender=i, episode=EP, tick=0, round=0, changed=True), to_world(i))
-    assert w.round == 0 and w.phase is WorldPhase.AUCTION  # team[0]'s round 0 is missing
-    for i in team[1:]:
-        w.handle(RoundDone(sender=i, episode=EP, tick=0, round=1, changed=False), to_world(i))
-    out = w.handle(RoundDone(sender=team[0], episode=EP, tick=0, round=0, changed=True), to_world(team[0]))
-    # round 0 changed, round 1 did not: both judged at once, the auction ends after round 1
-    assert [type(o.msg).__name__ for o in out] == ["AuctionEnd"] and out[0].msg.round == 1
-    assert w.record.decisions == [(0, 2)]
+        assert w.handle(_done(i, 0, changed=True), to_world(i)) == []  # round 0 is ruled out
+    outs = [w.handle(_done(i, 1), to_world(i)) for i in team[1:]]
+    assert outs[:-1] == [[]] * (len(team) - 2)  # round 1 ends it once every defender said so
+    assert [type(o.msg).__name__ for o in outs[-1]] == ["AuctionEnd"] and outs[-1][0].msg.round == 1
+    assert w.record.decisions == [(0, 2)] and w.phase is WorldPhase.PLANNING
     for i in team:
-        assert w.handle(RoundDone(sender=i, episode=EP, tick=0, round=2, changed=False), to_world(i)) == []
+        assert w.handle(_done(i, 2), to_world(i)) == []
     assert w.late == len(team) and w.rejections.total == 0
-    assert w.handle(RoundDone(sender=team[0], episode=EP, tick=0, round=1, changed=False), to_world(team[0])) == []
-    assert w.rejections.by_reason() == {"duplicate": 1}
+    w.handle(_done(team[0], 0, changed=True), to_world(team[0]))
+    w.handle(_done(team[0], 1), to_world(team[0]))
+    assert w.rejections.by_reason() == {"duplicate": 1, "out_of_turn": 1}
+
+
+def test_with_two_quiet_rounds_needed_a_quiet_round_after_a_changed_one_does_not_end_it():
+    """quiet_rounds = 2 (a link delayed by a round): the auction ends after the first round
+    that closes two quiet rounds in a row for everyone, counted from round 0 (which
+    changes, so it is never reported)."""
+    w = WorldCore(scenario(4), config(channel=ChannelParams(latency_kind="fixed", latency_rounds=1)))
+    assert w.config.quiet_rounds == 2
+    w.start()
+    for rnd in (1, 2):
+        outs = [w.handle(_done(i, rnd), to_world(i)) for i in w.alive]
+        assert all(o == [] for o in outs[:-1])
+        assert (outs[-1] == []) == (rnd == 1)
+    assert w.record.decisions == [(0, 3)] and w.rejections.total == 0
+
+
+def test_at_the_cap_every_report_ends_the_auction_changed_or_not():
+    w = WorldCore(scenario(4), config(max_cbba_rounds=3))
+    w.start()
+    outs = [w.handle(_done(i, 2, changed=True), to_world(i)) for i in w.alive]
+    assert all(o == [] for o in outs[:-1]) and outs[-1][0].msg.round == 2
+    assert w.record.decisions == [(0, 3)] and w.rejections.total == 0
 
 
 def test_nothing_raises_out_of_the_world_core():
