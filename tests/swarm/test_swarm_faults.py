@@ -279,11 +279,10 @@ def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
                                               WorldSettings(progress_timeout_s=0.3)))
         await asyncio.sleep(0)
         mute.publish(keys.to_world_key(run_id, 0),
-                           encode(Hello(defender_id=0, observation_mode="partial", model_digest="", config_digest="",
-                                        pid=1)))
+                     encode(Hello(defender_id=0, observation_mode="partial", model_digest="", config_digest="", pid=1)))
         t0 = time.monotonic()
         with pytest.raises(EpisodeTimeout, match=r"episode 0: no progress for 0.3 s at tick 0 \(phase auction\); "
-                                                 r"waiting for round_done of round 0 from \[0\]"):
+                                                 r"waiting for round_done of a quiet round from \[0\] \(none reported yet\)"):
             await world
         assert 0.25 < time.monotonic() - t0 < 2.0
         from protocol.codec import decode
