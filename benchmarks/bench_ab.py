@@ -12,7 +12,8 @@ Two kinds of variants:
 
 Each launch plays ``--episodes`` episodes of ``--defenders`` defenders (default 5; seed 11, the
 shipped partial model); prints
-the median per-episode wall time of every launch and the median over launches, and the
+the median per-episode wall time of every launch and the median over launches, the CPU
+time the whole launch took (every process; less noisy than wall time on a loaded machine), and the
 mean wall time of one CBBA round (``bench_swarm.round_walls``, timed by the defenders;
 rounds >= 1, and round 0, which also holds the observation exchange) over all launches of a
 variant.
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
 import subprocess
 import sys
@@ -52,6 +54,13 @@ def _round_walls(run_dir: Path) -> tuple[list[float], list[float], str]:
         for _tick, r, w in json.loads(f.read_text())["round_wall_s"]:
             (later if r >= 1 else first).append(w)
     return later, first, "world"
+
+
+def _children_cpu_s() -> float:
+    """User + system CPU s of every finished child process and of the children they waited
+    for (the launcher waits for the world, the defenders and the router)."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int) -> float:
@@ -87,6 +96,7 @@ def main() -> None:
     walls: dict[str, list[float]] = {n: [] for n in names}
     rounds: dict[str, tuple[list[float], list[float]]] = {n: ([], []) for n in names}
     timed: dict[str, str] = {}
+    cpus: dict[str, list[float]] = {n: [] for n in names}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         trees = {}
@@ -99,8 +109,10 @@ def main() -> None:
             for k in range(args.pairs):
                 for i, name in enumerate(names if k % 2 == 0 else names[::-1]):
                     run_id = f"ab{k}-{names.index(name)}"
+                    cpu0 = _children_cpu_s()
                     w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders) if args.revs
                          else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
+                    cpus[name].append(_children_cpu_s() - cpu0)
                     walls[name].append(w)
                     later, first, timed[name] = _round_walls(tmp / "runs" / run_id)
                     rounds[name][0].extend(later)
@@ -114,7 +126,8 @@ def main() -> None:
         print(f"{what} {name}: median {statistics.median(xs):.3f} s per episode over {len(xs)} launches "
               f"({', '.join(f'{x:.3f}' for x in xs)}); one CBBA round {1000 * statistics.mean(later):.2f} ms "
               f"(mean, n = {len(later)}), round 0 {1000 * statistics.mean(first):.2f} ms (n = {len(first)}; "
-              f"timed by the {timed[name]})")
+              f"timed by the {timed[name]}); CPU of the whole launch (every process: start-up, join, episodes) "
+              f"median {statistics.median(cpus[name]):.2f} s ({', '.join(f'{x:.2f}' for x in cpus[name])})")
 
 
 if __name__ == "__main__":
