@@ -27,10 +27,9 @@ __all__ = ["MEASUREMENTS", "EpisodeFile", "episode_path", "episode_numbers", "re
 
 #: Keys of an episode file that are measurements of the world process (wall clock, and
 #: what it heard and dropped: garbage, rejected messages): they differ between drivers and
-#: between runs; everything else is the same for the same lock-step run. (``round_wall_s``:
-#: the world's round timings in files written before protocol v4, e.g. docs/figures/example-lossy.)
+#: between runs; everything else is the same for the same lock-step run.
 MEASUREMENTS = ("wall_s", "lost_at_mono", "team_events", "garbage", "garbage_by_reason", "rejected", "rejected_by_reason",
-                "messages_handled", "auction_wall_s", "round_wall_s")
+                "messages_handled", "auction_wall_s")
 
 
 @dataclass(frozen=True)
