@@ -28,10 +28,8 @@ One decision (docs/protocol.md):
 3. CBBA (agents.cbba), rounds paced by the defenders themselves (docs/protocol.md §6.2):
    round r is the bundle phase and ``Bids`` to neighbours, then, once every bid due in
    round r is in, consensus over them (sorted by sender, then by sent round), and
-   ``RoundDone(r)`` to the world if nothing of ours changed in round r (or r is the
-   last round the cap allows): the world ends the auction on rounds nobody changed in,
-   so a report of change would only tell it to wait, which it does anyway (protocol
-   version 4). Round r + 1 starts, up to ``max_cbba_rounds``, when
+   ``RoundDone(r)`` to the world (the node may keep a ``changed`` one to itself:
+   agents.node, 8). Round r + 1 starts, up to ``max_cbba_rounds``, when
    every neighbour's bids of round r have been heard (those the channel model drops
    too: no defender is ever more than one round ahead of another) and the auction
    surely goes on: we changed in its last ``quiet_rounds`` rounds, a neighbour's bids
@@ -720,8 +718,6 @@ class DefenderCore:
         d.consensus_changed = not same_decisions(before, state)
         changed = d.changed_in_bundle or d.consensus_changed
         d.quiet = 0 if changed else d.quiet + 1
-        if changed and rnd + 1 < self.start.max_cbba_rounds:
-            return []  # the world waits for quiet rounds; nothing to tell it (module doc, 3)
         return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
                                    changed=changed))]
 

@@ -50,6 +50,15 @@ module only moves bytes:
    round behind; and every RoundDone and the Plan of the decision: the world may lag any
    number of rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
 
+8. Reports: the world ends an auction on rounds nobody changed in (docs/protocol.md §6.2,
+   protocol version 4), so a ``RoundDone`` of a round we changed in (``changed``, not the
+   cap's last round) is news to nobody and is not published (``stats.unreported``)
+   unless we have told the world nothing for ``report_after_s`` (0.5 s): in a long round
+   (a team of 100 on 2 cores takes about 1 s per round, and round 0, which every
+   defender changes in, several) those reports keep the world's progress and resend
+   clocks from taking a healthy auction for a stalled one. A run's results never depend
+   on them.
+
 The process entry point (flags, config file, model file, Zenoh session) is
 ``experiments.processes.defender_main``; this module never parses a command line.
 """
@@ -70,7 +79,7 @@ from protocol.codec import encode
 from protocol.geometry import MODE_OF_ZONES
 from protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from protocol.keys import KeyInfo
-from protocol.messages import Bids, EpisodeEnd, EpisodeStart, Hello, Leave, SharedObservation, Welcome
+from protocol.messages import Bids, EpisodeEnd, EpisodeStart, Hello, Leave, RoundDone, SharedObservation, Welcome
 from protocol.rejections import origin_problem
 from protocol.transport import Bus
 
@@ -113,6 +122,8 @@ class NodeSettings:
             (see module doc, partitions heal).
         resend_after_s: in the middle of a decision, send our last messages again after
             this many s without hearing anything (module doc, 7).
+        report_after_s: a RoundDone of a round we changed in is published only when we
+            have told the world nothing for this many s (module doc, 8).
         model_digest: sent in Hello (digest of the model file).
         config_digest: sent in Hello (digest of the run config this process started from).
     """
@@ -122,6 +133,7 @@ class NodeSettings:
     rejoin_grace_s: float = 30.0
     mesh_timeout_s: float = 10.0
     resend_after_s: float = 1.0
+    report_after_s: float = 0.5
     model_digest: str = ""
     config_digest: str = ""
 
@@ -149,6 +161,7 @@ class NodeStats:
     delayed: int = 0
     sent: int = 0
     resent: int = 0
+    unreported: int = 0
     episodes: int = 0
     rejoins: int = 0
     exit_reason: str = ""
@@ -157,7 +170,7 @@ class NodeStats:
     def to_dict(self, timings: bool = True) -> dict:
         out = {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "rejected",
                                              "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
-                                             "resent", "episodes", "rejoins", "exit_reason")}
+                                             "resent", "unreported", "episodes", "rejoins", "exit_reason")}
         if timings:
             out["round_ends"] = list(self.round_ends)
         return out
@@ -190,6 +203,7 @@ class _Defender:
         self.recent_peer: list = []  # (key, msg): our last peer messages of the decision under way
         self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones, Plan)
         self._timed: tuple = (None, -2)  # (episode, tick) of the decision timed, its last round noted
+        self._told_world = time.monotonic()  # when we last published to the world (see _news_to_nobody)
 
     def _fresh_core(self) -> None:
         """Start over after a partition (module doc, 6): a new core, the counters kept."""
@@ -225,12 +239,24 @@ class _Defender:
                     self.recent_peer, self.recent_world = [], []  # a new decision
                 self.recent_peer = (self.recent_peer + [(key, o.msg)])[-RESEND_LAST:]
             elif isinstance(o, WorldOut):
+                if self._news_to_nobody(o.msg):
+                    self.stats.unreported += 1
+                    continue
                 key = keys.to_world_key(self.run_id, self.me)
                 self.recent_world.append((key, o.msg))
+                self._told_world = time.monotonic()
             else:  # pragma: no cover - the core returns only these two
                 raise TypeError(f"unexpected core output {o!r}")
             self.send(key, o.msg)
             self.stats.sent += 1
+
+    def _news_to_nobody(self, msg) -> bool:
+        """A RoundDone of a round we changed in (not the cap's last) tells the world only to
+        wait, which it does anyway (it ends auctions on quiet rounds, docs/protocol.md
+        §6.2): it is kept to ourselves, unless we have told the world nothing for
+        ``report_after_s`` (module doc, 8)."""
+        return (isinstance(msg, RoundDone) and msg.changed and msg.round + 1 < self.start.max_cbba_rounds
+                and time.monotonic() - self._told_world < self.node.report_after_s)
 
     def _waiting_in_decision(self) -> bool:
         """A lock-step decision under way waits for others (a lost message would stall it)."""

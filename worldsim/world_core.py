@@ -18,10 +18,10 @@ the state of the decision under way is one ``Decision`` record.
    (``AuctionEnd``) once every alive defender reported ``RoundDone`` with ``changed``
    false for each of the last ``quiet_rounds`` rounds up to r (1 + the channel's
    maximum delay in rounds, so a delayed bid can still land), or reported round r at
-   all when r is the last round the cap allows. A defender reports only such rounds
-   (protocol version 4: a round it changed in is no news to the world, which waits for
-   the rounds after it; agents.defender_core module doc, 3); a report with ``changed``
-   true is taken too and only says that round cannot end the auction. The earliest
+   all when r is the last round the cap allows. A defender reports such rounds, and a
+   round it changed in only now and then (protocol version 4: such a round is no news
+   to the world, which waits for the rounds after it; agents.node module doc, 8); a
+   report with ``changed`` true only says that round cannot end the auction. The earliest
    round that meets the rule ends it: nobody plays on after such a round, so no later
    one can meet it first. RoundDones of rounds after the end, or of a decision a loss
    abandoned, are late (``late``, not rejections).

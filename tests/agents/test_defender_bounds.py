@@ -82,7 +82,7 @@ def my_bids(rnd, s_times, changed):
 
 CLEAN = [[], [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))],
          [my_bids(0, (0.0, 0.0), True)],
-         [my_bids(1, (1.0, 1.0), False)],  # round 0 changed: no RoundDone (protocol v4)
+         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True)), my_bids(1, (1.0, 1.0), False)],
          [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False))],
          [WorldOut(Plan(sender=0, episode=EP, tick=T, intruder_ids=(0, 1)))],
          [], []]
@@ -451,7 +451,7 @@ def test_a_round_starts_only_once_every_neighbour_sent_the_last_one_dropped_or_n
     c = core()
     c.handle(cut, WORLD)
     out = c.handle(OBS, OBS0)  # 1's shared observation is dropped: round 0 is played and done at once
-    assert [type(o.msg).__name__ for o in out] == ["SharedObservation", "Bids"]  # it changed: no RoundDone
+    assert [type(o.msg).__name__ for o in out] == ["SharedObservation", "Bids", "RoundDone"]
     assert c.phase is DefenderPhase.ROUND_DONE and c.decision.round == 0
     out = c.handle(BIDS0, PEER1)  # dropped, but heard: round 1 may start (round 0 changed), done at once
     assert [(type(o.msg).__name__, o.msg.round) for o in out] == [("Bids", 1), ("RoundDone", 1)]
@@ -464,11 +464,10 @@ def test_alone_a_defender_stops_after_its_quiet_rounds():
     c = core()
     c.handle(r(START, alive=(0,)), WORLD)
     out = c.handle(r(OBS, alive=(0,), defenders=()), OBS0)
-    # round 0 changes (first bids: no RoundDone), round 1 does not (reported): the world ends
-    # after round 1, so no round 2
+    # round 0 changes (first bids), round 1 does not: the world ends after round 1, so no round 2
     assert [(type(o.msg).__name__, getattr(o.msg, "round", None)) for o in out] == [
-        ("SharedObservation", None), ("Bids", 0), ("Bids", 1), ("RoundDone", 1)]
-    assert out[-1].msg.changed is False and c.phase is DefenderPhase.ROUND_DONE
+        ("SharedObservation", None), ("Bids", 0), ("RoundDone", 0), ("Bids", 1), ("RoundDone", 1)]
+    assert [o.msg.changed for o in out[2::2]] == [True, False] and c.phase is DefenderPhase.ROUND_DONE
 
 
 def test_world_kinds_before_any_episode_are_out_of_turn_and_peer_ones_wait():

@@ -75,8 +75,9 @@ def test_one_decision_step_by_step():
     np.testing.assert_array_equal(core.labels, [0] * 8 + [1, 0, 0, 1, 0, 0, 0])  # zones 8 and 11
     out = core.handle(shared())
     assert out == [my_bids(0, (0.0, 0.0), True)] and core.phase is DefenderPhase.BIDDING
-    out = core.handle(peer_bids())  # round 0 done: it changed (no RoundDone, v4); play round 1 at once
-    assert out == [my_bids(1, (1.0, 1.0), False)]
+    out = core.handle(peer_bids())  # round 0 done: report it and play round 1 at once
+    assert out == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+                   my_bids(1, (1.0, 1.0), False)]
     assert core.phase is DefenderPhase.BIDDING and core.decision.round == 1
     assert core.handle(peer_bids(rnd=1, y=(Y0, Y1), z=(0, 0), s=(1.0, 1.0))) == [
         WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False))]  # nothing changed: wait
@@ -95,6 +96,7 @@ def test_early_messages_are_replayed_in_order_after_our_observation():
     out = core.handle(observation())
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
                    my_bids(0, (0.0, 0.0), True),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
                    my_bids(1, (1.0, 1.0), False)]
     assert core.ignored == 0
 
@@ -105,9 +107,9 @@ def test_a_shared_observation_the_channel_drops_is_not_waited_for():
     core.handle(start(cut))
     out = core.handle(observation())
     # nothing from defender 1 survives the channel: bid at once and finish round 0 alone
-    # (it changed: nothing to report)
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
-                   my_bids(0, (0.0, 0.0), True)]
+                   my_bids(0, (0.0, 0.0), True),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
     assert core.decision.expect_shared == frozenset()
     assert core.handle(shared()) == []
     # its round-0 bids are dropped too, but heard: defender 1 has played round 0, so round 1 may start
@@ -141,6 +143,7 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=21, intruders=MINE)),
                    PeerOut(Bids(sender=0, episode=0, tick=21, round=0, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
                                 s_agents=(0,), s_times=(0.0,), changed=True)),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True)),
                    PeerOut(Bids(sender=0, episode=0, tick=21, round=1, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
                                 s_agents=(0,), s_times=(1.0,), changed=False)),
                    WorldOut(RoundDone(sender=0, episode=0, tick=21, round=1, changed=False))]
@@ -213,4 +216,5 @@ def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
     core.handle(shared())
     assert core.handle(peer_bids(z=(5, -1))) == []  # defender 5 is not in this run
     assert core.ignored == 6 and core.phase is DefenderPhase.BIDDING
-    assert core.handle(peer_bids()) == [my_bids(1, (1.0, 1.0), False)]
+    assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+                                        my_bids(1, (1.0, 1.0), False)]

@@ -51,12 +51,12 @@ def inprocess(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones:
     return out
 
 
-async def _inmemory(n, episodes, model_path, cfg, zones, flood, settings):
+async def _inmemory(n, episodes, model_path, cfg, zones, flood, settings, node):
     model = MLCSefron.load(model_path)
     hub = InMemoryHub()
     buses = [hub.endpoint() for _ in range(n)]
     defenders = [asyncio.create_task(run_defender(buses[i], cfg.run_id, i, model, DefenderSettings(zones=zones),
-                                                  NodeSettings(hello_period_s=0.05)))
+                                                  node))
                  for i in range(n)]
     flooder = asyncio.create_task(flood(hub)) if flood is not None else None
     wbus = hub.endpoint()
@@ -76,10 +76,12 @@ async def _inmemory(n, episodes, model_path, cfg, zones, flood, settings):
 
 
 def inmemory(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones: int = 15, flood=None,
-             settings: WorldSettings = WorldSettings(progress_timeout_s=10.0), timeout: float = 30.0):
+             settings: WorldSettings = WorldSettings(progress_timeout_s=10.0), timeout: float = 30.0,
+             node: NodeSettings = NodeSettings(hello_period_s=0.05)):
     """World and defender nodes as asyncio tasks of this process over one InMemoryHub.
     ``flood(hub)`` (async) runs as a task beside them."""
-    return asyncio.run(asyncio.wait_for(_inmemory(n, episodes, model_path, cfg, zones, flood, settings), timeout))
+    return asyncio.run(asyncio.wait_for(_inmemory(n, episodes, model_path, cfg, zones, flood, settings, node),
+                                        timeout))
 
 
 def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:

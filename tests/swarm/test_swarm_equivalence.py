@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import pytest
 
+from agents.node import NodeSettings
 from protocol.channel import ChannelParams
 from worldsim.world_core import EpisodeConfig
 
@@ -102,6 +103,42 @@ def test_per_link_loss_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_path
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert summary["episodes"] == 1
     _assert_same(ref, [rec], "Zenoh processes, per-link loss")
+
+
+def test_defenders_keep_the_reports_of_rounds_they_changed_in_unless_silent_and_the_run_is_unchanged(
+        tiny_models, monkeypatch):
+    """Protocol v4 (agents.node, 8): in fast rounds a defender publishes RoundDone only for
+    quiet rounds (and the cap's last), so the world hears fewer reports than rounds were
+    played; with ``report_after_s=0`` it reports every round, as before. Either way the
+    run equals the in-process one."""
+    from protocol.codec import decode
+    from protocol.messages import RoundDone
+    from protocol.transport import Subscription
+
+    heard: list = []
+    deliver = Subscription._deliver
+
+    def count(self, item):
+        key, payload = item
+        if "/to_world/" in key and isinstance(payload, bytes):
+            msg = decode(payload)
+            if isinstance(msg, RoundDone):
+                heard.append(msg)
+        deliver(self, item)
+
+    monkeypatch.setattr(Subscription, "_deliver", count)
+    cfg = EpisodeConfig(run_id=unique_run_id("reports"), seed=SEED)
+    ref = inprocess(N, 1, tiny_models["partial"], cfg)
+    runs = {}
+    for after in (0.5, 0.0):
+        heard.clear()
+        mem, stats = inmemory(N, 1, tiny_models["partial"], cfg,
+                              node=NodeSettings(hello_period_s=0.05, report_after_s=after))
+        _assert_same(ref, mem, f"in-memory bus, report_after_s={after}")
+        runs[after] = (list(heard), sum(s.unreported for s in stats))
+    (quiet_only, kept), (every, none_kept) = runs[0.5], runs[0.0]
+    assert none_kept == 0 and kept > 0 and len(quiet_only) + kept == len(every)
+    assert any(m.changed for m in every) and sum(m.changed for m in quiet_only) < sum(m.changed for m in every)
 
 
 @pytest.mark.parametrize("lost", ["bids", "round_done", "observation", "auction_end"])
