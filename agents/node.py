@@ -350,8 +350,9 @@ class _Defender:
         self._sync_invalid()
         if info is None:
             return
-        if info.channel == "peer" and info.ident == self.me:
-            return  # our own broadcast
+        if info.channel == "peer" and info.ident == self.me:  # a bus never hears itself: another
+            self.bad(key, "key: a peer message on our own key")  # process speaks as us
+            return
         payload = self.guard.open_or_complain(key, payload, self.complaints)
         msg = None if payload is None else decode_or_complain(key, payload, self.complaints)
         self._sync_invalid()

@@ -4,12 +4,17 @@ A ``Bus`` moves opaque payloads (codec bytes) between key expressions and report
 liveliness, nothing more: no decoding, no retries, no channel model. Two implementations:
 
 - ``InMemoryBus``: endpoints of one ``InMemoryHub`` inside one asyncio loop. Delivery is
-  immediate (``publish`` puts the sample into every matching subscription's queue, in
-  subscription order, including the publisher's own subscriptions, as Zenoh does).
-  Closing an endpoint withdraws its liveliness tokens, so it can stand in for a crash.
+  immediate (``publish`` puts the sample into every matching subscription of the other
+  endpoints, in subscription order). Closing an endpoint withdraws its liveliness tokens,
+  so it can stand in for a crash.
 - ``protocol.zenoh_bus.ZenohBus``: the same API over Zenoh (the only module importing zenoh),
   opened from a ``ZenohConfig`` (defined here, so configurations can name it without
   importing zenoh).
+
+A bus never hands a publication to its own subscriptions: every process is one bus, and
+none of them wants its own messages back (a defender subscribed to every peer's bids
+would otherwise receive, unseal and drop each of its own). Liveliness is not so filtered:
+a bus's liveliness subscription reports its own tokens as well.
 
 Key expressions follow Zenoh: ``/``-separated non-empty chunks; ``*`` matches exactly one
 chunk, ``**`` zero or more chunks; ``$``, ``#``, ``?`` and sub-chunk wildcards are not
@@ -155,9 +160,10 @@ class Bus(abc.ABC):
 
     @abc.abstractmethod
     def publish(self, key: str, payload: bytes) -> None:
-        """Send ``payload`` on the concrete ``key``. Synchronous: it hands the payload over
-        and returns (Zenoh's put never waits with congestion control "drop"), so a node
-        can publish from inside a loop callback (``protocol.edge.Inbox.serve``)."""
+        """Send ``payload`` on the concrete ``key`` to the other buses' subscriptions (never
+        this bus's own). Synchronous: it hands the payload over and returns (Zenoh's put
+        never waits with congestion control "drop"), so a node can publish from inside a
+        loop callback (``protocol.edge.Inbox.serve``)."""
 
     @abc.abstractmethod
     async def subscribe(self, key_expr: str) -> Subscription[tuple[str, bytes]]:
@@ -195,9 +201,9 @@ class InMemoryHub:
         """A new bus endpoint attached to this hub."""
         return InMemoryBus(self)
 
-    def _publish(self, key: str, payload: bytes) -> None:
+    def _publish(self, key: str, payload: bytes, publisher: "InMemoryBus") -> None:
         for sub in list(self._subs):
-            if _intersects(tuple(sub.key_expr.split("/")), tuple(key.split("/"))):
+            if sub not in publisher._subs and _intersects(tuple(sub.key_expr.split("/")), tuple(key.split("/"))):
                 sub._deliver((key, payload))
 
     def _live_event(self, key: str, alive: bool) -> None:
@@ -242,7 +248,7 @@ class InMemoryBus(Bus):
         validate_key_expr(key, concrete=True)
         if not isinstance(payload, (bytes, bytearray)):
             raise TypeError("payload must be bytes")
-        self._hub._publish(key, bytes(payload))
+        self._hub._publish(key, bytes(payload), self)
 
     def _add(self, sub: Subscription, registry: list[Subscription]) -> None:
         registry.append(sub)

@@ -12,7 +12,9 @@ Rules (measured, /work/shared/design/zenoh_notes.md):
 - A subscriber callback does one thing: ``loop.call_soon_threadsafe(queue.put_nowait, item)``
   with ``item = (str(sample.key_expr), sample.payload.to_bytes())`` (liveliness: the key and
   ``sample.kind == PUT``). No decoding, blocking or Zenoh calls in callbacks.
-- ``publish`` puts through one declared ``Publisher`` per key with the configured congestion control: "drop" (Zenoh's
+- ``publish`` puts through one declared ``Publisher`` per key, for remote subscribers only
+  (``allowed_destination=Locality.REMOTE``: a session never hears itself, ``protocol.transport``),
+  with the configured congestion control: "drop" (Zenoh's
   default; a ``put`` never blocks the loop, a message can be dropped only when a peer's
   queue is full) or "block" (never dropped; a ``put`` may block up to Zenoh's
   ``wait_before_close`` when a peer stalls).
@@ -124,8 +126,8 @@ class ZenohBus(Bus):
             validate_key_expr(key, concrete=True)
             if len(self._publishers) >= _MAX_PUBLISHERS:  # a node publishes on a few keys; bound it anyway
                 self._publishers.pop(next(iter(self._publishers))).undeclare()
-            pub = self._publishers[key] = self.session.declare_publisher(key, congestion_control=self._cc,
-                                                                         express=self.cfg.express)
+            pub = self._publishers[key] = self.session.declare_publisher(
+                key, congestion_control=self._cc, express=self.cfg.express, allowed_destination=zenoh.Locality.REMOTE)
         pub.put(bytes(payload))
 
     async def subscribe(self, key_expr: str) -> Subscription[tuple[str, bytes]]:

@@ -78,25 +78,25 @@ def test_pubsub_wildcards_and_order():
         everything = await world.subscribe(keys.run_wildcard(r))
         other_run = await world.subscribe(keys.run_wildcard("t2"))
         d2.publish(keys.peer_key(r, 2), b"p2-a")
-        d1.publish(keys.peer_key(r, 1), b"p1")  # own messages come back, as in zenoh
+        d1.publish(keys.peer_key(r, 1), b"p1")  # a bus never hears itself: d1 does not get it back
         d2.publish(keys.peer_key(r, 2), b"p2-b")
         world.publish(keys.obs_key(r, 2), b"o2")
         world.publish(keys.obs_key(r, 1), encode(AuctionEnd(episode=0, tick=1, round=2)))
-        got = [peers1.get_nowait() for _ in range(3)]
-        assert got == [(keys.peer_key(r, 2), b"p2-a"), (keys.peer_key(r, 1), b"p1"), (keys.peer_key(r, 2), b"p2-b")]
+        got = [peers1.get_nowait() for _ in range(2)]
+        assert got == [(keys.peer_key(r, 2), b"p2-a"), (keys.peer_key(r, 2), b"p2-b")]
         assert peers1.queue.empty()
         key, payload = await obs1.get()
         assert key == keys.obs_key(r, 1) and decode(payload) == AuctionEnd(episode=0, tick=1, round=2)
         assert obs1.queue.empty()
-        assert everything.queue.qsize() == 5
+        assert everything.queue.qsize() == 3  # d2's and d1's peer bids; not the world's own obs
         assert other_run.queue.empty()
         # async iteration
         seen = []
         async for k, _ in everything:
             seen.append(keys.parse_key(k).channel)
-            if len(seen) == 5:
+            if len(seen) == 3:
                 break
-        assert seen == ["peer", "peer", "peer", "obs", "obs"]
+        assert seen == ["peer", "peer", "peer"]
         # closing a subscription stops delivery; closing a bus refuses use
         peers1.close()
         d2.publish(keys.peer_key(r, 2), b"late")

@@ -197,3 +197,45 @@ def test_clients_through_python_router():
         run(body(), 15.0)
     finally:
         router.close()
+
+
+@pytest.mark.parametrize("mode", ["peer", "client"])
+def test_a_session_never_hears_its_own_publications(mode):
+    """Both sessions subscribe to every peer key; what ``a`` publishes reaches ``b`` only
+    (publishers are for remote subscribers, protocol.transport), directly or through a router."""
+    from protocol.zenoh_bus import open_router
+
+    run_id = f"zs-{os.getpid()}-{mode}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+
+    async def body():
+        if mode == "peer":
+            cfg_a, cfg_b = ZenohConfig(listen=(ep,)), ZenohConfig(connect=(ep,))
+        else:
+            cfg_a = cfg_b = ZenohConfig(mode="client", connect=(ep,))
+        async with ZenohBus(cfg_a) as a, ZenohBus(cfg_b) as b:
+            mine, theirs = await a.subscribe(keys.peer_wildcard(run_id)), await b.subscribe(keys.peer_wildcard(run_id))
+            for _ in range(50):  # until the route to b exists
+                a.publish(keys.peer_key(run_id, 1), b"hello")
+                try:
+                    await asyncio.wait_for(theirs.get(), 0.1)
+                    break
+                except asyncio.TimeoutError:
+                    continue
+            else:
+                raise AssertionError("b heard nothing")
+            for i in range(20):
+                a.publish(keys.peer_key(run_id, 1), bytes([i]))
+            assert [await asyncio.wait_for(theirs.get(), 2.0) for _ in range(20)][-1] == (keys.peer_key(run_id, 1),
+                                                                                         bytes([19]))
+            b.publish(keys.peer_key(run_id, 2), b"from b")
+            assert await asyncio.wait_for(mine.get(), 2.0) == (keys.peer_key(run_id, 2), b"from b")
+            await asyncio.sleep(0.1)
+            assert mine.queue.empty() and theirs.queue.empty()  # nobody got its own back
+
+    router = open_router([ep]) if mode == "client" else None
+    try:
+        run(body(), 15.0)
+    finally:
+        if router is not None:
+            router.close()

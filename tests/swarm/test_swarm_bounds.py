@@ -31,7 +31,7 @@ def forgeries(run_id: str, start_payload: bytes, obs_payload: bytes) -> list[tup
     P = keys.prefix(run_id)
     seg37 = SharedObservation(sender=1, episode=0, tick=obs.tick, intruders=((obs.auction_ids[0], 37, 1.0),))
     return [
-        (f"{P}/peer/1", encode(seg37)),  # defenders 0 and 2: segment_out_of_range
+        (f"{P}/peer/1", encode(seg37)),  # defenders 0 and 2: segment_out_of_range; 1: invalid key
         (f"{P}/world", encode(Leave(role="world", sender=0, reason="forged"))),  # all: out_of_turn
         (f"{P}/world", start_payload),  # all: duplicate (episode 0 is under way)
         (f"{P}/world", encode(dataclasses.replace(start, episode=7))),  # all: future_episode
@@ -87,7 +87,9 @@ def test_forgeries_over_the_in_memory_bus_are_rejected_and_change_nothing(tiny_m
         assert first_difference(a["tick_digests"], b["tick_digests"]) is None
         assert a["record_digest"] == b["record_digest"]
     for i, s in enumerate(stats):
-        assert s.exit_reason.startswith("world left") and s.episodes == 2 and s.invalid == 0
+        assert s.exit_reason.startswith("world left") and s.episodes == 2
+        # defender 1 never hears itself: a message on its own peer key is another's, garbage
+        assert s.invalid_by_reason == ({"key": 1} if i == 1 else {}), (i, s.invalid_by_reason)
         check_defender(i, s.rejected_by_reason)
     assert recs[0]["rejected_by_reason"] == {"future_tick": 1, "sender_key_mismatch": 1}
     assert recs[1]["rejected"] == 0
@@ -133,6 +135,7 @@ def test_forgeries_from_an_outside_zenoh_session_in_a_live_swarm(tiny_models, tm
     assert all(code == 0 for code in summary["defender_exit_codes"].values())
     for i, s in summary["defender_stats"].items():
         assert s["exit_reason"].startswith("world left") and s["episodes"] == 2
+        assert s["invalid_by_reason"] == ({"key": 1} if i == "1" else {}), (i, s["invalid_by_reason"])
         check_defender(int(i), s["rejected_by_reason"], live=True)
     recs = json.loads((tmp_path / run_id / "results.json").read_text())
     assert sum(r["rejected_by_reason"].get("sender_key_mismatch", 0) for r in recs) == 1

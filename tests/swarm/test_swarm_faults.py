@@ -110,8 +110,10 @@ def test_flooded_agents_keep_working_and_count_the_garbage(tiny_models):
     assert stats[1].rejected_by_reason == {"wrong_key": 4, "wrong_run": 1, "wrong_addressee": 1,
                                            "sender_key_mismatch": 1}
     assert stats[1].rejected == len(junk) - 60
-    # defender 0 skips its own peer key and never hears obs/1
-    assert stats[0].invalid == 20 and stats[0].rejected_by_reason == {"wrong_key": 2, "wrong_run": 1}
+    # defender 0 never hears obs/1, and what arrives on its own peer key is another's (its bus
+    # never hands it its own): 20 junk + 2 well-formed, invalid for their key before decoding
+    assert stats[0].invalid_by_reason == {"decode": 20, "key": 22}
+    assert stats[0].rejected_by_reason == {"wrong_key": 2, "wrong_run": 1}
     # the world hears every to_world key (the '/x' one is a bad key, random bytes do not decode,
     # a Welcome is not a defender's and defender 2 does not speak on defender 1's key)
     assert recs[0]["garbage"] == 11 and recs[0]["rejected_by_reason"] == {"sender_key_mismatch": 1, "wrong_key": 1}
