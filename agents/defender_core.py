@@ -67,7 +67,7 @@ from protocol import schema
 from protocol.channel import Fate, link_fate
 from protocol.errors import ConfigError
 from protocol.keys import KeyInfo
-from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
+from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
                                SharedObservation)
 from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds
@@ -88,11 +88,11 @@ SHARE_ROUND = 1_000_000
 MAX_EARLY = 10_000
 MAX_EARLY_PER_SENDER = 64
 #: A message may name a tick at most this many simulated seconds after the latest tick the
-#: defender knows of (its decisions, captures); a bound, not a timeout.
+#: defender knows of (its decisions); a bound, not a timeout.
 MAX_AHEAD_S = 3600.0
 #: The kinds a DefenderCore takes, the ones kept when early, and the EpisodeStart fields
 #: that stay the same for a whole run.
-_CORE_KINDS = (EpisodeStart, Observation, SharedObservation, Bids, AuctionEnd, Capture, EpisodeEnd)
+_CORE_KINDS = (EpisodeStart, Observation, SharedObservation, Bids, AuctionEnd, EpisodeEnd)
 _EARLY_KINDS = (Observation, SharedObservation, Bids)
 _RUN_CONSTANTS = ("run_id", "seed", "config_digest", "n_defenders", "tick_s", "channel", "max_cbba_rounds",
                   "timing_mode")
@@ -277,9 +277,7 @@ class DefenderCore:
         self.plan: tuple[int, ...] = ()
         self._early: list[Message] = []  # messages of a later tick or episode, in arrival order
         self._team: set[int] = set()  # the defenders of the episode (EpisodeStart.alive and readmitted ones)
-        self._tick_seen = 0  # the latest world tick known in this episode (decisions, captures)
-        self._intruders_seen: set[int] = set()  # every auction id of this episode's decisions
-        self._captured: set[int] = set()
+        self._tick_seen = 0  # the latest world tick known in this episode (its decisions)
         self._ended: dict[tuple[int, int], int] = {}  # (episode, tick) -> the round its auction ended after
 
     # ------------------------------------------------------------------ queries
@@ -351,7 +349,7 @@ class DefenderCore:
         if problem is not None:
             return reject(problem)
         if not isinstance(msg, _CORE_KINDS):
-            return reject("wrong_key")  # Hello / RoundDone / Plan are the world's; Welcome / Leave the node's
+            return reject("wrong_key")  # Hello / RoundDone / Plan are the world's, Capture the watchers', Welcome / Leave the node's
         if isinstance(msg, EpisodeStart):
             if origin is not None and origin.channel == "obs" and origin.ident != self.id:
                 return reject("wrong_addressee")  # a catch-up start (returning defender) for another defender
@@ -374,8 +372,6 @@ class DefenderCore:
             return self._on_observation(msg)
         if msg.tick > self._tick_seen + self._ahead_ticks():
             return reject("future_tick")
-        if isinstance(msg, Capture):
-            return self._on_capture(msg)
         if isinstance(msg, (SharedObservation, Bids)):
             d = self.decision
             later = d is None or msg.tick > d.obs.tick  # of a decision to come: its observation may
@@ -421,8 +417,6 @@ class DefenderCore:
         self.decision = None
         self.episode_ended = False
         self._tick_seen = 0
-        self._intruders_seen = set()
-        self._captured = set()
         self._ended = {k: r for k, r in self._ended.items() if k[0] == msg.episode - 1}
         self.phase = DefenderPhase.WAITING
         early = [e for e in self._early if e.episode == msg.episode]
@@ -486,7 +480,6 @@ class DefenderCore:
         n, m = self.start.n_segments, self.settings.zones
         self._team.update(obs.alive)  # a defender readmitted by the world takes part from this decision
         self._tick_seen = max(self._tick_seen, obs.tick)
-        self._intruders_seen.update(obs.auction_ids)
         mine = [e for e in self._early if e.episode == obs.episode]
         early = [e for e in mine if e.tick == obs.tick]
         for _ in range(sum(1 for e in mine if e.tick < obs.tick)):
@@ -507,25 +500,6 @@ class DefenderCore:
         for e in early:
             out += self.handle(e)
         return out
-
-    def _on_capture(self, msg: Capture) -> list[DefenderOutput]:
-        """A capture changes nothing a defender decides; it is checked all the same (a
-        known intruder, captured once, by a defender of the team, within its tick)."""
-        s = self.start
-        if self.decision is None:
-            return self.rejections.add("out_of_turn")
-        if msg.intruder_id not in self._intruders_seen:
-            return self.rejections.add("unknown_intruder")
-        if msg.defender_id >= s.n_defenders or msg.defender_id not in self._team:
-            return self.rejections.add("unknown_defender")
-        lo, hi = msg.tick * s.tick_s, (msg.tick + 1) * s.tick_s
-        if not lo - 1e-9 * max(1.0, lo) <= msg.time_s <= hi + 1e-9 * max(1.0, hi):
-            return self.rejections.add("time_mismatch")
-        if msg.intruder_id in self._captured:
-            return self.rejections.add("duplicate")
-        self._captured.add(msg.intruder_id)
-        self._tick_seen = max(self._tick_seen, msg.tick)
-        return []
 
     def _on_shared(self, msg: SharedObservation) -> list[DefenderOutput]:
         d = self.decision

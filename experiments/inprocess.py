@@ -7,6 +7,7 @@ decoded message is delivered to each receiver) and the same receiver-side channe
 the same seed, with or without injected faults (tests/swarm/test_swarm_equivalence.py).
 
 Routing: world broadcasts go to every alive defender, observations to their defender,
+captures (``ToWatchers``) to nobody (no process of a swarm run subscribes to them),
 a defender's peer messages to every other alive defender (receivers decide drops and
 delays), its world messages to the world. Deliveries are FIFO; the cores do not depend
 on the order. When nothing is in flight the world advances one tick. A ``KillRequest``
@@ -29,7 +30,7 @@ from agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerO
 from protocol.codec import decode, encode
 from protocol.errors import ConfigError
 from worldsim.scenario import Scenario
-from worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, WorldCore,
+from worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, ToWatchers, WorldCore,
                                  episode_doc)
 
 if TYPE_CHECKING:
@@ -94,6 +95,8 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
                 msg = decode(encode(o.msg))
                 for i in sorted(alive):
                     control.append((i, msg))
+            elif isinstance(o, ToWatchers):
+                pass  # a capture: no process of the run receives it
             else:  # pragma: no cover - WorldCore returns only these
                 raise TypeError(f"unexpected world output {o!r}")
 

@@ -6,8 +6,10 @@ Layout (``<P>`` = ``dpdp/v<PROTOCOL_VERSION>/<run_id>``):
 key                                    publisher -> subscriber     messages
 =====================================  ==========================  =======================
 ``<P>/world``                          world -> all defenders      EpisodeStart, Welcome,
-                                                                   AuctionEnd,
-                                                                   Capture, EpisodeEnd, Leave
+                                                                   AuctionEnd, EpisodeEnd,
+                                                                   Leave
+``<P>/captures``                       world -> watchers (no       Capture
+                                       process of the run)
 ``<P>/obs/<defender_id>``              world -> that defender      Observation
 ``<P>/to_world/<defender_id>``         defender -> world           Hello, RoundDone, Plan,
                                                                    Leave
@@ -38,6 +40,7 @@ __all__ = [
     "prefix",
     "run_wildcard",
     "world_key",
+    "captures_key",
     "obs_key",
     "obs_wildcard",
     "to_world_key",
@@ -52,7 +55,7 @@ __all__ = [
 
 ROOT = "dpdp"
 ROLES = ("world", "defender")
-Channel = Literal["world", "obs", "to_world", "peer", "alive"]
+Channel = Literal["world", "captures", "obs", "to_world", "peer", "alive"]
 _RUN_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _ID_RE = re.compile(r"^(0|[1-9][0-9]{0,17})$")
 
@@ -91,6 +94,12 @@ def world_key(run_id: str) -> str:
     return f"{prefix(run_id)}/world"
 
 
+def captures_key(run_id: str) -> str:
+    """The world's captures, for whoever watches the run (no defender needs them):
+    ``<P>/captures``."""
+    return f"{prefix(run_id)}/captures"
+
+
 def obs_key(run_id: str, defender_id: int) -> str:
     """World -> one defender: ``<P>/obs/<defender_id>``."""
     return f"{prefix(run_id)}/obs/{_id(defender_id)}"
@@ -117,7 +126,7 @@ def peer_key(run_id: str, sender: int) -> str:
 
 
 def peer_wildcard(run_id: str) -> str:
-    """What a defender subscribes to: ``<P>/peer/*`` (it drops its own messages)."""
+    """What a defender subscribes to: ``<P>/peer/*`` (its bus never hands it its own)."""
     return f"{prefix(run_id)}/peer/*"
 
 
@@ -135,10 +144,11 @@ def alive_wildcard(run_id: str, role: str | None = None) -> str:
 class KeyInfo:
     """A parsed concrete key.
 
-    channel: "world" | "obs" | "to_world" | "peer" | "alive".
-    role / ident: the process the key belongs to: the publisher for world, to_world,
-    peer and alive keys; for obs keys role is "defender" and ident the addressee.
-    ident is None for the world broadcast key (the world is id 0 only in liveliness).
+    channel: "world" | "captures" | "obs" | "to_world" | "peer" | "alive".
+    role / ident: the process the key belongs to: the publisher for world, captures,
+    to_world, peer and alive keys; for obs keys role is "defender" and ident the
+    addressee. ident is None for the world's world and captures keys (the world is id 0
+    only in liveliness).
     """
 
     run_id: str
@@ -155,8 +165,8 @@ def parse_key(key: str) -> KeyInfo:
     run_id, rest = parts[2], parts[3:]
     validate_run_id(run_id)
     head = rest[0]
-    if head == "world" and len(rest) == 1:
-        return KeyInfo(run_id, "world", "world", None)
+    if head in ("world", "captures") and len(rest) == 1:
+        return KeyInfo(run_id, head, "world", None)
     if head in ("obs", "to_world", "peer") and len(rest) == 2 and _ID_RE.fullmatch(rest[1]):
         return KeyInfo(run_id, head, "defender", int(rest[1]))
     if head == "alive" and len(rest) == 3 and rest[1] in ROLES and _ID_RE.fullmatch(rest[2]):

@@ -55,7 +55,7 @@ KEY_OF_KIND: Mapping[type, tuple[str, str]] = {
     SharedObservation: ("peer", "defender"), Bids: ("peer", "defender"),
     Observation: ("obs", "world"),
     Welcome: ("world", "world"), EpisodeStart: ("world", "world"),
-    AuctionEnd: ("world", "world"), Capture: ("world", "world"), EpisodeEnd: ("world", "world"),
+    AuctionEnd: ("world", "world"), EpisodeEnd: ("world", "world"), Capture: ("captures", "world"),
 }
 
 
@@ -100,8 +100,9 @@ def _claimed_sender(msg: Message) -> int | None:
 def origin_problem(msg: Message, origin: KeyInfo | None) -> str | None:
     """Why ``msg`` may not arrive on key ``origin`` (a reason), or None when it may.
 
-    World kinds only on the world's keys (``world``; observations on ``obs/<d>``, and an
-    ``EpisodeStart`` there too: the catch-up of a defender that returns mid-episode),
+    World kinds only on the world's keys (``world``; captures on ``captures``,
+    observations on ``obs/<d>``, and an ``EpisodeStart`` there too: the catch-up of a
+    defender that returns mid-episode),
     defender kinds only on the sending defender's own key (``to_world/<d>`` or
     ``peer/<d>``) with ``sender`` (Hello: ``defender_id``) equal to d; a Leave's role
     must match the key's (world: ``world`` key, sender 0; defender: its own key).

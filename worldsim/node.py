@@ -10,8 +10,8 @@ only moves bytes, keeps the clocks and writes files:
    range or held by another live process is refused (``accepted=False``). Episodes start
    when every defender 0..n-1 has been welcomed **and** its liveliness token is seen (a
    defender declares its token after its subscriptions, so its subscriptions are routed).
-2. Episodes: publish the core's outputs (``Broadcast`` -> ``world``, ``ToDefender`` ->
-   ``obs/<defender>``), feed every valid defender message to ``WorldCore.handle``, call
+2. Episodes: publish the core's outputs (``Broadcast`` -> ``world``, ``ToWatchers`` ->
+   ``captures``, ``ToDefender`` -> ``obs/<defender>``), feed every valid defender message to ``WorldCore.handle``, call
    ``step()`` when ``ready`` (lock-step: at once; real-time: tick k+1 ends at wall time
    ``t0 + (k+1) * tick_s / time_scale``, or later if the core is still waiting), and call
    ``defender_lost(i)`` when defender i's token disappears. A lost defender that says
@@ -67,7 +67,7 @@ from protocol.schema import Bounds
 from protocol.transport import Bus
 
 from .scenario import Scenario
-from .world_core import (EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldOutput, WorldPhase, episode_config,
+from .world_core import (EpisodeConfig, KillRequest, ToDefender, ToWatchers, WorldCore, WorldOutput, WorldPhase, episode_config,
                          episode_doc)
 
 __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episode_record"]
@@ -168,7 +168,8 @@ class _World:
                     and self._auction_open[0] == o.msg.tick:
                 self.auction_wall.append([o.msg.tick, o.msg.round + 1, time.monotonic() - self._auction_open[1]])
                 self._auction_open = None
-            key = keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender) else keys.world_key(self.run_id)
+            key = (keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender)
+                   else keys.captures_key(self.run_id) if isinstance(o, ToWatchers) else keys.world_key(self.run_id))
             if isinstance(o.msg, (Observation, AuctionEnd)):  # what a resend repeats (_resend)
                 if isinstance(o.msg, Observation) and any(m.tick != o.msg.tick for _, m in self._decision_sent):
                     self._decision_sent = []

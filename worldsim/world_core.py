@@ -6,8 +6,10 @@ The same ``WorldCore`` runs inside the in-process runner and inside the world pr
 Episode flow (lock-step; see docs/protocol.md):
 
 Outputs are typed: ``Broadcast(msg)`` (to everyone, on the world key), ``ToDefender(i,
-msg)`` (one defender's observation) and ``KillRequest(i)`` (a crash fault of the
-config is due: the driver kills that defender, then reports ``defender_lost(i)``).
+msg)`` (one defender's observation), ``ToWatchers(msg)`` (a capture, on the captures key:
+no process of the run hears it, since nothing a defender decides depends on it; a
+watcher of the run does) and ``KillRequest(i)`` (a crash fault of the config is due: the
+driver kills that defender, then reports ``defender_lost(i)``).
 Phases (``WorldPhase``): IDLE -> AUCTION -> PLANNING -> FLYING -> (AUCTION ...) -> ENDED;
 the state of the decision under way is one ``Decision`` record.
 
@@ -27,7 +29,9 @@ the state of the decision under way is one ``Decision`` record.
    abandoned, are late (``late``, not rejections).
 3. When every alive defender sent its ``Plan``, the world flies the plans
    (``worldsim.motion``), one tick of ``tick_s`` simulated seconds per ``step()``, and
-   publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion).
+   publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion)
+   to the run's watchers (protocol version 5: the defenders, which only checked them,
+   no longer receive them).
 4. A defender that dies (``defender_lost``) drops out: its plan is discarded and, at the
    next tick, a new decision re-auctions everything still in play among the survivors.
    One that comes back (``defender_rejoined``: a healed partition, a restarted process)
@@ -75,7 +79,7 @@ from .observation import live_intruders, observe, seen_intruders
 from .scenario import Scenario, ScenarioDoc
 
 __all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "episode_config", "WorldPhase", "Decision",
-           "Broadcast", "ToDefender", "KillRequest",
+           "Broadcast", "ToWatchers", "ToDefender", "KillRequest",
            "WorldOutput", "WorldCore", "EpisodeRecord", "DecisionEntry", "POSITION_DECIMALS", "episode_doc"]
 
 
@@ -159,6 +163,14 @@ class Broadcast:
 
 
 @dataclass(frozen=True)
+class ToWatchers:
+    """Publish ``msg`` (a Capture) for whoever watches the run (the captures key); no
+    defender subscribes to it, and the in-process runner delivers it to nobody."""
+
+    msg: Message
+
+
+@dataclass(frozen=True)
 class ToDefender:
     """Send ``msg`` (an Observation) to defender ``defender`` only."""
 
@@ -176,7 +188,7 @@ class KillRequest:
     time_s: float
 
 
-WorldOutput = Union[Broadcast, ToDefender, KillRequest]
+WorldOutput = Union[Broadcast, ToWatchers, ToDefender, KillRequest]
 
 
 class WorldPhase(Enum):
@@ -735,8 +747,8 @@ class WorldCore:
                 tj, i = float(sc.arrival_times[j]), int(alive[row])
                 self.captor[j] = i
                 self.record.captures.append((tj, j, i))
-                out.append(Broadcast(Capture(episode=cfg.episode, tick=self.tick, time_s=tj,
-                                             intruder_id=j, defender_id=i)))
+                out.append(ToWatchers(Capture(episode=cfg.episode, tick=self.tick, time_s=tj,
+                                              intruder_id=j, defender_id=i)))
         self.tick += 1
         self.time = t1
         if self._pending is not None and self._apply_at <= t1 + 1e-12:

@@ -6,9 +6,10 @@ The script is one decision of defender 0 (team of 3, defenders 0 and 1 alive) at
 episode 3 on the 36-segment circle, as in tests/agents/test_defender_core.py: the world's
 EpisodeStart and Observation, defender 1's shared observation and bids of rounds 0 and 1,
 the world's AuctionEnd(1) (round 0 changed our bids, so we play round 1 at once; round 1
-changed nothing anywhere we know of, so we wait for the world), a Capture and the
-EpisodeEnd, each delivered with the key it travels on (``origin``), as the defender
-node delivers it.
+changed nothing anywhere we know of, so we wait for the world) and the EpisodeEnd, each
+delivered with the key it travels on (``origin``), as the defender node delivers it. A
+Capture is the run's watchers', not a defender's (protocol version 5): refused wherever it
+comes from.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ Y0 = 10.0 - float(arc_between(0, 1, N))
 Y1 = min(10.0 - float(arc_between(1, 4, N)), Y0)
 BIG = 2**64 - 1  # the largest int the wire carries
 
-WORLD = keys.parse_key(keys.world_key(RUN))
+WORLD, CAPTURES = keys.parse_key(keys.world_key(RUN)), keys.parse_key(keys.captures_key(RUN))
 OBS0, OBS1 = keys.parse_key(keys.obs_key(RUN, 0)), keys.parse_key(keys.obs_key(RUN, 1))
 PEER1, PEER2, PEER0 = (keys.parse_key(keys.peer_key(RUN, i)) for i in (1, 2, 0))
 TO_WORLD0, TO_WORLD1 = keys.parse_key(keys.to_world_key(RUN, 0)), keys.parse_key(keys.to_world_key(RUN, 1))
@@ -71,8 +72,7 @@ END1 = AuctionEnd(episode=EP, tick=T, round=1)
 CAPTURE = Capture(episode=EP, tick=8, time_s=0.85, intruder_id=0, defender_id=0)
 EP_END = EpisodeEnd(episode=EP, captured=1, total=2, success_percent=50.0, record_digest="")
 
-SCRIPT = [(START, WORLD), (OBS, OBS0), (SHARED, PEER1), (BIDS0, PEER1), (BIDS1, PEER1), (END1, WORLD), (CAPTURE, WORLD),
-          (EP_END, WORLD)]
+SCRIPT = [(START, WORLD), (OBS, OBS0), (SHARED, PEER1), (BIDS0, PEER1), (BIDS1, PEER1), (END1, WORLD), (EP_END, WORLD)]
 
 
 def my_bids(rnd, s_times, changed):
@@ -85,7 +85,7 @@ CLEAN = [[], [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=
          [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True)), my_bids(1, (1.0, 1.0), False)],
          [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False))],
          [WorldOut(Plan(sender=0, episode=EP, tick=T, intruder_ids=(0, 1)))],
-         [], []]
+         []]
 
 
 def core():
@@ -97,7 +97,7 @@ def r(msg, **kw):
 
 
 # (message, origin, reason, first, last): inserted before SCRIPT[k] for k in first..last
-ANY, AFTER_OBS = (1, 7), (2, 7)
+ANY, AFTER_OBS = (1, 6), (2, 6)
 MUTATIONS = []
 
 
@@ -134,25 +134,20 @@ for s in ((1.0, 0.0), (0.0, 1e300)):
 for rnd in (5, 100, BIG):  # a peer is at most one round ahead; 100 = max_cbba_rounds
     bad(r(BIDS0, round=rnd), PEER1, "future_round")
 
-for base in (END1, CAPTURE, EP_END):  # what every world broadcast shares
+for base in (END1, EP_END):  # what every world broadcast shares
     for wrong in (PEER1, TO_WORLD0, OBS0):
         bad(base, wrong, "wrong_key")
     bad(r(base, episode=EP - 1), WORLD, "stale_episode")
     bad(r(base, episode=EP + 1), WORLD, "future_episode")  # the next episode's EpisodeStart comes first
     bad(r(base, episode=BIG), WORLD, "future_episode")
-for base in (END1, CAPTURE):
-    bad(r(base, tick=BIG), WORLD, "future_tick")
+bad(r(END1, tick=BIG), WORLD, "future_tick")
 bad(r(END1, tick=T - 1), WORLD, "stale_tick", AFTER_OBS)
 bad(r(END1, tick=T + 1), WORLD, "future_tick", AFTER_OBS)
 for rnd in (7, 100, BIG):
     bad(r(END1, round=rnd), WORLD, "future_round", AFTER_OBS)
-bad(r(CAPTURE, intruder_id=5), WORLD, "unknown_intruder", AFTER_OBS)
-bad(r(CAPTURE, defender_id=2), WORLD, "unknown_defender", AFTER_OBS)
-bad(r(CAPTURE, defender_id=10**6), WORLD, "unknown_defender", AFTER_OBS)
-for t in (0.75, 0.95):  # tick 8 is (0.8, 0.9]
-    bad(r(CAPTURE, time_s=t), WORLD, "time_mismatch", AFTER_OBS)
-bad(CAPTURE, WORLD, "duplicate", (7, 7))
-bad(EP_END, WORLD, "duplicate", (8, 8))
+for origin in (WORLD, CAPTURES, PEER1, OBS0):  # the watchers' kind, from anywhere, at any time
+    bad(CAPTURE, origin, "wrong_key", (0, 7))
+bad(EP_END, WORLD, "duplicate", (7, 7))
 
 # observations: the field checks before ours arrives (a later one starts a new decision)
 BEFORE_OBS = (1, 1)
@@ -472,9 +467,9 @@ def test_alone_a_defender_stops_after_its_quiet_rounds():
 
 def test_world_kinds_before_any_episode_are_out_of_turn_and_peer_ones_wait():
     c = core()
-    for m in (END1, CAPTURE, EP_END):
+    for m in (END1, EP_END):
         assert c.handle(m, WORLD) == []
-    assert c.rejections.by_reason() == {"out_of_turn": 3}
+    assert c.rejections.by_reason() == {"out_of_turn": 2}
     assert c.handle(SHARED, PEER1) == [] and c.handle(BIDS0, PEER1) == []
     c.handle(START, WORLD)
     assert c.handle(OBS, OBS0) == CLEAN[1] + CLEAN[2] + CLEAN[3]

@@ -12,25 +12,27 @@ from protocol.zenoh_bus import zenoh_intersects
 
 
 def test_layout_is_exact():
-    assert keys.prefix("r1") == "dpdp/v4/r1"
-    assert keys.world_key("r1") == "dpdp/v4/r1/world"
-    assert keys.obs_key("r1", 3) == "dpdp/v4/r1/obs/3"
-    assert keys.to_world_key("r1", 0) == "dpdp/v4/r1/to_world/0"
-    assert keys.peer_key("r1", 12) == "dpdp/v4/r1/peer/12"
-    assert keys.peer_wildcard("r1") == "dpdp/v4/r1/peer/*"
-    assert keys.to_world_wildcard("r1") == "dpdp/v4/r1/to_world/*"
-    assert keys.obs_wildcard("r1") == "dpdp/v4/r1/obs/*"
-    assert keys.alive_key("r1", "defender", 2) == "dpdp/v4/r1/alive/defender/2"
-    assert keys.alive_key("r1", "world", 0) == "dpdp/v4/r1/alive/world/0"
-    assert keys.alive_wildcard("r1") == "dpdp/v4/r1/alive/*/*"
-    assert keys.alive_wildcard("r1", "defender") == "dpdp/v4/r1/alive/defender/*"
-    assert keys.run_wildcard("r1") == "dpdp/v4/r1/**"
+    assert keys.prefix("r1") == "dpdp/v5/r1"
+    assert keys.world_key("r1") == "dpdp/v5/r1/world"
+    assert keys.captures_key("r1") == "dpdp/v5/r1/captures"
+    assert keys.obs_key("r1", 3) == "dpdp/v5/r1/obs/3"
+    assert keys.to_world_key("r1", 0) == "dpdp/v5/r1/to_world/0"
+    assert keys.peer_key("r1", 12) == "dpdp/v5/r1/peer/12"
+    assert keys.peer_wildcard("r1") == "dpdp/v5/r1/peer/*"
+    assert keys.to_world_wildcard("r1") == "dpdp/v5/r1/to_world/*"
+    assert keys.obs_wildcard("r1") == "dpdp/v5/r1/obs/*"
+    assert keys.alive_key("r1", "defender", 2) == "dpdp/v5/r1/alive/defender/2"
+    assert keys.alive_key("r1", "world", 0) == "dpdp/v5/r1/alive/world/0"
+    assert keys.alive_wildcard("r1") == "dpdp/v5/r1/alive/*/*"
+    assert keys.alive_wildcard("r1", "defender") == "dpdp/v5/r1/alive/defender/*"
+    assert keys.run_wildcard("r1") == "dpdp/v5/r1/**"
 
 
 def test_parse_round_trip():
     run = "Run_2.b-3"
     cases = [
         (keys.world_key(run), ("world", "world", None)),
+        (keys.captures_key(run), ("captures", "world", None)),
         (keys.obs_key(run, 4), ("obs", "defender", 4)),
         (keys.to_world_key(run, 5), ("to_world", "defender", 5)),
         (keys.peer_key(run, 6), ("peer", "defender", 6)),
@@ -58,9 +60,9 @@ def test_bad_run_ids_rejected(bad):
 
 @pytest.mark.parametrize(
     "bad",
-    ["dpdp/v2/r/world", "dpdp/v4/r/worlds", "dpdp/v4/r/peer/01", "dpdp/v4/r/peer/-1", "dpdp/v4/r/peer/x",
-     "dpdp/v4/r/alive/router/1", "dpdp/v4/r/alive/defender", "other/v1/r/world", "dpdp/v4/r/obs/1/2",
-     "dpdp/v4/a*b/world"],
+    ["dpdp/v2/r/world", "dpdp/v5/r/worlds", "dpdp/v5/r/peer/01", "dpdp/v5/r/peer/-1", "dpdp/v5/r/peer/x",
+     "dpdp/v5/r/alive/router/1", "dpdp/v5/r/alive/defender", "other/v1/r/world", "dpdp/v5/r/obs/1/2",
+     "dpdp/v5/a*b/world"],
 )
 def test_parse_rejects_foreign_keys(bad):
     with pytest.raises(ValueError):
