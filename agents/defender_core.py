@@ -28,13 +28,14 @@ One decision (docs/protocol.md):
 3. CBBA (agents.cbba), rounds paced by the defenders themselves (docs/protocol.md §6.2):
    round r is the bundle phase and ``Bids`` to neighbours, then, once every bid due in
    round r is in, consensus over them (sorted by sender, then by sent round), and
-   ``RoundDone(r)`` to the world (the node may keep a ``changed`` one to itself:
-   agents.node, 8). Round r + 1 starts, up to ``max_cbba_rounds``, when
+   ``RoundDone(r)`` to the world, with our path after it (the node may keep a
+   ``changed`` one to itself: agents.node, 8). Round r + 1 starts, up to ``max_cbba_rounds``, when
    every neighbour's bids of round r have been heard (those the channel model drops
    too: no defender is ever more than one round ahead of another) and the auction
    surely goes on: we changed in its last ``quiet_rounds`` rounds, a neighbour's bids
    say it did, or a neighbour already plays r + 1 (``_goes_on``). Otherwise the world's
-   ``AuctionEnd(r)`` comes: the ``Plan`` is the path after round r (kept per round).
+   ``AuctionEnd(r)`` comes: the plan is the path after round r (kept per round), which
+   the world already has from our ``RoundDone(r)``.
    Nothing waits for the world between rounds, and no round is played that the world
    will not use. Bids of an auction that ended here, read after its end (dropped by the
    channel, or a peer's), are "late" (counted in ``late``, not rejections).
@@ -43,7 +44,7 @@ Phases (``DefenderPhase``): IDLE (no episode) -> WAITING (for an Observation) ->
 SHARING (waiting for the expected shared observations) -> BIDDING (round r played,
 waiting for the bids due in r) -> ROUND_DONE (round r done; waiting for the neighbours'
 bids of round r and a sign that the auction goes on, or for AuctionEnd) -> BIDDING
-(r + 1) ... -> PLANNED (Plan sent on AuctionEnd) -> WAITING ... Everything about the
+(r + 1) ... -> PLANNED (on AuctionEnd: the plan is fixed) -> WAITING ... Everything about the
 decision under way lives in one ``DecisionState`` record, replaced at each Observation.
 
 Lock-step channel model: the receiver decides the fate of every peer message with
@@ -67,7 +68,7 @@ from protocol import schema
 from protocol.channel import Fate, link_fate
 from protocol.errors import ConfigError
 from protocol.keys import KeyInfo
-from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone,
+from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone,
                                SharedObservation)
 from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds
@@ -278,7 +279,9 @@ class DefenderCore:
         self._early: list[Message] = []  # messages of a later tick or episode, in arrival order
         self._team: set[int] = set()  # the defenders of the episode (EpisodeStart.alive and readmitted ones)
         self._tick_seen = 0  # the latest world tick known in this episode (its decisions)
-        self._ended: dict[tuple[int, int], int] = {}  # (episode, tick) -> the round its auction ended after
+        # (episode, tick) -> the round its auction ended after; -1: a later Observation came
+        # first (the world had moved on: its AuctionEnd, published just before, is still on its way)
+        self._ended: dict[tuple[int, int], int] = {}
 
     # ------------------------------------------------------------------ queries
 
@@ -349,7 +352,7 @@ class DefenderCore:
         if problem is not None:
             return reject(problem)
         if not isinstance(msg, _CORE_KINDS):
-            return reject("wrong_key")  # Hello / RoundDone / Plan are the world's, Capture the watchers', Welcome / Leave the node's
+            return reject("wrong_key")  # Hello / RoundDone: the world's; Capture: watchers'; Welcome / Leave: node's
         if isinstance(msg, EpisodeStart):
             if origin is not None and origin.channel == "obs" and origin.ident != self.id:
                 return reject("wrong_addressee")  # a catch-up start (returning defender) for another defender
@@ -396,9 +399,13 @@ class DefenderCore:
     def _late_or(self, msg: Message, reason: str) -> list[DefenderOutput]:
         """Bids of an auction that ended here (an earlier decision, or the last one of the
         previous episode) are late: a peer played on before it heard the end (module doc,
-        3), or the channel dropped them and they were read after it. Anything else is
-        rejected for ``reason``."""
-        if isinstance(msg, Bids) and (msg.episode, msg.tick) in self._ended and msg.round < self.start.max_cbba_rounds:
+        3), or the channel dropped them and they were read after it. So is the AuctionEnd
+        of a decision a later Observation overtook (the world publishes the AuctionEnd and
+        at once the next decision's Observations, on two keys a node may read in either
+        order). Anything else is rejected for ``reason``."""
+        ended = self._ended.get((msg.episode, getattr(msg, "tick", None)))
+        if ended is not None and ((isinstance(msg, Bids) and msg.round < self.start.max_cbba_rounds)
+                                  or (isinstance(msg, AuctionEnd) and ended == -1)):
             self.late += 1
             return []
         return self.rejections.add(reason)
@@ -480,6 +487,8 @@ class DefenderCore:
         n, m = self.start.n_segments, self.settings.zones
         self._team.update(obs.alive)  # a defender readmitted by the world takes part from this decision
         self._tick_seen = max(self._tick_seen, obs.tick)
+        if self.decision is not None and self.decision.end_round is None:  # the world moved on: it is over
+            self._ended.setdefault((obs.episode, self.decision.obs.tick), -1)
         mine = [e for e in self._early if e.episode == obs.episode]
         early = [e for e in mine if e.tick == obs.tick]
         for _ in range(sum(1 for e in mine if e.tick < obs.tick)):
@@ -693,12 +702,12 @@ class DefenderCore:
         changed = d.changed_in_bundle or d.consensus_changed
         d.quiet = 0 if changed else d.quiet + 1
         return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
-                                   changed=changed))]
+                                   changed=changed, path=d.paths[rnd]))]
 
     def _on_auction_end(self, msg: AuctionEnd) -> list[DefenderOutput]:
         """The world ended the auction after round ``msg.round`` (it has every RoundDone of
-        it, ours too): the plan is our path after that round's consensus, however many
-        rounds we played on since."""
+        it, ours too, and flies the path each one named): our plan is our path after that
+        round's consensus, however many rounds we played on since. Nothing to send."""
         d = self.decision
         if msg.round >= self.start.max_cbba_rounds or msg.round > d.round:
             problem = "future_round"
@@ -712,6 +721,5 @@ class DefenderCore:
             self.phase = DefenderPhase.PLANNED
             self._ended[(self.start.episode, d.obs.tick)] = msg.round
             d.inbox.clear()
-            return [WorldOut(Plan(sender=self.id, episode=self.start.episode, tick=d.obs.tick,
-                                  intruder_ids=self.plan))]
+            return []
         return self.rejections.add(problem)

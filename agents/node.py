@@ -47,8 +47,8 @@ module only moves bytes:
    a new phase, round or tick, or a neighbour's shared observation or bids taken; copies,
    such as others' resends, do not count) publishes our last messages of it again
    (the shared observation and the last two rounds' bids: no neighbour is more than one
-   round behind; and every RoundDone and the Plan of the decision: the world may lag any
-   number of rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
+   round behind; and every RoundDone of the decision: the world may lag any number of
+   rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
 
 8. Reports: the world ends an auction on rounds nobody changed in (docs/protocol.md §6.2,
    protocol version 4), so a ``RoundDone`` of a round we changed in (``changed``, not the
@@ -201,7 +201,7 @@ class _Defender:
         self.rejoining = False  # welcomed back: the next EpisodeStart starts a fresh core
         self._dropped_before = 0
         self.recent_peer: list = []  # (key, msg): our last peer messages of the decision under way
-        self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones, Plan)
+        self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones)
         self._timed: tuple = (None, -2)  # (episode, tick) of the decision timed, its last round noted
         self._told_world = time.monotonic()  # when we last published to the world (see _news_to_nobody)
 

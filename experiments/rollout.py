@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from protocol.errors import ConfigError
-from protocol.messages import Observation, Plan, RoundDone
+from protocol.messages import Observation, RoundDone
 from worldsim.expert import expert_plans
 from worldsim.optimal import optimal_plans
 from worldsim.scenario import Scenario
@@ -65,12 +65,11 @@ def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "e
             decided += [Decided(observations[i], plans[i]) for i in world.alive]
             d = world.decision
             r = 0
-            while world.phase is WorldPhase.AUCTION:  # quiet rounds end the auction ...
+            while world.phase is WorldPhase.AUCTION:  # quiet rounds naming the teacher's plans end it
                 for i in world.alive:
-                    world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=r, changed=False))
+                    world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=r, changed=False,
+                                           path=plans[i]))
                 r += 1
-            for i in world.alive:  # ... and the teacher's plans are the defenders' plans
-                world.handle(Plan(sender=i, episode=config.episode, tick=d.tick, intruder_ids=plans[i]))
         pending = world.step()
         assert not any(isinstance(o, KillRequest) for o in pending)
     return world.success, decided

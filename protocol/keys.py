@@ -11,8 +11,7 @@ key                                    publisher -> subscriber     messages
 ``<P>/captures``                       world -> watchers (no       Capture
                                        process of the run)
 ``<P>/obs/<defender_id>``              world -> that defender      Observation
-``<P>/to_world/<defender_id>``         defender -> world           Hello, RoundDone, Plan,
-                                                                   Leave
+``<P>/to_world/<defender_id>``         defender -> world           Hello, RoundDone, Leave
 ``<P>/peer/<sender>``                  defender -> every defender  SharedObservation, Bids,
                                        (subscribe ``<P>/peer/*``)  Leave
 ``<P>/alive/<role>/<id>``              liveliness token            (no payload)

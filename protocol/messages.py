@@ -34,7 +34,6 @@ __all__ = [
     "Bids",
     "RoundDone",
     "AuctionEnd",
-    "Plan",
     "Capture",
     "EpisodeEnd",
     "Leave",
@@ -247,6 +246,10 @@ class RoundDone(_Msg):
 
     changed: its state changed in that round (the world ends the auction when no alive
     defender changed).
+    path: its path after that round's consensus: the intruders it would intercept, in
+    order, unique (may be empty). When the auction ends after this round, this is the
+    sender's plan (protocol version 5; until version 4 a ``plan`` message followed the
+    ``auction_end``).
     """
 
     KIND: ClassVar[str] = "round_done"
@@ -255,13 +258,17 @@ class RoundDone(_Msg):
     tick: NonNeg
     round: NonNeg
     changed: bool
+    path: tuple[IntruderId, ...]
+
+    def _check(self) -> None:
+        _unique(self.path, "path")
 
 
 @dataclass(frozen=True)
 class AuctionEnd(_Msg):
     """world -> all, on ``world``: the auction of (episode, tick) ended after round ``round``
-    (every alive defender reported it); defenders now send their ``Plan``: their path after
-    that round, whatever rounds they played since."""
+    (every alive defender reported it): each one's plan is the ``path`` of its RoundDone of
+    that round, whatever rounds it played since, and the world flies the plans at once."""
 
     KIND: ClassVar[str] = "auction_end"
     episode: NonNeg
@@ -270,26 +277,9 @@ class AuctionEnd(_Msg):
 
 
 @dataclass(frozen=True)
-class Plan(_Msg):
-    """defender -> world, on ``to_world/<sender>``: the sender's ordered bundle.
-
-    intruder_ids: intruders the sender will intercept, in order, unique (may be empty).
-    """
-
-    KIND: ClassVar[str] = "plan"
-    sender: DefenderId
-    episode: NonNeg
-    tick: NonNeg
-    intruder_ids: tuple[IntruderId, ...]
-
-    def _check(self) -> None:
-        _unique(self.intruder_ids, "intruder_ids")
-
-
-@dataclass(frozen=True)
 class Capture(_Msg):
-    """world -> all, on ``world``: ``defender_id`` captured ``intruder_id`` at ``time_s`` (s)
-    during ``tick``."""
+    """world -> watchers, on ``captures`` (no process of the run subscribes to it):
+    ``defender_id`` captured ``intruder_id`` at ``time_s`` (s) during ``tick``."""
 
     KIND: ClassVar[str] = "capture"
     episode: NonNeg
@@ -332,14 +322,14 @@ class Leave(_Msg):
 
 Message = Union[
     Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone,
-    AuctionEnd, Plan, Capture, EpisodeEnd, Leave,
+    AuctionEnd, Capture, EpisodeEnd, Leave,
 ]
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.KIND: cls
     for cls in (
         Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone,
-        AuctionEnd, Plan, Capture, EpisodeEnd, Leave,
+        AuctionEnd, Capture, EpisodeEnd, Leave,
     )
 }
 """KIND -> class; the set of kinds of this protocol version."""

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 
 from .keys import KeyInfo
 from .messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Message, Observation,
-                       Plan, RoundDone, SharedObservation, Welcome)
+                       RoundDone, SharedObservation, Welcome)
 
 __all__ = ["REASONS", "Rejections", "origin_problem", "KEY_OF_KIND"]
 
@@ -51,7 +51,7 @@ REASONS: Mapping[str, str] = {
 
 #: Which key carries each kind, and the role that publishes on it.
 KEY_OF_KIND: Mapping[type, tuple[str, str]] = {
-    Hello: ("to_world", "defender"), RoundDone: ("to_world", "defender"), Plan: ("to_world", "defender"),
+    Hello: ("to_world", "defender"), RoundDone: ("to_world", "defender"),
     SharedObservation: ("peer", "defender"), Bids: ("peer", "defender"),
     Observation: ("obs", "world"),
     Welcome: ("world", "world"), EpisodeStart: ("world", "world"),

@@ -25,7 +25,7 @@ only moves bytes, keeps the clocks and writes files:
 4. Garbage on any subscribed key (undecodable bytes, an unknown key) is logged
    (rate-limited), counted (``garbage``) and dropped. A decoded message is checked against
    the key it came on (``protocol.rejections.origin_problem``: a kind defenders send, a
-   sender equal to the key's id) and, for RoundDone / Plan, against the episode by
+   sender equal to the key's id) and, for RoundDone, against the episode by
    ``WorldCore.handle``; what fails is dropped and counted by reason (``rejected``).
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
    run with ``EpisodeTimeout`` naming what it waited for. Before that, in lock-step
@@ -321,7 +321,7 @@ class _World:
         c = self.core
         now = time.monotonic()
         remaining = self.last_progress + self.s.progress_timeout_s - now
-        resend = c.config.timing_mode == "lockstep" and c.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING)
+        resend = c.config.timing_mode == "lockstep" and c.phase is WorldPhase.AUCTION
         if self.last_progress > self._resend_since:  # an accepted message since: start over
             self._resend_since, self._resend_wait = self.last_progress, self.s.resend_after_s
         try:

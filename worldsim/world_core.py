@@ -10,7 +10,7 @@ msg)`` (one defender's observation), ``ToWatchers(msg)`` (a capture, on the capt
 no process of the run hears it, since nothing a defender decides depends on it; a
 watcher of the run does) and ``KillRequest(i)`` (a crash fault of the config is due: the
 driver kills that defender, then reports ``defender_lost(i)``).
-Phases (``WorldPhase``): IDLE -> AUCTION -> PLANNING -> FLYING -> (AUCTION ...) -> ENDED;
+Phases (``WorldPhase``): IDLE -> AUCTION -> FLYING -> (AUCTION ...) -> ENDED;
 the state of the decision under way is one ``Decision`` record.
 
 1. ``start()`` emits ``EpisodeStart`` and opens the first decision at tick 0.
@@ -27,8 +27,9 @@ the state of the decision under way is one ``Decision`` record.
    round that meets the rule ends it: nobody plays on after such a round, so no later
    one can meet it first. RoundDones of rounds after the end, or of a decision a loss
    abandoned, are late (``late``, not rejections).
-3. When every alive defender sent its ``Plan``, the world flies the plans
-   (``worldsim.motion``), one tick of ``tick_s`` simulated seconds per ``step()``, and
+3. The plans are the ``path`` of each alive defender's RoundDone of the round the auction
+   ended after (protocol version 5: no ``Plan`` message, no wait after ``AuctionEnd``); the
+   world flies them (``worldsim.motion``) at once, one tick of ``tick_s`` simulated seconds per ``step()``, and
    publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion)
    to the run's watchers (protocol version 5: the defenders, which only checked them,
    no longer receive them).
@@ -69,7 +70,7 @@ from protocol.channel import ChannelParams
 from protocol.errors import ConfigError
 from protocol.geometry import segment_centre, segment_of_angle
 from protocol.keys import KeyInfo
-from protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, Plan, RoundDone
+from protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone
 from protocol.rejections import Rejections, origin_problem
 from protocol.schema import Bounds, MaxLen
 
@@ -194,7 +195,6 @@ WorldOutput = Union[Broadcast, ToWatchers, ToDefender, KillRequest]
 class WorldPhase(Enum):
     IDLE = "idle"  # before start()
     AUCTION = "auction"  # observations sent, CBBA rounds under way
-    PLANNING = "planning"  # auction ended, waiting for every Plan
     FLYING = "flying"  # time may advance
     ENDED = "ended"
 
@@ -205,8 +205,8 @@ class Decision:
 
     ``auction_ids``: the intruders in play (the task universe every Observation names);
     ``round``: the round the auction ended after (0 until it ends); ``done``: RoundDone
-    ``changed`` flags by round, by defender; ``plans``: the Plans received after the
-    auction.
+    ``changed`` flags by round, by defender; ``paths``: their ``path`` fields, the same way
+    (the plans are those of the round the auction ended after).
     """
 
     tick: int
@@ -215,7 +215,7 @@ class Decision:
     auction_ids: tuple[int, ...] = ()
     round: int = 0
     done: dict[int, dict[int, bool]] = field(default_factory=dict)
-    plans: dict[int, tuple[int, ...]] = field(default_factory=dict)
+    paths: dict[int, dict[int, tuple[int, ...]]] = field(default_factory=dict)
 
     def waiting_for(self, phase: WorldPhase, alive: list[int]) -> str:
         """Who the world waits for, in words (for timeouts)."""
@@ -226,8 +226,6 @@ class Decision:
             quiet = [i for i in alive if self.done[r].get(i) is False]
             return (f"round_done of a quiet round: the latest reported, {r}, is quiet for {quiet}, "
                     f"not (yet) for {[i for i in alive if i not in quiet]}")
-        if phase is WorldPhase.PLANNING:
-            return f"plans from {[i for i in alive if i not in self.plans]}"
         return f"phase {phase.value}"
 
 
@@ -477,7 +475,7 @@ class WorldCore:
         real-time mode also while an auction runs (defenders keep flying their last plans)."""
         if self.phase is WorldPhase.FLYING:
             return True
-        return self.config.timing_mode == "realtime" and self.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING)
+        return self.config.timing_mode == "realtime" and self.phase is WorldPhase.AUCTION
 
     @property
     def round(self) -> int:
@@ -573,9 +571,9 @@ class WorldCore:
             self.rejections.last_error = f"{type(msg).__name__}: {type(exc).__name__}: {exc}"
             return self.rejections.add("internal_error")
 
-    def _problem(self, msg: RoundDone | Plan) -> str | None:
-        """Checks common to RoundDone and Plan: this episode, a live team member, the
-        decision under way (its tick; RoundDone: its round)."""
+    def _problem(self, msg: RoundDone) -> str | None:
+        """A RoundDone of this episode, from a live team member, of the decision under way
+        (its tick; a round after the end of an earlier one is late)."""
         d = self.decision
         if msg.episode < self.config.episode:
             return "stale_episode"
@@ -586,7 +584,7 @@ class WorldCore:
         if d is None:
             return "out_of_turn"
         if msg.tick < d.tick:
-            return "late" if isinstance(msg, RoundDone) and msg.round > self._ended.get(msg.tick, 1 << 62) else "stale_tick"
+            return "late" if msg.round > self._ended.get(msg.tick, 1 << 62) else "stale_tick"
         if msg.tick > d.tick:
             return "future_tick"
         return None
@@ -596,7 +594,7 @@ class WorldCore:
         problem = origin_problem(msg, origin)
         if problem is not None:
             return reject(problem)
-        if not isinstance(msg, (RoundDone, Plan)):
+        if not isinstance(msg, RoundDone):
             return reject("wrong_key")  # Hello / Leave are the node's; the rest are not the world's to hear
         problem = self._problem(msg)
         if problem == "late":
@@ -605,32 +603,27 @@ class WorldCore:
         if problem is not None:
             return reject(problem)
         d = self.decision
-        if isinstance(msg, RoundDone):
-            if msg.round >= self.config.max_cbba_rounds:
-                return reject("future_round")
-            if d.tick in self._ended and msg.round > self._ended[d.tick]:
-                self.late += 1  # played on before it heard the end
-                return []
-            if msg.sender in d.done.get(msg.round, {}):
-                return reject("duplicate")
-            if self.phase is not WorldPhase.AUCTION:
-                return reject("out_of_turn")  # the decision was abandoned (a loss)
-            d.done.setdefault(msg.round, {})[msg.sender] = msg.changed
-            return self._maybe_next_round()
-        if msg.sender in d.plans:
+        if msg.round >= self.config.max_cbba_rounds:
+            return reject("future_round")
+        if d.tick in self._ended and msg.round > self._ended[d.tick]:
+            self.late += 1  # played on before it heard the end
+            return []
+        if msg.sender in d.done.get(msg.round, {}):
             return reject("duplicate")
-        if self.phase is not WorldPhase.PLANNING:
-            return reject("out_of_turn")
+        if self.phase is not WorldPhase.AUCTION:
+            return reject("out_of_turn")  # the decision was abandoned (a loss)
         universe = set(d.auction_ids)
-        if any(j not in universe for j in msg.intruder_ids):
+        if any(j not in universe for j in msg.path):
             return reject("unknown_intruder")
-        d.plans[msg.sender] = tuple(msg.intruder_ids)
-        return self._maybe_fly()
+        d.done.setdefault(msg.round, {})[msg.sender] = msg.changed
+        d.paths.setdefault(msg.round, {})[msg.sender] = tuple(msg.path)
+        return self._maybe_end_auction()
 
-    def _maybe_next_round(self) -> list[WorldOutput]:
+    def _maybe_end_auction(self) -> list[WorldOutput]:
         """End the auction after the earliest round the reports allow (module doc, 2): the
         last ``quiet_rounds`` rounds up to it quiet for every alive defender, or it is the
-        cap's last round and every alive defender reported it."""
+        cap's last round and every alive defender reported it. Either way every alive
+        defender reported that round, so its paths are the plans, flown at once (3)."""
         d, q, cap = self.decision, self.config.quiet_rounds, self.config.max_cbba_rounds
         if not self.alive:
             return []
@@ -643,24 +636,21 @@ class WorldCore:
             capped = r + 1 >= cap and all(i in d.done[r] for i in self.alive)
             if capped or (r + 1 >= q and all(quiet(k) for k in range(r - q + 1, r + 1))):
                 d.round = r
-                self.phase = WorldPhase.PLANNING
                 self._ended[d.tick] = r
                 self.record.decisions.append((d.tick, r + 1))
                 self.record.decision_log[-1].rounds = r + 1
+                self._fly({i: d.paths[r][i] for i in self.alive}, rounds=r + 1)
                 return [Broadcast(AuctionEnd(episode=self.config.episode, tick=d.tick, round=r))]
         return []
 
-    def _maybe_fly(self) -> list[WorldOutput]:
-        d = self.decision
-        if any(i not in d.plans for i in self.alive):
-            return []
+    def _fly(self, plans: dict[int, tuple[int, ...]], rounds: int) -> None:
+        """The decision's plans take effect after its ``rounds`` rounds of ``round_s`` (at
+        once with the default 0)."""
         self.phase = WorldPhase.FLYING
-        rounds = self.record.decisions[-1][1] if self.record.decisions else 0
-        self._apply_at = d.time_s + rounds * self.config.round_s
-        self._pending = dict(d.plans)
+        self._apply_at = self.decision.time_s + rounds * self.config.round_s
+        self._pending = plans
         if self._apply_at <= self.time + 1e-12:
             self._apply_plans()
-        return []
 
     def _apply_plans(self) -> None:
         sc = self.scenario
@@ -693,7 +683,7 @@ class WorldCore:
         self.record.plans.pop(i, None)
         if self._pending is not None:
             self._pending.pop(i, None)
-        if self.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING):
+        if self.phase is WorldPhase.AUCTION:
             self.phase = WorldPhase.FLYING  # abandon this decision; re-decide after one tick
             if self.decision.tick not in self._ended:
                 self._ended[self.decision.tick] = -1  # the rounds still reported are late

@@ -29,7 +29,7 @@ from protocol.channel import ChannelParams, LinkParams
 from protocol.codec import PROTOCOL_VERSION, decode
 from protocol.errors import MalformedMessage
 from protocol.geometry import arc_between, segment_centre
-from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation, Plan,
+from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
                                RoundDone, SharedObservation, Welcome)
 from protocol.rejections import REASONS
 
@@ -82,9 +82,10 @@ def my_bids(rnd, s_times, changed):
 
 CLEAN = [[], [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))],
          [my_bids(0, (0.0, 0.0), True)],
-         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True)), my_bids(1, (1.0, 1.0), False)],
-         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False))],
-         [WorldOut(Plan(sender=0, episode=EP, tick=T, intruder_ids=(0, 1)))],
+         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True, path=(0, 1))),
+          my_bids(1, (1.0, 1.0), False)],
+         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False, path=(0, 1)))],
+         [],  # the world has our plan: the path of our RoundDone of round 1
          []]
 
 
@@ -191,8 +192,7 @@ bad(Welcome(defender_id=0, accepted=False, reason="forged"), WORLD, "wrong_key")
 bad(Leave(role="world", sender=0, reason="forged"), WORLD, "wrong_key")
 bad(Leave(role="world", sender=1, reason="forged"), WORLD, "sender_key_mismatch")
 bad(Hello(defender_id=1, observation_mode="partial", model_digest="", config_digest="", pid=1), TO_WORLD1, "wrong_key")
-bad(RoundDone(sender=1, episode=EP, tick=T, round=0, changed=True), TO_WORLD1, "wrong_key")
-bad(Plan(sender=1, episode=EP, tick=T, intruder_ids=(0,)), TO_WORLD1, "wrong_key")
+bad(RoundDone(sender=1, episode=EP, tick=T, round=0, changed=True, path=(0,)), TO_WORLD1, "wrong_key")
 
 
 def play(inserted):
@@ -398,8 +398,8 @@ def test_auction_end_only_after_a_round_we_finished():
     assert c.handle(BIDS0, PEER1) == CLEAN[3]  # round 0 done, round 1 under way
     assert c.handle(END1, WORLD) == [] and c.rejections["out_of_turn"] == 2
     # the world may end after round 0 although we play round 1: the plan is the path after round 0
-    plan0 = c.decision.paths[0]
-    assert c.handle(r(END1, round=0), WORLD) == [WorldOut(Plan(sender=0, episode=EP, tick=T, intruder_ids=plan0))]
+    assert c.handle(r(END1, round=0), WORLD) == [] and c.plan == c.decision.paths[0]
+    assert c.phase is DefenderPhase.PLANNED
     assert c.handle(r(END1, round=0), WORLD) == [] and c.rejections["duplicate"] == 1
     assert c.handle(END1, WORLD) == [] and c.rejections["out_of_turn"] == 3
 
@@ -432,7 +432,7 @@ def test_a_round_goes_on_only_when_the_auction_surely_does():
             assert c.handle(BIDS1, PEER1) == CLEAN[4] and c.phase is DefenderPhase.ROUND_DONE
             out = c.handle(trigger, PEER1)  # defender 1 plays round 2: so do we (and its bids finish it)
             assert out == [my_bids(2, (2.0, 2.0), False),
-                           WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=2, changed=False))]
+                           WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=2, changed=False, path=(0, 1)))]
         else:
             out = c.handle(trigger, PEER1)  # its bundle changed in round 1: round 2 will come
             assert out == CLEAN[4] + [my_bids(2, (2.0, 2.0), False)]
@@ -451,8 +451,7 @@ def test_a_round_starts_only_once_every_neighbour_sent_the_last_one_dropped_or_n
     out = c.handle(BIDS0, PEER1)  # dropped, but heard: round 1 may start (round 0 changed), done at once
     assert [(type(o.msg).__name__, o.msg.round) for o in out] == [("Bids", 1), ("RoundDone", 1)]
     assert c.dropped == 1 and c.decision.round == 1 and c.phase is DefenderPhase.ROUND_DONE
-    assert c.handle(r(END1, round=0), WORLD) == [WorldOut(Plan(sender=0, episode=EP, tick=T,
-                                                                intruder_ids=c.decision.paths[0]))]
+    assert c.handle(r(END1, round=0), WORLD) == [] and c.plan == c.decision.paths[0]
 
 
 def test_alone_a_defender_stops_after_its_quiet_rounds():
@@ -544,3 +543,17 @@ def test_a_defender_readmitted_by_the_world_is_a_neighbour_from_its_decision_on(
     # a message of the decision under way from a defender it does not name: dropped at once
     c.handle(r(SHARED, sender=2, intruders=()), PEER2)
     assert c.rejections.by_reason() == {"unknown_defender": 2}
+
+
+def test_an_auction_end_overtaken_by_the_next_observation_is_late_not_rejected():
+    """The world publishes AuctionEnd(t) and at once the Observation of the next decision,
+    on two keys a node may read in either order: the observation starts the new decision,
+    the AuctionEnd read after it, and bids of t still in flight, are late."""
+    c = core()
+    for m, o in SCRIPT[:5]:  # round 1 played and done, AuctionEnd(1) not read yet
+        c.handle(m, o)
+    out = c.handle(r(OBS, tick=T + 1, time_s=0.6), OBS0)
+    assert [type(o.msg).__name__ for o in out] == ["SharedObservation"] and c.decision.obs.tick == T + 1
+    assert c.handle(END1, WORLD) == [] and c.handle(r(BIDS1, round=2, s_times=(2.0, 2.0)), PEER1) == []
+    assert c.late == 2 and c.rejections.total == 0
+    assert c.handle(r(END1, tick=T - 1), WORLD) == [] and c.rejections.by_reason() == {"stale_tick": 1}

@@ -15,7 +15,7 @@ from agents.defender_core import (SHARE_ROUND, DecisionSettings, DefenderCore, D
                                   WorldOut)
 from protocol.channel import ChannelParams, LinkParams
 from protocol.geometry import arc_between, segment_centre
-from protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, Plan, RoundDone, SharedObservation
+from protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
 
 N = 36
 SPEED = 1.1
@@ -76,14 +76,13 @@ def test_one_decision_step_by_step():
     out = core.handle(shared())
     assert out == [my_bids(0, (0.0, 0.0), True)] and core.phase is DefenderPhase.BIDDING
     out = core.handle(peer_bids())  # round 0 done: report it and play round 1 at once
-    assert out == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+    assert out == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
                    my_bids(1, (1.0, 1.0), False)]
     assert core.phase is DefenderPhase.BIDDING and core.decision.round == 1
     assert core.handle(peer_bids(rnd=1, y=(Y0, Y1), z=(0, 0), s=(1.0, 1.0))) == [
-        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False))]  # nothing changed: wait
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False, path=(0, 1)))]  # nothing changed: wait
     assert core.decision.paths == {0: (0, 1), 1: (0, 1)}
-    assert core.handle(AuctionEnd(episode=0, tick=0, round=1)) == [
-        WorldOut(Plan(sender=0, episode=0, tick=0, intruder_ids=(0, 1)))]
+    assert core.handle(AuctionEnd(episode=0, tick=0, round=1)) == []  # the world has the plan from round 1
     assert core.phase is DefenderPhase.PLANNED and core.plan == (0, 1)
     assert core.ignored == 0 and core.dropped == 0
 
@@ -96,7 +95,7 @@ def test_early_messages_are_replayed_in_order_after_our_observation():
     out = core.handle(observation())
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
                    my_bids(0, (0.0, 0.0), True),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
                    my_bids(1, (1.0, 1.0), False)]
     assert core.ignored == 0
 
@@ -109,14 +108,14 @@ def test_a_shared_observation_the_channel_drops_is_not_waited_for():
     # nothing from defender 1 survives the channel: bid at once and finish round 0 alone
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
                    my_bids(0, (0.0, 0.0), True),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True))]
+                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1)))]
     assert core.decision.expect_shared == frozenset()
     assert core.handle(shared()) == []
     # its round-0 bids are dropped too, but heard: defender 1 has played round 0, so round 1 may start
     assert core.handle(peer_bids()) == [
         PeerOut(Bids(sender=0, episode=0, tick=0, round=1, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0), s_agents=(0, 1),
                      s_times=(1.0, 0.0), changed=False)),
-        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False))]
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False, path=(0, 1)))]
     assert core.dropped == 2 and core.ignored == 0
 
 
@@ -143,10 +142,10 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
     assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=21, intruders=MINE)),
                    PeerOut(Bids(sender=0, episode=0, tick=21, round=0, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
                                 s_agents=(0,), s_times=(0.0,), changed=True)),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True)),
+                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True, path=(0, 1))),
                    PeerOut(Bids(sender=0, episode=0, tick=21, round=1, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
                                 s_agents=(0,), s_times=(1.0,), changed=False)),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=1, changed=False))]
+                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=1, changed=False, path=(0, 1)))]
     # the lost peer's late messages are not from a neighbour any more
     assert core.handle(peer_bids(tick=21)) == [] and core.ignored == 1
 
@@ -216,5 +215,5 @@ def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
     core.handle(shared())
     assert core.handle(peer_bids(z=(5, -1))) == []  # defender 5 is not in this run
     assert core.ignored == 6 and core.phase is DefenderPhase.BIDDING
-    assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True)),
+    assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
                                         my_bids(1, (1.0, 1.0), False)]

@@ -126,12 +126,9 @@ def test_realtime_world_keeps_flying_during_an_auction():
     rt.step()  # one tick passes with the defenders holding, the auction still open
     assert rt.phase is WorldPhase.AUCTION and rt.tick == 1
     # the defenders' answers for the tick-0 auction still count after the world moved on
-    from protocol.messages import Plan, RoundDone
+    from protocol.messages import RoundDone
     for i in rt.alive:
-        rt.handle(RoundDone(sender=i, episode=0, tick=0, round=0, changed=False))
-    assert rt.phase is WorldPhase.PLANNING
-    for i in rt.alive:
-        rt.handle(Plan(sender=i, episode=0, tick=0, intruder_ids=()))
+        rt.handle(RoundDone(sender=i, episode=0, tick=0, round=0, changed=False, path=()))
     assert rt.phase is WorldPhase.FLYING and rt.record.decisions == [(0, 1)]
 
 

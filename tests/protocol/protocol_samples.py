@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from protocol.channel import ChannelParams, LinkParams
 from protocol.messages import (
-    AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation, Plan,
+    AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
     RoundDone, SharedObservation, Welcome,
 )
 
@@ -28,9 +28,8 @@ SAMPLES = {
         sender=1, episode=2, tick=7, round=3, task_ids=(4, 11), y=(0.75, 0.5), z=(1, -1),
         s_agents=(0, 1, 3), s_times=(2.0, 3.0, 1.0), changed=True,
     ),
-    "round_done": RoundDone(sender=1, episode=2, tick=7, round=3, changed=False),
+    "round_done": RoundDone(sender=1, episode=2, tick=7, round=3, changed=False, path=(11, 4)),
     "auction_end": AuctionEnd(episode=2, tick=7, round=4),
-    "plan": Plan(sender=1, episode=2, tick=7, intruder_ids=(11, 4)),
     "capture": Capture(episode=2, tick=9, time_s=0.45, intruder_id=11, defender_id=1),
     "episode_end": EpisodeEnd(episode=2, captured=3, total=4, success_percent=75.0, record_digest="rec:77"),
     "leave": Leave(role="defender", sender=1, reason="shutdown"),

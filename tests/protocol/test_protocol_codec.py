@@ -26,9 +26,8 @@ GOLDEN_HEX = {
     "observation": "83a17605a16bab6f62736572766174696f6ea1628aa7657069736f646502a47469636b07a674696d655f73cb3fd6666666666666ab646566656e6465725f696401a96f776e5f616e676c65cb3fee666666666666ab6f776e5f7365676d656e7405a9646566656e6465727392920002920309a9696e7472756465727392930b06cb3ff4000000000000930403cb3fe0000000000000ab61756374696f6e5f6964739302040ba5616c69766593000103",
     "shared_observation": "83a17605a16bb27368617265645f6f62736572766174696f6ea16284a673656e64657201a7657069736f646502a47469636b07a9696e7472756465727391930b06cb3ff4000000000000",
     "bids": "83a17605a16ba462696473a1628aa673656e64657201a7657069736f646502a47469636b07a5726f756e6403a87461736b5f69647392040ba17992cb3fe8000000000000cb3fe0000000000000a17a9201ffa8735f6167656e747393000103a7735f74696d657393cb4000000000000000cb4008000000000000cb3ff0000000000000a76368616e676564c3",
-    "round_done": "83a17605a16baa726f756e645f646f6e65a16285a673656e64657201a7657069736f646502a47469636b07a5726f756e6403a76368616e676564c2",
+    "round_done": "83a17605a16baa726f756e645f646f6e65a16286a673656e64657201a7657069736f646502a47469636b07a5726f756e6403a76368616e676564c2a470617468920b04",
     "auction_end": "83a17605a16bab61756374696f6e5f656e64a16283a7657069736f646502a47469636b07a5726f756e6404",
-    "plan": "83a17605a16ba4706c616ea16284a673656e64657201a7657069736f646502a47469636b07ac696e7472756465725f696473920b04",
     "capture": "83a17605a16ba763617074757265a16285a7657069736f646502a47469636b09a674696d655f73cb3fdccccccccccccdab696e7472756465725f69640bab646566656e6465725f696401",
     "episode_end": "83a17605a16bab657069736f64655f656e64a16285a7657069736f646502a8636170747572656403a5746f74616c04af737563636573735f70657263656e74cb4052c00000000000ad7265636f72645f646967657374a67265633a3737",
     "leave": "83a17605a16ba56c65617665a16283a4726f6c65a8646566656e646572a673656e64657201a6726561736f6ea873687574646f776e",
@@ -51,7 +50,7 @@ def _body_variant(kind: str, **changes) -> bytes:
 
 def test_samples_cover_every_kind():
     assert set(SAMPLES) == set(MESSAGE_TYPES) == set(GOLDEN_HEX)
-    assert len(MESSAGE_TYPES) == 12
+    assert len(MESSAGE_TYPES) == 11
     for kind, cls in MESSAGE_TYPES.items():
         assert cls.KIND == kind
 
@@ -117,17 +116,17 @@ def test_big_seed_round_trips():
     [
         (b"", "<envelope>"),
         (b"\xc1", "<envelope>"),  # reserved msgpack byte
-        (encode(SAMPLES["plan"]) + b"\x00", "<envelope>"),  # trailing bytes
-        (encode(SAMPLES["plan"])[:-1], "<envelope>"),  # truncated
-        (_pack([1, "plan", {}]), "<envelope>"),
-        (_pack({"v": PROTOCOL_VERSION, "k": "plan"}), "<envelope>.b"),
-        (_pack({"k": "plan", "b": {}}), "<envelope>.v"),
+        (encode(SAMPLES["round_done"]) + b"\x00", "<envelope>"),  # trailing bytes
+        (encode(SAMPLES["round_done"])[:-1], "<envelope>"),  # truncated
+        (_pack([1, "round_done", {}]), "<envelope>"),
+        (_pack({"v": PROTOCOL_VERSION, "k": "round_done"}), "<envelope>.b"),
+        (_pack({"k": "round_done", "b": {}}), "<envelope>.v"),
         (_pack({"v": PROTOCOL_VERSION, "b": {}}), "<envelope>.k"),
-        (_pack({"v": PROTOCOL_VERSION, "k": "plan", "b": {}, "x": 0}), "<envelope>.x"),
+        (_pack({"v": PROTOCOL_VERSION, "k": "round_done", "b": {}, "x": 0}), "<envelope>.x"),
         (_pack({1: 1}), "<envelope>"),  # int map key
-        (_pack({"v": "1", "k": "plan", "b": {}}), "<envelope>.v"),
-        (_pack({"v": True, "k": "plan", "b": {}}), "<envelope>.v"),
-        (_pack({"v": PROTOCOL_VERSION, "k": "plan", "b": [1]}), "<body>"),
+        (_pack({"v": "1", "k": "round_done", "b": {}}), "<envelope>.v"),
+        (_pack({"v": True, "k": "round_done", "b": {}}), "<envelope>.v"),
+        (_pack({"v": PROTOCOL_VERSION, "k": "round_done", "b": [1]}), "<body>"),
     ],
 )
 def test_envelope_malformed(data, field):
@@ -138,16 +137,16 @@ def test_envelope_malformed(data, field):
 
 @pytest.mark.parametrize("v", [0, 1, 2, 3, 4, 6, -1, 99])
 def test_version_mismatch(v):
-    env = _raw(SAMPLES["plan"])
+    env = _raw(SAMPLES["round_done"])
     env["v"] = v
     with pytest.raises(VersionMismatch) as ei:
         decode(_pack(env))
     assert ei.value.got == v and ei.value.expected == PROTOCOL_VERSION
 
 
-@pytest.mark.parametrize("k", ["nope", "Plan", "", 5, None, b"plan"])
+@pytest.mark.parametrize("k", ["nope", "plan", "Plan", "", 5, None, b"plan"])  # "plan": gone in v5
 def test_unknown_kind(k):
-    env = _raw(SAMPLES["plan"])
+    env = _raw(SAMPLES["round_done"])
     env["k"] = k
     with pytest.raises(UnknownKind):
         decode(_pack(env))
@@ -223,7 +222,7 @@ def test_every_mistyped_field_is_named(kind):
         ("bids", {"s_times": [1.0]}, "s_times"),
         ("bids", {"task_ids": [11, 4]}, "task_ids[1]"),
         ("bids", {"y": [0.5, float("-inf")]}, "y[1]"),
-        ("plan", {"intruder_ids": [4, 4]}, "intruder_ids[1]"),
+        ("round_done", {"path": [4, 4]}, "path[1]"),
         ("episode_end", {"success_percent": 100.5}, "success_percent"),
         ("episode_end", {"captured": 5}, "captured"),
         ("leave", {"role": "router"}, "role"),

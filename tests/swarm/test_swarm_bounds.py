@@ -37,8 +37,9 @@ def forgeries(run_id: str, start_payload: bytes, obs_payload: bytes) -> list[tup
         (f"{P}/world", encode(dataclasses.replace(start, episode=7))),  # all: future_episode
         (f"{P}/world", encode(dataclasses.replace(start, seed=start.seed + 1))),  # all: duplicate
         (f"{P}/obs/0", obs_payload),  # defender 0: duplicate (or stale_tick once it has moved on)
-        (f"{P}/to_world/2", encode(RoundDone(sender=1, episode=0, tick=obs.tick, round=0, changed=True))),
-        (f"{P}/to_world/1", encode(RoundDone(sender=1, episode=0, tick=obs.tick + 1000, round=0, changed=True))),
+        (f"{P}/to_world/2", encode(RoundDone(sender=1, episode=0, tick=obs.tick, round=0, changed=True, path=()))),
+        (f"{P}/to_world/1", encode(RoundDone(sender=1, episode=0, tick=obs.tick + 1000, round=0, changed=True,
+                                             path=()))),
     ]
 
 

@@ -80,7 +80,7 @@ def _world_garbage(run_id: str, rng: np.random.Generator) -> list[tuple[str, byt
     P = keys.prefix(run_id)
     out = [(f"{P}/to_world/1", rng.bytes(16)) for _ in range(10)]
     out += [(f"{P}/to_world/1", encode(Welcome(defender_id=1, accepted=True, reason=""))),
-            (f"{P}/to_world/1", encode(RoundDone(sender=2, episode=0, tick=0, round=0, changed=False))),
+            (f"{P}/to_world/1", encode(RoundDone(sender=2, episode=0, tick=0, round=0, changed=False, path=()))),
             (f"{P}/to_world/x", b"\x93\x01\x02\x03")]
     return out
 

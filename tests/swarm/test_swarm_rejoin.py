@@ -18,7 +18,6 @@ import os
 import signal
 import time
 
-import pytest
 
 from agents.defender_core import DefenderSettings
 from agents.mlc_sefron import MLCSefron
@@ -35,16 +34,12 @@ from swarm_helpers import inprocess, scenarios, start_by_hand, unique_run_id
 
 def _play_until(core: WorldCore, tick: int) -> None:
     """Drive ``core`` with defenders that never bid (empty plans) until ``tick``."""
-    from protocol.messages import Plan, RoundDone
+    from protocol.messages import RoundDone
     while core.tick < tick and not core.ended:
         if core.phase is WorldPhase.AUCTION:
             for i in core.alive:
                 core.handle(RoundDone(sender=i, episode=core.config.episode, tick=core.decision.tick,
-                                      round=core.round, changed=False))
-            continue
-        if core.phase is WorldPhase.PLANNING:
-            for i in core.alive:
-                core.handle(Plan(sender=i, episode=core.config.episode, tick=core.decision.tick, intruder_ids=()))
+                                      round=core.round, changed=False, path=()))
             continue
         core.step()
 

@@ -1,5 +1,5 @@
 """WorldCore against hostile input, h11-style: scripted defenders drive whole episodes
-(RoundDone of every alive defender per round, then a Plan each, then time), and before
+(RoundDone of every alive defender per round, the quiet one naming its plan, then time), and before
 every defender message a set of mutations of it is delivered first: every field to its
 boundary and past it, wrong keys, wrong kinds, duplicates, out-of-turn kinds. Each bad
 message must return nothing and be counted under its exact reason; the outputs of the
@@ -16,7 +16,7 @@ import pytest
 
 from protocol import keys
 from protocol.channel import ChannelParams
-from protocol.messages import (Bids, Hello, Leave, Observation, Plan, RoundDone, SharedObservation)
+from protocol.messages import (Bids, Hello, Leave, Observation, RoundDone, SharedObservation)
 from protocol.rejections import REASONS
 from worldsim.params import WorldParams
 from worldsim.scenario import episode_scenario
@@ -50,19 +50,16 @@ def config(**kw):
 
 def next_message(w: WorldCore):
     """The next message a scripted defender sends: every defender changes in round 0 only;
-    the even ones report round 0 (``changed``: an older or outside defender may), then
-    every one reports round 1 (quiet, as protocol v4 defenders do), then a Plan each
-    (auction ids dealt round-robin)."""
+    the even ones report round 0 (``changed``: an older or outside defender may; its path
+    empty), then every one reports round 1 (quiet, as protocol v4 defenders do), naming its
+    plan (auction ids dealt round-robin), which the world flies at once (v5)."""
     d = w.decision
-    if w.phase is WorldPhase.AUCTION:
-        for k, who in ((0, [i for i in w.alive if i % 2 == 0]), (1, w.alive)):
-            i = next((i for i in who if i not in d.done.get(k, {})), None)
-            if i is not None:
-                return RoundDone(sender=i, episode=EP, tick=d.tick, round=k, changed=k == 0)
-        raise AssertionError("the world should have ended the auction")
-    i = next(i for i in w.alive if i not in d.plans)
-    k = w.alive.index(i)
-    return Plan(sender=i, episode=EP, tick=d.tick, intruder_ids=d.auction_ids[k::len(w.alive)])
+    for k, who in ((0, [i for i in w.alive if i % 2 == 0]), (1, w.alive)):
+        i = next((i for i in who if i not in d.done.get(k, {})), None)
+        if i is not None:
+            path = d.auction_ids[w.alive.index(i)::len(w.alive)] if k == 1 else ()
+            return RoundDone(sender=i, episode=EP, tick=d.tick, round=k, changed=k == 0, path=path)
+    raise AssertionError("the world should have ended the auction")
 
 
 def play(sc, cfg, mutate=None):
@@ -72,7 +69,7 @@ def play(sc, cfg, mutate=None):
     w = WorldCore(sc, cfg)
     outs, bad_outs, reasons = [w.start()], [], []
     while not w.ended:
-        if w.phase in (WorldPhase.AUCTION, WorldPhase.PLANNING):
+        if w.phase is WorldPhase.AUCTION:
             msg = next_message(w)
             for bad, origin, reason in (mutate(msg, w) if mutate else []):
                 bad_outs.append(w.handle(bad, origin))
@@ -118,24 +115,15 @@ def mutations(msg, w: WorldCore):
     dead = [j for j in range(n) if j not in w.alive]
     for j in dead:
         out.append((r(msg, sender=j), to_world(j), "unknown_defender"))
-    if isinstance(msg, RoundDone):
-        out += [(r(msg, round=w.config.max_cbba_rounds), to_world(i), "future_round"),
-                (r(msg, round=BIG), to_world(i), "future_round"),
-                (Plan(sender=i, episode=EP, tick=d.tick, intruder_ids=()), to_world(i), "out_of_turn")]
-        for j, changed in d.done.get(msg.round, {}).items():  # one RoundDone per defender and round
-            out.append((r(msg, sender=j, changed=not changed), to_world(j), "duplicate"))
-    else:
-        universe = set(d.auction_ids)
-        gone = [j for j in range(w.scenario.n_intruders) if j not in universe]
-        out += [(r(msg, intruder_ids=msg.intruder_ids + (w.scenario.n_intruders,)), to_world(i), "unknown_intruder"),
-                (r(msg, intruder_ids=(BIG,)), to_world(i), "unknown_intruder"),
-                (RoundDone(sender=i, episode=EP, tick=d.tick, round=w.config.max_cbba_rounds, changed=True),
-                 to_world(i), "future_round"),
-                (RoundDone(sender=i, episode=EP, tick=d.tick, round=d.round, changed=True), to_world(i), "duplicate")]
-        if gone:  # an intruder no longer in play (captured or arrived) is not in this auction
-            out.append((r(msg, intruder_ids=(gone[0],)), to_world(i), "unknown_intruder"))
-        for j in d.plans:
-            out.append((Plan(sender=j, episode=EP, tick=d.tick, intruder_ids=()), to_world(j), "duplicate"))
+    out += [(r(msg, round=w.config.max_cbba_rounds), to_world(i), "future_round"),
+            (r(msg, round=BIG), to_world(i), "future_round"),
+            (r(msg, path=msg.path + (w.scenario.n_intruders,)), to_world(i), "unknown_intruder"),
+            (r(msg, path=(BIG,)), to_world(i), "unknown_intruder")]
+    gone = [j for j in range(w.scenario.n_intruders) if j not in set(d.auction_ids)]
+    if gone:  # an intruder no longer in play (captured or arrived) is not in this auction
+        out.append((r(msg, path=(gone[0],)), to_world(i), "unknown_intruder"))
+    for j, changed in d.done.get(msg.round, {}).items():  # one RoundDone per defender and round
+        out.append((r(msg, sender=j, changed=not changed), to_world(j), "duplicate"))
     return out
 
 
@@ -177,35 +165,33 @@ def test_property_random_mutations_over_many_seeds():
 
 
 def test_plans_at_the_edge_are_accepted():
-    """The valid edge: an empty plan, and a plan holding the largest intruder id in play."""
+    """The valid edge: an empty plan, and a plan holding the largest intruder id in play,
+    each the path of a quiet RoundDone: the world flies them as the auction ends."""
     sc, cfg = scenario(3), config()
     w = WorldCore(sc, cfg)
     w.start()
-    d = w.decision
+    top = max(w.decision.auction_ids)
     for i in w.alive:
-        w.handle(RoundDone(sender=i, episode=EP, tick=0, round=0, changed=False), to_world(i))
-    assert w.phase is WorldPhase.PLANNING
-    top = max(d.auction_ids)
-    w.handle(Plan(sender=0, episode=EP, tick=0, intruder_ids=(top,)), to_world(0))
-    for i in w.alive[1:]:
-        w.handle(Plan(sender=i, episode=EP, tick=0, intruder_ids=()), to_world(i))
-    assert w.rejections.total == 0 and w.phase is WorldPhase.FLYING and w.record.plans[0] == (top,)
+        w.handle(RoundDone(sender=i, episode=EP, tick=0, round=0, changed=False, path=(top,) if i == 0 else ()),
+                 to_world(i))
+    assert w.rejections.total == 0 and w.phase is WorldPhase.FLYING
+    assert w.record.plans == {i: (top,) if i == 0 else () for i in w.alive}
 
 
 def test_a_forged_round_done_cannot_end_a_round_twice_or_for_the_dead():
     sc, cfg = scenario(4), config()
     w = WorldCore(sc, cfg)
     w.start()
-    w.handle(RoundDone(sender=0, episode=EP, tick=0, round=0, changed=True), to_world(0))
-    w.handle(RoundDone(sender=0, episode=EP, tick=0, round=0, changed=False), to_world(0))  # first one stands
+    w.handle(_done(0, 0, changed=True), to_world(0))
+    w.handle(_done(0, 0, changed=False), to_world(0))  # first one stands
     assert w.decision.done == {0: {0: True}} and w.rejections.by_reason() == {"duplicate": 1}
     w.defender_lost(1)
-    w.handle(RoundDone(sender=1, episode=EP, tick=0, round=0, changed=False), to_world(1))
+    w.handle(_done(1, 0), to_world(1))
     assert w.rejections["unknown_defender"] == 1
 
 
 def _done(i, rnd, changed=False, tick=0):
-    return RoundDone(sender=i, episode=EP, tick=tick, round=rnd, changed=changed)
+    return RoundDone(sender=i, episode=EP, tick=tick, round=rnd, changed=changed, path=())
 
 
 def test_the_earliest_round_the_reports_allow_ends_the_auction_in_any_order_and_later_rounds_are_late():
@@ -223,7 +209,7 @@ def test_the_earliest_round_the_reports_allow_ends_the_auction_in_any_order_and_
     outs = [w.handle(_done(i, 1), to_world(i)) for i in team[1:]]
     assert outs[:-1] == [[]] * (len(team) - 2)  # round 1 ends it once every defender said so
     assert [type(o.msg).__name__ for o in outs[-1]] == ["AuctionEnd"] and outs[-1][0].msg.round == 1
-    assert w.record.decisions == [(0, 2)] and w.phase is WorldPhase.PLANNING
+    assert w.record.decisions == [(0, 2)] and w.phase is WorldPhase.FLYING
     for i in team:
         assert w.handle(_done(i, 2), to_world(i)) == []
     assert w.late == len(team) and w.rejections.total == 0
@@ -262,6 +248,6 @@ def test_nothing_raises_out_of_the_world_core():
     def boom():
         raise RuntimeError("boom")
 
-    w._maybe_next_round = boom  # a bug past the checks: counted, not raised
-    w.handle(RoundDone(sender=0, episode=EP, tick=0, round=0, changed=False))
+    w._maybe_end_auction = boom  # a bug past the checks: counted, not raised
+    w.handle(_done(0, 0))
     assert w.rejections.by_reason() == {"internal_error": 1} and "boom" in w.rejections.last_error
