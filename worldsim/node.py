@@ -29,9 +29,11 @@ only moves bytes, keeps the clocks and writes files:
    ``WorldCore.handle``; what fails is dropped and counted by reason (``rejected``).
    No valid defender message for ``progress_timeout_s`` while the core waits aborts the
    run with ``EpisodeTimeout`` naming what it waited for. Before that, in lock-step
-   mode, after ``resend_after_s`` (1 s; then 2, 4, ... 16 s) without an accepted message in a decision the world publishes the
-   decision's observations and its AuctionEnd again (a put Zenoh dropped; the defenders
-   resend theirs the same way, agents.node, 7).
+   mode, after ``resend_after_s`` (1 s; then 2, 4, ... 16 s) without an accepted message
+   in an auction the world publishes the decision's observations again (a put Zenoh
+   dropped; the defenders resend theirs the same way, agents.node, 7). Once it has ended
+   the auction it waits for nobody (protocol v5), so its AuctionEnd is never repeated: a
+   defender that missed it takes the next Observation as the end.
 5. Each episode's record (``world_core.episode_doc``: the scenario, success, captures and
    misses, per-tick digests and positions, every decision, lost and rejoined; plus
    ``team_events`` (every loss and readmission: episode, tick, time, wall time), detection times,
@@ -150,7 +152,7 @@ class _World:
         # from the decision's first Observation published to its AuctionEnd
         self.auction_wall: list[list] = []
         self._auction_open: tuple[int, float] | None = None
-        self._decision_sent: list[tuple[str, Message]] = []  # the decision's observations and AuctionEnd
+        self._decision_sent: list[tuple[str, Message]] = []  # the decision's observations
         self.resent = 0
         # resend when nothing was accepted for _resend_wait s since _resend_since; the wait doubles
         # after each resend (16x at most) and starts over with the next accepted message
@@ -170,8 +172,8 @@ class _World:
                 self._auction_open = None
             key = (keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender)
                    else keys.captures_key(self.run_id) if isinstance(o, ToWatchers) else keys.world_key(self.run_id))
-            if isinstance(o.msg, (Observation, AuctionEnd)):  # what a resend repeats (_resend)
-                if isinstance(o.msg, Observation) and any(m.tick != o.msg.tick for _, m in self._decision_sent):
+            if isinstance(o.msg, Observation):  # what a resend repeats (_resend)
+                if any(m.tick != o.msg.tick for _, m in self._decision_sent):
                     self._decision_sent = []
                 self._decision_sent.append((key, o.msg))
             await self.send(key, o.msg)
@@ -341,10 +343,10 @@ class _World:
         """Nothing heard for ``resend_after_s`` while the decision waits: a message may have
         been lost on the way (Zenoh drops a put whose peer queue stays full, as a hundred
         processes on two cores can make it): publish the decision's observations of the
-        defenders still alive, and its AuctionEnd once sent, again. A defender that had them
+        defenders still alive again. A defender that had them
         counts a ``duplicate``; the defenders resend theirs the same way (agents.node)."""
         d = self.core.decision
-        again = [(k, m) for k, m in self._decision_sent if not isinstance(m, Observation) or m.defender_id in self.core.alive]
+        again = [(k, m) for k, m in self._decision_sent if m.defender_id in self.core.alive]
         self.resent += 1
         log.warning("nothing accepted for %g s at tick %d (waiting for %s); sending the decision's %d messages again",
                     self._resend_wait, d.tick, self.core.waiting_for(), len(again))

@@ -145,8 +145,9 @@ def test_defenders_keep_the_reports_of_rounds_they_changed_in_unless_silent_and_
 def test_a_message_lost_on_the_way_is_sent_again_and_the_run_is_unchanged(lost, tiny_models, monkeypatch):
     """The bus loses one real message (as Zenoh drops a put whose peer queue stays full):
     after 1 s of silence the decision's messages are published again (agents.node 7,
-    worldsim.node 4), the run completes equal to the in-process one, and the copies a
-    receiver already had are its ``duplicate`` rejections."""
+    worldsim.node 4; a lost AuctionEnd is never repeated: the next Observation ends the
+    auction for that defender), the run completes equal to the in-process one, and the
+    copies a receiver already had are its ``duplicate`` rejections."""
     from protocol.codec import decode
     from protocol.transport import Subscription
 
@@ -172,5 +173,6 @@ def test_a_message_lost_on_the_way_is_sent_again_and_the_run_is_unchanged(lost, 
     assert len(gone) == 1, "the bus lost nothing"
     _assert_same(ref, mem, f"in-memory bus, one {lost} lost")
     resent = sum(s.resent for s in stats)
-    assert resent >= 1 or lost in ("observation", "auction_end")  # the world resends those
+    # the world resends observations; a lost auction_end is overtaken by the next observation (v5)
+    assert resent >= 1 or lost in ("observation", "auction_end")
     assert all(set(s.rejected_by_reason) <= {"duplicate", "stale_round", "stale_tick", "out_of_turn"} for s in stats)
