@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import itertools
 import os
+import threading
 
 from agents.defender_core import DefenderSettings
 from agents.mlc_sefron import MLCSefron
@@ -94,6 +95,22 @@ def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
     args = p.parse_args(["--model", model, "--run-id", run_id, "--out", str(tmp_path), "--wall-timeout", "40",
                          "--timeout", "15", "--join-timeout", "20", *flags])
     return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
+
+
+def swarm_beside(tmp_path, model: str, run_id: str, outsider) -> dict:
+    """A 3-defender, 2-episode, unauthenticated swarm run (seed 3) whose processes connect
+    to an outside Zenoh session of this process: ``outsider(endpoint, ready)`` is a
+    coroutine run in a thread (60 s at most) that listens on ``endpoint`` and sets the
+    ``threading.Event`` ``ready`` once it has subscribed. Returns the launcher's summary."""
+    endpoint, ready = f"tcp/127.0.0.1:{swarm.free_port()}", threading.Event()
+    th = threading.Thread(target=lambda: asyncio.run(asyncio.wait_for(outsider(endpoint, ready), 60)), daemon=True)
+    th.start()
+    try:
+        assert ready.wait(10)
+        return swarm_run(tmp_path, model, run_id, "--defenders", "3", "--episodes", "2", "--seed", "3",
+                         "--connect", endpoint, "--no-authenticate")
+    finally:
+        th.join(15)
 
 
 def dpdp(*argv: str) -> list[str]:

@@ -21,7 +21,7 @@ from protocol.messages import EpisodeStart, Leave, RoundDone, SharedObservation
 from protocol.transport import ZenohConfig
 from worldsim.world_core import EpisodeConfig
 
-from swarm_helpers import first_difference, inmemory, inprocess, swarm_run, unique_run_id
+from swarm_helpers import first_difference, inmemory, inprocess, swarm_beside, unique_run_id
 
 
 def forgeries(run_id: str, start_payload: bytes, obs_payload: bytes) -> list[tuple[str, bytes]]:
@@ -102,15 +102,13 @@ def test_forgeries_from_an_outside_zenoh_session_in_a_live_swarm(tiny_models, tm
     authenticated (``--no-authenticate``): these are the receivers' own checks, which hold
     without authentication (in an authenticated run the seals drop every forgery first,
     tests/swarm/test_swarm_auth.py)."""
-    from experiments import swarm
     from protocol.zenoh_bus import ZenohBus
 
     run_id = unique_run_id("zforge")
-    port = swarm.free_port()
-    ready, done = threading.Event(), threading.Event()
+    done = threading.Event()
 
-    async def outsider():
-        async with ZenohBus(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",))) as bus:
+    async def outsider(endpoint, ready):
+        async with ZenohBus(ZenohConfig(listen=(endpoint,))) as bus:
             world = await bus.subscribe(keys.world_key(run_id))
             sub = await bus.subscribe(keys.obs_key(run_id, 0))
             ready.set()
@@ -122,14 +120,7 @@ def test_forgeries_from_an_outside_zenoh_session_in_a_live_swarm(tiny_models, tm
             done.set()
             await asyncio.sleep(1.0)  # keep the session (it routes the swarm's gossip) a moment
 
-    th = threading.Thread(target=lambda: asyncio.run(asyncio.wait_for(outsider(), 60)), daemon=True)
-    th.start()
-    try:
-        assert ready.wait(10)
-        summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2",
-                            "--seed", "3", "--connect", f"tcp/127.0.0.1:{port}", "--no-authenticate")
-    finally:
-        th.join(15)
+    summary = swarm_beside(tmp_path, tiny_models["partial"], run_id, outsider)
     assert done.is_set()
     ref = inprocess(3, 2, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=3))
     assert summary["record_digests"] == [r["record_digest"] for r in ref]

@@ -4,28 +4,24 @@ the world recorded, while no defender hears one (they do not subscribe to that k
 
 from __future__ import annotations
 
-import asyncio
 import json
-import threading
 
 from protocol import keys
 from protocol.codec import decode
 from protocol.messages import Capture, EpisodeEnd
 from protocol.transport import ZenohConfig
 
-from swarm_helpers import swarm_run, unique_run_id
+from swarm_helpers import swarm_beside, unique_run_id
 
 
 def test_a_watcher_hears_every_capture_on_the_captures_key_and_no_defender_does(tiny_models, tmp_path):
-    from experiments import swarm
     from protocol.zenoh_bus import ZenohBus
 
     run_id = unique_run_id("watch")
-    port = swarm.free_port()
-    ready, heard = threading.Event(), []
+    heard = []
 
-    async def watcher():
-        async with ZenohBus(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",))) as bus:
+    async def watcher(endpoint, ready):
+        async with ZenohBus(ZenohConfig(listen=(endpoint,))) as bus:
             sub = await bus.subscribe(keys.run_wildcard(run_id))
             ready.set()
             while True:
@@ -35,14 +31,7 @@ def test_a_watcher_hears_every_capture_on_the_captures_key_and_no_defender_does(
                 if isinstance(msg, EpisodeEnd) and msg.episode == 1:
                     return
 
-    th = threading.Thread(target=lambda: asyncio.run(asyncio.wait_for(watcher(), 60)), daemon=True)
-    th.start()
-    try:
-        assert ready.wait(10)
-        summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2",
-                            "--seed", "3", "--connect", f"tcp/127.0.0.1:{port}", "--no-authenticate")
-    finally:
-        th.join(15)
+    summary = swarm_beside(tmp_path, tiny_models["partial"], run_id, watcher)
     assert all(code == 0 for code in summary["defender_exit_codes"].values())
     captures = [(k, m) for k, m in heard if isinstance(m, Capture)]
     assert {k for k, _ in captures} == {keys.captures_key(run_id)}
