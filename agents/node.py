@@ -48,7 +48,8 @@ module only moves bytes:
    such as others' resends, do not count) publishes our last messages of it again
    (the shared observation and the last two rounds' bids: no neighbour is more than one
    round behind; and every RoundDone of the decision: the world may lag any number of
-   rounds); a receiver that had them counts a ``duplicate``. The world does the same with its observations and AuctionEnd.
+   rounds); a receiver that had them counts a ``duplicate``. The world does the same
+   with its observations.
 
 8. Reports: the world ends an auction on rounds nobody changed in (docs/protocol.md §6.2,
    protocol version 4), so a ``RoundDone`` of a round we changed in (``changed``, not the

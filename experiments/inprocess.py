@@ -30,8 +30,8 @@ from agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerO
 from protocol.codec import decode, encode
 from protocol.errors import ConfigError
 from worldsim.scenario import Scenario
-from worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, ToWatchers, WorldCore,
-                                 episode_doc)
+from worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, ToWatchers,
+                                 WorldCore, episode_doc)
 
 if TYPE_CHECKING:
     from .run_config import RunConfig

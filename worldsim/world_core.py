@@ -29,10 +29,10 @@ the state of the decision under way is one ``Decision`` record.
    abandoned, are late (``late``, not rejections).
 3. The plans are the ``path`` of each alive defender's RoundDone of the round the auction
    ended after (protocol version 5: no ``Plan`` message, no wait after ``AuctionEnd``); the
-   world flies them (``worldsim.motion``) at once, one tick of ``tick_s`` simulated seconds per ``step()``, and
-   publishes a ``Capture`` for every intruder caught (capture rule of worldsim.motion)
-   to the run's watchers (protocol version 5: the defenders, which only checked them,
-   no longer receive them).
+   world flies them (``worldsim.motion``) at once, one tick of ``tick_s`` simulated
+   seconds per ``step()``, and publishes a ``Capture`` for every intruder caught (capture
+   rule of worldsim.motion) to the run's watchers (protocol version 5: the defenders,
+   which only checked them, no longer receive them).
 4. A defender that dies (``defender_lost``) drops out: its plan is discarded and, at the
    next tick, a new decision re-auctions everything still in play among the survivors.
    One that comes back (``defender_rejoined``: a healed partition, a restarted process)
