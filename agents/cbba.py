@@ -39,6 +39,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import compress
+from operator import ne, or_
 
 import numpy as np
 
@@ -276,21 +278,23 @@ def consensus_phase(state: AgentState, received: Sequence[CBBAMessage], now: flo
     senders = [m.sender for m in msgs]
     pos = {a: p for p, a in enumerate(state.agent_ids)}
     n_tasks, n_agents = len(state.task_ids), len(state.agent_ids)
+    winners = {*pos, NO_WINNER}
     for p, m in enumerate(msgs):
         if m.sender not in pos or m.sender == i or (p and msgs[p - 1].sender == m.sender):
             raise ValueError(f"bad senders {senders} for agent {i}")
         if len(m.y) != n_tasks or len(m.z) != n_tasks or len(m.s) != n_agents:
             raise ValueError(f"message from {m.sender} has the wrong length")
-        if any(w != NO_WINNER and w not in pos for w in m.z):
+        if not winners.issuperset(m.z):
             raise ValueError(f"message from {m.sender} names unknown winners")
 
     y, z = state.y.tolist(), state.z.tolist()
     s_i = state.s.tolist()
+    rows = range(n_tasks)
     for m in msgs:
         k, y_k, z_k, s_k = m.sender, m.y, m.z, m.s
-        for j in range(n_tasks):
-            if z_k[j] == z[j] and y_k[j] == y[j]:
-                continue  # already agree: every rule leaves (or copies) the same values
+        # tasks on which they already agree are skipped: every rule leaves (or copies) the
+        # same values; a task's rule changes only that task, so the list can be made first
+        for j in compress(rows, map(or_, map(ne, z_k, z), map(ne, y_k, y))):
             act = _table_action(i, k, y_k[j], z_k[j], y[j], z[j], s_k, s_i, pos)
             if act == _UPDATE:
                 y[j], z[j] = float(y_k[j]), int(z_k[j])
@@ -299,7 +303,7 @@ def consensus_phase(state: AgentState, received: Sequence[CBBAMessage], now: flo
 
     s_new = list(s_i)
     for m in msgs:
-        s_new = [max(a, b) for a, b in zip(s_new, m.s)]
+        s_new = list(map(max, s_new, m.s))
     for a in (*senders, i):
         s_new[pos[a]] = float(now)
 

@@ -604,9 +604,9 @@ class DefenderCore:
             return "future_round"  # a peer is at most one round ahead (module doc, 3)
         if msg.task_ids != d.obs.auction_ids or msg.s_agents != d.obs.alive:
             return "task_mismatch"
-        if any(w != NO_WINNER and w not in d.obs.alive for w in msg.z):
+        if not {*d.obs.alive, NO_WINNER}.issuperset(msg.z):
             return "unknown_defender"
-        if any(t > msg.round for t in msg.s_times):
+        if msg.s_times and max(msg.s_times) > msg.round:
             return "future_timestamp"  # lock-step stamps: the round of the consensus that set them
         return None
 

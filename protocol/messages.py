@@ -17,6 +17,7 @@ which msgpack cannot round-trip with strict map keys. Field order is the wire or
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import Annotated, ClassVar, Literal, Union
 
@@ -62,12 +63,16 @@ NO_WINNER = -1
 
 
 def _strictly_increasing(values: tuple[int, ...], name: str) -> None:
+    if all(map(operator.lt, values, values[1:])):  # the common case, at C speed
+        return
     for i in range(1, len(values)):
         if not values[i - 1] < values[i]:
             raise MalformedMessage(f"{name}[{i}]", "must be strictly increasing (sorted, unique)")
 
 
 def _unique(values: tuple[int, ...], name: str) -> None:
+    if len(set(values)) == len(values):  # the common case, at C speed
+        return
     seen: set[int] = set()
     for i, v in enumerate(values):
         if v in seen:
