@@ -239,3 +239,39 @@ def test_a_session_never_hears_its_own_publications(mode):
     finally:
         if router is not None:
             router.close()
+
+
+def test_a_burst_arrives_whole_and_in_order():
+    """The subscriber hands the samples of a burst to the loop in one flush per burst
+    (protocol.zenoh_bus): 3000 puts sent back to back, the reader draining while they
+    arrive, come out each once and in the order sent."""
+    run_id = f"zb-{os.getpid()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    n = 3000
+
+    async def body():
+        async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, \
+                ZenohBus(ZenohConfig(connect=(ep,))) as b:
+            sub = await b.subscribe(keys.peer_wildcard(run_id))
+            for _ in range(50):  # until the route to b exists
+                a.publish(keys.peer_key(run_id, 1), b"hello")
+                try:
+                    await asyncio.wait_for(sub.get(), 0.1)
+                    break
+                except asyncio.TimeoutError:
+                    continue
+            else:
+                raise AssertionError("b heard nothing")
+            await asyncio.sleep(0.2)
+            while not sub.queue.empty():
+                sub.get_nowait()  # the hellos still on their way
+            for i in range(n):
+                a.publish(keys.peer_key(run_id, 1), i.to_bytes(4, "little"))
+                if i % 500 == 0:
+                    await asyncio.sleep(0)  # let the reader's loop run while samples arrive
+            got = [int.from_bytes((await asyncio.wait_for(sub.get(), 5.0))[1], "little") for _ in range(n)]
+            assert got == list(range(n))
+            await asyncio.sleep(0.1)
+            assert sub.queue.empty()
+
+    run(body(), 30.0)
