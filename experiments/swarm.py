@@ -33,6 +33,7 @@ period), also on Ctrl-C, errors and timeouts.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -90,10 +91,39 @@ class Proc:
 DEFENDER_NICE = 0
 
 
-def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0) -> Proc:
+def cpu_cycle() -> itertools.cycle | None:
+    """The CPUs the launcher pins its processes to, one each, round-robin in start order
+    (router, world, defender 0, 1, ...): every CPU it may run on, or None (no pinning) when
+    that is a single one or the platform cannot say. Pinned, a process keeps its caches and
+    the scheduler stops moving six busy processes between two cores at every message: a team
+    of 5 on 2 cores, 0.207 vs 0.187 s per episode; of 10, 0.636 vs 0.568 s (medians of 4
+    alternated launches each, scratch affinity hook; ``python benchmarks/bench_ab.py --revs``
+    figures in the README)."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return None
+    return itertools.cycle(cpus) if len(cpus) > 1 else None
+
+
+def pin(pid: int, cpu: int) -> None:
+    """Pin every thread of process ``pid`` to ``cpu`` (threads it starts later inherit it)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, {cpu})
+        except OSError:  # gone meanwhile: the launcher reports its exit
+            pass
+
+
+def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None) -> Proc:
     """Start ``python <argv>`` in its own process group, output to ``log_dir/<name>.log``,
-    ``nice`` steps below the launcher's priority (set before the child starts any thread:
-    the interpreter is still importing when ``Popen`` returns, and threads inherit it).
+    ``nice`` steps below the launcher's priority and pinned to ``cpu`` (if given; both set
+    before the child starts any thread: the interpreter is still importing when ``Popen``
+    returns, and threads inherit them).
 
     Its own process group: a terminal's Ctrl-C reaches the launcher only, which ends the
     rest by pid. The launcher's session, not a new one: Linux with autogroup scheduling
@@ -112,6 +142,8 @@ def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0) -> P
             os.setpriority(os.PRIO_PROCESS, popen.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
         except OSError:  # already gone: the launcher reports its exit
             pass
+    if cpu is not None:
+        pin(popen.pid, cpu)
     return Proc(name, popen, log_path)
 
 
@@ -245,16 +277,25 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     t0 = time.monotonic()
     joined_at = None
     router = None
+    cpus = cpu_cycle()
+    placed: dict[str, int] = {}  # process name -> the CPU it is pinned to
+
+    def start(name: str, argv: list[str], **kw) -> Proc:
+        cpu = None if cpus is None else next(cpus)
+        if cpu is not None:
+            placed[name] = cpu
+        return start_process(name, argv, out / "logs", cpu=cpu, **kw)
+
     try:
         if topo == "router":
             zconf = ["--zenoh-config", config.zenoh.config_file] if config.zenoh.config_file else []
-            router = start_process("router", dpdp_argv("router", "--listen", endpoint, "--lease-ms",
-                                                       str(config.lease_ms), *zconf), out / "logs")
+            router = start("router", dpdp_argv("router", "--listen", endpoint, "--lease-ms", str(config.lease_ms),
+                                               *zconf))
             procs.append(router)
             _wait_listening(port, router)
-        world = start_process("world", dpdp_argv("world", "--config", str(run_file), "--out", str(out),
-                                                 "--status", str(status), *creds, *_endpoint_flags("--listen", world_listen),
-                                                 *_endpoint_flags("--connect", world_connect)), out / "logs")
+        world = start("world", dpdp_argv("world", "--config", str(run_file), "--out", str(out),
+                                         "--status", str(status), *creds, *_endpoint_flags("--listen", world_listen),
+                                         *_endpoint_flags("--connect", world_connect)))
         procs.append(world)
         offset, welcomed = 0, set()
         for i in range(config.world.n_defenders):
@@ -268,11 +309,10 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                 welcomed.update(ev["defender"] for ev in events if ev["event"] == "welcomed")
                 time.sleep(0.01)
             listen = ["tcp/127.0.0.1:0"] if config.zenoh.mode == "peer" else []
-            p = start_process(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
-                                                         "--stats", str(out / f"defender_{i}.json"), *creds,
-                                                         *_endpoint_flags("--listen", listen),
-                                                         *_endpoint_flags("--connect", peers)), out / "logs",
-                              nice=DEFENDER_NICE)
+            p = start(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
+                                                 "--stats", str(out / f"defender_{i}.json"), *creds,
+                                                 *_endpoint_flags("--listen", listen),
+                                                 *_endpoint_flags("--connect", peers)), nice=DEFENDER_NICE)
             procs.append(p)
             pids[i] = p
         while world.popen.poll() is None:
@@ -319,7 +359,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     successes = [rec["success"] for rec in records]
     summary = {
         "run_id": config.run_id, "out": str(out), "defenders": config.world.n_defenders, "episodes": len(records),
-        "topology": topo, "router_pid": router.pid if router else None,
+        "topology": topo, "router_pid": router.pid if router else None, "cpus": placed,
         "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
         "round_s": config.round_s, "model": str(model), "config_digest": config.digest(),
         "success": successes, "mean_success": sum(successes) / len(successes) if successes else None,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 import pytest
 
@@ -14,7 +15,7 @@ from agents.mlc_sefron import MLCSefron
 from experiments.artifacts import encoding_of
 from experiments.inprocess import run_episode
 from experiments.run_config import RunConfig
-from experiments.swarm import DEFENDER_NICE, MESH_MAX_DEFENDERS, start_process, stop_processes, topology
+from experiments.swarm import DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes, topology
 from protocol.errors import ConfigError
 from protocol.transport import ZenohConfig
 from worldsim.params import WorldParams
@@ -34,6 +35,29 @@ def test_a_started_process_has_its_own_group_in_the_launchers_session(tmp_path):
     finally:
         stop_processes([p])
     assert p.popen.poll() is not None
+
+
+def test_processes_are_pinned_round_robin_over_the_launchers_cpus(tmp_path, monkeypatch):
+    """One CPU each, in start order, over every CPU the launcher may use; no pinning on one
+    CPU. A started process is pinned, with every thread it has (and so every later one)."""
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3, 1, 2})
+    cycle = cpu_cycle()
+    assert [next(cycle) for _ in range(7)] == [1, 2, 3, 1, 2, 3, 1]
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {5})
+    assert cpu_cycle() is None
+    monkeypatch.undo()
+    cpu = max(os.sched_getaffinity(0))
+    code = "import threading, time; threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)"
+    p = start_process("pinned", ["-c", code], tmp_path, cpu=cpu)
+    try:
+        assert os.sched_getaffinity(p.pid) == {cpu}
+        deadline = time.monotonic() + 10
+        while len(os.listdir(f"/proc/{p.pid}/task")) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert {t: os.sched_getaffinity(int(t)) for t in os.listdir(f"/proc/{p.pid}/task")} == \
+            {t: {cpu} for t in os.listdir(f"/proc/{p.pid}/task")}
+    finally:
+        stop_processes([p])
 
 
 def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_win():
@@ -74,6 +98,10 @@ def test_a_team_over_the_mesh_limit_runs_through_the_launchers_router(tiny_model
     ref = run_episode(sc, model, cfg.episode_config(0), cfg.team.defender_settings(encoding_of(model)))
     summary = swarm_run(tmp_path, tiny_models["partial"], run_id, *flags)
     assert summary["topology"] == "router" and summary["episodes"] == 1
+    if len(os.sched_getaffinity(0)) > 1:  # each process pinned to one CPU, round-robin in start order
+        cpus = sorted(os.sched_getaffinity(0))
+        order = ["router", "world", "defender_0", "defender_1", "defender_2"]
+        assert summary["cpus"] == {name: cpus[k % len(cpus)] for k, name in enumerate(order)}
     assert all(code == 0 for code in summary["defender_exit_codes"].values())
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert first_difference(ref.record.tick_digests, rec["tick_digests"]) is None
