@@ -119,15 +119,14 @@ def test_a_team_over_the_mesh_limit_runs_through_the_launchers_router(tiny_model
 def test_a_router_that_dies_ends_the_run_with_an_error_naming_it(tiny_models, tmp_path, monkeypatch):
     import signal
     import threading
-    import time
 
     from experiments import swarm
 
     started: dict[str, swarm.Proc] = {}
     real_start = swarm.start_process
 
-    def recording_start(name, argv, log_dir, nice=0):
-        started[name] = p = real_start(name, argv, log_dir, nice)
+    def recording_start(name, argv, log_dir, **kw):
+        started[name] = p = real_start(name, argv, log_dir, **kw)
         return p
 
     monkeypatch.setattr(swarm, "start_process", recording_start)
