@@ -95,10 +95,12 @@ def cpu_cycle() -> itertools.cycle | None:
     """The CPUs the launcher pins its processes to, one each, round-robin in start order
     (router, world, defender 0, 1, ...): every CPU it may run on, or None (no pinning) when
     that is a single one or the platform cannot say. Pinned, a process keeps its caches and
-    the scheduler stops moving six busy processes between two cores at every message: a team
-    of 5 on 2 cores, 0.207 vs 0.187 s per episode; of 10, 0.636 vs 0.568 s (medians of 4
-    alternated launches each, scratch affinity hook; ``python benchmarks/bench_ab.py --revs``
-    figures in the README)."""
+    the scheduler stops moving busy processes between the cores at every message. Measured
+    on 2 cores (``python benchmarks/bench_ab.py --revs f9126a2 67955d4``, before / after,
+    medians of alternated launches): a team of 10 (``--defenders 10 --pairs 4 --episodes 8``)
+    0.833 vs 0.676 s per episode, CPU of a launch 18.2 vs 16.2 s; of 20 (``--defenders 20
+    --pairs 3 --episodes 3``) 2.40 vs 2.02 s, 25.6 vs 21.9 s; of 5 (``--pairs 6 --episodes
+    20``) no difference, 0.221 vs 0.220 s."""
     try:
         cpus = sorted(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
