@@ -9,11 +9,9 @@ Rules (measured, /work/shared/design/zenoh_notes.md):
   one machine). Peers gossip with ``autoconnect_strategy`` ``greater-zid`` (one link per
   pair). Shared memory is off. ``transport/link/tx/lease`` defaults to 1000 ms, so a
   frozen peer's liveliness token disappears after about 0.75 s; a killed one in ms.
-- A subscriber callback does one thing: it appends ``item = (str(sample.key_expr),
-  sample.payload.to_bytes())`` to the subscription's waiting list and, unless a flush is
-  already due, schedules one with ``loop.call_soon_threadsafe``: the samples of a burst (a
-  round's bids) wake the loop once, not once each. Liveliness samples (the key and
-  ``sample.kind == PUT``) go one by one. No decoding, blocking or Zenoh calls in callbacks.
+- A subscriber callback does one thing: ``loop.call_soon_threadsafe(queue.put_nowait, item)``
+  with ``item = (str(sample.key_expr), sample.payload.to_bytes())`` (liveliness: the key and
+  ``sample.kind == PUT``). No decoding, blocking or Zenoh calls in callbacks.
 - ``publish`` puts through one declared ``Publisher`` per key, for remote subscribers only
   (``allowed_destination=Locality.REMOTE``: a session never hears itself, ``protocol.transport``),
   with the configured congestion control: "drop" (Zenoh's
@@ -28,7 +26,6 @@ after a session was opened.
 from __future__ import annotations
 
 import asyncio
-import collections
 import json
 import threading
 import zenoh
@@ -137,19 +134,9 @@ class ZenohBus(Bus):
         validate_key_expr(key_expr)
         sub: Subscription[tuple[str, bytes]] = Subscription(key_expr)
         loop, put = self._loop, sub._deliver
-        waiting: collections.deque = collections.deque()
-        due = [False]
-
-        def flush() -> None:  # in the loop; due is cleared first, so a sample appended now gets a flush
-            due[0] = False
-            while waiting:
-                put(waiting.popleft())
 
         def on_sample(sample: zenoh.Sample) -> None:
-            waiting.append((str(sample.key_expr), sample.payload.to_bytes()))
-            if not due[0]:
-                due[0] = True
-                loop.call_soon_threadsafe(flush)
+            loop.call_soon_threadsafe(put, (str(sample.key_expr), sample.payload.to_bytes()))
 
         zsub = self.session.declare_subscriber(key_expr, on_sample)
         self._track(sub, zsub)
