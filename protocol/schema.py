@@ -204,6 +204,8 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         int_types = int if wire else (int, np.integer)
 
         def check_int(value, path):
+            if type(value) is int and lo <= value <= hi:  # the common case, one test
+                return value
             if isinstance(value, bool) or not isinstance(value, int_types):
                 _fail(path, f"expected an integer, got {_got(value)}")
             v = int(value)
@@ -224,6 +226,8 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         num_types = (int, float) if wire else (int, float, np.integer, np.floating)
 
         def check_float(value, path):
+            if type(value) is float and not special and math.isfinite(value) and lo(value) and hi(value):
+                return value  # the common case
             if isinstance(value, bool) or not isinstance(value, num_types):
                 _fail(path, f"expected a number, got {_got(value)}")
             if isinstance(value, int) and not _INT_MIN <= value <= _INT_MAX:
@@ -367,19 +371,19 @@ def from_wire(cls: type, body: Any, path: str = "") -> Any:
         _fail(path, f"expected a map, got {_got(body)}")
     hints = _hints(cls)
     prefix = f"{path}." if path else ""
-    for key in body:
-        if not isinstance(key, str) or key not in hints:
-            _fail(f"{prefix}{key}", "unexpected field")
-    values = {}
-    for name, fn in _field_fns(cls, "wire"):
-        if name not in body:
-            _fail(f"{prefix}{name}", "missing field")
-        values[name] = fn(body[name], f"{prefix}{name}")
-    # The values are already canonical: set them without a second normalization pass,
-    # then run the cross-field rules.
+    if body.keys() != hints.keys():  # the common case (exactly the fields) is one comparison
+        for key in body:
+            if not isinstance(key, str) or key not in hints:
+                _fail(f"{prefix}{key}", "unexpected field")
+        for name in hints:
+            if name not in body:
+                _fail(f"{prefix}{name}", "missing field")
+    # The values are canonical once checked: set them without a second normalization
+    # pass, then run the cross-field rules.
     obj = object.__new__(cls)
-    for name, v in values.items():
-        object.__setattr__(obj, name, v)
+    setattr_ = object.__setattr__
+    for name, fn in _field_fns(cls, "wire"):
+        setattr_(obj, name, fn(body[name], prefix + name if prefix else name))
     check = getattr(obj, "_check", None)
     if check is not None:
         try:
