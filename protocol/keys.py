@@ -156,8 +156,24 @@ class KeyInfo:
     ident: int | None
 
 
+#: Keys parsed before (a node hears a handful of keys over and over); bounded, so the keys
+#: of a flood cannot grow it.
+_PARSED: dict[str, KeyInfo] = {}
+_PARSED_MAX = 4096
+
+
 def parse_key(key: str) -> KeyInfo:
     """Inverse of the builders above for concrete keys; ValueError for anything else."""
+    info = _PARSED.get(key) if type(key) is str else None
+    if info is None:
+        info = _parse_key(key)
+        if len(_PARSED) >= _PARSED_MAX:
+            _PARSED.clear()
+        _PARSED[key] = info
+    return info
+
+
+def _parse_key(key: str) -> KeyInfo:
     parts = key.split("/") if isinstance(key, str) else []
     if len(parts) < 4 or parts[0] != ROOT or parts[1] != f"v{PROTOCOL_VERSION}":
         raise ValueError(f"not a dpdp v{PROTOCOL_VERSION} key: {key!r}")

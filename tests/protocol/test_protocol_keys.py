@@ -105,3 +105,20 @@ def test_two_runs_never_overlap():
     assert not key_expr_intersects(keys.peer_wildcard(run), keys.obs_key(run, 3))
     assert key_expr_intersects(keys.alive_wildcard(run), keys.alive_key(run, "world", 0))
     assert not key_expr_intersects(keys.alive_wildcard(run, "defender"), keys.alive_key(run, "world", 0))
+
+
+def test_parsed_keys_are_remembered_boundedly_and_bad_ones_never():
+    """A node hears a few keys over and over: each is parsed once. A flood of distinct keys
+    cannot grow the table past its bound, and a key that does not parse is refused every time."""
+    keys._PARSED.clear()
+    k = keys.peer_key("run-1", 3)
+    first = keys.parse_key(k)
+    assert keys.parse_key(k) is first and first == keys.KeyInfo("run-1", "peer", "defender", 3)
+    for i in range(keys._PARSED_MAX + 10):
+        assert keys.parse_key(keys.peer_key("run-1", i)).ident == i
+        assert len(keys._PARSED) <= keys._PARSED_MAX
+    bad = f"dpdp/v{keys.PROTOCOL_VERSION}/run-1/peer/x"
+    for _ in range(2):
+        with pytest.raises(ValueError):
+            keys.parse_key(bad)
+    assert bad not in keys._PARSED
