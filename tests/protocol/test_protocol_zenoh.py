@@ -46,6 +46,18 @@ async def _until(sub, pred, timeout: float):
     return await asyncio.wait_for(loop(), timeout)
 
 
+async def _until_routed(bus, key: str, sub) -> None:
+    """Publish b"hello" on ``key`` until ``sub`` (another session's) hears one: the route exists."""
+    for _ in range(50):
+        bus.publish(key, b"hello")
+        try:
+            await asyncio.wait_for(sub.get(), 0.1)
+            return
+        except asyncio.TimeoutError:
+            continue
+    raise AssertionError("the other session heard nothing")
+
+
 def test_config_forces_multicast_off_and_lease():
     import json
 
@@ -215,15 +227,7 @@ def test_a_session_never_hears_its_own_publications(mode):
             cfg_a = cfg_b = ZenohConfig(mode="client", connect=(ep,))
         async with ZenohBus(cfg_a) as a, ZenohBus(cfg_b) as b:
             mine, theirs = await a.subscribe(keys.peer_wildcard(run_id)), await b.subscribe(keys.peer_wildcard(run_id))
-            for _ in range(50):  # until the route to b exists
-                a.publish(keys.peer_key(run_id, 1), b"hello")
-                try:
-                    await asyncio.wait_for(theirs.get(), 0.1)
-                    break
-                except asyncio.TimeoutError:
-                    continue
-            else:
-                raise AssertionError("b heard nothing")
+            await _until_routed(a, keys.peer_key(run_id, 1), theirs)
             for i in range(20):
                 a.publish(keys.peer_key(run_id, 1), bytes([i]))
             assert [await asyncio.wait_for(theirs.get(), 2.0) for _ in range(20)][-1] == (keys.peer_key(run_id, 1),
@@ -253,15 +257,7 @@ def test_a_burst_arrives_whole_and_in_order():
         async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, \
                 ZenohBus(ZenohConfig(connect=(ep,))) as b:
             sub = await b.subscribe(keys.peer_wildcard(run_id))
-            for _ in range(50):  # until the route to b exists
-                a.publish(keys.peer_key(run_id, 1), b"hello")
-                try:
-                    await asyncio.wait_for(sub.get(), 0.1)
-                    break
-                except asyncio.TimeoutError:
-                    continue
-            else:
-                raise AssertionError("b heard nothing")
+            await _until_routed(a, keys.peer_key(run_id, 1), sub)
             await asyncio.sleep(0.2)
             while not sub.queue.empty():
                 sub.get_nowait()  # the hellos still on their way
