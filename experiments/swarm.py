@@ -188,8 +188,10 @@ START_WINDOW = 4 * (os.cpu_count() or 2)
 #: every one of the N(N-1)/2 links must form; a team of 100 in peer mode (4,950 links, 2
 #: cores) stalled in 3 of 3 runs waiting for messages that never came. Larger teams run
 #: in client mode through a router the launcher starts (routers relay; N links), which
-#: also measured faster from 10 defenders up (benchmarks/bench_swarm.py --client); the
-#: default team and the paper's team sizes stay a peer mesh without a router.
+#: also measured faster from 10 defenders up (benchmarks/bench_swarm.py --client), and
+#: with pinned processes from 7 up (README, Benchmarks); the default team and the paper's
+#: team sizes stay a peer mesh without a router, so no process but the world is a single
+#: point of failure for them.
 MESH_MAX_DEFENDERS = 10
 
 
