@@ -135,12 +135,17 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
     procs: list[swarm.Proc] = []
     defenders: dict[int, swarm.Proc] = {}
     restarts: list[dict] = []
+    # pinned as the launcher pins (experiments.swarm.cpu_cycle): world, flooder, defenders in
+    # turn; a restarted defender takes its predecessor's CPU
+    cycle = swarm.cpu_cycle()
+    cpus = [None if cycle is None else next(cycle) for _ in range(2 + config.world.n_defenders)]
 
     def start_defender(i: int, generation: int) -> swarm.Proc:
         p = swarm.start_process(f"defender_{i}" + (f"_r{generation}" if generation else ""),
                                 swarm.dpdp_argv("defender", *common, "--id", str(i), "--connect", endpoint,
                                                 "--listen", "tcp/127.0.0.1:0",
-                                                "--stats", str(run_dir / f"defender_{i}.json")), run_dir / "logs")
+                                                "--stats", str(run_dir / f"defender_{i}.json")), run_dir / "logs",
+                                cpu=cpus[2 + i])
         procs.append(p)
         defenders[i] = p
         return p
@@ -149,10 +154,12 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
     world_rc = None
     try:
         world = swarm.start_process("world", swarm.dpdp_argv("world", *common, "--listen", endpoint, "--out",
-                                                             str(run_dir), "--status", str(status)), run_dir / "logs")
+                                                             str(run_dir), "--status", str(status)), run_dir / "logs",
+                                    cpu=cpus[0])
         procs.append(world)
         flooders = [swarm.start_process("flooder", [str(Path(__file__).resolve()), "--flood", endpoint, run_id,
-                                                    str(creds / "roster.json"), str(stop_file)], run_dir / "logs")
+                                                    str(creds / "roster.json"), str(stop_file)], run_dir / "logs",
+                                          cpu=cpus[1])
                     ] if flood else []
         procs += flooders
         for i in range(config.world.n_defenders):
