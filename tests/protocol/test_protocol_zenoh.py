@@ -246,9 +246,9 @@ def test_a_session_never_hears_its_own_publications(mode):
 
 
 def test_a_burst_arrives_whole_and_in_order():
-    """The subscriber hands the samples of a burst to the loop in one flush per burst
-    (protocol.zenoh_bus): 3000 puts sent back to back, the reader draining while they
-    arrive, come out each once and in the order sent."""
+    """3000 puts sent back to back, the reader's loop running while they arrive, come out
+    of the subscription each once and in the order sent (a guard for any change to how
+    ``ZenohBus`` hands samples to the loop; a per-burst hand-over was tried and reverted)."""
     run_id = f"zb-{os.getpid()}"
     ep = f"tcp/127.0.0.1:{free_port()}"
     n = 3000
