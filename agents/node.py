@@ -10,6 +10,14 @@ module only moves bytes:
 2. The inbox serves a handler (``protocol.edge.Inbox.serve``): every message is handled,
    start to publish, in the loop callback that took it from the subscriptions, with no
    task woken per message; a watchdog task keeps the join deadline and the resends (7).
+   A peer message of a lock-step episode does not even reach the loop: the subscription's
+   direct handler (``protocol.transport.Subscription.forward_direct``) handles it on the
+   Zenoh subscriber's callback thread, which saves the wake-up of the loop per message
+   (real-time peer messages wait on loop timers, and everything else needs the loop, so
+   they take the usual way). One re-entrant lock (``_Defender.lock``) serializes all
+   that touches the core or publishes: both handlers, the watchdog's resends, Hello and
+   the farewell. The core never depends on arrival order, so which thread handles a
+   message changes nothing it decides.
    Every decoded message is fed to ``DefenderCore.handle`` with the key it came on (our
    own peer key is skipped); the core checks it against the key (``world``: the world's
    kinds; ``obs/<id>``: an Observation addressed to us; ``peer/<j>``: SharedObservation /
@@ -70,6 +78,7 @@ import asyncio
 import json
 import logging
 import os
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -144,7 +153,8 @@ class NodeStats:
     """Counters of one defender process. ``invalid``: dropped as undecodable or on a key that
     is not ours; ``rejected`` / ``rejected_by_reason``: dropped by a check of the core
     (``protocol.rejections.REASONS``; ``ignored`` is the same total, kept for older
-    readers); ``dropped``: channel-model losses.
+    readers); ``dropped``: channel-model losses; ``direct``: messages handled on Zenoh's
+    callback thread (module doc, 2), counted in ``handled`` too.
 
     ``round_ends`` (a measurement, in the stats file but not the log line): [episode, tick,
     round, time.monotonic()] when this defender took the Observation of a decision (round
@@ -153,6 +163,7 @@ class NodeStats:
     team is the latest of its defenders' (``benchmarks/bench_swarm.py``)."""
 
     handled: int = 0
+    direct: int = 0
     invalid: int = 0
     invalid_by_reason: dict[str, int] = field(default_factory=dict)
     rejected: int = 0
@@ -169,7 +180,7 @@ class NodeStats:
     round_ends: deque = field(default_factory=lambda: deque(maxlen=ROUND_ENDS_KEPT))
 
     def to_dict(self, timings: bool = True) -> dict:
-        out = {k: getattr(self, k) for k in ("handled", "invalid", "invalid_by_reason", "rejected",
+        out = {k: getattr(self, k) for k in ("handled", "direct", "invalid", "invalid_by_reason", "rejected",
                                              "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
                                              "resent", "unreported", "episodes", "rejoins", "exit_reason")}
         if timings:
@@ -205,6 +216,8 @@ class _Defender:
         self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones)
         self._timed: tuple = (None, -2)  # (episode, tick) of the decision timed, its last round noted
         self._told_world = time.monotonic()  # when we last published to the world (see _news_to_nobody)
+        self.lock = threading.RLock()  # the core, the stats and every publish (module doc, 2)
+        self._handler = None  # main_loop's item handler, once it serves the inbox
 
     def _fresh_core(self) -> None:
         """Start over after a partition (module doc, 6): a new core, the counters kept."""
@@ -280,7 +293,23 @@ class _Defender:
             log.info("defender %d: resend stopped: %s", self.me, exc)
 
     def send(self, key: str, msg) -> None:
-        self.bus.publish(key, self.guard.seal(key, encode(msg)))
+        with self.lock:  # the sealer's counter and the bus are shared with the direct handler
+            self.bus.publish(key, self.guard.seal(key, encode(msg)))
+
+    def direct(self, item: tuple[str, bytes]) -> bool:
+        """A sample of ``peer/*``, on Zenoh's callback thread (module doc, 2): handled here,
+        under the lock, once a lock-step episode is under way; False (the loop handles it)
+        before the node serves its inbox or its first EpisodeStart, and in real time."""
+        handler = self._handler
+        if handler is None:
+            return False
+        with self.lock:
+            s = self.start
+            if s is None or s.timing_mode != "lockstep":
+                return False
+            self.stats.direct += 1
+            handler(("data", item))
+        return True
 
     def from_world(self, msg, origin: KeyInfo) -> None:
         if self.held is not None:
@@ -460,39 +489,55 @@ class _Defender:
 
     async def main_loop(self, inbox: Inbox) -> str:
         """Serve the inbox (``Inbox.serve``: each item handled in the loop callback that
-        took it, no task wake-up per message) until ``done``; the watchdog meanwhile keeps
-        the join deadline and resends a stalled decision (module doc, 7)."""
+        took it, no task wake-up per message) and the direct handler (``direct``: lock-step
+        peer messages on Zenoh's thread) until ``done``; the watchdog meanwhile keeps the
+        join deadline and resends a stalled decision (module doc, 7)."""
         self.inbox = inbox
-        finished: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+        loop = asyncio.get_running_loop()
+        finished: asyncio.Future[str] = loop.create_future()
         # resend when the decision has not moved for ``wait`` s (messages that move nothing, like
         # others' resends, do not count); ``wait`` doubles after each resend, back on progress
         self._wait, self._since, state = self.node.resend_after_s, time.monotonic(), None
+        ended = False  # the handler has settled ``finished`` (through the loop: it may run off it)
+
+        def settle(result: str | None, exc: BaseException | None) -> None:
+            if not finished.done():
+                if exc is not None:
+                    finished.set_exception(exc)
+                else:
+                    finished.set_result(result)
 
         def handle(item) -> None:
-            nonlocal state
-            if finished.done():
-                return
-            try:
-                self.dispatch(item)
-            except Exception as exc:  # noqa: BLE001 - Refused and the like end the node, raised by main_loop
-                finished.set_exception(exc)
-                return
-            d = self.core.decision
-            # moved: a new phase, round or tick, or a new shared observation or bids taken (a
-            # round of a team of 100 takes seconds: its messages keep coming meanwhile)
-            now_state = (self.core.phase, None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)))
-            if now_state != state:
-                state, self._since, self._wait = now_state, time.monotonic(), self.node.resend_after_s
-                if d is not None:
-                    self._time_rounds(d)
-            if self.done is not None:
-                finished.set_result(self.done)
+            """One item, in the loop or on Zenoh's callback thread (``direct``), under the lock."""
+            nonlocal state, ended
+            with self.lock:
+                if ended or finished.done():
+                    return
+                try:
+                    self.dispatch(item)
+                except Exception as exc:  # noqa: BLE001 - Refused and the like end the node, raised by main_loop
+                    ended = True
+                    loop.call_soon_threadsafe(settle, None, exc)
+                    return
+                d = self.core.decision
+                # moved: a new phase, round or tick, or a new shared observation or bids taken (a
+                # round of a team of 100 takes seconds: its messages keep coming meanwhile)
+                now_state = (self.core.phase,
+                             None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)))
+                if now_state != state:
+                    state, self._since, self._wait = now_state, time.monotonic(), self.node.resend_after_s
+                    if d is not None:
+                        self._time_rounds(d)
+                if self.done is not None:
+                    ended = True
+                    loop.call_soon_threadsafe(settle, self.done, None)
 
         def watchdog_ended(task: asyncio.Task) -> None:
             if not task.cancelled() and task.exception() is not None and not finished.done():
                 finished.set_exception(task.exception())
 
         inbox.serve(handle)
+        self._handler = handle
         watchdog = asyncio.create_task(self._watchdog(finished))
         watchdog.add_done_callback(watchdog_ended)
         try:
@@ -523,9 +568,10 @@ class _Defender:
             if self._waiting_in_decision():
                 due = self._since + self._wait
                 if now >= due:
-                    self.resend()
-                    self._since = time.monotonic()
-                    self._wait = min(2 * self._wait, RESEND_BACKOFF_MAX * self.node.resend_after_s)
+                    with self.lock:  # the direct handler may be moving the decision meanwhile
+                        self.resend()
+                        self._since = time.monotonic()
+                        self._wait = min(2 * self._wait, RESEND_BACKOFF_MAX * self.node.resend_after_s)
                     continue
                 await asyncio.sleep(due - now)
             elif not self.ever_welcomed:
@@ -564,7 +610,7 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
     try:
         await run_node(bus, [Listen("data", keys.world_key(run_id), urgent=True),
                              Listen("data", keys.obs_key(run_id, d.me), urgent=True),
-                             Listen("data", keys.peer_wildcard(run_id)),
+                             Listen("data", keys.peer_wildcard(run_id), direct=d.direct),
                              Listen("live", keys.alive_wildcard(run_id), liveliness=True)],
                        keys.alive_key(run_id, "defender", d.me), body, helpers=[d.hello_loop], farewell=farewell)
     finally:

@@ -156,12 +156,15 @@ class Inbox:
 class Listen:
     """One subscription of a node: samples of ``key_expr`` reach the inbox tagged ``tag``
     (liveliness: ``(key, alive)`` items; data: ``(key, payload)`` items); ``urgent`` ones
-    overtake the others waiting (``Inbox.put_urgent``)."""
+    overtake the others waiting (``Inbox.put_urgent``). ``direct``: offered every sample
+    first, in the bus's delivery thread (``Subscription.forward_direct``); what it takes
+    never reaches the inbox."""
 
     tag: str
     key_expr: str
     liveliness: bool = False
     urgent: bool = False
+    direct: Callable[[tuple[str, Any]], bool] | None = None
 
 
 async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
@@ -182,6 +185,8 @@ async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
     try:
         for ln, sub in subs:
             sub.forward(functools.partial(inbox.put_urgent if ln.urgent else inbox.put, ln.tag))
+            if ln.direct is not None:
+                sub.forward_direct(ln.direct)
         async with asyncio.TaskGroup() as tg:
             tasks = [tg.create_task(h(inbox)) for h in helpers]
             try:

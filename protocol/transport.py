@@ -101,6 +101,7 @@ class Subscription(Generic[T]):
         self.closed = False
         self._on_close: list = []
         self._sink = None
+        self._direct = None
 
     async def get(self) -> T:
         """Next sample (waits)."""
@@ -123,6 +124,15 @@ class Subscription(Generic[T]):
         while not self.queue.empty():
             sink(self.queue.get_nowait())
         self._sink = sink
+
+    def forward_direct(self, handler) -> None:
+        """Offer every later sample to ``handler(item) -> bool`` first, in the bus's own
+        delivery thread, before any hop to the event loop: True, the handler took it; False,
+        it goes the usual way (the sink or the queue, in the loop). Only a bus that delivers
+        from a thread of its own calls it (``ZenohBus``: the subscriber's callback thread);
+        one that delivers inside the loop (``InMemoryBus``) never does. The handler runs
+        outside the loop: it must be thread-safe, touch no asyncio object and not raise."""
+        self._direct = handler
 
     def _deliver(self, item: T) -> None:
         if not self.closed:

@@ -9,9 +9,13 @@ Rules (measured, /work/shared/design/zenoh_notes.md):
   one machine). Peers gossip with ``autoconnect_strategy`` ``greater-zid`` (one link per
   pair). Shared memory is off. ``transport/link/tx/lease`` defaults to 1000 ms, so a
   frozen peer's liveliness token disappears after about 0.75 s; a killed one in ms.
-- A subscriber callback does one thing: ``loop.call_soon_threadsafe(queue.put_nowait, item)``
-  with ``item = (str(sample.key_expr), sample.payload.to_bytes())`` (liveliness: the key and
-  ``sample.kind == PUT``). No decoding, blocking or Zenoh calls in callbacks.
+- A subscriber callback (Zenoh runs it on the subscriber's own Python thread) hands
+  ``item = (str(sample.key_expr), sample.payload.to_bytes())`` (liveliness: the key and
+  ``sample.kind == PUT``) to the loop with ``loop.call_soon_threadsafe``, unless the
+  subscription's direct handler (``Subscription.forward_direct``) takes it there first: a
+  defender handles a lock-step peer message on that thread, start to publish, without
+  the hop to its loop (``agents.node``, module doc, 2). Nothing in a callback blocks or
+  closes the session.
 - ``publish`` puts through one declared ``Publisher`` per key, for remote subscribers only
   (``allowed_destination=Locality.REMOTE``: a session never hears itself, ``protocol.transport``),
   with the configured congestion control: "drop" (Zenoh's
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import threading
 import zenoh
 
@@ -34,6 +39,8 @@ from .errors import ConfigError
 from .transport import DEFAULT_LEASE_MS, Bus, Subscription, Token, ZenohConfig, validate_key_expr
 
 __all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
+
+log = logging.getLogger("protocol.zenoh_bus")
 
 #: Publishers a bus keeps declared (a declared publisher's put skips the per-put key lookup:
 #: 13 us instead of 25 us per put on an idle loopback, measured with 4 subscribers).
@@ -136,7 +143,16 @@ class ZenohBus(Bus):
         loop, put = self._loop, sub._deliver
 
         def on_sample(sample: zenoh.Sample) -> None:
-            loop.call_soon_threadsafe(put, (str(sample.key_expr), sample.payload.to_bytes()))
+            item = (str(sample.key_expr), sample.payload.to_bytes())
+            direct = sub._direct
+            if direct is not None and not sub.closed:
+                try:
+                    if direct(item):
+                        return
+                except Exception:  # noqa: BLE001 - a direct handler must not raise; keep the thread
+                    log.exception("direct handler of %s failed; sample dropped", key_expr)
+                    return
+            loop.call_soon_threadsafe(put, item)
 
         zsub = self.session.declare_subscriber(key_expr, on_sample)
         self._track(sub, zsub)

@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -267,6 +268,46 @@ def test_a_burst_arrives_whole_and_in_order():
                     await asyncio.sleep(0)  # let the reader's loop run while samples arrive
             got = [int.from_bytes((await asyncio.wait_for(sub.get(), 5.0))[1], "little") for _ in range(n)]
             assert got == list(range(n))
+            await asyncio.sleep(0.1)
+            assert sub.queue.empty()
+
+    run(body(), 30.0)
+
+
+def test_a_direct_handler_takes_samples_on_zenohs_thread_before_the_loop():
+    """``Subscription.forward_direct``: every sample is offered to the handler first, on a
+    thread that is not the loop's, in the order sent; what it takes (True) never reaches
+    the queue, the rest does, in order; a handler that raises loses that sample only."""
+    run_id = f"zd-{os.getpid()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    n = 200
+
+    async def body():
+        async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, \
+                ZenohBus(ZenohConfig(connect=(ep,))) as b:
+            sub = await b.subscribe(keys.peer_wildcard(run_id))
+            await _until_routed(a, keys.peer_key(run_id, 1), sub)
+            await asyncio.sleep(0.2)
+            while not sub.queue.empty():
+                sub.get_nowait()
+            offered, threads = [], set()
+
+            def handler(item):
+                i = int.from_bytes(item[1], "little")
+                offered.append(i)
+                threads.add(threading.get_ident())
+                if i == 7:
+                    raise RuntimeError("a bug in the handler")
+                return i % 3 == 0  # takes the multiples of 3
+
+            sub.forward_direct(handler)
+            for i in range(n):
+                a.publish(keys.peer_key(run_id, 1), i.to_bytes(4, "little"))
+            rest = [i for i in range(n) if i % 3 and i != 7]
+            got = [int.from_bytes((await asyncio.wait_for(sub.get(), 5.0))[1], "little") for _ in rest]
+            assert got == rest
+            assert offered == list(range(n))
+            assert threading.get_ident() not in threads and len(threads) == 1
             await asyncio.sleep(0.1)
             assert sub.queue.empty()
 

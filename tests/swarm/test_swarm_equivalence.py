@@ -43,6 +43,7 @@ def test_inprocess_equals_inmemory_bus_equals_zenoh_processes(name, tiny_models,
     mem, stats = inmemory(N, E, tiny_models["partial"], cfg)
     _assert_same(ref, mem, "in-memory bus")
     assert all(s.invalid == 0 and s.episodes == E and s.exit_reason.startswith("world left") for s in stats)
+    assert all(s.direct == 0 for s in stats)  # an in-memory bus delivers in the loop
     if name == "lossy":
         assert sum(s.dropped for s in stats) > 0  # the channel model really dropped peer messages
     else:
@@ -56,6 +57,8 @@ def test_inprocess_equals_inmemory_bus_equals_zenoh_processes(name, tiny_models,
     assert summary["success"] == [r["success"] for r in ref]
     assert all(code == 0 for code in summary["defender_exit_codes"].values())
     assert all(s is not None and s["invalid"] == 0 and s["episodes"] == E for s in summary["defender_stats"].values())
+    # lock-step peer messages are handled on Zenoh's callback thread (agents.node, module doc, 2)
+    assert all(0 < s["direct"] < s["handled"] for s in summary["defender_stats"].values())
 
 
 def test_first_difference_names_the_tick():

@@ -172,6 +172,7 @@ def test_frozen_defender_is_lost_then_rejoins_when_it_runs_again(tiny_models, tm
         assert len(lost) == 1 and len(back) == 1 and back[0]["mono"] > lost[0]["mono"]
         stats = json.loads((tmp_path / "d1.json").read_text())
         assert stats["rejoins"] == 1 and stats["exit_reason"].startswith("world left")
+        assert stats["direct"] == 0 and stats["handled"] > 50  # real time: peer messages wait on loop timers
     finally:
         for p in procs:
             if p.popen.poll() is None:
