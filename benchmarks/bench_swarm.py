@@ -11,9 +11,12 @@ Prints medians of several runs (these machines are noisy):
 (b) one CBBA round over Zenoh (``round_walls``: from the end of round r - 1, when the last
     defender finished its consensus, to that of round r, rounds r >= 1, the defenders
     pacing the rounds themselves; round 0, from the first defender taking the decision's
-    Observation, also holds the observation exchange and is shown apart) against a bare pub/sub round trip between two processes on loopback
-    with ``ZenohBus`` (peer mode, the swarm's settings). Target: ratio <= 5. The same
-    message pattern without any computation is shown for scale.
+    Observation, also holds the observation exchange and is shown apart) against a bare
+    pub/sub round trip between two processes on loopback with ``ZenohBus`` (peer mode, the
+    swarm's settings): the mean round to the mean round trip and the median to the median
+    (the mean is immune to the bursts of pipelined rounds, the median to the host's
+    occasional stall of 20-100 ms). Target: ratio <= 5. The same message pattern without
+    any computation is shown for scale.
 (c) the largest team that completes lock-step episodes on this machine: N = 10, 20, 30,
     36, 40, 50, 70, 100 (``--teams``); a team larger than the paper's 36 segments gets the
     smallest circle that holds it, ``--segments N``, each defender in its own segment); wall
@@ -402,22 +405,26 @@ def main() -> None:
             rtt_runs = [bare_rtt(300 if args.quick else 1000) for _ in range(repeats)]
             rtt = statistics.median([statistics.median(r) for r in rtt_runs])
             allr = sorted(x for r in rtt_runs for x in r)
-            # rounds are pipelined (a defender may be one round ahead), so completions come in
-            # bursts: the figure is the mean, all rounds >= 1 of all decisions pooled
-            rnd = statistics.fmean(rounds)
+            rtt_mean = statistics.fmean(allr)
+            # rounds are pipelined (a defender may be one round ahead), so completions can come
+            # in bursts: the mean of all rounds >= 1 is the figure that burst cannot bias; the
+            # median is the one a stall of the host (now and then a round of 20-100 ms, the
+            # processes of one core held up at once) cannot. Each is set against the round
+            # trip's statistic of the same kind.
+            rnd, rnd_med = statistics.fmean(rounds), statistics.median(rounds)
             print(f"(b) bare ZenohBus pub/sub round trip, 2 processes, loopback, peer mode: median {rtt * 1e3:.3f} ms "
-                  f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; p90 "
-                  f"{allr[int(0.9 * len(allr))] * 1e3:.3f} ms)")
+                  f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; mean "
+                  f"{rtt_mean * 1e3:.3f} ms, p90 {allr[int(0.9 * len(allr))] * 1e3:.3f} ms)")
             print(f"    one CBBA round in the 5-defender swarm (end of round r-1 -> of round r, the last defender's, "
                   f"rounds >= 1, n = {len(rounds)}): "
-                  f"mean {rnd * 1e3:.3f} ms (median {statistics.median(rounds) * 1e3:.3f} ms, p90 "
-                  f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms); ratio of the mean to the round trip "
-                  f"{rnd / rtt:.2f}x (target <= 5x)")
+                  f"mean {rnd * 1e3:.3f} ms, median {rnd_med * 1e3:.3f} ms, p90 "
+                  f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms, max {max(rounds) * 1e3:.1f} ms; "
+                  f"to the round trip: means {rnd / rtt_mean:.2f}x, medians {rnd_med / rtt:.2f}x (target <= 5x)")
             mesh = [statistics.fmean(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
             print(f"    the round's message pattern without computation (5 processes pace rounds: each "
                   f"broadcasts, waits for the 4 others and goes on; a 6th collects the times): mean, median of runs "
                   f"{statistics.median(mesh) * 1e3:.3f} ms (runs {fmt(mesh, 'ms', 1e3)}; "
-                  f"{statistics.median(mesh) / rtt:.2f}x the round trip); CBBA round / this = "
+                  f"{statistics.median(mesh) / rtt:.2f}x the round trip's median); mean CBBA round / this = "
                   f"{rnd / statistics.median(mesh):.2f}x")
             print(f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
                   f"first bids, n = {len(rounds0)}): median "
