@@ -10,11 +10,12 @@ module only moves bytes:
 2. The inbox serves a handler (``protocol.edge.Inbox.serve``): every message is handled,
    start to publish, in the loop callback that took it from the subscriptions, with no
    task woken per message; a watchdog task keeps the join deadline and the resends (7).
-   A peer message of a lock-step episode does not even reach the loop: the subscription's
-   direct handler (``protocol.transport.Subscription.forward_direct``) handles it on the
-   Zenoh subscriber's callback thread, which saves the wake-up of the loop per message
-   (real-time peer messages wait on loop timers, and everything else needs the loop, so
-   they take the usual way). One re-entrant lock (``_Defender.lock``) serializes all
+   A peer message of a lock-step episode of a team of at most ``DIRECT_MAX_TEAM`` does not
+   even reach the loop: the subscription's direct handler
+   (``protocol.transport.Subscription.forward_direct``) handles it on the Zenoh
+   subscriber's callback thread, which saves the wake-up of the loop per message
+   (real-time peer messages wait on loop timers, a larger team's bursts must not back up
+   into Zenoh, and everything else needs the loop, so they take the usual way). One re-entrant lock (``_Defender.lock``) serializes all
    that touches the core or publishes: both handlers, the watchdog's resends, Hello and
    the farewell. The core never depends on arrival order, so which thread handles a
    message changes nothing it decides.
@@ -109,6 +110,13 @@ RESEND_LAST = 3
 RESEND_BACKOFF_MAX = 16
 #: ``NodeStats.round_ends`` keeps this many entries (about 5 per decision).
 ROUND_ENDS_KEPT = 100_000
+#: Teams up to this size have their lock-step peer messages handled on Zenoh's callback
+#: thread (module doc, 2). Zenoh feeds that thread through a FIFO of 256 samples and stalls
+#: the session's receive thread while it is full (docs/design zenoh_notes, P1); a round of
+#: a larger team brings N - 1 bids at once (twice as many in round 0), more than the FIFO
+#: holds while the thread is busy handling them, and a stalled receiver makes the router
+#: drop messages to it: a team of 100 needed 120 resends in an episode instead of 3.
+DIRECT_MAX_TEAM = 40
 
 
 class Refused(RuntimeError):
@@ -299,13 +307,14 @@ class _Defender:
     def direct(self, item: tuple[str, bytes]) -> bool:
         """A sample of ``peer/*``, on Zenoh's callback thread (module doc, 2): handled here,
         under the lock, once a lock-step episode is under way; False (the loop handles it)
-        before the node serves its inbox or its first EpisodeStart, and in real time."""
+        before the node serves its inbox or its first EpisodeStart, in real time and in a
+        team over ``DIRECT_MAX_TEAM``."""
         handler = self._handler
         if handler is None:
             return False
         with self.lock:
             s = self.start
-            if s is None or s.timing_mode != "lockstep":
+            if s is None or s.timing_mode != "lockstep" or s.n_defenders > DIRECT_MAX_TEAM:
                 return False
             self.stats.direct += 1
             handler(("data", item))

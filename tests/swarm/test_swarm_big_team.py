@@ -36,6 +36,8 @@ def test_a_team_of_100_completes_on_the_defaults_and_equals_the_inprocess_run(ti
     summary = swarm.launch(cfg, tmp_path)
     assert summary["topology"] == "router" and summary["episodes"] == 1
     assert all(code == 0 for code in summary["defender_exit_codes"].values())
+    # over DIRECT_MAX_TEAM every message goes through the loop (agents.node, module doc, 2)
+    assert all(s is not None and s["direct"] == 0 and s["handled"] > 0 for s in summary["defender_stats"].values())
     if summary["team"]["losses"]:
         pytest.xfail(f"links lost under load (readmitted): {summary['team']['losses']}")
     (sc,) = cfg.scenarios()
