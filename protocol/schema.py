@@ -215,9 +215,12 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
                 _check_bounds(v, bounds, path)
             return v
         lo, hi = _int_range(bounds)
+        # msgpack yields no int outside 64 bits: on the wire only the field's own bounds need a pass
+        need_lo, need_hi = not (mode == "wire" and lo == _INT_MIN), not (mode == "wire" and hi == _INT_MAX)
 
         def many_ints(seq):  # the common case at once; None: check item by item (for the error)
-            if not seq or (set(map(type, seq)) == _JUST_INT and lo <= min(seq) and max(seq) <= hi):
+            if not seq or (set(map(type, seq)) == _JUST_INT and (not need_lo or lo <= min(seq))
+                           and (not need_hi or max(seq) <= hi)):
                 return tuple(seq)
             return None
         check_int.many = many_ints
@@ -238,11 +241,16 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         lo, hi = _float_range(bounds)
         special = bounds is not None and (bounds.allow_nan or bounds.allow_inf)
 
+        has_lo = bounds is not None and (bounds.ge is not None or bounds.gt is not None)
+        has_hi = bounds is not None and (bounds.le is not None or bounds.lt is not None)
+
         def many_floats(seq):  # all floats, finite, within bounds; None: check item by item
             if special:
                 return None
-            if not seq or (set(map(type, seq)) == _JUST_FLOAT and all(map(math.isfinite, seq))
-                           and lo(min(seq)) and hi(max(seq))):
+            # a finite sum has finite terms (inf + -inf is NaN); finite terms may still overflow it
+            if not seq or (set(map(type, seq)) == _JUST_FLOAT
+                           and (math.isfinite(sum(seq)) or all(map(math.isfinite, seq)))
+                           and (not has_lo or lo(min(seq))) and (not has_hi or hi(max(seq)))):
                 return tuple(seq)
             return None
         check_float.many = many_floats

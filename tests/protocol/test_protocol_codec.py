@@ -222,6 +222,9 @@ def test_every_mistyped_field_is_named(kind):
         ("bids", {"s_times": [1.0]}, "s_times"),
         ("bids", {"task_ids": [11, 4]}, "task_ids[1]"),
         ("bids", {"y": [0.5, float("-inf")]}, "y[1]"),
+        ("bids", {"y": [float("inf"), float("-inf")]}, "y[0]"),  # their sum is NaN, not inf
+        ("bids", {"s_times": [1.0, -0.5]}, "s_times[1]"),
+        ("bids", {"s_agents": [0, 1_000_001]}, "s_agents[1]"),
         ("round_done", {"path": [4, 4]}, "path[1]"),
         ("episode_end", {"success_percent": 100.5}, "success_percent"),
         ("episode_end", {"captured": 5}, "captured"),
@@ -233,6 +236,13 @@ def test_out_of_range_or_mistyped(kind, changes, field):
     with pytest.raises(MalformedMessage) as ei:
         decode(_body_variant(kind, **changes))
     assert ei.value.field == field
+
+
+def test_finite_floats_whose_sum_overflows_decode():
+    """The fast check of a float list takes a finite sum as proof that every term is finite;
+    finite terms that overflow the sum still decode (the item-by-item check decides)."""
+    msg = decode(_body_variant("bids", y=[1e308, 1e308]))
+    assert msg.y == (1e308, 1e308)
 
 
 @pytest.mark.parametrize(
