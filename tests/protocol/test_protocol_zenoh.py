@@ -7,6 +7,7 @@ Multicast scouting is off (ZenohBus forces it), every port is a fresh free port.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import socket
@@ -246,22 +247,31 @@ def test_a_session_never_hears_its_own_publications(mode):
             router.close()
 
 
+@contextlib.asynccontextmanager
+async def _routed_pair(run_id: str):
+    """Two sessions, ``a`` publishing with congestion control "block" and ``b`` subscribed
+    to ``peer/*``, the route up and the hellos that proved it drained: yields (a, b's
+    subscription)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, \
+            ZenohBus(ZenohConfig(connect=(ep,))) as b:
+        sub = await b.subscribe(keys.peer_wildcard(run_id))
+        await _until_routed(a, keys.peer_key(run_id, 1), sub)
+        await asyncio.sleep(0.2)
+        while not sub.queue.empty():
+            sub.get_nowait()  # the hellos still on their way
+        yield a, sub
+
+
 def test_a_burst_arrives_whole_and_in_order():
     """3000 puts sent back to back, the reader's loop running while they arrive, come out
     of the subscription each once and in the order sent (a guard for any change to how
     ``ZenohBus`` hands samples to the loop; a per-burst hand-over was tried and reverted)."""
     run_id = f"zb-{os.getpid()}"
-    ep = f"tcp/127.0.0.1:{free_port()}"
     n = 3000
 
     async def body():
-        async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, \
-                ZenohBus(ZenohConfig(connect=(ep,))) as b:
-            sub = await b.subscribe(keys.peer_wildcard(run_id))
-            await _until_routed(a, keys.peer_key(run_id, 1), sub)
-            await asyncio.sleep(0.2)
-            while not sub.queue.empty():
-                sub.get_nowait()  # the hellos still on their way
+        async with _routed_pair(run_id) as (a, sub):
             for i in range(n):
                 a.publish(keys.peer_key(run_id, 1), i.to_bytes(4, "little"))
                 if i % 500 == 0:
@@ -279,17 +289,10 @@ def test_a_direct_handler_takes_samples_on_zenohs_thread_before_the_loop():
     thread that is not the loop's, in the order sent; what it takes (True) never reaches
     the queue, the rest does, in order; a handler that raises loses that sample only."""
     run_id = f"zd-{os.getpid()}"
-    ep = f"tcp/127.0.0.1:{free_port()}"
     n = 200
 
     async def body():
-        async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, \
-                ZenohBus(ZenohConfig(connect=(ep,))) as b:
-            sub = await b.subscribe(keys.peer_wildcard(run_id))
-            await _until_routed(a, keys.peer_key(run_id, 1), sub)
-            await asyncio.sleep(0.2)
-            while not sub.queue.empty():
-                sub.get_nowait()
+        async with _routed_pair(run_id) as (a, sub):
             offered, threads = [], set()
 
             def handler(item):
