@@ -15,10 +15,11 @@ module only moves bytes:
    (``protocol.transport.Subscription.forward_direct``) handles it on the Zenoh
    subscriber's callback thread, which saves the wake-up of the loop per message
    (real-time peer messages wait on loop timers, a larger team's bursts must not back up
-   into Zenoh, and everything else needs the loop, so they take the usual way). One re-entrant lock (``_Defender.lock``) serializes all
-   that touches the core or publishes: both handlers, the watchdog's resends, Hello and
-   the farewell. The core never depends on arrival order, so which thread handles a
-   message changes nothing it decides.
+   into Zenoh, and everything else needs the loop, so they take the usual way). One
+   re-entrant lock (``_Defender.lock``) serializes all that touches the core or
+   publishes: both handlers, the watchdog's resends, Hello and the farewell. The core
+   never depends on arrival order, so which thread handles a message changes nothing it
+   decides.
    Every decoded message is fed to ``DefenderCore.handle`` with the key it came on (our
    own peer key is skipped); the core checks it against the key (``world``: the world's
    kinds; ``obs/<id>``: an Observation addressed to us; ``peer/<j>``: SharedObservation /
@@ -115,7 +116,8 @@ ROUND_ENDS_KEPT = 100_000
 #: the session's receive thread while it is full (docs/design zenoh_notes, P1); a round of
 #: a larger team brings N - 1 bids at once (twice as many in round 0), more than the FIFO
 #: holds while the thread is busy handling them, and a stalled receiver makes the router
-#: drop messages to it: a team of 100 needed 120 resends in an episode instead of 3.
+#: drop messages to it: an episode of 100 needed 120 resends instead of 0-8, one of 70 15
+#: instead of 0 (``python benchmarks/bench_swarm.py --quick --teams-only --teams 70,100``).
 DIRECT_MAX_TEAM = 40
 
 
@@ -161,8 +163,8 @@ class NodeStats:
     """Counters of one defender process. ``invalid``: dropped as undecodable or on a key that
     is not ours; ``rejected`` / ``rejected_by_reason``: dropped by a check of the core
     (``protocol.rejections.REASONS``; ``ignored`` is the same total, kept for older
-    readers); ``dropped``: channel-model losses; ``direct``: messages handled on Zenoh's
-    callback thread (module doc, 2), counted in ``handled`` too.
+    readers); ``dropped``: channel-model losses; ``direct``: peer samples taken on Zenoh's
+    callback thread instead of the loop (module doc, 2), garbage included.
 
     ``round_ends`` (a measurement, in the stats file but not the log line): [episode, tick,
     round, time.monotonic()] when this defender took the Observation of a decision (round

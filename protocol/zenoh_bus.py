@@ -14,8 +14,9 @@ Rules (measured, /work/shared/design/zenoh_notes.md):
   ``sample.kind == PUT``) to the loop with ``loop.call_soon_threadsafe``, unless the
   subscription's direct handler (``Subscription.forward_direct``) takes it there first: a
   defender handles a lock-step peer message on that thread, start to publish, without
-  the hop to its loop (``agents.node``, module doc, 2). Nothing in a callback blocks or
-  closes the session.
+  the hop to its loop (``agents.node``, module doc, 2). Nothing in a callback closes the
+  session, and it waits on nothing but that defender's lock, held for one message at a
+  time.
 - ``publish`` puts through one declared ``Publisher`` per key, for remote subscribers only
   (``allowed_destination=Locality.REMOTE``: a session never hears itself, ``protocol.transport``),
   with the configured congestion control: "drop" (Zenoh's
