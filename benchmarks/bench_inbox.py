@@ -3,14 +3,17 @@
 A publisher process puts 350-byte payloads (a 5-defender ``Bids`` envelope is about that)
 at a steady pace, one every ``--gap`` s (a defender hears a message every few hundred us
 in a round); a receiver process (this one: a ``ZenohBus`` in peer mode, the swarm's
-settings) takes them through ``protocol.edge.Inbox`` in one of two ways:
+settings) takes them in one of three ways:
 
-- ``get``: a task awaits ``Inbox.get(timeout)`` for every item, as the world does (and the
-  defender did until it served its inbox);
+- ``get``: a task awaits ``protocol.edge.Inbox.get(timeout)`` for every item, as the world
+  does (and the defender did until it served its inbox);
 - ``serve``: ``Inbox.serve(handler)``, the handler called from the loop callback that
-  queued the burst, as the defender does.
+  queued the burst, as the defender does with what does not take the direct way;
+- ``direct``: ``Subscription.forward_direct(handler)``, the handler called on Zenoh's
+  callback thread under a lock, no hop to the loop, as a defender of a lock-step team of
+  at most ``agents.node.DIRECT_MAX_TEAM`` does with its peer messages.
 
-Both do the same trivial work per item (count it). The figure is the receiver's CPU time
+All do the same trivial work per item (count it). The figure is the receiver's CPU time
 (user + system, every thread: Zenoh's, the subscriber callback's, the loop's) over the
 publishing window, divided by the messages received; the median of ``--repeats`` runs of
 each way, alternated (these machines drift).
@@ -27,6 +30,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -64,8 +68,9 @@ async def _receive(way: str, messages: int, gap: float) -> float:
     prefix, endpoint = f"bench-inbox-{os.getpid()}-{way}", f"tcp/127.0.0.1:{free_port()}"
     async with ZenohBus(ZenohConfig(listen=(endpoint,))) as bus:
         inbox = Inbox()
-        for key in (f"{prefix}/data", f"{prefix}/stop"):
-            (await bus.subscribe(key)).forward(lambda item: inbox.put("data", item))
+        subs = [await bus.subscribe(key) for key in (f"{prefix}/data", f"{prefix}/stop")]
+        for sub in subs:
+            sub.forward(lambda item: inbox.put("data", item))
         count, first = [0], [None]
         stopped = asyncio.get_running_loop().create_future()
 
@@ -79,6 +84,20 @@ async def _receive(way: str, messages: int, gap: float) -> float:
                 first[0] = _cpu_s()
             count[0] += 1
 
+        loop, lock = asyncio.get_running_loop(), threading.Lock()
+
+        def direct(item) -> bool:  # on Zenoh's callback thread
+            with lock:
+                key, _payload = item
+                if key.endswith("/stop"):
+                    end = _cpu_s()
+                    loop.call_soon_threadsafe(lambda: stopped.done() or stopped.set_result(end))
+                    return True
+                if count[0] == 0:
+                    first[0] = _cpu_s()
+                count[0] += 1
+            return True
+
         async def waiter() -> None:
             while not stopped.done():
                 try:
@@ -91,6 +110,9 @@ async def _receive(way: str, messages: int, gap: float) -> float:
         task = None
         if way == "serve":
             inbox.serve(take)
+        elif way == "direct":
+            for sub in subs:
+                sub.forward_direct(direct)
         else:
             task = asyncio.create_task(waiter())
         try:
@@ -114,7 +136,7 @@ def main() -> None:
     ap.add_argument("--gap", type=float, default=0.0004, help="s between two puts")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
-    res: dict[str, list[float]] = {"get": [], "serve": []}
+    res: dict[str, list[float]] = {"get": [], "serve": [], "direct": []}
     for _ in range(args.repeats):
         for way in res:
             res[way].append(asyncio.run(_receive(way, args.messages, args.gap)))
@@ -122,7 +144,9 @@ def main() -> None:
           f"peer mode, loopback; median of {args.repeats}):")
     for way, xs in res.items():
         print(f"  {way:5s} {statistics.median(xs):6.1f} us  (runs: {', '.join(f'{x:.1f}' for x in xs)})")
-    print(f"  serve saves {statistics.median(res['get']) - statistics.median(res['serve']):.1f} us per message")
+    med = {way: statistics.median(xs) for way, xs in res.items()}
+    print(f"  serve saves {med['get'] - med['serve']:.1f} us per message over get, direct "
+          f"{med['serve'] - med['direct']:.1f} us over serve")
 
 
 if __name__ == "__main__":
