@@ -20,8 +20,10 @@ Prints medians of several runs (these machines are noisy):
 (c) the largest team that completes lock-step episodes on this machine: N = 10, 20, 30,
     36, 40, 50, 70, 100 (``--teams``); a team larger than the paper's 36 segments gets the
     smallest circle that holds it, ``--segments N``, each defender in its own segment); wall
-    s per episode, join time (launch until every defender joined) in total and per
-    defender, peak RSS per process. Every setting is ``dpdp swarm``'s default (timeouts and
+    s per episode against the same episodes in-process (run just before and just after
+    the swarm, pooled, so the machine's drift weighs on both sides; teams up to
+    ``SMALL_TEAM`` play 3 episodes, 5 without ``--quick``), join time (launch until every
+    defender joined) in total and per defender, peak RSS per process. Every setting is ``dpdp swarm``'s default (timeouts and
     link lease grow with the team; teams over ``experiments.swarm.MESH_MAX_DEFENDERS`` run
     in client mode through a router the launcher starts); ``--client`` runs every team so.
 
@@ -116,6 +118,18 @@ class RssSampler:
 
 
 # ---------------------------------------------------------------------------- runs
+
+#: Teams up to this size play more episodes in (c): they are cheap, and one episode of a
+#: small team against one in-process episode swung by 2x between runs on 2 cores.
+SMALL_TEAM = 20
+
+
+def team_episodes(n: int, quick: bool) -> int:
+    """Episodes of a team of n in (c)."""
+    if n <= SMALL_TEAM:
+        return 3 if quick else 5
+    return 1 if quick else 2
+
 
 def segments_for(n: int) -> int:
     """The circle of a team of n: the paper's 36 segments, or the smallest that holds the team."""
@@ -435,9 +449,12 @@ def main() -> None:
         how = ("client mode through the launcher's router" if args.client else
                f"peer mode up to {swarm.MESH_MAX_DEFENDERS}, then client mode through the launcher's router")
         print(f"(c) team size on this machine (lock-step, {how}, every setting dpdp swarm's default, "
-              f"{1 if args.quick else 2} episodes each):")
+              f"{team_episodes(SMALL_TEAM, args.quick)} episodes each up to {SMALL_TEAM} defenders, "
+              f"{team_episodes(SMALL_TEAM + 1, args.quick)} above; the in-process reference run just before and "
+              f"just after the swarm, its episodes pooled):")
         for n in teams:
-            e = 1 if args.quick else 2
+            e = team_episodes(n, args.quick)
+            before = inprocess_walls(model, n, e, seed)[0]
             t0 = time.monotonic()
             try:
                 with RssSampler() as rss:
@@ -445,8 +462,8 @@ def main() -> None:
             except (swarm.SwarmError, OSError) as exc:
                 print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
                 continue
-            ip_walls, ip_digests = inprocess_walls(model, n, e, seed)
-            ip = statistics.median(ip_walls)
+            after, ip_digests = inprocess_walls(model, n, e, seed)
+            ip = statistics.median(before + after)
             resent = sum((st or {}).get("resent", 0) for st in s["defender_stats"].values())
             peaks = sorted(rss.peak_kb.values())
             mb = [x / 1024 for x in peaks]
@@ -455,7 +472,8 @@ def main() -> None:
                   f"all defenders exit 0: {all(c == 0 for c in s['defender_exit_codes'].values())}; defenders lost "
                   f"{len(s['team']['losses'])}, resends {resent}; record digests equal the in-process run: "
                   f"{s['record_digests'] == ip_digests}; per episode {ep:.3f} s "
-                  f"(in-process {ip:.3f} s, ratio {ep / ip:.1f}x); join {s['join_s']:.2f} s "
+                  f"(in-process {ip:.3f} s: {statistics.median(before):.3f} before, {statistics.median(after):.3f} "
+                  f"after; ratio {ep / ip:.1f}x); join {s['join_s']:.2f} s "
                   f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
                   f"max {max(mb):.0f} MB ({len(mb)} processes sampled)")
