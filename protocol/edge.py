@@ -8,7 +8,10 @@ core, and publishes what the core returns. What both nodes need is here, once:
   callback's ``call_soon_threadsafe``, no task in between) and by timers
   (``call_later``). A node either awaits it (``get``: the world, whose episode is a
   sequence of waits) or has it serve a handler (``serve``: the defender, whose every
-  message is one step of its core), which saves a task wake-up per message.
+  message is one step of its core), which saves a task wake-up per message. A
+  subscription with a ``Listen.direct`` handler offers each sample to it first, on the
+  bus's delivery thread; what it takes never reaches the inbox (the defender's lock-step
+  peer messages, ``agents.node``, module doc, 2).
 - ``run_node``: the lifecycle. Subscribe first, then declare our liveliness token (so
   whoever sees the token also has our subscriptions routed), run the node's body and
   its helper coroutines under one ``asyncio.TaskGroup``, always run the farewell (a
@@ -72,7 +75,8 @@ class Complaints:
 
 
 class Inbox:
-    """Everything a node hears: ``(tag, item)`` pairs in arrival order, except that urgent
+    """Everything a node hears that no direct handler took (``Listen.direct``): ``(tag,
+    item)`` pairs in arrival order, except that urgent
     ones (``put_urgent``: a defender's world keys) overtake the others waiting. A sans-I/O
     core never depends on arrival order; the world's verdict read first saves the rounds
     a defender would play on meanwhile (agents.defender_core module doc, 3).
@@ -80,9 +84,10 @@ class Inbox:
     Read it with ``get`` (a task waits for each item) or ``serve(handler)``: then every
     item goes to ``handler((tag, item))`` in the same order, from a loop callback that
     takes all the items which arrived meanwhile (one callback per burst, none per item).
-    Waiting costs a task wake-up per message: 129 vs 109 us of the receiver's CPU per
-    message received (``python benchmarks/bench_inbox.py``, medians of 5, on a 2-core
-    machine); a defender hears some 200 messages per episode.
+    Waiting costs a task wake-up per message: 73.9 vs 58.5 and 115.6 vs 70.1 us of the
+    receiver's CPU per message received in two runs on a loaded 2-core machine (``python
+    benchmarks/bench_inbox.py``, medians of 5; the direct handler 23.6 and 48.7 us); a
+    defender hears some 200 messages per episode.
     """
 
     def __init__(self) -> None:
