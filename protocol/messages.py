@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Annotated, ClassVar, Literal, Union
 
 from . import schema
-from .schema import Bounds, MaxLen
+from .schema import Bounds, MaxLen, Packed
 from .channel import ChannelParams
 from .errors import MalformedMessage
 
@@ -45,7 +45,7 @@ __all__ = [
 
 NonNeg = Annotated[int, Bounds(ge=0)]
 DefenderId = Annotated[int, Bounds(ge=0, le=1_000_000)]
-IntruderId = Annotated[int, Bounds(ge=0)]
+IntruderId = Annotated[int, Bounds(ge=0, le=1_000_000)]
 Segment = Annotated[int, Bounds(ge=0, le=1_000_000)]
 Seconds = Annotated[float, Bounds(ge=0.0)]
 Digest = Annotated[str, MaxLen(128)]
@@ -219,6 +219,9 @@ class Bids(_Msg):
     s_agents / s_times: for each agent id (strictly increasing) the time stamp of the
     latest information the sender has from it (lock-step: the round index; real-time:
     seconds). changed: the sender's bundle or winners changed in this round.
+
+    The five lists travel packed (``schema.Packed``, protocol version 6): ids as int32,
+    ``y`` and ``s_times`` as float64, each list one msgpack bin.
     """
 
     KIND: ClassVar[str] = "bids"
@@ -226,11 +229,11 @@ class Bids(_Msg):
     episode: NonNeg
     tick: NonNeg
     round: NonNeg
-    task_ids: tuple[IntruderId, ...]
-    y: tuple[float, ...]
-    z: tuple[Annotated[int, Bounds(ge=NO_WINNER, le=1_000_000)], ...]
-    s_agents: tuple[DefenderId, ...]
-    s_times: tuple[Annotated[float, Bounds(ge=0.0)], ...]
+    task_ids: Annotated[tuple[IntruderId, ...], Packed()]
+    y: Annotated[tuple[float, ...], Packed()]
+    z: Annotated[tuple[Annotated[int, Bounds(ge=NO_WINNER, le=1_000_000)], ...], Packed()]
+    s_agents: Annotated[tuple[DefenderId, ...], Packed()]
+    s_times: Annotated[tuple[Annotated[float, Bounds(ge=0.0)], ...], Packed()]
     changed: bool
 
     def _check(self) -> None:

@@ -3,7 +3,9 @@
 Field types are ordinary annotations on frozen dataclasses, refined with
 ``typing.Annotated[..., Bounds(...)]`` / ``MaxLen(...)``. Supported annotations:
 ``bool``, ``int``, ``float``, ``str``, ``Literal["a", "b"]``, ``X | None``,
-``tuple[X, ...]``, ``tuple[A, B, C]`` and nested schema dataclasses.
+``tuple[X, ...]``, ``tuple[A, B, C]`` and nested schema dataclasses. A ``tuple[X, ...]``
+of ints or floats marked ``Annotated[..., Packed()]`` travels as one msgpack bin (class
+``Packed``); it is a list in the other two modes.
 
 It serves messages and configuration alike, in three modes that share the same rules:
 
@@ -31,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import types
 import typing
 from dataclasses import dataclass
@@ -40,7 +43,7 @@ import numpy as np
 
 from .errors import ConfigError, DpdpError, MalformedMessage
 
-__all__ = ["Bounds", "MaxLen", "validate", "from_wire", "from_doc", "to_wire", "normalize"]
+__all__ = ["Bounds", "MaxLen", "Packed", "validate", "from_wire", "from_doc", "to_wire", "normalize"]
 
 _INT_MIN = -(2**63)
 _INT_MAX = 2**64 - 1
@@ -67,6 +70,41 @@ class MaxLen:
 
     max: int
     min: int = 0
+
+
+@dataclass(frozen=True)
+class Packed:
+    """Marks a ``tuple[int, ...]`` / ``tuple[float, ...]`` field that travels packed: one
+    msgpack bin of its items back to back, little-endian, each an int32 (``"<i"``: the
+    items' bounds must fit 32 bits) or an IEEE-754 float64 (``"<d"``).
+
+    Decoding such a list costs one ``struct`` unpack and the list's checks at C speed
+    instead of msgpack's item-by-item objects (about half the decode of a ``bids`` of 100
+    tasks and 100 agents), and each packed field keeps the last ``_PACKED_MEMO`` byte
+    strings it checked with their tuples: the bids of a converged team repeat each other's
+    lists, so most lists of a round are one dictionary look-up. The same bytes always give
+    the same tuple, so the look-up changes no result.
+    """
+
+
+_PACKED_MEMO = 256
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+
+
+def _packed_code(item: Any) -> str:
+    """The ``struct`` code of one packed item of annotation ``item``: ``"i"`` or ``"d"``."""
+    base, bounds = item, None
+    if typing.get_origin(item) is Annotated:
+        base, *extras = typing.get_args(item)
+        bounds = next((e for e in extras if isinstance(e, Bounds)), None)
+    if base is float:
+        return "d"
+    if base is int:
+        lo, hi = _int_range(bounds)
+        if _INT32_MIN <= lo and hi <= _INT32_MAX:
+            return "i"
+        raise TypeError(f"a packed int field needs bounds within 32 bits, got {bounds!r}")  # schema bug
+    raise TypeError(f"only ints and floats pack, not {item!r}")  # schema bug
 
 
 _HINTS: dict[type, dict[str, Any]] = {}
@@ -182,6 +220,7 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
     wire = mode != "python"  # wire and doc accept only plain (msgpack / JSON / TOML) values
     bounds: Bounds | None = None
     maxlen: MaxLen | None = None
+    packed = False
     if typing.get_origin(tp) is Annotated:
         args = typing.get_args(tp)
         tp = args[0]
@@ -190,6 +229,8 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
                 bounds = extra
             elif isinstance(extra, MaxLen):
                 maxlen = extra
+            elif isinstance(extra, Packed):
+                packed = True
     origin = typing.get_origin(tp)
 
     if tp is bool:
@@ -308,16 +349,23 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
 
             many = getattr(item, "many", None)
 
+            def check_len(n, path):
+                if maxlen is not None and not maxlen.min <= n <= maxlen.max:
+                    _fail(path, f"expected {maxlen.min}..{maxlen.max} items, got {n}"
+                          if n > maxlen.max or maxlen.min > 1 else "expected a non-empty list")
+
             def check_seq(value, path):
                 seq = as_seq(value, path)
-                if maxlen is not None and not maxlen.min <= len(seq) <= maxlen.max:
-                    _fail(path, f"expected {maxlen.min}..{maxlen.max} items, got {len(seq)}"
-                          if len(seq) > maxlen.max or maxlen.min > 1 else "expected a non-empty list")
+                check_len(len(seq), path)
                 if many is not None:
                     fast = many(seq)
                     if fast is not None:
                         return fast
                 return tuple([item(x, f"{path}[{i}]") for i, x in enumerate(seq)])
+            if packed and mode == "wire":
+                return _packed_checker(_packed_code(args[0]), check_seq)
+            if packed:
+                _packed_code(args[0])  # a schema bug shows in every mode
             return check_seq
         items = [_compiled(a, mode) for a in args]
 
@@ -351,6 +399,36 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
             _fail(path, f"expected an object (table), got {_got(value)}")
         return check_dataclass
     raise TypeError(f"unsupported annotation {tp!r}")  # schema bug, not input
+
+
+def _packed_checker(code: str, check_seq):
+    """The wire checker of a ``Packed`` field: bin -> tuple, with the list's own checks."""
+    size = struct.calcsize("<" + code)
+    structs: dict[int, struct.Struct] = {}
+    memo: dict[bytes, tuple] = {}
+
+    def check_packed(value, path):
+        if type(value) is not bytes:
+            _fail(path, f"expected a packed list (msgpack bin of {size}-byte items), got {_got(value)}")
+        hit = memo.get(value)
+        if hit is not None:
+            return hit
+        n, rest = divmod(len(value), size)
+        if rest:
+            _fail(path, f"{len(value)} bytes are not a whole number of {size}-byte items")
+        if n > _MAX_SEQ:
+            _fail(path, "sequence too long")
+        unpack = structs.get(n)
+        if unpack is None:
+            if len(structs) >= _PACKED_MEMO:
+                structs.clear()
+            unpack = structs[n] = struct.Struct(f"<{n}{code}").unpack
+        seq = check_seq(unpack(value), path)
+        if len(memo) >= _PACKED_MEMO:  # a flood of distinct lists: keep the table bounded
+            memo.clear()
+        memo[value] = seq
+        return seq
+    return check_packed
 
 
 def validate(obj: Any, error: type[DpdpError] | None = None) -> None:
@@ -444,12 +522,33 @@ def from_doc(cls: type, data: Any, where: str = "") -> Any:
 _PLAIN = frozenset({int, float, str, bool, bytes, type(None)})
 
 
+_WIRE_PLANS: dict[type, tuple[tuple[str, Any], ...]] = {}
+
+
+def _wire_plan(cls: type) -> tuple[tuple[str, Any], ...]:
+    """(field name, packer or None) of every field of ``cls``: a ``Packed`` field's packer
+    turns its tuple into the bin (class ``Packed``); the others go through ``to_wire``."""
+    plan = _WIRE_PLANS.get(cls)
+    if plan is None:
+        rows = []
+        for name, tp in _hints(cls).items():
+            packer = None
+            if typing.get_origin(tp) is Annotated and any(isinstance(e, Packed) for e in typing.get_args(tp)[1:]):
+                code = _packed_code(typing.get_args(typing.get_args(tp)[0])[0])
+                packer = (lambda c: lambda t: struct.pack(f"<{len(t)}{c}", *t))(code)
+            rows.append((name, packer))
+        plan = _WIRE_PLANS[cls] = tuple(rows)
+    return plan
+
+
 def to_wire(value: Any) -> Any:
-    """Plain msgpack-ready form: dataclass -> map in field order, tuple -> list."""
+    """Plain msgpack-ready form: dataclass -> map in field order (``Packed`` fields as
+    bins), tuple -> list."""
     if type(value) in _PLAIN:
         return value
     if isinstance(value, tuple):
         return [x if type(x) in _PLAIN else to_wire(x) for x in value]
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: to_wire(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {name: to_wire(getattr(value, name)) if packer is None else packer(getattr(value, name))
+                for name, packer in _wire_plan(type(value))}
     return value

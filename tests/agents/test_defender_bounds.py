@@ -122,7 +122,7 @@ for base, origin in [(SHARED, PEER1), (BIDS0, PEER1)]:  # what every peer messag
     bad(r(base, tick=BIG), origin, "future_tick")
 for seg in (N, N + 1, 10**6):  # the regression: segment 37 of 36
     bad(r(SHARED, intruders=((1, seg, 3.0),)), PEER1, "segment_out_of_range")
-for i in (2, BIG):
+for i in (2, 10**6):  # 10**6: the largest intruder id the wire carries (protocol v6)
     bad(r(SHARED, intruders=((i, 4, 3.0),)), PEER1, "unknown_intruder")
 for z in ((2, -1), (-1, 10**6)):
     bad(r(BIDS0, z=z), PEER1, "unknown_defender")

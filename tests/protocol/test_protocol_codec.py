@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+import struct
 
 import msgpack
 import numpy as np
@@ -17,20 +18,20 @@ from protocol.codec import PROTOCOL_VERSION, decode, encode
 from protocol.errors import MalformedMessage, ProtocolError, UnknownKind, VersionMismatch
 from protocol.messages import MESSAGE_TYPES, Bids, Observation
 
-# Golden envelope bytes of SAMPLES, protocol version 4. If one of these changes, the wire
+# Golden envelope bytes of SAMPLES, protocol version 6 (bids' lists packed). If one of these changes, the wire
 # format changed: bump codec.PROTOCOL_VERSION (and docs/protocol.md), then regenerate.
 GOLDEN_HEX = {
-    "hello": "83a17605a16ba568656c6c6fa16285ab646566656e6465725f696403b06f62736572766174696f6e5f6d6f6465a77061727469616cac6d6f64656c5f646967657374ab7368613235363a61623132ad636f6e6669675f646967657374a66366673a3966a3706964cd1092",
-    "welcome": "83a17605a16ba777656c636f6d65a16283ab646566656e6465725f696403a86163636570746564c3a6726561736f6ea0",
-    "episode_start": "83a17605a16bad657069736f64655f7374617274a1628ca672756e5f6964a572756e2d37a7657069736f646502a473656564cd3039ad636f6e6669675f646967657374a66366673a3966ab6e5f646566656e6465727304aa6e5f7365676d656e747324ae646566656e6465725f7370656564cb3fe0000000000000a67469636b5f73cb3fa999999999999aa76368616e6e656c86a46c6f7373cb3fb999999999999aac6c6174656e63795f6b696e64a7756e69666f726dae6c6174656e63795f726f756e647302aa6c6174656e63795f6d73cb4024000000000000ae6c6174656e63795f6d735f6d6178cb4049000000000000a87065725f6c696e6b9192a4312d3e3085a46c6f7373cb3ff0000000000000ac6c6174656e63795f6b696e64a46e6f6e65ae6c6174656e63795f726f756e647300aa6c6174656e63795f6d73cb0000000000000000ae6c6174656e63795f6d735f6d6178cb0000000000000000af6d61785f636262615f726f756e647314ab74696d696e675f6d6f6465a86c6f636b73746570a5616c69766593000103",
-    "observation": "83a17605a16bab6f62736572766174696f6ea1628aa7657069736f646502a47469636b07a674696d655f73cb3fd6666666666666ab646566656e6465725f696401a96f776e5f616e676c65cb3fee666666666666ab6f776e5f7365676d656e7405a9646566656e6465727392920002920309a9696e7472756465727392930b06cb3ff4000000000000930403cb3fe0000000000000ab61756374696f6e5f6964739302040ba5616c69766593000103",
-    "shared_observation": "83a17605a16bb27368617265645f6f62736572766174696f6ea16284a673656e64657201a7657069736f646502a47469636b07a9696e7472756465727391930b06cb3ff4000000000000",
-    "bids": "83a17605a16ba462696473a1628aa673656e64657201a7657069736f646502a47469636b07a5726f756e6403a87461736b5f69647392040ba17992cb3fe8000000000000cb3fe0000000000000a17a9201ffa8735f6167656e747393000103a7735f74696d657393cb4000000000000000cb4008000000000000cb3ff0000000000000a76368616e676564c3",
-    "round_done": "83a17605a16baa726f756e645f646f6e65a16286a673656e64657201a7657069736f646502a47469636b07a5726f756e6403a76368616e676564c2a470617468920b04",
-    "auction_end": "83a17605a16bab61756374696f6e5f656e64a16283a7657069736f646502a47469636b07a5726f756e6404",
-    "capture": "83a17605a16ba763617074757265a16285a7657069736f646502a47469636b09a674696d655f73cb3fdccccccccccccdab696e7472756465725f69640bab646566656e6465725f696401",
-    "episode_end": "83a17605a16bab657069736f64655f656e64a16285a7657069736f646502a8636170747572656403a5746f74616c04af737563636573735f70657263656e74cb4052c00000000000ad7265636f72645f646967657374a67265633a3737",
-    "leave": "83a17605a16ba56c65617665a16283a4726f6c65a8646566656e646572a673656e64657201a6726561736f6ea873687574646f776e",
+    "hello": "83a17606a16ba568656c6c6fa16285ab646566656e6465725f696403b06f62736572766174696f6e5f6d6f6465a77061727469616cac6d6f64656c5f646967657374ab7368613235363a61623132ad636f6e6669675f646967657374a66366673a3966a3706964cd1092",
+    "welcome": "83a17606a16ba777656c636f6d65a16283ab646566656e6465725f696403a86163636570746564c3a6726561736f6ea0",
+    "episode_start": "83a17606a16bad657069736f64655f7374617274a1628ca672756e5f6964a572756e2d37a7657069736f646502a473656564cd3039ad636f6e6669675f646967657374a66366673a3966ab6e5f646566656e6465727304aa6e5f7365676d656e747324ae646566656e6465725f7370656564cb3fe0000000000000a67469636b5f73cb3fa999999999999aa76368616e6e656c86a46c6f7373cb3fb999999999999aac6c6174656e63795f6b696e64a7756e69666f726dae6c6174656e63795f726f756e647302aa6c6174656e63795f6d73cb4024000000000000ae6c6174656e63795f6d735f6d6178cb4049000000000000a87065725f6c696e6b9192a4312d3e3085a46c6f7373cb3ff0000000000000ac6c6174656e63795f6b696e64a46e6f6e65ae6c6174656e63795f726f756e647300aa6c6174656e63795f6d73cb0000000000000000ae6c6174656e63795f6d735f6d6178cb0000000000000000af6d61785f636262615f726f756e647314ab74696d696e675f6d6f6465a86c6f636b73746570a5616c69766593000103",
+    "observation": "83a17606a16bab6f62736572766174696f6ea1628aa7657069736f646502a47469636b07a674696d655f73cb3fd6666666666666ab646566656e6465725f696401a96f776e5f616e676c65cb3fee666666666666ab6f776e5f7365676d656e7405a9646566656e6465727392920002920309a9696e7472756465727392930b06cb3ff4000000000000930403cb3fe0000000000000ab61756374696f6e5f6964739302040ba5616c69766593000103",
+    "shared_observation": "83a17606a16bb27368617265645f6f62736572766174696f6ea16284a673656e64657201a7657069736f646502a47469636b07a9696e7472756465727391930b06cb3ff4000000000000",
+    "bids": "83a17606a16ba462696473a1628aa673656e64657201a7657069736f646502a47469636b07a5726f756e6403a87461736b5f696473c408040000000b000000a179c410000000000000e83f000000000000e03fa17ac40801000000ffffffffa8735f6167656e7473c40c000000000100000003000000a7735f74696d6573c41800000000000000400000000000000840000000000000f03fa76368616e676564c3",
+    "round_done": "83a17606a16baa726f756e645f646f6e65a16286a673656e64657201a7657069736f646502a47469636b07a5726f756e6403a76368616e676564c2a470617468920b04",
+    "auction_end": "83a17606a16bab61756374696f6e5f656e64a16283a7657069736f646502a47469636b07a5726f756e6404",
+    "capture": "83a17606a16ba763617074757265a16285a7657069736f646502a47469636b09a674696d655f73cb3fdccccccccccccdab696e7472756465725f69640bab646566656e6465725f696401",
+    "episode_end": "83a17606a16bab657069736f64655f656e64a16285a7657069736f646502a8636170747572656403a5746f74616c04af737563636573735f70657263656e74cb4052c00000000000ad7265636f72645f646967657374a67265633a3737",
+    "leave": "83a17606a16ba56c65617665a16283a4726f6c65a8646566656e646572a673656e64657201a6726561736f6ea873687574646f776e",
 }
 
 
@@ -40,6 +41,16 @@ def _raw(msg) -> dict:
 
 def _pack(env) -> bytes:
     return msgpack.packb(env, use_bin_type=True)
+
+
+def _f64(*xs: float) -> bytes:
+    """A packed float list as the wire carries it (docs/protocol.md: little-endian float64)."""
+    return struct.pack(f"<{len(xs)}d", *xs)
+
+
+def _i32(*xs: int) -> bytes:
+    """A packed int list as the wire carries it (little-endian int32)."""
+    return struct.pack(f"<{len(xs)}i", *xs)
 
 
 def _body_variant(kind: str, **changes) -> bytes:
@@ -80,7 +91,7 @@ def test_envelope_layout():
     env = msgpack.unpackb(encode(SAMPLES["auction_end"]), raw=False)
     assert list(env) == ["v", "k", "b"]
     assert env == {"v": PROTOCOL_VERSION, "k": "auction_end", "b": {"episode": 2, "tick": 7, "round": 4}}
-    assert PROTOCOL_VERSION == 5
+    assert PROTOCOL_VERSION == 6
 
 
 def test_numpy_inputs_encode_like_python():
@@ -135,7 +146,7 @@ def test_envelope_malformed(data, field):
     assert ei.value.field == field
 
 
-@pytest.mark.parametrize("v", [0, 1, 2, 3, 4, 6, -1, 99])
+@pytest.mark.parametrize("v", [0, 1, 2, 3, 4, 5, 7, -1, 99])
 def test_version_mismatch(v):
     env = _raw(SAMPLES["round_done"])
     env["v"] = v
@@ -217,14 +228,20 @@ def test_every_mistyped_field_is_named(kind):
         ("episode_start", {"alive": [1, 0]}, "alive[1]"),
         ("episode_start", {"alive": [0, 4]}, "alive[1]"),
         ("episode_start", {"max_cbba_rounds": 0}, "max_cbba_rounds"),
-        ("bids", {"y": [0.5]}, "y"),
-        ("bids", {"z": [1, -2]}, "z[1]"),
-        ("bids", {"s_times": [1.0]}, "s_times"),
-        ("bids", {"task_ids": [11, 4]}, "task_ids[1]"),
-        ("bids", {"y": [0.5, float("-inf")]}, "y[1]"),
-        ("bids", {"y": [float("inf"), float("-inf")]}, "y[0]"),  # their sum is NaN, not inf
-        ("bids", {"s_times": [1.0, -0.5]}, "s_times[1]"),
-        ("bids", {"s_agents": [0, 1_000_001]}, "s_agents[1]"),
+        ("bids", {"y": _f64(0.5)}, "y"),
+        ("bids", {"z": _i32(1, -2)}, "z[1]"),
+        ("bids", {"s_times": _f64(1.0)}, "s_times"),
+        ("bids", {"task_ids": _i32(11, 4)}, "task_ids[1]"),
+        ("bids", {"task_ids": _i32(4, 1_000_001)}, "task_ids[1]"),
+        ("bids", {"y": _f64(0.5, float("-inf"))}, "y[1]"),
+        ("bids", {"y": _f64(float("inf"), float("-inf"))}, "y[0]"),  # their sum is NaN, not inf
+        ("bids", {"y": _f64(0.5, float("nan"))}, "y[1]"),
+        ("bids", {"s_times": _f64(1.0, -0.5)}, "s_times[1]"),
+        ("bids", {"s_agents": _i32(0, 1_000_001)}, "s_agents[1]"),
+        ("bids", {"y": [0.75, 0.5]}, "y"),  # a msgpack list where the field is packed
+        ("bids", {"z": [1, -1]}, "z"),
+        ("bids", {"y": b"\x00" * 12}, "y"),  # not a whole number of float64 items
+        ("bids", {"task_ids": b"\x04\x00\x00\x00\x0b\x00"}, "task_ids"),
         ("round_done", {"path": [4, 4]}, "path[1]"),
         ("episode_end", {"success_percent": 100.5}, "success_percent"),
         ("episode_end", {"captured": 5}, "captured"),
@@ -241,8 +258,54 @@ def test_out_of_range_or_mistyped(kind, changes, field):
 def test_finite_floats_whose_sum_overflows_decode():
     """The fast check of a float list takes a finite sum as proof that every term is finite;
     finite terms that overflow the sum still decode (the item-by-item check decides)."""
-    msg = decode(_body_variant("bids", y=[1e308, 1e308]))
+    msg = decode(_body_variant("bids", y=_f64(1e308, 1e308)))
     assert msg.y == (1e308, 1e308)
+
+
+def test_packed_lists_are_little_endian_bins():
+    """docs/protocol.md §1: each list of a bids is one bin, int32 ids, float64 values."""
+    body = _raw(SAMPLES["bids"])["b"]
+    assert body["task_ids"] == _i32(4, 11) and body["z"] == _i32(1, -1) and body["s_agents"] == _i32(0, 1, 3)
+    assert body["y"] == _f64(0.75, 0.5) and body["s_times"] == _f64(2.0, 3.0, 1.0)
+
+
+def test_packed_lists_round_trip_their_extremes():
+    m = dataclasses.replace(SAMPLES["bids"], task_ids=(0, 1_000_000), y=(-0.0, 5e-324), z=(-1, 1_000_000),
+                            s_agents=(), s_times=())
+    back = decode(encode(m))
+    assert back == m and math.copysign(1.0, back.y[0]) == -1.0 and back.y[1] == 5e-324
+    assert back.s_agents == () and type(back.task_ids) is tuple and type(back.task_ids[0]) is int
+    assert _raw(m)["b"]["s_agents"] == b""
+
+
+def test_the_same_packed_bytes_decode_to_the_same_tuple_and_garbage_is_not_remembered():
+    """The per-field memo (``schema.Packed``): equal bins give one shared tuple; a refused
+    bin is refused every time; thousands of distinct bins keep every answer right."""
+    a, b = decode(encode(SAMPLES["bids"])), decode(encode(SAMPLES["bids"]))
+    assert a.y is b.y and a.task_ids is b.task_ids
+    bad = _body_variant("bids", y=_f64(0.5, float("nan")))
+    for _ in range(2):
+        with pytest.raises(MalformedMessage, match=r"y\[1\]"):
+            decode(bad)
+    for i in range(1_000):  # more distinct lists than the memo keeps
+        ys = (i / 7.0, float(i))
+        assert decode(_body_variant("bids", y=_f64(*ys))).y == ys
+    assert decode(encode(SAMPLES["bids"])).y == (0.75, 0.5)
+
+
+def test_a_packed_int_field_needs_32_bit_bounds():
+    from typing import Annotated
+
+    from protocol import schema
+    from protocol.schema import Bounds, Packed
+    with pytest.raises(TypeError, match="32 bits"):
+        schema.normalize(Annotated[tuple[Annotated[int, Bounds(ge=0)], ...], Packed()], (1,), "x")
+    with pytest.raises(TypeError, match="only ints and floats"):
+        schema.normalize(Annotated[tuple[str, ...], Packed()], ("a",), "x", mode="wire")
+    ok = Annotated[tuple[Annotated[int, Bounds(ge=-5, le=5)], ...], Packed()]
+    assert schema.normalize(ok, _i32(-5, 5), "x", mode="wire") == (-5, 5)
+    with pytest.raises(MalformedMessage, match=r"x\[0\]: must be >= -5"):
+        schema.normalize(ok, _i32(-6), "x", mode="wire")
 
 
 @pytest.mark.parametrize(
