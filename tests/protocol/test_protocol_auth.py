@@ -71,22 +71,24 @@ def test_every_receiver_unseals_what_a_member_sealed_on_its_own_keys(team):
 
 
 def test_the_tag_is_the_hmac_of_the_digest_under_the_pairwise_key(team):
-    """Golden construction: on a peer key one tag per defender by id, tag j = BLAKE2b-128
-    keyed with K(sender, defender j) of head | key | 0 | payload, the sender's own zero;
-    on to_world one tag, the world's."""
+    """Golden construction ("DPA4"): on a peer key one tag per defender by id, tag j =
+    BLAKE2b-128 keyed with K(sender, defender j) of D = BLAKE2b-256(head | key | 0 |
+    payload), the sender's own zero; on to_world one tag, the world's."""
     key = keys.peer_key(RUN, 0)
     frame = sealer(team, D[0], start=41).seal(key, b"hello")
     head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 3)
     assert frame[:len(head)] == head and frame.endswith(b"hello") and len(frame) == len(head) + 3 * TAG_BYTES + 5
     k01 = ring(team, D[0]).pairwise[D[1].index]
     tag_of_d1 = frame[len(head) + TAG_BYTES:len(head) + 2 * TAG_BYTES]
-    assert tag_of_d1 == blake2b(head + key.encode() + b"\x00" + b"hello", key=k01, digest_size=16).digest()
+    digest = blake2b(head + key.encode() + b"\x00" + b"hello", digest_size=32).digest()
+    assert MAGIC == b"DPA4" and tag_of_d1 == blake2b(digest, key=k01, digest_size=16).digest()
     assert frame[len(head):len(head) + TAG_BYTES] == bytes(TAG_BYTES)  # its own slot
     key = keys.to_world_key(RUN, 0)
     frame = sealer(team, D[0], start=41).seal(key, b"plan")
     head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 1)
     k0w = ring(team, D[0]).pairwise[WORLD.index]
-    assert frame == head + blake2b(head + key.encode() + b"\x00" + b"plan", key=k0w, digest_size=16).digest() + b"plan"
+    digest = blake2b(head + key.encode() + b"\x00" + b"plan", digest_size=32).digest()
+    assert frame == head + blake2b(digest, key=k0w, digest_size=16).digest() + b"plan"
 
 
 def test_each_rejection_reason(team):
