@@ -231,6 +231,19 @@ class MLCSefron:
         steps = sf.spike_steps_of(self.weights_, self.thresholds_, X, self.params, self.n_inputs_)
         return decide(steps, self.params.steps(self.decision_bias_ms))
 
+    def warm(self) -> "MLCSefron":
+        """Build the parameter set's lookup tables (``sefron.tables``, cached per process) and
+        run one forward pass now, so that the first real prediction does not pay for them.
+
+        A defender process warms its model before it joins (``experiments.processes``): cold,
+        the tables took 30 ms of CPU inside the first observation of each process, and with
+        70 defender processes on 2 cores that held the first decision of an episode back by
+        over a second. Predictions are unchanged (the tables are a pure function of the
+        parameters)."""
+        self._check_fitted()
+        self.predict(np.zeros((1, self.n_inputs_)))
+        return self
+
     # ------------------------------------------------------------------ confidence
     def margins(self, X: np.ndarray) -> np.ndarray:
         """(n, L) float64 ms: ``t(do not assign) - t(assign)`` per label; > 0 means "assign" fired first.

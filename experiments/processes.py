@@ -108,6 +108,7 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
         raise ConfigError(f"--id {defender_id}: no defender {defender_id} in a team of {config.world.n_defenders}")
     path = resolve_model_path(config.team.observation, config.team.model)
     model = load_model_for(config.team.observation, path, config.team.decision.needs_calibration)  # else ConfigError, exit 2
+    model.warm()  # before joining: the first decision would otherwise build the tables in every process
     check_zenoh_config(config.zenoh)
     guard = guard_of(config, Member("defender", defender_id), credentials)
     setup_logging(f"defender-{defender_id}", log_level)

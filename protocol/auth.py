@@ -235,6 +235,14 @@ def receivers(key: str, run_id: str, n_defenders: int) -> tuple[Member, ...]:
         return (Member("defender", info.ident),)
     if info.channel == "to_world":
         return (Member("world", 0),)
+    return _team(n_defenders)
+
+
+@lru_cache(maxsize=16)
+def _team(n_defenders: int) -> tuple[Member, ...]:
+    """Defenders 0..n-1, the receivers of every ``world`` and ``peer/<i>`` frame: built once per
+    team size, not once per key (a defender of a team of 70 meets 69 new peer keys in its
+    first decision; building the tuple for each took a third of that decision's CPU)."""
     return tuple(Member("defender", i) for i in range(n_defenders))
 
 

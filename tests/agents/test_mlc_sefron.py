@@ -147,6 +147,18 @@ def test_save_load_round_trip(tmp_path, data, fitted):
         fitted.save(tmp_path / "x.npz", {"bad": object()})
 
 
+def test_warm_builds_the_tables_and_changes_no_prediction(data, fitted):
+    X, _ = data
+    before = fitted.predict(X)
+    sf.tables.cache_clear()
+    assert fitted.warm() is fitted
+    assert sf.tables.cache_info().currsize == 1 and sf.tables.cache_info().misses == 1
+    np.testing.assert_array_equal(fitted.predict(X), before)
+    assert sf.tables.cache_info().misses == 1  # the prediction found the tables built
+    with pytest.raises(Exception, match="fit"):
+        MLCSefron(SefronParams()).warm()
+
+
 def test_input_validation(data, fitted):
     X, Y = data
     m = MLCSefron(SefronParams(epochs=1))
