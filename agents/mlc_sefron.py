@@ -236,9 +236,9 @@ class MLCSefron:
         run one forward pass now, so that the first real prediction does not pay for them.
 
         A defender process warms its model before it joins (``experiments.processes``): cold,
-        the tables took 30 ms of CPU inside the first observation of each process, and with
-        70 defender processes on 2 cores that held the first decision of an episode back by
-        over a second. Predictions are unchanged (the tables are a pure function of the
+        the tables took about 30 ms of CPU (a profiled run) inside the first observation of
+        each process, and with 70 defender processes on 2 cores that held the first decision
+        of an episode back by over a second. Predictions are unchanged (the tables are a pure function of the
         parameters)."""
         self._check_fitted()
         self.predict(np.zeros((1, self.n_inputs_)))

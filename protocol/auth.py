@@ -28,7 +28,7 @@ K(sender, receiver j) (RFC 7693's MAC mode) of the digest D = BLAKE2b-256(head |
 is published on (so a frame moved to another key, or to another run, does not verify).
 MACing a collision-resistant digest instead of the frame (hash-then-MAC; "DPA3" MACed the
 frame itself) lets the sender hash a frame once for all its receivers: a bids of a team
-of 100 (4.5 kB, 99 tags) sealed in about 50 us instead of 380 us. ``Opener.unseal`` accepts a frame only if
+of 100 (4.5 kB, 99 tags) sealed in 78 us instead of 381 us. ``Opener.unseal`` accepts a frame only if
 
 1. it is a frame with as many tags as its key has receivers (else ``unsealed``),
 2. its sender is in the run's roster (else ``unknown_sender``),
@@ -242,7 +242,8 @@ def receivers(key: str, run_id: str, n_defenders: int) -> tuple[Member, ...]:
 def _team(n_defenders: int) -> tuple[Member, ...]:
     """Defenders 0..n-1, the receivers of every ``world`` and ``peer/<i>`` frame: built once per
     team size, not once per key (a defender of a team of 70 meets 69 new peer keys in its
-    first decision; building the tuple for each took a third of that decision's CPU)."""
+    first decision; building the tuple for each took almost half of that decision's CPU in
+    a profiled run)."""
     return tuple(Member("defender", i) for i in range(n_defenders))
 
 
