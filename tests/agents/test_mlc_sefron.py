@@ -155,7 +155,7 @@ def test_warm_builds_the_tables_and_changes_no_prediction(data, fitted):
     assert sf.tables.cache_info().currsize == 1 and sf.tables.cache_info().misses == 1
     np.testing.assert_array_equal(fitted.predict(X), before)
     assert sf.tables.cache_info().misses == 1  # the prediction found the tables built
-    with pytest.raises(Exception, match="fit"):
+    with pytest.raises(RuntimeError, match="not fitted"):
         MLCSefron(SefronParams()).warm()
 
 
