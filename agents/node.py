@@ -245,8 +245,9 @@ class _Defender:
         self._sync_invalid()
 
     def _sync_invalid(self) -> None:
-        self.stats.invalid = self.complaints.count
-        self.stats.invalid_by_reason = dict(self.complaints.by_reason)
+        if self.stats.invalid != self.complaints.count:  # twice per message: copy only what changed
+            self.stats.invalid = self.complaints.count
+            self.stats.invalid_by_reason = dict(self.complaints.by_reason)
 
     # ------------------------------------------------------------------ output
     def feed(self, msg, origin: KeyInfo | None) -> None:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Annotated, ClassVar, Literal, Union
 
 from . import schema
-from .schema import Bounds, MaxLen, Packed
+from .schema import Bounds, Increasing, MaxLen, Packed
 from .channel import ChannelParams
 from .errors import MalformedMessage
 
@@ -146,10 +146,9 @@ class EpisodeStart(_Msg):
     channel: ChannelParams
     max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)]
     timing_mode: Literal["lockstep", "realtime"]
-    alive: tuple[DefenderId, ...]
+    alive: Annotated[tuple[DefenderId, ...], Increasing()]
 
     def _check(self) -> None:
-        _strictly_increasing(self.alive, "alive")
         for i, d in enumerate(self.alive):
             if d >= self.n_defenders:
                 raise MalformedMessage(f"alive[{i}]", f"{d} >= n_defenders {self.n_defenders}")
@@ -179,14 +178,12 @@ class Observation(_Msg):
     own_segment: Segment
     defenders: tuple[tuple[DefenderId, Segment], ...]
     intruders: tuple[IntruderSeen, ...]
-    auction_ids: tuple[IntruderId, ...]
-    alive: tuple[DefenderId, ...]
+    auction_ids: Annotated[tuple[IntruderId, ...], Increasing()]
+    alive: Annotated[tuple[DefenderId, ...], Increasing()]
 
     def _check(self) -> None:
         _strictly_increasing(tuple(d for d, _ in self.defenders), "defenders")
         _unique(tuple(i for i, _, _ in self.intruders), "intruders")
-        _strictly_increasing(self.auction_ids, "auction_ids")
-        _strictly_increasing(self.alive, "alive")
         universe = set(self.auction_ids)
         for k, (i, _, _) in enumerate(self.intruders):
             if i not in universe:
@@ -229,16 +226,14 @@ class Bids(_Msg):
     episode: NonNeg
     tick: NonNeg
     round: NonNeg
-    task_ids: Annotated[tuple[IntruderId, ...], Packed()]
+    task_ids: Annotated[tuple[IntruderId, ...], Packed(), Increasing()]
     y: Annotated[tuple[float, ...], Packed()]
     z: Annotated[tuple[Annotated[int, Bounds(ge=NO_WINNER, le=1_000_000)], ...], Packed()]
-    s_agents: Annotated[tuple[DefenderId, ...], Packed()]
+    s_agents: Annotated[tuple[DefenderId, ...], Packed(), Increasing()]
     s_times: Annotated[tuple[Annotated[float, Bounds(ge=0.0)], ...], Packed()]
     changed: bool
 
     def _check(self) -> None:
-        _strictly_increasing(self.task_ids, "task_ids")
-        _strictly_increasing(self.s_agents, "s_agents")
         if len(self.y) != len(self.task_ids):
             raise MalformedMessage("y", f"length {len(self.y)} != len(task_ids) {len(self.task_ids)}")
         if len(self.z) != len(self.task_ids):

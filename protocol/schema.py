@@ -5,7 +5,8 @@ Field types are ordinary annotations on frozen dataclasses, refined with
 ``bool``, ``int``, ``float``, ``str``, ``Literal["a", "b"]``, ``X | None``,
 ``tuple[X, ...]``, ``tuple[A, B, C]`` and nested schema dataclasses. A ``tuple[X, ...]``
 of ints or floats marked ``Annotated[..., Packed()]`` travels as one msgpack bin (class
-``Packed``); it is a list in the other two modes.
+``Packed``); it is a list in the other two modes. ``Increasing()`` on a ``tuple[X, ...]``
+asks for strictly increasing items (a set of ids, sorted).
 
 It serves messages and configuration alike, in three modes that share the same rules:
 
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import struct
 import types
 import typing
@@ -43,7 +45,7 @@ import numpy as np
 
 from .errors import ConfigError, DpdpError, MalformedMessage
 
-__all__ = ["Bounds", "MaxLen", "Packed", "validate", "from_wire", "from_doc", "to_wire", "normalize"]
+__all__ = ["Bounds", "MaxLen", "Packed", "Increasing", "validate", "from_wire", "from_doc", "to_wire", "normalize"]
 
 _INT_MIN = -(2**63)
 _INT_MAX = 2**64 - 1
@@ -86,6 +88,15 @@ class Packed:
     100 tasks and 100 agents decoded in 35.7 us as msgpack lists, 26.9 us packed with its
     bids, winners and time stamps new, 10.6 us with every list seen before.
     """
+
+
+@dataclass(frozen=True)
+class Increasing:
+    """Marks a ``tuple[X, ...]`` field whose items must be strictly increasing (a set,
+    sorted: ``MalformedMessage`` ``"<field>[i]"`` names the first item not above the one
+    before it). Checked with the items, so on a ``Packed`` field it rides the memo: a bin
+    seen before is not scanned again (the two sets of a ``bids``, its task ids and its
+    agents, repeat in almost every message of a round)."""
 
 
 _PACKED_MEMO = 256
@@ -221,7 +232,7 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
     wire = mode != "python"  # wire and doc accept only plain (msgpack / JSON / TOML) values
     bounds: Bounds | None = None
     maxlen: MaxLen | None = None
-    packed = False
+    packed = increasing = False
     if typing.get_origin(tp) is Annotated:
         args = typing.get_args(tp)
         tp = args[0]
@@ -232,7 +243,11 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
                 maxlen = extra
             elif isinstance(extra, Packed):
                 packed = True
+            elif isinstance(extra, Increasing):
+                increasing = True
     origin = typing.get_origin(tp)
+    if increasing and not (origin is tuple and typing.get_args(tp)[1:] == (Ellipsis,)):
+        raise TypeError(f"Increasing marks a tuple[X, ...], not {tp!r}")  # schema bug, not input
 
     if tp is bool:
         def check_bool(value, path):
@@ -260,8 +275,8 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         # msgpack yields no int outside 64 bits: on the wire only the field's own bounds need a pass
         need_lo, need_hi = not (mode == "wire" and lo == _INT_MIN), not (mode == "wire" and hi == _INT_MAX)
 
-        def many_ints(seq):  # the common case at once; None: check item by item (for the error)
-            if not seq or (set(map(type, seq)) == _JUST_INT and (not need_lo or lo <= min(seq))
+        def many_ints(seq, typed=False):  # the common case at once; None: check item by item (for the error)
+            if not seq or ((typed or set(map(type, seq)) == _JUST_INT) and (not need_lo or lo <= min(seq))
                            and (not need_hi or max(seq) <= hi)):
                 return tuple(seq)
             return None
@@ -286,11 +301,11 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
         has_lo = bounds is not None and (bounds.ge is not None or bounds.gt is not None)
         has_hi = bounds is not None and (bounds.le is not None or bounds.lt is not None)
 
-        def many_floats(seq):  # all floats, finite, within bounds; None: check item by item
+        def many_floats(seq, typed=False):  # all floats, finite, within bounds; None: check item by item
             if special:
                 return None
             # a finite sum has finite terms (inf + -inf is NaN); finite terms may still overflow it
-            if not seq or (set(map(type, seq)) == _JUST_FLOAT
+            if not seq or ((typed or set(map(type, seq)) == _JUST_FLOAT)
                            and (math.isfinite(sum(seq)) or all(map(math.isfinite, seq)))
                            and (not has_lo or lo(min(seq))) and (not has_hi or hi(max(seq)))):
                 return tuple(seq)
@@ -350,16 +365,24 @@ def _compile(tp: Any, mode: str):  # noqa: C901 - one branch per supported annot
 
             many = getattr(item, "many", None)
 
-            def check_seq(value, path):
+            def check_items(value, path, typed=False):  # typed: every item has the right type (a packed bin)
                 seq = as_seq(value, path)
                 if maxlen is not None and not maxlen.min <= len(seq) <= maxlen.max:
                     _fail(path, f"expected {maxlen.min}..{maxlen.max} items, got {len(seq)}"
                           if len(seq) > maxlen.max or maxlen.min > 1 else "expected a non-empty list")
                 if many is not None:
-                    fast = many(seq)
+                    fast = many(seq, True) if typed else many(seq)
                     if fast is not None:
                         return fast
                 return tuple([item(x, f"{path}[{i}]") for i, x in enumerate(seq)])
+
+            def check_increasing(value, path, typed=False):
+                seq = check_items(value, path, typed)
+                if not all(map(operator.lt, seq, seq[1:])):  # the common case, at C speed
+                    i = next(i for i in range(1, len(seq)) if not seq[i - 1] < seq[i])
+                    _fail(f"{path}[{i}]", "must be strictly increasing (sorted, unique)")
+                return seq
+            check_seq = check_increasing if increasing else check_items
             if packed and mode == "wire":
                 return _packed_checker(_packed_code(args[0]), check_seq)
             if packed:
@@ -421,7 +444,7 @@ def _packed_checker(code: str, check_seq):
             if len(structs) >= _PACKED_MEMO:
                 structs.clear()
             unpack = structs[n] = struct.Struct(f"<{n}{code}").unpack
-        seq = check_seq(unpack(value), path)
+        seq = check_seq(unpack(value), path, True)  # struct gives ints / floats: no type scan
         if len(memo) >= _PACKED_MEMO:  # a flood of distinct lists: keep the table bounded
             memo.clear()
         memo[value] = seq

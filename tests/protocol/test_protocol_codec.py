@@ -238,6 +238,7 @@ def test_every_mistyped_field_is_named(kind):
         ("bids", {"y": _f64(0.5, float("nan"))}, "y[1]"),
         ("bids", {"s_times": _f64(1.0, -0.5)}, "s_times[1]"),
         ("bids", {"s_agents": _i32(0, 1_000_001)}, "s_agents[1]"),
+        ("bids", {"s_agents": _i32(0, 3, 3)}, "s_agents[2]"),  # a repeat is not increasing
         ("bids", {"y": [0.75, 0.5]}, "y"),  # a msgpack list where the field is packed
         ("bids", {"z": [1, -1]}, "z"),
         ("bids", {"y": b"\x00" * 12}, "y"),  # not a whole number of float64 items
@@ -306,6 +307,35 @@ def test_a_packed_int_field_needs_32_bit_bounds():
     assert schema.normalize(ok, _i32(-5, 5), "x", mode="wire") == (-5, 5)
     with pytest.raises(MalformedMessage, match=r"x\[0\]: must be >= -5"):
         schema.normalize(ok, _i32(-6), "x", mode="wire")
+
+
+def test_increasing_is_checked_in_every_mode_and_rides_the_packed_memo():
+    """``schema.Increasing``: the first item not above the one before it is named, from the
+    constructor, from a msgpack list and from a packed bin, every time (a refused bin is
+    not remembered); it marks only ``tuple[X, ...]``."""
+    from typing import Annotated
+
+    from protocol import schema
+    from protocol.schema import Bounds, Increasing, Packed
+    ids = Annotated[tuple[Annotated[int, Bounds(ge=0, le=9)], ...], Increasing()]
+    assert schema.normalize(ids, [0, 2, 9], "x") == (0, 2, 9)
+    assert schema.normalize(ids, [], "x", mode="wire") == ()
+    for mode in ("python", "wire"):
+        with pytest.raises(MalformedMessage, match=r"x\[2\]: must be strictly increasing"):
+            schema.normalize(ids, [1, 4, 4], "x", mode=mode)
+    packed = Annotated[tuple[Annotated[int, Bounds(ge=0, le=9)], ...], Packed(), Increasing()]
+    assert schema.normalize(packed, _i32(3, 5), "x", mode="wire") == (3, 5)
+    for _ in range(2):
+        with pytest.raises(MalformedMessage, match=r"x\[1\]: must be strictly increasing"):
+            schema.normalize(packed, _i32(5, 3), "x", mode="wire")
+    with pytest.raises(MalformedMessage, match=r"x\[0\]: must be <= 9"):  # the items first
+        schema.normalize(packed, _i32(10, 3), "x", mode="wire")
+    with pytest.raises(TypeError, match="Increasing marks"):
+        schema.normalize(Annotated[tuple[int, int], Increasing()], (1, 2), "x")
+    with pytest.raises(TypeError, match="Increasing marks"):
+        schema.normalize(Annotated[int, Increasing()], 1, "x")
+    with pytest.raises(MalformedMessage, match=r"task_ids\[1\]"):
+        dataclasses.replace(SAMPLES["bids"], task_ids=(11, 4))
 
 
 @pytest.mark.parametrize(
