@@ -188,11 +188,16 @@ START_WINDOW = 4 * (os.cpu_count() or 2)
 #: every one of the N(N-1)/2 links must form; a team of 100 in peer mode (4,950 links, 2
 #: cores) stalled in 3 of 3 runs waiting for messages that never came. Larger teams run
 #: in client mode through a router the launcher starts (routers relay; N links), which
-#: also measured faster from 10 defenders up (benchmarks/bench_swarm.py --client), and
-#: with pinned processes from 7 up (README, Benchmarks); the default team and the paper's
-#: team sizes stay a peer mesh without a router, so no process but the world is a single
-#: point of failure for them.
-MESH_MAX_DEFENDERS = 10
+#: measured faster from 8 defenders up on 2 cores (interleaved launches, ``python
+#: benchmarks/bench_ab.py --revs A B --defenders N``, A with 10 here and B with 7, medians
+#: per episode, mesh vs router: 7 defenders (6 pairs of 10 episodes) 0.262 vs 0.266 s; 8
+#: (6 x 8) 0.328 vs 0.302 s, the router ahead in 5 pairs of 6; 9 (6 x 8) 0.394 vs 0.374 s,
+#: 4 of 6; 10 (8 x 6) 0.432 vs 0.370 s, 7 of 8, the mean round 6.08 vs 5.56 ms). Our
+#: reading: the router batches the bids it forwards to one defender into few writes, where
+#: a mesh member takes each peer's bids from a link of its own, one wake-up each. The
+#: default team of 5 stays a peer mesh without a router, so no process but the world is a
+#: single point of failure for it.
+MESH_MAX_DEFENDERS = 7
 
 
 def topology(n_defenders: int, mode: str, connect: tuple[str, ...] = ()) -> str:

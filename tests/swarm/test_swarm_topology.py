@@ -64,6 +64,7 @@ def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_wi
     assert topology(5, "peer") == "mesh"
     assert topology(MESH_MAX_DEFENDERS, "peer") == "mesh"
     assert topology(MESH_MAX_DEFENDERS + 1, "peer") == "router"
+    assert (topology(7, "peer"), topology(8, "peer")) == ("mesh", "router")  # measured (experiments.swarm)
     assert topology(100, "peer") == "router"
     assert topology(3, "client") == "router"  # a client needs a router: the launcher starts one
     assert topology(100, "client", ("tcp/127.0.0.1:7447",)) == "given"
