@@ -189,7 +189,7 @@ START_WINDOW = 4 * (os.cpu_count() or 2)
 #: cores) stalled in 3 of 3 runs waiting for messages that never came. Larger teams run
 #: in client mode through a router the launcher starts (routers relay; N links), which
 #: measured faster from 8 defenders up on 2 cores (interleaved launches, ``python
-#: benchmarks/bench_ab.py --revs A B --defenders N``, A with 10 here and B with 7, medians
+#: benchmarks/bench_ab.py --revs A B --defenders N``, A with this limit at 10, B at 7, medians
 #: per episode, mesh vs router: 7 defenders (6 pairs of 10 episodes) 0.262 vs 0.266 s; 8
 #: (6 x 8) 0.328 vs 0.302 s, the router ahead in 5 pairs of 6; 9 (6 x 8) 0.394 vs 0.374 s,
 #: 4 of 6; 10 (8 x 6) 0.432 vs 0.370 s, 7 of 8, the mean round 6.08 vs 5.56 ms). Our

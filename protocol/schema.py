@@ -96,7 +96,7 @@ class Increasing:
     sorted: ``MalformedMessage`` ``"<field>[i]"`` names the first item not above the one
     before it). Checked with the items, so on a ``Packed`` field it rides the memo: a bin
     seen before is not scanned again (the two sets of a ``bids``, its task ids and its
-    agents, repeat in almost every message of a round)."""
+    agents, are the same from one message of a decision to the next)."""
 
 
 _PACKED_MEMO = 256
