@@ -96,8 +96,8 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
                                                       "(default 120 + the join timeout + per episode 60, "
                                                       "or 4 per defender for teams over 15)")
     p.add_argument("--mode", choices=["peer", "client"],
-                   help="Zenoh session mode (default peer; dpdp swarm runs teams over 10, or client mode, through "
-                        "a router it starts)")
+                   help="Zenoh session mode (default peer; dpdp swarm runs teams over 7 (experiments.swarm."
+                        "MESH_MAX_DEFENDERS), or client mode, through a router it starts)")
     p.add_argument("--lease-ms", type=int, help="transport/link/tx/lease, ms (default 1000, or 100 per defender "
                                                 "for teams over 10)")
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file, loaded first (multicast is forced off)")

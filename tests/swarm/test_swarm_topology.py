@@ -71,6 +71,16 @@ def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_wi
     assert topology(3, "peer", ("tcp/127.0.0.1:7447",)) == "given"
 
 
+def test_the_mode_flag_states_the_mesh_limit():
+    import argparse
+
+    from experiments.commands import swarm as swarm_command
+    p = argparse.ArgumentParser()
+    swarm_command.add_arguments(p)
+    text = " ".join(next(a.help for a in p._actions if "--mode" in a.option_strings).split())
+    assert f"teams over {MESH_MAX_DEFENDERS} " in text
+
+
 @pytest.mark.parametrize("n, lease", [(5, 1000), (10, 1000), (11, 1100), (40, 4000), (100, 10000)])
 def test_the_default_lease_grows_with_the_team(n, lease):
     cfg = RunConfig(world=WorldParams(n_segments=max(36, n)).for_team(n))
