@@ -16,7 +16,9 @@ settings) takes them in one of three ways:
 All do the same trivial work per item (count it). The figure is the receiver's CPU time
 (user + system, every thread: Zenoh's, the subscriber callback's, the loop's) over the
 publishing window, divided by the messages received; the median of ``--repeats`` runs of
-each way, alternated (these machines drift).
+each way, alternated (these machines drift). With congestion control "drop" (the swarm's) a
+loaded host can lose a few puts at the publisher; the figure is per message received and
+the fewest received in a way's runs is printed beside it.
 
     python benchmarks/bench_inbox.py [--messages 3000] [--gap 0.0004] [--repeats 5]
 """
@@ -63,8 +65,8 @@ async def _publisher(endpoint: str, prefix: str, messages: int, gap: float) -> N
         await asyncio.sleep(0.3)
 
 
-async def _receive(way: str, messages: int, gap: float) -> float:
-    """CPU us per message received ``way``."""
+async def _receive(way: str, messages: int, gap: float) -> tuple[float, int]:
+    """(CPU us per message received ``way``, messages received)."""
     prefix, endpoint = f"bench-inbox-{os.getpid()}-{way}", f"tcp/127.0.0.1:{free_port()}"
     async with ZenohBus(ZenohConfig(listen=(endpoint,))) as bus:
         inbox = Inbox()
@@ -121,9 +123,9 @@ async def _receive(way: str, messages: int, gap: float) -> float:
             if task is not None:
                 task.cancel()
             pub.wait(30)
-        if count[0] < messages * 0.99:
-            raise RuntimeError(f"{way}: received {count[0]} of {messages}")
-        return 1e6 * (end - first[0]) / (count[0] - 1)
+        if count[0] < 2:
+            raise RuntimeError(f"{way}: received {count[0]} of {messages}: nothing to time")
+        return 1e6 * (end - first[0]) / (count[0] - 1), count[0]
 
 
 def main() -> None:
@@ -137,13 +139,17 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     res: dict[str, list[float]] = {"get": [], "serve": [], "direct": []}
+    fewest = dict.fromkeys(res, args.messages)
     for _ in range(args.repeats):
         for way in res:
-            res[way].append(asyncio.run(_receive(way, args.messages, args.gap)))
+            us, received = asyncio.run(_receive(way, args.messages, args.gap))
+            res[way].append(us)
+            fewest[way] = min(fewest[way], received)
     print(f"receiver CPU per message ({args.messages} messages of 350 bytes, one every {args.gap * 1e6:.0f} us, "
           f"peer mode, loopback; median of {args.repeats}):")
     for way, xs in res.items():
-        print(f"  {way:5s} {statistics.median(xs):6.1f} us  (runs: {', '.join(f'{x:.1f}' for x in xs)})")
+        print(f"  {way:5s} {statistics.median(xs):6.1f} us  (runs: {', '.join(f'{x:.1f}' for x in xs)}; "
+              f"fewest received {fewest[way]} of {args.messages})")
     med = {way: statistics.median(xs) for way, xs in res.items()}
     print(f"  serve saves {med['get'] - med['serve']:.1f} us per message over get, direct "
           f"{med['serve'] - med['direct']:.1f} us over serve")
