@@ -16,7 +16,7 @@ the median per-episode wall time of every launch and the median over launches, t
 time the whole launch took (every process; less noisy than wall time on a loaded machine), and the
 mean wall time of one CBBA round (``bench_swarm.round_walls``, timed by the defenders;
 rounds >= 1, and round 0, which also holds the observation exchange) over all launches of a
-variant.
+variant, and the host's steal share during each launch (``benchmarks/host_load.py``).
 
     python benchmarks/bench_ab.py --revs f5a842a HEAD --pairs 6
     python benchmarks/bench_ab.py --nice 0 10 --pairs 6
@@ -35,6 +35,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from benchmarks.host_load import HostLoad  # noqa: E402 - after the path insert
 
 
 def _median_episode(summary_file: Path) -> float:
@@ -97,6 +99,7 @@ def main() -> None:
     rounds: dict[str, tuple[list[float], list[float]]] = {n: ([], []) for n in names}
     timed: dict[str, str] = {}
     cpus: dict[str, list[float]] = {n: [] for n in names}
+    steals: dict[str, list[float]] = {n: [] for n in names}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         trees = {}
@@ -110,8 +113,11 @@ def main() -> None:
                 for i, name in enumerate(names if k % 2 == 0 else names[::-1]):
                     run_id = f"ab{k}-{names.index(name)}"
                     cpu0 = _children_cpu_s()
-                    w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders) if args.revs
-                         else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
+                    with HostLoad() as load:
+                        w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders) if args.revs
+                             else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
+                    if load.steal is not None:
+                        steals[name].append(load.steal)
                     cpus[name].append(_children_cpu_s() - cpu0)
                     walls[name].append(w)
                     later, first, timed[name] = _round_walls(tmp / "runs" / run_id)
@@ -127,7 +133,8 @@ def main() -> None:
               f"({', '.join(f'{x:.3f}' for x in xs)}); one CBBA round {1000 * statistics.mean(later):.2f} ms "
               f"(mean, n = {len(later)}), round 0 {1000 * statistics.mean(first):.2f} ms (n = {len(first)}; "
               f"timed by the {timed[name]}); CPU of the whole launch (every process: start-up, join, episodes) "
-              f"median {statistics.median(cpus[name]):.2f} s ({', '.join(f'{x:.2f}' for x in cpus[name])})")
+              f"median {statistics.median(cpus[name]):.2f} s ({', '.join(f'{x:.2f}' for x in cpus[name])})"
+              + (f"; host steal per launch {', '.join(f'{100 * x:.1f}' for x in steals[name])} %" if steals[name] else ""))
 
 
 if __name__ == "__main__":

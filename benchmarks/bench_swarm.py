@@ -27,6 +27,10 @@ Prints medians of several runs (these machines are noisy):
     link lease grow with the team; teams over ``experiments.swarm.MESH_MAX_DEFENDERS`` run
     in client mode through a router the launcher starts); ``--client`` runs every team so.
 
+Each of (a), (b) and every team of (c) ends with the host's steal and busy shares of its
+interval (``benchmarks/host_load.py``): on a VM whose host is busy the swarm's ratios grow
+(README, known gaps), so read a ratio with the steal beside it.
+
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
 
@@ -60,6 +64,9 @@ from experiments.commands import swarm as swarm_command
 from worldsim.params import WorldParams
 from worldsim.scenario import episode_scenario
 from worldsim.world_core import EpisodeConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script: benchmarks/ is not a package
+from benchmarks.host_load import HostLoad  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -384,6 +391,7 @@ def main() -> None:
         if not args.teams_only:
             # (a) episodes, swarm vs in-process
             sw_med, startups, rounds, rounds0, ok, plain_med = [], [], [], [], True, []
+            load_a = HostLoad()
             ref_digests = inprocess_walls(model, 5, episodes, seed)[1]
             for k in range(repeats):  # sealed and unsealed launches back to back, their order alternating
                 pair = {}
@@ -403,6 +411,7 @@ def main() -> None:
             ip_med = []
             for _ in range(repeats):
                 ip_med.append(statistics.median(inprocess_walls(model, 5, episodes, seed)[0]))
+            load_a.stop()
             a_sw, a_ip = statistics.median(sw_med), statistics.median(ip_med)
             print(f"(a) 5 defenders, lock-step, per episode: swarm median {a_sw:.3f} s (launch medians "
                   f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio {a_sw / a_ip:.2f}x "
@@ -414,8 +423,10 @@ def main() -> None:
                   f"{len(pairs)} back-to-back pairs {100 * (statistics.median(pairs) - 1):+.1f} % (target <= 10 %)")
             print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
                   f"({fmt(startups, nd=2)})")
+            print(f"    {load_a.describe()} over (a)")
 
             # (b) one CBBA round vs a bare round trip
+            load_b = HostLoad()
             rtt_runs = [bare_rtt(300 if args.quick else 1000) for _ in range(repeats)]
             rtt = statistics.median([statistics.median(r) for r in rtt_runs])
             allr = sorted(x for r in rtt_runs for x in r)
@@ -435,6 +446,7 @@ def main() -> None:
                   f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms, max {max(rounds) * 1e3:.1f} ms; "
                   f"to the round trip: means {rnd / rtt_mean:.2f}x, medians {rnd_med / rtt:.2f}x (target <= 5x)")
             mesh = [statistics.fmean(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
+            load_b.stop()
             print(f"    the round's message pattern without computation (5 processes pace rounds: each "
                   f"broadcasts, waits for the 4 others and goes on; a 6th collects the times): mean, median of runs "
                   f"{statistics.median(mesh) * 1e3:.3f} ms (runs {fmt(mesh, 'ms', 1e3)}; "
@@ -443,6 +455,7 @@ def main() -> None:
             print(f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
                   f"first bids, n = {len(rounds0)}): median "
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
+            print(f"    {load_b.describe()} over the round trips and the message pattern (the rounds are (a)'s)")
 
         # (c) largest team
         via = ("--mode", "client") if args.client else ()
@@ -454,6 +467,7 @@ def main() -> None:
               f"just after the swarm, its episodes pooled):")
         for n in teams:
             e = team_episodes(n, args.quick)
+            load = HostLoad()
             before = inprocess_walls(model, n, e, seed)[0]
             t0 = time.monotonic()
             try:
@@ -463,6 +477,7 @@ def main() -> None:
                 print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
                 continue
             after, ip_digests = inprocess_walls(model, n, e, seed)
+            load.stop()
             ip = statistics.median(before + after)
             resent = sum((st or {}).get("resent", 0) for st in s["defender_stats"].values())
             peaks = sorted(rss.peak_kb.values())
@@ -476,7 +491,7 @@ def main() -> None:
                   f"after; ratio {ep / ip:.1f}x); join {s['join_s']:.2f} s "
                   f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
-                  f"max {max(mb):.0f} MB ({len(mb)} processes sampled)")
+                  f"max {max(mb):.0f} MB ({len(mb)} processes sampled); {load.describe()}")
 
 
 if __name__ == "__main__":

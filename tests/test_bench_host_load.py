@@ -1,0 +1,51 @@
+"""benchmarks/host_load.py: the host's steal and busy shares from two /proc/stat readings."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.host_load import HostLoad, parse_cpu_line  # noqa: E402
+
+# the aggregate line of /proc/stat: user nice system idle iowait irq softirq steal guest guest_nice
+BEFORE = "cpu  1000 10 200 5000 50 5 15 100 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n"
+AFTER = "cpu  1600 10 300 5300 70 5 15 300 40 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n"
+
+
+def test_parse_cpu_line_sums_the_states():
+    t = parse_cpu_line(BEFORE.splitlines()[0])
+    assert (t.busy, t.idle, t.steal) == (1000 + 10 + 200 + 5 + 15, 5000 + 50, 100)
+    assert t.total == 1230 + 5050 + 100
+
+
+@pytest.mark.parametrize("line", ["cpu0 1 2 3 4 5 6 7 8", "cpu 1 2 3", "intr 5 6", ""])
+def test_parse_cpu_line_refuses_other_lines(line):
+    with pytest.raises(ValueError):
+        parse_cpu_line(line)
+
+
+def test_shares_of_the_interval(tmp_path):
+    stat = tmp_path / "stat"
+    stat.write_text(BEFORE)
+    load = HostLoad(str(stat))
+    assert load.steal is None  # not stopped yet
+    stat.write_text(AFTER)
+    load.stop()
+    # busy +700 (user 600, system 100; guest time is inside user), idle +320, steal +200: 1220 ticks
+    assert load.steal == pytest.approx(200 / 1220)
+    assert load.busy == pytest.approx(700 / 1220)
+    assert load.describe() == "host: steal 16.4 %, busy 57.4 % of the CPUs' time"
+
+
+def test_without_proc_stat(tmp_path):
+    with HostLoad(str(tmp_path / "missing")) as load:
+        pass
+    assert load.steal is None and load.busy is None
+    assert "not available" in load.describe()
+
+
+def test_this_host_reads_or_says_it_cannot():
+    load = HostLoad().stop()
+    assert load.steal is None or 0.0 <= load.steal <= 1.0
