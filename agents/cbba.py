@@ -137,6 +137,34 @@ def _pick(bids) -> int:
     return next(k for k, b in enumerate(bids) if b >= best - BID_EPS)
 
 
+def _pick_by_value(by_value, taken, agent, path_pos, table, score, floor, warp, y, z):
+    """The pick of one step of the bundle phase for a ``path_independent`` score: the same
+    as scoring every candidate and taking ``_pick`` of the qualifying ones, without
+    scoring those that cannot win. ``by_value``: (value, row) best first; a feasible
+    candidate's raw score is its value, so whether its bid beats the known winner is
+    known before its insertion is tried. The best qualifying value is the first found;
+    then only values within ``BID_EPS`` of it can tie, and the lowest row (task id) among
+    the qualifying ones of that band wins. Returns (bid, row, insertion index) or None."""
+    i = agent.agent_id
+    band, picked = -math.inf, None
+    for value, pos in by_value:
+        if value < band:
+            break
+        if pos in taken:
+            continue
+        bid = min(value, floor) if warp else value
+        if z[pos] != NO_WINNER and not _beats1(bid, i, y[pos], z[pos]):
+            continue
+        raw, ins = score.best_insertion(agent, path_pos, table, pos)
+        if raw == -math.inf:
+            continue  # no feasible insertion into this path
+        if picked is None:
+            band, picked = raw - BID_EPS, (bid, pos, ins)
+        elif pos < picked[1]:
+            picked = (bid, pos, ins)
+    return picked
+
+
 def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: Score) -> AgentState:
     """CBBA phase 1: greedily grow the bundle (see module docstring).
 
@@ -145,6 +173,12 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
     and beats the known winning bid. The highest raw marginal score among qualifying
     tasks is added (ties: lower task id); with ``score.warp_bids`` the stored bid is
     min(raw, smallest bid in the bundle).
+
+    A ``path_independent`` score (``PriorityScore``) makes the same picks with less work:
+    its candidates are sorted by value once per call, and each step tries them best first,
+    the insertion only of one whose bid beats the known winner, up to the first feasible
+    one and the ties within ``BID_EPS`` of it (``_pick_by_value``). A team of 20 in-process
+    tried 29,510 insertions instead of 124,934 (two episodes of seed 11, profiled).
     """
     if state.agent_id != agent.agent_id:
         raise ValueError(f"state of agent {state.agent_id} used with agent {agent.agent_id}")
@@ -165,20 +199,29 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
     taken = set(path_pos)
     floor = min(y[p] for p in path_pos) if path_pos else math.inf
     warp = score.warp_bids
+    # a path-independent score: candidates by value, best first (then by row, i.e. task id)
+    by_value = (sorted(((v, pos) for pos in allowed_pos if math.isfinite(v := score.value(agent, table, pos))),
+                       key=lambda vp: (-vp[0], vp[1])) if score.path_independent else None)
     while len(bundle) < limit:
-        qualifying = []  # (raw, bid, row, insertion index), by task id
-        for pos in allowed_pos:
-            if pos in taken:
-                continue
-            raw, ins = score.best_insertion(agent, path_pos, table, pos)
-            if not math.isfinite(raw):
-                continue
-            bid = min(raw, floor) if warp else raw
-            if z[pos] == NO_WINNER or _beats1(bid, i, y[pos], z[pos]):
-                qualifying.append((raw, bid, pos, ins))
-        if not qualifying:
-            break
-        _, bid, pos, ins = qualifying[_pick([q[0] for q in qualifying])]
+        if by_value is None:
+            qualifying = []  # (raw, bid, row, insertion index), by task id
+            for pos in allowed_pos:
+                if pos in taken:
+                    continue
+                raw, ins = score.best_insertion(agent, path_pos, table, pos)
+                if not math.isfinite(raw):
+                    continue
+                bid = min(raw, floor) if warp else raw
+                if z[pos] == NO_WINNER or _beats1(bid, i, y[pos], z[pos]):
+                    qualifying.append((raw, bid, pos, ins))
+            if not qualifying:
+                break
+            _, bid, pos, ins = qualifying[_pick([q[0] for q in qualifying])]
+        else:
+            picked = _pick_by_value(by_value, taken, agent, path_pos, table, score, floor, warp, y, z)
+            if picked is None:
+                break
+            bid, pos, ins = picked
         tid = table.key[pos]
         bundle.append(tid)
         path.insert(ins, tid)

@@ -223,6 +223,16 @@ class Score(ABC):
     """
 
     warp_bids: bool = False
+    #: True when a candidate's score is the same wherever it is inserted feasibly (only
+    #: feasibility depends on the path): then ``value`` gives it, and ``best_insertion``
+    #: returns exactly ``value`` or ``NO_BID``. The bundle phase then tries candidates from
+    #: the best value down and stops at the first that qualifies (``agents.cbba.bundle_phase``).
+    path_independent: ClassVar[bool] = False
+
+    def value(self, agent: AgentSpec, table: TaskTable, cand: int) -> float:
+        """The score of candidate row ``cand`` wherever it is feasibly inserted (only for a
+        ``path_independent`` score)."""
+        raise NotImplementedError(f"{type(self).__name__} is not path independent")
 
     @abstractmethod
     def best_insertion(self, agent: AgentSpec, path_pos: Sequence[int], table: TaskTable,
@@ -258,6 +268,7 @@ class PriorityScore(Score):
     urgency: float = 0.0
     reward: float = 2.0 * math.pi
     warp_bids: ClassVar[bool] = False
+    path_independent: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         if self.n_segments < 1:
@@ -273,17 +284,18 @@ class PriorityScore(Score):
                 if not (math.isfinite(v) and v >= 0):
                     raise ValueError(f"confidence[{agent_id}][{task_id}]={v!r} must be finite and >= 0")
 
-    def best_insertion(self, agent, path_pos, table, cand):
-        ok, idx, _ = insertion(agent, path_pos, table, cand, self.n_segments)
-        if not ok:
-            return NO_BID, idx
+    def value(self, agent, table, cand):
         tid, seg, t = table.rows[cand]
         value = self.reward - agent.first_leg1(seg, self.n_segments)
         if self.urgency:
             value = value - self.urgency * t
         if self.bonus:
             value = value + self.bonus * self.confidence.get(agent.agent_id, {}).get(tid, 0.0)
-        return value, idx
+        return value
+
+    def best_insertion(self, agent, path_pos, table, cand):
+        ok, idx, _ = insertion(agent, path_pos, table, cand, self.n_segments)
+        return (self.value(agent, table, cand) if ok else NO_BID), idx
 
 
 @dataclass(frozen=True)

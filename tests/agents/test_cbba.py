@@ -2,6 +2,8 @@
 
 import math
 import random
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -330,6 +332,62 @@ def test_bundle_phase_respects_known_winner_and_limit():
     st3 = initial_state(0, table.key, [0, 2])
     st3 = type(st3)(0, st3.task_ids, st3.agent_ids, np.array([2 * math.pi - W, 0.0, 0.0]), np.array([2, -1, -1]), st3.s, (), ())
     assert bundle_phase(st3, agent0, table, DMG).bundle == (1,)  # tie, 0 < 2 wins
+
+
+@dataclass(frozen=True)
+class _EveryCandidate(PriorityScore):
+    """The same score, bundled the generic way: every candidate scored at every step."""
+
+    path_independent: ClassVar[bool] = False
+
+
+def test_bundle_phase_by_value_equals_scoring_every_candidate():
+    """A path-independent score's bundle phase tries candidates best value first and stops
+    at the first that qualifies (``agents.cbba._pick_by_value``); it must pick exactly what
+    scoring every candidate and ``_pick`` does. 1,500 random instances: ties made on
+    purpose (no bonus, no urgency: mirror segments score alike; others' bids equal to ours
+    or within BID_EPS), others holding tasks, bundle limits, and a second call continuing a
+    bundle; the outputs compared bit for bit."""
+    rng = np.random.default_rng(20261221)
+    continued = tied = 0
+    for case in range(1500):
+        n = int(rng.choice([12, 36, 40]))
+        nt = int(rng.integers(1, 16))
+        segs = rng.integers(n, size=nt)
+        times = rng.choice([1.0, 2.0, 3.5], size=nt) if case % 4 == 0 else rng.uniform(0.0, 6.0, nt)
+        tasks = [Task(10 + 2 * j, int(segs[j]), float(times[j])) for j in range(nt)]
+        table = TaskTable.from_tasks(tasks)
+        me, other = (3, 1) if case % 2 else (1, 3)
+        allowed = tuple(t.task_id for t in tasks if rng.random() < 0.8)
+        limit = None if case % 3 else int(rng.integers(1, 4))
+        angle = float(rng.uniform(0, 2 * math.pi)) if case % 5 == 1 else None
+        agent = AgentSpec(me, int(rng.integers(n)), float(rng.uniform(0.2, 2.0)), allowed, limit, start_angle=angle)
+        if case % 3 == 0:
+            score = PriorityScore(n_segments=n)
+        else:
+            conf = {me: {t.task_id: float(rng.choice([0.0, 0.5, rng.uniform(0, 1)])) for t in tasks}}
+            score = PriorityScore(conf, n, float(rng.uniform(0, 2)), float(rng.choice([0.0, rng.uniform(0, 0.5)])))
+        generic = _EveryCandidate(score.confidence, n, score.bonus, score.urgency)
+        st = initial_state(me, table.key, sorted((me, other)))
+        y, z = st.y.copy(), st.z.copy()
+        for p in range(nt):  # the other agent holds some tasks, at bids near ours (ties on purpose)
+            if rng.random() < 0.4:
+                v = score.value(agent, table, p)
+                y[p] = v + float(rng.choice([0.0, BID_EPS / 2, -BID_EPS / 2, 0.3, -0.3]))
+                z[p] = other
+                tied += y[p] == v
+        st = type(st)(me, st.task_ids, st.agent_ids, y, z, st.s, (), ())
+        fast, slow = bundle_phase(st, agent, table, score), bundle_phase(st, agent, table, generic)
+        assert (fast.bundle, fast.path) == (slow.bundle, slow.path), case
+        np.testing.assert_array_equal(fast.y, slow.y)
+        np.testing.assert_array_equal(fast.z, slow.z)
+        if limit is not None and fast.bundle:  # continue the bundle under a larger limit
+            agent2 = AgentSpec(me, agent.start_segment, agent.speed, allowed, limit + 2, start_angle=angle)
+            fast2, slow2 = bundle_phase(fast, agent2, table, score), bundle_phase(slow, agent2, table, generic)
+            assert (fast2.bundle, fast2.path) == (slow2.bundle, slow2.path), case
+            np.testing.assert_array_equal(fast2.y, slow2.y)
+            continued += len(fast2.bundle) > len(fast.bundle)
+    assert continued > 50 and tied > 100
 
 
 # --------------------------------------------------------------------------- drivers
