@@ -53,19 +53,21 @@ import threading
 import time
 from pathlib import Path
 
+# this checkout's code, also when another one is the installed (editable) one, and
+# ``benchmarks`` importable when run as a script
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agents.defender_core import DefenderSettings
-from agents.mlc_sefron import MLCSefron
-from experiments import swarm
-from experiments.inprocess import run_episode
-from experiments.artifacts import default_model_path
-from experiments.commands import _flags
-from experiments.commands import swarm as swarm_command
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig
+from agents.defender_core import DefenderSettings  # noqa: E402
+from agents.mlc_sefron import MLCSefron  # noqa: E402
+from experiments import swarm  # noqa: E402
+from experiments.inprocess import run_episode  # noqa: E402
+from experiments.artifacts import default_model_path  # noqa: E402
+from experiments.commands import _flags  # noqa: E402
+from experiments.commands import swarm as swarm_command  # noqa: E402
+from worldsim.params import WorldParams  # noqa: E402
+from worldsim.scenario import episode_scenario  # noqa: E402
+from worldsim.world_core import EpisodeConfig  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script: benchmarks/ is not a package
 from benchmarks.host_load import HostLoad  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
