@@ -2,9 +2,12 @@
 
 On a virtual machine ``/proc/stat`` counts, per CPU, the time spent in each state in
 clock ticks; ``steal`` is the time this VM's virtual CPUs were ready to run but the
-hypervisor ran someone else. The swarm's figures move with it more than the in-process
-run's (six processes on two cores refill their caches at every message; README, known
-gaps), so every ratio the benchmarks print comes with the steal share of its interval.
+hypervisor ran someone else. A busy host slows the swarm more than the in-process run
+(six processes on two cores refill their caches at every message: README, known gaps,
+and ``benchmarks/bench_cold.py``), so the benchmarks print the steal share of each
+interval beside its ratio. It shows one kind of contention only: what neighbours do to
+the shared caches and memory does not appear in it, so read it with the in-process times
+the benchmarks print too (the same in-process episodes are a fixed workload).
 
     load = HostLoad()  # or: with HostLoad() as load:
     ...
