@@ -29,7 +29,8 @@ Prints medians of several runs (these machines are noisy):
 
 Each of (a), (b) and every team of (c) ends with the host's steal and busy shares of its
 interval (``benchmarks/host_load.py``): on a VM whose host is busy the swarm's ratios grow
-(README, known gaps), so read a ratio with the steal beside it.
+(README, known gaps). Steal is the hypervisor's share only (a neighbour's cache and memory
+traffic does not show in it), so read a ratio with the steal and the in-process times.
 
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
