@@ -46,6 +46,12 @@ def test_without_proc_stat(tmp_path):
     assert "not available" in load.describe()
 
 
-def test_this_host_reads_or_says_it_cannot():
-    load = HostLoad().stop()
-    assert load.steal is None or 0.0 <= load.steal <= 1.0
+@pytest.mark.skipif(not Path("/proc/stat").is_file(), reason="no /proc/stat (not Linux)")
+def test_this_hosts_proc_stat_parses_into_shares():
+    load = HostLoad()
+    sum(i * i for i in range(200_000))  # let some clock ticks pass
+    load.stop()
+    assert load.start is not None and load.end is not None  # the real first line parses
+    assert load.end.total >= load.start.total
+    if load.steal is not None:  # None only if no tick passed
+        assert 0.0 <= load.steal <= 1.0 and 0.0 <= load.busy <= 1.0 and load.steal + load.busy <= 1.0 + 1e-12
