@@ -5,7 +5,11 @@ Prints medians of several runs (these machines are noisy):
 (a) wall s per episode of a 5-defender lock-step swarm (``experiments.swarm.launch``; from
     the world's ``EpisodeStart`` to its last tick, so process start-up and join are
     excluded and reported separately) against the same episodes in-process
-    (``experiments.inprocess.run_episode``). Target: ratio <= 3. The same swarm with
+    (``experiments.inprocess.run_episode``). Target: ratio <= 3, read on the median of the
+    paired ratios: each launch against the in-process episodes run right after it (this
+    machine's speed drifts within minutes, up to 2x in a session: a ratio of neighbours in
+    time carries less of it than one of medians gathered minutes apart, which is printed
+    too, over every in-process run). The same swarm with
     ``--no-authenticate`` (launches interleaved) gives the cost of sealing and opening
     every message (``protocol.auth``). Target: at most 10 % of the episode wall time.
 (b) one CBBA round over Zenoh (``round_walls``: from the end of round r - 1, when the last
@@ -15,7 +19,9 @@ Prints medians of several runs (these machines are noisy):
     pub/sub round trip between two processes on loopback with ``ZenohBus`` (peer mode, the
     swarm's settings): the mean round to the mean round trip and the median to the median
     (the mean is immune to the bursts of pipelined rounds, the median to the host's
-    occasional stall of 20-100 ms). Target: ratio <= 5. The same message pattern without
+    occasional stall of 20-100 ms). Target: ratio <= 5, read as in (a) on the median of
+    the paired ratios: each launch's rounds against a round trip measured right after it
+    (the pooled ratios are printed too). The same message pattern without
     any computation is shown for scale.
 (c) the largest team that completes lock-step episodes on this machine: N = 10, 20, 30,
     36, 40, 50, 70, 100 (``--teams``); a team larger than the paper's 36 segments gets the
@@ -394,6 +400,7 @@ def main() -> None:
         if not args.teams_only:
             # (a) episodes, swarm vs in-process
             sw_med, startups, rounds, rounds0, ok, plain_med = [], [], [], [], True, []
+            ip_med, ip_next, rtt_runs, round_pairs = [], [], [], []
             load_a = HostLoad()
             ref_digests = inprocess_walls(model, 5, episodes, seed)[1]
             for k in range(repeats):  # sealed and unsealed launches back to back, their order alternating
@@ -409,16 +416,26 @@ def main() -> None:
                 later, first = round_walls(Path(s["out"]))
                 rounds += later
                 rounds0 += first
-                ip_digests = inprocess_walls(model, 5, episodes, seed)[1]
+                # the launch's neighbours in time: the same episodes in-process, and (b)'s bare round trip
+                ip_walls, ip_digests = inprocess_walls(model, 5, episodes, seed)
                 ok &= s["record_digests"] == ip_digests
-            ip_med = []
+                ip_next.append(statistics.median(ip_walls))
+                rtt_runs.append(bare_rtt(300 if args.quick else 1000))
+                if later:
+                    round_pairs.append((statistics.fmean(later) / statistics.fmean(rtt_runs[-1]),
+                                        statistics.median(later) / statistics.median(rtt_runs[-1])))
             for _ in range(repeats):
                 ip_med.append(statistics.median(inprocess_walls(model, 5, episodes, seed)[0]))
             load_a.stop()
+            ip_med += ip_next
             a_sw, a_ip = statistics.median(sw_med), statistics.median(ip_med)
+            a_pairs = [a / b for a, b in zip(sw_med, ip_next)]
             print(f"(a) 5 defenders, lock-step, per episode: swarm median {a_sw:.3f} s (launch medians "
-                  f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio {a_sw / a_ip:.2f}x "
-                  f"(target <= 3x); record digests equal: {ok}")
+                  f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio of the medians "
+                  f"{a_sw / a_ip:.2f}x; record digests equal: {ok}")
+            print(f"    each launch against the in-process episodes run right after it: "
+                  f"{', '.join(f'{x:.2f}x' for x in a_pairs)}; median {statistics.median(a_pairs):.2f}x "
+                  f"(target <= 3x)")
             a_plain = statistics.median(plain_med)
             pairs = [a / b for a, b in zip(sw_med, plain_med)]
             print(f"    authentication: unauthenticated swarm median {a_plain:.3f} s ({fmt(plain_med)}); sealed "
@@ -430,7 +447,6 @@ def main() -> None:
 
             # (b) one CBBA round vs a bare round trip
             load_b = HostLoad()
-            rtt_runs = [bare_rtt(300 if args.quick else 1000) for _ in range(repeats)]
             rtt = statistics.median([statistics.median(r) for r in rtt_runs])
             allr = sorted(x for r in rtt_runs for x in r)
             rtt_mean = statistics.fmean(allr)
@@ -447,7 +463,13 @@ def main() -> None:
                   f"rounds >= 1, n = {len(rounds)}): "
                   f"mean {rnd * 1e3:.3f} ms, median {rnd_med * 1e3:.3f} ms, p90 "
                   f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms, max {max(rounds) * 1e3:.1f} ms; "
-                  f"to the round trip: means {rnd / rtt_mean:.2f}x, medians {rnd_med / rtt:.2f}x (target <= 5x)")
+                  f"to the round trip: means {rnd / rtt_mean:.2f}x, medians {rnd_med / rtt:.2f}x")
+            if round_pairs:
+                print(f"    each launch's rounds against the round trip measured right after it: means "
+                      f"{', '.join(f'{m:.2f}x' for m, _ in round_pairs)}, median "
+                      f"{statistics.median(m for m, _ in round_pairs):.2f}x; medians "
+                      f"{', '.join(f'{m:.2f}x' for _, m in round_pairs)}, median "
+                      f"{statistics.median(m for _, m in round_pairs):.2f}x (target <= 5x)")
             mesh = [statistics.fmean(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
             load_b.stop()
             print(f"    the round's message pattern without computation (5 processes pace rounds: each "
@@ -458,7 +480,7 @@ def main() -> None:
             print(f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
                   f"first bids, n = {len(rounds0)}): median "
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
-            print(f"    {load_b.describe()} over the round trips and the message pattern (the rounds are (a)'s)")
+            print(f"    {load_b.describe()} over the message pattern (the rounds and the round trips are (a)'s)")
 
         # (c) largest team
         via = ("--mode", "client") if args.client else ()
