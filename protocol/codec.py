@@ -46,7 +46,7 @@ def encode(msg: Message) -> bytes:
     if kind not in MESSAGE_TYPES or MESSAGE_TYPES[kind] is not type(msg):
         raise TypeError(f"not a protocol message: {type(msg).__name__}")
     return msgpack.packb(
-        {"v": PROTOCOL_VERSION, "k": kind, "b": schema.to_wire(msg)}, use_bin_type=True
+        {"v": PROTOCOL_VERSION, "k": kind, "b": schema.wire_map(msg)}, use_bin_type=True
     )
 
 

@@ -27,7 +27,9 @@ line and a node each catch one base type (``protocol.errors.DpdpError``).
 ``from_wire`` builds instances without calling ``__init__`` / ``__post_init__`` (the
 values are already canonical) and then runs ``_check``: a schema class's ``__post_init__``
 must therefore only normalize and validate, never compute extra state (use
-``functools.cached_property`` for derived values).
+``functools.cached_property`` for derived values). A top-level map goes through a decoder
+generated once per class (``_fast_wire``: the common case inline, anything else checked
+field by field), and ``codec.encode`` packs a map generated the same way (``wire_map``).
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ import numpy as np
 
 from .errors import ConfigError, DpdpError, MalformedMessage
 
-__all__ = ["Bounds", "MaxLen", "Packed", "Increasing", "validate", "from_wire", "from_doc", "to_wire", "normalize"]
+__all__ = ["Bounds", "MaxLen", "Packed", "Increasing", "validate", "from_wire", "from_doc", "to_wire", "wire_map",
+           "normalize"]
 
 _INT_MIN = -(2**63)
 _INT_MAX = 2**64 - 1
@@ -472,8 +475,82 @@ def validate(obj: Any, error: type[DpdpError] | None = None) -> None:
         raise error(str(exc)) from None
 
 
+def _scalar_test(tp: Any) -> str | None:
+    """Python source of a test that value ``v`` passes ``tp``'s wire checker unchanged (an
+    int, bool, str or ``Literal`` field), or None for any other annotation. The test passes
+    exactly the values the checker returns unchanged (``_compile``, mode ``"wire"``)."""
+    bounds = maxlen = None
+    if typing.get_origin(tp) is Annotated:
+        tp, *extras = typing.get_args(tp)
+        if any(isinstance(e, (Packed, Increasing)) for e in extras):
+            return None
+        bounds = next((e for e in extras if isinstance(e, Bounds)), None)
+        maxlen = next((e for e in extras if isinstance(e, MaxLen)), None)
+    if tp is bool:
+        return "type(v) is bool"
+    if tp is int:
+        lo, hi = _int_range(bounds)
+        return f"type(v) is int and {int(lo)} <= v <= {int(hi)}"
+    if tp is str:
+        lim = maxlen or MaxLen(_DEFAULT_MAX_STR)
+        return f"type(v) is str and {lim.min} <= len(v) <= {lim.max}"
+    if typing.get_origin(tp) is Literal and all(type(c) is str for c in typing.get_args(tp)):
+        return f"type(v) is str and v in {frozenset(typing.get_args(tp))!r}"
+    return None
+
+
+_FAST_WIRE: dict[type, Any] = {}
+
+
+def _fast_wire(cls: type):
+    """``fast(body)``: ``cls`` built from a top-level wire map, or None. Generated once per
+    class: one function whose field checks are inline for ints, bools and strings (the
+    other fields call their compiled checker, ``_field_fns``), so a message touches one code
+    object instead of one closure per field. It accepts exactly what ``from_wire`` accepts
+    and builds the same instance; it returns None (``from_wire`` then checks field by
+    field and names what is wrong) for a body that is not a map of exactly the fields, or
+    whose int / bool / string field fails its test. A compiled checker that raises names
+    the field as ``from_wire`` would: every field before it has passed."""
+    fast = _FAST_WIRE.get(cls)
+    if fast is None:
+        fns = _field_fns(cls, "wire")
+        names = [name for name, _ in fns]
+        lines = ["def fast(body):", "    if type(body) is not dict or body.keys() != KEYS:", "        return None"]
+        for i, (name, tp) in enumerate(_hints(cls).items()):
+            test = _scalar_test(tp)
+            lines.append(f"    v = body[{name!r}]")
+            if test is None:
+                lines.append(f"    v{i} = F[{i}](v, {name!r})")
+            else:
+                lines += [f"    if not ({test}):", "        return None", f"    v{i} = v"]
+        lines.append("    obj = NEW(CLS)")
+        if hasattr(cls, "__slots__"):  # no __dict__: one object.__setattr__ per field
+            lines += [f"    SET(obj, {n!r}, v{i})" for i, n in enumerate(names)]
+        else:  # a frozen dataclass's __dict__ takes the canonical values at once
+            lines.append("    obj.__dict__.update({" + ", ".join(f"{n!r}: v{i}" for i, n in enumerate(names)) + "})")
+        if getattr(cls, "_check", None) is not None:
+            lines.append("    obj._check()")
+        lines.append("    return obj")
+        scope = {"KEYS": dict.fromkeys(names).keys(), "F": [fn for _, fn in fns], "NEW": object.__new__,
+                 "SET": object.__setattr__, "CLS": cls}
+        exec(compile("\n".join(lines), f"<schema wire decoder of {cls.__name__}>", "exec"), scope)  # noqa: S102 - our own source
+        fast = _FAST_WIRE[cls] = scope["fast"]
+    return fast
+
+
 def from_wire(cls: type, body: Any, path: str = "") -> Any:
-    """Build ``cls`` from a decoded msgpack map: exact field names, wire-typed values."""
+    """Build ``cls`` from a decoded msgpack map: exact field names, wire-typed values. A
+    top-level map goes through the class's generated decoder first (``_fast_wire``)."""
+    if not path:
+        obj = _fast_wire(cls)(body)
+        if obj is not None:
+            return obj
+    return _from_wire_fields(cls, body, path)
+
+
+def _from_wire_fields(cls: type, body: Any, path: str) -> Any:
+    """``from_wire`` field by field: the reference the generated decoder must agree with,
+    and the path that names what is wrong."""
     if not isinstance(body, dict):
         _fail(path, f"expected a map, got {_got(body)}")
     hints = _hints(cls)
@@ -566,6 +643,44 @@ def _packer(code: str):
     def pack(values: tuple) -> bytes:
         return struct.pack(f"<{len(values)}{code}", *values)
     return pack
+
+
+def _ready(tp: Any) -> bool:
+    """Values of annotation ``tp`` are msgpack-ready as they are: no dataclass and no
+    ``Packed`` list anywhere inside (tuples pack as arrays, like lists)."""
+    if typing.get_origin(tp) is Annotated:
+        tp, *extras = typing.get_args(tp)
+        if any(isinstance(e, Packed) for e in extras):
+            return False
+    if tp in (bool, int, float, str, type(None)) or typing.get_origin(tp) is Literal:
+        return True
+    if typing.get_origin(tp) in (tuple, Union, types.UnionType):
+        return all(a is Ellipsis or _ready(a) for a in typing.get_args(tp))
+    return False
+
+
+_WIRE_MAPS: dict[type, Any] = {}
+
+
+def wire_map(msg: Any) -> dict:
+    """The map ``codec.encode`` packs for the schema dataclass ``msg``: what ``to_wire``
+    gives, with tuples of plain values left as tuples (msgpack packs a tuple as it packs a
+    list: the same bytes). Generated once per class (one function: the fields read in
+    order, each ``Packed`` one through its packer, a nested dataclass through ``to_wire``)."""
+    cls = type(msg)
+    fn = _WIRE_MAPS.get(cls)
+    if fn is None:
+        hints, plan = _hints(cls), _wire_plan(cls)
+        items = []
+        for i, (name, packer) in enumerate(plan):
+            read = f"obj.{name}"
+            items.append(f"{name!r}: {read}" if packer is None and _ready(hints[name]) else
+                         f"{name!r}: P[{i}]({read})" if packer is not None else f"{name!r}: W({read})")
+        scope = {"P": [packer for _, packer in plan], "W": to_wire}
+        exec(compile(f"def fn(obj):\n    return {{{', '.join(items)}}}", f"<schema wire map of {cls.__name__}>", "exec"),
+             scope)  # noqa: S102 - our own source
+        fn = _WIRE_MAPS[cls] = scope["fn"]
+    return fn(msg)
 
 
 def to_wire(value: Any) -> Any:

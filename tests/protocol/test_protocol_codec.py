@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from protocol_samples import SAMPLES
 
-from protocol import codec
+from protocol import codec, schema
 from protocol.channel import ChannelParams
 from protocol.codec import PROTOCOL_VERSION, decode, encode
 from protocol.errors import MalformedMessage, ProtocolError, UnknownKind, VersionMismatch
@@ -467,6 +467,48 @@ def test_fuzz_structural_mutations():
         outcomes[_check_decode(data)] += 1
     assert outcomes["rejected"] > 2000
     assert sum(outcomes.values()) > 3500
+
+
+def _outcome(fn, *args):
+    try:
+        return "ok", fn(*args)
+    except MalformedMessage as exc:
+        return "error", str(exc)
+
+
+def test_the_generated_decoder_agrees_with_the_field_by_field_path():
+    """``from_wire`` tries the class's generated decoder first (``schema._fast_wire``): on
+    every sample and 6,000 structural mutations of their bodies it builds the same message,
+    or raises the same error, as the field-by-field path, and it takes the common case
+    itself (every sample)."""
+    rng = random.Random(5)
+    for kind, msg in SAMPLES.items():
+        body = msgpack.unpackb(encode(msg), raw=False)["b"]
+        assert schema._fast_wire(type(msg))(body) == msg
+    outcomes = {"ok": 0, "error": 0}
+    kinds = sorted(SAMPLES)
+    for _ in range(6000):
+        kind = rng.choice(kinds)
+        cls = MESSAGE_TYPES[kind]
+        raw = msgpack.unpackb(encode(SAMPLES[kind]), raw=False)["b"]
+        body = _mutate_structure(rng, msgpack.unpackb(msgpack.packb(raw), raw=False))
+        try:  # what msgpack yields for these bytes, as decode sees it
+            body = msgpack.unpackb(msgpack.packb(body, use_bin_type=True), raw=False, strict_map_key=False)
+        except (TypeError, ValueError, OverflowError):
+            continue
+        fast, slow = _outcome(schema.from_wire, cls, body), _outcome(schema._from_wire_fields, cls, body, "")
+        assert fast == slow, (kind, body)
+        outcomes[fast[0]] += 1
+    assert outcomes["ok"] > 300 and outcomes["error"] > 3000
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_the_wire_map_packs_like_to_wire(kind):
+    """``codec.encode`` packs ``schema.wire_map`` (generated per class, tuples left as
+    tuples): the same bytes as the plain form of ``to_wire``."""
+    msg = SAMPLES[kind]
+    assert msgpack.packb(schema.wire_map(msg), use_bin_type=True) == msgpack.packb(schema.to_wire(msg),
+                                                                                    use_bin_type=True)
 
 
 def test_nan_never_decodes_anywhere():
