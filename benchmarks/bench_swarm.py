@@ -28,7 +28,8 @@ Prints medians of several runs (these machines are noisy):
     smallest circle that holds it, ``--segments N``, each defender in its own segment); wall
     s per episode against the same episodes in-process (run just before and just after
     the swarm, pooled, so the machine's drift weighs on both sides; teams up to
-    ``SMALL_TEAM`` play 3 episodes, 5 without ``--quick``), join time (launch until every
+    ``SMALL_TEAM`` play 3 episodes, 5 without ``--quick``, in 3 launches, each also set
+    against the in-process run right after it: ``team_launches``), join time (launch until every
     defender joined) in total and per defender, peak RSS per process. Every setting is ``dpdp swarm``'s default (timeouts and
     link lease grow with the team; teams over ``experiments.swarm.MESH_MAX_DEFENDERS`` run
     in client mode through a router the launcher starts); ``--client`` runs every team so.
@@ -138,6 +139,14 @@ class RssSampler:
 #: Teams up to this size play more episodes in (c): they are cheap, and one episode of a
 #: small team against one in-process episode swung by 2x between runs on 2 cores.
 SMALL_TEAM = 20
+
+
+def team_launches(n: int) -> int:
+    """Swarm launches of a team of n in (c): a small team's launch is short, and one launch
+    against its neighbours in time can carry a swing of the machine (a team of 10 once
+    met an in-process run of 0.164 s just before it and of 0.281 s just after), so small
+    teams play three, each set against the in-process run right after it."""
+    return 3 if n <= SMALL_TEAM else 1
 
 
 def team_episodes(n: int, quick: bool) -> int:
@@ -489,31 +498,45 @@ def main() -> None:
         print(f"(c) team size on this machine (lock-step, {how}, every setting dpdp swarm's default, "
               f"{team_episodes(SMALL_TEAM, args.quick)} episodes each up to {SMALL_TEAM} defenders, "
               f"{team_episodes(SMALL_TEAM + 1, args.quick)} above; the in-process reference run just before and "
-              f"just after the swarm, its episodes pooled):")
+              f"just after the swarm, its episodes pooled; teams up to {SMALL_TEAM} in {team_launches(SMALL_TEAM)} "
+              f"launches, the first one's figures shown, each launch also against the in-process run right after "
+              f"it):")
         for n in teams:
             e = team_episodes(n, args.quick)
             load = HostLoad()
             before = inprocess_walls(model, n, e, seed)[0]
             t0 = time.monotonic()
+            more = []  # a small team's further launches: (swarm median, in-process median right after)
             try:
                 with RssSampler() as rss:
                     s = launch(model, tmpd / "c", n, e, seed, *via)
+                after, ip_digests = inprocess_walls(model, n, e, seed)
+                for _ in range(team_launches(n) - 1):
+                    extra = launch(model, tmpd / "c", n, e, seed, *via)
+                    walls, digests = inprocess_walls(model, n, e, seed)
+                    more.append((statistics.median(extra["episode_wall_s"]), statistics.median(walls),
+                                 extra["record_digests"] == digests))
             except (swarm.SwarmError, OSError) as exc:
                 print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
                 continue
-            after, ip_digests = inprocess_walls(model, n, e, seed)
             load.stop()
             ip = statistics.median(before + after)
             resent = sum((st or {}).get("resent", 0) for st in s["defender_stats"].values())
             peaks = sorted(rss.peak_kb.values())
             mb = [x / 1024 for x in peaks]
             ep = statistics.median(s["episode_wall_s"])
+            paired = ""
+            if more:
+                ratios = [ep / statistics.median(after)] + [a / b for a, b, _ in more]
+                paired = (f"; {len(ratios)} launches, each against the in-process episodes right after it: "
+                          f"{', '.join(f'{x:.1f}x' for x in ratios)}, median {statistics.median(ratios):.1f}x "
+                          f"(the later launches' digests equal too: {all(ok for _, _, ok in more)})")
             print(f"    N = {n} ({segments_for(n)} segments, {s['topology']}): completed {s['episodes']}/{e} episodes, "
                   f"all defenders exit 0: {all(c == 0 for c in s['defender_exit_codes'].values())}; defenders lost "
                   f"{len(s['team']['losses'])}, resends {resent}; record digests equal the in-process run: "
                   f"{s['record_digests'] == ip_digests}; per episode {ep:.3f} s "
                   f"(in-process {ip:.3f} s: {statistics.median(before):.3f} before, {statistics.median(after):.3f} "
-                  f"after; ratio {ep / ip:.1f}x); join {s['join_s']:.2f} s "
+                  f"after; ratio {ep / ip:.1f}x{paired}); join {s['join_s']:.2f} s "
                   f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
                   f"max {max(mb):.0f} MB ({len(mb)} processes sampled); {load.describe()}")
