@@ -455,6 +455,32 @@ def _packed_checker(code: str, check_seq):
     return check_packed
 
 
+_FAST_PYTHON: dict[type, Any] = {}
+
+
+def _fast_python(cls: type):
+    """``fast(obj)``: ``validate``'s per-field rules for ``cls``, generated once per class. A
+    field whose value passes its inline test (``_scalar_test``) is left as it is; every
+    other one goes through its compiled checker and is set to what it returns, in field
+    order, so the same values are set and the same first error is raised as field by
+    field."""
+    fast = _FAST_PYTHON.get(cls)
+    if fast is None:
+        fns = _field_fns(cls, "python")
+        slots = hasattr(cls, "__slots__")
+        lines = ["def fast(obj):"] + ([] if slots else ["    d = obj.__dict__"])
+        for i, (name, tp) in enumerate(_hints(cls).items()):
+            test = _scalar_test(tp)
+            lines.append(f"    v = GET(obj, {name!r})" if slots else f"    v = d[{name!r}]")
+            convert = f"SET(obj, {name!r}, F[{i}](v, {name!r}))" if slots else f"d[{name!r}] = F[{i}](v, {name!r})"
+            lines += [f"    {convert}"] if test is None else [f"    if not ({test}):", f"        {convert}"]
+        lines.append("    return None")
+        scope = {"F": [fn for _, fn in fns], "GET": getattr, "SET": object.__setattr__}
+        exec(compile("\n".join(lines), f"<schema validator of {cls.__name__}>", "exec"), scope)  # noqa: S102 - our own source
+        fast = _FAST_PYTHON[cls] = scope["fast"]
+    return fast
+
+
 def validate(obj: Any, error: type[DpdpError] | None = None) -> None:
     """Normalize and check every field of a frozen schema dataclass in place.
 
@@ -464,8 +490,7 @@ def validate(obj: Any, error: type[DpdpError] | None = None) -> None:
     that type instead, with the same text.
     """
     try:
-        for name, fn in _field_fns(type(obj), "python"):
-            object.__setattr__(obj, name, fn(getattr(obj, name), name))
+        _fast_python(type(obj))(obj)
         check = getattr(obj, "_check", None)
         if check is not None:
             check()
@@ -476,9 +501,10 @@ def validate(obj: Any, error: type[DpdpError] | None = None) -> None:
 
 
 def _scalar_test(tp: Any) -> str | None:
-    """Python source of a test that value ``v`` passes ``tp``'s wire checker unchanged (an
-    int, bool, str or ``Literal`` field), or None for any other annotation. The test passes
-    exactly the values the checker returns unchanged (``_compile``, mode ``"wire"``)."""
+    """Python source of a test that value ``v`` of an int, bool, str or ``Literal`` field
+    ``tp`` is in its canonical form: a value that passes it is what ``tp``'s checker
+    returns unchanged in every mode (``_compile``); one that fails it is for the checker
+    to convert or refuse. None for any other annotation."""
     bounds = maxlen = None
     if typing.get_origin(tp) is Annotated:
         tp, *extras = typing.get_args(tp)

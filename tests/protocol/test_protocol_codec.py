@@ -502,6 +502,55 @@ def test_the_generated_decoder_agrees_with_the_field_by_field_path():
     assert outcomes["ok"] > 300 and outcomes["error"] > 3000
 
 
+def _python_value(rng: random.Random, value):
+    """``value`` as a caller may pass it: numpy scalars and arrays, lists, or junk."""
+    r = rng.random()
+    if r < 0.15:
+        return _junk(rng)
+    if isinstance(value, bool):
+        return np.bool_(value) if r < 0.5 else value
+    if isinstance(value, int):
+        return rng.choice([np.int64(value), np.int32(value) if abs(value) < 2**31 else value, float(value), value + 1])
+    if isinstance(value, float):
+        return rng.choice([np.float64(value), np.float32(value), int(value), -value, math.nan])
+    if isinstance(value, tuple) and value and r < 0.6:
+        return rng.choice([list(value), np.asarray(value) if not isinstance(value[0], tuple) else list(value),
+                           value[:-1], value + value[-1:]])
+    return value
+
+
+def test_the_generated_validator_agrees_with_the_field_by_field_rules():
+    """``validate`` (every constructor) runs a validator generated per class
+    (``schema._fast_python``): on 6,000 random constructions of every kind, with numpy
+    scalars and arrays, lists and junk in their fields, it sets the same values and raises
+    the same first error as checking every field with its compiled checker in order."""
+    rng = random.Random(9)
+    kinds = sorted(SAMPLES)
+    outcomes = {"ok": 0, "error": 0}
+    for _ in range(6000):
+        msg = SAMPLES[rng.choice(kinds)]
+        cls = type(msg)
+        values = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
+        for name in rng.sample(sorted(values), rng.randint(1, 3)):
+            values[name] = _python_value(rng, values[name])
+        objs = [object.__new__(cls), object.__new__(cls)]
+        for obj in objs:
+            obj.__dict__.update(values)
+
+        def reference(obj):
+            for name, fn in schema._field_fns(cls, "python"):
+                object.__setattr__(obj, name, fn(getattr(obj, name), name))
+            return {k: getattr(obj, k) for k in values}
+
+        def generated(obj):
+            schema._fast_python(cls)(obj)
+            return {k: getattr(obj, k) for k in values}
+        got, want = _outcome(generated, objs[0]), _outcome(reference, objs[1])
+        assert got == want and (got[0] == "error" or all(type(got[1][k]) is type(want[1][k]) for k in values))
+        outcomes[got[0]] += 1
+    assert outcomes["ok"] > 1500 and outcomes["error"] > 1500
+
+
 @pytest.mark.parametrize("kind", sorted(SAMPLES))
 def test_the_wire_map_packs_like_to_wire(kind):
     """``codec.encode`` packs ``schema.wire_map`` (generated per class, tuples left as
