@@ -175,7 +175,7 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
     min(raw, smallest bid in the bundle).
 
     A ``path_independent`` score (``PriorityScore``) makes the same picks with less work:
-    its candidates are sorted by value once per call, and each step tries them best first,
+    its candidates are ranked by value once per auction (``Score.ranked``), and each step tries them best first,
     the insertion only of one whose bid beats the known winner, up to the first feasible
     one and the ties within ``BID_EPS`` of it (``_pick_by_value``). A team of 20 in-process
     tried 29,510 insertions instead of 124,934 (two episodes of seed 11, profiled).
@@ -200,8 +200,7 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
     floor = min(y[p] for p in path_pos) if path_pos else math.inf
     warp = score.warp_bids
     # a path-independent score: candidates by value, best first (then by row, i.e. task id)
-    by_value = (sorted(((v, pos) for pos in allowed_pos if math.isfinite(v := score.value(agent, table, pos))),
-                       key=lambda vp: (-vp[0], vp[1])) if score.path_independent else None)
+    by_value = score.ranked(agent, table) if score.path_independent else None
     while len(bundle) < limit:
         if by_value is None:
             qualifying = []  # (raw, bid, row, insertion index), by task id

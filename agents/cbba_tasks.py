@@ -234,6 +234,26 @@ class Score(ABC):
         ``path_independent`` score)."""
         raise NotImplementedError(f"{type(self).__name__} is not path independent")
 
+    def ranked(self, agent: AgentSpec, table: TaskTable) -> tuple[tuple[float, int], ...]:
+        """(value, row) of every task ``agent`` may bid on whose ``value`` is finite, best
+        value first, then by row (task id): the order in which the bundle phase tries a
+        ``path_independent`` score's candidates. The values depend on neither the path nor
+        the round, so the ranking is computed once per (agent, table) and kept with this
+        score (a decision's score lives as long as its auction), keyed by the identity of the
+        agent and the table."""
+        memo = self.__dict__.setdefault("_ranked", {})
+        key = (id(agent), id(table))
+        hit = memo.get(key)
+        if hit is not None and hit[0] is agent and hit[1] is table:
+            return hit[2]
+        row = table.row
+        ranked = tuple(sorted(((v, pos) for pos in (row[t] for t in agent.allowed)
+                               if math.isfinite(v := self.value(agent, table, pos))), key=lambda vp: (-vp[0], vp[1])))
+        if len(memo) >= 256:  # one decision's agents and tables; keep it bounded anyway
+            memo.clear()
+        memo[key] = (agent, table, ranked)
+        return ranked
+
     @abstractmethod
     def best_insertion(self, agent: AgentSpec, path_pos: Sequence[int], table: TaskTable,
                        cand: int) -> tuple[float, int]:

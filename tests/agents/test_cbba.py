@@ -390,6 +390,24 @@ def test_bundle_phase_by_value_equals_scoring_every_candidate():
     assert continued > 50 and tied > 100
 
 
+def test_a_path_independent_score_ranks_once_per_agent_and_table():
+    """``Score.ranked``: the candidates by value (reward - first leg - urgency * t), best
+    first; kept for the same agent and table (the bundle phase of every round of an
+    auction), computed afresh for another table or agent."""
+    tasks = [Task(1, 1, 1.0), Task(2, 17, 1.0), Task(3, 2, 2.0)]
+    table = TaskTable.from_tasks(tasks)
+    agent = AgentSpec(0, 0, 1.0, (1, 2, 3))
+    score = PriorityScore(n_segments=36, urgency=0.1)
+    first = score.ranked(agent, table)
+    assert [row for _, row in first] == [0, 2, 1]  # tasks 1, 3, 2
+    assert [v for v, _ in first] == pytest.approx([2 * math.pi - W - 0.1, 2 * math.pi - 2 * W - 0.2,
+                                                   2 * math.pi - 17 * W - 0.1])
+    assert score.ranked(agent, table) is first
+    again = TaskTable.from_tasks(tasks)
+    assert score.ranked(agent, again) == first and score.ranked(agent, again) is not first
+    assert score.ranked(AgentSpec(0, 0, 1.0, (2,)), table) == (first[2],)
+
+
 # --------------------------------------------------------------------------- drivers
 
 
