@@ -9,6 +9,8 @@ Two kinds of variants:
   machine, move the figure?".
 - ``--nice A B``: this checkout with the defenders at two niceness values
   (``experiments.swarm.DEFENDER_NICE``).
+- ``--revs A B --in-process``: the same episodes in-process in each revision
+  (``dpdp swarm --in-process``), for a change of the shared core or codec.
 
 Each launch plays ``--episodes`` episodes of ``--defenders`` defenders (default 5; seed 11, the
 shipped partial model); prints
@@ -20,6 +22,7 @@ variant, and the host's steal share during each launch (``benchmarks/host_load.p
 
     python benchmarks/bench_ab.py --revs f5a842a HEAD --pairs 6
     python benchmarks/bench_ab.py --nice 0 10 --pairs 6
+    python benchmarks/bench_ab.py --revs d8dc2a9 HEAD --in-process --pairs 12 --episodes 16
 """
 
 from __future__ import annotations
@@ -65,10 +68,10 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int) -> float:
+def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int, in_process: bool = False) -> float:
     subprocess.run([sys.executable, "-m", "experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
-                    "--defenders", str(defenders),
-                    "--segments", str(max(36, defenders)), "--quiet", "--out", str(out), "--run-id", run_id], cwd=str(tree), check=True,
+                    "--defenders", str(defenders), "--segments", str(max(36, defenders)), "--quiet", "--out", str(out),
+                    "--run-id", run_id, *(["--in-process"] if in_process else [])], cwd=str(tree), check=True,
                    stdout=subprocess.DEVNULL)
     return _median_episode(out / run_id / "summary.json")
 
@@ -93,7 +96,11 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=6, help="launches of each variant (default 6)")
     ap.add_argument("--episodes", type=int, default=3, help="episodes per launch (default 3)")
     ap.add_argument("--defenders", type=int, default=5, help="team size (default 5; over 36 on a circle of as many segments)")
+    ap.add_argument("--in-process", action="store_true",
+                    help="with --revs: the same episodes in-process (``dpdp swarm --in-process``), no processes")
     args = ap.parse_args()
+    if args.in_process and not args.revs:
+        ap.error("--in-process compares two revisions (--revs A B)")
     names = args.revs or [str(x) for x in args.nice]
     walls: dict[str, list[float]] = {n: [] for n in names}
     rounds: dict[str, tuple[list[float], list[float]]] = {n: ([], []) for n in names}
@@ -114,27 +121,35 @@ def main() -> None:
                     run_id = f"ab{k}-{names.index(name)}"
                     cpu0 = _children_cpu_s()
                     with HostLoad() as load:
-                        w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders) if args.revs
-                             else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
+                        w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders, args.in_process)
+                             if args.revs else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
                     if load.steal is not None:
                         steals[name].append(load.steal)
                     cpus[name].append(_children_cpu_s() - cpu0)
                     walls[name].append(w)
-                    later, first, timed[name] = _round_walls(tmp / "runs" / run_id)
-                    rounds[name][0].extend(later)
-                    rounds[name][1].extend(first)
+                    if not args.in_process:
+                        later, first, timed[name] = _round_walls(tmp / "runs" / run_id)
+                        rounds[name][0].extend(later)
+                        rounds[name][1].extend(first)
         finally:
             for tree in trees.values():
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)], check=False)
     what = "revision" if args.revs else "defender nice"
     for name, xs in walls.items():
         later, first = rounds[name]
-        print(f"{what} {name}: median {statistics.median(xs):.3f} s per episode over {len(xs)} launches "
-              f"({', '.join(f'{x:.3f}' for x in xs)}); one CBBA round {1000 * statistics.mean(later):.2f} ms "
-              f"(mean, n = {len(later)}), round 0 {1000 * statistics.mean(first):.2f} ms (n = {len(first)}; "
-              f"timed by the {timed[name]}); CPU of the whole launch (every process: start-up, join, episodes) "
+        print(f"{what} {name}{' in-process' if args.in_process else ''}: median {statistics.median(xs):.3f} s per "
+              f"episode over {len(xs)} launches ({', '.join(f'{x:.3f}' for x in xs)}); "
+              + ("" if args.in_process else
+                 f"one CBBA round {1000 * statistics.mean(later):.2f} ms (mean, n = {len(later)}), round 0 "
+                 f"{1000 * statistics.mean(first):.2f} ms (n = {len(first)}; timed by the {timed[name]}); ")
+              + f"CPU of the whole launch (every process: start-up, join, episodes) "
               f"median {statistics.median(cpus[name]):.2f} s ({', '.join(f'{x:.2f}' for x in cpus[name])})"
               + (f"; host steal per launch {', '.join(f'{100 * x:.1f}' for x in steals[name])} %" if steals[name] else ""))
+    if len(names) == 2:
+        a, b = walls[names[0]], walls[names[1]]
+        ratios = [y / x for x, y in zip(a, b)]
+        print(f"{names[1]} / {names[0]}, launch by launch (pair k ran one after the other): median "
+              f"{statistics.median(ratios):.3f}, below 1 in {sum(r < 1 for r in ratios)} of {len(ratios)}")
 
 
 if __name__ == "__main__":
