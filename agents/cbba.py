@@ -42,9 +42,7 @@ from dataclasses import dataclass
 from itertools import compress
 from operator import ne, or_
 
-import numpy as np
-
-from .cbba_tasks import BID_EPS, AgentSpec, Score, TaskTable, _readonly
+from .cbba_tasks import BID_EPS, AgentSpec, Score, TaskTable
 
 __all__ = [
     "NO_WINNER",
@@ -63,21 +61,23 @@ NO_WINNER: int = -1
 
 @dataclass(frozen=True, eq=False)
 class AgentState:
-    """CBBA state of one agent (arrays read-only).
+    """CBBA state of one agent, immutable.
 
     ``task_ids``/``agent_ids``: sorted keys of ``y``, ``z`` and ``s``.
-    ``y`` (float64): winning bids; ``z`` (int64): winning agent ids (``NO_WINNER``);
-    ``s`` (float64): time each agent's information was last refreshed (``now`` units);
+    ``y`` (floats): winning bids; ``z`` (ints): winning agent ids (``NO_WINNER``);
+    ``s`` (floats): time each agent's information was last refreshed (``now`` units);
     ``bundle``: own task ids in the order added; ``path``: the same tasks in execution
-    (arrival-time) order.
+    (arrival-time) order. Tuples of Python numbers, not arrays: a round reads and writes
+    a few of them item by item, and a defender process meets each round on cold caches,
+    where every numpy call costs several times its warm time.
     """
 
     agent_id: int
     task_ids: tuple[int, ...]
     agent_ids: tuple[int, ...]
-    y: np.ndarray
-    z: np.ndarray
-    s: np.ndarray
+    y: tuple[float, ...]
+    z: tuple[int, ...]
+    s: tuple[float, ...]
     bundle: tuple[int, ...]
     path: tuple[int, ...]
 
@@ -106,9 +106,9 @@ def initial_state(agent_id: int, task_ids: Sequence[int], agent_ids: Sequence[in
         agent_id=int(agent_id),
         task_ids=tids,
         agent_ids=aids,
-        y=_readonly(np.zeros(n, dtype=np.float64)),
-        z=_readonly(np.full(n, NO_WINNER, dtype=np.int64)),
-        s=_readonly(np.zeros(len(aids), dtype=np.float64)),
+        y=(0.0,) * n,
+        z=(NO_WINNER,) * n,
+        s=(0.0,) * len(aids),
         bundle=(),
         path=(),
     )
@@ -116,12 +116,7 @@ def initial_state(agent_id: int, task_ids: Sequence[int], agent_ids: Sequence[in
 
 def make_message(state: AgentState) -> CBBAMessage:
     """The (y, z, s) an agent sends to its neighbours."""
-    return CBBAMessage(
-        sender=state.agent_id,
-        y=tuple(state.y.tolist()),
-        z=tuple(state.z.tolist()),
-        s=tuple(state.s.tolist()),
-    )
+    return CBBAMessage(sender=state.agent_id, y=state.y, z=state.z, s=state.s)
 
 
 def _beats1(y_a: float, a: int, y_b: float, b: int) -> bool:
@@ -194,7 +189,7 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
         path_pos = [row[t] for t in state.path]
     except KeyError as exc:
         raise ValueError(f"unknown task id {exc.args[0]}") from None
-    y, z = state.y.tolist(), state.z.tolist()
+    y, z = list(state.y), list(state.z)
     bundle, path = list(state.bundle), list(state.path)
     taken = set(path_pos)
     floor = min(y[p] for p in path_pos) if path_pos else math.inf
@@ -228,8 +223,7 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
         y[pos], z[pos] = bid, i
         taken.add(pos)
         floor = min(floor, bid)
-    return AgentState(i, state.task_ids, state.agent_ids, _readonly(np.array(y, dtype=np.float64)),
-                      _readonly(np.array(z, dtype=np.int64)), state.s, tuple(bundle), tuple(path))
+    return AgentState(i, state.task_ids, state.agent_ids, tuple(y), tuple(z), state.s, tuple(bundle), tuple(path))
 
 
 _LEAVE, _UPDATE, _RESET = 0, 1, 2
@@ -329,8 +323,8 @@ def consensus_phase(state: AgentState, received: Sequence[CBBAMessage], now: flo
         if not winners.issuperset(m.z):
             raise ValueError(f"message from {m.sender} names unknown winners")
 
-    y, z = state.y.tolist(), state.z.tolist()
-    s_i = state.s.tolist()
+    y, z = list(state.y), list(state.z)
+    s_i = state.s
     rows = range(n_tasks)
     for m in msgs:
         k, y_k, z_k, s_k = m.sender, m.y, m.z, m.s
@@ -360,23 +354,9 @@ def consensus_phase(state: AgentState, received: Sequence[CBBAMessage], now: flo
             bundle = bundle[:first]
             keep = set(bundle)
             path = tuple(t for t in path if t in keep)
-    return AgentState(
-        i,
-        state.task_ids,
-        state.agent_ids,
-        _readonly(np.array(y, dtype=np.float64)),
-        _readonly(np.array(z, dtype=np.int64)),
-        _readonly(np.array(s_new, dtype=np.float64)),
-        bundle,
-        path,
-    )
+    return AgentState(i, state.task_ids, state.agent_ids, tuple(y), tuple(z), tuple(s_new), bundle, path)
 
 
 def same_decisions(a: AgentState, b: AgentState) -> bool:
     """Equal y, z, bundle and path (timestamps excluded: they advance every round)."""
-    return (
-        a.bundle == b.bundle
-        and a.path == b.path
-        and np.array_equal(a.z, b.z)
-        and np.array_equal(a.y, b.y)
-    )
+    return a.bundle == b.bundle and a.path == b.path and a.z == b.z and a.y == b.y

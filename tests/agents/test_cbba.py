@@ -322,15 +322,15 @@ def test_bundle_phase_respects_known_winner_and_limit():
     agent = AgentSpec(4, 0, 1.0, (1, 2, 3), max_bundle=1)
     table = TaskTable.from_tasks(tasks)
     st = initial_state(4, table.key, [2, 4])
-    st = type(st)(4, st.task_ids, st.agent_ids, np.array([99.0, 0.0, 0.0]), np.array([2, -1, -1]), st.s, (), ())
+    st = type(st)(4, st.task_ids, st.agent_ids, (99.0, 0.0, 0.0), (2, -1, -1), st.s, (), ())
     out = bundle_phase(st, agent, table, DMG)
     assert out.bundle == (2,)  # task 1 held by agent 2 with a higher bid; limit 1
     # equal bid: lower agent id keeps it
-    st2 = type(st)(4, st.task_ids, st.agent_ids, np.array([2 * math.pi - W, 0.0, 0.0]), np.array([2, -1, -1]), st.s, (), ())
+    st2 = type(st)(4, st.task_ids, st.agent_ids, (2 * math.pi - W, 0.0, 0.0), (2, -1, -1), st.s, (), ())
     assert bundle_phase(st2, agent, table, DMG).bundle == (2,)
     agent0 = AgentSpec(0, 0, 1.0, (1, 2, 3), max_bundle=1)
     st3 = initial_state(0, table.key, [0, 2])
-    st3 = type(st3)(0, st3.task_ids, st3.agent_ids, np.array([2 * math.pi - W, 0.0, 0.0]), np.array([2, -1, -1]), st3.s, (), ())
+    st3 = type(st3)(0, st3.task_ids, st3.agent_ids, (2 * math.pi - W, 0.0, 0.0), (2, -1, -1), st3.s, (), ())
     assert bundle_phase(st3, agent0, table, DMG).bundle == (1,)  # tie, 0 < 2 wins
 
 
@@ -369,14 +369,14 @@ def test_bundle_phase_by_value_equals_scoring_every_candidate():
             score = PriorityScore(conf, n, float(rng.uniform(0, 2)), float(rng.choice([0.0, rng.uniform(0, 0.5)])))
         generic = _EveryCandidate(score.confidence, n, score.bonus, score.urgency)
         st = initial_state(me, table.key, sorted((me, other)))
-        y, z = st.y.copy(), st.z.copy()
+        y, z = list(st.y), list(st.z)
         for p in range(nt):  # the other agent holds some tasks, at bids near ours (ties on purpose)
             if rng.random() < 0.4:
                 v = score.value(agent, table, p)
                 y[p] = v + float(rng.choice([0.0, BID_EPS / 2, -BID_EPS / 2, 0.3, -0.3]))
                 z[p] = other
                 tied += y[p] == v
-        st = type(st)(me, st.task_ids, st.agent_ids, y, z, st.s, (), ())
+        st = type(st)(me, st.task_ids, st.agent_ids, tuple(y), tuple(z), st.s, (), ())
         fast, slow = bundle_phase(st, agent, table, score), bundle_phase(st, agent, table, generic)
         assert (fast.bundle, fast.path) == (slow.bundle, slow.path), case
         np.testing.assert_array_equal(fast.y, slow.y)
