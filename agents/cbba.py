@@ -68,8 +68,10 @@ class AgentState:
     ``s`` (floats): time each agent's information was last refreshed (``now`` units);
     ``bundle``: own task ids in the order added; ``path``: the same tasks in execution
     (arrival-time) order. Tuples of Python numbers, not arrays: a round reads and writes
-    a few of them item by item, and a defender process meets each round on cold caches,
-    where every numpy call costs several times its warm time.
+    them item by item, and building, converting and comparing small arrays cost more than
+    the work (interleaved 5-defender swarm launches, ``benchmarks/bench_ab.py --revs
+    5413aa7 f3d9482``: the mean round 2.13 -> 1.83 ms, and 2.79 -> 2.57 ms in the reverse
+    order; the in-process episode 0.062 -> 0.058 s with ``--in-process``).
     """
 
     agent_id: int
