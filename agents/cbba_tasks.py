@@ -239,8 +239,8 @@ class Score(ABC):
         value first, then by row (task id): the order in which the bundle phase tries a
         ``path_independent`` score's candidates. The values depend on neither the path nor
         the round, so the ranking is computed once per (agent, table) and kept with this
-        score (a decision's score lives as long as its auction), keyed by the identity of the
-        agent and the table."""
+        score (a decision's score lives as long as its auction; a subclass keeps a
+        ``__dict__``), keyed by the identity of the agent and the table."""
         memo = self.__dict__.setdefault("_ranked", {})
         key = (id(agent), id(table))
         hit = memo.get(key)

@@ -455,6 +455,13 @@ def _packed_checker(code: str, check_seq):
     return check_packed
 
 
+def _generated(source: str, what: str, scope: dict):
+    """The function defined by ``source`` (our own generated code, never input), compiled
+    under the name ``<schema what>`` for tracebacks, with ``scope`` as its globals."""
+    exec(compile(source, f"<schema {what}>", "exec"), scope)  # noqa: S102 - our own source
+    return scope.pop(source.split("(", 1)[0].removeprefix("def "))
+
+
 _FAST_PYTHON: dict[type, Any] = {}
 
 
@@ -475,9 +482,8 @@ def _fast_python(cls: type):
             convert = f"SET(obj, {name!r}, F[{i}](v, {name!r}))" if slots else f"d[{name!r}] = F[{i}](v, {name!r})"
             lines += [f"    {convert}"] if test is None else [f"    if not ({test}):", f"        {convert}"]
         lines.append("    return None")
-        scope = {"F": [fn for _, fn in fns], "GET": getattr, "SET": object.__setattr__}
-        exec(compile("\n".join(lines), f"<schema validator of {cls.__name__}>", "exec"), scope)  # noqa: S102 - our own source
-        fast = _FAST_PYTHON[cls] = scope["fast"]
+        fast = _FAST_PYTHON[cls] = _generated("\n".join(lines), f"validator of {cls.__name__}",
+                                              {"F": [fn for _, fn in fns], "GET": getattr, "SET": object.__setattr__})
     return fast
 
 
@@ -557,10 +563,9 @@ def _fast_wire(cls: type):
         if getattr(cls, "_check", None) is not None:
             lines.append("    obj._check()")
         lines.append("    return obj")
-        scope = {"KEYS": dict.fromkeys(names).keys(), "F": [fn for _, fn in fns], "NEW": object.__new__,
-                 "SET": object.__setattr__, "CLS": cls}
-        exec(compile("\n".join(lines), f"<schema wire decoder of {cls.__name__}>", "exec"), scope)  # noqa: S102 - our own source
-        fast = _FAST_WIRE[cls] = scope["fast"]
+        fast = _FAST_WIRE[cls] = _generated("\n".join(lines), f"wire decoder of {cls.__name__}",
+                                            {"KEYS": dict.fromkeys(names).keys(), "F": [fn for _, fn in fns],
+                                             "NEW": object.__new__, "SET": object.__setattr__, "CLS": cls})
     return fast
 
 
@@ -702,10 +707,8 @@ def wire_map(msg: Any) -> dict:
             read = f"obj.{name}"
             items.append(f"{name!r}: {read}" if packer is None and _ready(hints[name]) else
                          f"{name!r}: P[{i}]({read})" if packer is not None else f"{name!r}: W({read})")
-        scope = {"P": [packer for _, packer in plan], "W": to_wire}
-        exec(compile(f"def fn(obj):\n    return {{{', '.join(items)}}}", f"<schema wire map of {cls.__name__}>", "exec"),
-             scope)  # noqa: S102 - our own source
-        fn = _WIRE_MAPS[cls] = scope["fn"]
+        fn = _WIRE_MAPS[cls] = _generated(f"def fn(obj):\n    return {{{', '.join(items)}}}", f"wire map of {cls.__name__}",
+                                          {"P": [packer for _, packer in plan], "W": to_wire})
     return fn(msg)
 
 
