@@ -208,7 +208,7 @@ class DecisionState:
     whose shared observation survives the channel, and those received; ``fates``: cached
     channel fates by (slot, sender). Once the auction starts: ``table``, ``agent``,
     ``score``, the CBBA ``cbba`` state, the ``round`` being played, ``inbox`` (bids by the
-    round they are due in), ``expected`` (the (sender, sent round) pairs due per round),
+    round they are due in, keyed by (sender, sent round)), ``expected`` (the (sender, sent round) pairs due per round),
     ``pending_bids`` (bids that arrived before the auction started), ``received`` (the
     (sender, sent round) pairs taken, so a second copy is a duplicate), ``paths`` (the
     CBBA path after each round's consensus: the plan if the auction ends there),
@@ -230,7 +230,7 @@ class DecisionState:
     round: int = -1
     changed_in_bundle: bool = False
     consensus_changed: bool = True
-    inbox: dict[int, list[tuple[int, int, Bids]]] = field(default_factory=dict)
+    inbox: dict[int, dict[tuple[int, int], Bids]] = field(default_factory=dict)
     expected: dict[int, set[tuple[int, int]]] = field(default_factory=dict)
     pending_bids: list[Bids] = field(default_factory=list)
     received: set[tuple[int, int]] = field(default_factory=set)
@@ -583,10 +583,12 @@ class DefenderCore:
         bids = Bids(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
                     task_ids=d.cbba.task_ids, y=m.y, z=m.z, s_agents=d.cbba.agent_ids, s_times=m.s,
                     changed=d.changed_in_bundle)
-        # which peer bids are due at this round: sent at r' <= rnd with r' + delay == rnd
+        # which peer bids are due at this round: sent at r' <= rnd with r' + delay == rnd (so
+        # r' >= rnd - the channel's largest delay)
         due = set()
+        first = max(0, rnd - self.start.channel.max_delay_rounds)
         for j in d.neighbours:
-            for r_sent in range(rnd + 1):
+            for r_sent in range(first, rnd + 1):
                 f = self._fate(r_sent, j)
                 if not f.dropped and r_sent + f.delay_rounds == rnd:
                     due.add((j, r_sent))
@@ -636,7 +638,7 @@ class DefenderCore:
         if due < d.round or (due == d.round and self.phase is not DefenderPhase.BIDDING):
             return self.rejections.add("stale_round")  # its round's consensus is over
         d.received.add((msg.sender, msg.round))
-        d.inbox.setdefault(due, []).append((msg.sender, msg.round, msg))
+        d.inbox.setdefault(due, {})[(msg.sender, msg.round)] = msg
         return self._advance()
 
     def _advance(self) -> list[DefenderOutput]:
@@ -654,8 +656,7 @@ class DefenderCore:
 
     def _round_complete(self) -> bool:
         d = self.decision
-        have = {(s, r) for s, r, _ in d.inbox.get(d.round, [])}
-        return d.expected[d.round] <= have
+        return d.inbox.get(d.round, {}).keys() >= d.expected[d.round]
 
     def _may_play_on(self) -> bool:
         """Round r done: play r + 1 once every neighbour's bids of round r were heard (whether
@@ -689,7 +690,7 @@ class DefenderCore:
         before = d.cbba
         # one consensus call per sent round keeps "at most one message per neighbour" per call
         groups: dict[int, list[CBBAMessage]] = {}
-        for s, r, b in d.inbox.pop(rnd, []):
+        for (s, r), b in d.inbox.pop(rnd, {}).items():
             groups.setdefault(r, []).append(CBBAMessage(sender=s, y=b.y, z=b.z, s=b.s_times))
         state = d.cbba
         for r_sent in sorted(groups):

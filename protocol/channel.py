@@ -127,11 +127,18 @@ class ChannelParams:
         return self._overrides.get(link_name(sender, receiver), self.default_link)
 
     @cached_property
+    def max_delay_rounds(self) -> int:
+        """The largest lock-step delay of any link, in CBBA rounds (``link_fate``: a fixed
+        link delays by ``latency_rounds``, a uniform one by at most that, none by 0)."""
+        links = [self.default_link] + [lp for _, lp in self.per_link]
+        return max(lp.latency_rounds if lp.latency_kind != "none" else 0 for lp in links)
+
+    @cached_property
     def quiet_rounds(self) -> int:
         """CBBA rounds without change that end an auction (docs/protocol.md §6.2): 1 + the
-        largest delay in rounds of any link, so a delayed bid can still land."""
-        links = [self.default_link] + [lp for _, lp in self.per_link]
-        return 1 + max(lp.latency_rounds if lp.latency_kind != "none" else 0 for lp in links)
+        largest delay in rounds of any link (``max_delay_rounds``), so a delayed bid can
+        still land."""
+        return 1 + self.max_delay_rounds
 
 
 @dataclass(frozen=True)
