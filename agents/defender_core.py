@@ -208,8 +208,8 @@ class DecisionState:
     whose shared observation survives the channel, and those received; ``fates``: cached
     channel fates by (slot, sender). Once the auction starts: ``table``, ``agent``,
     ``score``, the CBBA ``cbba`` state, the ``round`` being played, ``inbox`` (bids by the
-    round they are due in, keyed by (sender, sent round)), ``expected`` (the (sender, sent round) pairs due per round),
-    ``pending_bids`` (bids that arrived before the auction started), ``received`` (the
+    round they are due in, keyed by (sender, sent round)), ``expected`` (the (sender, sent
+    round) pairs due per round), ``pending_bids`` (bids that arrived before the auction started), ``received`` (the
     (sender, sent round) pairs taken, so a second copy is a duplicate), ``paths`` (the
     CBBA path after each round's consensus: the plan if the auction ends there),
     ``end_round`` (the round the world ended the auction after, once it did), ``heard``

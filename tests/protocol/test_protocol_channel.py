@@ -176,3 +176,17 @@ def test_decoded_channel_params_work_like_constructed_ones():
     fates = [(link_fate(p, 5, 0, t, 1, 0, 1), link_fate(q, 5, 0, t, 1, 0, 1)) for t in range(50)]
     assert all(a == b for a, b in fates)
     assert any(f.dropped for f, _ in fates) and not all(f.dropped for f, _ in fates)
+
+
+def test_the_largest_delay_bounds_every_fate_and_sets_the_quiet_rounds():
+    """``max_delay_rounds``: the largest lock-step delay any link can give (a fixed link its
+    k, a uniform one at most its k, none 0), over the default and every override; no fate
+    of 2,000 draws exceeds it, and ``quiet_rounds`` is one more."""
+    ch = ChannelParams(latency_kind="uniform", latency_rounds=3,
+                       per_link={"1->0": LinkParams(latency_kind="fixed", latency_rounds=5),
+                                 "2->0": LinkParams(latency_kind="none", latency_rounds=9)})
+    assert ch.max_delay_rounds == 5 and ch.quiet_rounds == 6
+    assert ChannelParams().max_delay_rounds == 0 and ChannelParams().quiet_rounds == 1
+    delays = [link_fate(ch, 7, 0, t, r, s, 0).delay_rounds for t in range(50) for r in range(10) for s in (1, 2, 3, 4)]
+    assert max(delays) == 5 and all(0 <= d <= ch.max_delay_rounds for d in delays)
+    assert {link_fate(ch, 7, 0, t, 0, 3, 0).delay_rounds for t in range(200)} == {0, 1, 2, 3}
