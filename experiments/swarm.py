@@ -90,6 +90,15 @@ class Proc:
 #: defender at every message instead of serving a batch.
 DEFENDER_NICE = 0
 
+#: The defender processes run under Linux's ``SCHED_BATCH`` policy; the world and the
+#: router keep the launcher's. A batch thread has the CPU share of a normal one, but when
+#: it wakes up (a message arrived) it does not preempt the process running on its CPU:
+#: it waits for that one's slice to end or for it to block. On two cores a defender's CPU
+#: is shared with a third of the team, and every message used to wake its receiver at
+#: once, evicting the caches of the defender it preempted. The world and the router pace
+#: the rounds and still preempt (``batch``).
+DEFENDER_BATCH = True
+
 
 def cpu_cycle() -> itertools.cycle | None:
     """The CPUs the launcher pins its processes to, one each, round-robin in start order
@@ -108,24 +117,45 @@ def cpu_cycle() -> itertools.cycle | None:
     return itertools.cycle(cpus) if len(cpus) > 1 else None
 
 
+def _threads(pid: int) -> list[int]:
+    """The thread ids of process ``pid`` (just ``pid`` where /proc cannot say)."""
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return [pid]
+
+
 def pin(pid: int, cpu: int) -> None:
     """Pin every thread of process ``pid`` to ``cpu`` (threads it starts later inherit it)."""
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        tids = [pid]
-    for tid in tids:
+    for tid in _threads(pid):
         try:
             os.sched_setaffinity(tid, {cpu})
         except OSError:  # gone meanwhile: the launcher reports its exit
             pass
 
 
-def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None) -> Proc:
+def batch(pid: int) -> bool:
+    """Put every thread of process ``pid`` under Linux's ``SCHED_BATCH`` policy (threads it
+    starts later inherit it; no privilege needed). A batch thread gets the same share of
+    the CPU as a normal one but never preempts the thread running when it wakes up: see
+    ``DEFENDER_BATCH``. False where the platform has no such policy."""
+    policy = getattr(os, "SCHED_BATCH", None)
+    if policy is None:
+        return False
+    for tid in _threads(pid):
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(0))
+        except OSError:  # gone meanwhile: the launcher reports its exit
+            pass
+    return True
+
+
+def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None,
+                  batch_policy: bool = False) -> Proc:
     """Start ``python <argv>`` in its own process group, output to ``log_dir/<name>.log``,
-    ``nice`` steps below the launcher's priority and pinned to ``cpu`` (if given; both set
-    before the child starts any thread: the interpreter is still importing when ``Popen``
-    returns, and threads inherit them).
+    ``nice`` steps below the launcher's priority, pinned to ``cpu`` (if given) and under
+    ``SCHED_BATCH`` if ``batch_policy`` (all set before the child starts any thread: the
+    interpreter is still importing when ``Popen`` returns, and threads inherit them).
 
     Its own process group: a terminal's Ctrl-C reaches the launcher only, which ends the
     rest by pid. The launcher's session, not a new one: Linux with autogroup scheduling
@@ -146,6 +176,8 @@ def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu:
             pass
     if cpu is not None:
         pin(popen.pid, cpu)
+    if batch_policy:
+        batch(popen.pid)
     return Proc(name, popen, log_path)
 
 
@@ -321,7 +353,8 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
             p = start(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
                                                  "--stats", str(out / f"defender_{i}.json"), *creds,
                                                  *_endpoint_flags("--listen", listen),
-                                                 *_endpoint_flags("--connect", peers)), nice=DEFENDER_NICE)
+                                                 *_endpoint_flags("--connect", peers)), nice=DEFENDER_NICE,
+                      batch_policy=DEFENDER_BATCH)
             procs.append(p)
             pids[i] = p
         while world.popen.poll() is None:
@@ -369,6 +402,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     summary = {
         "run_id": config.run_id, "out": str(out), "defenders": config.world.n_defenders, "episodes": len(records),
         "topology": topo, "router_pid": router.pid if router else None, "cpus": placed,
+        "defender_policy": "batch" if DEFENDER_BATCH and hasattr(os, "SCHED_BATCH") else "normal",
         "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
         "round_s": config.round_s, "model": str(model), "config_digest": config.digest(),
         "success": successes, "mean_success": sum(successes) / len(successes) if successes else None,

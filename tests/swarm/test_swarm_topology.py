@@ -15,7 +15,8 @@ from agents.mlc_sefron import MLCSefron
 from experiments.artifacts import encoding_of
 from experiments.inprocess import run_episode
 from experiments.run_config import RunConfig
-from experiments.swarm import DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes, topology
+from experiments.swarm import (DEFENDER_BATCH, DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes,
+                              topology)
 from protocol.errors import ConfigError
 from protocol.transport import ZenohConfig
 from worldsim.params import WorldParams
@@ -58,6 +59,29 @@ def test_processes_are_pinned_round_robin_over_the_launchers_cpus(tmp_path, monk
             {t: {cpu} for t in os.listdir(f"/proc/{p.pid}/task")}
     finally:
         stop_processes([p])
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policies")
+def test_defenders_run_under_the_batch_policy_with_every_thread_and_the_others_do_not(tmp_path):
+    """``batch_policy``: the process and every thread it has or starts later are
+    SCHED_BATCH at priority 0 (a woken batch thread does not preempt the running one);
+    without it the launcher's own policy. The launcher asks it for the defenders only."""
+    assert DEFENDER_BATCH is True
+    code = ("import threading, time; time.sleep(0.5); "
+            "threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)")
+    batch = start_process("batch", ["-c", code], tmp_path, batch_policy=True)
+    normal = start_process("normal", ["-c", code], tmp_path)
+    try:
+        deadline = time.monotonic() + 10
+        while len(os.listdir(f"/proc/{batch.pid}/task")) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        tids = [int(t) for t in os.listdir(f"/proc/{batch.pid}/task")]
+        assert len(tids) >= 2  # the thread started after the policy was set inherited it
+        assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_BATCH}
+        assert os.sched_getparam(batch.pid).sched_priority == 0
+        assert os.sched_getscheduler(normal.pid) == os.sched_getscheduler(0) != os.SCHED_BATCH
+    finally:
+        stop_processes([batch, normal])
 
 
 def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_win():
