@@ -100,7 +100,7 @@ DEFENDER_NICE = 0
 #: the code before and after (``python benchmarks/bench_ab.py --revs 643c5f8 237327b``,
 #: medians per episode, launch-by-launch ratio): a team of 10 (``--defenders 10 --pairs 8
 #: --episodes 8``) 0.515 vs 0.468 s, 0.939, faster in 6 of 8, the mean round 6.55 vs 6.19
-#: ms; of 40 (``--pairs 3 --episodes 2``) 8.90 vs 8.29 s, 0.938, 2 of 3; of 20 (``--pairs
+#: ms, and again in a slower hour 0.751 vs 0.693 s, 0.928, 6 of 8; of 40 (``--pairs 3 --episodes 2``) 8.90 vs 8.29 s, 0.938, 2 of 3; of 20 (``--pairs
 #: 5`` and ``6 --episodes 3``) 2.06 vs 2.62 s then 2.66 vs 2.52 s, 1.057 and 0.997: no
 #: verdict; of 5 (``--pairs 8 --episodes 15``) 0.176 vs 0.176 s, 0.994, round 0 10.9 vs
 #: 9.9 ms: no difference.
