@@ -137,7 +137,7 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
     restarts: list[dict] = []
     # pinned as the launcher pins (experiments.swarm.cpu_cycle): world, flooder, defenders in
     # turn; a restarted defender takes its predecessor's CPU; the defenders under the
-    # launcher's policy (experiments.swarm.BATCH_ROLES)
+    # launcher's policy (experiments.swarm.DEFENDER_BATCH)
     cycle = swarm.cpu_cycle()
     cpus = [None if cycle is None else next(cycle) for _ in range(2 + config.world.n_defenders)]
 
@@ -146,7 +146,7 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
                                 swarm.dpdp_argv("defender", *common, "--id", str(i), "--connect", endpoint,
                                                 "--listen", "tcp/127.0.0.1:0",
                                                 "--stats", str(run_dir / f"defender_{i}.json")), run_dir / "logs",
-                                cpu=cpus[2 + i], batch_policy="defender" in swarm.BATCH_ROLES)
+                                cpu=cpus[2 + i], batch_policy=swarm.DEFENDER_BATCH)
         procs.append(p)
         defenders[i] = p
         return p

@@ -90,28 +90,21 @@ class Proc:
 #: defender at every message instead of serving a batch.
 DEFENDER_NICE = 0
 
-#: The processes of these roles run under Linux's ``SCHED_BATCH`` policy; the world keeps
-#: the launcher's. A batch thread has the CPU share of a normal one, but when it wakes up
-#: (a message arrived) it does not preempt the process running on its CPU: it waits for
-#: that one's slice to end or for it to block. On two cores a defender's CPU is shared
-#: with a third of the team, and every message used to wake its receiver at once,
-#: evicting the caches of the process it preempted; the router is woken by every publish
-#: of a round. The world, which paces the decisions, still preempts (``batch``). Measured
-#: on 2 cores, interleaved launches (``python benchmarks/bench_ab.py --revs A B``, medians
-#: per episode, the launch-by-launch ratio B / A):
-#:
-#: - the defenders (``--revs 643c5f8 237327b``): a team of 10 (``--defenders 10 --pairs 8
-#:   --episodes 8``) 0.515 vs 0.468 s, 0.939, faster in 6 of 8, the mean round 6.55 vs
-#:   6.19 ms, and again in a slower hour 0.751 vs 0.693 s, 0.928, 6 of 8; of 40
-#:   (``--pairs 3 --episodes 2``) 8.90 vs 8.29 s, 0.938, 2 of 3; of 20 (``--pairs 5`` and
-#:   ``6 --episodes 3``) 2.06 vs 2.62 s then 2.66 vs 2.52 s, 1.057 and 0.997: no verdict;
-#:   of 5 (``--pairs 8 --episodes 15``) 0.176 vs 0.176 s, 0.994, round 0 10.9 vs 9.9 ms:
-#:   no difference;
-#: - the router as well (``--revs 9cefb1c <this commit>``): see the README's benchmarks.
-#:
-#: The world under the policy too (a scratch switch, 8 alternated pairs, with vs without):
-#: 5 defenders 0.243 vs 0.236 s, faster in 3 of 8; not kept.
-BATCH_ROLES = ("router", "defender")
+#: The defender processes run under Linux's ``SCHED_BATCH`` policy; the world and the
+#: router keep the launcher's. A batch thread has the CPU share of a normal one, but when
+#: it wakes up (a message arrived) it does not preempt the process running on its CPU:
+#: it waits for that one's slice to end or for it to block. On two cores a defender's CPU
+#: is shared with a third of the team, and every message used to wake its receiver at
+#: once, evicting the caches of the defender it preempted. The world and the router pace
+#: the rounds and still preempt (``batch``). Measured on 2 cores, interleaved launches of
+#: the code before and after (``python benchmarks/bench_ab.py --revs 643c5f8 237327b``,
+#: medians per episode, launch-by-launch ratio): a team of 10 (``--defenders 10 --pairs 8
+#: --episodes 8``) 0.515 vs 0.468 s, 0.939, faster in 6 of 8, the mean round 6.55 vs 6.19
+#: ms, and again in a slower hour 0.751 vs 0.693 s, 0.928, 6 of 8; of 40 (``--pairs 3 --episodes 2``) 8.90 vs 8.29 s, 0.938, 2 of 3; of 20 (``--pairs
+#: 5`` and ``6 --episodes 3``) 2.06 vs 2.62 s then 2.66 vs 2.52 s, 1.057 and 0.997: no
+#: verdict; of 5 (``--pairs 8 --episodes 15``) 0.176 vs 0.176 s, 0.994, round 0 10.9 vs
+#: 9.9 ms: no difference.
+DEFENDER_BATCH = True
 
 
 def cpu_cycle() -> itertools.cycle | None:
@@ -152,7 +145,7 @@ def batch(pid: int) -> bool:
     """Put every thread of process ``pid`` under Linux's ``SCHED_BATCH`` policy (threads it
     starts later inherit it; no privilege needed). A batch thread gets the same share of
     the CPU as a normal one but never preempts the thread running when it wakes up: see
-    ``BATCH_ROLES``. False where the platform has no such policy."""
+    ``DEFENDER_BATCH``. False where the platform has no such policy."""
     policy = getattr(os, "SCHED_BATCH", None)
     if policy is None:
         return False
@@ -345,7 +338,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         if topo == "router":
             zconf = ["--zenoh-config", config.zenoh.config_file] if config.zenoh.config_file else []
             router = start("router", dpdp_argv("router", "--listen", endpoint, "--lease-ms", str(config.lease_ms),
-                                               *zconf), batch_policy="router" in BATCH_ROLES)
+                                               *zconf))
             procs.append(router)
             _wait_listening(port, router)
         world = start("world", dpdp_argv("world", "--config", str(run_file), "--out", str(out),
@@ -368,7 +361,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                                                  "--stats", str(out / f"defender_{i}.json"), *creds,
                                                  *_endpoint_flags("--listen", listen),
                                                  *_endpoint_flags("--connect", peers)), nice=DEFENDER_NICE,
-                      batch_policy="defender" in BATCH_ROLES)
+                      batch_policy=DEFENDER_BATCH)
             procs.append(p)
             pids[i] = p
         while world.popen.poll() is None:
@@ -416,7 +409,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     summary = {
         "run_id": config.run_id, "out": str(out), "defenders": config.world.n_defenders, "episodes": len(records),
         "topology": topo, "router_pid": router.pid if router else None, "cpus": placed,
-        "batch_policy": [role for role in BATCH_ROLES if hasattr(os, "SCHED_BATCH")],
+        "defender_policy": "batch" if DEFENDER_BATCH and hasattr(os, "SCHED_BATCH") else "normal",
         "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
         "round_s": config.round_s, "model": str(model), "config_digest": config.digest(),
         "success": successes, "mean_success": sum(successes) / len(successes) if successes else None,

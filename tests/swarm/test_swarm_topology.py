@@ -15,7 +15,7 @@ from agents.mlc_sefron import MLCSefron
 from experiments.artifacts import encoding_of
 from experiments.inprocess import run_episode
 from experiments.run_config import RunConfig
-from experiments.swarm import (BATCH_ROLES, DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes,
+from experiments.swarm import (DEFENDER_BATCH, DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes,
                               topology)
 from protocol.errors import ConfigError
 from protocol.transport import ZenohConfig
@@ -62,12 +62,11 @@ def test_processes_are_pinned_round_robin_over_the_launchers_cpus(tmp_path, monk
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policies")
-def test_the_batch_roles_run_under_the_batch_policy_with_every_thread_and_the_world_does_not(tmp_path):
+def test_defenders_run_under_the_batch_policy_with_every_thread_and_the_others_do_not(tmp_path):
     """``batch_policy``: the process and every thread it has or starts later are
     SCHED_BATCH at priority 0 (a woken batch thread does not preempt the running one);
-    without it the launcher's own policy. The launcher asks it for the defenders and the
-    router, not for the world."""
-    assert BATCH_ROLES == ("router", "defender")
+    without it the launcher's own policy. The launcher asks it for the defenders only."""
+    assert DEFENDER_BATCH is True
     code = ("import threading, time; time.sleep(0.5); "
             "threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)")
     batch = start_process("batch", ["-c", code], tmp_path, batch_policy=True)
