@@ -96,14 +96,22 @@ DEFENDER_NICE = 0
 #: it waits for that one's slice to end or for it to block. On two cores a defender's CPU
 #: is shared with a third of the team, and every message used to wake its receiver at
 #: once, evicting the caches of the defender it preempted. The world and the router pace
-#: the rounds and still preempt (``batch``). Measured on 2 cores, interleaved launches of
-#: the code before and after (``python benchmarks/bench_ab.py --revs 643c5f8 237327b``,
-#: medians per episode, launch-by-launch ratio): a team of 10 (``--defenders 10 --pairs 8
-#: --episodes 8``) 0.515 vs 0.468 s, 0.939, faster in 6 of 8, the mean round 6.55 vs 6.19
-#: ms, and again in a slower hour 0.751 vs 0.693 s, 0.928, 6 of 8; of 40 (``--pairs 3 --episodes 2``) 8.90 vs 8.29 s, 0.938, 2 of 3; of 20 (``--pairs
-#: 5`` and ``6 --episodes 3``) 2.06 vs 2.62 s then 2.66 vs 2.52 s, 1.057 and 0.997: no
-#: verdict; of 5 (``--pairs 8 --episodes 15``) 0.176 vs 0.176 s, 0.994, round 0 10.9 vs
-#: 9.9 ms: no difference.
+#: the rounds and still preempt (``batch``). Measured on 2 cores, interleaved launches
+#: (``python benchmarks/bench_ab.py --revs A B``, medians per episode, the launch-by-launch
+#: ratio B / A):
+#:
+#: - the defenders (``--revs 643c5f8 237327b``): a team of 10 (``--defenders 10 --pairs 8
+#:   --episodes 8``) 0.515 vs 0.468 s, 0.939, faster in 6 of 8, the mean round 6.55 vs
+#:   6.19 ms, and again in a slower hour 0.751 vs 0.693 s, 0.928, 6 of 8; of 40
+#:   (``--pairs 3 --episodes 2``) 8.90 vs 8.29 s, 0.938, 2 of 3; of 20 (``--pairs 5``,
+#:   then ``6``, ``--episodes 3``) 2.06 vs 2.62 s then 2.66 vs 2.52 s, 1.057 and 0.997: no
+#:   verdict; of 5 (``--pairs 8 --episodes 15``) 0.176 vs 0.176 s, 0.994, round 0 10.9 vs
+#:   9.9 ms: no difference;
+#: - the router as well (09ad00e, reverted; ``--revs 9cefb1c 09ad00e``): a team of 10
+#:   0.767 vs 0.748 s, 0.977, faster in 7 of 8; of 20 2.32 vs 2.36 s, 1.022, 1 of 5; of 40
+#:   7.11 vs 8.33 s, 1.163, 0 of 3 (its forwarding is on every round's path): not kept;
+#: - the world as well (a scratch switch, 8 alternated pairs, with vs without): 5
+#:   defenders 0.243 vs 0.236 s, faster in 3 of 8: not kept.
 DEFENDER_BATCH = True
 
 
