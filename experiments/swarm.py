@@ -149,20 +149,22 @@ def pin(pid: int, cpu: int) -> None:
             pass
 
 
-def batch(pid: int) -> bool:
+#: Linux's batch scheduling policy, None where the platform has none (then ``batch`` does nothing).
+SCHED_BATCH = getattr(os, "SCHED_BATCH", None)
+
+
+def batch(pid: int) -> None:
     """Put every thread of process ``pid`` under Linux's ``SCHED_BATCH`` policy (threads it
     starts later inherit it; no privilege needed). A batch thread gets the same share of
     the CPU as a normal one but never preempts the thread running when it wakes up: see
-    ``DEFENDER_BATCH``. False where the platform has no such policy."""
-    policy = getattr(os, "SCHED_BATCH", None)
-    if policy is None:
-        return False
+    ``DEFENDER_BATCH``."""
+    if SCHED_BATCH is None:
+        return
     for tid in _threads(pid):
         try:
-            os.sched_setscheduler(tid, policy, os.sched_param(0))
+            os.sched_setscheduler(tid, SCHED_BATCH, os.sched_param(0))
         except OSError:  # gone meanwhile: the launcher reports its exit
             pass
-    return True
 
 
 def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None,
@@ -417,7 +419,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     summary = {
         "run_id": config.run_id, "out": str(out), "defenders": config.world.n_defenders, "episodes": len(records),
         "topology": topo, "router_pid": router.pid if router else None, "cpus": placed,
-        "defender_policy": "batch" if DEFENDER_BATCH and hasattr(os, "SCHED_BATCH") else "normal",
+        "defender_policy": "batch" if DEFENDER_BATCH and SCHED_BATCH is not None else "normal",
         "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
         "round_s": config.round_s, "model": str(model), "config_digest": config.digest(),
         "success": successes, "mean_success": sum(successes) / len(successes) if successes else None,

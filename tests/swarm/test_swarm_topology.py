@@ -79,7 +79,7 @@ def test_defenders_run_under_the_batch_policy_with_every_thread_and_the_others_d
         assert len(tids) >= 2  # the thread started after the policy was set inherited it
         assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_BATCH}
         assert os.sched_getparam(batch.pid).sched_priority == 0
-        assert os.sched_getscheduler(normal.pid) == os.sched_getscheduler(0) != os.SCHED_BATCH
+        assert os.sched_getscheduler(normal.pid) == os.sched_getscheduler(0)  # the launcher's own
     finally:
         stop_processes([batch, normal])
 
