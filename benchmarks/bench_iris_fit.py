@@ -30,16 +30,20 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import statistics  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 import timeit  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's packages, also as a script
+
 from agents import sefron as sf  # noqa: E402
 from agents.mc_sefron import MCSefron  # noqa: E402
 from agents.population import PopulationEncoder  # noqa: E402
 from agents.sefron import SefronParams  # noqa: E402
+from benchmarks.host_load import probe_speed  # noqa: E402
 
 __all__ = ["TOOLBOX_SECONDS", "load_split", "iris_fit_times", "main"]
 
@@ -120,7 +124,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
 
     cpu: list[float] = []
+    speed = probe_speed()
     times, model = iris_fit_times(args.runs, args.dir, cpu=cpu)
+    speed_after = probe_speed()
     med = statistics.median(times)
     Xtr, ytr = load_split(args.dir / "iris_train_1.csv")
     Xte, yte = load_split(args.dir / "iris_test_1.csv")
@@ -130,6 +136,7 @@ def main(argv: list[str] | None = None) -> None:
           f"[{', '.join(f'{t:.4f}' for t in times)}]; CPU time median {statistics.median(cpu):.4f} s")
     print(f"  {TOOLBOX_SECONDS / med:.0f}x faster than the Octave toolbox's {TOOLBOX_SECONDS} s; "
           f"target >= 100x (<= {TOOLBOX_SECONDS / 100:.3f} s)")
+    print(f"  host {speed.describe_with(speed_after, 'the fits')} (a busy host reads higher on both)")
     print(f"  train / test accuracy {acc_tr:.2f} / {acc_te:.2f} % (published 98.67 / 97.33 %)")
     lat = []
     for i in range(500):

@@ -39,6 +39,7 @@ from protocol.geometry import central_zone  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # also when run as a script
 from bench_iris_fit import TOOLBOX_SECONDS, iris_fit_times  # noqa: E402
+from benchmarks.host_load import probe_speed  # noqa: E402 - bench_iris_fit put the checkout on the path
 
 __all__ = ["synthetic_full_observation", "main"]
 
@@ -96,6 +97,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"data: {n} samples, {X.shape[1]} inputs, {Y.shape[1]} labels, "
           f"{np.isfinite(X).sum(1).mean():.1f} active inputs/sample, label density {Y.mean():.3f}")
 
+    speed = probe_speed()
     per_epoch: list[float] = []
     cpu_per_epoch: list[float] = []
     acc_last = 0.0
@@ -145,6 +147,7 @@ def main(argv: list[str] | None = None) -> None:
               f"(CPU time {statistics.median(cpu):.4f} s), "
               f"{TOOLBOX_SECONDS / med:.0f}x faster than the toolbox's {TOOLBOX_SECONDS} s; target >= 100x "
               f"(<= {TOOLBOX_SECONDS / 100:.3f} s)")
+    print(f"host {speed.describe_with(probe_speed(), 'the benchmark')} (a busy host reads higher on both)")
 
 
 if __name__ == "__main__":

@@ -37,7 +37,9 @@ Prints medians of several runs (these machines are noisy):
 Each of (a), (b) and every team of (c) ends with the host's steal and busy shares of its
 interval (``benchmarks/host_load.py``): on a VM whose host is busy the swarm's ratios grow
 (README, known gaps). Steal is the hypervisor's share only (a neighbour's cache and memory
-traffic does not show in it), so read a ratio with the steal and the in-process times.
+traffic does not show in it), so read a ratio with the steal, the in-process times and
+the speed probe printed after each (``host_load.probe_speed``: an interpreter loop and a
+memory copy, in ms; a busy host reads higher on both).
 
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
@@ -76,7 +78,7 @@ from worldsim.params import WorldParams  # noqa: E402
 from worldsim.scenario import episode_scenario  # noqa: E402
 from worldsim.world_core import EpisodeConfig  # noqa: E402
 
-from benchmarks.host_load import HostLoad  # noqa: E402
+from benchmarks.host_load import HostLoad, probe_speed  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -452,7 +454,7 @@ def main() -> None:
                   f"{len(pairs)} back-to-back pairs {100 * (statistics.median(pairs) - 1):+.1f} % (target <= 10 %)")
             print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
                   f"({fmt(startups, nd=2)})")
-            print(f"    {load_a.describe()} over (a)")
+            print(f"    {load_a.describe()} over (a); {probe_speed().describe()} after it")
 
             # (b) one CBBA round vs a bare round trip
             load_b = HostLoad()
@@ -489,7 +491,8 @@ def main() -> None:
             print(f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
                   f"first bids, n = {len(rounds0)}): median "
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
-            print(f"    {load_b.describe()} over the message pattern (the rounds and the round trips are (a)'s)")
+            print(f"    {load_b.describe()} over the message pattern (the rounds and the round trips are (a)'s); "
+                  f"{probe_speed().describe()} after it")
 
         # (c) largest team
         via = ("--mode", "client") if args.client else ()
@@ -539,7 +542,7 @@ def main() -> None:
                   f"after; ratio {ep / ip:.1f}x{paired}); join {s['join_s']:.2f} s "
                   f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
-                  f"max {max(mb):.0f} MB ({len(mb)} processes sampled); {load.describe()}")
+                  f"max {max(mb):.0f} MB ({len(mb)} processes sampled); {load.describe()}; {probe_speed().describe()} after it")
 
 
 if __name__ == "__main__":

@@ -13,13 +13,23 @@ the benchmarks print too (the same in-process episodes are a fixed workload).
     ...
     load.stop()
     print(load.describe())  # "host: steal 12.3 %, busy 71.0 % of the CPUs' time"
+
+Steal is not the whole story: on this VM the same iris fit took 86 ms and 200 ms within
+the same half hour with steal under 0.5 % (README, known gaps). ``probe_speed`` times two
+fixed workloads in this process, an interpreter loop and a memory copy larger than the
+caches, so a benchmark can print how fast the host was around its figures:
+
+    print(probe_speed().describe())  # "speed probe: interpreter 3.71 ms, memory 12.80 ms"
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
-__all__ = ["CpuTimes", "HostLoad", "read_cpu_times"]
+import numpy as np
+
+__all__ = ["CpuTimes", "HostLoad", "HostSpeed", "probe_speed", "read_cpu_times"]
 
 _STAT = "/proc/stat"
 
@@ -97,3 +107,66 @@ class HostLoad:
         if steal is None or busy is None:
             return "host: CPU shares not available (no /proc/stat)"
         return f"host: steal {100 * steal:.1f} %, busy {100 * busy:.1f} % of the CPUs' time"
+
+
+#: The speed probe's workloads: an interpreter loop of this many steps (a dict store, a
+#: look-up and an addition each, what a swarm process's message handling is made of) and
+#: copies of an array of this many MB, larger than the caches (what SEFRON's batched
+#: forward pass streams through memory).
+PROBE_LOOP_STEPS = 40_000
+PROBE_COPY_MB = 32
+PROBE_COPIES = 4
+
+
+@dataclass(frozen=True)
+class HostSpeed:
+    """What the two fixed workloads of ``probe_speed`` took, ms (the best of its runs)."""
+
+    interpreter_ms: float
+    memory_ms: float
+
+    def describe(self) -> str:
+        return f"speed probe: interpreter {self.interpreter_ms:.2f} ms, memory {self.memory_ms:.2f} ms"
+
+    def describe_with(self, after: "HostSpeed", what: str) -> str:
+        """This probe, taken before ``what``, and ``after``, taken after it, side by side."""
+        return (f"speed probe before / after {what}: interpreter {self.interpreter_ms:.2f} / "
+                f"{after.interpreter_ms:.2f} ms, memory {self.memory_ms:.2f} / {after.memory_ms:.2f} ms")
+
+
+def _loop(steps: int) -> int:
+    table, total = {}, 0
+    for i in range(steps):
+        table[i & 255] = i
+        total += table.get(i & 127, 0)
+    return total
+
+
+def probe_speed(repeats: int = 3) -> HostSpeed:
+    """Time ``PROBE_LOOP_STEPS`` interpreter steps and ``PROBE_COPIES`` copies of a
+    ``PROBE_COPY_MB`` MB array in this process, each the best of ``repeats`` runs (a run
+    takes a few ms; the best one is the host's speed at that moment, not a scheduling
+    hiccup). A slower host reads higher on both; the figures compare runs on one machine,
+    not machines."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    src = np.ones(PROBE_COPY_MB << 17)  # float64: 8 bytes each
+    dst = np.empty_like(src)
+
+    def best(run) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            run()
+            times.append(time.perf_counter() - t0)
+        return 1e3 * min(times)
+
+    def copies() -> None:
+        for _ in range(PROBE_COPIES):
+            np.copyto(dst, src)
+
+    interpreter = best(lambda: _loop(PROBE_LOOP_STEPS))
+    memory = best(copies)
+    if not np.array_equal(dst[:: 1 << 16], src[:: 1 << 16]):  # pragma: no cover - numpy broke
+        raise RuntimeError("the speed probe's copy did not copy")
+    return HostSpeed(interpreter_ms=interpreter, memory_ms=memory)

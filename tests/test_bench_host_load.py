@@ -55,3 +55,18 @@ def test_this_hosts_proc_stat_parses_into_shares():
     assert load.end.total >= load.start.total
     if load.steal is not None:  # None only if no tick passed
         assert 0.0 <= load.steal <= 1.0 and 0.0 <= load.busy <= 1.0 and load.steal + load.busy <= 1.0 + 1e-12
+
+
+def test_speed_probe_times_both_workloads():
+    from benchmarks.host_load import HostSpeed, probe_speed
+
+    speed = probe_speed(repeats=1)
+    assert isinstance(speed, HostSpeed)
+    # a 32 MB copy and a 40,000-step loop take at least microseconds and far less than a minute
+    assert 0.001 < speed.interpreter_ms < 60_000 and 0.001 < speed.memory_ms < 60_000
+    assert speed.describe().startswith("speed probe: interpreter ")
+    later = HostSpeed(interpreter_ms=2.5, memory_ms=9.0)
+    assert HostSpeed(1.25, 8.0).describe_with(later, "the fits") == (
+        "speed probe before / after the fits: interpreter 1.25 / 2.50 ms, memory 8.00 / 9.00 ms")
+    with pytest.raises(ValueError):
+        probe_speed(repeats=0)
