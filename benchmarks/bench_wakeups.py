@@ -5,14 +5,15 @@ process: a ``sitecustomize`` module on ``PYTHONPATH`` (written to a temporary fo
 wraps ``agents.node._Defender.direct``, the handler of a peer message on Zenoh's callback
 thread (teams up to ``agents.node.DIRECT_MAX_TEAM``), and records for every call its thread
 CPU time (``time.thread_time_ns``), its wall time, the time since the thread's previous
-delivery ended and whether it published (the delivery that completes a round: consensus,
-the next round's bundle, ``bids`` sealed and put). Prints, per kind and per gap class:
+delivery ended and whether it published: the delivery that completes a round (consensus,
+the next round's bundle, ``bids`` sealed and put) or, in round 0, the last shared
+observation, which starts the auction (printed as "completes a round" too). Prints, per kind and per gap class:
 the deliveries per defender and episode, their CPU median and mean, and their share of all
 deliveries' CPU. A delivery "after a wake-up" follows a gap of more than 1 ms, in which the
 thread slept and the other processes ran on its core; deliveries within 20 us of the last
 one came in the same burst (Zenoh hands a burst to the thread back to back).
 
-The probe costs two clock reads per delivery; the run's results are the swarm's own
+The probe costs four clock reads per delivery; the run's results are the swarm's own
 (its digests are checked by ``bench_swarm.py``, not here). Any ``sitecustomize`` of the
 environment is shadowed for the launch.
 
