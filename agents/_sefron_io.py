@@ -14,7 +14,7 @@ from typing import Mapping
 
 import numpy as np
 
-from agents.sefron import SefronParams
+from dpdp.agents.sefron import SefronParams
 
 __all__ = ["FORMAT", "save_model", "load_model"]
 

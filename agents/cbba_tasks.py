@@ -43,7 +43,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from protocol.geometry import arc_between1, arc_from_angle, arc_from_angle1, leg_feasible1, segment_centre
+from dpdp.protocol.geometry import arc_between1, arc_from_angle, arc_from_angle1, leg_feasible1, segment_centre
 
 __all__ = [
     "NO_BID",

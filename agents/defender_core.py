@@ -64,14 +64,14 @@ from typing import Annotated, Literal, Protocol, Union
 
 import numpy as np
 
-from protocol import schema
-from protocol.channel import Fate, link_fate
-from protocol.errors import ConfigError
-from protocol.keys import KeyInfo
-from protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone,
+from dpdp.protocol import schema
+from dpdp.protocol.channel import Fate, link_fate
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.keys import KeyInfo
+from dpdp.protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone,
                                SharedObservation)
-from protocol.rejections import Rejections, origin_problem
-from protocol.schema import Bounds
+from dpdp.protocol.rejections import Rejections, origin_problem
+from dpdp.protocol.schema import Bounds
 
 from .cbba import NO_WINNER, AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
 from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.geometry import zone_segments
+from dpdp.protocol.geometry import zone_segments
 
 __all__ = ["zone_labels_to_segments", "effective_labels"]
 

@@ -21,10 +21,10 @@ from typing import Annotated
 
 import numpy as np
 
-from protocol import schema
-from protocol.errors import ConfigError
-from protocol.geometry import zone_segments
-from protocol.schema import Bounds
+from dpdp.protocol import schema
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import zone_segments
+from dpdp.protocol.schema import Bounds
 
 __all__ = ["EncodingParams", "encode_observation", "segment_channels", "encode_zones",
            "zone_labels"]

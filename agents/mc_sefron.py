@@ -30,9 +30,9 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from agents import sefron as sf
-from agents._sefron_io import load_model, save_model
-from agents.sefron import SefronParams
+from dpdp.agents import sefron as sf
+from dpdp.agents._sefron_io import load_model, save_model
+from dpdp.agents.sefron import SefronParams
 
 __all__ = ["MCSefron", "earliest_class"]
 

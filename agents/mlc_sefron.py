@@ -56,10 +56,10 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from agents import sefron as sf
-from agents._sefron_io import load_model, save_model
-from agents.platt import Platt, fit_platt, platt_proba
-from agents.sefron import SefronParams
+from dpdp.agents import sefron as sf
+from dpdp.agents._sefron_io import load_model, save_model
+from dpdp.agents.platt import Platt, fit_platt, platt_proba
+from dpdp.agents.sefron import SefronParams
 
 __all__ = ["MLCSefron", "ProgressFn", "UPDATE_RULES", "decide"]
 

@@ -85,21 +85,21 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
-from protocol import keys
-from protocol.channel import link_fate
-from protocol.codec import encode
-from protocol.geometry import MODE_OF_ZONES
-from protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
-from protocol.keys import KeyInfo
-from protocol.messages import Bids, EpisodeEnd, EpisodeStart, Hello, Leave, RoundDone, SharedObservation, Welcome
-from protocol.rejections import origin_problem
-from protocol.transport import Bus
+from dpdp.protocol import keys
+from dpdp.protocol.channel import link_fate
+from dpdp.protocol.codec import encode
+from dpdp.protocol.geometry import MODE_OF_ZONES
+from dpdp.protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
+from dpdp.protocol.keys import KeyInfo
+from dpdp.protocol.messages import Bids, EpisodeEnd, EpisodeStart, Hello, Leave, RoundDone, SharedObservation, Welcome
+from dpdp.protocol.rejections import origin_problem
+from dpdp.protocol.transport import Bus
 
 from .defender_core import SHARE_ROUND, DefenderCore, DefenderPhase, DefenderSettings, Labeller, PeerOut, WorldOut
 
 __all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "run_defender"]
 
-log = logging.getLogger("agents.node")
+log = logging.getLogger("dpdp.agents.node")
 
 #: The phases of a decision under way (a resend may unblock them) and how many of our last
 #: peer messages of it a resend repeats (the shared observation and two rounds of bids: no

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.sefron import SefronParams
+from dpdp.agents.sefron import SefronParams
 
 __all__ = ["PopulationEncoder"]
 

@@ -83,9 +83,9 @@ from typing import Annotated, Callable
 
 import numpy as np
 
-from protocol import schema
-from protocol.errors import ConfigError
-from protocol.schema import Bounds
+from dpdp.protocol import schema
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.schema import Bounds
 
 __all__ = [
     "SILENT",

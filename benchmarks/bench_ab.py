@@ -69,7 +69,7 @@ def _children_cpu_s() -> float:
 
 
 def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int, in_process: bool = False) -> float:
-    subprocess.run([sys.executable, "-m", "experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
+    subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
                     "--defenders", str(defenders), "--segments", str(max(36, defenders)), "--quiet", "--out", str(out),
                     "--run-id", run_id, *(["--in-process"] if in_process else [])], cwd=str(tree), check=True,
                    stdout=subprocess.DEVNULL)
@@ -77,9 +77,9 @@ def run_rev(tree: Path, out: Path, run_id: str, episodes: int, defenders: int, i
 
 
 def run_nice(nice: int, out: Path, run_id: str, episodes: int, defenders: int) -> float:
-    from experiments import swarm
-    from experiments.cli import build_parser
-    from experiments.commands._flags import run_config_from_args
+    from dpdp.experiments import swarm
+    from dpdp.experiments.cli import build_parser
+    from dpdp.experiments.commands._flags import run_config_from_args
 
     swarm.DEFENDER_NICE = nice
     args = build_parser().parse_args(["swarm", "--episodes", str(episodes), "--seed", "11", "--defenders", str(defenders),

@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey  # noqa: E402
 
-from protocol import keys  # noqa: E402
-from protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, public_bytes  # noqa: E402
+from dpdp.protocol import keys  # noqa: E402
+from dpdp.protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, public_bytes  # noqa: E402
 
 RUN, N, PAYLOAD, CALLS, RUNS = "bench-auth", 5, os.urandom(300), 20_000, 5
 

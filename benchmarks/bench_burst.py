@@ -73,7 +73,7 @@ def main() -> None:
     ap.add_argument("--load", type=int, default=0, help="busy-looping processes beside it (default 0)")
     ap.add_argument("--queues", default="2,16", help="data queue sizes to try (batches; default 2,16)")
     args = ap.parse_args()
-    from experiments.swarm import free_port
+    from dpdp.experiments.swarm import free_port
 
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
     try:

@@ -21,8 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from protocol.codec import decode, encode  # noqa: E402
-from protocol.messages import Bids, Observation, RoundDone, SharedObservation  # noqa: E402
+from dpdp.protocol.codec import decode, encode  # noqa: E402
+from dpdp.protocol.messages import Bids, Observation, RoundDone, SharedObservation  # noqa: E402
 
 TASKS, TEAM = 12, 5
 INTRUDERS = tuple((100 + j, 3 * j, 1.5 + 0.25 * j) for j in range(5))

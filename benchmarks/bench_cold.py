@@ -26,10 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from protocol import keys  # noqa: E402
-from protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, public_bytes  # noqa: E402
-from protocol.codec import decode, encode  # noqa: E402
-from protocol.messages import Bids  # noqa: E402
+from dpdp.protocol import keys  # noqa: E402
+from dpdp.protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, public_bytes  # noqa: E402
+from dpdp.protocol.codec import decode, encode  # noqa: E402
+from dpdp.protocol.messages import Bids  # noqa: E402
 
 RUN, TEAM, TASKS = "bench-cold", 5, 12
 

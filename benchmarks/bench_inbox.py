@@ -39,10 +39,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from experiments.swarm import free_port  # noqa: E402
-from protocol.edge import Inbox  # noqa: E402
-from protocol.transport import ZenohConfig  # noqa: E402
-from protocol.zenoh_bus import ZenohBus  # noqa: E402
+from dpdp.experiments.swarm import free_port  # noqa: E402
+from dpdp.protocol.edge import Inbox  # noqa: E402
+from dpdp.protocol.transport import ZenohConfig  # noqa: E402
+from dpdp.protocol.zenoh_bus import ZenohBus  # noqa: E402
 
 
 def _cpu_s() -> float:

@@ -39,10 +39,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's packages, also as a script
 
-from agents import sefron as sf  # noqa: E402
-from agents.mc_sefron import MCSefron  # noqa: E402
-from agents.population import PopulationEncoder  # noqa: E402
-from agents.sefron import SefronParams  # noqa: E402
+from dpdp.agents import sefron as sf  # noqa: E402
+from dpdp.agents.mc_sefron import MCSefron  # noqa: E402
+from dpdp.agents.population import PopulationEncoder  # noqa: E402
+from dpdp.agents.sefron import SefronParams  # noqa: E402
 from benchmarks.host_load import probe_speed  # noqa: E402
 
 __all__ = ["TOOLBOX_SECONDS", "load_split", "iris_fit_times", "main"]

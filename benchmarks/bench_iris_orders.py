@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.mc_sefron import MCSefron
-from agents.population import PopulationEncoder
-from agents.sefron import SefronParams
+from dpdp.agents.mc_sefron import MCSefron
+from dpdp.agents.population import PopulationEncoder
+from dpdp.agents.sefron import SefronParams
 
 __all__ = ["load_split", "accuracy_after_training", "main"]
 

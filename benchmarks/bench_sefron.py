@@ -33,9 +33,9 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from agents.mlc_sefron import MLCSefron  # noqa: E402
-from agents.sefron import SefronParams  # noqa: E402
-from protocol.geometry import central_zone  # noqa: E402
+from dpdp.agents.mlc_sefron import MLCSefron  # noqa: E402
+from dpdp.agents.sefron import SefronParams  # noqa: E402
+from dpdp.protocol.geometry import central_zone  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # also when run as a script
 from bench_iris_fit import TOOLBOX_SECONDS, iris_fit_times  # noqa: E402
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     runs = args.runs if args.runs is not None else (2 if args.quick else 3)
     rng = np.random.default_rng(args.seed)
     if args.data:
-        from experiments.dataset import load_dataset
+        from dpdp.experiments.dataset import load_dataset
 
         ds = load_dataset(args.data)
         X, Y = ds.X_train[:n], ds.Y_train[:n]

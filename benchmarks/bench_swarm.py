@@ -67,16 +67,16 @@ from pathlib import Path
 # ``benchmarks`` importable when run as a script
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agents.defender_core import DefenderSettings  # noqa: E402
-from agents.mlc_sefron import MLCSefron  # noqa: E402
-from experiments import swarm  # noqa: E402
-from experiments.inprocess import run_episode  # noqa: E402
-from experiments.artifacts import default_model_path  # noqa: E402
-from experiments.commands import _flags  # noqa: E402
-from experiments.commands import swarm as swarm_command  # noqa: E402
-from worldsim.params import WorldParams  # noqa: E402
-from worldsim.scenario import episode_scenario  # noqa: E402
-from worldsim.world_core import EpisodeConfig  # noqa: E402
+from dpdp.agents.defender_core import DefenderSettings  # noqa: E402
+from dpdp.agents.mlc_sefron import MLCSefron  # noqa: E402
+from dpdp.experiments import swarm  # noqa: E402
+from dpdp.experiments.inprocess import run_episode  # noqa: E402
+from dpdp.experiments.artifacts import default_model_path  # noqa: E402
+from dpdp.experiments.commands import _flags  # noqa: E402
+from dpdp.experiments.commands import swarm as swarm_command  # noqa: E402
+from dpdp.worldsim.params import WorldParams  # noqa: E402
+from dpdp.worldsim.scenario import episode_scenario  # noqa: E402
+from dpdp.worldsim.world_core import EpisodeConfig  # noqa: E402
 
 from benchmarks.host_load import HostLoad, probe_speed  # noqa: E402
 
@@ -87,8 +87,8 @@ REPO = Path(__file__).resolve().parent.parent
 
 def tiny_model(directory: Path) -> str:
     """A one-epoch, calibrated partial-observation MLC-SEFRON (the tests/swarm/conftest.py recipe)."""
-    from agents.sefron import SefronParams
-    from experiments.dataset import DatasetConfig, generate_dataset
+    from dpdp.agents.sefron import SefronParams
+    from dpdp.experiments.dataset import DatasetConfig, generate_dataset
 
     ds = generate_dataset(DatasetConfig(n_scenarios=40, n_train=200, seed=12345), ("partial",))["partial"]
     m = MLCSefron(dataclasses.replace(SefronParams(), epochs=1)).fit(ds.X_train, ds.Y_train)
@@ -215,8 +215,8 @@ def fmt(xs: list[float], unit: str = "s", scale: float = 1.0, nd: int = 3) -> st
 # ---------------------------------------------------------------------------- (b) bare round trip
 
 async def _echo(endpoint: str, prefix: str) -> None:
-    from protocol.transport import ZenohConfig
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol.transport import ZenohConfig
+    from dpdp.protocol.zenoh_bus import ZenohBus
 
     async with ZenohBus(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(endpoint,))) as bus:
         sub = await bus.subscribe(f"{prefix}/ping")
@@ -228,8 +228,8 @@ async def _echo(endpoint: str, prefix: str) -> None:
 
 
 async def _ping(n: int, prefix: str) -> list[float]:
-    from protocol.transport import ZenohConfig
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol.transport import ZenohConfig
+    from dpdp.protocol.zenoh_bus import ZenohBus
 
     port = swarm.free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -278,9 +278,9 @@ def bare_rtt(n: int) -> list[float]:
 # the swarm's.
 
 async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
-    from protocol.edge import Inbox, Listen, run_node
-    from protocol.transport import ZenohConfig
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol.edge import Inbox, Listen, run_node
+    from dpdp.protocol.transport import ZenohConfig
+    from dpdp.protocol.zenoh_bus import ZenohBus
 
     async def body(inbox: Inbox) -> None:
         heard: dict[int, set[int]] = {}  # round (numbered across auctions) -> peers heard
@@ -318,8 +318,8 @@ async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
 
 
 async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
-    from protocol.transport import ZenohConfig
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol.transport import ZenohConfig
+    from dpdp.protocol.zenoh_bus import ZenohBus
 
     ep = f"tcp/127.0.0.1:{swarm.free_port()}"
     async with ZenohBus(ZenohConfig(listen=(ep,))) as bus:

@@ -35,7 +35,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from agents.node import DIRECT_MAX_TEAM  # noqa: E402
+from dpdp.agents.node import DIRECT_MAX_TEAM  # noqa: E402
 
 #: The probe each defender imports at start-up (``sitecustomize``): it waits for
 #: ``agents.node`` and ``protocol.zenoh_bus`` to be imported, wraps ``direct`` and
@@ -46,7 +46,7 @@ if os.environ.get("DPDP_WAKEUP_PROBE") and "defender" in sys.argv:
     import atexit, json, threading, time
     rows, puts = [], [0]
     def _install():
-        import agents.node as node, protocol.zenoh_bus as zb
+        import dpdp.agents.node as node, dpdp.protocol.zenoh_bus as zb
         publish, direct = zb.ZenohBus.publish, node._Defender.direct
         def counted(self, key, payload):
             puts[0] += 1
@@ -59,8 +59,8 @@ if os.environ.get("DPDP_WAKEUP_PROBE") and "defender" in sys.argv:
                 rows.append((w0, time.perf_counter_ns() - w0, time.thread_time_ns() - c0, puts[0] - p0))
         zb.ZenohBus.publish, node._Defender.direct = counted, probed
     def _wait():
-        while not (hasattr(sys.modules.get("agents.node"), "run_defender")
-                   and hasattr(sys.modules.get("protocol.zenoh_bus"), "ZenohBus")):
+        while not (hasattr(sys.modules.get("dpdp.agents.node"), "run_defender")
+                   and hasattr(sys.modules.get("dpdp.protocol.zenoh_bus"), "ZenohBus")):
             time.sleep(0.0005)
         _install()
     threading.Thread(target=_wait, daemon=True).start()
@@ -81,7 +81,7 @@ def launch(defenders: int, episodes: int, seed: int, folder: Path) -> list[list[
     out.parent.mkdir()
     env = dict(os.environ, DPDP_WAKEUP_PROBE=str(out),
                PYTHONPATH=os.pathsep.join([str(folder), str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-    cmd = [sys.executable, "-m", "experiments.cli", "swarm", "--defenders", str(defenders), "--episodes", str(episodes),
+    cmd = [sys.executable, "-m", "dpdp.experiments.cli", "swarm", "--defenders", str(defenders), "--episodes", str(episodes),
            "--seed", str(seed), "--quiet", "--out", str(folder / "runs")]
     done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
     if done.returncode != 0:

@@ -15,11 +15,11 @@ import os
 import statistics
 import time
 
-from experiments.dataset import DatasetConfig, generate_dataset
-from worldsim.expert import expert_plans
-from worldsim.optimal import optimal_plans
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset
+from dpdp.worldsim.expert import expert_plans
+from dpdp.worldsim.optimal import optimal_plans
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
 
 
 def per_scenario_ms(policy, scenarios) -> float:

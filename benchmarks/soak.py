@@ -35,11 +35,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from experiments import swarm  # noqa: E402
-from experiments.artifacts import resolve_model_path  # noqa: E402
-from experiments.credentials import make_credentials  # noqa: E402
-from experiments.episode_record import team_report  # noqa: E402
-from experiments.run_config import RunConfig  # noqa: E402
+from dpdp.experiments import swarm  # noqa: E402
+from dpdp.experiments.artifacts import resolve_model_path  # noqa: E402
+from dpdp.experiments.credentials import make_credentials  # noqa: E402
+from dpdp.experiments.episode_record import team_report  # noqa: E402
+from dpdp.experiments.run_config import RunConfig  # noqa: E402
 
 __all__ = ["main", "soak"]
 
@@ -49,11 +49,11 @@ __all__ = ["main", "soak"]
 async def _flood(endpoint: str, run_id: str, roster_file: str, stop_file: str) -> None:
     import numpy as np
 
-    from protocol import keys
-    from protocol.auth import Keyring, Member, Roster, Sealer
-    from protocol.codec import encode
-    from protocol.transport import ZenohConfig
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol import keys
+    from dpdp.protocol.auth import Keyring, Member, Roster, Sealer
+    from dpdp.protocol.codec import encode
+    from dpdp.protocol.transport import ZenohConfig
+    from dpdp.protocol.zenoh_bus import ZenohBus
     from tests.protocol.protocol_samples import SAMPLES
 
     rng = np.random.default_rng(7)
@@ -246,9 +246,9 @@ def main() -> int:
         print(f"    lost d{a['defender']} ep {a['episode']} t={a['time_s']:g} s"
               + (f"; back ep {b['episode']} t={b['time_s']:g} s" if b else "; never back"))
     # the clean in-process run of the same config
-    from agents.mlc_sefron import MLCSefron
-    from experiments.artifacts import encoding_of
-    from experiments.inprocess import run_episode
+    from dpdp.agents.mlc_sefron import MLCSefron
+    from dpdp.experiments.artifacts import encoding_of
+    from dpdp.experiments.inprocess import run_episode
 
     model = MLCSefron.load(config.team.model)
     settings = config.team.defender_settings(encoding_of(model))

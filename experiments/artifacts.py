@@ -10,10 +10,10 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from agents.encoding import EncodingParams
-from agents.mlc_sefron import MLCSefron
-from protocol import schema
-from protocol.errors import ConfigError
+from dpdp.agents.encoding import EncodingParams
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.protocol import schema
+from dpdp.protocol.errors import ConfigError
 
 __all__ = ["MODEL_DIR", "default_model_path", "resolve_model_path", "default_dataset_path", "load_model_for",
            "encoding_of", "load_toml"]

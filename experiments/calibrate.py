@@ -13,12 +13,12 @@ from typing import Callable
 
 import numpy as np
 
-from protocol.errors import ConfigError
-from worldsim.episode import execute_plans
-from worldsim.expert import expert_plans
-from worldsim.optimal import optimal_plans
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.episode import execute_plans
+from dpdp.worldsim.expert import expert_plans
+from dpdp.worldsim.optimal import optimal_plans
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
 
 __all__ = ["mean_success", "calibrate_speed"]
 

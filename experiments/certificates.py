@@ -31,7 +31,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from protocol.errors import ConfigError
+from dpdp.protocol.errors import ConfigError
 
 __all__ = ["Host", "make_certificates", "parse_host", "VALID_DAYS"]
 

@@ -1,6 +1,6 @@
 """The ``dpdp`` command line: one subcommand per job.
 
-Each subcommand is a module of ``experiments.commands`` (its flags and one call into the
+Each subcommand is a module of ``dpdp.experiments.commands`` (its flags and one call into the
 library); this file only wires argparse. Every error a user can fix (bad files, bad
 options, a model of the other observation mode) is a ``DpdpError``: one line, exit 2.
 """
@@ -11,7 +11,8 @@ import argparse
 import importlib
 import sys
 
-from protocol.errors import DpdpError
+from dpdp.experiments.provenance import code_version
+from dpdp.protocol.errors import DpdpError
 
 __all__ = ["main", "build_parser"]
 
@@ -39,15 +40,17 @@ COMMANDS: dict[str, str] = {
     "credentials": "make the X25519 keys and roster of a run across machines",
     "certificates": "make a CA and mutual-TLS certificates (with Zenoh configs) for the hosts of a run",
 }
-"""subcommand -> help; the module is ``experiments.commands.<name with - as _>``."""
+"""subcommand -> help; the module is ``dpdp.experiments.commands.<name with - as _>``."""
 
 
 def build_parser(commands: dict[str, str] = COMMANDS) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dpdp", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"dpdp {code_version()}",
+                        help="print the package version and the code version, then exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help_text in commands.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        mod = importlib.import_module(f"experiments.commands.{name.replace('-', '_')}")
+        mod = importlib.import_module(f"dpdp.experiments.commands.{name.replace('-', '_')}")
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser

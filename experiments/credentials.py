@@ -21,9 +21,9 @@ import os
 import time
 from pathlib import Path
 
-from protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, private_bytes, private_from_bytes, public_bytes
-from protocol.edge import Guard
-from protocol.errors import ConfigError
+from dpdp.protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, private_bytes, private_from_bytes, public_bytes
+from dpdp.protocol.edge import Guard
+from dpdp.protocol.errors import ConfigError
 
 __all__ = ["make_credentials", "load_guard", "key_file"]
 

@@ -34,15 +34,15 @@ from typing import Annotated, Callable, Literal
 
 import numpy as np
 
-from agents.encoding import EncodingParams, encode_observation, zone_labels
-from protocol import schema
-from protocol.errors import ConfigError
-from protocol.geometry import OBSERVATION_ZONES, check_observation
-from protocol.messages import Observation
-from protocol.schema import Bounds
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
-from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
+from dpdp.agents.encoding import EncodingParams, encode_observation, zone_labels
+from dpdp.protocol import schema
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
+from dpdp.protocol.messages import Observation
+from dpdp.protocol.schema import Bounds
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
+from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
 
 from .artifacts import default_dataset_path, load_toml
 from .progress import Progress

@@ -41,14 +41,14 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from protocol import schema
-from protocol.errors import ConfigError
-from protocol.geometry import central_zone, segment_of_angle
-from protocol.schema import Bounds
-from worldsim.episode import Outcome
-from worldsim.params import WorldParams
-from worldsim.scenario import Scenario
-from worldsim.world_core import EpisodeRecord
+from dpdp.protocol import schema
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import central_zone, segment_of_angle
+from dpdp.protocol.schema import Bounds
+from dpdp.worldsim.episode import Outcome
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import Scenario
+from dpdp.worldsim.world_core import EpisodeRecord
 
 __all__ = ["EpisodePicture", "AnimationParams", "defender_colour", "wrapped_line", "picture_of_record",
            "picture_of_plans", "run_head", "scenario_pictures", "draw_space_time", "legend_handles",
@@ -200,10 +200,10 @@ def scenario_pictures(scenario: Scenario, observation: str = "partial", model_pa
     solvers' plans flown from t = 0, and the DSL as ``dpdp swarm`` runs it by default
     (lock-step, no faults, the shipped model of ``observation`` unless ``model_path``), drawn
     from its in-process episode record (the trajectories actually flown, re-decided over time)."""
-    from worldsim.episode import execute_plans
-    from worldsim.expert import expert_plans
-    from worldsim.optimal import optimal_plans
-    from worldsim.world_core import EpisodeConfig
+    from dpdp.worldsim.episode import execute_plans
+    from dpdp.worldsim.expert import expert_plans
+    from dpdp.worldsim.optimal import optimal_plans
+    from dpdp.worldsim.world_core import EpisodeConfig
 
     from .artifacts import encoding_of, load_model_for, resolve_model_path
     from .inprocess import run_episode

@@ -19,8 +19,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocol.errors import ConfigError
-from worldsim.world_core import EpisodeRecord
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.world_core import EpisodeRecord
 
 __all__ = ["MEASUREMENTS", "EpisodeFile", "episode_path", "episode_numbers", "read_episode", "write_episodes",
            "same_run_part", "team_report", "team_line"]

@@ -31,21 +31,21 @@ from typing import Annotated, Callable, Literal, Sequence
 
 import numpy as np
 
-from agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DecisionSettings, DefenderSettings
-from agents.encoding import EncodingParams, zone_labels
-from protocol import schema
-from protocol.channel import ChannelParams
-from protocol.errors import ConfigError
-from protocol.geometry import OBSERVATION_ZONES
-from protocol.schema import Bounds
-from protocol.seeds import Stream, stream
-from worldsim.episode import execute_plans
-from worldsim.expert import expert_plans
-from worldsim.optimal import optimal_plans
-from worldsim.params import WorldParams
-from worldsim.partitioning import adaptive_plans, naive_plans
-from worldsim.scenario import Scenario, episode_scenario, load_scenario
-from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
+from dpdp.agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DecisionSettings, DefenderSettings
+from dpdp.agents.encoding import EncodingParams, zone_labels
+from dpdp.protocol import schema
+from dpdp.protocol.channel import ChannelParams
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import OBSERVATION_ZONES
+from dpdp.protocol.schema import Bounds
+from dpdp.protocol.seeds import Stream, stream
+from dpdp.worldsim.episode import execute_plans
+from dpdp.worldsim.expert import expert_plans
+from dpdp.worldsim.optimal import optimal_plans
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.partitioning import adaptive_plans, naive_plans
+from dpdp.worldsim.scenario import Scenario, episode_scenario, load_scenario
+from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
 
 from .artifacts import encoding_of, load_model_for, resolve_model_path
 from .executor import InProcess, make_executor, map_ordered

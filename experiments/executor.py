@@ -24,7 +24,7 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_complet
 from contextlib import contextmanager
 from typing import Callable, Iterator, Sequence, TypeVar
 
-from protocol.errors import ConfigError
+from dpdp.protocol.errors import ConfigError
 
 from .progress import Progress
 

@@ -26,11 +26,11 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
-from protocol.codec import decode, encode
-from protocol.errors import ConfigError
-from worldsim.scenario import Scenario
-from worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, ToWatchers,
+from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
+from dpdp.protocol.codec import decode, encode
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.scenario import Scenario
+from dpdp.worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, ToWatchers,
                                  WorldCore, episode_doc)
 
 if TYPE_CHECKING:

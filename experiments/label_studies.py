@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol.geometry import OBSERVATION_ZONES
+from dpdp.protocol.geometry import OBSERVATION_ZONES
 
-from agents.defender_core import DecisionSettings, DefenderSettings
-from agents.mlc_sefron import MLCSefron, decide
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig
+from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
+from dpdp.agents.mlc_sefron import MLCSefron, decide
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
+from dpdp.worldsim.world_core import EpisodeConfig
 
 from .dataset import DatasetConfig, generate_dataset, load_dataset
 from .evaluation import _model, forget_model

@@ -18,15 +18,15 @@ import sys
 import threading
 from pathlib import Path
 
-from agents.node import JoinTimeout as DefenderJoinTimeout
-from agents.node import NodeSettings, NodeStats, Refused, run_defender
-from protocol.edge import setup_logging
-from protocol.errors import ConfigError
-from protocol.transport import ZenohConfig
-from worldsim.node import EpisodeTimeout, JoinTimeout, run_world
+from dpdp.agents.node import JoinTimeout as DefenderJoinTimeout
+from dpdp.agents.node import NodeSettings, NodeStats, Refused, run_defender
+from dpdp.protocol.edge import setup_logging
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.transport import ZenohConfig
+from dpdp.worldsim.node import EpisodeTimeout, JoinTimeout, run_world
 
-from protocol.auth import Member
-from protocol.edge import Guard
+from dpdp.protocol.auth import Member
+from dpdp.protocol.edge import Guard
 
 from .artifacts import encoding_of, load_model_for, resolve_model_path
 from .credentials import load_guard
@@ -39,7 +39,7 @@ __all__ = ["world_main", "defender_main", "router_main", "check_zenoh_config"]
 def check_zenoh_config(zenoh: ZenohConfig) -> None:
     """Build the Zenoh configuration now: a missing or malformed config file or a bad
     endpoint is one ``ConfigError`` here, not a traceback inside a process."""
-    from protocol.zenoh_bus import build_config
+    from dpdp.protocol.zenoh_bus import build_config
 
     if zenoh.config_file and not Path(zenoh.config_file).is_file():
         raise ConfigError(f"zenoh.config_file: no such file {zenoh.config_file!r}")
@@ -63,7 +63,7 @@ def guard_of(config: RunConfig, member: Member, credentials: str | None) -> Guar
 def world_main(config: RunConfig, out_dir: str | None = None, status: str | None = None,
                log_level: str = "INFO", credentials: str | None = None) -> int:
     """Run the world of ``config`` until its last episode; records go to ``out_dir``."""
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol.zenoh_bus import ZenohBus
 
     check_zenoh_config(config.zenoh)
     guard = guard_of(config, Member("world", 0), credentials)
@@ -102,7 +102,7 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
 def defender_main(config: RunConfig, defender_id: int, stats: str | None = None, log_level: str = "INFO",
                   credentials: str | None = None) -> int:
     """Play defender ``defender_id`` of ``config`` until the world leaves."""
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol.zenoh_bus import ZenohBus
 
     if not 0 <= defender_id < config.world.n_defenders:
         raise ConfigError(f"--id {defender_id}: no defender {defender_id} in a team of {config.world.n_defenders}")
@@ -134,7 +134,7 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
 
 def router_main(zenoh: ZenohConfig) -> int:
     """A Zenoh router (there is no zenohd package here) until SIGTERM or Ctrl-C."""
-    from protocol.zenoh_bus import run_router
+    from dpdp.protocol.zenoh_bus import run_router
 
     check_zenoh_config(zenoh)
     stop = threading.Event()

@@ -15,12 +15,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from protocol.errors import ConfigError
-from protocol.messages import Observation, RoundDone
-from worldsim.expert import expert_plans
-from worldsim.optimal import optimal_plans
-from worldsim.scenario import Scenario
-from worldsim.world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldPhase
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.messages import Observation, RoundDone
+from dpdp.worldsim.expert import expert_plans
+from dpdp.worldsim.optimal import optimal_plans
+from dpdp.worldsim.scenario import Scenario
+from dpdp.worldsim.world_core import EpisodeConfig, KillRequest, ToDefender, WorldCore, WorldPhase
 
 __all__ = ["TEACHERS", "Decided", "teacher_plans", "teacher_episode"]
 

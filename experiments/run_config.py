@@ -26,18 +26,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from agents.defender_core import DecisionSettings, DefenderSettings
-from agents.encoding import EncodingParams
-from protocol import keys, schema
-from protocol.channel import ChannelParams
-from protocol.errors import ConfigError
-from protocol.geometry import OBSERVATION_ZONES, check_observation
-from protocol.schema import Bounds, MaxLen
-from protocol.transport import DEFAULT_LEASE_MS, ZenohConfig
-from worldsim.node import WorldSettings
-from worldsim.params import WorldParams
-from worldsim.scenario import Scenario, episode_scenario
-from worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, episode_config
+from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
+from dpdp.agents.encoding import EncodingParams
+from dpdp.protocol import keys, schema
+from dpdp.protocol.channel import ChannelParams
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
+from dpdp.protocol.schema import Bounds, MaxLen
+from dpdp.protocol.transport import DEFAULT_LEASE_MS, ZenohConfig
+from dpdp.worldsim.node import WorldSettings
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import Scenario, episode_scenario
+from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, episode_config
 
 from .provenance import config_digest
 

@@ -27,9 +27,9 @@ from typing import Mapping, TypeVar
 
 import numpy as np
 
-from protocol.errors import ConfigError
-from protocol.geometry import OBSERVATION_ZONES, check_observation
-from worldsim.params import WorldParams
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
+from dpdp.worldsim.params import WorldParams
 
 from .artifacts import load_model_for, resolve_model_path
 from .evaluation import PolicySpec, successes_of

@@ -200,7 +200,7 @@ def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu:
 
 def dpdp_argv(command: str, *args: str) -> list[str]:
     """``python -m experiments.cli <command> ...`` (the ``dpdp`` console script, without PATH)."""
-    return ["-m", "experiments.cli", command, *args]
+    return ["-m", "dpdp.experiments.cli", command, *args]
 
 
 def _signal(pid: int, sig: int) -> None:

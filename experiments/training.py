@@ -30,11 +30,11 @@ from typing import Callable
 
 import numpy as np
 
-from agents.mlc_sefron import MLCSefron
-from agents.oversample import smote_spikes
-from agents.sefron import SefronParams
-from protocol.errors import ConfigError
-from protocol.seeds import Stream, stream
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.oversample import smote_spikes
+from dpdp.agents.sefron import SefronParams
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.seeds import Stream, stream
 
 from .dataset import DatasetConfig, generate_dataset, load_dataset
 from .provenance import code_version, file_digest

@@ -203,7 +203,7 @@ async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
                     try:
                         await farewell(error)
                     except Exception as exc:  # noqa: BLE001 - the bus may already be gone
-                        logging.getLogger("protocol.edge").warning("farewell failed: %s", exc)
+                        logging.getLogger("dpdp.protocol.edge").warning("farewell failed: %s", exc)
                 for t in tasks:
                     t.cancel()
     except BaseExceptionGroup as group:  # a helper failed (and cancelled the body): raise its error

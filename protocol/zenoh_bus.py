@@ -41,7 +41,7 @@ from .transport import DEFAULT_LEASE_MS, Bus, Subscription, Token, ZenohConfig, 
 
 __all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_intersects"]
 
-log = logging.getLogger("protocol.zenoh_bus")
+log = logging.getLogger("dpdp.protocol.zenoh_bus")
 
 #: Publishers a bus keeps declared (a declared publisher's put skips the per-put key lookup:
 #: 13 us instead of 25 us per put on an idle loopback, measured with 4 subscribers).

@@ -1,4 +1,4 @@
-"""The house rules of ../shared/design/architecture.md, enforced on the source tree.
+"""The house rules of docs/design.md (layering), enforced on the source tree.
 
 Every rule is stated here by package and by module path; no rule exempts files by a
 substring of their name.
@@ -28,7 +28,8 @@ def parse(path: Path) -> ast.Module:
 
 
 def imports(path: Path) -> set[str]:
-    """Absolute module names imported by ``path`` (relative imports resolved)."""
+    """Absolute module names imported by ``path`` (relative imports resolved), with the
+    ``dpdp.`` prefix dropped so that a rule names a package as its folder does."""
     tree = parse(path)
     pkg = path.relative_to(ROOT).parent.parts
     out = set()
@@ -41,7 +42,7 @@ def imports(path: Path) -> set[str]:
             out.add(mod)
             if not node.module:  # "from . import x"
                 out.update(f"{mod}.{a.name}" for a in node.names)
-    return out
+    return {m.removeprefix("dpdp.") for m in out}
 
 
 def modules(pkg: str):
@@ -74,7 +75,7 @@ def test_libraries_never_import_commands():
     def rule(p, ms):
         if rel(p) == "experiments/cli.py" or rel(p).startswith("experiments/commands/"):
             return set()
-        return {m for m in ms if m.startswith("experiments.commands")}
+        return {m for m in ms if m.startswith("dpdp.experiments.commands")}
     assert offenders(PACKAGES, rule) == []
 
 

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from protocol.geometry import arc_between, leg_feasible
+from dpdp.protocol.geometry import arc_between, leg_feasible
 
 from .scenario import Scenario
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.geometry import leg_feasible, segment_centre, segment_of_angle
+from dpdp.protocol.geometry import leg_feasible, segment_centre, segment_of_angle
 
 __all__ = [
     "Trajectory",

@@ -58,15 +58,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Callable, Sequence
 
-from protocol import keys, schema
-from protocol.codec import encode
-from protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
-from protocol.errors import ConfigError
-from protocol.geometry import MODE_OF_ZONES
-from protocol.messages import AuctionEnd, Hello, Leave, Message, Observation, Welcome
-from protocol.rejections import Rejections, origin_problem
-from protocol.schema import Bounds
-from protocol.transport import Bus
+from dpdp.protocol import keys, schema
+from dpdp.protocol.codec import encode
+from dpdp.protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import MODE_OF_ZONES
+from dpdp.protocol.messages import AuctionEnd, Hello, Leave, Message, Observation, Welcome
+from dpdp.protocol.rejections import Rejections, origin_problem
+from dpdp.protocol.schema import Bounds
+from dpdp.protocol.transport import Bus
 
 from .scenario import Scenario
 from .world_core import (EpisodeConfig, KillRequest, ToDefender, ToWatchers, WorldCore, WorldOutput, WorldPhase, episode_config,
@@ -74,7 +74,7 @@ from .world_core import (EpisodeConfig, KillRequest, ToDefender, ToWatchers, Wor
 
 __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episode_record"]
 
-log = logging.getLogger("worldsim.node")
+log = logging.getLogger("dpdp.worldsim.node")
 
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
 

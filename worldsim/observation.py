@@ -13,8 +13,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from protocol.geometry import segment_of_angle, segment_zone, wrap_angle
-from protocol.messages import Observation
+from dpdp.protocol.geometry import segment_of_angle, segment_zone, wrap_angle
+from dpdp.protocol.messages import Observation
 
 from .scenario import Scenario
 

@@ -13,9 +13,9 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Annotated, Any, Mapping
 
-from protocol import schema
-from protocol.errors import ConfigError
-from protocol.schema import Bounds
+from dpdp.protocol import schema
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.schema import Bounds
 
 __all__ = ["WorldParams", "CALIBRATED_DEFENDER_SPEED"]
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.geometry import arc_between
+from dpdp.protocol.geometry import arc_between
 
 from .legs import plan_feasible
 from .scenario import Scenario

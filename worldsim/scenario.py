@@ -24,11 +24,11 @@ from typing import Annotated, Any
 
 import numpy as np
 
-from protocol import schema
-from protocol.geometry import arc_from_angle, segment_centre
-from protocol.seeds import Stream, stream
-from protocol.errors import ConfigError
-from protocol.schema import Bounds, MaxLen
+from dpdp.protocol import schema
+from dpdp.protocol.geometry import arc_from_angle, segment_centre
+from dpdp.protocol.seeds import Stream, stream
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.schema import Bounds, MaxLen
 
 from .params import WorldParams
 

@@ -65,14 +65,14 @@ from typing import Annotated, Literal, Union
 
 import numpy as np
 
-from protocol import schema
-from protocol.channel import ChannelParams
-from protocol.errors import ConfigError
-from protocol.geometry import segment_centre, segment_of_angle
-from protocol.keys import KeyInfo
-from protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone
-from protocol.rejections import Rejections, origin_problem
-from protocol.schema import Bounds, MaxLen
+from dpdp.protocol import schema
+from dpdp.protocol.channel import ChannelParams
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.geometry import segment_centre, segment_of_angle
+from dpdp.protocol.keys import KeyInfo
+from dpdp.protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone
+from dpdp.protocol.rejections import Rejections, origin_problem
+from dpdp.protocol.schema import Bounds, MaxLen
 
 from .episode import success_percent
 from .motion import Trajectory, captors, fly_chain

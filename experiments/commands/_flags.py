@@ -18,9 +18,9 @@ import math
 import os
 import time
 
-from protocol.channel import link_name
-from protocol.errors import ConfigError
-from worldsim.params import WorldParams
+from dpdp.protocol.channel import link_name
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.params import WorldParams
 
 from ..run_config import RunConfig
 

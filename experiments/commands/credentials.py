@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from protocol.errors import ConfigError
+from dpdp.protocol.errors import ConfigError
 
 from ..credentials import make_credentials
 

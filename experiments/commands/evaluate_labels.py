@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from protocol.errors import ConfigError
+from dpdp.protocol.errors import ConfigError
 
 from ..artifacts import default_dataset_path, load_model_for, resolve_model_path
 from ..label_studies import zone_label_table

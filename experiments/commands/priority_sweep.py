@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from protocol.errors import ConfigError
+from dpdp.protocol.errors import ConfigError
 
 from .. import studies
 from ._flags import add_study_flags, floats, run_study

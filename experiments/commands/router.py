@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from protocol.transport import ZenohConfig
+from dpdp.protocol.transport import ZenohConfig
 
 from ..processes import router_main
 

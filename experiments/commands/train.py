@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.mlc_sefron import UPDATE_RULES
+from dpdp.agents.mlc_sefron import UPDATE_RULES
 
 from ..artifacts import default_dataset_path, default_model_path
 from ..progress import Progress

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.cbba import (NO_WINNER, AgentState, _pick, bundle_phase, consensus_phase, initial_state, make_message,
+from dpdp.agents.cbba import (NO_WINNER, AgentState, _pick, bundle_phase, consensus_phase, initial_state, make_message,
                          same_decisions)
-from agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, Score, Task, TaskTable
-from protocol.geometry import arc_between, leg_feasible
+from dpdp.agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, Score, Task, TaskTable
+from dpdp.protocol.geometry import arc_between, leg_feasible
 
 
 def neighbour_lists(graph, n_agents: int) -> tuple[tuple[int, ...], ...]:

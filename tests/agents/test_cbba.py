@@ -8,9 +8,9 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
-from agents.cbba import (NO_WINNER, CBBAMessage, _table_action, bundle_phase, consensus_phase, initial_state,
+from dpdp.agents.cbba import (NO_WINNER, CBBAMessage, _table_action, bundle_phase, consensus_phase, initial_state,
                          make_message, same_decisions)
-from agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, PaperCostScore, PriorityScore, Task, TaskTable
+from dpdp.agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, PaperCostScore, PriorityScore, Task, TaskTable
 
 from cbba_reference import (best_insertion, graph_components, graph_diameter, neighbour_lists, path_feasible,
                             round_bound, run_cbba, sequential_greedy)
@@ -635,8 +635,8 @@ def test_priority_score_by_hand():
 def test_first_leg_feasibility_is_the_worlds_controller():
     """A task is feasible from a start angle exactly when the world's controller (fly_chain,
     same rule and tolerance) flies to its segment's centre by its arrival time."""
-    from worldsim.motion import fly_chain
-    from protocol.geometry import segment_centre, segment_of_angle
+    from dpdp.worldsim.motion import fly_chain
+    from dpdp.protocol.geometry import segment_centre, segment_of_angle
     rng = np.random.default_rng(0)
     both = set()
     for _ in range(2000):

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from agents.mlc_sefron import MLCSefron, decide
-from agents.sefron import SefronParams
+from dpdp.agents.mlc_sefron import MLCSefron, decide
+from dpdp.agents.sefron import SefronParams
 
 
 def test_decide_with_bias_by_hand():

@@ -22,16 +22,16 @@ import msgpack
 import numpy as np
 import pytest
 
-from agents.defender_core import (MAX_EARLY_PER_SENDER, DecisionSettings, DefenderCore, DefenderPhase,
+from dpdp.agents.defender_core import (MAX_EARLY_PER_SENDER, DecisionSettings, DefenderCore, DefenderPhase,
                                   DefenderSettings, PeerOut, WorldOut)
-from protocol import keys, schema
-from protocol.channel import ChannelParams, LinkParams
-from protocol.codec import PROTOCOL_VERSION, decode
-from protocol.errors import MalformedMessage
-from protocol.geometry import arc_between, segment_centre
-from protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
+from dpdp.protocol import keys, schema
+from dpdp.protocol.channel import ChannelParams, LinkParams
+from dpdp.protocol.codec import PROTOCOL_VERSION, decode
+from dpdp.protocol.errors import MalformedMessage
+from dpdp.protocol.geometry import arc_between, segment_centre
+from dpdp.protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
                                RoundDone, SharedObservation, Welcome)
-from protocol.rejections import REASONS
+from dpdp.protocol.rejections import REASONS
 
 from tests.protocol.protocol_samples import SAMPLES
 
@@ -295,7 +295,7 @@ def test_a_round_at_the_cap_minus_one_is_played_and_the_cap_is_not():
 def test_a_tick_within_the_bound_waits_and_one_past_it_is_refused():
     """Peer messages of a later tick are kept for their Observation (a peer may be one
     decision ahead); past MAX_AHEAD_S of simulated time they are refused."""
-    from agents.defender_core import MAX_AHEAD_S
+    from dpdp.agents.defender_core import MAX_AHEAD_S
     ahead = int(MAX_AHEAD_S / START.tick_s)
     c = core()
     c.handle(START, WORLD)

@@ -11,11 +11,11 @@ that bid). Under the priority pipeline it bids bonus * p + 2 pi - d - urgency * 
 import numpy as np
 import pytest
 
-from agents.defender_core import (SHARE_ROUND, DecisionSettings, DefenderCore, DefenderPhase, DefenderSettings, PeerOut,
+from dpdp.agents.defender_core import (SHARE_ROUND, DecisionSettings, DefenderCore, DefenderPhase, DefenderSettings, PeerOut,
                                   WorldOut)
-from protocol.channel import ChannelParams, LinkParams
-from protocol.geometry import arc_between, segment_centre
-from protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
+from dpdp.protocol.channel import ChannelParams, LinkParams
+from dpdp.protocol.geometry import arc_between, segment_centre
+from dpdp.protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
 
 N = 36
 SPEED = 1.1
@@ -151,7 +151,7 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
 
 
 def test_the_fates_of_shared_observations_use_their_own_channel_slot():
-    from protocol.channel import link_fate
+    from dpdp.protocol.channel import link_fate
     lossy = ChannelParams(loss=0.5)
     seen = set()
     for seed in range(20):
@@ -165,7 +165,7 @@ def test_the_fates_of_shared_observations_use_their_own_channel_slot():
 
 
 def test_settings_are_checked():
-    from protocol.errors import ConfigError
+    from dpdp.protocol.errors import ConfigError
     with pytest.raises(ConfigError, match="pipeline"):
         DecisionSettings(pipeline="best")
     with pytest.raises(ConfigError, match="urgency: must be >= 0"):

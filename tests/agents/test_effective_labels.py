@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from agents.effective_labels import effective_labels, zone_labels_to_segments
+from dpdp.agents.effective_labels import effective_labels, zone_labels_to_segments
 
 N = 36
 

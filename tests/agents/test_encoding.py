@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from agents.encoding import EncodingParams, encode_zones, segment_channels, zone_labels
+from dpdp.agents.encoding import EncodingParams, encode_zones, segment_channels, zone_labels
 
 NAN = np.nan
 ENC = EncodingParams()
@@ -52,12 +52,12 @@ def test_labels_round_trip_through_zones():
 def test_the_defender_road_and_the_data_set_road_give_the_same_spikes():
     """What each DefenderCore feeds its network at its first decision (after the codec, in
     the in-process driver) equals the data set's t = 0 row of that defender, in both modes."""
-    from agents.defender_core import DefenderSettings
-    from experiments.dataset import DatasetConfig, scenario_samples
-    from experiments.evaluation import SeenLabels
-    from experiments.inprocess import run_episode
-    from worldsim.scenario import episode_scenario
-    from worldsim.world_core import EpisodeConfig
+    from dpdp.agents.defender_core import DefenderSettings
+    from dpdp.experiments.dataset import DatasetConfig, scenario_samples
+    from dpdp.experiments.evaluation import SeenLabels
+    from dpdp.experiments.inprocess import run_episode
+    from dpdp.worldsim.scenario import episode_scenario
+    from dpdp.worldsim.world_core import EpisodeConfig
 
     class Recorder(SeenLabels):
         def __init__(self, zones):

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from agents.mc_sefron import MCSefron, earliest_class
-from agents.mlc_sefron import MLCSefron
-from agents.population import PopulationEncoder
-from agents.sefron import SefronParams
+from dpdp.agents.mc_sefron import MCSefron, earliest_class
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.population import PopulationEncoder
+from dpdp.agents.sefron import SefronParams
 
 CENTRES = np.array([[0.0, 0.0, 0.0, 0.0], [2.0, 2.0, 0.0, 1.0], [0.0, 2.0, 2.0, -1.0]])
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from agents.mc_sefron import MCSefron
-from agents.mlc_sefron import MLCSefron, _desired_times, _desired_times_toolbox, decide
-from agents import sefron as sf
-from agents.sefron import SefronParams
+from dpdp.agents.mc_sefron import MCSefron
+from dpdp.agents.mlc_sefron import MLCSefron, _desired_times, _desired_times_toolbox, decide
+from dpdp.agents import sefron as sf
+from dpdp.agents.sefron import SefronParams
 
 
 def mlc_data(n, seed, m=4):

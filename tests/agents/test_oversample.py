@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from agents.oversample import smote_spikes, spike_distances
+from dpdp.agents.oversample import smote_spikes, spike_distances
 
 
 def dataset(n, seed, m=6):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.population import PopulationEncoder
+from dpdp.agents.population import PopulationEncoder
 
 
 def test_centres_and_width_match_toolbox():

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.mlc_sefron import MLCSefron, decide
-from agents.platt import Platt, fit_platt, platt_proba, sigmoid
-from agents.sefron import SefronParams
+from dpdp.agents.mlc_sefron import MLCSefron, decide
+from dpdp.agents.platt import Platt, fit_platt, platt_proba, sigmoid
+from dpdp.agents.sefron import SefronParams
 
 SHIPPED = sorted((Path(__file__).resolve().parents[2] / "experiments" / "models").glob("mlc_sefron_*.npz"))
 

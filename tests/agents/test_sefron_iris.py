@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.mc_sefron import MCSefron
-from agents.population import PopulationEncoder
-from agents.sefron import SefronParams
+from dpdp.agents.mc_sefron import MCSefron
+from dpdp.agents.population import PopulationEncoder
+from dpdp.agents.sefron import SefronParams
 
 IRIS_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "data" / "mc_sefron_iris"))
 SHA256 = {  # the files of the toolbox's repository (commit 6fe6c34)

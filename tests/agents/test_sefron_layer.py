@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from agents import sefron as sf
-from agents.sefron import SILENT, SefronParams
+from dpdp.agents import sefron as sf
+from dpdp.agents.sefron import SILENT, SefronParams
 
 P = SefronParams()
 G1 = math.exp(-(0.01**2) / (2 * 0.55**2))  # G(-dt): a Gaussian centred at s, read one step early

@@ -13,9 +13,9 @@ import pytest
 
 import numpy as np
 
-from agents.mlc_sefron import MLCSefron
-from agents.sefron import SefronParams
-from experiments.dataset import DatasetConfig, generate_dataset
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.sefron import SefronParams
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset
 
 DT, T, TP, TD, TAU, TS, SIG, TM, LR = 0.01, 3.0, 4.0, 2.0, 3.0, 1.6, 0.55, 0.05, 0.5
 Q = np.round(np.arange(0, T + DT / 2, DT), 2)

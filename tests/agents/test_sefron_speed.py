@@ -10,11 +10,11 @@ the heads must reproduce its weights *bitwise* (same updates, same order, same s
 import numpy as np
 import pytest
 
-from agents import sefron as sf
-from agents.mc_sefron import MCSefron, earliest_class
-from agents.mlc_sefron import MLCSefron
-from agents.population import PopulationEncoder
-from agents.sefron import SILENT, SefronParams
+from dpdp.agents import sefron as sf
+from dpdp.agents.mc_sefron import MCSefron, earliest_class
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.population import PopulationEncoder
+from dpdp.agents.sefron import SILENT, SefronParams
 
 
 def per_sample_mc(model_init, X, y, params, orders):
@@ -150,7 +150,7 @@ def test_chunk_of_one_is_the_same_training():
     S = sf.snap_to_grid(X, p)
     W, theta = initial_state(model, X)
     td, tm, tp = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
-    from agents.mc_sefron import _desired_times
+    from dpdp.agents.mc_sefron import _desired_times
 
     trainer = sf.OnlineTrainer(S, W, theta, p, max_chunk=1)
     for _ in range(p.epochs):
@@ -160,7 +160,11 @@ def test_chunk_of_one_is_the_same_training():
 
 
 def test_potentials_of_some_neurons_or_samples_equal_the_full_pass():
-    """The same sums whichever neurons (two or more) and samples are asked for (the cache relies on it)."""
+    """The same sums whichever neurons (two or more) and samples are asked for (the cache relies on it).
+
+    Each selection is a different BLAS product, and OpenBLAS picks its kernel by CPU, so the
+    sums agree to a stated tolerance (1e-12, far below any firing threshold's margin), not
+    bit for bit; the same call twice is bit for bit."""
     p = SefronParams()
     rng = np.random.default_rng(0)
     W = rng.normal(0.0, 0.5, (7, 10, p.n_q))
@@ -168,8 +172,11 @@ def test_potentials_of_some_neurons_or_samples_equal_the_full_pass():
     S[rng.random(S.shape) < 0.3] = SILENT
     inputs = np.arange(10)
     full = np.stack([sf.potentials(W, inputs, S[b], p) for b in range(9)])
-    np.testing.assert_array_equal(sf.potentials(W, inputs, S, p), full)
+    close = dict(rtol=1e-12, atol=1e-12)
+    batched = sf.potentials(W, inputs, S, p)
+    np.testing.assert_allclose(batched, full, **close)
+    np.testing.assert_array_equal(sf.potentials(W, inputs, S, p), batched)
     for neurons in ([0, 1], [2, 5, 6], [6, 0, 3, 4]):
-        np.testing.assert_array_equal(sf.potentials(W, inputs, S, p, neurons=np.array(neurons)), full[:, neurons])
+        np.testing.assert_allclose(sf.potentials(W, inputs, S, p, neurons=np.array(neurons)), full[:, neurons], **close)
     eps = sf.tables(p).eps_rows[S]
-    np.testing.assert_array_equal(sf.potentials(W, inputs, S, p, eps=eps), full)
+    np.testing.assert_allclose(sf.potentials(W, inputs, S, p, eps=eps), full, **close)

@@ -2,7 +2,7 @@ import json
 import subprocess
 import sys
 
-from experiments.cli import main
+from dpdp.experiments.cli import main
 
 DOC = {"n_segments": 36, "defender_speed": 1.0, "defenders": [0, 18],
        "intruders": [{"segment": 2, "arrival_time": 1.0}, {"segment": 20, "arrival_time": 1.0},
@@ -29,5 +29,5 @@ def test_solve_text_and_bad_file(tmp_path, capsys):
 
 
 def test_console_script_runs():
-    r = subprocess.run([sys.executable, "-m", "experiments.cli", "--help"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "solve" in r.stdout

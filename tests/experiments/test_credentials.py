@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 from cryptography import x509
 
-from experiments.certificates import make_certificates, parse_host
-from experiments.credentials import load_guard, make_credentials
-from protocol import keys
-from protocol.auth import Member
-from protocol.errors import ConfigError
+from dpdp.experiments.certificates import make_certificates, parse_host
+from dpdp.experiments.credentials import load_guard, make_credentials
+from dpdp.protocol import keys
+from dpdp.protocol.auth import Member
+from dpdp.protocol.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -53,7 +53,7 @@ def test_load_guard_names_what_is_wrong(tmp_path):
 
 
 def _dpdp(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "experiments.cli", *argv], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", *argv], capture_output=True, text=True,
                           timeout=60, cwd=REPO)
 
 

@@ -3,11 +3,11 @@ import hashlib
 import numpy as np
 import pytest
 
-from agents.encoding import encode_zones, segment_channels, zone_labels
-from experiments.dataset import DatasetConfig, generate_dataset, load_dataset, save_dataset
-from worldsim.expert import expert_plans
-from protocol.errors import ConfigError
-from worldsim.scenario import episode_scenario
+from dpdp.agents.encoding import encode_zones, segment_channels, zone_labels
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset, load_dataset, save_dataset
+from dpdp.worldsim.expert import expert_plans
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.scenario import episode_scenario
 
 
 def digest(path):
@@ -76,7 +76,7 @@ def test_bad_config_and_files(tmp_path):
 
 
 def test_generate_config_files(tmp_path, capsys):
-    from experiments.cli import main
+    from dpdp.experiments.cli import main
     good = tmp_path / "good.toml"
     good.write_text('[dataset]\nn_scenarios = 3\nn_train = 5\nseed = 4\n[dataset.world]\nn_defenders = 4\n')
     assert main(["generate", "--config", str(good), "--out-dir", str(tmp_path / "d"), "--workers", "1",
@@ -96,8 +96,8 @@ def test_rollout_sampling_labels_every_decision_with_the_re_solved_teacher():
     """With replan_s = 1 s the samples of a scenario are its teacher rollout's decisions
     (every 10 ticks while intruders remain), each alive defender once per decision, labelled
     by the expert re-solved from the world's state then; the first five are the t = 0 data."""
-    from experiments.dataset import scenario_samples
-    from experiments.rollout import teacher_episode
+    from dpdp.experiments.dataset import scenario_samples
+    from dpdp.experiments.rollout import teacher_episode
     t0 = DatasetConfig(n_scenarios=1, n_train=0, seed=4, replan_s=0.0)
     cfg = DatasetConfig(n_scenarios=1, n_train=0, seed=4, replan_s=1.0)
     for k in range(4):
@@ -120,7 +120,7 @@ def test_rollout_sampling_labels_every_decision_with_the_re_solved_teacher():
 def test_t0_rollouts_stop_after_their_one_decision_with_the_same_samples():
     """The paper's data (replan_s = 0, no on-sight): sampling stops after the one decision
     at t = 0 and gives exactly the decisions of the whole rollout."""
-    from experiments.rollout import teacher_episode
+    from dpdp.experiments.rollout import teacher_episode
 
     config = DatasetConfig(n_scenarios=20, n_train=0, replan_s=0.0, replan_on_sight=False)
     for k in range(20):

@@ -7,19 +7,19 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from experiments.cli import main
-from experiments.episode_plot import (AnimationParams, picture_of_plans, picture_of_record, scenario_pictures,
+from dpdp.experiments.cli import main
+from dpdp.experiments.episode_plot import (AnimationParams, picture_of_plans, picture_of_record, scenario_pictures,
                                       space_time_figure, top_view_frames, wrapped_line)
-from experiments.episode_record import read_episode
-from experiments.evaluation import SeenLabels
-from experiments.inprocess import run_episode, run_inprocess
-from experiments.run_config import RunConfig
-from protocol.channel import ChannelParams
-from worldsim.episode import execute_plans
-from worldsim.expert import expert_plans
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario, save_scenario
-from worldsim.world_core import EpisodeConfig
+from dpdp.experiments.episode_record import read_episode
+from dpdp.experiments.evaluation import SeenLabels
+from dpdp.experiments.inprocess import run_episode, run_inprocess
+from dpdp.experiments.run_config import RunConfig
+from dpdp.protocol.channel import ChannelParams
+from dpdp.worldsim.episode import execute_plans
+from dpdp.worldsim.expert import expert_plans
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario, save_scenario
+from dpdp.worldsim.world_core import EpisodeConfig
 
 TAU = 2 * math.pi
 

@@ -10,15 +10,15 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from agents.mlc_sefron import MLCSefron
-from agents.sefron import SefronParams
-from experiments import studies
-from experiments.cli import main
-from experiments.dataset import DatasetConfig, generate_dataset
-from experiments.executor import InProcess, make_executor, map_ordered
-from experiments.progress import Progress
-from experiments.studies import StudySettings
-from protocol.errors import ConfigError
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.sefron import SefronParams
+from dpdp.experiments import studies
+from dpdp.experiments.cli import main
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset
+from dpdp.experiments.executor import InProcess, make_executor, map_ordered
+from dpdp.experiments.progress import Progress
+from dpdp.experiments.studies import StudySettings
+from dpdp.protocol.errors import ConfigError
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ class _Clock:
 
 def test_progress_shows_done_total_rate_and_eta_after_its_delay(monkeypatch):
     clock = _Clock()
-    monkeypatch.setattr("experiments.progress.time.perf_counter", clock)
+    monkeypatch.setattr("dpdp.experiments.progress.time.perf_counter", clock)
     out = io.StringIO()  # not a terminal: whole lines, at most one per line_every_s
     with Progress(40, "table1", enabled=True, stream=out, delay_s=3.0, line_every_s=10.0) as bar:
         clock.t += 1.0
@@ -107,7 +107,7 @@ def test_table1_is_identical_in_process_in_a_pool_and_on_a_dask_cluster(models):
         with make_executor(dask=cluster.scheduler_address) as executor:
             dasked = _table1(models, executor)
         with Client(cluster.scheduler_address) as client:  # every worker ran this checkout's code
-            files = client.run(lambda: __import__("experiments.executor").executor.__file__)
+            files = client.run(lambda: __import__("dpdp.experiments.executor").experiments.executor.__file__)
     assert len(files) == 2 and all(f == studies.__file__.replace("studies.py", "executor.py")
                                    for f in files.values())
     assert serial.rows == pooled.rows == dasked.rows
@@ -121,7 +121,7 @@ def _free_port() -> int:
 
 
 def test_a_bad_dask_address_is_one_line_and_exit_2(models, capsys, tmp_path, monkeypatch):
-    monkeypatch.setattr("experiments.executor.DASK_CONNECT_TIMEOUT_S", 2.0)
+    monkeypatch.setattr("dpdp.experiments.executor.DASK_CONNECT_TIMEOUT_S", 2.0)
     args = ["table1", "--episodes", "1", "--out-dir", str(tmp_path), "--model-partial", models["partial"],
             "--model-full", models["full"]]
     t = time.perf_counter()

@@ -5,16 +5,16 @@ import math
 import numpy as np
 import pytest
 
-from agents.defender_core import DecisionSettings, DefenderSettings
-from experiments.inprocess import run_episode
-from protocol.channel import ChannelParams
-from worldsim.episode import execute_plans
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig
+from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
+from dpdp.experiments.inprocess import run_episode
+from dpdp.protocol.channel import ChannelParams
+from dpdp.worldsim.episode import execute_plans
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
+from dpdp.worldsim.world_core import EpisodeConfig
 
 
-from experiments.evaluation import SeenLabels as PresentZones  # labels every observed zone holding an intruder
+from dpdp.experiments.evaluation import SeenLabels as PresentZones  # labels every observed zone holding an intruder
 
 ONCE = {"replan_s": 0.0, "replan_on_sight": False}  # one decision at t = 0 (plus re-auctions after losses)
 
@@ -115,7 +115,7 @@ def test_slow_auctions_delay_the_plans_and_cost_captures():
 
 
 def test_realtime_world_keeps_flying_during_an_auction():
-    from worldsim.world_core import WorldCore, WorldPhase
+    from dpdp.worldsim.world_core import WorldCore, WorldPhase
     sc = scenario(0)
     lock = WorldCore(sc, EpisodeConfig())
     rt = WorldCore(sc, EpisodeConfig(timing_mode="realtime"))
@@ -126,7 +126,7 @@ def test_realtime_world_keeps_flying_during_an_auction():
     rt.step()  # one tick passes with the defenders holding, the auction still open
     assert rt.phase is WorldPhase.AUCTION and rt.tick == 1
     # the defenders' answers for the tick-0 auction still count after the world moved on
-    from protocol.messages import RoundDone
+    from dpdp.protocol.messages import RoundDone
     for i in rt.alive:
         rt.handle(RoundDone(sender=i, episode=0, tick=0, round=0, changed=False, path=()))
     assert rt.phase is WorldPhase.FLYING and rt.record.decisions == [(0, 1)]

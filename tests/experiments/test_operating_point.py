@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from agents.mlc_sefron import MLCSefron
-from agents.sefron import SefronParams
-from experiments.cli import main
-from experiments.dataset import DatasetConfig, generate_dataset
-from experiments.label_studies import micro_f1
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.sefron import SefronParams
+from dpdp.experiments.cli import main
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset
+from dpdp.experiments.label_studies import micro_f1
 
 
 def test_micro_f1_by_hand():
@@ -32,11 +32,11 @@ def test_operating_point_writes_the_best_bias(tmp_path, capsys):
     assert prov["chosen_bias_ms"] == float(best["bias_ms"])
     assert MLCSefron.load(path).decision_bias_ms == float(best["bias_ms"])
     # the DSL column is the in-process DSL with that bias on validation scenarios 0, 1 of seed 2
-    from agents.defender_core import DecisionSettings, DefenderSettings
-    from experiments.inprocess import run_episode
-    from worldsim.params import WorldParams
-    from worldsim.scenario import episode_scenario
-    from worldsim.world_core import EpisodeConfig
+    from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
+    from dpdp.experiments.inprocess import run_episode
+    from dpdp.worldsim.params import WorldParams
+    from dpdp.worldsim.scenario import episode_scenario
+    from dpdp.worldsim.world_core import EpisodeConfig
     model = MLCSefron.load(path)
     for r in rows:
         model.decision_bias_ms = float(r["bias_ms"])

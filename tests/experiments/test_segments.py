@@ -4,13 +4,13 @@ another circle) is one clear line and exit 2, never silently shared segments."""
 
 import pytest
 
-from experiments.cli import build_parser, main
-from experiments.commands._flags import run_config_from_args
-from experiments.evaluation import PolicySpec, SeenLabels, success_of
-from experiments.inprocess import run_episode
-from experiments.run_config import ClockConfig, RunConfig
-from protocol.errors import ConfigError
-from worldsim.params import WorldParams
+from dpdp.experiments.cli import build_parser, main
+from dpdp.experiments.commands._flags import run_config_from_args
+from dpdp.experiments.evaluation import PolicySpec, SeenLabels, success_of
+from dpdp.experiments.inprocess import run_episode
+from dpdp.experiments.run_config import ClockConfig, RunConfig
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.params import WorldParams
 
 
 def config_of(*flags):

@@ -6,12 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from agents.mlc_sefron import MLCSefron
-from agents.sefron import SefronParams
-from experiments.cli import main
-from experiments.dataset import DatasetConfig, generate_dataset
-from experiments.evaluation import PolicySpec, success_of
-from experiments.label_metrics import zone_metrics
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.sefron import SefronParams
+from dpdp.experiments.cli import main
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset
+from dpdp.experiments.evaluation import PolicySpec, success_of
+from dpdp.experiments.label_metrics import zone_metrics
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +115,7 @@ def test_faults_sweep_end_to_end(models, tmp_path):
 def test_expert_labels_reproduce_the_expert_under_full_observation():
     """A perfect classifier (the expert's own labels) in the paper's pipeline (one decision
     at t = 0, alpha 0, full observation) gives back the expert's plans, scenario by scenario."""
-    from experiments.studies import PAPER
+    from dpdp.experiments.studies import PAPER
     dsl = success_of(PolicySpec("dsl", "full", alpha=0.0, labels="expert", **PAPER), 8, seed=3)
     expert = success_of(PolicySpec("expert"), 8, seed=3)
     np.testing.assert_allclose(dsl, expert)

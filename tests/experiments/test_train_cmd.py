@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from agents.mlc_sefron import MLCSefron
-from agents.sefron import SefronParams
-from experiments.cli import main
-from experiments.dataset import DatasetConfig, generate_dataset, save_dataset
-from experiments.provenance import file_digest
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.sefron import SefronParams
+from dpdp.experiments.cli import main
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset, save_dataset
+from dpdp.experiments.provenance import file_digest
 
 
 def test_train_then_evaluate(tmp_path, capsys):
@@ -29,7 +29,7 @@ def test_train_then_evaluate(tmp_path, capsys):
     assert cal["seed"] == 2 and cal["scenarios"] == 300 and cal["samples"] == 1500
     P = m.predict_proba(generate_dataset(DatasetConfig(n_scenarios=300, n_train=0, seed=2, replan_s=0.0),
                                          ("partial",))["partial"].X_test)
-    from experiments.training import log_loss
+    from dpdp.experiments.training import log_loss
     Y = generate_dataset(DatasetConfig(n_scenarios=300, n_train=0, seed=2, replan_s=0.0), ("partial",))["partial"].Y_test
     assert log_loss(Y, P) == pytest.approx(cal["log_loss"]) and log_loss(Y, P) < log_loss(Y, np.full(P.shape, 0.5))
     assert main(["train", "--observation", "partial", "--data", str(data / "dataset_partial.npz"),

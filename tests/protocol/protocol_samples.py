@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from protocol.channel import ChannelParams, LinkParams
-from protocol.messages import (
+from dpdp.protocol.channel import ChannelParams, LinkParams
+from dpdp.protocol.messages import (
     AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
     RoundDone, SharedObservation, Welcome,
 )

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from protocol.edge import Inbox
+from dpdp.protocol.edge import Inbox
 
 
 def test_urgent_items_overtake_and_queued_items_come_at_once():

@@ -8,11 +8,11 @@ import struct
 
 import pytest
 
-from protocol import keys
-from protocol.auth import (MAGIC, REPLAY_WINDOW, TAG_BYTES, AuthRejected, Keyring, Member, Opener, Roster, Sealer,
+from dpdp.protocol import keys
+from dpdp.protocol.auth import (MAGIC, REPLAY_WINDOW, TAG_BYTES, AuthRejected, Keyring, Member, Opener, Roster, Sealer,
                            new_private_key, public_bytes)
-from protocol.codec import decode, encode
-from protocol.edge import Complaints, Guard
+from dpdp.protocol.codec import decode, encode
+from dpdp.protocol.edge import Complaints, Guard
 from tests.protocol.protocol_samples import SAMPLES
 
 RUN = "auth-test"

@@ -8,9 +8,9 @@ import random
 import numpy as np
 import pytest
 
-from protocol.channel import NO_FATE, ChannelParams, Fate, LinkParams, link_fate, link_name
-from protocol.errors import MalformedMessage
-from protocol.seeds import Stream, seed_sequence, stream
+from dpdp.protocol.channel import NO_FATE, ChannelParams, Fate, LinkParams, link_fate, link_name
+from dpdp.protocol.errors import MalformedMessage
+from dpdp.protocol.seeds import Stream, seed_sequence, stream
 
 
 # ---- seeds ---------------------------------------------------------------------------------
@@ -163,8 +163,8 @@ def test_channel_params_hashable_and_equal_from_dict_or_tuple():
 
 
 def test_decoded_channel_params_work_like_constructed_ones():
-    from protocol.codec import decode, encode
-    from protocol.messages import EpisodeStart
+    from dpdp.protocol.codec import decode, encode
+    from dpdp.protocol.messages import EpisodeStart
 
     p = ChannelParams(loss=0.25, latency_kind="uniform", latency_rounds=2, per_link={"1->0": LinkParams(loss=1.0)})
     start = EpisodeStart(run_id="r", episode=0, seed=5, config_digest="", n_defenders=2, n_segments=8,

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from protocol_samples import SAMPLES
 
-from protocol import codec, schema
-from protocol.channel import ChannelParams
-from protocol.codec import PROTOCOL_VERSION, decode, encode
-from protocol.errors import MalformedMessage, ProtocolError, UnknownKind, VersionMismatch
-from protocol.messages import MESSAGE_TYPES, Bids, Observation
+from dpdp.protocol import codec, schema
+from dpdp.protocol.channel import ChannelParams
+from dpdp.protocol.codec import PROTOCOL_VERSION, decode, encode
+from dpdp.protocol.errors import MalformedMessage, ProtocolError, UnknownKind, VersionMismatch
+from dpdp.protocol.messages import MESSAGE_TYPES, Bids, Observation
 
 # Golden envelope bytes of SAMPLES, protocol version 6 (bids' lists packed). If one of these changes, the wire
 # format changed: bump codec.PROTOCOL_VERSION (and docs/protocol.md), then regenerate.
@@ -297,8 +297,8 @@ def test_the_same_packed_bytes_decode_to_the_same_tuple_and_garbage_is_not_remem
 def test_a_packed_int_field_needs_32_bit_bounds():
     from typing import Annotated
 
-    from protocol import schema
-    from protocol.schema import Bounds, Packed
+    from dpdp.protocol import schema
+    from dpdp.protocol.schema import Bounds, Packed
     with pytest.raises(TypeError, match="32 bits"):
         schema.normalize(Annotated[tuple[Annotated[int, Bounds(ge=0)], ...], Packed()], (1,), "x")
     with pytest.raises(TypeError, match="only ints and floats"):
@@ -315,8 +315,8 @@ def test_increasing_is_checked_in_every_mode_and_rides_the_packed_memo():
     not remembered); it marks only ``tuple[X, ...]``."""
     from typing import Annotated
 
-    from protocol import schema
-    from protocol.schema import Bounds, Increasing, Packed
+    from dpdp.protocol import schema
+    from dpdp.protocol.schema import Bounds, Increasing, Packed
     ids = Annotated[tuple[Annotated[int, Bounds(ge=0, le=9)], ...], Increasing()]
     assert schema.normalize(ids, [0, 2, 9], "x") == (0, 2, 9)
     assert schema.normalize(ids, [], "x", mode="wire") == ()
@@ -588,7 +588,7 @@ def test_the_documented_example_is_the_codec_s_bytes():
     """docs/protocol.md's worked example (AuctionEnd) and the kinds it lists are this codec's."""
     import pathlib
     import re
-    from protocol.messages import AuctionEnd
+    from dpdp.protocol.messages import AuctionEnd
     doc = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
     (hexed,) = re.findall(r"^= ([0-9a-f]+)$", doc, flags=re.M)
     assert bytes.fromhex(hexed) == encode(AuctionEnd(episode=2, tick=7, round=4))

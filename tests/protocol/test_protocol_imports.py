@@ -12,13 +12,19 @@ from tests.test_layering import parse
 PKG = Path(__file__).resolve().parents[2] / "protocol"
 
 
+def _top(module: str) -> str:
+    """The first name of ``module`` below the ``dpdp`` package (``dpdp.agents.x`` -> ``agents``)."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "dpdp" and len(parts) > 1 else parts[0]
+
+
 def _imports(path: Path) -> set[str]:
     out: set[str] = set()
     for node in ast.walk(parse(path)):  # (ast.parse, again on CPython 3.11's spurious SystemError)
         if isinstance(node, ast.Import):
-            out.update(a.name.split(".")[0] for a in node.names)
+            out.update(_top(a.name) for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            out.add(node.module.split(".")[0])
+            out.add(_top(node.module))
     return out
 
 
@@ -32,7 +38,7 @@ def test_import_rules():
 
 
 def test_importing_protocol_does_not_load_zenoh():
-    code = ("import sys, protocol.codec, protocol.keys, protocol.transport, protocol.channel, protocol.seeds;"
+    code = ("import sys, dpdp.protocol.codec, dpdp.protocol.keys, dpdp.protocol.transport, dpdp.protocol.channel, dpdp.protocol.seeds;"
             "print('zenoh' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, check=True)
     assert out.stdout.strip() == "False"

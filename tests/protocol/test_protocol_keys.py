@@ -6,9 +6,9 @@ import itertools
 
 import pytest
 
-from protocol import keys
-from protocol.transport import key_expr_intersects
-from protocol.zenoh_bus import zenoh_intersects
+from dpdp.protocol import keys
+from dpdp.protocol.transport import key_expr_intersects
+from dpdp.protocol.zenoh_bus import zenoh_intersects
 
 
 def test_layout_is_exact():

@@ -8,11 +8,11 @@ import random
 
 import pytest
 
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.messages import AuctionEnd
-from protocol.transport import InMemoryHub, key_expr_intersects, validate_key_expr
-from protocol.zenoh_bus import zenoh_intersects
+from dpdp.protocol import keys
+from dpdp.protocol.codec import decode, encode
+from dpdp.protocol.messages import AuctionEnd
+from dpdp.protocol.transport import InMemoryHub, key_expr_intersects, validate_key_expr
+from dpdp.protocol.zenoh_bus import zenoh_intersects
 
 
 def run(coro, timeout: float = 5.0):

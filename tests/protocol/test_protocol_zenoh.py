@@ -19,11 +19,11 @@ from pathlib import Path
 
 import pytest
 
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.messages import Bids
-from protocol.transport import ZenohConfig
-from protocol.zenoh_bus import ZenohBus, build_config
+from dpdp.protocol import keys
+from dpdp.protocol.codec import decode, encode
+from dpdp.protocol.messages import Bids
+from dpdp.protocol.transport import ZenohConfig
+from dpdp.protocol.zenoh_bus import ZenohBus, build_config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -117,8 +117,8 @@ def test_two_sessions_exchange_and_liveliness():
 
 CHILD = """
 import asyncio, sys
-from protocol.transport import ZenohConfig
-from protocol.zenoh_bus import ZenohBus
+from dpdp.protocol.transport import ZenohConfig
+from dpdp.protocol.zenoh_bus import ZenohBus
 async def main():
     cfg = ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(sys.argv[1],), lease_ms=1000)
     async with ZenohBus(cfg) as bus:
@@ -184,7 +184,7 @@ def test_user_config_file_merged_but_multicast_forced_off(tmp_path):
 
 
 def test_clients_through_python_router():
-    from protocol.zenoh_bus import open_router
+    from dpdp.protocol.zenoh_bus import open_router
 
     run_id = f"zr-{os.getpid()}"
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -217,7 +217,7 @@ def test_clients_through_python_router():
 def test_a_session_never_hears_its_own_publications(mode):
     """Both sessions subscribe to every peer key; what ``a`` publishes reaches ``b`` only
     (publishers are for remote subscribers, protocol.transport), directly or through a router."""
-    from protocol.zenoh_bus import open_router
+    from dpdp.protocol.zenoh_bus import open_router
 
     run_id = f"zs-{os.getpid()}-{mode}"
     ep = f"tcp/127.0.0.1:{free_port()}"

@@ -6,9 +6,9 @@ import dataclasses
 
 import pytest
 
-from agents.mlc_sefron import MLCSefron
-from agents.sefron import SefronParams
-from experiments.dataset import DatasetConfig, generate_dataset
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.sefron import SefronParams
+from dpdp.experiments.dataset import DatasetConfig, generate_dataset
 
 
 @pytest.fixture(scope="session")

@@ -8,16 +8,16 @@ import itertools
 import os
 import threading
 
-from agents.defender_core import DefenderSettings
-from agents.mlc_sefron import MLCSefron
-from agents.node import NodeSettings, run_defender
-from experiments import swarm
-from experiments.inprocess import run_episode
-from protocol.transport import InMemoryHub
-from worldsim.node import WorldSettings, run_world
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig, episode_config
+from dpdp.agents.defender_core import DefenderSettings
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.node import NodeSettings, run_defender
+from dpdp.experiments import swarm
+from dpdp.experiments.inprocess import run_episode
+from dpdp.protocol.transport import InMemoryHub
+from dpdp.worldsim.node import WorldSettings, run_world
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
+from dpdp.worldsim.world_core import EpisodeConfig, episode_config
 
 _ids = itertools.count()
 
@@ -87,8 +87,8 @@ def inmemory(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones: 
 
 def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
     """``dpdp swarm --model MODEL --run-id RUN_ID ... FLAGS`` through the launcher, results under tmp_path."""
-    from experiments.commands import _flags
-    from experiments.commands import swarm as command
+    from dpdp.experiments.commands import _flags
+    from dpdp.experiments.commands import swarm as command
 
     p = argparse.ArgumentParser()
     command.add_arguments(p)
@@ -115,7 +115,7 @@ def swarm_beside(tmp_path, model: str, run_id: str, outsider) -> dict:
 
 def dpdp(*argv: str) -> list[str]:
     """The argv of ``python -m experiments.cli ...`` for ``swarm.start_process``."""
-    return ["-m", "experiments.cli", *argv]
+    return ["-m", "dpdp.experiments.cli", *argv]
 
 
 def start_by_hand(tmp_path, run_id: str, n: int, toml_body: str, status, out) -> list:
@@ -126,7 +126,7 @@ def start_by_hand(tmp_path, run_id: str, n: int, toml_body: str, status, out) ->
     its first episode has started; the caller ends them (``swarm.stop_processes``)."""
     import time
 
-    from experiments.credentials import make_credentials
+    from dpdp.experiments.credentials import make_credentials
 
     ep = f"tcp/127.0.0.1:{swarm.free_port()}"
     config = tmp_path / "run.toml"

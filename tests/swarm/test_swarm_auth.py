@@ -26,13 +26,13 @@ import os
 import threading
 import time
 
-from protocol import keys
-from protocol.auth import Keyring, Member, Roster, Sealer, private_from_bytes
-from protocol.codec import decode, encode
-from protocol.transport import ZenohConfig
-from protocol.zenoh_bus import ZenohBus
-from worldsim.world_core import EpisodeConfig
-from experiments import swarm
+from dpdp.protocol import keys
+from dpdp.protocol.auth import Keyring, Member, Roster, Sealer, private_from_bytes
+from dpdp.protocol.codec import decode, encode
+from dpdp.protocol.transport import ZenohConfig
+from dpdp.protocol.zenoh_bus import ZenohBus
+from dpdp.worldsim.world_core import EpisodeConfig
+from dpdp.experiments import swarm
 from tests.protocol.protocol_samples import SAMPLES
 
 from swarm_helpers import inprocess, swarm_run, unique_run_id

@@ -14,9 +14,9 @@ import json
 
 import pytest
 
-from agents.mlc_sefron import MLCSefron
-from experiments.artifacts import encoding_of
-from experiments.inprocess import run_episode
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.experiments.artifacts import encoding_of
+from dpdp.experiments.inprocess import run_episode
 
 from swarm_helpers import first_difference, unique_run_id
 
@@ -24,9 +24,9 @@ pytestmark = pytest.mark.slow
 
 
 def test_a_team_of_100_completes_on_the_defaults_and_equals_the_inprocess_run(tiny_models, tmp_path):
-    from experiments import swarm
-    from experiments.cli import build_parser
-    from experiments.commands._flags import run_config_from_args
+    from dpdp.experiments import swarm
+    from dpdp.experiments.cli import build_parser
+    from dpdp.experiments.commands._flags import run_config_from_args
 
     run_id = unique_run_id("hundred")
     args = build_parser().parse_args(["swarm", "--run-id", run_id, "--model", tiny_models["partial"],

@@ -15,11 +15,11 @@ import dataclasses
 import json
 import threading
 
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.messages import EpisodeStart, Leave, RoundDone, SharedObservation
-from protocol.transport import ZenohConfig
-from worldsim.world_core import EpisodeConfig
+from dpdp.protocol import keys
+from dpdp.protocol.codec import decode, encode
+from dpdp.protocol.messages import EpisodeStart, Leave, RoundDone, SharedObservation
+from dpdp.protocol.transport import ZenohConfig
+from dpdp.worldsim.world_core import EpisodeConfig
 
 from swarm_helpers import first_difference, inmemory, inprocess, swarm_beside, unique_run_id
 
@@ -102,7 +102,7 @@ def test_forgeries_from_an_outside_zenoh_session_in_a_live_swarm(tiny_models, tm
     authenticated (``--no-authenticate``): these are the receivers' own checks, which hold
     without authentication (in an authenticated run the seals drop every forgery first,
     tests/swarm/test_swarm_auth.py)."""
-    from protocol.zenoh_bus import ZenohBus
+    from dpdp.protocol.zenoh_bus import ZenohBus
 
     run_id = unique_run_id("zforge")
     done = threading.Event()

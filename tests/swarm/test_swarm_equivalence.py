@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import pytest
 
-from agents.node import NodeSettings
-from protocol.channel import ChannelParams
-from worldsim.world_core import EpisodeConfig
+from dpdp.agents.node import NodeSettings
+from dpdp.protocol.channel import ChannelParams
+from dpdp.worldsim.world_core import EpisodeConfig
 
 from swarm_helpers import first_difference, inmemory, inprocess, swarm_run, unique_run_id
 
@@ -97,7 +97,7 @@ def test_per_link_loss_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_path
     equals the in-process run with the same per-link ChannelParams."""
     import json
 
-    from protocol.channel import ChannelParams, LinkParams
+    from dpdp.protocol.channel import ChannelParams, LinkParams
     run_id = unique_run_id("links")
     channel = ChannelParams(per_link={"0->1": LinkParams(loss=1.0), "1->0": LinkParams(loss=1.0)})
     ref = inprocess(N, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=SEED, channel=channel))
@@ -114,9 +114,9 @@ def test_defenders_keep_the_reports_of_rounds_they_changed_in_unless_silent_and_
     quiet rounds (and the cap's last), so the world hears fewer reports than rounds were
     played; with ``report_after_s=0`` it reports every round, as before. Either way the
     run equals the in-process one."""
-    from protocol.codec import decode
-    from protocol.messages import RoundDone
-    from protocol.transport import Subscription
+    from dpdp.protocol.codec import decode
+    from dpdp.protocol.messages import RoundDone
+    from dpdp.protocol.transport import Subscription
 
     heard: list = []
     deliver = Subscription._deliver
@@ -151,8 +151,8 @@ def test_a_message_lost_on_the_way_is_sent_again_and_the_run_is_unchanged(lost, 
     worldsim.node 4; a lost AuctionEnd is never repeated: the next Observation ends the
     auction for that defender), the run completes equal to the in-process one, and the
     copies a receiver already had are its ``duplicate`` rejections."""
-    from protocol.codec import decode
-    from protocol.transport import Subscription
+    from dpdp.protocol.codec import decode
+    from dpdp.protocol.transport import Subscription
 
     gone: list = []
     deliver = Subscription._deliver

@@ -14,19 +14,19 @@ import time
 import numpy as np
 import pytest
 
-from agents.defender_core import DefenderSettings
-from agents.mlc_sefron import MLCSefron
-from agents.node import NodeSettings, Refused, run_defender
-from experiments import swarm
-from experiments.credentials import make_credentials
-from protocol import keys
-from protocol.channel import ChannelParams
-from protocol.codec import encode
-from protocol.messages import Bids, EpisodeStart, Hello, Leave, Observation, RoundDone, Welcome
-from protocol.transport import InMemoryHub, ZenohConfig
-from protocol.zenoh_bus import ZenohBus
-from worldsim.node import WorldSettings, run_world
-from worldsim.world_core import EpisodeConfig
+from dpdp.agents.defender_core import DefenderSettings
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.node import NodeSettings, Refused, run_defender
+from dpdp.experiments import swarm
+from dpdp.experiments.credentials import make_credentials
+from dpdp.protocol import keys
+from dpdp.protocol.channel import ChannelParams
+from dpdp.protocol.codec import encode
+from dpdp.protocol.messages import Bids, EpisodeStart, Hello, Leave, Observation, RoundDone, Welcome
+from dpdp.protocol.transport import InMemoryHub, ZenohConfig
+from dpdp.protocol.zenoh_bus import ZenohBus
+from dpdp.worldsim.node import WorldSettings, run_world
+from dpdp.worldsim.world_core import EpisodeConfig
 
 from swarm_helpers import dpdp, first_difference, inmemory, inprocess, scenarios, start_by_hand, swarm_run, unique_run_id
 
@@ -159,8 +159,8 @@ def test_zenoh_flood_during_a_swarm_run(tiny_models, tmp_path):
 
 
 def test_model_of_the_other_observation_mode_is_refused_at_start(tiny_models, tmp_path):
-    from experiments.artifacts import load_model_for
-    from protocol.errors import ConfigError
+    from dpdp.experiments.artifacts import load_model_for
+    from dpdp.protocol.errors import ConfigError
     with pytest.raises(ConfigError, match="observation_mode' is 'full', expected 'partial'"):
         load_model_for("partial", tiny_models["full"])
     proc = subprocess.run([sys.executable, *dpdp("defender", "--id", "0", "--model", tiny_models["full"],
@@ -188,7 +188,7 @@ def test_world_refuses_a_defender_of_the_other_mode(tiny_models):
                                           EpisodeConfig(run_id=run_id), 1, WorldSettings(join_timeout_s=0.5)))
         with pytest.raises(Refused, match="observation mode 'full', the world runs 'partial'"):
             await d
-        from worldsim.node import JoinTimeout
+        from dpdp.worldsim.node import JoinTimeout
         with pytest.raises(JoinTimeout, match=r"defenders \[0\] did not join"):
             await w
 
@@ -198,7 +198,7 @@ def test_world_refuses_a_defender_of_the_other_mode(tiny_models):
 def test_a_defender_without_a_world_gives_up_after_its_join_timeout_saying_hello_meanwhile(tiny_models):
     """No world: Hello every ``hello_period_s``, then ``JoinTimeout`` at ``join_timeout_s``
     (the defender's watchdog: its inbox serves a handler, nothing waits on it)."""
-    from agents.node import JoinTimeout
+    from dpdp.agents.node import JoinTimeout
     run_id = unique_run_id("nojoin")
     model = MLCSefron.load(tiny_models["partial"])
 
@@ -268,7 +268,7 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
 
 
 def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
-    from worldsim.node import EpisodeTimeout
+    from dpdp.worldsim.node import EpisodeTimeout
     run_id = unique_run_id("silent")
 
     async def main():
@@ -287,7 +287,7 @@ def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
                                                  r"waiting for round_done of a quiet round from \[0\] \(none reported yet\)"):
             await world
         assert 0.25 < time.monotonic() - t0 < 2.0
-        from protocol.codec import decode
+        from dpdp.protocol.codec import decode
         kinds = []
         while not watch.queue.empty():
             kinds.append(type(decode(watch.get_nowait()[1])).__name__)
@@ -344,7 +344,7 @@ def test_world_refuses_a_defender_started_from_another_run_config(tiny_models):
                                           WorldSettings(join_timeout_s=0.5)))
         with pytest.raises(Refused, match="run config digest 'other', the world's is 'mine'"):
             await d
-        from worldsim.node import JoinTimeout
+        from dpdp.worldsim.node import JoinTimeout
         with pytest.raises(JoinTimeout):
             await w
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from worldsim.world_core import EpisodeConfig
+from dpdp.worldsim.world_core import EpisodeConfig
 
 from swarm_helpers import first_difference, inprocess, unique_run_id
 
@@ -65,8 +65,8 @@ def _listening(ns: str, addr: str, port: int) -> bool:
 
 _PROBE = """
 import json, sys, zenoh
-from protocol.transport import ZenohConfig
-from protocol.zenoh_bus import build_config
+from dpdp.protocol.transport import ZenohConfig
+from dpdp.protocol.zenoh_bus import build_config
 endpoint, config_file = sys.argv[1], sys.argv[2] or None
 conf = build_config(ZenohConfig(mode="client", connect=(endpoint,), config_file=config_file))
 try:
@@ -127,7 +127,7 @@ class TwoHosts:
         for argv in (["credentials", "--run-id", run_id, "--defenders", str(n), "--out", str(self.creds)],
                      ["certificates", "--out", str(self.certs), "--host", f"a={self.addr_a}",
                       "--host", f"b={self.addr_b}"]):
-            assert subprocess.run([sys.executable, "-m", "experiments.cli", *argv], cwd=str(REPO),
+            assert subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", *argv], cwd=str(REPO),
                                   capture_output=True).returncode == 0
         self.tls_a, self.tls_b = str(self.certs / "a.json5"), str(self.certs / "b.json5")
         self.procs: dict[str, subprocess.Popen] = {}
@@ -137,7 +137,7 @@ class TwoHosts:
     def start(self, name: str, ns: str, argv: list[str]) -> subprocess.Popen:
         self.logs[name] = self.tmp / f"{name}.log"
         with open(self.logs[name], "wb") as log:
-            self.procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "experiments.cli",
+            self.procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "dpdp.experiments.cli",
                                                  *argv], stdout=log, stderr=subprocess.STDOUT,
                                                 stdin=subprocess.DEVNULL, cwd=str(REPO),
                                                 env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)

@@ -19,22 +19,22 @@ import signal
 import time
 
 
-from agents.defender_core import DefenderSettings
-from agents.mlc_sefron import MLCSefron
-from agents.node import NodeSettings, run_defender
-from experiments import swarm
-from experiments.episode_record import team_report
-from protocol.messages import EpisodeStart, Observation
-from protocol.transport import InMemoryHub
-from worldsim.node import WorldSettings, run_world
-from worldsim.world_core import EpisodeConfig, ToDefender, WorldCore, WorldPhase
+from dpdp.agents.defender_core import DefenderSettings
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.agents.node import NodeSettings, run_defender
+from dpdp.experiments import swarm
+from dpdp.experiments.episode_record import team_report
+from dpdp.protocol.messages import EpisodeStart, Observation
+from dpdp.protocol.transport import InMemoryHub
+from dpdp.worldsim.node import WorldSettings, run_world
+from dpdp.worldsim.world_core import EpisodeConfig, ToDefender, WorldCore, WorldPhase
 
 from swarm_helpers import inprocess, scenarios, start_by_hand, unique_run_id
 
 
 def _play_until(core: WorldCore, tick: int) -> None:
     """Drive ``core`` with defenders that never bid (empty plans) until ``tick``."""
-    from protocol.messages import RoundDone
+    from dpdp.protocol.messages import RoundDone
     while core.tick < tick and not core.ended:
         if core.phase is WorldPhase.AUCTION:
             for i in core.alive:

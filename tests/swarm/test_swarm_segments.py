@@ -7,17 +7,17 @@ from __future__ import annotations
 
 import json
 
-from agents.mlc_sefron import MLCSefron
-from experiments.artifacts import encoding_of
-from experiments.inprocess import run_episode
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.experiments.artifacts import encoding_of
+from dpdp.experiments.inprocess import run_episode
 
 from swarm_helpers import first_difference, swarm_run, unique_run_id
 
 
 def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path, monkeypatch):
-    from experiments import swarm
-    from experiments.cli import build_parser
-    from experiments.commands._flags import run_config_from_args
+    from dpdp.experiments import swarm
+    from dpdp.experiments.cli import build_parser
+    from dpdp.experiments.commands._flags import run_config_from_args
 
     run_id = unique_run_id("segments")
     flags = ["--defenders", "4", "--segments", "72", "--episodes", "1", "--seed", "5"]

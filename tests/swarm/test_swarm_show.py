@@ -4,11 +4,11 @@ same picture from either run directory."""
 
 from __future__ import annotations
 
-from experiments.cli import main
-from experiments.episode_plot import picture_of_record
-from experiments.episode_record import MEASUREMENTS, read_episode, same_run_part
-from experiments.inprocess import run_inprocess
-from experiments.run_config import RunConfig
+from dpdp.experiments.cli import main
+from dpdp.experiments.episode_plot import picture_of_record
+from dpdp.experiments.episode_record import MEASUREMENTS, read_episode, same_run_part
+from dpdp.experiments.inprocess import run_inprocess
+from dpdp.experiments.run_config import RunConfig
 
 from swarm_helpers import swarm_run, unique_run_id
 

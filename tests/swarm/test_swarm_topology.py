@@ -11,15 +11,15 @@ import time
 
 import pytest
 
-from agents.mlc_sefron import MLCSefron
-from experiments.artifacts import encoding_of
-from experiments.inprocess import run_episode
-from experiments.run_config import RunConfig
-from experiments.swarm import (DEFENDER_BATCH, DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes,
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.experiments.artifacts import encoding_of
+from dpdp.experiments.inprocess import run_episode
+from dpdp.experiments.run_config import RunConfig
+from dpdp.experiments.swarm import (DEFENDER_BATCH, DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes,
                               topology)
-from protocol.errors import ConfigError
-from protocol.transport import ZenohConfig
-from worldsim.params import WorldParams
+from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.transport import ZenohConfig
+from dpdp.worldsim.params import WorldParams
 
 from swarm_helpers import first_difference, swarm_run, unique_run_id
 
@@ -98,7 +98,7 @@ def test_topology_is_a_mesh_up_to_the_limit_then_a_router_and_given_endpoints_wi
 def test_the_mode_flag_states_the_mesh_limit():
     import argparse
 
-    from experiments.commands import swarm as swarm_command
+    from dpdp.experiments.commands import swarm as swarm_command
     p = argparse.ArgumentParser()
     swarm_command.add_arguments(p)
     text = " ".join(next(a.help for a in p._actions if "--mode" in a.option_strings).split())
@@ -119,9 +119,9 @@ def test_an_explicit_lease_is_kept_and_a_too_short_one_is_refused():
 
 
 def test_a_team_over_the_mesh_limit_runs_through_the_launchers_router(tiny_models, tmp_path, monkeypatch):
-    from experiments import swarm
-    from experiments.cli import build_parser
-    from experiments.commands._flags import run_config_from_args
+    from dpdp.experiments import swarm
+    from dpdp.experiments.cli import build_parser
+    from dpdp.experiments.commands._flags import run_config_from_args
 
     monkeypatch.setattr(swarm, "MESH_MAX_DEFENDERS", 2)  # 3 defenders: "big" for this test
     run_id = unique_run_id("topology")
@@ -155,7 +155,7 @@ def test_a_router_that_dies_ends_the_run_with_an_error_naming_it(tiny_models, tm
     import signal
     import threading
 
-    from experiments import swarm
+    from dpdp.experiments import swarm
 
     started: dict[str, swarm.Proc] = {}
     real_start = swarm.start_process

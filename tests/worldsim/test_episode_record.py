@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from experiments.evaluation import SeenLabels
-from experiments.inprocess import run_episode
-from protocol.channel import ChannelParams
-from protocol.errors import ConfigError
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig, EpisodeRecord
+from dpdp.experiments.evaluation import SeenLabels
+from dpdp.experiments.inprocess import run_episode
+from dpdp.protocol.channel import ChannelParams
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
+from dpdp.worldsim.world_core import EpisodeConfig, EpisodeRecord
 
 CFG = EpisodeConfig(seed=1, channel=ChannelParams(loss=0.2), kills=((1, 2.0),))
 

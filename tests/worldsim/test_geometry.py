@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from protocol.geometry import (arc_between, arc_between1, arc_from_angle, arc_from_angle1, central_zone, leg_feasible,
+from dpdp.protocol.geometry import (arc_between, arc_between1, arc_from_angle, arc_from_angle1, central_zone, leg_feasible,
                                leg_feasible1, segment_centre, segment_gap, segment_of_angle, segment_zone, zone_segments)
 
 W = 2 * math.pi / 36

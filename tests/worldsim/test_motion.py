@@ -3,10 +3,10 @@ import math
 import numpy as np
 import pytest
 
-from protocol.geometry import segment_centre
-from worldsim.episode import execute_plans
-from worldsim.motion import fly_chain, intruder_radius, signed_arc
-from worldsim.scenario import Scenario
+from dpdp.protocol.geometry import segment_centre
+from dpdp.worldsim.episode import execute_plans
+from dpdp.worldsim.motion import fly_chain, intruder_radius, signed_arc
+from dpdp.worldsim.scenario import Scenario
 
 W = 2 * math.pi / 36
 

@@ -1,10 +1,10 @@
 import numpy as np
 
-from worldsim.episode import execute_plans
-from worldsim.legs import plan_feasible
-from worldsim.params import WorldParams
-from worldsim.partitioning import adaptive_cuts, adaptive_plans, assign_arcs, naive_cuts, naive_plans, serve_arcs
-from worldsim.scenario import Scenario, generate_scenario
+from dpdp.worldsim.episode import execute_plans
+from dpdp.worldsim.legs import plan_feasible
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.partitioning import adaptive_cuts, adaptive_plans, assign_arcs, naive_cuts, naive_plans, serve_arcs
+from dpdp.worldsim.scenario import Scenario, generate_scenario
 
 
 def test_naive_cuts_are_equal_arcs():
@@ -42,7 +42,7 @@ def test_earliest_feasible_first_skips_unreachable():
 
 
 def test_baselines_on_default_scenarios_are_feasible_and_below_the_optimum():
-    from worldsim.optimal import optimal_plans
+    from dpdp.worldsim.optimal import optimal_plans
     for k in range(20):
         s = generate_scenario(WorldParams(), np.random.default_rng(k))
         for plans in (naive_plans(s), adaptive_plans(s)):

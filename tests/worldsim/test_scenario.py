@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from protocol.errors import ConfigError
-from worldsim.params import WorldParams
-from worldsim.scenario import generate_scenario, load_scenario, save_scenario, scenario_from_dict
+from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import generate_scenario, load_scenario, save_scenario, scenario_from_dict
 
 GOOD = {"n_segments": 36, "defender_speed": 1.1, "defenders": [0, 7, 20],
         "intruders": [{"segment": 3, "arrival_time": 1.5}, {"segment": 30, "arrival_time": 0.25}]}

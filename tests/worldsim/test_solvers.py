@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from worldsim.episode import execute_plans
-from worldsim.expert import expert_plans
-from worldsim.legs import plan_feasible, plan_travel
-from worldsim.optimal import optimal_plans
-from worldsim.params import WorldParams
-from worldsim.scenario import Scenario, generate_scenario
+from dpdp.worldsim.episode import execute_plans
+from dpdp.worldsim.expert import expert_plans
+from dpdp.worldsim.legs import plan_feasible, plan_travel
+from dpdp.worldsim.optimal import optimal_plans
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import Scenario, generate_scenario
 
 W = 2 * math.pi / 36
 

@@ -14,13 +14,13 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from protocol import keys
-from protocol.channel import ChannelParams
-from protocol.messages import (Bids, Hello, Leave, Observation, RoundDone, SharedObservation)
-from protocol.rejections import REASONS
-from worldsim.params import WorldParams
-from worldsim.scenario import episode_scenario
-from worldsim.world_core import EpisodeConfig, KillRequest, WorldCore, WorldPhase
+from dpdp.protocol import keys
+from dpdp.protocol.channel import ChannelParams
+from dpdp.protocol.messages import (Bids, Hello, Leave, Observation, RoundDone, SharedObservation)
+from dpdp.protocol.rejections import REASONS
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
+from dpdp.worldsim.world_core import EpisodeConfig, KillRequest, WorldCore, WorldPhase
 
 RUN, EP, BIG = "w", 2, 2**64 - 1
 
