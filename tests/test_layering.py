@@ -84,6 +84,12 @@ def test_only_the_zenoh_bus_imports_zenoh():
     assert users == ["protocol/zenoh_bus.py"]
 
 
+def test_only_the_recording_module_imports_rerun():
+    """rerun is an optional extra (dpdp[viewer]): one module imports it, and only when asked."""
+    users = [rel(p) for pkg in PACKAGES for p in modules(pkg) if any(m.split(".")[0] == "rerun" for m in imports(p))]
+    assert users == ["experiments/recording.py"]
+
+
 def test_core_modules_do_no_io():
     """Outside the listed edge modules, the library packages import no asyncio, clock, socket,
     thread, signal, process or zenoh module (experiments is composition and may)."""

@@ -1,0 +1,82 @@
+"""Rerun recordings of an episode file (``dpdp show --out ep.rrd``), read back with rerun's
+own loader and its dataframe API (``rerun.chunk.RrdReader`` -> ``ChunkStore.reader``), not
+with our code."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dpdp.experiments.cli import main
+from dpdp.experiments.episode_record import read_episode
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "figures" / "example-lossy"
+#: The record keeps angles to 1e-6 rad (``POSITION_DECIMALS``); rerun stores positions as
+#: float32, whose spacing near 1 is 1.2e-7: cos and sin of the recorded angle agree within 1e-6.
+TOL = 1e-6
+
+
+def _table(path: Path, contents: str, index: str = "tick"):
+    from rerun.chunk import RrdReader
+
+    store = RrdReader(str(path)).stream().collect()
+    return store.reader(index=index, contents=contents).to_arrow_table().to_pylist()
+
+
+def _texts(path: Path, entity: str) -> list[str]:
+    """Every text row of ``entity`` (the dataframe view keeps one row per tick; the chunks keep all)."""
+    from rerun.chunk import RrdReader
+
+    out = []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path == entity:
+            batch = chunk.to_record_batch()
+            col = [n for n in batch.schema.names if n.endswith("TextLog:text")][0]
+            out += [t for row in batch.column(col).to_pylist() if row for t in row]
+    return out
+
+
+def test_show_writes_a_recording_whose_defenders_follow_the_record_tick_by_tick(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    pytest.importorskip("datafusion")
+    out = tmp_path / "ep.rrd"
+    assert main(["show", str(EXAMPLE), "--episode", "0", "--out", str(out)]) == 0
+    assert "-> " + str(out) in capsys.readouterr().out
+    rec = read_episode(EXAMPLE, 0).record
+    rows = _table(out, "/world/defenders")
+    assert [r["tick"] for r in rows] == list(range(len(rec.positions))) == list(range(76))
+    for r in rows:
+        k = r["tick"]
+        assert r["sim_time"].total_seconds() == pytest.approx(k * 0.1, abs=1e-9)
+        got = np.array(r["/world/defenders:Points2D:positions"])
+        want = np.array([[math.cos(a), math.sin(a)] for a in rec.positions[k]])
+        assert got.shape == (5, 2)
+        assert np.abs(got - want).max() < TOL, k
+        labels = r["/world/defenders:Points2D:labels"]
+        # defender 2 is killed at 3.0 s (tick 30): grey and labelled lost from then on
+        assert labels[2] == ("D2 lost" if k >= 30 else "D2") and labels[0] == "D0"
+    # every capture and miss of the record is one text event at the tick that resolved it
+    texts = _texts(out, "/world/events")
+    assert sum("captured by" in t for t in texts) == len(rec.captures) == 24
+    assert sum("got through" in t for t in texts) == len(rec.misses) == 9
+    assert sum(t.startswith("decision at") for t in texts) == len(rec.decision_log) == 9
+    assert [t for t in texts if "lost" in t] == ["D2 lost at 3.00 s"]
+    # at the last tick: 24 filled intruders in their captors' colours, 9 hollow rings
+    last = _table(out, "/world/intruders/**")[-1]
+    assert len(last["/world/intruders/captured:Points2D:positions"]) == 24
+    assert len(last["/world/intruders/missed:LineStrips2D:strips"]) == 9
+    captor = {j: i for _, j, i in rec.captures}
+    tab10 = {0: 0x1F77B4FF, 1: 0xFF7F0EFF, 2: 0x2CA02CFF, 3: 0xD62728FF, 4: 0x9467BDFF}
+    caught = sorted(captor)
+    assert last["/world/intruders/captured:Points2D:colors"] == [tab10[captor[j]] for j in caught]
+
+
+def test_without_the_viewer_extra_a_recording_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "rerun", None)  # import rerun now raises ImportError
+    assert main(["show", str(EXAMPLE), "--out", str(tmp_path / "ep.rrd")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].endswith("install dpdp[viewer]") and not (tmp_path / "ep.rrd").exists()
