@@ -97,7 +97,7 @@ from dpdp.protocol.transport import Bus
 
 from .defender_core import SHARE_ROUND, DefenderCore, DefenderPhase, DefenderSettings, Labeller, PeerOut, WorldOut
 
-__all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "run_defender"]
+__all__ = ["NodeSettings", "NodeStats", "Refused", "JoinTimeout", "DefenderObserver", "run_defender"]
 
 log = logging.getLogger("dpdp.agents.node")
 
@@ -198,10 +198,25 @@ class NodeStats:
         return out
 
 
+class DefenderObserver:
+    """What a recording of the defender's belief is told (every method a no-op here).
+
+    Both are called under the node's lock, ``handled`` maybe on Zenoh's callback thread
+    (module doc, 2): an observer only reads the core's current decision and hands it on.
+    """
+
+    def handled(self, core: DefenderCore, msg, outs: list) -> None:
+        """The core took ``msg`` and answered ``outs`` (before the node sends them)."""
+
+    def resent(self, core: DefenderCore, waited_s: float, messages: int) -> None:
+        """The decision waited ``waited_s`` on a lost message: ``messages`` were sent again."""
+
+
 class _Defender:
     def __init__(self, bus: Bus, run_id: str, me: int, model: Labeller, settings: DefenderSettings,
-                 node: NodeSettings, guard: Guard) -> None:
+                 node: NodeSettings, guard: Guard, observer: DefenderObserver | None = None) -> None:
         self.bus, self.run_id, self.me, self.node = bus, run_id, me, node
+        self.observer = observer
         self.guard = guard
         self.core = DefenderCore(me, model, settings, run_id=run_id, config_digest=node.config_digest)
         self.mode = MODE_OF_ZONES.get(settings.zones)
@@ -257,6 +272,8 @@ class _Defender:
         except Exception as exc:  # noqa: BLE001 - a valid-looking message the core cannot use: count, go on
             self.bad(type(msg).KIND, f"core: {type(exc).__name__}: {exc}")
             return
+        if self.observer is not None:
+            self.observer.handled(self.core, msg, outs)
         for o in outs:
             if isinstance(o, PeerOut):
                 key = keys.peer_key(self.run_id, self.me)
@@ -297,6 +314,8 @@ class _Defender:
         log.warning("defender %d: no progress for %g s or more in phase %s; sending our last %d messages again",
                     self.me, self.node.resend_after_s, self.core.phase.value,
                     len(self.recent_peer) + len(self.recent_world))
+        if self.observer is not None:
+            self.observer.resent(self.core, self._wait, len(self.recent_peer) + len(self.recent_world))
         try:
             for key, msg in self.recent_peer + self.recent_world:
                 self.send(key, msg)
@@ -598,16 +617,18 @@ class _Defender:
 
 async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
                        settings: DefenderSettings = DefenderSettings(),
-                       node: NodeSettings = NodeSettings(), guard: Guard = Guard()) -> NodeStats:
+                       node: NodeSettings = NodeSettings(), guard: Guard = Guard(),
+                       observer: DefenderObserver | None = None) -> NodeStats:
     """Play defender ``defender_id`` of run ``run_id`` until the world leaves (see module doc).
 
     ``guard`` seals every payload published and opens every payload heard (an
     authenticated run, ``protocol.auth``; the default passes payloads through).
+    ``observer`` (a recording, ``DefenderObserver``) is told what the core took and sent.
 
     Returns the counters; raises ``Refused`` / ``JoinTimeout``. The caller closes the bus.
     """
     keys.validate_run_id(run_id)
-    d = _Defender(bus, run_id, int(defender_id), model, settings, node, guard)
+    d = _Defender(bus, run_id, int(defender_id), model, settings, node, guard, observer)
 
     async def body(inbox: Inbox) -> str:
         d.stats.exit_reason = await d.main_loop(inbox)

@@ -34,6 +34,7 @@ from dpdp.worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, K
                                  WorldCore, episode_doc)
 
 if TYPE_CHECKING:
+    from .recording import RecordTarget
     from .run_config import RunConfig
 
 __all__ = ["EpisodeResult", "run_episode", "run_inprocess"]
@@ -60,12 +61,14 @@ class EpisodeResult:
 
 def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
                 config: EpisodeConfig, settings: DefenderSettings = DefenderSettings(), max_messages: int = 5_000_000,
-                delivery_rng: np.random.Generator | None = None) -> EpisodeResult:
+                delivery_rng: np.random.Generator | None = None, observers=None) -> EpisodeResult:
     """Run one episode in-process. ``model`` is one network shared by all, one per defender,
     or a function of the world giving one per defender (ablation oracles that read the world).
 
     ``delivery_rng`` delivers in-flight messages in a random order instead of FIFO, as a
     network may; the result must not change (the cores wait for deterministic sets).
+    ``observers``: (world observer, one defender observer per defender), told what the
+    nodes' observers are told (``worldsim.node.WorldObserver``, ``agents.node.DefenderObserver``).
     """
     n = scenario.n_defenders
     world = WorldCore(scenario, config)
@@ -82,6 +85,7 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
     queue: deque[tuple[int, object]] = deque()
     control: deque[tuple[int, object]] = queue if delivery_rng is not None else deque()
     sent = 0
+    watch, beliefs = observers if observers is not None else (None, None)
 
     def from_world(outs) -> None:
         for o in outs:
@@ -111,6 +115,8 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
                         queue.append((j, msg))
 
     from_world(world.start())
+    if watch is not None:
+        watch.stepped(world)
     while True:
         while queue or control:
             if delivery_rng is not None and len(queue) > 1:
@@ -122,13 +128,20 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
             if target < 0:
                 from_world(world.handle(msg))
             elif target in alive:
-                from_defender(target, defenders[target].handle(msg))
+                outs = defenders[target].handle(msg)
+                if beliefs is not None:
+                    beliefs[target].handled(defenders[target], msg, outs)
+                from_defender(target, outs)
         if world.ended:
             break
         if not world.ready:
             raise RuntimeError(f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
                                f"round {world.round}, nothing in flight")
         from_world(world.step())
+        if watch is not None:
+            watch.stepped(world)
+    if watch is not None:
+        watch.ended(world)
     return EpisodeResult(
         success=world.success,
         captured=int((world.captor >= 0).sum()),
@@ -150,13 +163,14 @@ def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:
     return dict(sorted(out.items()))
 
 
-def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
+def run_inprocess(config: RunConfig, out: str | Path = "runs", record: RecordTarget | None = None) -> dict:
     """Run ``config``'s episodes with this driver and write the run directory a swarm run
     writes (``<out>/<run_id>/``: ``run.json``, ``episode_NNNN.json``, ``results.json``,
     ``summary.json``); returns the summary. Lock-step only (real-time results come from
     wall-clock latency, which only the processes have). The episode files equal those of
     the lock-step swarm run of the same config, but for the world process's wall-clock
-    measurements (``experiments.episode_record.MEASUREMENTS``)."""
+    measurements (``experiments.episode_record.MEASUREMENTS``). ``record``: a rerun
+    recording of the world's truth and every defender's belief, as a swarm run records."""
     from .artifacts import encoding_of, load_model_for, resolve_model_path
     from .episode_record import team_report, write_episodes
 
@@ -168,12 +182,27 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
     run_dir = (Path(out) / config.run_id).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     config.write(run_dir / "run.json")
+    recorder, recordings = None, []
+    if record is not None:
+        from .recording import DefenderRecorder, Recorder, WorldRecorder, episode_part
+
+        recorder = Recorder(record, config.run_id)
     t0 = time.monotonic()
     docs = []
-    for e, sc in enumerate(config.scenarios()):
-        t = time.monotonic()
-        r = run_episode(sc, model, config.episode_config(e), settings)
-        docs.append({**r.doc, "wall_s": time.monotonic() - t})
+    try:
+        for e, sc in enumerate(config.scenarios()):
+            t = time.monotonic()
+            observers = None
+            if recorder is not None:
+                observers = (WorldRecorder(recorder, config.max_cbba_rounds),
+                             [DefenderRecorder(recorder, i, settings.zones) for i in range(config.world.n_defenders)])
+                if record.path:
+                    recordings.append(episode_part(record.path, e))
+            r = run_episode(sc, model, config.episode_config(e), settings, observers=observers)
+            docs.append({**r.doc, "wall_s": time.monotonic() - t})
+    finally:
+        if recorder is not None:
+            recorder.close()
     write_episodes(run_dir, docs)
     successes = [d["success"] for d in docs]
     summary = {
@@ -183,7 +212,7 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
         "success": successes, "mean_success": sum(successes) / len(successes),
         "episode_wall_s": [d["wall_s"] for d in docs], "total_wall_s": time.monotonic() - t0, "join_s": None,
         "record_digests": [d["record_digest"] for d in docs], "kills": [],
-        "team": team_report(docs, config.world.n_defenders),
+        "team": team_report(docs, config.world.n_defenders), "recordings": recordings,
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dpdp.agents.node import JoinTimeout as DefenderJoinTimeout
 from dpdp.agents.node import NodeSettings, NodeStats, Refused, run_defender
@@ -32,6 +33,9 @@ from .artifacts import encoding_of, load_model_for, resolve_model_path
 from .credentials import load_guard
 from .provenance import file_digest
 from .run_config import RunConfig
+
+if TYPE_CHECKING:
+    from .recording import RecordTarget
 
 __all__ = ["world_main", "defender_main", "router_main", "check_zenoh_config"]
 
@@ -61,8 +65,9 @@ def guard_of(config: RunConfig, member: Member, credentials: str | None) -> Guar
 
 
 def world_main(config: RunConfig, out_dir: str | None = None, status: str | None = None,
-               log_level: str = "INFO", credentials: str | None = None) -> int:
-    """Run the world of ``config`` until its last episode; records go to ``out_dir``."""
+               log_level: str = "INFO", credentials: str | None = None, record: RecordTarget | None = None) -> int:
+    """Run the world of ``config`` until its last episode; records go to ``out_dir``, and
+    the truth of every tick to the rerun recording ``record`` if given."""
     from dpdp.protocol.zenoh_bus import ZenohBus
 
     check_zenoh_config(config.zenoh)
@@ -72,6 +77,12 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
     episode_config = config.episode_config(0)
     settings = config.world_settings(out_dir)
     events_file = open(status, "a", buffering=1) if status else None
+    recorder, observer = None, None
+    if record is not None:
+        from .recording import Recorder, WorldRecorder
+
+        recorder = Recorder(record, config.run_id)
+        observer = WorldRecorder(recorder, config.max_cbba_rounds)
 
     def events(ev: dict) -> None:
         if events_file is not None:
@@ -81,7 +92,7 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
         async with ZenohBus(config.zenoh) as bus:
             try:
                 return await run_world(bus, config.run_id, scenarios, episode_config, config.world.n_defenders,
-                                       settings, events, guard)
+                                       settings, events, guard, observer)
             finally:
                 await asyncio.sleep(0.1)  # let the Leave reach the defenders before the session closes
 
@@ -93,6 +104,8 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
     finally:
         if events_file is not None:
             events_file.close()
+        if recorder is not None:
+            recorder.close()
     for r in records:
         print(json.dumps({"episode": r["episode"], "success": r["success"], "wall_s": round(r["wall_s"], 4),
                           "record_digest": r["record_digest"]}), flush=True)
@@ -100,8 +113,9 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
 
 
 def defender_main(config: RunConfig, defender_id: int, stats: str | None = None, log_level: str = "INFO",
-                  credentials: str | None = None) -> int:
-    """Play defender ``defender_id`` of ``config`` until the world leaves."""
+                  credentials: str | None = None, record: RecordTarget | None = None) -> int:
+    """Play defender ``defender_id`` of ``config`` until the world leaves; its belief goes to
+    the rerun recording ``record`` if given."""
     from dpdp.protocol.zenoh_bus import ZenohBus
 
     if not 0 <= defender_id < config.world.n_defenders:
@@ -115,11 +129,17 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     node = NodeSettings(join_timeout_s=config.join_timeout_s, rejoin_grace_s=config.clock.rejoin_grace_s,
                         model_digest=file_digest(path),
                         config_digest=config.digest())
+    recorder, observer = None, None
+    if record is not None:
+        from .recording import DefenderRecorder, Recorder
+
+        recorder = Recorder(record, config.run_id)
+        observer = DefenderRecorder(recorder, defender_id, config.team.zones)
 
     async def amain() -> NodeStats:
         async with ZenohBus(config.zenoh) as bus:
             return await run_defender(bus, config.run_id, defender_id, model,
-                                      config.team.defender_settings(encoding_of(model)), node, guard)
+                                      config.team.defender_settings(encoding_of(model)), node, guard, observer)
 
     rc, result = 0, None
     try:
@@ -127,6 +147,9 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     except (Refused, DefenderJoinTimeout) as exc:
         print(f"dpdp defender: error: {exc}", file=sys.stderr)
         rc = 3
+    finally:
+        if recorder is not None:
+            recorder.close()
     if stats and result is not None:
         Path(stats).write_text(json.dumps(result.to_dict()))
     return rc

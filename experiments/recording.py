@@ -67,9 +67,10 @@ from dpdp.protocol.geometry import segment_centre
 from dpdp.protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
 from dpdp.worldsim.params import WorldParams
 
-__all__ = ["APP_ID", "INSTALL_HINT", "TRAIL_TICKS", "VIEW_RADIUS", "LIVE_FLUSH_S", "import_rerun", "recording_id",
+__all__ = ["APP_ID", "INSTALL_HINT", "TRAIL_TICKS", "VIEW_RADIUS", "LIVE_FLUSH_S", "FILE_FLUSH_S", "check_rerun", "import_rerun", "recording_id",
            "defender_rgba", "Columns", "Truth", "TruthCursor", "TruthSlice", "Belief", "RecordTarget", "Recorder",
-           "WorldRecorder", "DefenderRecorder", "record_episode_file", "merge_recordings"]
+           "WorldRecorder", "DefenderRecorder", "record_episode_file", "episode_part", "merge_episode_parts",
+           "merge_recordings"]
 
 APP_ID = "dpdp"
 INSTALL_HINT = "install dpdp[viewer]"
@@ -77,13 +78,27 @@ INSTALL_HINT = "install dpdp[viewer]"
 TRAIL_TICKS = 20
 #: Radius of the drawn area, unit radii (intruders farther out are not drawn).
 VIEW_RADIUS = 2.6
-#: Seconds between two flushes of a live stream (a file is written at each episode's end).
+#: Seconds between two flushes of a live stream, and of a file (also written at each
+#: episode's end and at the close; a process killed meanwhile keeps what was flushed).
 LIVE_FLUSH_S = 0.25
+FILE_FLUSH_S = 1.0
 #: Matplotlib's tab10, the colours of ``episode_plot.defender_colour`` for teams up to 10.
 _TAB10 = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
           "#17becf")
 _GREY, _MISSED, _INCOMING, _TRACK = 0xA0A0A0FF, 0x202020FF, 0x606060FF, 0x90909060
 _RING = 24  # points of a missed intruder's ring
+
+
+def check_rerun() -> None:
+    """ConfigError (one line: how to get it) unless rerun can be imported; imports nothing."""
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec("rerun") is not None
+    except (ImportError, ValueError):  # a broken or blocked installation
+        found = False
+    if not found:
+        raise ConfigError(f"a rerun recording needs the rerun SDK: {INSTALL_HINT}")
 
 
 def import_rerun():
@@ -165,6 +180,16 @@ class Columns:
             rec.send_columns(path, indexes=indexes, columns=_columns(rr, e.kind, e.rows))
         rec.reset_time()
         self.entities, self.static = {}, []
+
+
+def _warm(rr) -> None:
+    """Build one column of every kind once: the first build imports and sets up most of the
+    SDK (near a second of CPU), which must not fall into a run's first episode."""
+    one = {"positions": [(0.0, 0.0)], "colors": [0], "labels": [""], "radii": [0.0], "strips": [[(0.0, 0.0), (1.0, 0.0)]],
+           "text": "", "level": "INFO", "value": 0.0}
+    for kind in ("points", "strips", "text", "scalar"):
+        _columns(rr, kind, [one])
+    _archetype(rr, "bars", {"values": [0.0]})
 
 
 def _time_column(rr, name: str, values: list):
@@ -500,8 +525,8 @@ def _stream(rr, target: RecordTarget, rid: str):
 class Recorder:
     """A process's recording, written by a thread of its own: ``submit(fn, *args)`` queues
     a call (cheap; any thread may call it), which the recorder's thread runs on its
-    ``Columns`` and sends at ``flush_episode`` and at ``close`` (a file), or every
-    ``LIVE_FLUSH_S`` (live). An episode's rows go to the recording of that episode's id
+    ``Columns`` and sends every ``FILE_FLUSH_S`` (a file) or ``LIVE_FLUSH_S`` (live), when
+    an episode ends and at ``close``. An episode's rows go to the recording of that episode's id
     (``recording_id``); with more than one episode a file gets one part per episode
     (``<stem>.episode_NNNN.rrd`` after the first)."""
 
@@ -512,20 +537,28 @@ class Recorder:
         self._rec = None
         self._episode: int | None = None
         self.error: BaseException | None = None
+        self._ready = threading.Event()
         self._thread = threading.Thread(target=self._run, name="dpdp-recorder", daemon=True)
         self._thread.start()
+        self._ready.wait()  # rerun imported (seconds of CPU): before the run, not in its first episode
+        if self.error is not None:
+            raise self.error
 
     def submit(self, fn, *args) -> None:
         self._queue.put((fn, args))
 
     def _run(self) -> None:
         try:
-            self._rr = import_rerun()  # here, not in the caller: a process starts meanwhile
-            live = self.target.live_url is not None
+            try:
+                self._rr = import_rerun()
+                _warm(self._rr)
+            finally:
+                self._ready.set()
+            every = LIVE_FLUSH_S if self.target.live_url is not None else FILE_FLUSH_S
             last = time.monotonic()
             while True:
                 try:
-                    item = self._queue.get(timeout=LIVE_FLUSH_S if live else None)
+                    item = self._queue.get(timeout=every)
                 except queue.Empty:
                     item = None
                 if item is not None:
@@ -537,7 +570,7 @@ class Recorder:
                             self._rec.disconnect()
                         return
                     fn(*args)
-                if live and time.monotonic() - last >= LIVE_FLUSH_S:
+                if time.monotonic() - last >= every:
                     self._send()
                     last = time.monotonic()
         except BaseException as exc:  # noqa: BLE001 - reported by close(); the run itself goes on
@@ -643,9 +676,6 @@ class DefenderRecorder:
         if d is not None:
             self.r.submit(self.belief.waited, d.obs.tick, d.round, core.phase.value, waited_s, messages)
 
-    def episode_ended(self) -> None:
-        self.r.submit(self.r._send)
-
 
 # ---------------------------------------------------------------------- files
 
@@ -667,6 +697,25 @@ def record_episode_file(ep, out: str | Path) -> int:
     rec.flush()
     rec.disconnect()
     return rows
+
+
+def merge_episode_parts(parts_dir: str | Path, run_id: str, episodes: int, out: str | Path) -> list[str]:
+    """Merge the per-process files of a swarm run (``parts_dir``: world.rrd, defender_<i>.rrd
+    and their ``episode_part`` s) into one recording per episode at ``out`` (its
+    ``episode_part`` s after the first); returns the files written. A part that cannot be
+    read (a killed process's, cut short) is left out."""
+    written = []
+    for e in range(episodes):
+        files = sorted(Path(parts_dir).glob(Path(episode_part("x.rrd", e)).name.replace("x", "*", 1)))
+        if e == 0:
+            files = [f for f in files if ".episode_" not in f.name]
+        good = [f for f in files if f.stat().st_size > 0]
+        if not good:
+            continue
+        target = episode_part(out, e)
+        merge_recordings(good, target, recording_id(run_id, e))
+        written.append(target)
+    return written
 
 
 def merge_recordings(parts: Sequence[str | Path], out: str | Path, rid: str) -> None:

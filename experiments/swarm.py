@@ -43,12 +43,16 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .artifacts import load_model_for, resolve_model_path
 from .credentials import make_credentials
 from .episode_record import team_report
 from .processes import check_zenoh_config
 from .run_config import RunConfig
+
+if TYPE_CHECKING:
+    from .recording import RecordTarget
 
 __all__ = ["launch", "free_port", "Proc", "start_process", "stop_processes", "SwarmError", "REPO"]
 
@@ -295,8 +299,22 @@ def _tail(path: Path, n: int = 3) -> str:
     return " | ".join(lines[-n:])
 
 
-def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: tuple[str, ...] = ()) -> dict:
+def _record_flags(record: RecordTarget | None, part: Path) -> list[str]:
+    """A process's ``--record`` / ``--record-live`` flags: its own file ``part``, the viewer's URL."""
+    if record is None:
+        return []
+    return (["--record", str(part)] if record.path else []) + (["--record-live", record.live_url]
+                                                               if record.live_url is not None else [])
+
+
+def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: tuple[str, ...] = (),
+           record: RecordTarget | None = None) -> dict:
     """Run ``config`` as a swarm (module doc) and return the summary dict.
+
+    ``record``: every process records (the world its truth, each defender its belief) to a
+    file of its own under ``<out>/<run_id>/recording/`` (and/or streams to a viewer); the
+    files of each episode are merged into ``record.path`` (``recording.episode_part`` per
+    episode after the first).
 
     Raises ``ConfigError`` before starting anything when the model is missing or of the
     other observation mode; ``SwarmError`` if the world fails or the wall timeout expires.
@@ -315,6 +333,9 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                                    mode="client" if topo == "router" else config.zenoh.mode))
     out = (Path(out) / config.run_id).resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
+    parts = out / "recording"
+    if record is not None and record.path:
+        parts.mkdir(exist_ok=True)
     run_file = out / "run.json"
     config.write(run_file)
     creds: list[str] = []
@@ -353,7 +374,8 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
             _wait_listening(port, router)
         world = start("world", dpdp_argv("world", "--config", str(run_file), "--out", str(out),
                                          "--status", str(status), *creds, *_endpoint_flags("--listen", world_listen),
-                                         *_endpoint_flags("--connect", world_connect)))
+                                         *_endpoint_flags("--connect", world_connect),
+                                         *_record_flags(record, parts / "world.rrd")))
         procs.append(world)
         offset, welcomed = 0, set()
         for i in range(config.world.n_defenders):
@@ -370,7 +392,9 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
             p = start(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
                                                  "--stats", str(out / f"defender_{i}.json"), *creds,
                                                  *_endpoint_flags("--listen", listen),
-                                                 *_endpoint_flags("--connect", peers)), nice=DEFENDER_NICE,
+                                                 *_endpoint_flags("--connect", peers),
+                                                 *_record_flags(record, parts / f"defender_{i}.rrd")),
+                      nice=DEFENDER_NICE,
                       batch_policy=DEFENDER_BATCH)
             procs.append(p)
             pids[i] = p
@@ -416,8 +440,14 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         lost = records[k["episode"]]["lost_at_mono"].get(str(k["defender"]))
         k["detected_after_s"] = None if lost is None else lost - k["killed_at_mono"]
     successes = [rec["success"] for rec in records]
+    recordings = []
+    if record is not None and record.path:
+        from .recording import merge_episode_parts
+
+        recordings = merge_episode_parts(parts, config.run_id, len(records), record.path)
     summary = {
         "run_id": config.run_id, "out": str(out), "defenders": config.world.n_defenders, "episodes": len(records),
+        "recordings": recordings,
         "topology": topo, "router_pid": router.pid if router else None, "cpus": placed,
         "defender_policy": "batch" if DEFENDER_BATCH and SCHED_BATCH is not None else "normal",
         "timing": config.timing, "observation": config.team.observation, "seed": config.seed,

@@ -72,7 +72,7 @@ from .scenario import Scenario
 from .world_core import (EpisodeConfig, KillRequest, ToDefender, ToWatchers, WorldCore, WorldOutput, WorldPhase, episode_config,
                          episode_doc)
 
-__all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episode_record"]
+__all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "WorldObserver", "run_world", "episode_record"]
 
 log = logging.getLogger("dpdp.worldsim.node")
 
@@ -126,10 +126,21 @@ def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | No
     return out
 
 
+class WorldObserver:
+    """What a recording of the world's truth is told, on the world's loop (no-ops here)."""
+
+    def stepped(self, core: WorldCore) -> None:
+        """The episode started, or the core stepped (its record grew)."""
+
+    def ended(self, core: WorldCore) -> None:
+        """The episode ended."""
+
+
 class _World:
     def __init__(self, bus: Bus, run_id: str, n: int, mode: str, config_digest: str, settings: WorldSettings,
-                 events: Callable[[dict], None] | None, guard: Guard) -> None:
+                 events: Callable[[dict], None] | None, guard: Guard, observer: WorldObserver | None = None) -> None:
         self.bus, self.run_id, self.n, self.mode, self.s = bus, run_id, n, mode, settings
+        self.observer = observer
         self.guard = guard
         self.config_digest = config_digest
         self.events = events or (lambda ev: None)
@@ -389,6 +400,8 @@ class _World:
         self.last_progress = t0
         self.events({"event": "episode_start", "episode": config.episode, "mono": t0})
         await self.publish(core.start())
+        if self.observer is not None:
+            self.observer.stepped(core)
         steps = 0
         while not core.ended:
             for item in self.inbox.drain():
@@ -408,11 +421,15 @@ class _World:
                 if not core.ready or core.ended:
                     continue
             await self.publish(core.step())
+            if self.observer is not None:
+                self.observer.stepped(core)
             self.last_progress = time.monotonic()
             steps += 1
             if steps % 16 == 0:
                 await asyncio.sleep(0)  # let the subscribers' callbacks reach the inbox
         wall = time.monotonic() - t0
+        if self.observer is not None:
+            self.observer.ended(core)
         # counts since the previous episode ended (episode 0: since the run started, join included)
         count0, garbage0, handled0, since = self._counted
         lost_at = {str(i): t for i, t in sorted(self.lost_at.items()) if t >= since}
@@ -436,7 +453,8 @@ class _World:
 
 async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config: EpisodeConfig, n_defenders: int,
                     settings: WorldSettings = WorldSettings(),
-                    events: Callable[[dict], None] | None = None, guard: Guard = Guard()) -> list[dict]:
+                    events: Callable[[dict], None] | None = None, guard: Guard = Guard(),
+                    observer: WorldObserver | None = None) -> list[dict]:
     """Run ``scenarios`` as episodes 0, 1, ... (``config`` with ``episode`` replaced) and return
     their records (see ``episode_record``); writes them to ``settings.out_dir`` if set.
 
@@ -445,6 +463,7 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
     ``Leave(role="world")`` at the end, also on errors; the caller closes the bus.
     ``guard`` seals every payload published and opens every payload heard (an
     authenticated run, ``protocol.auth``; the default passes payloads through).
+    ``observer`` (a recording, ``WorldObserver``) is told of every step.
     """
     keys.validate_run_id(run_id)
     if config.sensing_zones not in MODE_OF_ZONES:
@@ -456,7 +475,7 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     w = _World(bus, run_id, n_defenders, MODE_OF_ZONES[config.sensing_zones], config.config_digest, settings, events,
-               guard)
+               guard, observer)
     records: list[dict] = []
 
     async def body(inbox: Inbox) -> list[dict]:

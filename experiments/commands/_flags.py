@@ -25,7 +25,8 @@ from dpdp.worldsim.params import WorldParams
 from ..run_config import RunConfig
 
 __all__ = ["add_run_flags", "run_config_from_args", "add_endpoint_flags", "with_endpoints", "add_study_flags",
-           "add_executor_flags", "executor_of", "add_world_flags", "world_of", "run_study", "floats", "ints"]
+           "add_executor_flags", "executor_of", "add_world_flags", "world_of", "run_study", "floats", "ints",
+           "add_record_flags", "record_of"]
 
 
 def _kill_spec(text: str) -> tuple[int, float]:
@@ -252,3 +253,33 @@ def floats(text: str, what: str) -> list[float]:
         return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ConfigError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+
+
+#: The viewer's gRPC address ``--record-live`` streams to when given no URL.
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def add_record_flags(p: argparse.ArgumentParser, what: str) -> None:
+    """``--record FILE`` / ``--record-live [URL]``: a rerun recording of ``what`` (dpdp[viewer])."""
+    p.add_argument("--record", metavar="FILE.rrd", help=f"write a rerun recording of {what} to FILE.rrd "
+                                                        "(needs dpdp[viewer]; open it with rerun FILE.rrd)")
+    p.add_argument("--record-live", nargs="?", const=DEFAULT_VIEWER_URL, metavar="URL",
+                   help=f"stream {what} to a rerun viewer already open (default {DEFAULT_VIEWER_URL}; "
+                        "needs dpdp[viewer])")
+
+
+def record_of(args: argparse.Namespace):
+    """The ``RecordTarget`` of ``--record`` / ``--record-live``, or None; ConfigError (exit 2)
+    when rerun is not installed or the file is not an .rrd in an existing directory."""
+    if args.record is None and args.record_live is None:
+        return None
+    from ..recording import RecordTarget, check_rerun
+
+    check_rerun()
+    path = args.record
+    if path is not None:
+        parent = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(parent):
+            raise ConfigError(f"--record {path}: no such directory {parent!r}")
+        path = os.path.abspath(path)
+    return RecordTarget(path, args.record_live)

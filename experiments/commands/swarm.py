@@ -11,7 +11,7 @@ import sys
 from ..inprocess import run_inprocess
 from ..episode_record import team_line
 from ..swarm import SwarmError, launch
-from ._flags import add_run_flags, run_config_from_args
+from ._flags import add_record_flags, add_run_flags, record_of, run_config_from_args
 
 __all__ = ["add_arguments", "run"]
 
@@ -26,6 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--in-process", action="store_true",
                    help="run the same lock-step episodes in this process (no Zenoh, no processes); "
                         "writes the same run directory")
+    add_record_flags(p, "the run (the world's truth and every defender's belief)")
 
 
 def _interrupt(signum, frame) -> None:
@@ -34,18 +35,19 @@ def _interrupt(signum, frame) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = run_config_from_args(args)
+    record = record_of(args)
     if args.in_process:
-        s = run_inprocess(config, args.out)
+        s = run_inprocess(config, args.out, record)
         if not args.quiet:
             for e, (succ, w) in enumerate(zip(s["success"], s["episode_wall_s"])):
                 print(f"episode {e}: success {succ:.1f} %  ({w:.3f} s wall)")
         print(f"in-process {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
               f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s; results in {s['out']}"
-              + _team(s))
+              + _team(s) + _recordings(s))
         return 0
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        s = launch(config, args.out, args.port, tuple(args.connect))
+        s = launch(config, args.out, args.port, tuple(args.connect), record)
     except SwarmError as exc:
         print(f"dpdp swarm: error: {exc}", file=sys.stderr)
         return 1
@@ -61,10 +63,15 @@ def run(args: argparse.Namespace) -> int:
     via = " (client mode through the launcher's router)" if s["topology"] == "router" else ""
     print(f"swarm {s['run_id']}: {s['defenders']} defenders{via}, {s['episodes']} episodes, mean success "
           f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s (join {s['join_s'] or 0:.2f} s); "
-          f"results in {s['out']}" + _team(s))
+          f"results in {s['out']}" + _team(s) + _recordings(s))
     return 0
 
 
 def _team(summary: dict) -> str:
     line = team_line(summary["team"])
     return f"; {line}" if line else ""
+
+
+def _recordings(summary: dict) -> str:
+    files = summary.get("recordings") or []
+    return f"; recording {', '.join(files)} (open it with rerun FILE)" if files else ""

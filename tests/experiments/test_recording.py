@@ -80,3 +80,21 @@ def test_without_the_viewer_extra_a_recording_is_one_line_and_exit_2(tmp_path, c
     assert main(["show", str(EXAMPLE), "--out", str(tmp_path / "ep.rrd")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].endswith("install dpdp[viewer]") and not (tmp_path / "ep.rrd").exists()
+
+
+def test_swarm_record_without_the_extra_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsys,
+                                                                                       monkeypatch):
+    monkeypatch.setitem(sys.modules, "rerun", None)
+    for flags in (["--record", str(tmp_path / "ep.rrd")], ["--record-live"], ["--in-process", "--record", "x.rrd"]):
+        assert main(["swarm", "--defenders", "3", "--out", str(tmp_path / "runs"), *flags]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].endswith("install dpdp[viewer]"), err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_recording_file_must_be_an_rrd_in_an_existing_directory(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    assert main(["swarm", "--in-process", "--record", str(tmp_path / "ep.json")]) == 2
+    assert capsys.readouterr().err.strip().endswith("a rerun recording file must end in .rrd")
+    assert main(["swarm", "--in-process", "--record", str(tmp_path / "nowhere" / "ep.rrd")]) == 2
+    assert "no such directory" in capsys.readouterr().err

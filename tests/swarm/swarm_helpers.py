@@ -94,7 +94,8 @@ def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
     command.add_arguments(p)
     args = p.parse_args(["--model", model, "--run-id", run_id, "--out", str(tmp_path), "--wall-timeout", "40",
                          "--timeout", "15", "--join-timeout", "20", *flags])
-    return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
+    return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect),
+                        _flags.record_of(args))
 
 
 def swarm_beside(tmp_path, model: str, run_id: str, outsider) -> dict:
