@@ -11,6 +11,9 @@ Two kinds of variants:
   (``experiments.swarm.DEFENDER_NICE``).
 - ``--revs A B --in-process``: the same episodes in-process in each revision
   (``dpdp swarm --in-process``), for a change of the shared core or codec.
+- ``--record``: this checkout without ("off") and with ("on") ``dpdp swarm --record``
+  (every process records to a file of its own, the launcher merges them; needs
+  ``dpdp[viewer]``); also prints the whole launch's wall time and its join.
 
 Each launch plays ``--episodes`` episodes of ``--defenders`` defenders (default 5; seed 11, the
 shipped partial model); prints
@@ -23,6 +26,7 @@ variant, and the host's steal share during each launch (``benchmarks/host_load.p
     python benchmarks/bench_ab.py --revs f5a842a HEAD --pairs 6
     python benchmarks/bench_ab.py --nice 0 10 --pairs 6
     python benchmarks/bench_ab.py --revs d8dc2a9 HEAD --in-process --pairs 12 --episodes 16
+    python benchmarks/bench_ab.py --record --pairs 6
 """
 
 from __future__ import annotations
@@ -88,11 +92,22 @@ def run_nice(nice: int, out: Path, run_id: str, episodes: int, defenders: int) -
     return _median_episode(out / run_id / "summary.json")
 
 
+def run_record(on: bool, out: Path, run_id: str, episodes: int, defenders: int) -> float:
+    """This checkout's ``dpdp swarm``, with ``--record`` when ``on``."""
+    record = ["--record", str(out / f"{run_id}.rrd")] if on else []
+    out.mkdir(parents=True, exist_ok=True)
+    subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
+                    "--defenders", str(defenders), "--segments", str(max(36, defenders)), "--quiet", "--out", str(out),
+                    "--run-id", run_id, *record], cwd=str(REPO), check=True, stdout=subprocess.DEVNULL)
+    return _median_episode(out / run_id / "summary.json")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--revs", nargs=2, metavar=("A", "B"), help="two git revisions")
     g.add_argument("--nice", nargs=2, type=int, metavar=("A", "B"), help="two defender niceness values")
+    g.add_argument("--record", action="store_true", help="this checkout without and with dpdp swarm --record")
     ap.add_argument("--pairs", type=int, default=6, help="launches of each variant (default 6)")
     ap.add_argument("--episodes", type=int, default=3, help="episodes per launch (default 3)")
     ap.add_argument("--defenders", type=int, default=5, help="team size (default 5; over 36 on a circle of as many segments)")
@@ -101,12 +116,13 @@ def main() -> None:
     args = ap.parse_args()
     if args.in_process and not args.revs:
         ap.error("--in-process compares two revisions (--revs A B)")
-    names = args.revs or [str(x) for x in args.nice]
+    names = args.revs or (["off", "on"] if args.record else [str(x) for x in args.nice])
     walls: dict[str, list[float]] = {n: [] for n in names}
     rounds: dict[str, tuple[list[float], list[float]]] = {n: ([], []) for n in names}
     timed: dict[str, str] = {}
     cpus: dict[str, list[float]] = {n: [] for n in names}
     steals: dict[str, list[float]] = {n: [] for n in names}
+    launches: dict[str, list[tuple[float, float]]] = {n: [] for n in names}  # (total wall, join) s
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         trees = {}
@@ -121,8 +137,14 @@ def main() -> None:
                     run_id = f"ab{k}-{names.index(name)}"
                     cpu0 = _children_cpu_s()
                     with HostLoad() as load:
-                        w = (run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders, args.in_process)
-                             if args.revs else run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders))
+                        if args.revs:
+                            w = run_rev(trees[name], tmp / "runs", run_id, args.episodes, args.defenders, args.in_process)
+                        elif args.record:
+                            w = run_record(name == "on", tmp / "runs", run_id, args.episodes, args.defenders)
+                        else:
+                            w = run_nice(int(name), tmp / "runs", run_id, args.episodes, args.defenders)
+                    summary = json.loads((tmp / "runs" / run_id / "summary.json").read_text())
+                    launches[name].append((summary["total_wall_s"], summary["join_s"] or 0.0))
                     if load.steal is not None:
                         steals[name].append(load.steal)
                     cpus[name].append(_children_cpu_s() - cpu0)
@@ -134,7 +156,7 @@ def main() -> None:
         finally:
             for tree in trees.values():
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)], check=False)
-    what = "revision" if args.revs else "defender nice"
+    what = "revision" if args.revs else "recording" if args.record else "defender nice"
     for name, xs in walls.items():
         later, first = rounds[name]
         print(f"{what} {name}{' in-process' if args.in_process else ''}: median {statistics.median(xs):.3f} s per "
@@ -144,7 +166,9 @@ def main() -> None:
                  f"{1000 * statistics.mean(first):.2f} ms (n = {len(first)}; timed by the {timed[name]}); ")
               + f"CPU of the whole launch (every process: start-up, join, episodes) "
               f"median {statistics.median(cpus[name]):.2f} s ({', '.join(f'{x:.2f}' for x in cpus[name])})"
-              + (f"; host steal per launch {', '.join(f'{100 * x:.1f}' for x in steals[name])} %" if steals[name] else ""))
+              + (f"; host steal per launch {', '.join(f'{100 * x:.1f}' for x in steals[name])} %" if steals[name] else "")
+              + f"; whole launch median {statistics.median(t for t, _ in launches[name]):.2f} s wall, join "
+              f"{statistics.median(j for _, j in launches[name]):.2f} s")
     if len(names) == 2:
         a, b = walls[names[0]], walls[names[1]]
         ratios = [y / x for x, y in zip(a, b)]

@@ -40,21 +40,22 @@ and sent; it never sees the world):
   to it, and every time a lock-step decision waited on a lost message (it sent its last
   messages again, agents.node module doc 7); ``lost/waits``: how many times so far.
 
-Rows are kept as plain lists and sent in columns (``rr.send_columns``) when the sink
-flushes: at the end of each episode and of the run, and every ``LIVE_FLUSH_S`` when
-streaming to a viewer. A process of a swarm hands its events to a ``Recorder``, whose own
-thread does all of that, never Zenoh's callback thread; every process logs with the run's
-``recording_id`` so their files merge into one recording (``merge_recordings``).
+Rows are kept as plain lists and sent in columns (``rr.send_columns``). A process of a
+swarm hands its events to a ``Recorder`` (an append, whatever the thread, Zenoh's callback
+thread included), which turns them into rows and sends them when the process's run is over
+(a file) or every ``LIVE_FLUSH_S`` on a thread of its own (a viewer): rerun never runs on
+a Zenoh thread. Every process logs with the run's ``recording_id``, so their files merge
+into one recording (``merge_recordings``, or ``rerun a.rrd b.rrd``).
 
 rerun is imported only here, and only when a recording is asked for (``import_rerun``).
 """
 
 from __future__ import annotations
 
+import logging
 import math
-import queue
 import threading
-import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -67,7 +68,7 @@ from dpdp.protocol.geometry import segment_centre
 from dpdp.protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
 from dpdp.worldsim.params import WorldParams
 
-__all__ = ["APP_ID", "INSTALL_HINT", "TRAIL_TICKS", "VIEW_RADIUS", "LIVE_FLUSH_S", "FILE_FLUSH_S", "check_rerun", "import_rerun", "recording_id",
+__all__ = ["APP_ID", "INSTALL_HINT", "TRAIL_TICKS", "VIEW_RADIUS", "LIVE_FLUSH_S", "FLUSH_TIMEOUT_S", "check_rerun", "import_rerun", "recording_id",
            "defender_rgba", "Columns", "Truth", "TruthCursor", "TruthSlice", "Belief", "RecordTarget", "Recorder",
            "WorldRecorder", "DefenderRecorder", "record_episode_file", "episode_part", "merge_episode_parts",
            "merge_recordings"]
@@ -78,10 +79,12 @@ INSTALL_HINT = "install dpdp[viewer]"
 TRAIL_TICKS = 20
 #: Radius of the drawn area, unit radii (intruders farther out are not drawn).
 VIEW_RADIUS = 2.6
-#: Seconds between two flushes of a live stream, and of a file (also written at each
-#: episode's end and at the close; a process killed meanwhile keeps what was flushed).
+#: Seconds between two sends of a live stream (a file is written when its process ends).
 LIVE_FLUSH_S = 0.25
-FILE_FLUSH_S = 1.0
+#: Seconds a closing stream waits for its data to reach the file or viewer.
+FLUSH_TIMEOUT_S = 30.0
+
+log = logging.getLogger("dpdp.experiments.recording")
 #: Matplotlib's tab10, the colours of ``episode_plot.defender_colour`` for teams up to 10.
 _TAB10 = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
           "#17becf")
@@ -523,67 +526,57 @@ def _stream(rr, target: RecordTarget, rid: str):
 
 
 class Recorder:
-    """A process's recording, written by a thread of its own: ``submit(fn, *args)`` queues
-    a call (cheap; any thread may call it), which the recorder's thread runs on its
-    ``Columns`` and sends every ``FILE_FLUSH_S`` (a file) or ``LIVE_FLUSH_S`` (live), when
-    an episode ends and at ``close``. An episode's rows go to the recording of that episode's id
-    (``recording_id``); with more than one episode a file gets one part per episode
-    (``<stem>.episode_NNNN.rrd`` after the first)."""
+    """A process's recording. ``submit(fn, *args)`` keeps a call for later (a deque append:
+    any thread may call it, none is woken); the calls run, in order, on the recorder's
+    ``Columns``, which are then sent:
+
+    - to a file: all at ``close``, when the process's run is over, so that recording costs
+      an episode nothing but the observers' hand-over (a process killed before ``close``
+      leaves no file);
+    - to a viewer: every ``LIVE_FLUSH_S`` on a thread of the recorder's own (never a Zenoh
+      callback thread), rerun imported before the run starts, and at ``close``.
+
+    An episode's rows go to the recording of that episode's id (``recording_id``); with
+    more than one episode a file gets one part per episode (``episode_part``)."""
 
     def __init__(self, target: RecordTarget, run_id: str) -> None:
         self.target, self.run_id = target, run_id
         self.columns = Columns()
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._calls: deque = deque()
         self._rec = None
+        self._rr = None
         self._episode: int | None = None
-        self.error: BaseException | None = None
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="dpdp-recorder", daemon=True)
-        self._thread.start()
-        self._ready.wait()  # rerun imported (seconds of CPU): before the run, not in its first episode
-        if self.error is not None:
-            raise self.error
+        self._lock = threading.Lock()  # one drain at a time (the live thread, close)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if target.live_url is not None:
+            self._rr = import_rerun()  # seconds of CPU: before the run, not in its first episode
+            _warm(self._rr)
+            self._thread = threading.Thread(target=self._live, name="dpdp-recorder", daemon=True)
+            self._thread.start()
 
     def submit(self, fn, *args) -> None:
-        self._queue.put((fn, args))
+        self._calls.append((fn, args))
 
-    def _run(self) -> None:
-        try:
-            try:
+    def _live(self) -> None:
+        while not self._stop.wait(LIVE_FLUSH_S):
+            self._drain()
+
+    def _drain(self) -> None:
+        with self._lock:
+            if self._rr is None:
                 self._rr = import_rerun()
-                _warm(self._rr)
-            finally:
-                self._ready.set()
-            every = LIVE_FLUSH_S if self.target.live_url is not None else FILE_FLUSH_S
-            last = time.monotonic()
-            while True:
-                try:
-                    item = self._queue.get(timeout=every)
-                except queue.Empty:
-                    item = None
-                if item is not None:
-                    fn, args = item
-                    if fn is None:
-                        self._send()
-                        if self._rec is not None:
-                            self._rec.flush()
-                            self._rec.disconnect()
-                        return
-                    fn(*args)
-                if time.monotonic() - last >= every:
-                    self._send()
-                    last = time.monotonic()
-        except BaseException as exc:  # noqa: BLE001 - reported by close(); the run itself goes on
-            self.error = exc
+            while self._calls:
+                fn, args = self._calls.popleft()
+                fn(*args)
+            self._send()
 
     def episode(self, episode: int) -> None:
-        """(Recorder thread.) Rows from now on belong to ``episode``."""
+        """(While draining.) Rows from now on belong to ``episode``."""
         if episode == self._episode:
             return
         self._send()
-        if self._rec is not None:
-            self._rec.flush()
-            self._rec.disconnect()
+        self._finish()
         target = self.target
         if episode > 0 and target.path is not None:
             target = RecordTarget(episode_part(target.path, episode), target.live_url)
@@ -594,12 +587,27 @@ class Recorder:
         if self._rec is not None and len(self.columns):
             self.columns.send(self._rec)
 
-    def close(self, timeout_s: float = 60.0) -> None:
-        """Send what is left, close the file and end the thread; raise what it failed with."""
-        self._queue.put((None, ()))
-        self._thread.join(timeout_s)
-        if self.error is not None:
-            raise self.error
+    def _finish(self) -> None:
+        """Flush and close the current stream; a viewer that is not there is one warning."""
+        if self._rec is None:
+            return
+        rec, self._rec = self._rec, None
+        try:
+            rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:  # rerun's flush: the viewer never answered (a file raises nothing here)
+            if self.target.path is not None and self.target.live_url is None:
+                raise
+            log.warning("rerun viewer at %s: %s", self.target.live_url, exc)
+        rec.disconnect()
+
+    def close(self) -> None:
+        """Run the calls left, send their rows and close the file or stream."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self._drain()
+        with self._lock:
+            self._finish()
 
 
 def episode_part(path: str | Path, episode: int) -> str:
@@ -611,7 +619,7 @@ def episode_part(path: str | Path, episode: int) -> str:
 class WorldRecorder:
     """The world process's observer (``worldsim.node.WorldObserver``): after every tick it
     takes what the record gained (``TruthCursor.take``, on the world's loop) and hands it
-    to the recorder's thread."""
+    to the recorder."""
 
     def __init__(self, recorder: Recorder, max_cbba_rounds: int = 100) -> None:
         self.r, self.rounds = recorder, max_cbba_rounds
@@ -642,9 +650,9 @@ class WorldRecorder:
 class DefenderRecorder:
     """A defender process's observer (``agents.node.DefenderObserver``): from the messages
     its core took and sent it picks the belief events (a new decision, each round's bids
-    and RoundDone, the plan, the waits) and hands them to the recorder's thread. It may be
+    and RoundDone, the plan, the waits) and hands them to the recorder. It may be
     called on Zenoh's callback thread, under the node's lock: it only reads the core's
-    current decision (immutable messages and arrays) and queues."""
+    current decision (immutable messages and arrays) and appends."""
 
     def __init__(self, recorder: Recorder, defender: int, zones: int) -> None:
         self.r, self.me = recorder, int(defender)

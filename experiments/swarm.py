@@ -299,6 +299,11 @@ def _tail(path: Path, n: int = 3) -> str:
     return " | ".join(lines[-n:])
 
 
+#: Wall s more the launcher waits for a recording defender to exit: it imports rerun and
+#: writes its file once the run is over (experiments.recording.Recorder).
+RECORD_CLOSE_S = 60.0
+
+
 def _record_flags(record: RecordTarget | None, part: Path) -> list[str]:
     """A process's ``--record`` / ``--record-live`` flags: its own file ``part``, the viewer's URL."""
     if record is None:
@@ -424,7 +429,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                              f"{_tail(world.log_path)}")
         # the defenders leave once the world has ended the run; a big team on 2 cores
         # needs a while to close its sessions and interpreters (0.1 s of CPU each, say)
-        deadline = time.monotonic() + 5.0 + 0.1 * config.world.n_defenders
+        deadline = time.monotonic() + 5.0 + 0.1 * config.world.n_defenders + (RECORD_CLOSE_S if record else 0.0)
         for p in pids.values():
             while p.popen.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.02)

@@ -98,3 +98,14 @@ def test_a_recording_file_must_be_an_rrd_in_an_existing_directory(tmp_path, caps
     assert capsys.readouterr().err.strip().endswith("a rerun recording file must end in .rrd")
     assert main(["swarm", "--in-process", "--record", str(tmp_path / "nowhere" / "ep.rrd")]) == 2
     assert "no such directory" in capsys.readouterr().err
+
+
+def test_a_run_without_a_recording_never_imports_rerun(tmp_path):
+    """Recording off costs nothing: neither rerun nor the recording module is imported."""
+    import subprocess
+
+    code = ("import sys; from dpdp.experiments.cli import main; "
+            f"rc = main(['swarm', '--in-process', '--defenders', '3', '--quiet', '--out', {str(tmp_path)!r}]); "
+            "print(rc, 'rerun' in sys.modules, 'dpdp.experiments.recording' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "0 False False"
