@@ -36,9 +36,9 @@ class EncodingParams:
     """Spike encoding constants.
 
     Attributes:
-        window_ms: SEFRON input window T, ms (sefron.md: 3 ms).
+        window_ms: SEFRON input window T, ms (docs/design.md §8.1: 3 ms).
         horizon_s: arrival time mapped to the end of the window, s (the 8 s scenario horizon).
-        dt_ms: time grid, ms; spike times are rounded to it (sefron.md: 0.01 ms).
+        dt_ms: time grid, ms; spike times are rounded to it (docs/design.md §8.1: 0.01 ms).
     """
 
     window_ms: Annotated[float, Bounds(gt=0.0)] = 3.0

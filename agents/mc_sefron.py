@@ -1,6 +1,6 @@
 """MC-SEFRON: multi-class SEFRON head, one output neuron per class, earliest spike wins.
 
-Training follows the authors' toolbox (``MC_SEFRON.m``; sefron.md section 4):
+Training follows the authors' toolbox (``MC_SEFRON.m``; docs/design.md §8.4):
 
 - Initialisation pre-pass in the first epoch's presentation order: the first sample of
   class c (with some input before ``T_d``) initialises neuron c (``sefron.initial_weights``);
@@ -55,7 +55,7 @@ def earliest_class(t_steps: np.ndarray, no_spike: int) -> np.ndarray:
 def _desired_times(t_hat: np.ndarray, c: np.ndarray, td: int, tm: int, tp: int) -> np.ndarray:
     """Desired firing steps (b, C) of samples with firing steps t_hat (b, C) and correct neurons c (b,).
 
-    Toolbox rule (module docstring, sefron.md section 4), with t_c = t_hat[c]: the wrong
+    Toolbox rule (module docstring, docs/design.md §8.4), with t_c = t_hat[c]: the wrong
     neurons firing before ``t_c + T_m`` get ``min(T_post, t_c + T_m)``; if there is any,
     the correct neuron gets ``T_d`` when ``t_c > T_d``; every other entry stays ``t_hat``.
     """

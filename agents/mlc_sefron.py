@@ -4,7 +4,7 @@ Architecture (paper, "Architecture of MLC-SEFRON", eq. "label"): label j owns th
 neuron pair 2j ("assign", the paper's 2j-1) and 2j+1 ("do not assign", the paper's 2j);
 ``y_j = 1`` iff ``t_hat(2j) < t_hat(2j+1)`` strictly (ties give 0).
 
-Learning (paper, "MLC-SEFRON learning algorithm"; sefron.md section 4):
+Learning (paper, "MLC-SEFRON learning algorithm"; docs/design.md §8.4):
 
 - Initialisation: before the first epoch, walk the samples in the first epoch's
   presentation order; the first sample with ``y_j = 1`` initialises neuron 2j, the first
@@ -28,11 +28,11 @@ Learning (paper, "MLC-SEFRON learning algorithm"; sefron.md section 4):
   and the wrong one ``t^d_w = min(T_post, t_c + T_m)`` (margin from the correct neuron's
   *actual* time, not its desired time as in eqs. d1/d2). The estimator's default is
   ``"paper"``, so that eqs. d1/d2 are what ``MLCSefron()`` does; ``dpdp train`` picks the
-  rule by the training study (``experiments.training``; README), which measures both.
+  rule by the training study (``experiments.training``; docs/results.md), which measures both.
 - ``history_[e]`` is the label accuracy of epoch e measured online, i.e. each sample's
   prediction *before* its update (free: that forward pass is needed anyway).
 
-Firing times follow the layer's grid conventions (``agents.sefron``, sefron.md section 7):
+Firing times follow the layer's grid conventions (``agents.sefron``, docs/design.md §8.6):
 ``t_hat`` is one step after the first crossing, ``T_post`` means "did not fire", and a
 crossing at the last grid step gives ``T_post + dt``. The comparisons above (training and
 eq. label) use these times literally, so in that rare last-step case the firing neuron

@@ -113,7 +113,7 @@ RESEND_BACKOFF_MAX = 16
 ROUND_ENDS_KEPT = 100_000
 #: Teams up to this size have their lock-step peer messages handled on Zenoh's callback
 #: thread (module doc, 2). Zenoh feeds that thread through a FIFO of 256 samples and stalls
-#: the session's receive thread while it is full (docs/design zenoh_notes, P1); a round of
+#: the session's receive thread while it is full (docs/design.md §5); a round of
 #: a larger team brings N - 1 bids at once (twice as many in round 0), more than the FIFO
 #: holds while the thread is busy handling them, and a stalled receiver makes the router
 #: drop messages to it: an episode of 100 needed 120 resends instead of 0-8, one of 70 15

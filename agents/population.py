@@ -1,14 +1,14 @@
 """Population (Gaussian receptive field) encoding of real-valued features into spike times.
 
-The toolbox's scheme (``generate_population.m``, ``population_encoding.m``; sefron.md
-section 5): each feature, min-max scaled to [0, 1] with the training data's range, feeds
+The toolbox's scheme (``generate_population.m``, ``population_encoding.m``; docs/design.md
+§8.5): each feature, min-max scaled to [0, 1] with the training data's range, feeds
 ``n_fields`` Gaussian receptive fields with centres ``(2j - 3) / (2 (n_fields - 2))``
 for j = 1..n_fields (for 6 fields: (j - 1.5)/4) and width (standard deviation)
 ``1 / (overlap (n_fields - 2))`` (for 6 fields, overlap 0.7: 1/2.8). A field with
 strength ``phi = exp(-(x - c)^2 / (2 width^2))`` spikes at
 ``round(T/dt (1 - phi)) + 1`` grid steps (halves rounded up), i.e. at ``dt * step`` ms.
 The ``+ 1`` is the toolbox's (its 1-based index is used as the time): the first of the
-three grid conventions of sefron.md section 7, which together with the layer's two
+three grid conventions of docs/design.md §8.6, which together with the layer's two
 (``agents.sefron``) reproduce the toolbox's published results. So spikes lie in
 [dt, T + dt] (in [dt, T] for the default 6 fields and overlap 0.7 on [0, 1]), the
 layer's input window. Every input spikes once (no silent inputs).

@@ -3,7 +3,7 @@
 Pure functions on integer grid steps and a frozen parameter dataclass; the estimators in
 ``mlc_sefron`` and ``mc_sefron`` are thin stateful shells over exactly these functions
 (there is no second, private copy of the equations). The rule follows
-``shared/design/sefron.md`` (itself the authors' Matlab toolbox, github
+docs/design.md §8 (itself the authors' Matlab toolbox, github
 Abeegithan/MC-SEFRON) and the paper's section "MLC-SEFRON Architecture & Learning
 Algorithm". Times in ms exist only at the edges (``snap_to_grid``, ``steps_to_ms``).
 
@@ -17,12 +17,11 @@ Grids
   see convention 1). NaN marks a silent input (step ``SILENT = -1`` inside): it
   contributes nothing anywhere.
 
-The toolbox's three grid conventions (sefron.md section 7) are *the* convention here
-------------------------------------------------------------------------------------
+The toolbox's three grid conventions (docs/design.md §8.6) are *the* convention here
+-----------------------------------------------------------------------------------
 There is no switch: these are what reproduces the toolbox's published results (see
-``tests/agents/test_sefron_iris.py``), and over random presentation orders they change
-accuracy by less than a point (sefron.md section 7), so a second convention would only be
-a second code path.
+``tests/agents/test_sefron_iris.py``), so a second convention would only be a second code
+path.
 
 1. **Input spikes one step late** is an encoder convention
    (``population.PopulationEncoder`` stores ``round(T (1 - phi) / dt) + 1`` steps); the
@@ -48,8 +47,8 @@ a second code path.
    not ``t_hat >= T_post``). ``v(0) = 0`` always (``eps(x) = 0`` for ``x <= 0``), so a
    crossing at step 0 needs ``theta < 0``, which no initialised neuron has.
 
-Equations (paper, section "MLC-SEFRON Architecture & Learning Algorithm"; sefron.md 2-4)
------------------------------------------------------------------------------------------
+Equations (paper, section "MLC-SEFRON Architecture & Learning Algorithm"; docs/design.md §8.2-8.4)
+--------------------------------------------------------------------------------------------------
 - kernel ``eps(x) = x/tau exp(1 - x/tau)`` for x > 0, else 0 (``kernel``);
 - potential (eq. "potential", ``potentials``): ``v_k(t) = sum_i w_ki(read(s_i)) eps(t - s_i)``;
 - STDP fractions (``stdp_fractions``): ``u_i(t) = a_i / sum_{r_j>0} a_j`` (causal,
@@ -125,7 +124,7 @@ _Ms = Annotated[float, Bounds(gt=0.0, le=1e6)]  # a positive duration, ms
 
 @dataclass(frozen=True)
 class SefronParams:
-    """Constants of the SEFRON layer (sefron.md section 1; toolbox defaults).
+    """Constants of the SEFRON layer (docs/design.md §8.1; toolbox defaults).
 
     Attributes:
         dt: grid step, ms.
@@ -436,7 +435,7 @@ def _checked_steps(t: np.ndarray, s: np.ndarray, params: SefronParams) -> tuple[
 
 
 def stdp_fractions(t: np.ndarray, s: np.ndarray, params: SefronParams) -> np.ndarray:
-    """STDP fractions u_i(t) (sefron.md section 3): times t (m,) steps, spike steps s (n,) -> (m, n).
+    """STDP fractions u_i(t) (docs/design.md §8.3): times t (m,) steps, spike steps s (n,) -> (m, n).
 
     Causal fractions sum to +1 and acausal ones to -1; 0 for r_i = 0, silent inputs and
     empty sides.

@@ -1,4 +1,4 @@
-"""MC-SEFRON iris accuracy over seeded random presentation orders (sefron.md sections 6-7).
+"""MC-SEFRON iris accuracy over seeded random presentation orders (docs/design.md §8.6).
 
 The toolbox's shipped file order is one favourable draw (98.67 / 97.33 % train / test,
 pinned in tests/agents/test_sefron_iris.py); this prints what other orders give, so a

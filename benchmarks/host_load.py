@@ -15,7 +15,7 @@ the benchmarks print too (the same in-process episodes are a fixed workload).
     print(load.describe())  # "host: steal 12.3 %, busy 71.0 % of the CPUs' time"
 
 Steal is not the whole story: on this VM the iris fit of ``bench_iris_fit`` read 0.076 s
-and 0.210 s (medians of 7) within the same hour with steal under 0.5 % (README, stop 28).
+and 0.210 s (medians of 7) within the same hour with steal under 0.5 % (docs/benchmarks.md).
 ``probe_speed`` times two fixed workloads in this process, an interpreter loop and a
 32 MB memory copy, so a benchmark can print how fast the host was around its figures:
 

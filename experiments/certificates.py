@@ -12,7 +12,7 @@
 
 Give each process of a host ``--zenoh-config <host>.json5`` and ``tls/<address>:<port>``
 endpoints; a router, ``dpdp router --zenoh-config <host>.json5``. A session without a
-certificate of this CA is refused by every listener (zenoh_notes.md §7). Keys are ECDSA
+certificate of this CA is refused by every listener (docs/multihost.md). Keys are ECDSA
 P-256, certificates valid for 30 days, made with the ``cryptography`` package.
 """
 

@@ -38,7 +38,7 @@ from .inprocess import run_episode
 from .label_metrics import zone_metrics
 from .progress import Progress
 from .provenance import file_digest
-from .report import Figure, Panel, Series, Table
+from .report import Figure, Panel, Series, Table, shown_path
 
 __all__ = ["micro_f1", "zone_label_table", "operating_point_table"]
 
@@ -62,7 +62,7 @@ def zone_label_table(mode: str, model: MLCSefron, model_path: Path, data_path: P
     return Table(f"labels_{mode}", f"Per-zone labels, {mode} observation ({X.shape[0]} test samples)",
                  ["zone", "precision", "recall", "f1", "support"], [list(r) for r in m.rows()],
                  f"Label accuracy {m.label_accuracy:.4f}.", figure,
-                 extra={"model": str(model_path), "model_digest": file_digest(model_path), "data": str(data_path),
+                 extra={"model": shown_path(model_path), "model_digest": file_digest(model_path), "data": str(data_path),
                         "data_digest": file_digest(data_path), "test_samples": int(X.shape[0]),
                         "label_accuracy": round(m.label_accuracy, 6)})
 
@@ -116,7 +116,7 @@ def operating_point_table(mode: str, model: MLCSefron, model_path: Path, biases:
                   f"(validation seed {validation_seed})",
                   ["bias_ms", "label_accuracy", "macro_f1", "micro_f1", "dsl_alpha0", "dsl_alpha0.5"], rows,
                   f"Best micro-F1 at bias {best} ms.",
-                  extra={"model": str(model_path), "model_digest": file_digest(model_path),
+                  extra={"model": shown_path(model_path), "model_digest": file_digest(model_path),
                          "validation_seed": validation_seed, "validation_scenarios": validation_scenarios,
                          "dsl_episodes": dsl_episodes, "criterion": "max micro-F1", "chosen_bias_ms": best})
     return table, best

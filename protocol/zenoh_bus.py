@@ -1,6 +1,6 @@
 """``ZenohBus``: the ``Bus`` over Eclipse Zenoh. THE ONLY MODULE OF THE PROJECT THAT IMPORTS ZENOH.
 
-Rules (measured, /work/shared/design/zenoh_notes.md):
+Rules (docs/design.md §5):
 
 - Nothing is opened at import time; a session exists between ``await ZenohBus.open(cfg)``
   (or ``async with ZenohBus(cfg)``) and ``await bus.close()``. Always close: a process

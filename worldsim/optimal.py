@@ -3,7 +3,7 @@
 Feasible legs form a DAG ordered by time, and defenders never return to a depot, so a
 plan is a cover of captured intruders by at most N time-ordered paths, each rooted at
 a distinct defender. It is solved exactly as one square assignment
-(../shared/design/assignment.md, section 3):
+(docs/design.md §6):
 
 - rows: the N defenders, then an "out" copy of each of the M intruders;
 - columns: an "in" copy of each intruder, then N route ends;

@@ -4,7 +4,7 @@ The paper ("Simulation results", "Expert policy-based data generation") fixes th
 circle (36 segments), the team (5 defenders at random segments) and the intruder
 process (Poisson, rate 4 per second over 8 s, segments uniform, at most one intruder
 per segment). It gives no speeds. ``defender_speed`` is calibrated so that the paper's
-expert captures about 85 % of the intruders (``experiments/calibrate.py``; README).
+expert captures about 85 % of the intruders (``experiments/calibrate.py``; docs/results.md).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from dpdp.protocol.schema import Bounds
 __all__ = ["WorldParams", "CALIBRATED_DEFENDER_SPEED"]
 
 #: Defender speed (rad/s) at which the paper's expert captures 85 % on the default
-#: scenario distribution; bisection by ``dpdp calibrate`` over 2,000 scenarios gave 1.098 (README).
+#: scenario distribution; bisection by ``dpdp calibrate`` over 2,000 scenarios gave 1.098 (docs/results.md).
 CALIBRATED_DEFENDER_SPEED = 1.1
 
 _Positive = Annotated[float, Bounds(gt=0.0)]

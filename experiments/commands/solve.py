@@ -12,7 +12,7 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", required=True, help="scenario JSON file (see README)")
+    p.add_argument("--scenario", required=True, help="scenario JSON file (see README, Commands)")
     p.add_argument("--policy", choices=["expert", "optimal"], default="expert")
     p.add_argument("--allow-shared-segments", action="store_true", help="accept several intruders in one segment")
     p.add_argument("--json", action="store_true", help="print one JSON object")

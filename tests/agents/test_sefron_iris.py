@@ -1,6 +1,6 @@
 """MC-SEFRON reproduces the authors' toolbox (github Abeegithan/MC-SEFRON) on its own iris files.
 
-Setting (sefron.md section 7): the toolbox's shipped ``iris_train_1.csv`` / ``iris_test_1.csv``
+Setting (docs/design.md §8.6): the toolbox's shipped ``iris_train_1.csv`` / ``iris_test_1.csv``
 (75 + 75 rows, 4 features pre-scaled to [0, 1], class 1..3 in the last column), its
 population encoder (6 fields, overlap 0.7, ``PopulationEncoder.encode``: no re-scaling),
 its constants (``SefronParams()`` defaults), its file order, no shuffling, 100 epochs.

@@ -1,8 +1,8 @@
 """MLC-SEFRON (both update rules) against an independent loop-per-synapse implementation.
 
-The reference below is written straight from sefron.md / the paper's equations with
+The reference below is written straight from docs/design.md §8 / the paper's equations with
 Python loops over synapses and float times (ms) on the grid, under the toolbox's grid
-conventions (sefron.md section 7): a synapse spiking at s reads its weight function one
+conventions (docs/design.md §8.6): a synapse spiking at s reads its weight function one
 step early, w(s - dt) (w(0) for a spike at 0 ms, as the d-PDP defender channels do), and
 a neuron whose potential first exceeds its threshold at grid time c fires at c + dt
 (T_post if it never does). The vectorised estimator must reproduce its weights and
@@ -58,7 +58,7 @@ def gauss(si):
 
 def desired_times(rule, y, ta, tn):
     """(t^d_a, t^d_n), or None when the label is left alone."""
-    if rule == "toolbox":  # each pair as a 2-class MC-SEFRON (sefron.md section 4)
+    if rule == "toolbox":  # each pair as a 2-class MC-SEFRON (docs/design.md §8.4)
         tc, tw = (ta, tn) if y else (tn, ta)
         if not tw < round(tc + TM, 2):
             return None

@@ -1,5 +1,5 @@
 """A swarm across two network namespaces joined by a veth pair, through two Zenoh routers,
-over mutual TLS, with authenticated messages: the README's multi-host recipe.
+over mutual TLS, with authenticated messages: the multi-host recipe of docs/multihost.md.
 
 Namespace A holds router A and the world (client of router A); namespace B holds router B
 (connected to router A over the veth link) and three defenders (clients of router B). This
