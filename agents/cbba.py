@@ -69,9 +69,7 @@ class AgentState:
     ``bundle``: own task ids in the order added; ``path``: the same tasks in execution
     (arrival-time) order. Tuples of Python numbers, not arrays: a round reads and writes
     them item by item, and building, converting and comparing small arrays cost more than
-    the work (interleaved 5-defender swarm launches, ``benchmarks/bench_ab.py --revs
-    5413aa7 f3d9482``: the mean round 2.13 -> 1.83 ms, and 2.79 -> 2.57 ms in the reverse
-    order; the in-process episode 0.062 -> 0.058 s with ``--in-process``).
+    the work (docs/benchmarks.md).
     """
 
     agent_id: int

@@ -44,17 +44,14 @@ from .provenance import config_digest
 __all__ = ["TeamConfig", "ClockConfig", "RunConfig"]
 
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
-#: Default timeouts for big teams (wall s per defender): the join (0.18 to 0.30 s per
-#: defender measured for teams of 10 to 100 on 2 cores) and one lock-step episode (0.4 s
-#: per defender for 40 on 40 segments, 0.6 to 0.8 s for 100 on 100; it grows faster than
-#: linearly), with a wide margin (benchmarks/bench_swarm.py).
+#: Default timeouts for big teams (wall s per defender) for the join and one lock-step
+#: episode: several times what a team of 100 takes on 2 cores (docs/benchmarks.md, Swarm).
 JOIN_S_PER_DEFENDER = 1.5
 EPISODE_S_PER_DEFENDER = 4.0
-#: The default link lease per defender (ms, at least ``DEFAULT_LEASE_MS``): in round 0 a
-#: team of 100 on 2 cores starves the sessions past a 1 s lease (every token went at once,
-#: 1 run), and once past 5 s (4 links went 5.5 s into the episode, 1 run of 4); 10 s is
-#: Zenoh's own default. A frozen process is seen after about 0.75x the lease; a killed one
-#: is still seen in a few ms (the kernel closes its sockets).
+#: The default link lease per defender (ms, at least ``DEFAULT_LEASE_MS``): round 0 of a
+#: team of 100 on 2 cores starves the sessions past shorter leases, so a team's lease grows
+#: with it. A frozen process is seen after about 0.75x the lease; a killed one in a few ms
+#: (the kernel closes its sockets).
 LEASE_MS_PER_DEFENDER = 100
 _Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
 

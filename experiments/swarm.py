@@ -81,37 +81,13 @@ class Proc:
 
 
 #: Niceness of the defender processes relative to the launcher (the world and the router
-#: keep its priority). 0: measured, a lower priority for the defenders does not pay. A team
-#: of 5, nice 0 vs 10: 0.266 vs 0.269 s per episode (medians of 8 interleaved launches),
-#: the mean CBBA round 3.62 vs 4.30 ms (``python benchmarks/bench_ab.py --nice 0 10
-#: --pairs 8``); a team of 100 (seed 11, one launch each): 72.5 vs 85.6 s per episode, the
-#: mean round 0.95 vs 1.22 s (``python benchmarks/bench_ab.py --nice 0 10 --pairs 1
-#: --defenders 100``). Our reading, not measured: a preferred world and router preempt a
-#: defender at every message instead of serving a batch.
+#: keep its priority): 0, because a lower priority for the defenders measured slower
+#: (docs/benchmarks.md, "Measurements behind design constants").
 DEFENDER_NICE = 0
 
-#: The defender processes run under Linux's ``SCHED_BATCH`` policy; the world and the
-#: router keep the launcher's. A batch thread has the CPU share of a normal one, but when
-#: it wakes up (a message arrived) it does not preempt the process running on its CPU:
-#: it waits for that one's slice to end or for it to block. On two cores a defender's CPU
-#: is shared with a third of the team, and every message used to wake its receiver at
-#: once, evicting the caches of the defender it preempted. The world and the router pace
-#: the rounds and still preempt (``batch``). Measured on 2 cores, interleaved launches
-#: (``python benchmarks/bench_ab.py --revs A B``, medians per episode, the launch-by-launch
-#: ratio B / A):
-#:
-#: - the defenders (``--revs 643c5f8 237327b``): a team of 10 (``--defenders 10 --pairs 8
-#:   --episodes 8``) 0.515 vs 0.468 s, 0.939, faster in 6 of 8, the mean round 6.55 vs
-#:   6.19 ms, and again in a slower hour 0.751 vs 0.693 s, 0.928, 6 of 8; of 40
-#:   (``--pairs 3 --episodes 2``) 8.90 vs 8.29 s, 0.938, 2 of 3; of 20 (``--pairs 5``,
-#:   then ``6``, ``--episodes 3``) 2.06 vs 2.62 s then 2.66 vs 2.52 s, 1.057 and 0.997: no
-#:   verdict; of 5 (``--pairs 8 --episodes 15``) 0.176 vs 0.176 s, 0.994, round 0 10.9 vs
-#:   9.9 ms: no difference;
-#: - the router as well (09ad00e, reverted; ``--revs 9cefb1c 09ad00e``): a team of 10
-#:   0.767 vs 0.748 s, 0.977, faster in 7 of 8; of 20 2.32 vs 2.36 s, 1.022, 1 of 5; of 40
-#:   7.11 vs 8.33 s, 1.163, 0 of 3 (its forwarding is on every round's path): not kept;
-#: - the world as well (a scratch switch, 8 alternated pairs, with vs without): 5
-#:   defenders 0.243 vs 0.236 s, faster in 3 of 8: not kept.
+#: Defenders run under ``SCHED_BATCH`` (the world and the router keep the launcher's policy),
+#: so a woken defender waits for the process on its CPU instead of preempting it and
+#: evicting its caches (faster for teams of 10 and 40: docs/benchmarks.md).
 DEFENDER_BATCH = True
 
 
@@ -119,12 +95,8 @@ def cpu_cycle() -> itertools.cycle | None:
     """The CPUs the launcher pins its processes to, one each, round-robin in start order
     (router, world, defender 0, 1, ...): every CPU it may run on, or None (no pinning) when
     that is a single one or the platform cannot say. Pinned, a process keeps its caches and
-    the scheduler stops moving busy processes between the cores at every message. Measured
-    on 2 cores (``python benchmarks/bench_ab.py --revs f9126a2 67955d4``, before / after,
-    medians of alternated launches): a team of 10 (``--defenders 10 --pairs 4 --episodes 8``)
-    0.833 vs 0.676 s per episode, CPU of a launch 18.2 vs 16.2 s; of 20 (``--defenders 20
-    --pairs 3 --episodes 3``) 2.40 vs 2.02 s, 25.6 vs 21.9 s; of 5 (``--pairs 6 --episodes
-    20``) no difference, 0.221 vs 0.220 s."""
+    the scheduler stops moving busy processes between the cores at every message (faster for
+    teams of 10 and 20: docs/benchmarks.md)."""
     try:
         cpus = sorted(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
@@ -179,8 +151,7 @@ def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu:
     (``/proc/sys/kernel/sched_autogroup_enabled``, on here) makes every session one
     scheduling group that shares the CPU equally with the others, and niceness then
     counts only inside it, so with a session each the defenders' niceness did nothing
-    and a run of 5 was slower (``python benchmarks/bench_ab.py --revs 597dd5b 347d1fa``:
-    0.392 vs 0.355 s per episode, round 0 27.2 vs 21.4 ms)."""
+    and a run of 5 was slower (docs/benchmarks.md)."""
     log_path = log_dir / f"{name}.log"
     with open(log_path, "ab") as log:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -233,19 +204,10 @@ def _endpoint_flags(flag: str, endpoints) -> list[str]:
 #: world's liveliness lease (a team of 100 on 2 cores lost its world that way).
 START_WINDOW = 4 * (os.cpu_count() or 2)
 
-#: The largest team the launcher runs as a full peer mesh. Zenoh peers do not relay, so
-#: every one of the N(N-1)/2 links must form; a team of 100 in peer mode (4,950 links, 2
-#: cores) stalled in 3 of 3 runs waiting for messages that never came. Larger teams run
-#: in client mode through a router the launcher starts (routers relay; N links), which
-#: measured faster from 8 defenders up on 2 cores (interleaved launches, ``python
-#: benchmarks/bench_ab.py --revs A B --defenders N``, A with this limit at 10, B at 7, medians
-#: per episode, mesh vs router: 7 defenders (6 pairs of 10 episodes) 0.262 vs 0.266 s; 8
-#: (6 x 8) 0.328 vs 0.302 s, the router ahead in 5 pairs of 6; 9 (6 x 8) 0.394 vs 0.374 s,
-#: 4 of 6; 10 (8 x 6) 0.432 vs 0.370 s, 7 of 8, the mean round 6.08 vs 5.56 ms). Our
-#: reading: the router batches the bids it forwards to one defender into few writes, where
-#: a mesh member takes each peer's bids from a link of its own, one wake-up each. The
-#: default team of 5 stays a peer mesh without a router, so no process but the world is a
-#: single point of failure for it.
+#: The largest team the launcher runs as a full peer mesh: Zenoh peers do not relay, so a
+#: mesh needs all N(N-1)/2 links (a team of 100 stalls), and a router measured faster from
+#: 8 defenders up (docs/benchmarks.md); up to 7 no process but the world is a single point
+#: of failure.
 MESH_MAX_DEFENDERS = 7
 
 

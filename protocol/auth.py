@@ -4,11 +4,9 @@ Every payload a run's process publishes is *sealed* (``Sealer.seal``) and every 
 it hears is *unsealed* (``Opener.unseal``) before it is decoded. The seal is an
 *authenticator*: a vector of message authentication codes, one per member of the run,
 as PBFT (Castro and Liskov, OSDI 1999) uses instead of signatures, because a MAC is
-cheap where a signature check is not: an Ed25519 verification with ``cryptography``
-takes about 100 us on this machine, a keyed BLAKE2b of 350 bytes 0.8 us (an HMAC-SHA256
-2 us; ``benchmarks/bench_auth.py``), and sealing every message with Ed25519 cost a
-5-defender swarm 27 % of its episode wall time (``benchmarks/bench_swarm.py`` prints the
-overhead of the seal below).
+cheap where a signature check is not: an Ed25519 check costs about a hundred keyed
+BLAKE2b MACs (docs/benchmarks.md, Messages; ``benchmarks/bench_swarm.py`` prints what the
+seal costs a swarm episode).
 
 Keys. Every member (the world and each defender) holds a static X25519 key pair; the
 run's ``Roster`` holds every member's public key. Members a and b share the pairwise key
@@ -27,8 +25,8 @@ K(sender, receiver j) (RFC 7693's MAC mode) of the digest D = BLAKE2b-256(head |
 0x00 | payload), ``head`` the 19 bytes before the tags and ``key`` the Zenoh key the frame
 is published on (so a frame moved to another key, or to another run, does not verify).
 MACing a collision-resistant digest instead of the frame (hash-then-MAC; "DPA3" MACed the
-frame itself) lets the sender hash a frame once for all its receivers: a bids of a team
-of 100 (4.5 kB, 99 tags) sealed in 78 us instead of 381 us. ``Opener.unseal`` accepts a frame only if
+frame itself) lets the sender hash a frame once for all its receivers, which matters for big teams
+(docs/benchmarks.md). ``Opener.unseal`` accepts a frame only if
 
 1. it is a frame with as many tags as its key has receivers (else ``unsealed``),
 2. its sender is in the run's roster (else ``unknown_sender``),

@@ -84,10 +84,8 @@ class Inbox:
     Read it with ``get`` (a task waits for each item) or ``serve(handler)``: then every
     item goes to ``handler((tag, item))`` in the same order, from a loop callback that
     takes all the items which arrived meanwhile (one callback per burst, none per item).
-    Waiting costs a task wake-up per message: 73.9 vs 58.5 and 115.6 vs 70.1 us of the
-    receiver's CPU per message received in two runs on a loaded 2-core machine (``python
-    benchmarks/bench_inbox.py``, medians of 5; the direct handler 23.6 and 48.7 us); a
-    defender hears some 200 messages per episode.
+    ``serve`` is the cheaper of the two: ``get`` costs a task wake-up per message
+    (docs/benchmarks.md).
     """
 
     def __init__(self) -> None:

@@ -87,9 +87,8 @@ class Packed:
     instead of msgpack's item-by-item objects, and each packed field keeps the last
     ``_PACKED_MEMO`` byte strings it checked with their tuples: the bids of a converged team
     repeat each other's lists, so most lists of a round are one dictionary look-up. The
-    same bytes always give the same tuple, so the look-up changes no result. A ``bids`` of
-    100 tasks and 100 agents decoded in 35.7 us as msgpack lists, 26.9 us packed with its
-    bids, winners and time stamps new, 10.6 us with every list seen before.
+    same bytes always give the same tuple, so the look-up changes no result (the figures:
+    docs/benchmarks.md, Messages).
     """
 
 

@@ -43,8 +43,8 @@ __all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_inter
 
 log = logging.getLogger("dpdp.protocol.zenoh_bus")
 
-#: Publishers a bus keeps declared (a declared publisher's put skips the per-put key lookup:
-#: 13 us instead of 25 us per put on an idle loopback, measured with 4 subscribers).
+#: Publishers a bus keeps declared: a declared publisher's put skips the per-put key lookup
+#: (about half the cost of a put).
 _MAX_PUBLISHERS = 256
 #: Batches (64 KB each) of a link's data queue (Zenoh's default is 2).
 DATA_QUEUE_BATCHES = 16
