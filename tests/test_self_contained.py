@@ -78,7 +78,7 @@ def test_the_patterns_catch_what_they_are_for():
     assert OUTSIDE.search("/" + "home/alice/dpdp")
     assert not OUTSIDE.search("docs/design.md and results/table1.md")
     assert not OUTSIDE.search("the team's homework/ folder, a network/ key")
-    assert DEVLOG.search("measured in " + "Stop 24")
+    assert DEVLOG.search("measured in " + "Stop" + " 24")
     assert DEVLOG.search("as this " + "stop found")
     assert not DEVLOG.search("a defender may stop early; non-stop; stops 3 times")
 
