@@ -65,8 +65,8 @@ Training loop (``OnlineTrainer``, shared by both heads): the rule is online (eac
 judged with the weights its predecessors left), but forward passes are batched over the
 upcoming samples and firing times are cached per (sample, neuron) until that neuron's
 weights change; the heads only supply their rule, vectorised over samples. The updates,
-their order and the weights are bitwise those of the plain per-sample loop
-(``tests/agents/test_sefron_speed.py``). Everything stays float64.
+their order and the weights are those of the plain per-sample loop, up to the last bits
+of its BLAS products (``tests/agents/test_sefron_speed.py``). Everything stays float64.
 
 Guards (not in the papers, whose data never hit them): a sample with no input strictly
 before ``T_d`` cannot initialise a neuron (``V_u(T_d) = 0``, ``can_initialise``); an update

@@ -4,7 +4,10 @@
 (sample, neuron) until that neuron's weights change. The learning rule must not notice:
 the reference below is the straightforward loop (one forward pass per sample with the
 weights of that moment, then its update), written with the layer's own functions, and
-the heads must reproduce its weights *bitwise* (same updates, same order, same sums).
+the heads must reproduce its weights: the same updates in the same order. The two roads
+compute the potentials behind each firing time as different BLAS products, whose last
+bits depend on the CPU's kernels, so the weights are compared to 1e-12 (``WEIGHTS_TOL``);
+a different update or order moves them by orders of magnitude more.
 """
 
 import numpy as np
@@ -15,6 +18,10 @@ from dpdp.agents.mc_sefron import MCSefron, earliest_class
 from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.agents.population import PopulationEncoder
 from dpdp.agents.sefron import SILENT, SefronParams
+
+
+#: Weights of the trainer and of the per-sample loop agree to this (absolute; the weights are O(1)).
+WEIGHTS_TOL = dict(rtol=0.0, atol=1e-12)
 
 
 def per_sample_mc(model_init, X, y, params, orders):
@@ -123,7 +130,7 @@ def test_mc_fit_equals_the_per_sample_loop(shuffle_seed):
     init = initial_state(model, X)
     W, history = per_sample_mc(init, X, y, p, orders_of(len(y), shuffle_seed, p.epochs))
     assert np.abs(W - init[0]).max() > 0.05  # updates happened
-    np.testing.assert_array_equal(model.weights_, W)
+    np.testing.assert_allclose(model.weights_, W, **WEIGHTS_TOL)
     assert model.history_ == history
 
 
@@ -138,7 +145,7 @@ def test_mlc_fit_equals_the_per_sample_loop(rule, shuffle_seed):
     init = initial_state(model, X)
     W = per_sample_mlc(init, X, Y, p, orders_of(len(Y), shuffle_seed, p.epochs), rule == "toolbox")
     assert np.abs(W - init[0]).max() > 0.05
-    np.testing.assert_array_equal(model.weights_, W)
+    np.testing.assert_allclose(model.weights_, W, **WEIGHTS_TOL)
 
 
 def test_chunk_of_one_is_the_same_training():
@@ -156,7 +163,8 @@ def test_chunk_of_one_is_the_same_training():
     for _ in range(p.epochs):
         trainer.epoch(np.arange(60), lambda rows, t: (_desired_times(t, y[rows], td, tm, tp),
                                                       earliest_class(t, tp) == y[rows]))
-    np.testing.assert_array_equal(W, model.weights_)
+    assert np.abs(W - initial_state(model, X)[0]).max() > 0.05  # updates happened
+    np.testing.assert_allclose(W, model.weights_, **WEIGHTS_TOL)
 
 
 def test_potentials_of_some_neurons_or_samples_equal_the_full_pass():

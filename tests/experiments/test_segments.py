@@ -26,7 +26,11 @@ def test_segments_72_defenders_40_run_in_process_each_in_its_own_segment():
         assert sc.n_segments == 72 and len(set(sc.defenders.tolist())) == 40
         assert sc.defenders.min() >= 0 and sc.defenders.max() < 72
     r = run_episode(scenarios[0], SeenLabels(cfg.team.zones), cfg.episode_config(0), cfg.team.defender_settings())
-    assert r.total == scenarios[0].n_intruders > 0 and 0.0 <= r.success <= 100.0
+    assert r.total == scenarios[0].n_intruders > 0
+    # the success is the captured share, and every capture is by one of the 40 defenders
+    assert r.success == pytest.approx(100.0 * r.captured / r.total, abs=1e-9)
+    assert len(r.record.captures) == r.captured > 0
+    assert all(0 <= i < 40 for _, _, i in r.record.captures)
     assert len(r.record.tick_digests) > 0
     # the centralised expert on the same 72-segment world (the studies' road)
     assert success_of(PolicySpec("expert"), 2, seed=cfg.seed, world=cfg.world).shape == (2,)

@@ -226,7 +226,13 @@ def test_realtime_mode_paces_ticks_and_delays_peer_messages(tiny_models):
     wall = time.monotonic() - t0
     (rec,) = recs
     n_ticks = len(rec["tick_digests"])
-    assert rec["ended"] and 0 <= rec["success"] <= 100
+    assert rec["ended"]
+    # every intruder is captured once or missed once, and the success is the captured share
+    captured = [j for _, j, _ in rec["captures"]]
+    missed = [j for _, j in rec["misses"]]
+    assert len(set(captured)) == len(captured) == rec["captured"] and set(captured).isdisjoint(missed)
+    assert len(captured) + len(missed) == rec["total"] > 0
+    assert rec["success"] == pytest.approx(100.0 * rec["captured"] / rec["total"], abs=1e-9)
     assert wall >= n_ticks * 0.1 / scale * 0.95  # paced: tick_s / time_scale per tick at least
     # every peer message was delivered 20 ms late: each defender delayed some (not always an
     # even number: a neighbour's bids of a round the world's next tick cut short may not come)
