@@ -7,9 +7,10 @@ Prints medians over several runs, in microseconds per call, on one core:
 - the primitives: keyed BLAKE2b-128 (what a tag is), HMAC-SHA256 (the MAC it replaced),
   and Ed25519 signing and verification with ``cryptography`` (the first design's seal).
 
-The cost of authentication on a whole swarm episode is ``benchmarks/bench_swarm.py`` (a).
+Feeds the sealing rows of docs/benchmarks.md, "Messages". The cost of authentication on a
+whole swarm episode is ``benchmarks/bench_swarm.py`` (a).
 
-    .venv/bin/python benchmarks/bench_auth.py
+    python benchmarks/bench_auth.py
 """
 
 from __future__ import annotations

@@ -4,9 +4,9 @@ For the messages of a 5-defender decision (a ``bids`` over 12 tasks, its bids ne
 ``shared_observation`` and an ``observation`` of 5 intruders each), the microseconds per
 call of: building the message (its constructor validates every field, ``schema.validate``),
 ``codec.encode`` and ``codec.decode`` of its bytes. Medians of ``--runs`` runs of
-``--calls`` calls each. Warm figures: a swarm process meets each message on colder caches
-(``benchmarks/bench_cold.py``), and the in-process runner does all three for every message
-it routes.
+``--calls`` calls each. Warm figures: a swarm process meets each message on colder caches,
+and the in-process runner does all three for every message it routes. Feeds the codec
+rows of docs/benchmarks.md, "Messages".
 
     python benchmarks/bench_codec.py [--calls 3000] [--runs 7]
 """

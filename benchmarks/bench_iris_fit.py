@@ -1,6 +1,7 @@
-"""Wall time of the MC-SEFRON fit on the toolbox's iris split (issue 10, "Learning fast").
+"""The MC-SEFRON fit on the toolbox's iris split: its wall time, and its accuracy over orders.
 
-The setting of ``tests/agents/test_sefron_iris.py``: the toolbox's iris_train_1.csv (75
+Feeds docs/benchmarks.md, "Learning" (the iris fit's row) and, with ``--orders``,
+docs/results.md, "The classifier against the authors' toolbox". The setting of ``tests/agents/test_sefron_iris.py``: the toolbox's iris_train_1.csv (75
 rows, 24 population-coded inputs, 3 classes), file order, toolbox constants, 100 epochs.
 The Octave toolbox takes 10.5 s for this fit; the target is >= 100x faster (<= 0.105 s)
 on one core. Prints the median of ``--runs`` fits, its ratio to 10.5 s, the accuracies
@@ -13,12 +14,21 @@ on one core. Prints the median of ``--runs`` fits, its ratio to 10.5 s, the accu
   per-(sample, neuron) cache of unchanged neurons' firing times still works there);
 - float32 against float64 for the two kernels that dominate training (the batched
   forward product of an iris chunk, one MLC-SEFRON update block); float32 is *not*
-  used: float64 meets the targets with results bitwise equal to the per-sample loop.
+  used: float64 meets the targets with the results of the per-sample loop.
+
+``--orders K`` instead prints the accuracy over K seeded random presentation orders of
+each kind (seed k: ``np.random.default_rng(k)``), since the toolbox's shipped file order is
+one favourable draw: a fixed permutation of the training rows used for the initialisation
+pass and every epoch (the toolbox's commented-out ``order = randperm(train_size)``), and
+a fresh permutation every epoch (``MCSefron(shuffle_seed=k)``). Accuracy is measured after
+the last epoch on the whole train / test file, misses counting as errors, as the toolbox
+does.
 
 Run from the repository root (so that this checkout's packages are imported):
 
     python -m benchmarks.bench_iris_fit             # 7 fits
     python -m benchmarks.bench_iris_fit --ablate
+    python -m benchmarks.bench_iris_fit --orders 20 # about 15 s
 """
 
 from __future__ import annotations
@@ -43,9 +53,8 @@ from dpdp.agents import sefron as sf  # noqa: E402
 from dpdp.agents.mc_sefron import MCSefron  # noqa: E402
 from dpdp.agents.population import PopulationEncoder  # noqa: E402
 from dpdp.agents.sefron import SefronParams  # noqa: E402
-from benchmarks.host_load import probe_speed  # noqa: E402
 
-__all__ = ["TOOLBOX_SECONDS", "load_split", "iris_fit_times", "main"]
+__all__ = ["TOOLBOX_SECONDS", "load_split", "iris_fit_times", "accuracy_after_training", "main"]
 
 TOOLBOX_SECONDS = 10.5  # the Octave toolbox's fit of this split (issue 10)
 DEFAULT_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "tests" / "data" / "mc_sefron_iris"))
@@ -74,6 +83,39 @@ def iris_fit_times(runs: int, folder: Path = DEFAULT_DIR, epochs: int = 100,
         if cpu is not None:
             cpu.append(time.process_time() - c0)
     return times, model
+
+
+def accuracy_after_training(train, test, params: SefronParams, order: np.ndarray | None,
+                            shuffle_seed: int | None) -> tuple[float, float]:
+    """(train %, test %) after ``params.epochs`` epochs on ``train`` presented in ``order``."""
+    (Xtr, ytr), (Xte, yte) = train, test
+    if order is not None:
+        Xtr, ytr = Xtr[order], ytr[order]
+    model = MCSefron(params, shuffle_seed=shuffle_seed).fit(Xtr, ytr)
+    return 100.0 * float((model.predict(Xtr) == ytr).mean()), 100.0 * float((model.predict(Xte) == yte).mean())
+
+
+def _summary(name: str, accs: np.ndarray) -> str:
+    tr, te = accs[:, 0], accs[:, 1]
+    return (f"{name:<28} test mean {te.mean():6.2f} std {te.std(ddof=1):5.2f} min {te.min():6.2f} max {te.max():6.2f}"
+            f" | train mean {tr.mean():6.2f} std {tr.std(ddof=1):5.2f} min {tr.min():6.2f} max {tr.max():6.2f}")
+
+
+def orders_study(folder: Path, n_orders: int, epochs: int = 100) -> None:
+    """Print the accuracy of the file order and over ``n_orders`` seeded orders of each kind."""
+    train = load_split(folder / "iris_train_1.csv")
+    test = load_split(folder / "iris_test_1.csv")
+    params = SefronParams(epochs=epochs)
+    n = train[0].shape[0]
+    print(f"MC-SEFRON, toolbox iris files, {epochs} epochs, toolbox constants; {n_orders} seeded orders per "
+          f"kind (seeds 0..{n_orders - 1}); accuracy in %")
+    tr, te = accuracy_after_training(train, test, params, None, None)
+    print(f"{'file order (published)':<28} test {te:6.2f} | train {tr:6.2f}")
+    fixed = np.array([accuracy_after_training(train, test, params, np.random.default_rng(k).permutation(n), None)
+                      for k in range(n_orders)])
+    print(_summary("fixed random order", fixed))
+    reshuffled = np.array([accuracy_after_training(train, test, params, None, k) for k in range(n_orders)])
+    print(_summary("reshuffled every epoch", reshuffled))
 
 
 def _chunks_of_one(runs: int, folder: Path) -> list[float]:
@@ -121,12 +163,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", type=int, default=7, help="fits to time (median reported; >= 5)")
     ap.add_argument("--dir", type=Path, default=DEFAULT_DIR, help="folder with the toolbox's iris csv files")
     ap.add_argument("--ablate", action="store_true", help="also time chunks of one and float32 kernels")
+    ap.add_argument("--orders", type=int, default=0,
+                    help="instead of timing, the accuracy over this many seeded orders of each kind")
     args = ap.parse_args(argv)
+    missing = [f for f in ("iris_train_1.csv", "iris_test_1.csv") if not (args.dir / f).is_file()]
+    if missing:
+        ap.exit(2, f"bench_iris_fit: {', '.join(missing)} not in {args.dir}; put the toolbox's iris files from "
+                   "github.com/Abeegithan/MC-SEFRON there, or pass --dir / set DPDP_IRIS_DIR\n")
+    if args.orders:
+        orders_study(args.dir, args.orders)
+        return
 
     cpu: list[float] = []
-    speed = probe_speed()
     times, model = iris_fit_times(args.runs, args.dir, cpu=cpu)
-    speed_after = probe_speed()
     med = statistics.median(times)
     Xtr, ytr = load_split(args.dir / "iris_train_1.csv")
     Xte, yte = load_split(args.dir / "iris_test_1.csv")
@@ -136,7 +185,6 @@ def main(argv: list[str] | None = None) -> None:
           f"[{', '.join(f'{t:.4f}' for t in times)}]; CPU time median {statistics.median(cpu):.4f} s")
     print(f"  {TOOLBOX_SECONDS / med:.0f}x faster than the Octave toolbox's {TOOLBOX_SECONDS} s; "
           f"target >= 100x (<= {TOOLBOX_SECONDS / 100:.3f} s)")
-    print(f"  host {speed.describe_with(speed_after, 'the fits')} (a busy host reads higher on both)")
     print(f"  train / test accuracy {acc_tr:.2f} / {acc_te:.2f} % (published 98.67 / 97.33 %)")
     lat = []
     for i in range(500):

@@ -1,6 +1,7 @@
-"""Benchmark of the SEFRON heads (issue 10, "Learning fast").
+"""Benchmark of the SEFRON heads: training, prediction, memory and the iris fit.
 
-Prints the median over several runs of: seconds per MLC-SEFRON training epoch on 10,000
+Feeds the MLC-SEFRON rows of docs/benchmarks.md, "Learning" (the iris fit's row is
+``bench_iris_fit``'s). Prints the median over several runs of: seconds per MLC-SEFRON training epoch on 10,000
 samples of 72 inputs / 36 labels (``--data``: the first 10,000 training samples of a
 full-observation data set from ``dpdp generate``; else synthetic ones shaped like it: 36
 defender channels, ~5 spiking at 0 ms; 36 intruder channels, ~31 spiking uniformly in
@@ -39,7 +40,6 @@ from dpdp.protocol.geometry import central_zone  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # also when run as a script
 from bench_iris_fit import TOOLBOX_SECONDS, iris_fit_times  # noqa: E402
-from benchmarks.host_load import probe_speed  # noqa: E402 - bench_iris_fit put the checkout on the path
 
 __all__ = ["synthetic_full_observation", "main"]
 
@@ -97,7 +97,6 @@ def main(argv: list[str] | None = None) -> None:
     print(f"data: {n} samples, {X.shape[1]} inputs, {Y.shape[1]} labels, "
           f"{np.isfinite(X).sum(1).mean():.1f} active inputs/sample, label density {Y.mean():.3f}")
 
-    speed = probe_speed()
     per_epoch: list[float] = []
     cpu_per_epoch: list[float] = []
     acc_last = 0.0
@@ -147,7 +146,6 @@ def main(argv: list[str] | None = None) -> None:
               f"(CPU time {statistics.median(cpu):.4f} s), "
               f"{TOOLBOX_SECONDS / med:.0f}x faster than the toolbox's {TOOLBOX_SECONDS} s; target >= 100x "
               f"(<= {TOOLBOX_SECONDS / 100:.3f} s)")
-    print(f"host {speed.describe_with(probe_speed(), 'the benchmark')} (a busy host reads higher on both)")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,9 @@
 """Benchmark of the Zenoh swarm: episode wall time, one CBBA round, and the largest team on 2 cores.
 
-Prints medians of several runs (these machines are noisy):
+Feeds the rows of docs/benchmarks.md, "Swarm": (a) the 5-defender episode against
+in-process, authentication, round 0 and start-up; (b) the CBBA round against a round trip
+and the message pattern alone; (c) the teams of 10 to 100, joining and peak RSS. Prints
+medians of several runs (these machines are noisy):
 
 (a) wall s per episode of a 5-defender lock-step swarm (``experiments.swarm.launch``; from
     the world's ``EpisodeStart`` to its last tick, so process start-up and join are
@@ -34,12 +37,8 @@ Prints medians of several runs (these machines are noisy):
     link lease grow with the team; teams over ``experiments.swarm.MESH_MAX_DEFENDERS`` run
     in client mode through a router the launcher starts); ``--client`` runs every team so.
 
-Each of (a), (b) and every team of (c) ends with the host's steal and busy shares of its
-interval (``benchmarks/host_load.py``): on a VM whose host is busy the swarm's ratios grow
-(README, known gaps). Steal is the hypervisor's share only (a neighbour's cache and memory
-traffic does not show in it), so read a ratio with the steal, the in-process times and
-the speed probe printed after each (``host_load.probe_speed``: an interpreter loop and a
-memory copy, in ms; a busy host reads higher on both).
+On a busy host the swarm's ratios grow more than the in-process times do, so read a ratio
+with the in-process times printed beside it.
 
 Uses experiments/models/mlc_sefron_partial.npz if present, else a tiny MLC-SEFRON trained
 in a temp dir with the recipe of tests/swarm/conftest.py (one epoch on 40 expert scenarios).
@@ -78,7 +77,6 @@ from dpdp.worldsim.params import WorldParams  # noqa: E402
 from dpdp.worldsim.scenario import episode_scenario  # noqa: E402
 from dpdp.worldsim.world_core import EpisodeConfig  # noqa: E402
 
-from benchmarks.host_load import HostLoad, probe_speed  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -412,7 +410,6 @@ def main() -> None:
             # (a) episodes, swarm vs in-process
             sw_med, startups, rounds, rounds0, ok, plain_med = [], [], [], [], True, []
             ip_med, ip_next, rtt_runs, round_pairs = [], [], [], []
-            load_a = HostLoad()
             ref_digests = inprocess_walls(model, 5, episodes, seed)[1]
             for k in range(repeats):  # sealed and unsealed launches back to back, their order alternating
                 pair = {}
@@ -437,7 +434,6 @@ def main() -> None:
                                         statistics.median(later) / statistics.median(rtt_runs[-1])))
             for _ in range(repeats):
                 ip_med.append(statistics.median(inprocess_walls(model, 5, episodes, seed)[0]))
-            load_a.stop()
             ip_med += ip_next
             a_sw, a_ip = statistics.median(sw_med), statistics.median(ip_med)
             a_pairs = [a / b for a, b in zip(sw_med, ip_next)]
@@ -454,10 +450,8 @@ def main() -> None:
                   f"{len(pairs)} back-to-back pairs {100 * (statistics.median(pairs) - 1):+.1f} % (target <= 10 %)")
             print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
                   f"({fmt(startups, nd=2)})")
-            print(f"    {load_a.describe()} over (a); {probe_speed().describe()} after it")
 
             # (b) one CBBA round vs a bare round trip
-            load_b = HostLoad()
             rtt = statistics.median([statistics.median(r) for r in rtt_runs])
             allr = sorted(x for r in rtt_runs for x in r)
             rtt_mean = statistics.fmean(allr)
@@ -482,7 +476,6 @@ def main() -> None:
                       f"{', '.join(f'{m:.2f}x' for _, m in round_pairs)}, median "
                       f"{statistics.median(m for _, m in round_pairs):.2f}x (target <= 5x)")
             mesh = [statistics.fmean(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
-            load_b.stop()
             print(f"    the round's message pattern without computation (5 processes pace rounds: each "
                   f"broadcasts, waits for the 4 others and goes on; a 6th collects the times): mean, median of runs "
                   f"{statistics.median(mesh) * 1e3:.3f} ms (runs {fmt(mesh, 'ms', 1e3)}; "
@@ -491,8 +484,6 @@ def main() -> None:
             print(f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
                   f"first bids, n = {len(rounds0)}): median "
                   f"{statistics.median(rounds0) * 1e3:.3f} ms")
-            print(f"    {load_b.describe()} over the message pattern (the rounds and the round trips are (a)'s); "
-                  f"{probe_speed().describe()} after it")
 
         # (c) largest team
         via = ("--mode", "client") if args.client else ()
@@ -506,7 +497,6 @@ def main() -> None:
               f"it):")
         for n in teams:
             e = team_episodes(n, args.quick)
-            load = HostLoad()
             before = inprocess_walls(model, n, e, seed)[0]
             t0 = time.monotonic()
             more = []  # a small team's further launches: (swarm median, in-process median right after)
@@ -522,7 +512,6 @@ def main() -> None:
             except (swarm.SwarmError, OSError) as exc:
                 print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
                 continue
-            load.stop()
             ip = statistics.median(before + after)
             resent = sum((st or {}).get("resent", 0) for st in s["defender_stats"].values())
             peaks = sorted(rss.peak_kb.values())
@@ -542,7 +531,7 @@ def main() -> None:
                   f"after; ratio {ep / ip:.1f}x{paired}); join {s['join_s']:.2f} s "
                   f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
                   f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
-                  f"max {max(mb):.0f} MB ({len(mb)} processes sampled); {load.describe()}; {probe_speed().describe()} after it")
+                  f"max {max(mb):.0f} MB ({len(mb)} processes sampled)")
 
 
 if __name__ == "__main__":

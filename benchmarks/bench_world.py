@@ -3,7 +3,8 @@
 Prints medians of several runs (these machines are noisy). Target: the paper's
 50,000-sample data set (10,000 scenarios at t = 0, both observation modes) in at most
 10 s on 2 cores. Also times the default data set of ``dpdp generate`` (3,000 expert
-rollouts re-deciding every second, ~120,000 samples per mode), once.
+rollouts re-deciding every second, ~120,000 samples per mode), once. Feeds the rows of
+docs/benchmarks.md, "World and data set".
 
     python benchmarks/bench_world.py [--quick]
 """

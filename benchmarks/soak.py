@@ -16,8 +16,10 @@ every loss and rejoin; and the comparison with the clean in-process run of the s
 config: every episode played by the whole team from start to end (no loss, no rejoin)
 must have the in-process run's record digest.
 
-    .venv/bin/python benchmarks/soak.py                          # 1,000 episodes (~15 min here)
-    .venv/bin/python benchmarks/soak.py --episodes 40 --restart-every 10
+Feeds docs/benchmarks.md, "Soak and partitions", and ``results/soak.txt`` (docs/results.md).
+
+    python benchmarks/soak.py                          # 1,000 episodes (about 15 min on 2 cores)
+    python benchmarks/soak.py --episodes 40 --restart-every 10
 """
 
 from __future__ import annotations

@@ -70,9 +70,8 @@ def build_config(cfg: ZenohConfig) -> zenoh.Config:
     put("transport/link/tx/lease", cfg.lease_ms or DEFAULT_LEASE_MS)
     put("transport/shared_memory/enabled", False)
     # room for a round's burst: a router forwards a round's 99 bids of a team of 100 to each
-    # client at once; with Zenoh's default 2 batches (128 KB) per link and DROP it dropped 6-27 %
-    # of such bursts on a loaded machine, with 16 none (benchmarks/bench_burst.py). Lazily
-    # allocated: idle links do not pay for it.
+    # client at once, and Zenoh's default 2 batches per link drop some of them on a loaded
+    # machine (docs/benchmarks.md). Lazily allocated: idle links do not pay for it.
     put("transport/link/tx/queue/size/data", DATA_QUEUE_BATCHES)
     return conf
 

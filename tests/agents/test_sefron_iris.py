@@ -8,7 +8,7 @@ Accuracies are measured as the toolbox does: after each epoch, on the whole set.
 
 The data files are public test data, kept byte for byte in ``tests/data/mc_sefron_iris``
 (its README names the source; ``$DPDP_IRIS_DIR`` points elsewhere) and checked by their
-SHA-256. Random presentation orders: ``benchmarks/bench_iris_orders.py``.
+SHA-256. Random presentation orders: ``python -m benchmarks.bench_iris_fit --orders 20``.
 """
 
 import hashlib
