@@ -116,8 +116,7 @@ ROUND_ENDS_KEPT = 100_000
 #: the session's receive thread while it is full (docs/design.md §5); a round of
 #: a larger team brings N - 1 bids at once (twice as many in round 0), more than the FIFO
 #: holds while the thread is busy handling them, and a stalled receiver makes the router
-#: drop messages to it: an episode of 100 needed 120 resends instead of 0-8, one of 70 15
-#: instead of 0 (``python benchmarks/bench_swarm.py --quick --teams-only --teams 70,100``).
+#: drop messages to it (resends measured in docs/benchmarks.md).
 DIRECT_MAX_TEAM = 40
 
 

@@ -5,8 +5,8 @@ The launcher runs it in client mode through the router it starts (``topology``),
 the lease, join and wall timeouts of a team of 100; the lock-step episode equals the
 in-process run of the same ``RunConfig``, digest for digest, and every process exits 0.
 A defender whose link went under the load and was readmitted changes the episode (it
-is then not the in-process one): that is reported, not failed, as a run of 4 with a
-5 s lease once did (docs/benchmarks.md); since the 10 s lease, none of 5 runs lost one."""
+is then not the in-process one): that is reported, not failed, since a short lease can
+let that happen on a loaded host."""
 
 from __future__ import annotations
 
