@@ -31,6 +31,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from dpdp.agents import sefron as sf
+from dpdp.agents._estimator import EstimatorContract, sample_weighted_mean
 from dpdp.agents._sefron_io import load_model, save_model
 from dpdp.agents.sefron import SefronParams
 
@@ -68,16 +69,20 @@ def _desired_times(t_hat: np.ndarray, c: np.ndarray, td: int, tm: int, tp: int) 
     return t_ref
 
 
-def _validate_classes(y: object, n_samples: int) -> np.ndarray:
+def _validate_classes(y: object, n_samples: int | None) -> np.ndarray:
+    if y is None:
+        raise ValueError("this estimator requires y to be passed, but the target y is None")
+    if isinstance(y, (list, tuple)):
+        y = np.asarray(y)
     if not isinstance(y, np.ndarray):
         raise TypeError(f"y must be a numpy array of class labels, got {type(y).__name__}")
     if y.ndim != 1:
         raise ValueError(f"y must be 1-D (n_samples,), got shape {y.shape}")
-    if y.shape[0] != n_samples:
+    if n_samples is not None and y.shape[0] != n_samples:
         raise ValueError(f"X has {n_samples} rows but y has {y.shape[0]}")
     if np.issubdtype(y.dtype, np.floating):
         if not np.all(np.isfinite(y)) or not np.all(y == np.round(y)):
-            raise ValueError("y must hold whole-number class labels")
+            raise ValueError("Unknown label type: y must hold whole-number class labels, got continuous values")
     elif not np.issubdtype(y.dtype, np.integer):
         raise TypeError(f"y must be an integer array, got dtype {y.dtype}")
     y = y.astype(np.int64)
@@ -86,27 +91,53 @@ def _validate_classes(y: object, n_samples: int) -> np.ndarray:
     return y
 
 
-class MCSefron:
-    """Multi-class SEFRON classifier (scikit-learn style); see the module docstring.
+class MCSefron(EstimatorContract):
+    """Multi-class SEFRON classifier, a scikit-learn estimator (``agents._estimator``); see
+    the module docstring.
+
+    Args:
+        params: layer constants (``SefronParams``), ``params.epochs`` passes in ``fit``.
+        shuffle_seed: None -> samples in the given order every epoch; an int -> a fresh
+            permutation per epoch from ``np.random.default_rng(shuffle_seed)``.
+
+    The constructor only stores its arguments (``fit`` checks them); ``get_params`` /
+    ``set_params`` (also ``params__<field>``) make ``clone``, ``GridSearchCV`` and
+    ``cross_val_score`` work; tags: multi-class, NaN inputs allowed (NaN = a silent input).
+    ``score`` is the accuracy (a miss, -1, is wrong). It has no ``predict_proba``: first
+    spike times are not probabilities and the head has no calibration. The scikit-learn
+    checks it cannot pass are listed in docs/sklearn.md.
 
     Fitted attributes: ``classes_`` (sorted labels), ``weights_`` (C, n_inputs, n_q),
-    ``thresholds_`` (C,) (+inf = never initialised), ``n_inputs_``, ``init_sample_``,
-    ``history_``, ``meta_``.
+    ``thresholds_`` (C,) (+inf = never initialised), ``n_inputs_`` (= ``n_features_in_``),
+    ``init_sample_``, ``history_``, ``meta_``.
     """
 
     def __init__(self, params: SefronParams = SefronParams(), shuffle_seed: int | None = None) -> None:
-        if not isinstance(params, SefronParams):
-            raise TypeError(f"params must be a SefronParams, got {type(params).__name__}")
-        if shuffle_seed is not None and (isinstance(shuffle_seed, bool) or not isinstance(shuffle_seed, (int, np.integer))):
-            raise TypeError(f"shuffle_seed must be an int or None, got {shuffle_seed!r}")
+        # scikit-learn contract: store the arguments as given; ``fit`` checks them
         self.params = params
         self.shuffle_seed = shuffle_seed
-        self.history_: list[float] = []
-        self.meta_: dict = {}
+
+    def _check_params(self) -> SefronParams:
+        """The constructor arguments are valid (one ValueError / TypeError naming the bad one)."""
+        if not isinstance(self.params, SefronParams):
+            raise TypeError(f"params must be a SefronParams, got {type(self.params).__name__}")
+        seed = self.shuffle_seed
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise TypeError(f"shuffle_seed must be an int or None, got {seed!r}")
+        return self.params
+
+    def score(self, X: np.ndarray, y: np.ndarray, sample_weight=None) -> float:
+        """Accuracy: the (weighted) share of rows ``predict`` gets right (a miss, -1, is wrong)."""
+        y = _validate_classes(y, np.shape(X)[0] if np.ndim(X) == 2 else -1)
+        return sample_weighted_mean(self.predict(X) == y, sample_weight)
+
+    def __sklearn_tags__(self):
+        return self._base_tags(multi_label=False)
 
     def fit(self, X: np.ndarray, y: np.ndarray, progress: Callable[[int, int, float], None] | None = None) -> "MCSefron":
         """Train on spike times X (n, n_inputs; ms, NaN = silent) and class labels y (n,)."""
-        p = self.params
+        p = self._check_params()
+        y = _validate_classes(y, None)  # the target first: its type errors are the clearer ones
         X = sf.validate_spike_matrix(X, p)
         y = _validate_classes(y, X.shape[0])
         classes, yi = np.unique(y, return_inverse=True)
@@ -134,6 +165,7 @@ class MCSefron:
         self.classes_, self.weights_, self.thresholds_ = classes, W, theta
         self.n_inputs_, self.init_sample_ = n_in, init_sample
         self.history_ = history = []
+        self.meta_ = {}
         trainer = sf.OnlineTrainer(S, W, theta, p)
         td, tm, tp = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
 
@@ -150,10 +182,6 @@ class MCSefron:
             if progress is not None:
                 progress(epoch + 1, p.epochs, acc)
         return self
-
-    def _check_fitted(self) -> None:
-        if not hasattr(self, "weights_"):
-            raise RuntimeError("MCSefron is not fitted: call fit() or load() first")
 
     def first_spike_times(self, X: np.ndarray) -> np.ndarray:
         """(n, C) first-spike times in ms, one column per class of ``classes_``."""

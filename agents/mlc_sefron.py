@@ -57,6 +57,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from dpdp.agents import sefron as sf
+from dpdp.agents._estimator import EstimatorContract, NotCalibratedError, sample_weighted_mean
 from dpdp.agents._sefron_io import load_model, save_model
 from dpdp.agents.platt import Platt, fit_platt, platt_proba
 from dpdp.agents.sefron import SefronParams
@@ -75,12 +76,16 @@ UPDATE_RULES = ("paper", "toolbox")
 _KIND = "mlc_sefron"
 
 
-def _validate_labels(Y: object, n_samples: int) -> np.ndarray:
+def _validate_labels(Y: object, n_samples: int | None) -> np.ndarray:
+    if Y is None:
+        raise ValueError("this estimator requires y to be passed, but the target y is None")
+    if isinstance(Y, (list, tuple)):
+        Y = np.asarray(Y)
     if not isinstance(Y, np.ndarray):
         raise TypeError(f"Y must be a numpy array of 0/1 labels, got {type(Y).__name__}")
     if Y.ndim != 2:
         raise ValueError(f"Y must be 2-D (n_samples, n_labels), got shape {Y.shape}")
-    if Y.shape[0] != n_samples:
+    if n_samples is not None and Y.shape[0] != n_samples:
         raise ValueError(f"X has {n_samples} rows but Y has {Y.shape[0]}")
     if Y.shape[1] == 0:
         raise ValueError("Y must have at least one label column")
@@ -93,8 +98,16 @@ def _validate_labels(Y: object, n_samples: int) -> np.ndarray:
     return Y.astype(bool)
 
 
-class MLCSefron:
-    """Multi-label SEFRON classifier (scikit-learn style).
+class MLCSefron(EstimatorContract):
+    """Multi-label SEFRON classifier, a scikit-learn estimator (``agents._estimator``).
+
+    The constructor only stores its arguments (``fit`` checks them); ``get_params`` /
+    ``set_params`` (also ``params__<field>``, e.g. ``params__epochs``) make ``clone``,
+    ``GridSearchCV`` and ``cross_val_score`` work; tags: multi-label, NaN inputs allowed
+    (NaN = a silent input). ``score`` is the subset accuracy (every label of a row right),
+    as for scikit-learn's multi-label classifiers. ``predict_proba`` exists once the model
+    is calibrated (``calibrate``; before, ``hasattr(model, "predict_proba")`` is False).
+    The scikit-learn checks it cannot pass are listed in docs/sklearn.md.
 
     Args:
         params: layer constants (``SefronParams``), ``params.epochs`` passes in ``fit``.
@@ -121,28 +134,39 @@ class MLCSefron:
         update_rule: str = "paper",
         decision_bias_ms: float = 0.0,
     ) -> None:
-        if not isinstance(params, SefronParams):
-            raise TypeError(f"params must be a SefronParams, got {type(params).__name__}")
-        if shuffle_seed is not None and (isinstance(shuffle_seed, bool) or not isinstance(shuffle_seed, (int, np.integer))):
-            raise TypeError(f"shuffle_seed must be an int or None, got {shuffle_seed!r}")
-        if update_rule not in UPDATE_RULES:
-            raise ValueError(f"update_rule must be one of {UPDATE_RULES}, got {update_rule!r}")
-        if not (isinstance(decision_bias_ms, (int, float)) and 0.0 <= decision_bias_ms <= params.T_post):
-            raise ValueError(f"decision_bias_ms must be in [0, T_post={params.T_post}] ms, got {decision_bias_ms!r}")
-        self.decision_bias_ms = float(decision_bias_ms)
+        # scikit-learn contract: store the arguments as given; ``fit`` checks them
         self.params = params
         self.shuffle_seed = shuffle_seed
         self.update_rule = update_rule
-        self.history_: list[float] = []
-        self.meta_: dict = {}
-        self.calibration_: Platt | None = None
+        self.decision_bias_ms = decision_bias_ms
+
+    def _check_params(self) -> SefronParams:
+        """The constructor arguments are valid (one ValueError / TypeError naming the bad one)."""
+        params = self.params
+        if not isinstance(params, SefronParams):
+            raise TypeError(f"params must be a SefronParams, got {type(params).__name__}")
+        seed = self.shuffle_seed
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise TypeError(f"shuffle_seed must be an int or None, got {seed!r}")
+        if self.update_rule not in UPDATE_RULES:
+            raise ValueError(f"update_rule must be one of {UPDATE_RULES}, got {self.update_rule!r}")
+        self._bias_steps()
+        return params
+
+    def _bias_steps(self) -> int:
+        """``decision_bias_ms`` (checked: a number in [0, T_post]) in grid steps."""
+        b, p = self.decision_bias_ms, self.params
+        if isinstance(b, bool) or not (isinstance(b, (int, float, np.floating, np.integer)) and 0.0 <= b <= p.T_post):
+            raise ValueError(f"decision_bias_ms must be in [0, T_post={p.T_post}] ms, got {b!r}")
+        return p.steps(float(b))
 
     # ------------------------------------------------------------------ fitting
     def fit(self, X: np.ndarray, Y: np.ndarray, progress: ProgressFn | None = None) -> "MLCSefron":
         """Train on spike times X (n, n_inputs; ms, NaN = silent) and 0/1 labels Y (n, L)."""
-        p = self.params
+        p = self._check_params()
+        Yb = _validate_labels(Y, None)  # the target first: its type errors are the clearer ones
         X = sf.validate_spike_matrix(X, p)
-        Yb = _validate_labels(Y, X.shape[0])
+        Yb = _validate_labels(Yb, X.shape[0])
         n, n_in = X.shape
         L = Yb.shape[1]
         S = sf.snap_to_grid(X, p)
@@ -159,6 +183,7 @@ class MLCSefron:
         self.weights_, self.thresholds_ = W, theta
         self.n_labels_, self.n_inputs_, self.init_sample_ = L, n_in, init_sample
         self.history_ = history = []
+        self.meta_ = {}
         self.calibration_ = None
         td, tm, tpost = p.steps(p.T_d), p.steps(p.T_m), p.no_spike_step
         toolbox = self.update_rule == "toolbox"
@@ -214,10 +239,6 @@ class MLCSefron:
         return init_sample
 
     # ------------------------------------------------------------------ prediction
-    def _check_fitted(self) -> None:
-        if not hasattr(self, "weights_"):
-            raise RuntimeError("MLCSefron is not fitted: call fit() or load() first")
-
     def first_spike_times(self, X: np.ndarray) -> np.ndarray:
         """(n, 2L) first-spike times in ms; column 2j = assign, 2j+1 = do not assign."""
         self._check_fitted()
@@ -229,7 +250,7 @@ class MLCSefron:
         label when the bias is 0)."""
         self._check_fitted()
         steps = sf.spike_steps_of(self.weights_, self.thresholds_, X, self.params, self.n_inputs_)
-        return decide(steps, self.params.steps(self.decision_bias_ms))
+        return decide(steps, self._bias_steps())
 
     def warm(self) -> "MLCSefron":
         """Build the parameter set's lookup tables (``sefron.tables``, cached per process) and
@@ -269,13 +290,28 @@ class MLCSefron:
         self.calibration_ = fit_platt(m, Yb, l2=l2)
         return self
 
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        """(n, L) float64 in (0, 1): calibrated P(label = 1) = sigmoid(a_j margin_j + b_j)."""
+    @property
+    def predict_proba(self) -> Callable[[np.ndarray], np.ndarray]:
+        """(n, L) float64 in (0, 1): calibrated P(label = 1) = sigmoid(a_j margin_j + b_j).
+
+        Only a calibrated model has it: reading it otherwise raises ``NotCalibratedError``
+        (a RuntimeError and an AttributeError)."""
         self._check_fitted()
         if self.calibration_ is None:
-            raise RuntimeError("MLCSefron is not calibrated: call calibrate(X, Y) on held-out data first "
-                               "(model files saved before calibration existed carry none)")
+            raise NotCalibratedError("MLCSefron is not calibrated: call calibrate(X, Y) on held-out data first "
+                                     "(model files saved before calibration existed carry none)")
+        return self._predict_proba
+
+    def _predict_proba(self, X: np.ndarray) -> np.ndarray:
         return platt_proba(self.margins(X), self.calibration_)
+
+    def score(self, X: np.ndarray, Y: np.ndarray, sample_weight=None) -> float:
+        """Subset accuracy: the (weighted) share of rows whose every label ``predict`` gets right."""
+        Yb = _validate_labels(Y, np.shape(X)[0] if np.ndim(X) == 2 else -1)
+        return sample_weighted_mean((self.predict(X) == Yb).all(axis=1), sample_weight)
+
+    def __sklearn_tags__(self):
+        return self._base_tags(multi_label=True)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike, meta: Mapping) -> None:

@@ -281,13 +281,17 @@ def validate_spike_matrix(X: object, params: SefronParams, n_inputs: int | None 
     silent (the offending row indices are listed).
     """
     if not isinstance(X, np.ndarray):
+        if hasattr(X, "toarray"):  # scipy.sparse: zero means a spike at 0 ms, not silence
+            raise TypeError(f"{name}: sparse input is not supported; give a dense numpy array of spike times in ms")
         raise TypeError(f"{name} must be a numpy array of spike times in ms, got {type(X).__name__}")
     if not np.issubdtype(X.dtype, np.floating):
         raise TypeError(f"{name} must have a float dtype (spike times in ms, NaN = silent), got {X.dtype}")
     if X.ndim != 2:
-        raise ValueError(f"{name} must be 2-D (n_samples, n_inputs), got shape {X.shape}")
+        raise ValueError(f"{name} must be 2-D (n_samples, n_inputs), got shape {X.shape}"
+                         + ("; Reshape your data with X.reshape(1, -1) for one sample" if X.ndim == 1 else ""))
     if X.shape[0] == 0 or X.shape[1] == 0:
-        raise ValueError(f"{name} must be non-empty, got shape {X.shape}")
+        what = "sample" if X.shape[0] == 0 else "feature"
+        raise ValueError(f"{name} must be non-empty: 0 {what}(s) (shape={X.shape}) while a minimum of 1 is required.")
     if n_inputs is not None and X.shape[1] != n_inputs:
         raise ValueError(f"{name} has {X.shape[1]} inputs but the model was fitted with {n_inputs}")
     X = X.astype(np.float64, copy=False)

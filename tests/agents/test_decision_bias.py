@@ -36,11 +36,15 @@ def test_bias_only_adds_positives_and_round_trips(tmp_path):
     np.testing.assert_array_equal(back.predict(X), more)
 
 
-def test_bias_is_validated():
+def test_bias_is_validated_when_used():
+    """The constructor stores it as given (scikit-learn contract); fit and predict check it."""
+    X, Y = blobs(np.random.default_rng(0))
     with pytest.raises(ValueError, match="decision_bias_ms"):
-        MLCSefron(decision_bias_ms=-0.1)
+        MLCSefron(SefronParams(epochs=1), decision_bias_ms=-0.1).fit(X, Y)
+    m = MLCSefron(SefronParams(epochs=1)).fit(X, Y)
+    m.decision_bias_ms = 9.0  # past T_post = 4 ms
     with pytest.raises(ValueError, match="decision_bias_ms"):
-        MLCSefron(decision_bias_ms=9.0)
+        m.predict(X)
 
 
 def test_deciding_on_spike_steps_equals_predict():

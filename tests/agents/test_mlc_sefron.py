@@ -246,7 +246,7 @@ def test_toolbox_rule_learns_and_round_trips(tmp_path):
     assert back.update_rule == "toolbox"
     np.testing.assert_array_equal(back.predict(X), m.predict(X))
     with pytest.raises(ValueError, match="update_rule must be one of"):
-        MLCSefron(update_rule="margin")
+        MLCSefron(update_rule="margin").fit(X, Y)
 
 
 def test_progress_callback_may_predict_while_fitting():
