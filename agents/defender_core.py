@@ -79,7 +79,7 @@ from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 
 __all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_URGENCY", "DefenderCore", "DecisionSettings", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
-           "DefenderOutput", "SHARE_ROUND", "MAX_EARLY", "MAX_EARLY_PER_SENDER", "MAX_AHEAD_S"]
+           "DefenderOutput", "observation_inputs", "SHARE_ROUND", "MAX_EARLY", "MAX_EARLY_PER_SENDER", "MAX_AHEAD_S"]
 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
 SHARE_ROUND = 1_000_000
@@ -244,6 +244,13 @@ class DecisionState:
     def neighbours(self) -> tuple[int, ...]:
         """The other defenders of the decision (the alive set without us)."""
         return tuple(j for j in self.obs.alive if j != self.obs.defender_id)
+
+
+def observation_inputs(obs: Observation, n_segments: int, settings: DefenderSettings) -> np.ndarray:
+    """The 2m input spike times (ms, NaN = silent) of an Observation: what the defender's
+    network is given (``agents.encoding.encode_observation`` of its view, m = ``settings.zones``)."""
+    return encode_observation(n_segments, settings.zones, obs.own_segment, [s for _, s in obs.defenders],
+                              [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders], settings.encoding)
 
 
 class DefenderCore:
@@ -484,7 +491,7 @@ class DefenderCore:
         problem = self._observation_problem(obs)
         if problem is not None:
             return self.rejections.add(problem)
-        n, m = self.start.n_segments, self.settings.zones
+        n = self.start.n_segments
         self._team.update(obs.alive)  # a defender readmitted by the world takes part from this decision
         self._tick_seen = max(self._tick_seen, obs.tick)
         if self.decision is not None and self.decision.end_round is None:  # the world moved on: it is over
@@ -494,8 +501,7 @@ class DefenderCore:
         for _ in range(sum(1 for e in mine if e.tick < obs.tick)):
             self.rejections.add("stale_tick")  # kept for a decision that never came here
         self._early = [e for e in self._early if e.episode > obs.episode or e.tick > obs.tick]
-        x = encode_observation(n, m, obs.own_segment, [s for _, s in obs.defenders], [s for _, s, _ in obs.intruders],
-                               [t for _, _, t in obs.intruders], self.settings.encoding)[None, :]
+        x = observation_inputs(obs, n, self.settings)[None, :]
         if self.settings.decision.needs_calibration:
             labels = np.asarray(self.model.predict_proba(x)[0], dtype=np.float64)
         else:

@@ -36,7 +36,7 @@ from dpdp.worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, K
 if TYPE_CHECKING:
     from .run_config import RunConfig
 
-__all__ = ["EpisodeResult", "run_episode", "run_inprocess"]
+__all__ = ["Episode", "EpisodeResult", "run_episode", "run_inprocess"]
 
 
 @dataclass(frozen=True)
@@ -67,79 +67,117 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
     ``delivery_rng`` delivers in-flight messages in a random order instead of FIFO, as a
     network may; the result must not change (the cores wait for deterministic sets).
     """
-    n = scenario.n_defenders
-    world = WorldCore(scenario, config)
-    if callable(model) and not hasattr(model, "predict"):
-        model = model(world)
-    models = list(model) if isinstance(model, (list, tuple)) else [model] * n
-    if len(models) != n:
-        raise ValueError(f"need {n} models, got {len(models)}")
-    defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
-    alive = set(range(n))
-    # (receiver, message); receiver -1 is the world. Messages to and from the world go first,
-    # so its verdict on a round overtakes the rounds the defenders play on meanwhile
-    # (agents.defender_core module doc, 3); with ``delivery_rng`` one queue in random order.
-    queue: deque[tuple[int, object]] = deque()
-    control: deque[tuple[int, object]] = queue if delivery_rng is not None else deque()
-    sent = 0
+    episode = Episode(scenario, model, config, settings, max_messages, delivery_rng)
+    episode.run()
+    return episode.result()
 
-    def from_world(outs) -> None:
+
+class Episode:
+    """One in-process episode that can pause: ``run(hold)`` routes messages and steps the
+    world (module doc) until the episode ends, or until the next message to deliver is
+    one ``hold(receiver, message)`` wants held (it stays first in line; ``held`` lists the
+    control messages waiting). ``run_episode`` runs it without pauses; the PettingZoo
+    environment (``experiments.envs.perimeter``) pauses before each decision's
+    Observations to ask its agents for their labels."""
+
+    def __init__(self, scenario: Scenario,
+                 model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
+                 config: EpisodeConfig, settings: DefenderSettings = DefenderSettings(),
+                 max_messages: int = 5_000_000, delivery_rng: np.random.Generator | None = None) -> None:
+        n = scenario.n_defenders
+        self.scenario = scenario
+        self.world = world = WorldCore(scenario, config)
+        if callable(model) and not hasattr(model, "predict"):
+            model = model(world)
+        models = list(model) if isinstance(model, (list, tuple)) else [model] * n
+        if len(models) != n:
+            raise ValueError(f"need {n} models, got {len(models)}")
+        self.defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
+        self.alive = set(range(n))
+        self.max_messages = max_messages
+        self.delivery_rng = delivery_rng
+        # (receiver, message); receiver -1 is the world. Messages to and from the world go first,
+        # so its verdict on a round overtakes the rounds the defenders play on meanwhile
+        # (agents.defender_core module doc, 3); with ``delivery_rng`` one queue in random order.
+        self.queue: deque[tuple[int, object]] = deque()
+        self.control: deque[tuple[int, object]] = self.queue if delivery_rng is not None else deque()
+        self.sent = 0
+        self._from_world(world.start())
+
+    @property
+    def held(self) -> list[tuple[int, object]]:
+        """The control messages waiting to be delivered, in order (receiver, message)."""
+        return list(self.control)
+
+    def _from_world(self, outs) -> None:
+        control = self.control
         for o in outs:
             if isinstance(o, KillRequest):
-                alive.discard(o.defender)
-                from_world(world.defender_lost(o.defender))
+                self.alive.discard(o.defender)
+                self._from_world(self.world.defender_lost(o.defender))
             elif isinstance(o, ToDefender):
-                if o.defender in alive:
+                if o.defender in self.alive:
                     control.append((o.defender, decode(encode(o.msg))))
             elif isinstance(o, Broadcast):
                 msg = decode(encode(o.msg))
-                for i in sorted(alive):
+                for i in sorted(self.alive):
                     control.append((i, msg))
             elif isinstance(o, ToWatchers):
                 pass  # a capture: no process of the run receives it
             else:  # pragma: no cover - WorldCore returns only these
                 raise TypeError(f"unexpected world output {o!r}")
 
-    def from_defender(i: int, outs) -> None:
+    def _from_defender(self, i: int, outs) -> None:
         for o in outs:
             msg = decode(encode(o.msg))
             if isinstance(o, WorldOut):
-                control.append((-1, msg))
+                self.control.append((-1, msg))
             elif isinstance(o, PeerOut):
-                for j in sorted(alive):
+                for j in sorted(self.alive):
                     if j != i:
-                        queue.append((j, msg))
+                        self.queue.append((j, msg))
 
-    from_world(world.start())
-    while True:
-        while queue or control:
-            if delivery_rng is not None and len(queue) > 1:
-                queue.rotate(-int(delivery_rng.integers(len(queue))))
-            target, msg = (control or queue).popleft()
-            sent += 1
-            if sent > max_messages:
-                raise RuntimeError(f"episode exceeded {max_messages} messages (tick {world.tick})")
-            if target < 0:
-                from_world(world.handle(msg))
-            elif target in alive:
-                from_defender(target, defenders[target].handle(msg))
-        if world.ended:
-            break
-        if not world.ready:
-            raise RuntimeError(f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
-                               f"round {world.round}, nothing in flight")
-        from_world(world.step())
-    return EpisodeResult(
-        success=world.success,
-        captured=int((world.captor >= 0).sum()),
-        total=scenario.n_intruders,
-        record=world.record,
-        messages=sent,
-        dropped=sum(d.dropped for d in defenders),
-        ignored=sum(d.ignored for d in defenders) + world.rejections.total,
-        doc=episode_doc(world),
-        rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
-    )
+    def run(self, hold: Callable[[int, object], bool] | None = None) -> bool:
+        """Deliver and step until the episode ends (True) or a message ``hold`` wants held
+        is next (False)."""
+        world, queue, control, rng = self.world, self.queue, self.control, self.delivery_rng
+        while True:
+            while queue or control:
+                if rng is not None and len(queue) > 1:
+                    queue.rotate(-int(rng.integers(len(queue))))
+                line = control or queue
+                target, msg = line[0]
+                if hold is not None and hold(target, msg):
+                    return False
+                line.popleft()
+                self.sent += 1
+                if self.sent > self.max_messages:
+                    raise RuntimeError(f"episode exceeded {self.max_messages} messages (tick {world.tick})")
+                if target < 0:
+                    self._from_world(world.handle(msg))
+                elif target in self.alive:
+                    self._from_defender(target, self.defenders[target].handle(msg))
+            if world.ended:
+                return True
+            if not world.ready:
+                raise RuntimeError(f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
+                                   f"round {world.round}, nothing in flight")
+            self._from_world(world.step())
+
+    def result(self) -> EpisodeResult:
+        """The outcome (call once ``run`` returned True)."""
+        world, defenders, scenario = self.world, self.defenders, self.scenario
+        return EpisodeResult(
+            success=world.success,
+            captured=int((world.captor >= 0).sum()),
+            total=scenario.n_intruders,
+            record=world.record,
+            messages=self.sent,
+            dropped=sum(d.dropped for d in defenders),
+            ignored=sum(d.ignored for d in defenders) + world.rejections.total,
+            doc=episode_doc(world),
+            rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
+        )
 
 
 def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:
