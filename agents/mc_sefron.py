@@ -104,8 +104,14 @@ class MCSefron(EstimatorContract):
     ``set_params`` (also ``params__<field>``) make ``clone``, ``GridSearchCV`` and
     ``cross_val_score`` work; tags: multi-class, NaN inputs allowed (NaN = a silent input).
     ``score`` is the accuracy (a miss, -1, is wrong). It has no ``predict_proba``: first
-    spike times are not probabilities and the head has no calibration. The scikit-learn
-    checks it cannot pass are listed in docs/sklearn.md.
+    spike times are not probabilities and the head has no calibration.
+
+    scikit-learn's ``parametrize_with_checks`` checks it cannot pass (docs/sklearn.md has the
+    full list): those whose X lies outside the spike-time window [0, T + dt] ms (most
+    fitting checks); non-float, complex, object or non-ndarray X (refused, not coerced);
+    ``check_classifiers_one_label`` (one neuron that does not fire is a miss, -1);
+    ``check_supervised_y_2d`` (a column target is refused); the default ``params`` (a
+    frozen ``SefronParams``) and its own ``NotFittedError``, as for MLC-SEFRON.
 
     Fitted attributes: ``classes_`` (sorted labels), ``weights_`` (C, n_inputs, n_q),
     ``thresholds_`` (C,) (+inf = never initialised), ``n_inputs_`` (= ``n_features_in_``),

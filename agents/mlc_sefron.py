@@ -107,7 +107,13 @@ class MLCSefron(EstimatorContract):
     (NaN = a silent input). ``score`` is the subset accuracy (every label of a row right),
     as for scikit-learn's multi-label classifiers. ``predict_proba`` exists once the model
     is calibrated (``calibrate``; before, ``hasattr(model, "predict_proba")`` is False).
-    The scikit-learn checks it cannot pass are listed in docs/sklearn.md.
+    scikit-learn's ``parametrize_with_checks`` checks it cannot pass (docs/sklearn.md has the
+    full list): those whose X lies outside the spike-time window [0, T + dt] ms (most
+    fitting checks: an input is a spike time); non-float, complex, object or non-ndarray X
+    (refused, not coerced); 1-D or multi-class targets (it learns a 2-D 0/1 label
+    matrix); ``check_parameters_default_constructible`` (the default ``params`` is a
+    frozen ``SefronParams``, not a scalar); ``check_estimators_unfitted`` (it raises
+    dpdp's ``NotFittedError``, not scikit-learn's, which stays optional).
 
     Args:
         params: layer constants (``SefronParams``), ``params.epochs`` passes in ``fit``.

@@ -41,12 +41,13 @@ from typing import Any
 
 import numpy as np
 
-from dpdp.agents.defender_core import DefenderSettings, Observation, observation_inputs
+from dpdp.agents.defender_core import observation_inputs
 from dpdp.agents.encoding import zone_labels
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import segment_centre, segment_of_angle, wrap_angle
+from dpdp.protocol.messages import Observation
 from dpdp.worldsim.episode import success_percent
-from dpdp.worldsim.motion import Trajectory, captors, fly_chain, signed_arc
+from dpdp.worldsim.motion import Trajectory, captors, fly_chain
 from dpdp.worldsim.observation import live_intruders, observe
 from dpdp.worldsim.scenario import Scenario, episode_scenario
 from dpdp.worldsim.world_core import EpisodeConfig

@@ -134,7 +134,7 @@ def test_expert_motion_beats_holding_and_random():
     expert = np.mean([run(e, "expert", 1, k)[0] for k in range(3)])
     rand = np.mean([run(e, "random", 1, k)[0] for k in range(3)])
     e.reset(seed=1)
-    assert expert > rand + 20  # measured: about 80 % vs 25 % on these three scenarios
+    assert expert > rand + 20  # measured: 82.2 % vs 15.0 % mean on these three scenarios
 
 
 @pytest.mark.parametrize("level", LEVELS)
@@ -208,3 +208,17 @@ def test_dsl_policy_over_a_lossy_channel_equals_the_lossy_study():
     want = success_of(PolicySpec("dsl", "partial", s.model("partial"), loss=0.3), 3, seed=1)
     got = _env_dsl("partial", 3, RunConfig(channel=ChannelParams(loss=0.3)))
     np.testing.assert_array_equal(got, want)
+
+
+def test_the_example_prints_random_and_expert_success(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "perimeter_policies.py"
+    spec = importlib.util.spec_from_file_location("perimeter_policies", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    means = mod.main(["--episodes", "2", "--seed", "1", "--level", "motion"])
+    out = capsys.readouterr().out
+    assert out.startswith("perimeter_v0, motion level, seed 1, 2 scenarios: random ")
+    assert f"expert {means['expert']:.1f} % success" in out and means["expert"] > means["random"]
