@@ -147,8 +147,8 @@ def test_grid_search_over_rule_and_nested_epochs():
 
 # ---------------------------------------------------------------- the shipped model files
 
-#: sha256 over (predictions, margins, probabilities) of each shipped model on the fixed input
-#: below, computed with the heads as they were before they followed the estimator contract
+#: golden sha256 over (predictions, margins, probabilities) of each shipped model on the fixed
+#: input below: the estimator contract must not change what a model file predicts
 SHIPPED = {
     "mlc_sefron_full.npz": (72, "2da5c9e2b1930450eb994084d9783e7d5c790a6d5da8470e2b2803075fed4edf"),
     "mlc_sefron_partial.npz": (30, "1feaed938e692c7ed9a0c3bec397250de358f8fc7d1a0b5343f3c72ea92b050b"),

@@ -134,7 +134,7 @@ def test_expert_motion_beats_holding_and_random():
     expert = np.mean([run(e, "expert", 1, k)[0] for k in range(3)])
     rand = np.mean([run(e, "random", 1, k)[0] for k in range(3)])
     e.reset(seed=1)
-    assert expert > rand + 20  # measured: 82.2 % vs 15.0 % mean on these three scenarios
+    assert expert > rand + 20  # random motion drifts off the arrivals; the expert flies to its plan
 
 
 @pytest.mark.parametrize("level", LEVELS)
@@ -192,7 +192,7 @@ def dict_team(mode: str):
 
 def test_dsl_policy_gives_table1s_dsl_success():
     """Same cores, same scenarios, same path: the per-scenario success is equal exactly."""
-    np.testing.assert_array_equal(_env_dsl("partial", 8), _table1_dsl("partial", 8))
+    np.testing.assert_array_equal(_env_dsl("partial", 10), _table1_dsl("partial", 10))
 
 
 @pytest.mark.slow
@@ -222,3 +222,19 @@ def test_the_example_prints_random_and_expert_success(capsys):
     out = capsys.readouterr().out
     assert out.startswith("perimeter_v0, motion level, seed 1, 2 scenarios: random ")
     assert f"expert {means['expert']:.1f} % success" in out and means["expert"] > means["random"]
+
+
+def test_dsl_policy_with_latency_and_a_crash_equals_the_in_process_run():
+    """The run config's channel (loss, delays in rounds) and crash faults act inside step as
+    in the in-process driver: the same episodes, decision for decision."""
+    from dpdp.experiments.envs.perimeter import episode_config
+    from dpdp.experiments.inprocess import run_episode
+
+    config = RunConfig(channel=ChannelParams(loss=0.2, latency_kind="uniform", latency_rounds=2), kills=((2, 1.5),))
+    e = perimeter_v0.parallel_env(config=config, actions="confidence")
+    for k in range(2):
+        success, _, steps = run(e, "dsl", 1, k)
+        ref = run_episode(e.scenario, e.model, episode_config(config, 1, k), e.settings)
+        assert success == ref.success
+        assert steps == len(ref.record.decision_log)  # one step per decision
+        assert (ref.record.lost[0][1], ref.record.lost[0][0]) == (2, 15)  # defender 2 dies at tick 15 (1.5 s)
