@@ -13,6 +13,7 @@ pytest.importorskip("pettingzoo")
 with warnings.catch_warnings():  # pettingzoo.test imports PettingZoo's classic envs by their deprecated names
     warnings.simplefilter("ignore", DeprecationWarning)
     from pettingzoo.test import max_cycles_test, parallel_api_test, parallel_seed_test, render_test  # noqa: E402
+    from pettingzoo.test.state_test import state_test  # noqa: E402
 from pettingzoo.utils.conversions import parallel_to_aec  # noqa: E402
 
 from dpdp.experiments.envs import ENV_ID, perimeter_v0  # noqa: E402
@@ -78,6 +79,11 @@ def test_render_through_parallel_to_aec(level):
     assert (frame == (40, 80, 220)).all(axis=2).any() and (frame == (210, 40, 40)).all(axis=2).any()
 
 
+@pytest.mark.parametrize("level", LEVELS)
+def test_state(level):
+    state_test(perimeter_v0.env(level=level), perimeter_v0.parallel_env(level=level))
+
+
 def test_registered_with_pettingzoo():
     from pettingzoo.env_registry.registration import make
 
@@ -129,7 +135,7 @@ def test_holding_still_captures_exactly_the_intruders_of_the_start_segments():
         assert infos["defender_0"]["captured"] == want
 
 
-def test_expert_motion_beats_holding_and_random():
+def test_expert_motion_beats_random_motion():
     e = perimeter_v0.parallel_env(level="motion")
     expert = np.mean([run(e, "expert", 1, k)[0] for k in range(3)])
     rand = np.mean([run(e, "random", 1, k)[0] for k in range(3)])
