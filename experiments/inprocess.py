@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from .recording import RecordTarget
     from .run_config import RunConfig
 
-__all__ = ["EpisodeResult", "run_episode", "run_inprocess"]
+__all__ = ["Episode", "EpisodeResult", "run_episode", "run_inprocess"]
 
 
 @dataclass(frozen=True)
@@ -70,89 +70,130 @@ def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Calla
     ``observers``: (world observer, one defender observer per defender), told what the
     nodes' observers are told (``worldsim.node.WorldObserver``, ``agents.node.DefenderObserver``).
     """
-    n = scenario.n_defenders
-    world = WorldCore(scenario, config)
-    if callable(model) and not hasattr(model, "predict"):
-        model = model(world)
-    models = list(model) if isinstance(model, (list, tuple)) else [model] * n
-    if len(models) != n:
-        raise ValueError(f"need {n} models, got {len(models)}")
-    defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
-    alive = set(range(n))
-    # (receiver, message); receiver -1 is the world. Messages to and from the world go first,
-    # so its verdict on a round overtakes the rounds the defenders play on meanwhile
-    # (agents.defender_core module doc, 3); with ``delivery_rng`` one queue in random order.
-    queue: deque[tuple[int, object]] = deque()
-    control: deque[tuple[int, object]] = queue if delivery_rng is not None else deque()
-    sent = 0
-    watch, beliefs = observers if observers is not None else (None, None)
+    episode = Episode(scenario, model, config, settings, max_messages, delivery_rng, observers)
+    episode.run()
+    return episode.result()
 
-    def from_world(outs) -> None:
+
+class Episode:
+    """One in-process episode that can pause: ``run(hold)`` routes messages and steps the
+    world (module doc) until the episode ends, or until the next message to deliver is
+    one ``hold(receiver, message)`` wants held (it stays first in line; ``held`` lists the
+    control messages waiting). ``run_episode`` runs it without pauses; the PettingZoo
+    environment (``experiments.envs.perimeter``) pauses before each decision's
+    Observations to ask its agents for their labels. ``observers``: as ``run_episode``'s."""
+
+    def __init__(self, scenario: Scenario,
+                 model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
+                 config: EpisodeConfig, settings: DefenderSettings = DefenderSettings(),
+                 max_messages: int = 5_000_000, delivery_rng: np.random.Generator | None = None,
+                 observers=None) -> None:
+        n = scenario.n_defenders
+        self.scenario = scenario
+        self.world = world = WorldCore(scenario, config)
+        if callable(model) and not hasattr(model, "predict"):
+            model = model(world)
+        models = list(model) if isinstance(model, (list, tuple)) else [model] * n
+        if len(models) != n:
+            raise ValueError(f"need {n} models, got {len(models)}")
+        self.defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
+        self.alive = set(range(n))
+        self.max_messages = max_messages
+        self.delivery_rng = delivery_rng
+        # (receiver, message); receiver -1 is the world. Messages to and from the world go first,
+        # so its verdict on a round overtakes the rounds the defenders play on meanwhile
+        # (agents.defender_core module doc, 3); with ``delivery_rng`` one queue in random order.
+        self.queue: deque[tuple[int, object]] = deque()
+        self.control: deque[tuple[int, object]] = self.queue if delivery_rng is not None else deque()
+        self.sent = 0
+        # a recording's observers (run_episode); the world's is told once that the episode ended
+        self._watch, self._beliefs = observers if observers is not None else (None, None)
+        self._from_world(world.start())
+        if self._watch is not None:
+            self._watch.stepped(world)
+
+    @property
+    def held(self) -> list[tuple[int, object]]:
+        """The control messages waiting to be delivered, in order (receiver, message)."""
+        return list(self.control)
+
+    def _from_world(self, outs) -> None:
+        control = self.control
         for o in outs:
             if isinstance(o, KillRequest):
-                alive.discard(o.defender)
-                from_world(world.defender_lost(o.defender))
+                self.alive.discard(o.defender)
+                self._from_world(self.world.defender_lost(o.defender))
             elif isinstance(o, ToDefender):
-                if o.defender in alive:
+                if o.defender in self.alive:
                     control.append((o.defender, decode(encode(o.msg))))
             elif isinstance(o, Broadcast):
                 msg = decode(encode(o.msg))
-                for i in sorted(alive):
+                for i in sorted(self.alive):
                     control.append((i, msg))
             elif isinstance(o, ToWatchers):
                 pass  # a capture: no process of the run receives it
             else:  # pragma: no cover - WorldCore returns only these
                 raise TypeError(f"unexpected world output {o!r}")
 
-    def from_defender(i: int, outs) -> None:
+    def _from_defender(self, i: int, outs) -> None:
         for o in outs:
             msg = decode(encode(o.msg))
             if isinstance(o, WorldOut):
-                control.append((-1, msg))
+                self.control.append((-1, msg))
             elif isinstance(o, PeerOut):
-                for j in sorted(alive):
+                for j in sorted(self.alive):
                     if j != i:
-                        queue.append((j, msg))
+                        self.queue.append((j, msg))
 
-    from_world(world.start())
-    if watch is not None:
-        watch.stepped(world)
-    while True:
-        while queue or control:
-            if delivery_rng is not None and len(queue) > 1:
-                queue.rotate(-int(delivery_rng.integers(len(queue))))
-            target, msg = (control or queue).popleft()
-            sent += 1
-            if sent > max_messages:
-                raise RuntimeError(f"episode exceeded {max_messages} messages (tick {world.tick})")
-            if target < 0:
-                from_world(world.handle(msg))
-            elif target in alive:
-                outs = defenders[target].handle(msg)
-                if beliefs is not None:
-                    beliefs[target].handled(defenders[target], msg, outs)
-                from_defender(target, outs)
-        if world.ended:
-            break
-        if not world.ready:
-            raise RuntimeError(f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
-                               f"round {world.round}, nothing in flight")
-        from_world(world.step())
-        if watch is not None:
-            watch.stepped(world)
-    if watch is not None:
-        watch.ended(world)
-    return EpisodeResult(
-        success=world.success,
-        captured=int((world.captor >= 0).sum()),
-        total=scenario.n_intruders,
-        record=world.record,
-        messages=sent,
-        dropped=sum(d.dropped for d in defenders),
-        ignored=sum(d.ignored for d in defenders) + world.rejections.total,
-        doc=episode_doc(world),
-        rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
-    )
+    def run(self, hold: Callable[[int, object], bool] | None = None) -> bool:
+        """Deliver and step until the episode ends (True) or a message ``hold`` wants held
+        is next (False)."""
+        world, queue, control, rng = self.world, self.queue, self.control, self.delivery_rng
+        while True:
+            while queue or control:
+                if rng is not None and len(queue) > 1:
+                    queue.rotate(-int(rng.integers(len(queue))))
+                line = control or queue
+                target, msg = line[0]
+                if hold is not None and hold(target, msg):
+                    return False
+                line.popleft()
+                self.sent += 1
+                if self.sent > self.max_messages:
+                    raise RuntimeError(f"episode exceeded {self.max_messages} messages (tick {world.tick})")
+                if target < 0:
+                    self._from_world(world.handle(msg))
+                elif target in self.alive:
+                    outs = self.defenders[target].handle(msg)
+                    if self._beliefs is not None:
+                        self._beliefs[target].handled(self.defenders[target], msg, outs)
+                    self._from_defender(target, outs)
+            if world.ended:
+                if self._watch is not None:
+                    self._watch.ended(world)
+                    self._watch = None
+                return True
+            if not world.ready:
+                raise RuntimeError(f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
+                                   f"round {world.round}, nothing in flight")
+            self._from_world(world.step())
+            if self._watch is not None:
+                self._watch.stepped(world)
+
+    def result(self) -> EpisodeResult:
+        """The outcome (call once ``run`` returned True)."""
+        world, defenders, scenario = self.world, self.defenders, self.scenario
+        return EpisodeResult(
+            success=world.success,
+            captured=int((world.captor >= 0).sum()),
+            total=scenario.n_intruders,
+            record=world.record,
+            messages=self.sent,
+            dropped=sum(d.dropped for d in defenders),
+            ignored=sum(d.ignored for d in defenders) + world.rejections.total,
+            doc=episode_doc(world),
+            rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
+        )
 
 
 def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:

@@ -35,7 +35,8 @@ and sent; it never sees the world):
   (its Bids) and its path after the round's consensus (its RoundDone), changed or not;
   ``cbba/path``: that path drawn from its position through the planned intruders' points
   on the perimeter; ``cbba/bundle_size``;
-- ``plan`` (text): the plan after the world's AuctionEnd;
+- ``plan`` (text): the plan after the world's AuctionEnd (when that comes before the next
+  decision's Observation; the world publishes both at once, on two keys);
 - ``lost`` (text): per round, the neighbours whose bids the channel model dropped on the way
   to it, and every time a lock-step decision waited on a lost message (it sent its last
   messages again, agents.node module doc 7); ``lost/waits``: how many times so far.

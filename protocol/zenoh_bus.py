@@ -1,6 +1,6 @@
 """``ZenohBus``: the ``Bus`` over Eclipse Zenoh. THE ONLY MODULE OF THE PROJECT THAT IMPORTS ZENOH.
 
-Rules (measured, /work/shared/design/zenoh_notes.md):
+Rules (docs/design.md §5):
 
 - Nothing is opened at import time; a session exists between ``await ZenohBus.open(cfg)``
   (or ``async with ZenohBus(cfg)``) and ``await bus.close()``. Always close: a process
@@ -43,8 +43,8 @@ __all__ = ["build_config", "ZenohBus", "open_router", "run_router", "zenoh_inter
 
 log = logging.getLogger("dpdp.protocol.zenoh_bus")
 
-#: Publishers a bus keeps declared (a declared publisher's put skips the per-put key lookup:
-#: 13 us instead of 25 us per put on an idle loopback, measured with 4 subscribers).
+#: Publishers a bus keeps declared: a declared publisher's put skips the per-put key lookup
+#: (about half the cost of a put).
 _MAX_PUBLISHERS = 256
 #: Batches (64 KB each) of a link's data queue (Zenoh's default is 2).
 DATA_QUEUE_BATCHES = 16
@@ -70,9 +70,8 @@ def build_config(cfg: ZenohConfig) -> zenoh.Config:
     put("transport/link/tx/lease", cfg.lease_ms or DEFAULT_LEASE_MS)
     put("transport/shared_memory/enabled", False)
     # room for a round's burst: a router forwards a round's 99 bids of a team of 100 to each
-    # client at once; with Zenoh's default 2 batches (128 KB) per link and DROP it dropped 6-27 %
-    # of such bursts on a loaded machine, with 16 none (benchmarks/bench_burst.py). Lazily
-    # allocated: idle links do not pay for it.
+    # client at once, and Zenoh's default 2 batches per link drop some of them on a loaded
+    # machine (docs/benchmarks.md). Lazily allocated: idle links do not pay for it.
     put("transport/link/tx/queue/size/data", DATA_QUEUE_BATCHES)
     return conf
 

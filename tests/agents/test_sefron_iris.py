@@ -1,6 +1,6 @@
 """MC-SEFRON reproduces the authors' toolbox (github Abeegithan/MC-SEFRON) on its own iris files.
 
-Setting (sefron.md section 7): the toolbox's shipped ``iris_train_1.csv`` / ``iris_test_1.csv``
+Setting (docs/design.md §8.6): the toolbox's shipped ``iris_train_1.csv`` / ``iris_test_1.csv``
 (75 + 75 rows, 4 features pre-scaled to [0, 1], class 1..3 in the last column), its
 population encoder (6 fields, overlap 0.7, ``PopulationEncoder.encode``: no re-scaling),
 its constants (``SefronParams()`` defaults), its file order, no shuffling, 100 epochs.
@@ -8,7 +8,7 @@ Accuracies are measured as the toolbox does: after each epoch, on the whole set.
 
 The data files are public test data, kept byte for byte in ``tests/data/mc_sefron_iris``
 (its README names the source; ``$DPDP_IRIS_DIR`` points elsewhere) and checked by their
-SHA-256. Random presentation orders: ``benchmarks/bench_iris_orders.py``.
+SHA-256. Random presentation orders: ``python -m benchmarks.bench_iris_fit --orders 20``.
 """
 
 import hashlib

@@ -109,3 +109,53 @@ def test_a_run_without_a_recording_never_imports_rerun(tmp_path):
             "print(rc, 'rerun' in sys.modules, 'dpdp.experiments.recording' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "0 False False"
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_record_live_streams_truth_and_beliefs_to_a_viewer(tmp_path):
+    """``--record-live URL``: rerun's own gRPC server (``rerun --serve-grpc --save``, on
+    loopback) stands in for a viewer and writes what it receives to a file."""
+    pytest.importorskip("rerun")
+    pytest.importorskip("datafusion")
+    import shutil
+    import subprocess
+    import time
+    import warnings
+
+    from dpdp.experiments.swarm import free_port
+
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent))
+    if exe is None:
+        pytest.skip("no rerun executable beside this interpreter")
+    port, got = free_port(), tmp_path / "live.rrd"
+    server = subprocess.Popen([exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port), "--save", str(got)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while not _listening(port):
+            assert time.monotonic() < deadline and server.poll() is None, "the rerun server did not start"
+            time.sleep(0.1)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        assert main(["swarm", "--in-process", "--defenders", "3", "--seed", "4", "--quiet", "--run-id", "live",
+                     "--out", str(tmp_path / "runs"), "--record-live", url]) == 0
+    finally:
+        time.sleep(1.0)
+        server.terminate()
+        server.wait(10)
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the server's file has no footer (it was stopped, not closed)
+        store = RrdReader(str(got)).stream().collect()
+    entities = {line.split()[0] for line in store.summary().splitlines()}
+    assert {"/world/defenders", "/world/events"} <= entities
+    assert {f"/defenders/{i}/cbba/bundle" for i in range(3)} <= entities
+    rec = read_episode(tmp_path / "runs" / "live", 0).record
+    rows = store.reader(index="tick", contents="/world/defenders").to_arrow_table().to_pylist()
+    assert [r["tick"] for r in rows] == list(range(len(rec.positions)))

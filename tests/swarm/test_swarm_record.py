@@ -43,6 +43,12 @@ def _texts(path, entity: str) -> list[str]:
     return out
 
 
+def _plan_of(text: str) -> tuple[int, int]:
+    """(tick, rounds played) of a plan row: "tick K: plan after round R: [...]"."""
+    head = text.split(":")
+    return int(head[0].split()[1]), int(head[1].split()[-1]) + 1
+
+
 def test_a_recorded_swarm_holds_the_truth_and_every_defenders_belief(tiny_models, tmp_path):
     run_id = unique_run_id("record")
     out = tmp_path / "ep.rrd"
@@ -68,8 +74,10 @@ def test_a_recorded_swarm_holds_the_truth_and_every_defenders_belief(tiny_models
         tensors = [t for r in bars for t in r[f"/defenders/{i}/confidence:BarChart:values"]]
         assert len(tensors) == len(views) and all(t["shape"] == [15] for t in tensors)  # one value per zone
         assert all(0.0 <= x <= 1.0 for t in tensors for x in t["buffer"])  # calibrated probabilities
-        plans = _texts(out, f"/defenders/{i}/plan")
-        assert len(plans) == len(rec.decisions)
+        # a plan per AuctionEnd heard before the next decision's Observation (the world publishes both
+        # at once, on two keys: one read in the other order is late), of the round the world ended on
+        plans = {_plan_of(t) for t in _texts(out, f"/defenders/{i}/plan")}
+        assert plans and plans <= set(rec.decisions), i
     # the in-process driver of the same config records the same truth
     config = RunConfig.load(tmp_path / "swarm" / run_id / "run.json")
     inproc = tmp_path / "inprocess.rrd"
@@ -82,3 +90,4 @@ def test_a_recorded_swarm_holds_the_truth_and_every_defenders_belief(tiny_models
     assert _texts(out, "/world/events") == _texts(inproc, "/world/events")
     for i in range(3):
         assert _texts(out, f"/defenders/{i}/cbba/bundle") == _texts(inproc, f"/defenders/{i}/cbba/bundle")
+        assert [_plan_of(t) for t in _texts(inproc, f"/defenders/{i}/plan")] == rec.decisions  # in-process: every one
