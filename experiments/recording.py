@@ -46,7 +46,9 @@ swarm hands its events to a ``Recorder`` (an append, whatever the thread, Zenoh'
 thread included), which turns them into rows and sends them when the process's run is over
 (a file) or every ``LIVE_FLUSH_S`` on a thread of its own (a viewer): rerun never runs on
 a Zenoh thread. Every process logs with the run's ``recording_id``, so their files merge
-into one recording (``merge_recordings``, or ``rerun a.rrd b.rrd``).
+into one recording (``merge_recordings``, or ``rerun a.rrd b.rrd``); a run of several
+episodes makes one recording per episode (``episode_part``: ``ep.rrd``,
+``ep.episode_0001.rrd``, ...).
 
 rerun is imported only here, and only when a recording is asked for (``import_rerun``).
 """
@@ -69,10 +71,10 @@ from dpdp.protocol.geometry import segment_centre
 from dpdp.protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
 from dpdp.worldsim.params import WorldParams
 
-__all__ = ["APP_ID", "INSTALL_HINT", "TRAIL_TICKS", "VIEW_RADIUS", "LIVE_FLUSH_S", "FLUSH_TIMEOUT_S", "check_rerun", "import_rerun", "recording_id",
-           "defender_rgba", "Columns", "Truth", "TruthCursor", "TruthSlice", "Belief", "RecordTarget", "Recorder",
-           "WorldRecorder", "DefenderRecorder", "record_episode_file", "episode_part", "merge_episode_parts",
-           "merge_recordings"]
+__all__ = ["APP_ID", "INSTALL_HINT", "TRAIL_TICKS", "VIEW_RADIUS", "LIVE_FLUSH_S", "FLUSH_TIMEOUT_S", "check_rerun",
+           "import_rerun", "recording_id", "defender_rgba", "Columns", "Truth", "TruthCursor", "TruthSlice",
+           "record_truth", "Belief", "RecordTarget", "Recorder", "WorldRecorder", "DefenderRecorder",
+           "record_episode_file", "episode_part", "merge_episode_parts", "merge_recordings"]
 
 APP_ID = "dpdp"
 INSTALL_HINT = "install dpdp[viewer]"
