@@ -123,7 +123,9 @@ def test_record_live_streams_truth_and_beliefs_to_a_viewer(tmp_path):
     loopback) stands in for a viewer and writes what it receives to a file."""
     pytest.importorskip("rerun")
     pytest.importorskip("datafusion")
+    import os
     import shutil
+    import signal
     import subprocess
     import time
     import warnings
@@ -134,8 +136,9 @@ def test_record_live_streams_truth_and_beliefs_to_a_viewer(tmp_path):
     if exe is None:
         pytest.skip("no rerun executable beside this interpreter")
     port, got = free_port(), tmp_path / "live.rrd"
+    # its own process group: the rerun script starts the viewer binary as a child, ended with it
     server = subprocess.Popen([exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port), "--save", str(got)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, process_group=0)
     try:
         deadline = time.monotonic() + 30
         while not _listening(port):
@@ -146,7 +149,7 @@ def test_record_live_streams_truth_and_beliefs_to_a_viewer(tmp_path):
                      "--out", str(tmp_path / "runs"), "--record-live", url]) == 0
     finally:
         time.sleep(1.0)
-        server.terminate()
+        os.killpg(server.pid, signal.SIGTERM)
         server.wait(10)
     from rerun.chunk import RrdReader
 
