@@ -335,6 +335,41 @@ class DefenderCore:
             return "config_mismatch"
         return None
 
+    def vet_catch_up(self, msg: EpisodeStart) -> str | None:
+        """Why the world's readmission into ``msg.episode`` cannot start here, or None.
+
+        A catch-up start (the world readmits us, ``WorldCore.defender_rejoined``) may come
+        in any episode at or after ours: the partition may have hidden any number of
+        episode ends. So unlike ``vet_start`` it needs neither the very next episode nor
+        our EpisodeEnd; it must name our run and keep the run constants. "duplicate": we
+        play that episode already (nothing to start: its next Observation names us).
+        """
+        if self.run_id is not None and msg.run_id != self.run_id:
+            return "wrong_run"
+        if self.config_digest is not None and msg.config_digest != self.config_digest:
+            return "config_mismatch"
+        prev = self.start
+        if prev is None:
+            return None
+        if msg.episode < prev.episode:
+            return "stale_episode"
+        if msg.episode == prev.episode:
+            return "duplicate"
+        if any(getattr(msg, f) != getattr(prev, f) for f in _RUN_CONSTANTS):
+            return "config_mismatch"
+        return None
+
+    def catch_up(self, msg: EpisodeStart) -> list[DefenderOutput]:
+        """Start episode ``msg.episode`` on the world's word after a readmission
+        (``vet_catch_up``), abandoning the episode under way; the messages kept early for
+        it are replayed, as after any start. A ``duplicate`` changes nothing."""
+        reason = self.vet_catch_up(msg)
+        if reason == "duplicate":
+            return []
+        if reason is not None:
+            return self.rejections.add(reason)
+        return self._begin(msg)
+
     # ------------------------------------------------------------------ messages
 
     def handle(self, msg: Message, origin: KeyInfo | None = None) -> list[DefenderOutput]:
@@ -418,6 +453,9 @@ class DefenderCore:
         reason = self.vet_start(msg)
         if reason is not None:
             return self.rejections.add(reason)
+        return self._begin(msg)
+
+    def _begin(self, msg: EpisodeStart) -> list[DefenderOutput]:
         self.start = msg
         self._team = set(msg.alive)  # the episode's defenders: the start's, and every readmitted one
         self.plan = ()

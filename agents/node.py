@@ -44,12 +44,19 @@ module only moves bytes:
    token goes too), so a world ``Leave`` is honoured only when the core has seen the
    current episode end; any other is counted (``out_of_turn``) and dropped.
 6. Partitions heal: when the world's token comes back within the grace period (a healed
-   link, a world that lost us), we say ``Hello`` again and, once welcomed back, start
-   over with a fresh core from the next ``EpisodeStart`` the world sends: the world sends
-   a lost defender that returns the current episode's ``EpisodeStart`` on its ``obs`` key
-   and readmits it at its next decision (``WorldCore.defender_rejoined``); between
-   episodes, the next broadcast one. A restarted process (same id, same keys) joins the
-   same way.
+   link, a world that lost us), we say ``Hello`` again; so we do, too, when a lock-step
+   decision has not moved for ``rehello_after_s`` (the world may have lost us without
+   our seeing its token go: a one-sided cut). The world readmits a lost defender that
+   returns (its Hello, or its token back) with a ``Welcome`` and the current episode's
+   ``EpisodeStart`` on its ``obs`` key (the catch-up), and counts it in from its next
+   decision (``WorldCore.defender_rejoined``). These three (welcome, catch-up, the first
+   Observation) travel on two keys and may arrive in any order (docs/protocol.md §6.4):
+   until the welcome, every world message is kept (``limbo``) and replayed in arrival
+   order once it comes; a catch-up, and the first start after a welcome back, go to
+   ``DefenderCore.catch_up``, which starts that episode whatever episode we were in
+   (one we play already changes nothing); a world message of an episode more than one
+   ahead of ours is kept (``parked``, the latest ``PARKED_MAX``) until a start lets the
+   core judge it. A restarted process (same id, same keys) joins the same way.
 
 7. Lost messages: Zenoh drops a put whose peer queue stays full (congestion control
    "drop"; a hundred processes on two cores can make it). In lock-step mode a decision
@@ -119,6 +126,10 @@ ROUND_ENDS_KEPT = 100_000
 #: drop messages to it: an episode of 100 needed 120 resends instead of 0-8, one of 70 15
 #: instead of 0 (``python benchmarks/bench_swarm.py --quick --teams-only --teams 70,100``).
 DIRECT_MAX_TEAM = 40
+#: World messages kept while we wait for a welcome back, and those of a later episode kept
+#: until its start (module doc, 6): the latest this many of each.
+LIMBO_MAX = 4096
+PARKED_MAX = 256
 
 
 class Refused(RuntimeError):
@@ -144,6 +155,8 @@ class NodeSettings:
             this many s without hearing anything (module doc, 7).
         report_after_s: a RoundDone of a round we changed in is published only when we
             have told the world nothing for this many s (module doc, 8).
+        rehello_after_s: a lock-step decision that has not moved for this many s makes us
+            say Hello again (the world may have lost us; module doc, 6).
         model_digest: sent in Hello (digest of the model file).
         config_digest: sent in Hello (digest of the run config this process started from).
     """
@@ -154,6 +167,7 @@ class NodeSettings:
     mesh_timeout_s: float = 10.0
     resend_after_s: float = 1.0
     report_after_s: float = 0.5
+    rehello_after_s: float = 10.0
     model_digest: str = ""
     config_digest: str = ""
 
@@ -186,16 +200,26 @@ class NodeStats:
     unreported: int = 0
     episodes: int = 0
     rejoins: int = 0
+    rehellos: int = 0
     exit_reason: str = ""
     round_ends: deque = field(default_factory=lambda: deque(maxlen=ROUND_ENDS_KEPT))
 
     def to_dict(self, timings: bool = True) -> dict:
         out = {k: getattr(self, k) for k in ("handled", "direct", "invalid", "invalid_by_reason", "rejected",
                                              "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
-                                             "resent", "unreported", "episodes", "rejoins", "exit_reason")}
+                                             "resent", "unreported", "episodes", "rejoins", "rehellos",
+                                             "exit_reason")}
         if timings:
             out["round_ends"] = list(self.round_ends)
         return out
+
+
+@dataclass(frozen=True)
+class _CatchUp:
+    """A start the core takes as a readmission (``DefenderCore.catch_up``)."""
+
+    start: EpisodeStart
+    KIND = "episode_start"
 
 
 class _Defender:
@@ -220,7 +244,11 @@ class _Defender:
         self.need_hello.set()
         self.ever_welcomed = False
         self.world_gone: int | None = None  # generation of the world's absence, None while its token is here
-        self.rejoining = False  # welcomed back: the next EpisodeStart starts a fresh core
+        self.rejoining = False  # welcomed back: the next EpisodeStart is a catch-up (module doc, 6)
+        self.limbo: deque = deque(maxlen=LIMBO_MAX)  # (info, msg) of the world while we await a welcome back
+        self.parked: deque = deque(maxlen=PARKED_MAX)  # (info, msg) of an episode over one ahead of ours
+        self._moved = time.monotonic()  # when the decision last moved (``main_loop``)
+        self._rehelloed = -1.0  # the stall (its ``_moved``) we said Hello again for
         self._dropped_before = 0
         self.recent_peer: list = []  # (key, msg): our last peer messages of the decision under way
         self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones)
@@ -228,17 +256,6 @@ class _Defender:
         self._told_world = time.monotonic()  # when we last published to the world (see _news_to_nobody)
         self.lock = threading.RLock()  # the core, the stats and every publish (module doc, 2)
         self._handler = None  # main_loop's item handler, once it serves the inbox
-
-    def _fresh_core(self) -> None:
-        """Start over after a partition (module doc, 6): a new core, the counters kept."""
-        old = self.core
-        self.core = DefenderCore(self.me, old.model, old.settings, run_id=self.run_id,
-                                 config_digest=self.node.config_digest)
-        self.core.rejections = old.rejections
-        self._dropped_before += old.dropped
-        self.start, self.held, self.rejoining = None, None, False
-        self.stats.rejoins += 1
-        log.info("defender %d starts over with a fresh core", self.me)
 
     def bad(self, key: str, reason: str) -> None:
         self.complaints(key, reason)
@@ -253,7 +270,7 @@ class _Defender:
     def feed(self, msg, origin: KeyInfo | None) -> None:
         self.stats.handled += 1
         try:
-            outs = self.core.handle(msg, origin)
+            outs = self.core.catch_up(msg.start) if isinstance(msg, _CatchUp) else self.core.handle(msg, origin)
         except Exception as exc:  # noqa: BLE001 - a valid-looking message the core cannot use: count, go on
             self.bad(type(msg).KIND, f"core: {type(exc).__name__}: {exc}")
             return
@@ -288,6 +305,13 @@ class _Defender:
         s, c = self.start, self.core
         return (self.ever_welcomed and s is not None and s.timing_mode == "lockstep" and self.held is None
                 and (c.phase in _DECIDING or (c.phase is DefenderPhase.PLANNED and not c.episode_ended)))
+
+    def _stalled(self) -> bool:
+        """A lock-step episode under way whose decision (or first Observation) should have
+        moved on by now if the world still counted us in (module doc, 6)."""
+        s, c = self.start, self.core
+        return (self.ever_welcomed and s is not None and s.timing_mode == "lockstep" and self.held is None
+                and not c.episode_ended and c.phase is not DefenderPhase.IDLE)
 
     def resend(self) -> None:
         """The decision has not moved for ``resend_after_s`` (then twice as long, ...): publish our last
@@ -345,6 +369,12 @@ class _Defender:
         for msg, origin in held:
             self.feed(msg, origin)
 
+    def _flush_held(self) -> None:
+        """Feed what the mesh gate holds (a catch-up replaces its episode)."""
+        held, self.held = self.held, None
+        for msg, origin in held or ():
+            self.feed(msg, origin)
+
     # ------------------------------------------------------------------ input
     def dispatch(self, item) -> None:
         tag, value = item
@@ -400,19 +430,36 @@ class _Defender:
         self._sync_invalid()
         if msg is None:
             return
-        if info.channel == "world":
-            self._on_world(info, msg)
-        elif info.channel == "obs":
-            if isinstance(msg, EpisodeStart) and info.ident == self.me:
-                self._on_world(info, msg)  # a returning defender's catch-up (module doc, 6)
+        if info.channel in ("world", "obs"):
+            if self.ever_welcomed and not self.welcomed.is_set() and not isinstance(msg, (Welcome, Leave)):
+                self.limbo.append((info, msg))  # replayed once we are welcomed back (module doc, 6)
                 return
-            self.from_world(msg, info)  # the core checks kind, addressee and episode
+            self._from_world_key(info, msg)
         elif info.channel == "peer":
             if isinstance(msg, Leave) and msg.role == "defender" and msg.sender == info.ident:
                 return
             self._on_peer(msg, info)
         else:
             self.bad(key, f"key: not subscribed to {info.channel}")
+
+    def _from_world_key(self, info: KeyInfo, msg) -> None:
+        ep = getattr(msg, "episode", None)
+        if (ep is not None and self.start is not None and ep > self.start.episode + 1
+                and not (isinstance(msg, EpisodeStart) and (info.channel == "obs" or self.rejoining))):
+            if len(self.parked) == self.parked.maxlen:
+                self._reject("future_episode")  # the oldest one kept gives way
+            self.parked.append((info, msg))  # judged once a start lets the core (module doc, 6)
+            return
+        if info.channel == "world":
+            self._on_world(info, msg)
+        elif isinstance(msg, EpisodeStart) and info.ident == self.me:
+            self._on_world(info, msg)  # a returning defender's catch-up (module doc, 6)
+        else:
+            self.from_world(msg, info)  # the core checks kind, addressee and episode
+
+    def _replay(self, items) -> None:
+        for info, msg in items:
+            self._from_world_key(info, msg)
 
     def _reject(self, reason: str) -> None:
         self.core.rejections.add(reason)
@@ -431,6 +478,10 @@ class _Defender:
                 self.rejoining = self.ever_welcomed
                 self.ever_welcomed = True
                 log.info("defender %d welcomed%s", self.me, " back" if self.rejoining else "")
+                if self.rejoining:
+                    self.stats.rejoins += 1
+                    limbo, self.limbo = list(self.limbo), deque(maxlen=LIMBO_MAX)
+                    self._replay(limbo)  # in arrival order: a catch-up among them starts us over
             return
         if isinstance(msg, Leave):
             if not self.core.episode_ended:
@@ -439,8 +490,9 @@ class _Defender:
             self.done = f"world left: {msg.reason}"
             return
         if isinstance(msg, EpisodeStart):
-            if self.rejoining and msg.run_id == self.run_id and (self.start is None or msg.episode >= self.start.episode):
-                self._fresh_core()  # welcomed back: this episode (the world's catch-up, or the next) starts us over
+            if info.channel == "obs" or self.rejoining:
+                self._catch_up(info, msg)
+                return
             reason = self._vet_held(msg)
             if reason is None and self.held is not None:  # the last episode's gate: release it first
                 self._try_release(force=True)
@@ -449,14 +501,37 @@ class _Defender:
             if reason is not None:
                 self._reject(reason)
                 return
-            self.start = msg
-            self.stats.episodes += 1
-            self.held = [(msg, info)]
-            if not self._gate_open():
-                self.inbox.put_later(self.node.mesh_timeout_s, "gate_timeout", msg.episode)
-            self._try_release()
+            self._hold_start(msg, msg, info)
             return
         self.from_world(msg, info)
+
+    def _hold_start(self, msg: EpisodeStart, item, info: KeyInfo) -> None:
+        """``msg`` starts our next episode: hold it (``item``: what to feed) behind the mesh
+        gate, then what was parked for later episodes."""
+        self.start = msg
+        self.stats.episodes += 1
+        self.held = [(item, info)]
+        if not self._gate_open():
+            self.inbox.put_later(self.node.mesh_timeout_s, "gate_timeout", msg.episode)
+        self._try_release()
+        parked, self.parked = list(self.parked), deque(maxlen=PARKED_MAX)
+        self._replay(parked)
+
+    def _catch_up(self, info: KeyInfo, msg: EpisodeStart) -> None:
+        """The world's readmission (its catch-up, or the first start after a welcome back):
+        ``DefenderCore.catch_up`` starts that episode whatever episode we were in (module
+        doc, 6)."""
+        self._flush_held()
+        reason = self.core.vet_catch_up(msg)
+        if reason == "duplicate":  # we play that episode already: its next Observation names us
+            self.rejoining = False
+            return
+        if reason is not None:
+            self._reject(reason)
+            return
+        self.rejoining = False
+        log.info("defender %d catches up with episode %d", self.me, msg.episode)
+        self._hold_start(msg, _CatchUp(msg), info)
 
     def _vet_held(self, msg: EpisodeStart) -> str | None:
         """While the mesh gate still holds the current episode the core lags behind, so the
@@ -538,6 +613,7 @@ class _Defender:
                              None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)))
                 if now_state != state:
                     state, self._since, self._wait = now_state, time.monotonic(), self.node.resend_after_s
+                    self._moved = self._since
                     if d is not None:
                         self._time_rounds(d)
                 if self.done is not None:
@@ -577,9 +653,21 @@ class _Defender:
         deadline = time.monotonic() + self.node.join_timeout_s
         while not finished.done():
             now = time.monotonic()
+            stalled = self._stalled() and self._rehelloed != self._moved
+            rehello = self._moved + self.node.rehello_after_s if stalled else float("inf")
+            if now >= rehello:
+                with self.lock:
+                    self._rehelloed = self._moved
+                    if self.welcomed.is_set():
+                        self.stats.rehellos += 1
+                        log.warning("defender %d: no progress for %g s; saying Hello again (the world may have "
+                                    "lost us)", self.me, self.node.rehello_after_s)
+                        self.welcomed.clear()
+                        self.need_hello.set()
+                continue
             if self._waiting_in_decision():
-                due = self._since + self._wait
-                if now >= due:
+                due = min(self._since + self._wait, rehello)
+                if now >= self._since + self._wait:
                     with self.lock:  # the direct handler may be moving the decision meanwhile
                         self.resend()
                         self._since = time.monotonic()
@@ -593,7 +681,7 @@ class _Defender:
                     return
                 await asyncio.sleep(min(deadline - now, self.node.resend_after_s))
             else:
-                await asyncio.sleep(self.node.resend_after_s)
+                await asyncio.sleep(min(self.node.resend_after_s, rehello - now))
 
 
 async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,

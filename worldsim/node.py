@@ -15,9 +15,13 @@ only moves bytes, keeps the clocks and writes files:
    ``step()`` when ``ready`` (lock-step: at once; real-time: tick k+1 ends at wall time
    ``t0 + (k+1) * tick_s / time_scale``, or later if the core is still waiting), and call
    ``defender_lost(i)`` when defender i's token disappears. A lost defender that says
-   ``Hello`` again (a healed partition, a restarted process: any pid) is welcomed and
-   readmitted (``defender_rejoined(i)``: the catch-up ``EpisodeStart`` on its obs key,
-   alive from the core's next decision; between episodes, alive in the next one).
+   ``Hello`` again (a healed partition, a restarted process: any pid), or whose token
+   comes back, is readmitted: the ``Welcome``, then (``defender_rejoined(i)``) the
+   catch-up ``EpisodeStart`` on its obs key; it is alive from the core's next decision
+   (between episodes, in the next one). A member that says Hello again more than
+   ``REHELLO_GRACE_S`` after its welcome has lost us (a one-sided cut, a catch-up it
+   never got): it is lost and readmitted at once; one already readmitted is sent its
+   catch-up again.
 3. Crash faults (``EpisodeConfig.kills``, decided by the core): on the core's
    ``KillRequest`` the world emits a ``kill_request`` event (the launcher SIGKILLs that
    process) and, in lock-step mode, waits until the token disappears before it steps, so
@@ -27,8 +31,13 @@ only moves bytes, keeps the clocks and writes files:
    the key it came on (``protocol.rejections.origin_problem``: a kind defenders send, a
    sender equal to the key's id) and, for RoundDone, against the episode by
    ``WorldCore.handle``; what fails is dropped and counted by reason (``rejected``).
-   No valid defender message for ``progress_timeout_s`` while the core waits aborts the
-   run with ``EpisodeTimeout`` naming what it waited for. Before that, in lock-step
+   Lock-step: no valid defender message for ``round_deadline_s`` in an auction declares
+   lost, as after a crash, those it waits on (``WorldCore.silent_members``): the
+   decision is abandoned and re-decided among the others, and the run goes on. No valid
+   defender message for ``progress_timeout_s`` while the core waits (only a round
+   deadline as long or longer leaves the world unable to go on) aborts the run with
+   ``EpisodeTimeout`` naming what it waited for; the records of every episode played,
+   the aborted one too (``aborted``: why), are written first. Before either, in lock-step
    mode, after ``resend_after_s`` (1 s; then 2, 4, ... 16 s) without an accepted message
    in an auction the world publishes the decision's observations again (a put Zenoh
    dropped; the defenders resend theirs the same way, agents.node, 7). Once it has ended
@@ -79,6 +88,11 @@ log = logging.getLogger("dpdp.worldsim.node")
 _Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
 
 
+#: A member's Hello within this many wall s of its Welcome is a copy sent before the
+#: Welcome arrived, not a sign that it lost us.
+REHELLO_GRACE_S = 2.0
+
+
 class EpisodeTimeout(RuntimeError):
     """No valid defender message for ``progress_timeout_s`` while the world waited."""
 
@@ -98,6 +112,8 @@ class WorldSettings:
             waits for defenders, after which the run is aborted (``EpisodeTimeout``).
         kill_wait_s: lock-step: wall seconds to wait for a requested kill to be seen; then
             the defender is declared lost anyway (and a warning is logged).
+        round_deadline_s: lock-step: wall seconds without a valid defender message in an
+            auction after which the defenders it waits on are declared lost (module doc, 4).
         resend_after_s: lock-step: in the middle of a decision, send the decision's
             observations (and the auction's end, once sent) again after this many wall s
             without hearing anything (``_resend``).
@@ -108,6 +124,7 @@ class WorldSettings:
     join_timeout_s: _Seconds = 60.0
     progress_timeout_s: _Seconds = 30.0
     kill_wait_s: _Seconds = 10.0
+    round_deadline_s: _Seconds = 10.0
     resend_after_s: _Seconds = 1.0
     out_dir: str | None = None
 
@@ -142,6 +159,9 @@ class _World:
         self.present: set[int] = set()
         self.dead: set[int] = set()
         self.lost_at: dict[int, float] = {}
+        self.heard_at: dict[int, float] = {}  # defender -> when a message of it was last accepted
+        self.welcome_at: dict[int, float] = {}  # defender -> when it was last welcomed (in)
+        self.confirmed: set[int] = set()  # ids whose pid a Hello confirmed (a token alone readmits too)
         # losses and rejoins since the last episode record: event, defender, episode, tick, time_s, mono
         self.team_events: list[dict] = []
         self.core: WorldCore | None = None
@@ -154,6 +174,7 @@ class _World:
         self._auction_open: tuple[int, float] | None = None
         self._decision_sent: list[tuple[str, Message]] = []  # the decision's observations
         self.resent = 0
+        self.aborted: dict | None = None  # the record of an episode the progress timeout ended
         # resend when nothing was accepted for _resend_wait s since _resend_since; the wait doubles
         # after each resend (16x at most) and starts over with the next accepted message
         self._resend_wait, self._resend_since = settings.resend_after_s, time.monotonic()
@@ -197,6 +218,8 @@ class _World:
             return
         if alive:
             self.present.add(i)
+            if i in self.dead and i in self.welcomed and self.core is not None and not self.core.ended:
+                await self._readmit(i, self.welcomed[i], confirmed=False)  # its token is back
             return
         self.present.discard(i)
         if i in self.welcomed:
@@ -241,7 +264,7 @@ class _World:
         outs = self.core.handle(msg, info)  # never raises: what fails a check is counted in core.rejections
         if self.core.rejections.total == before:  # only an accepted message is progress
             self.handled += 1
-            self.last_progress = time.monotonic()
+            self.last_progress = self.heard_at[sender] = time.monotonic()
         await self.publish(outs)
 
     def _rejected_since_last(self, core: WorldCore) -> dict[str, int]:
@@ -255,10 +278,12 @@ class _World:
             out[k] = out.get(k, 0) + v
         return dict(sorted(out.items()))
 
-    def _team_event(self, event: str, i: int) -> None:
+    def _team_event(self, event: str, i: int, why: str = "") -> None:
         c = self.core
         ev = {"event": event, "defender": i, "episode": c.config.episode, "tick": c.tick, "time_s": c.time,
               "mono": time.monotonic()}
+        if why:
+            ev["why"] = why
         self.team_events.append(ev)
         self.events(dict(ev, event=f"defender_{event}"))
 
@@ -269,18 +294,24 @@ class _World:
         self.dead.add(i)
         self.lost_at[i] = time.monotonic()  # its latest loss (each record keeps those of its episode)
         log.info("defender %d lost (%s) at tick %d", i, why, self.core.tick)
-        self._team_event("lost", i)
+        self._team_event("lost", i, why)
         self.last_progress = time.monotonic()
         await self.publish(self.core.defender_lost(i))
 
-    async def _readmit(self, i: int, pid: int) -> None:
-        """Lost defender i is back (a healed partition, a restarted process): it takes part
-        from the core's next decision on (``WorldCore.defender_rejoined``)."""
+    async def _readmit(self, i: int, pid: int, confirmed: bool = True) -> None:
+        """Lost defender i is back (a healed partition, a restarted process): welcome it,
+        then send its catch-up; it takes part from the core's next decision on
+        (``WorldCore.defender_rejoined``). ``confirmed``: its Hello came (else its token)."""
         self.dead.discard(i)
         self.welcomed[i] = pid
-        log.info("defender %d rejoined (pid %d) at tick %d", i, pid, self.core.tick)
+        (self.confirmed.add if confirmed else self.confirmed.discard)(i)
+        self.heard_at.pop(i, None)
+        self.welcome_at[i] = time.monotonic()
+        log.info("defender %d rejoined (%s, pid %d) at tick %d", i, "hello" if confirmed else "token back", pid,
+                 self.core.tick)
         self._team_event("rejoined", i)
         self.last_progress = time.monotonic()
+        await self.send(keys.world_key(self.run_id), Welcome(defender_id=i, accepted=True, reason=""))
         await self.publish(self.core.defender_rejoined(i))
 
     async def _on_hello(self, msg: Hello) -> None:
@@ -292,16 +323,34 @@ class _World:
             reason = f"observation mode {msg.observation_mode!r}, the world runs {self.mode!r}"
         elif msg.config_digest != self.config_digest:
             reason = f"run config digest {msg.config_digest!r}, the world's is {self.config_digest!r}"
-        elif i in self.welcomed and i not in self.dead and self.welcomed[i] != msg.pid and i in self.present:
+        elif (i in self.welcomed and i not in self.dead and self.welcomed[i] != msg.pid and i in self.present
+              and i in self.confirmed):
             reason = f"defender id {i} is taken by pid {self.welcomed[i]}"
+        c = self.core
         if reason:
             log.warning("refused Hello of defender %d (pid %d): %s", i, msg.pid, reason)
-        elif i in self.dead:
+        elif i in self.dead and c is not None:
             await self._readmit(i, msg.pid)
+            return
         elif i not in self.welcomed:
             self.welcomed[i] = msg.pid
+            self.confirmed.add(i)
             log.info("defender %d joined (pid %d, model %s)", i, msg.pid, msg.model_digest)
             self.events({"event": "welcomed", "defender": i, "pid": msg.pid, "mono": time.monotonic()})
+        else:  # a member says Hello again (module doc, 2)
+            self.welcomed[i] = msg.pid
+            self.confirmed.add(i)
+            if c is not None and not c.ended and i in c.returning:
+                await self.send(keys.world_key(self.run_id), Welcome(defender_id=i, accepted=True, reason=""))
+                await self.publish(c.catch_up(i))  # the first copy may be lost
+                return
+            if (c is not None and not c.ended and i in c.alive
+                    and time.monotonic() - self.welcome_at.get(i, -float("inf")) > REHELLO_GRACE_S):
+                await self._lose(i, "said Hello again: it lost us")
+                await self._readmit(i, msg.pid)
+                return
+        if not reason:
+            self.welcome_at[i] = time.monotonic()
         await self.send(keys.world_key(self.run_id), Welcome(defender_id=i, accepted=not reason, reason=reason))
 
     # ------------------------------------------------------------------ phases
@@ -326,11 +375,21 @@ class _World:
         resend = c.config.timing_mode == "lockstep" and c.phase is WorldPhase.AUCTION
         if self.last_progress > self._resend_since:  # an accepted message since: start over
             self._resend_since, self._resend_wait = self.last_progress, self.s.resend_after_s
+        deadline = self.last_progress + self.s.round_deadline_s if resend else float("inf")
         try:
-            item = await self.inbox.get(min(remaining, max(0.0, self._resend_since + self._resend_wait - now))
+            item = await self.inbox.get(min(remaining, max(0.0, deadline - now),
+                                            max(0.0, self._resend_since + self._resend_wait - now))
                                         if resend else remaining)
         except TimeoutError:
-            if resend and time.monotonic() < self.last_progress + self.s.progress_timeout_s:
+            now = time.monotonic()
+            if now >= deadline and now < self.last_progress + self.s.progress_timeout_s:
+                silent = c.silent_members(self.heard_at)
+                log.warning("no valid message for %g s at tick %d (waiting for %s); declaring %s lost",
+                            self.s.round_deadline_s, c.tick, c.waiting_for(), silent)
+                for i in silent:
+                    await self._lose(i, f"no answer within the round deadline of {self.s.round_deadline_s:g} s")
+                return
+            if resend and now < self.last_progress + self.s.progress_timeout_s:
                 await self._resend()
                 self._resend_since = time.monotonic()
                 self._resend_wait = min(2 * self._resend_wait, 16 * self.s.resend_after_s)  # back off
@@ -389,6 +448,14 @@ class _World:
         self.last_progress = t0
         self.events({"event": "episode_start", "episode": config.episode, "mono": t0})
         await self.publish(core.start())
+        try:
+            await self._play(core, realtime, wall_tick, t0)
+        except EpisodeTimeout as exc:  # the world cannot go on: the record says how far it came
+            self.aborted = self._record(core, time.monotonic() - t0, aborted=str(exc))
+            raise
+        return self._record(core, time.monotonic() - t0)
+
+    async def _play(self, core: WorldCore, realtime: bool, wall_tick: float, t0: float) -> None:
         steps = 0
         while not core.ended:
             for item in self.inbox.drain():
@@ -412,7 +479,10 @@ class _World:
             steps += 1
             if steps % 16 == 0:
                 await asyncio.sleep(0)  # let the subscribers' callbacks reach the inbox
-        wall = time.monotonic() - t0
+
+    def _record(self, core: WorldCore, wall: float, aborted: str = "") -> dict:
+        """The episode's record (module doc, 5); ``aborted``: why it stopped before its end."""
+        config = core.config
         # counts since the previous episode ended (episode 0: since the run started, join included)
         count0, garbage0, handled0, since = self._counted
         lost_at = {str(i): t for i, t in sorted(self.lost_at.items()) if t >= since}
@@ -427,8 +497,10 @@ class _World:
                                                         "rejected_by_reason": rejected,
                                                         "messages_handled": self.handled - handled0,
                                                         "auction_wall_s": self.auction_wall})
+        if aborted:
+            rec["aborted"] = aborted
         self.events({"event": "episode_end", "episode": config.episode, "success": core.success,
-                     "mono": time.monotonic()})
+                     "mono": time.monotonic(), **({"aborted": aborted} if aborted else {})})
         log.info("episode %d: success %.1f %% (%d/%d) in %.3f s", config.episode, core.success,
                  rec["captured"], rec["total"], wall)
         return rec
@@ -463,10 +535,17 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
         w.inbox = inbox
         await w.join()
         for e, sc in enumerate(scenarios):
-            rec = await w.episode(sc, episode_config(config, e))
-            records.append(rec)
-            if out_dir is not None:
-                (out_dir / f"episode_{e:04d}.json").write_text(json.dumps(rec, indent=1))
+            rec = None
+            try:
+                rec = await w.episode(sc, episode_config(config, e))
+            except EpisodeTimeout:
+                rec = w.aborted  # written too: every record the world has (module doc, 4)
+                raise
+            finally:
+                if rec is not None:
+                    records.append(rec)
+                    if out_dir is not None:
+                        (out_dir / f"episode_{e:04d}.json").write_text(json.dumps(rec, indent=1))
         return records
 
     async def farewell(error: BaseException | None) -> None:

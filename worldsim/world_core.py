@@ -704,6 +704,32 @@ class WorldCore:
         self._replan_pending = True
         return [ToDefender(i, dataclasses.replace(self._start, alive=tuple(sorted({*self.alive, i}))))]
 
+    def catch_up(self, i: int) -> list[WorldOutput]:
+        """The catch-up ``EpisodeStart`` again for defender i, back and not yet in a
+        decision (its Hello came again: the first copy may be lost); nothing otherwise."""
+        if self.ended or self._start is None or i not in self._returning:
+            return []
+        return [ToDefender(i, dataclasses.replace(self._start, alive=tuple(sorted({*self.alive, i}))))]
+
+    def silent_members(self, heard: dict[int, float]) -> list[int]:
+        """Whom an auction that stopped moving waits on: the alive defenders that reported
+        the fewest rounds of it, and among those the ones heard from longest ago
+        (``heard``: defender -> when a message of it was last accepted; absent: never
+        since it was readmitted). Pure; the node declares them lost at its round deadline."""
+        d = self.decision
+        if self.phase is not WorldPhase.AUCTION or d is None or not self.alive:
+            return []
+        count = {i: sum(1 for r in d.done.values() if i in r) for i in self.alive}
+        fewest = min(count.values())
+        behind = [i for i in self.alive if count[i] == fewest]
+        oldest = min(heard.get(i, -float("inf")) for i in behind)
+        return [i for i in behind if heard.get(i, -float("inf")) == oldest]
+
+    @property
+    def returning(self) -> frozenset[int]:
+        """Defenders readmitted that take part from the next decision."""
+        return frozenset(self._returning)
+
     # ------------------------------------------------------------------ time
 
     def step(self) -> list[WorldOutput]:
