@@ -6,7 +6,9 @@ liveliness, nothing more: no decoding, no retries, no channel model. Two impleme
 - ``InMemoryBus``: endpoints of one ``InMemoryHub`` inside one asyncio loop. Delivery is
   immediate (``publish`` puts the sample into every matching subscription of the other
   endpoints, in subscription order). Closing an endpoint withdraws its liveliness tokens,
-  so it can stand in for a crash.
+  so it can stand in for a crash. ``InMemoryHub.cut(src, dst)`` stands in for a network
+  partition, one direction at a time: ``dst`` no longer hears ``src`` (its publications
+  are dropped on the way, its tokens look gone to ``dst``) until ``heal(src, dst)``.
 - ``protocol.zenoh_bus.ZenohBus``: the same API over Zenoh (the only module importing zenoh),
   opened from a ``ZenohConfig`` (defined here, so configurations can name it without
   importing zenoh).
@@ -205,39 +207,73 @@ class InMemoryHub:
     def __init__(self) -> None:
         self._subs: list[Subscription] = []
         self._live_subs: list[Subscription] = []
-        self._tokens: dict[str, int] = {}  # key -> number of live tokens on it
+        self._owner: dict[Subscription, "InMemoryBus"] = {}  # subscription -> its endpoint
+        self._holders: dict[str, list["InMemoryBus"]] = {}  # key -> endpoints holding a token on it
+        self._seen: dict[Subscription, set[str]] = {}  # liveliness subscription -> keys it sees alive
+        self._cut: set[tuple[int, int]] = set()  # (id(src), id(dst)): dst does not hear src
 
     def endpoint(self) -> "InMemoryBus":
         """A new bus endpoint attached to this hub."""
         return InMemoryBus(self)
 
+    # ------------------------------------------------------------------ partitions
+    def hears(self, dst: "InMemoryBus", src: "InMemoryBus") -> bool:
+        """Whether ``dst`` hears ``src`` (always itself)."""
+        return src is dst or (id(src), id(dst)) not in self._cut
+
+    def cut(self, src: "InMemoryBus", dst: "InMemoryBus") -> None:
+        """From now on ``dst`` does not hear ``src``: publications and tokens (one direction)."""
+        if src is not dst:
+            self._cut.add((id(src), id(dst)))
+            self._refresh_live()
+
+    def heal(self, src: "InMemoryBus", dst: "InMemoryBus") -> None:
+        """Undo ``cut(src, dst)``."""
+        self._cut.discard((id(src), id(dst)))
+        self._refresh_live()
+
+    # ------------------------------------------------------------------ delivery
     def _publish(self, key: str, payload: bytes, publisher: "InMemoryBus") -> None:
+        parts = tuple(key.split("/"))
         for sub in list(self._subs):
-            if sub not in publisher._subs and _intersects(tuple(sub.key_expr.split("/")), tuple(key.split("/"))):
-                sub._deliver((key, payload))
+            dst = self._owner[sub]
+            if dst is not publisher and self.hears(dst, publisher) and _intersects(tuple(sub.key_expr.split("/")), parts):
+                self._deliver(sub, dst, (key, payload))
 
-    def _live_event(self, key: str, alive: bool) -> None:
+    def _deliver(self, sub: Subscription, dst: "InMemoryBus", item: tuple[str, bytes]) -> None:
+        """Hand ``item`` to ``sub`` of endpoint ``dst`` (a test may override it to hold or reorder)."""
+        sub._deliver(item)
+
+    def _visible(self, sub: Subscription) -> set[str]:
+        dst = self._owner[sub]
+        parts = tuple(sub.key_expr.split("/"))
+        return {k for k, holders in self._holders.items()
+                if any(self.hears(dst, h) for h in holders) and _intersects(parts, tuple(k.split("/")))}
+
+    def _refresh_live(self) -> None:
+        """Tell every liveliness subscription what appeared or went since it last heard."""
         for sub in list(self._live_subs):
-            if _intersects(tuple(sub.key_expr.split("/")), tuple(key.split("/"))):
-                sub._deliver((key, alive))
+            now, before = self._visible(sub), self._seen.get(sub, set())
+            self._seen[sub] = now
+            for k in sorted(before - now):
+                sub._deliver((k, False))
+            for k in sorted(now - before):
+                sub._deliver((k, True))
 
-    def _token_up(self, key: str) -> None:
-        n = self._tokens.get(key, 0)
-        self._tokens[key] = n + 1
-        if n == 0:
-            self._live_event(key, True)
+    def _token_up(self, key: str, bus: "InMemoryBus") -> None:
+        self._holders.setdefault(key, []).append(bus)
+        self._refresh_live()
 
-    def _token_down(self, key: str) -> None:
-        n = self._tokens[key] - 1
-        if n == 0:
-            del self._tokens[key]
-            self._live_event(key, False)
-        else:
-            self._tokens[key] = n
+    def _token_down(self, key: str, bus: "InMemoryBus") -> None:
+        holders = self._holders[key]
+        holders.remove(bus)
+        if not holders:
+            del self._holders[key]
+        self._refresh_live()
 
     def alive_keys(self) -> list[str]:
         """Keys with at least one live token, sorted."""
-        return sorted(self._tokens)
+        return sorted(self._holders)
 
 
 class InMemoryBus(Bus):
@@ -263,7 +299,13 @@ class InMemoryBus(Bus):
     def _add(self, sub: Subscription, registry: list[Subscription]) -> None:
         registry.append(sub)
         self._subs.append(sub)
-        sub._on_close.append(lambda: registry.remove(sub))
+        self._hub._owner[sub] = self
+
+        def gone() -> None:
+            registry.remove(sub)
+            self._hub._owner.pop(sub, None)
+            self._hub._seen.pop(sub, None)
+        sub._on_close.append(gone)
 
     async def subscribe(self, key_expr: str) -> Subscription[tuple[str, bytes]]:
         self._check_open()
@@ -274,19 +316,18 @@ class InMemoryBus(Bus):
     async def declare_liveliness(self, key: str) -> Token:
         self._check_open()
         validate_key_expr(key, concrete=True)
-        token = Token(key, lambda: self._hub._token_down(key))
-        self._hub._token_up(key)
+        token = Token(key, lambda: self._hub._token_down(key, self))
+        self._hub._token_up(key, self)
         self._tokens.append(token)
         return token
 
     async def liveliness_events(self, key_expr: str) -> Subscription[tuple[str, bool]]:
         self._check_open()
         sub: Subscription[tuple[str, bool]] = Subscription(validate_key_expr(key_expr))
-        parts = tuple(key_expr.split("/"))
-        for key in self._hub.alive_keys():
-            if _intersects(parts, tuple(key.split("/"))):
-                sub._deliver((key, True))
         self._add(sub, self._hub._live_subs)
+        seen = self._hub._seen[sub] = self._hub._visible(sub)
+        for key in sorted(seen):  # the tokens alive now, as Zenoh's history does
+            sub._deliver((key, True))
         return sub
 
     async def close(self) -> None:
