@@ -44,9 +44,9 @@ module only moves bytes:
    token goes too), so a world ``Leave`` is honoured only when the core has seen the
    current episode end; any other is counted (``out_of_turn``) and dropped.
 6. Partitions heal: when the world's token comes back within the grace period (a healed
-   link, a world that lost us), we say ``Hello`` again; so we do, too, when a lock-step
-   decision has not moved for ``rehello_after_s`` (the world may have lost us without
-   our seeing its token go: a one-sided cut). The world readmits a lost defender that
+   link, a world that lost us), we say ``Hello`` again; so we do, too, when an episode
+   starts without us, or a lock-step decision has not moved for ``rehello_after_s``
+   (the world may have lost us without our seeing its token go: a one-sided cut). The world readmits a lost defender that
    returns (its Hello, or its token back) with a ``Welcome`` and the current episode's
    ``EpisodeStart`` on its ``obs`` key (the catch-up), and counts it in from its next
    decision (``WorldCore.defender_rejoined``). These three (welcome, catch-up, the first
@@ -502,8 +502,17 @@ class _Defender:
                 self._reject(reason)
                 return
             self._hold_start(msg, msg, info)
+            if self.me not in msg.alive:  # the world counts us out: it lost us (module doc, 6)
+                self._say_hello_again("the episode starts without us")
             return
         self.from_world(msg, info)
+
+    def _say_hello_again(self, why: str) -> None:
+        if self.welcomed.is_set():
+            self.stats.rehellos += 1
+            log.warning("defender %d: %s; saying Hello again (the world may have lost us)", self.me, why)
+            self.welcomed.clear()
+            self.need_hello.set()
 
     def _hold_start(self, msg: EpisodeStart, item, info: KeyInfo) -> None:
         """``msg`` starts our next episode: hold it (``item``: what to feed) behind the mesh
@@ -658,12 +667,7 @@ class _Defender:
             if now >= rehello:
                 with self.lock:
                     self._rehelloed = self._moved
-                    if self.welcomed.is_set():
-                        self.stats.rehellos += 1
-                        log.warning("defender %d: no progress for %g s; saying Hello again (the world may have "
-                                    "lost us)", self.me, self.node.rehello_after_s)
-                        self.welcomed.clear()
-                        self.need_hello.set()
+                    self._say_hello_again(f"no progress for {self.node.rehello_after_s:g} s")
                 continue
             if self._waiting_in_decision():
                 due = min(self._since + self._wait, rehello)

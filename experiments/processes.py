@@ -113,6 +113,7 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     guard = guard_of(config, Member("defender", defender_id), credentials)
     setup_logging(f"defender-{defender_id}", log_level)
     node = NodeSettings(join_timeout_s=config.join_timeout_s, rejoin_grace_s=config.clock.rejoin_grace_s,
+                        rehello_after_s=config.clock.rehello_after_s,
                         model_digest=file_digest(path),
                         config_digest=config.digest())
 

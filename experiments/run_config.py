@@ -94,6 +94,10 @@ class ClockConfig:
     progress_timeout_s: the world aborts an episode after this long without a valid
         defender message while it waits for defenders.
     kill_wait_s: lock-step: how long the world waits for a requested kill to be seen.
+    round_deadline_s: lock-step: the world declares lost the defenders an auction waits on
+        after this long without a valid defender message, and plays on without them.
+    rehello_after_s: lock-step: a defender whose decision has not moved for this long says
+        Hello again (the world may have lost it without its knowing).
     rejoin_grace_s: how long a defender waits for a world whose token went (a partition,
         a world that died) before it exits; a world back in time readmits it.
     wall_timeout_s: the launcher aborts the whole swarm after this long (0: 120 s, the join
@@ -105,6 +109,8 @@ class ClockConfig:
     join_timeout_s: Annotated[float, Bounds(ge=0.0, lt=1e7)] = 0.0
     progress_timeout_s: _Seconds = 30.0
     kill_wait_s: _Seconds = 10.0
+    round_deadline_s: _Seconds = 10.0
+    rehello_after_s: _Seconds = 10.0
     rejoin_grace_s: _Seconds = 30.0
     wall_timeout_s: Annotated[float, Bounds(ge=0.0, lt=1e7)] = 0.0
 
@@ -232,7 +238,8 @@ class RunConfig:
     def world_settings(self, out_dir: str | None = None) -> WorldSettings:
         c = self.clock
         return WorldSettings(time_scale=c.time_scale, join_timeout_s=self.join_timeout_s,
-                             progress_timeout_s=c.progress_timeout_s, kill_wait_s=c.kill_wait_s, out_dir=out_dir)
+                             progress_timeout_s=c.progress_timeout_s, kill_wait_s=c.kill_wait_s,
+                             round_deadline_s=c.round_deadline_s, out_dir=out_dir)
 
     def with_zenoh(self, **changes) -> "RunConfig":
         """The same run with some Zenoh session settings of one process changed."""

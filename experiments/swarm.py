@@ -27,6 +27,12 @@ with the same config; in real-time mode it does not wait. The kill time and the 
 detection time (both ``time.monotonic()``, one clock for every process of the machine)
 give the detection delay in the summary.
 
+One member never stops the run: a defender process that exits with an error once the
+episodes have started is reported (``defender_failures`` in the summary) and the world
+plays on without it, as after a crash; before that it ends the launch. When the world
+fails, the launcher still writes the summary of the records it wrote (``aborted``: the
+world's last words) and says how many of the episodes completed.
+
 Every process this launcher starts is ended by pid (SIGTERM, then SIGKILL after a grace
 period), also on Ctrl-C, errors and timeouts.
 """
@@ -56,7 +62,12 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 class SwarmError(RuntimeError):
-    """The swarm did not finish (a process failed, or the overall timeout expired)."""
+    """The swarm did not finish (a process failed, or the overall timeout expired).
+    ``summary``: the run's summary when the world wrote records (how far it came), else None."""
+
+    def __init__(self, message: str, summary: dict | None = None) -> None:
+        super().__init__(message)
+        self.summary = summary
 
 
 def free_port() -> int:
@@ -299,7 +310,8 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     """Run ``config`` as a swarm (module doc) and return the summary dict.
 
     Raises ``ConfigError`` before starting anything when the model is missing or of the
-    other observation mode; ``SwarmError`` if the world fails or the wall timeout expires.
+    other observation mode; ``SwarmError`` if the world fails or the wall timeout expires
+    (its ``summary``: how far the run came, when the world wrote any record).
     Every started process is ended by pid before this returns or raises.
     """
     model = resolve_model_path(config.team.observation, config.team.model).resolve()
@@ -337,6 +349,8 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     router = None
     cpus = cpu_cycle()
     placed: dict[str, int] = {}  # process name -> the CPU it is pinned to
+    failures: dict[int, int] = {}  # defender -> its exit code, once the episodes started
+    failure: str | None = None  # why the run did not finish
 
     def start(name: str, argv: list[str], **kw) -> Proc:
         cpu = None if cpus is None else next(cpus)
@@ -391,13 +405,17 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                     kills.append({"defender": ev["defender"], "pid": p.pid, "episode": ev["episode"],
                                   "tick": ev["tick"], "time_s": ev["time_s"], "killed_at_mono": p.killed_at})
             for i, p in pids.items():
-                if p.killed_at is None and p.popen.poll() not in (None, 0):
-                    raise SwarmError(f"defender {i} exited with code {p.popen.returncode}; see {p.log_path}: "
-                                     f"{_tail(p.log_path)}")
+                if p.killed_at is None and i not in failures and p.popen.poll() not in (None, 0):
+                    if joined_at is None:
+                        raise SwarmError(f"defender {i} exited with code {p.popen.returncode}; see {p.log_path}: "
+                                         f"{_tail(p.log_path)}")
+                    failures[i] = p.popen.returncode  # the world loses it and plays on
+                    print(f"dpdp swarm: defender {i} exited with code {p.popen.returncode}; the run goes on without "
+                          f"it; see {p.log_path}", file=sys.stderr)
             time.sleep(0.01)
         if world.popen.returncode != 0:
-            raise SwarmError(f"the world exited with code {world.popen.returncode}; see {world.log_path}: "
-                             f"{_tail(world.log_path)}")
+            failure = (f"the world exited with code {world.popen.returncode}; see {world.log_path}: "
+                       f"{_tail(world.log_path)}")
         # the defenders leave once the world has ended the run; a big team on 2 cores
         # needs a while to close its sessions and interpreters (0.1 s of CPU each, say)
         deadline = time.monotonic() + 5.0 + 0.1 * config.world.n_defenders
@@ -407,7 +425,12 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     finally:
         stop_processes(procs)
     wall = time.monotonic() - t0
-    records = json.loads((out / "results.json").read_text())
+    try:
+        records = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError):
+        if failure is not None:
+            raise SwarmError(f"{failure}; 0 of {config.episodes} episodes completed") from None
+        raise
     stats = {}
     for i in range(config.world.n_defenders):
         f = out / f"defender_{i}.json"
@@ -426,10 +449,17 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         "episode_wall_s": [rec["wall_s"] for rec in records], "total_wall_s": wall,
         "join_s": None if joined_at is None else joined_at - t0,
         "record_digests": [rec["record_digest"] for rec in records], "kills": kills,
+        "episodes_planned": config.episodes,
+        "episodes_completed": sum(1 for rec in records if rec.get("ended") and not rec.get("aborted")),
+        "aborted": next((rec["aborted"] for rec in records if rec.get("aborted")), None) or failure,
+        "defender_failures": {str(i): c for i, c in sorted(failures.items())},
         "defender_exit_codes": {str(i): p.popen.returncode for i, p in pids.items()},
         "defender_stats": stats,
         "team": team_report(records, config.world.n_defenders),
         "team_events": [ev for rec in records for ev in rec.get("team_events", [])],
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    if failure is not None or summary["episodes_completed"] < config.episodes:
+        raise SwarmError(f"{failure or summary['aborted'] or 'the run ended early'}; "
+                         f"{summary['episodes_completed']} of {config.episodes} episodes completed", summary)
     return summary

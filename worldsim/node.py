@@ -159,7 +159,7 @@ class _World:
         self.present: set[int] = set()
         self.dead: set[int] = set()
         self.lost_at: dict[int, float] = {}
-        self.heard_at: dict[int, float] = {}  # defender -> when a message of it was last accepted
+        self.unheard: set[int] = set()  # readmitted defenders no message of which was accepted since
         self.welcome_at: dict[int, float] = {}  # defender -> when it was last welcomed (in)
         self.confirmed: set[int] = set()  # ids whose pid a Hello confirmed (a token alone readmits too)
         # losses and rejoins since the last episode record: event, defender, episode, tick, time_s, mono
@@ -264,7 +264,8 @@ class _World:
         outs = self.core.handle(msg, info)  # never raises: what fails a check is counted in core.rejections
         if self.core.rejections.total == before:  # only an accepted message is progress
             self.handled += 1
-            self.last_progress = self.heard_at[sender] = time.monotonic()
+            self.last_progress = time.monotonic()
+            self.unheard.discard(sender)
         await self.publish(outs)
 
     def _rejected_since_last(self, core: WorldCore) -> dict[str, int]:
@@ -305,7 +306,7 @@ class _World:
         self.dead.discard(i)
         self.welcomed[i] = pid
         (self.confirmed.add if confirmed else self.confirmed.discard)(i)
-        self.heard_at.pop(i, None)
+        self.unheard.add(i)
         self.welcome_at[i] = time.monotonic()
         log.info("defender %d rejoined (%s, pid %d) at tick %d", i, "hello" if confirmed else "token back", pid,
                  self.core.tick)
@@ -383,7 +384,7 @@ class _World:
         except TimeoutError:
             now = time.monotonic()
             if now >= deadline and now < self.last_progress + self.s.progress_timeout_s:
-                silent = c.silent_members(self.heard_at)
+                silent = c.silent_members(self.unheard)
                 log.warning("no valid message for %g s at tick %d (waiting for %s); declaring %s lost",
                             self.s.round_deadline_s, c.tick, c.waiting_for(), silent)
                 for i in silent:

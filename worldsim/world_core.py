@@ -59,6 +59,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Annotated, Literal, Union
@@ -711,19 +712,22 @@ class WorldCore:
             return []
         return [ToDefender(i, dataclasses.replace(self._start, alive=tuple(sorted({*self.alive, i}))))]
 
-    def silent_members(self, heard: dict[int, float]) -> list[int]:
-        """Whom an auction that stopped moving waits on: the alive defenders that reported
-        the fewest rounds of it, and among those the ones heard from longest ago
-        (``heard``: defender -> when a message of it was last accepted; absent: never
-        since it was readmitted). Pure; the node declares them lost at its round deadline."""
+    def silent_members(self, unheard: Collection[int] = ()) -> list[int]:
+        """Whom an auction that stopped moving waits on, as far as the world can tell (it
+        hears no peer message): the alive defenders that reported fewer rounds of it than
+        the others; else those readmitted that were not heard since (``unheard``); else
+        every alive defender (nothing tells them apart: all are let go, and those still
+        playing come back by saying Hello again). Pure; the node declares them lost at its
+        round deadline."""
         d = self.decision
         if self.phase is not WorldPhase.AUCTION or d is None or not self.alive:
             return []
         count = {i: sum(1 for r in d.done.values() if i in r) for i in self.alive}
         fewest = min(count.values())
-        behind = [i for i in self.alive if count[i] == fewest]
-        oldest = min(heard.get(i, -float("inf")) for i in behind)
-        return [i for i in behind if heard.get(i, -float("inf")) == oldest]
+        if fewest < max(count.values()):
+            return [i for i in self.alive if count[i] == fewest]
+        fresh = [i for i in self.alive if i in unheard]
+        return fresh or list(self.alive)
 
     @property
     def returning(self) -> frozenset[int]:

@@ -48,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
         s = launch(config, args.out, args.port, tuple(args.connect))
     except SwarmError as exc:
         print(f"dpdp swarm: error: {exc}", file=sys.stderr)
+        if exc.summary is not None:
+            print(_last_line(exc.summary))
         return 1
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -58,11 +60,18 @@ def run(args: argparse.Namespace) -> int:
             d = k["detected_after_s"]
             print(f"killed defender {k['defender']} (pid {k['pid']}) at t = {k['time_s']:.2f} s; "
                   f"world saw it after {'?' if d is None else f'{d * 1000:.1f} ms'}")
-    via = " (client mode through the launcher's router)" if s["topology"] == "router" else ""
-    print(f"swarm {s['run_id']}: {s['defenders']} defenders{via}, {s['episodes']} episodes, mean success "
-          f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s (join {s['join_s'] or 0:.2f} s); "
-          f"results in {s['out']}" + _team(s))
+    print(_last_line(s))
     return 0
+
+
+def _last_line(s: dict) -> str:
+    """The run in one line, first how many episodes completed (the exit status is 0 only
+    when all did)."""
+    via = " (client mode through the launcher's router)" if s["topology"] == "router" else ""
+    mean = "n/a" if s["mean_success"] is None else f"{s['mean_success']:.2f} %"
+    return (f"swarm {s['run_id']}: {s['episodes_completed']} of {s['episodes_planned']} episodes completed, "
+            f"{s['defenders']} defenders{via}, mean success {mean}, wall {s['total_wall_s']:.2f} s "
+            f"(join {s['join_s'] or 0:.2f} s); results in {s['out']}" + _team(s))
 
 
 def _team(summary: dict) -> str:

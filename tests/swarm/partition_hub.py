@@ -32,6 +32,15 @@ class HoldingHub(InMemoryHub):
         super().__init__()
         self._hold: tuple | None = None
         self.released: list[str] = []
+        self._muted: set[int] = set()
+
+    def mute(self, bus: InMemoryBus) -> None:
+        """From now on no publication reaches ``bus`` or leaves it (its tokens still do)."""
+        self._muted.add(id(bus))
+
+    def _publish(self, key: str, payload: bytes, publisher) -> None:
+        if id(publisher) not in self._muted:
+            super()._publish(key, payload, publisher)
 
     def hold(self, bus: InMemoryBus, me: int, order: tuple[str, ...]) -> None:
         self._hold = (bus, me, order, {k: [] for k in KINDS})
@@ -50,6 +59,8 @@ class HoldingHub(InMemoryHub):
         return None
 
     def _deliver(self, sub, dst, item) -> None:
+        if id(dst) in self._muted:
+            return
         if self._hold is None or dst is not self._hold[0]:
             return super()._deliver(sub, dst, item)
         bus, me, order, held = self._hold
@@ -97,7 +108,8 @@ class Team:
 async def run_team(hub: InMemoryHub, model_path: str, n: int, episodes: int, seed: int, run_id: str, on_event,
                    settings: WorldSettings, node: NodeSettings) -> tuple[list[dict], list, Team]:
     """World and ``n`` defenders on ``hub``; ``on_event(team, ev)`` sees every world event
-    (inside the world's loop). Returns the records, the defenders' stats and the team."""
+    (inside the world's loop). Returns the records, the defenders' stats (None: still
+    running 2 s after the world ended) and the team."""
     model = MLCSefron.load(model_path)
     cfg = EpisodeConfig(run_id=run_id, seed=seed)
     team = Team(hub, hub.endpoint(), [hub.endpoint() for _ in range(n)])
@@ -110,7 +122,8 @@ async def run_team(hub: InMemoryHub, model_path: str, n: int, episodes: int, see
              for i in range(n)]
     try:
         recs = await run_world(team.world, run_id, scenarios(n, episodes, seed), cfg, n, settings, events)
-        stats = await asyncio.gather(*tasks)
+        await asyncio.wait(tasks, timeout=2.0)  # a defender that cannot hear the world's Leave stays
+        stats = [t.result() if t.done() else None for t in tasks]
     finally:
         for t in tasks:
             t.cancel()

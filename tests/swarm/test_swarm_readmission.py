@@ -68,6 +68,6 @@ def test_readmission_in_any_order_takes_part_in_the_next_decision(tiny_models, o
     rec = recs[back["episode"]]
     after = [d for d in rec["decision_log"] if d["tick"] > back["tick"]]
     first = after[0]  # the first decision after the return: the victim is in it and was given a plan
-    assert VICTIM in first["alive"] and str(VICTIM) in first["plans"] and first["applied_tick"] is not None, first
+    assert VICTIM in first["alive"] and str(VICTIM) in first["plans"] and first["applied_tick"] >= 0, first
     assert all(r["alive_at_end"] == [0, 1, 2] for r in recs[back["episode"]:])
     assert stats[VICTIM].rejoins >= 1 and stats[VICTIM].exit_reason.startswith("world left")
