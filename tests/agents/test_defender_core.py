@@ -217,3 +217,30 @@ def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
     assert core.ignored == 6 and core.phase is DefenderPhase.BIDDING
     assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
                                         my_bids(1, (1.0, 1.0), False)]
+
+
+def test_a_catch_up_start_starts_its_episode_from_any_earlier_one():
+    """The world readmits us (DefenderCore.catch_up): the episode under way (not ended,
+    EpisodeEnds missed) gives way to the catch-up's, two episodes later; the Observation
+    of that episode kept early (it overtook the start) is replayed; a catch-up of the
+    episode we play changes nothing; a stale one or another run's is rejected."""
+    import dataclasses
+
+    core = DefenderCore(0, Present(), PAPER, run_id="t")
+    core.handle(start())
+    core.handle(observation())
+    assert core.phase is DefenderPhase.SHARING and core.start.episode == 0
+    later = dataclasses.replace(start(), episode=2)
+    assert core.vet_start(later) == "future_episode" and core.vet_catch_up(later) is None
+    assert core.vet_catch_up(start()) == "duplicate" and core.catch_up(start()) == []
+    assert core.start.episode == 0 and core.phase is DefenderPhase.SHARING and core.ignored == 0
+    assert core.handle(dataclasses.replace(observation(tick=3), episode=1)) == []  # the next episode's: kept
+    out = core.catch_up(dataclasses.replace(start(), episode=1))
+    assert out == [PeerOut(SharedObservation(sender=0, episode=1, tick=3, intruders=MINE))]  # kept one replayed
+    assert core.start.episode == 1 and core.phase is DefenderPhase.SHARING
+    assert core.decision.obs.tick == 3 and core.decision.obs.episode == 1
+    assert core.catch_up(dataclasses.replace(start(), episode=0)) == [] and core.rejections["stale_episode"] == 1
+    assert core.catch_up(dataclasses.replace(later, run_id="other")) == [] and core.rejections["wrong_run"] == 1
+    assert core.catch_up(dataclasses.replace(later, seed=8)) == [] and core.rejections["config_mismatch"] == 1
+    assert core.catch_up(later) == [] and core.start.episode == 2 and core.phase is DefenderPhase.WAITING
+    assert core.decision is None and not core.episode_ended and core.ignored == 3
