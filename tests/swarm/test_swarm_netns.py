@@ -296,3 +296,61 @@ def test_a_partition_heals_and_the_team_is_whole_again(tiny_models, tmp_path):
     assert sizes[sizes.index(1):].count(3) > 0  # whole again after the cut
     print(f"team size per decision: {sizes}; lost after {min(e['mono'] for e in lost) - t_cut:.2f} s of cut, "
           f"back {max(e['mono'] for e in back) - t_heal:.2f} s after the heal")
+
+
+def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp_path):
+    """The multi-host layout of issue reports: lock-step, authenticated, 6 episodes; the
+    world and defender 0 on host A, defenders 1-4 on host B. Every packet on the veth pair
+    is dropped for 4 s from 0.5 s into episode 0: the world loses defenders 1-4 after
+    about the lease and plays on with defender 0, episode after episode (a lock-step
+    episode takes well under the cut), so the heal falls in a later episode. The
+    defenders are readmitted there (its catch-up start, in whatever order it and the
+    welcome arrive), take part in the world's first decision after their return, and all
+    6 episodes complete with every process exiting 0."""
+    reason = _netns_unavailable()
+    if reason:
+        pytest.skip(reason)
+    n = 5
+    run_id = unique_run_id("cutlater")
+    out, status = tmp_path / "out", tmp_path / "status.jsonl"
+    with TwoHosts(tmp_path, run_id, n) as h:
+        run = ["--run-id", run_id, "--defenders", str(n), "--episodes", "6", "--seed", str(SEED), "--mode", "client",
+               "--model", tiny_models["partial"], "--timeout", "20", "--join-timeout", "25", "--rejoin-grace", "30",
+               "--credentials", str(h.creds)]
+        h.start("world", h.ns_a, ["world", *run, "--connect", h.ep_a, "--out", str(out), "--status", str(status),
+                                  "--zenoh-config", h.tls_a])
+        for i in range(n):
+            ns, ep, tls = (h.ns_a, h.ep_a, h.tls_a) if i == 0 else (h.ns_b, h.ep_b, h.tls_b)
+            h.start(f"defender_{i}", ns, ["defender", "--id", str(i), *run, "--connect", ep, "--zenoh-config", tls,
+                                          "--stats", str(tmp_path / f"defender_{i}.json")])
+        _wait(lambda: status.exists() and "episode_start" in status.read_text(), time.monotonic() + 40,
+              "the first episode", h.procs)
+        time.sleep(0.5)
+        t_cut = time.monotonic()
+        h.cut(True)
+        time.sleep(4.0)
+        h.cut(False)
+        t_heal = time.monotonic()
+        h.wait_all(["world"] + [f"defender_{i}" for i in range(n)], time.monotonic() + 90)
+
+    events = [json.loads(line) for line in status.read_text().splitlines()]
+    lost = [e for e in events if e["event"] == "defender_lost"]
+    back = [e for e in events if e["event"] == "defender_rejoined"]
+    assert sorted(e["defender"] for e in lost) == [1, 2, 3, 4], lost
+    assert sorted({e["defender"] for e in back}) == [1, 2, 3, 4], back
+    assert all(t_cut < e["mono"] < t_heal for e in lost)
+    assert all(e["mono"] > t_heal for e in back)
+    assert max(e["episode"] for e in back) > max(e["episode"] for e in lost)  # healed in a later episode
+    recs = json.loads((out / "results.json").read_text())
+    assert len(recs) == 6 and all(r["ended"] and "aborted" not in r for r in recs)
+    for e in back:  # each takes part in the first decision after its return
+        later = [d for d in recs[e["episode"]]["decision_log"] if d["tick"] > e["tick"]]
+        if not later and e["episode"] + 1 < len(recs):
+            later = recs[e["episode"] + 1]["decision_log"]
+        assert later and e["defender"] in later[0]["alive"], (e, later[:1])
+    assert recs[-1]["alive_at_end"] == list(range(n))
+    for i in range(1, n):
+        stats = json.loads((tmp_path / f"defender_{i}.json").read_text())
+        assert stats["rejoins"] >= 1 and stats["exit_reason"].startswith("world left"), stats
+    print(f"lost in episode {sorted({e['episode'] for e in lost})}, back in {sorted({e['episode'] for e in back})}, "
+          f"{max(e['mono'] for e in back) - t_heal:.2f} s after the heal")
