@@ -18,6 +18,18 @@ must have the in-process run's record digest.
 
     .venv/bin/python benchmarks/soak.py                          # 1,000 episodes (~15 min here)
     .venv/bin/python benchmarks/soak.py --episodes 40 --restart-every 10
+
+The partition profile (``--profile partition``, 200 episodes by default) plays a lock-step
+run of 5 defenders on the in-memory bus (``protocol.transport.InMemoryHub``, whose
+``cut``/``heal`` drop publications and tokens one direction at a time) while a schedule of
+the seed cuts a random non-empty subset of the team off from the rest (the world and the
+other defenders) for 0.2-5 s, both ways or one way only, then heals it, 0.2-2 s later the
+next. It prints the episodes completed, hangs (the world aborting, or an episode longer
+than ``--hang-s``: must be 0), the records written, every loss by reason, and the rejoin
+times: wall s from a heal to the world's readmission of each defender the cut had cost
+it, and whether the first decision after the readmission named it.
+
+    .venv/bin/python benchmarks/soak.py --profile partition      # 200 episodes
 """
 
 from __future__ import annotations
@@ -197,6 +209,148 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
                                if (f := run_dir / f"defender_{i}.json").exists()}}
 
 
+# ---------------------------------------------------------------------------- partitions
+
+def partition_soak(out: Path, episodes: int, seed: int, model: str, n: int = 5) -> dict:
+    """The partition profile (module doc): returns the records, the world's events, the
+    cuts done (with their heal times) and whether the world aborted."""
+    import random
+
+    sys.path.insert(0, str(REPO / "tests" / "swarm"))
+    from partition_hub import HoldingHub, run_team  # noqa: E402 - the tests' hub with cuts
+
+    from dpdp.agents.node import NodeSettings
+    from dpdp.worldsim.node import EpisodeTimeout, WorldSettings
+
+    rng = random.Random(seed)
+    run_id = f"soakcut-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+    run_dir = (out / run_id).resolve()
+    run_dir.mkdir(parents=True)
+    cuts: list[dict] = []
+    tasks: list[asyncio.Task] = []
+
+    async def schedule(team) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            await asyncio.sleep(rng.uniform(0.2, 2.0))
+            subset = sorted(rng.sample(range(n), rng.randint(1, n)))
+            mode = rng.choice(("both", "inbound", "outbound"))
+            length = rng.uniform(0.2, 5.0)
+            team.split(subset, both=mode == "both", inbound=mode == "inbound")
+            cut = {"subset": subset, "mode": mode, "length_s": round(length, 3), "cut_at": loop.time()}
+            cuts.append(cut)
+            await asyncio.sleep(length)
+            team.join(subset)
+            cut["healed_at"] = loop.time()
+
+    def on_event(team, ev) -> None:
+        ev["loop_time"] = asyncio.get_running_loop().time()
+        if ev["event"] == "joined":
+            tasks.append(asyncio.create_task(schedule(team)))
+
+    settings = WorldSettings(progress_timeout_s=30.0, round_deadline_s=1.0, out_dir=str(run_dir))
+    node = NodeSettings(hello_period_s=0.1, rehello_after_s=2.0, rejoin_grace_s=3600.0)
+    hub = HoldingHub()
+    aborted = None
+    t0 = time.monotonic()
+
+    async def main():
+        try:
+            return await run_team(hub, model, n, episodes, seed, run_id, on_event, settings, node)
+        finally:
+            for t in tasks:
+                t.cancel()
+
+    events: list[dict] = []
+    try:
+        _, _, team = asyncio.run(main())
+        events = team.events
+    except EpisodeTimeout as exc:
+        aborted = str(exc)
+    wall = time.monotonic() - t0
+    records = json.loads((run_dir / "results.json").read_text()) if (run_dir / "results.json").exists() else []
+    written = sum(1 for e in range(episodes) if (run_dir / f"episode_{e:04d}.json").exists())
+    return {"run_dir": run_dir, "records": records, "events": events, "cuts": cuts, "aborted": aborted,
+            "wall_s": wall, "written": written, "run_id": run_id}
+
+
+def rejoin_times(events: list[dict], cuts: list[dict], records: list[dict]) -> tuple[list[float], int, int]:
+    """Per healed cut and per defender in it that the world had lost during the cut and
+    not readmitted before the heal: wall s from the heal to its readmission. Also how many
+    of those were never back, and how many were not named by the first decision after
+    their readmission (0 expected)."""
+    times, never, not_named = [], 0, 0
+    end = max((ev["loop_time"] for ev in events), default=0.0)
+    for c in cuts:
+        h = c.get("healed_at")
+        if h is None or h > end:
+            continue
+        for i in c["subset"]:
+            mine = [ev for ev in events if ev.get("defender") == i and ev["event"] in ("defender_lost",
+                                                                                        "defender_rejoined")]
+            before = [ev for ev in mine if ev["loop_time"] <= h]
+            if not before or before[-1]["event"] != "defender_lost":
+                continue  # not out at the heal
+            back = [ev for ev in mine if ev["loop_time"] > h and ev["event"] == "defender_rejoined"]
+            if not back:
+                never += 1
+                continue
+            times.append(back[0]["loop_time"] - h)
+            rec = records[back[0]["episode"]] if back[0]["episode"] < len(records) else None
+            later = [d for d in rec["decision_log"] if d["tick"] > back[0]["tick"]] if rec else []
+            if not later and rec and back[0]["episode"] + 1 < len(records):
+                later = records[back[0]["episode"] + 1]["decision_log"]
+            if later and i not in later[0]["alive"]:
+                not_named += 1
+    return times, never, not_named
+
+
+def partition_main(args) -> int:
+    import logging
+
+    model = str(resolve_model_path("partial", args.model).resolve())
+    episodes = args.episodes if args.episodes_given else 200
+    args.out.mkdir(parents=True, exist_ok=True)
+    log_file = args.out / f"partition-soak-{os.getpid()}.log"
+    logging.basicConfig(level=logging.INFO, filename=str(log_file))  # the nodes' warnings: one per cut and loss
+    print(f"soak, partition profile: {episodes} lock-step episodes, 5 defenders on the in-memory bus, random cuts "
+          f"of random subsets for 0.2-5 s (both ways or one way); seed {args.seed}", flush=True)
+    r = partition_soak(args.out, episodes, args.seed, model)
+    recs = r["records"]
+    done = sum(1 for x in recs if x["ended"] and not x.get("aborted"))
+    long = [(x["episode"], round(x["wall_s"], 2)) for x in recs if x["wall_s"] > args.hang_s]
+    hangs = len(long) + (1 if r["aborted"] else 0)
+    print(f"episodes completed: {done} of {episodes} in {r['wall_s']:.0f} s; records written: {r['written']}; "
+          f"hangs: {hangs} (aborted: {r['aborted'] or 'no'}; episodes over {args.hang_s:g} s: {long or 'none'}; "
+          f"max episode {max((x['wall_s'] for x in recs), default=0):.2f} s)")
+    modes: dict = {}
+    for c in r["cuts"]:
+        modes[c["mode"]] = modes.get(c["mode"], 0) + 1
+    spans = sum(1 for x in recs for ev in x.get("team_events", []) if ev["event"] == "rejoined"
+                and any(l["defender"] == ev["defender"] and l["episode"] < ev["episode"]
+                        for y in recs for l in y.get("team_events", []) if l["event"] == "lost"))
+    print(f"cuts: {len(r['cuts'])} ({json.dumps(modes)}), lengths {min((c['length_s'] for c in r['cuts']), default=0):.2f}"
+          f"-{max((c['length_s'] for c in r['cuts']), default=0):.2f} s")
+    why: dict = {}
+    for x in recs:
+        for ev in x.get("team_events", []):
+            if ev["event"] == "lost":
+                k = ev.get("why", "?").split(" of ")[0]
+                why[k] = why.get(k, 0) + 1
+    print(f"losses by reason: {json.dumps(dict(sorted(why.items())))}; readmissions: "
+          f"{sum(1 for x in recs for ev in x.get('team_events', []) if ev['event'] == 'rejoined')} "
+          f"({spans} of them in a later episode than some loss of the same defender)")
+    times, never, not_named = rejoin_times(r["events"], r["cuts"], recs)
+    ts = sorted(times)
+    if ts:
+        print(f"rejoin after a heal: {len(ts)} readmissions, median {ts[len(ts) // 2]:.3f} s, 90th percentile "
+              f"{ts[int(0.9 * (len(ts) - 1))]:.3f} s, max {ts[-1]:.3f} s; never back: {never}; "
+              f"not in the first decision after it: {not_named}")
+    ok = hangs == 0 and done == episodes and r["written"] == episodes and never == 0 and not_named == 0
+    print(f"soak (partition) {'PASSED' if ok else 'FAILED'}; run directory {r['run_dir']}; log {log_file}")
+    return 0 if ok else 1
+
+
 def _add(into: dict, counts: dict) -> None:
     for k, v in counts.items():
         into[k] = into.get(k, 0) + v
@@ -204,7 +358,9 @@ def _add(into: dict, counts: dict) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--profile", choices=("faults", "partition"), default="faults",
+                    help="faults: Zenoh, loss, restarts, a flooder; partition: random cuts (module doc)")
+    ap.add_argument("--episodes", type=int, default=None, help="default 1000 (faults), 200 (partition)")
     ap.add_argument("--restart-every", type=int, default=100, help="SIGKILL and restart a defender every K episodes")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--hang-s", type=float, default=10.0, help="an episode longer than this many wall s is a hang")
@@ -216,6 +372,10 @@ def main() -> int:
     if args.flood:
         asyncio.run(_flood(*args.flood))
         return 0
+    args.episodes_given = args.episodes is not None
+    if args.profile == "partition":
+        return partition_main(args)
+    args.episodes = args.episodes or 1000
     model = str(resolve_model_path("partial", args.model).resolve())
     print(f"soak: {args.episodes} lock-step episodes, 5 defenders, loss 0.1, delay 0..1 round, a restart every "
           f"{args.restart_every} episodes, an outside flooder; seed {args.seed}", flush=True)
