@@ -326,9 +326,12 @@ def partition_main(args) -> int:
     modes: dict = {}
     for c in r["cuts"]:
         modes[c["mode"]] = modes.get(c["mode"], 0) + 1
-    spans = sum(1 for x in recs for ev in x.get("team_events", []) if ev["event"] == "rejoined"
-                and any(l["defender"] == ev["defender"] and l["episode"] < ev["episode"]
-                        for y in recs for l in y.get("team_events", []) if l["event"] == "lost"))
+    spans, last_loss = 0, {}
+    for ev in (ev for x in recs for ev in x.get("team_events", [])):  # in the order they happened
+        if ev["event"] == "lost":
+            last_loss[ev["defender"]] = ev["episode"]
+        elif ev["defender"] in last_loss and ev["episode"] > last_loss[ev["defender"]]:
+            spans += 1  # readmitted in a later episode than it was lost in
     print(f"cuts: {len(r['cuts'])} ({json.dumps(modes)}), lengths {min((c['length_s'] for c in r['cuts']), default=0):.2f}"
           f"-{max((c['length_s'] for c in r['cuts']), default=0):.2f} s")
     why: dict = {}
@@ -339,7 +342,7 @@ def partition_main(args) -> int:
                 why[k] = why.get(k, 0) + 1
     print(f"losses by reason: {json.dumps(dict(sorted(why.items())))}; readmissions: "
           f"{sum(1 for x in recs for ev in x.get('team_events', []) if ev['event'] == 'rejoined')} "
-          f"({spans} of them in a later episode than some loss of the same defender)")
+          f"({spans} of them in a later episode than the loss)")
     times, never, not_named = rejoin_times(r["events"], r["cuts"], recs)
     ts = sorted(times)
     if ts:
