@@ -54,7 +54,7 @@ module only moves bytes:
    until the welcome, every world message is kept (``limbo``) and replayed in arrival
    order once it comes; a catch-up, and the first start after a welcome back, go to
    ``DefenderCore.catch_up``, which starts that episode whatever episode we were in
-   (one we play already changes nothing); a world message of an episode more than one
+   (one we play already changes nothing); an Observation of an episode more than one
    ahead of ours is kept (``parked``, the latest ``PARKED_MAX``) until a start lets the
    core judge it. A restarted process (same id, same keys) joins the same way.
 
@@ -98,7 +98,8 @@ from dpdp.protocol.codec import encode
 from dpdp.protocol.geometry import MODE_OF_ZONES
 from dpdp.protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from dpdp.protocol.keys import KeyInfo
-from dpdp.protocol.messages import Bids, EpisodeEnd, EpisodeStart, Hello, Leave, RoundDone, SharedObservation, Welcome
+from dpdp.protocol.messages import (Bids, EpisodeEnd, EpisodeStart, Hello, Leave, Observation, RoundDone,
+                                     SharedObservation, Welcome)
 from dpdp.protocol.rejections import origin_problem
 from dpdp.protocol.transport import Bus
 
@@ -126,8 +127,8 @@ ROUND_ENDS_KEPT = 100_000
 #: drop messages to it: an episode of 100 needed 120 resends instead of 0-8, one of 70 15
 #: instead of 0 (``python benchmarks/bench_swarm.py --quick --teams-only --teams 70,100``).
 DIRECT_MAX_TEAM = 40
-#: World messages kept while we wait for a welcome back, and those of a later episode kept
-#: until its start (module doc, 6): the latest this many of each.
+#: World messages kept while we wait for a welcome back, and Observations of a later episode
+#: kept until its start (module doc, 6): the latest this many of each.
 LIMBO_MAX = 4096
 PARKED_MAX = 256
 
@@ -246,7 +247,7 @@ class _Defender:
         self.world_gone: int | None = None  # generation of the world's absence, None while its token is here
         self.rejoining = False  # welcomed back: the next EpisodeStart is a catch-up (module doc, 6)
         self.limbo: deque = deque(maxlen=LIMBO_MAX)  # (info, msg) of the world while we await a welcome back
-        self.parked: deque = deque(maxlen=PARKED_MAX)  # (info, msg) of an episode over one ahead of ours
+        self.parked: deque = deque(maxlen=PARKED_MAX)  # (info, Observation) of an episode over one ahead
         self._moved = time.monotonic()  # when the decision last moved (``main_loop``)
         self._rehelloed = -1.0  # the stall (its ``_moved``) we said Hello again for
         self._dropped_before = 0
@@ -443,9 +444,8 @@ class _Defender:
             self.bad(key, f"key: not subscribed to {info.channel}")
 
     def _from_world_key(self, info: KeyInfo, msg) -> None:
-        ep = getattr(msg, "episode", None)
-        if (ep is not None and self.start is not None and ep > self.start.episode + 1
-                and not (isinstance(msg, EpisodeStart) and (info.channel == "obs" or self.rejoining))):
+        if (isinstance(msg, Observation) and info.channel == "obs" and self.start is not None
+                and msg.episode > self.start.episode + 1):
             if len(self.parked) == self.parked.maxlen:
                 self._reject("future_episode")  # the oldest one kept gives way
             self.parked.append((info, msg))  # judged once a start lets the core (module doc, 6)
