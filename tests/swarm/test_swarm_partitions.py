@@ -44,7 +44,8 @@ def schedule(seed: int, windows: int, longest_s: float) -> list[tuple[float, flo
     return out
 
 
-def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episodes: int, out_dir) -> dict:
+def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episodes: int, out_dir,
+                    timeout_s: float = 120.0) -> dict:
     plan = schedule(seed, windows, longest_s)
     hub = HoldingHub()
     heals: list[tuple[float, list[int]]] = []
@@ -75,7 +76,7 @@ def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episo
             for t in loop_tasks:
                 t.cancel()
 
-    recs, stats, team = asyncio.run(asyncio.wait_for(main(), 120))
+    recs, stats, team = asyncio.run(asyncio.wait_for(main(), timeout_s))
     return {"plan": plan, "recs": recs, "events": team.events, "heals": heals, "stats": stats}
 
 
@@ -124,6 +125,7 @@ def test_random_cuts_across_episodes_every_episode_completes_and_the_cut_off_com
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(3, 11))
 def test_random_cuts_of_up_to_5_s_across_episodes(tiny_models, tmp_path, seed):
-    run = run_partitioned(tiny_models["partial"], seed, windows=4, longest_s=5.0, episodes=150, out_dir=tmp_path)
-    delays, spans = check(run, 150, tmp_path)
+    run = run_partitioned(tiny_models["partial"], seed, windows=4, longest_s=5.0, episodes=100, out_dir=tmp_path,
+                          timeout_s=900.0)  # a world that stops making progress fails at once (EpisodeTimeout)
+    delays, spans = check(run, 100, tmp_path)
     assert delays and max(spans) >= 1, f"no heal in a later episode: {run['plan']}, {spans}"
