@@ -299,22 +299,23 @@ def test_a_partition_heals_and_the_team_is_whole_again(tiny_models, tmp_path):
 
 
 def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp_path):
-    """The multi-host layout of issue reports: lock-step, authenticated, 6 episodes; the
-    world and defender 0 on host A, defenders 1-4 on host B. Every packet on the veth pair
-    is dropped for 4 s from 0.5 s into episode 0: the world loses defenders 1-4 after
-    about the lease and plays on with defender 0, episode after episode (a lock-step
-    episode takes well under the cut), so the heal falls in a later episode. The
-    defenders are readmitted there (its catch-up start, in whatever order it and the
-    welcome arrive), take part in the world's first decision after their return, and all
-    6 episodes complete with every process exiting 0."""
+    """The multi-host layout of issue reports: lock-step, authenticated; the world and
+    defender 0 on host A, defenders 1-4 on host B. Every packet on the veth pair is
+    dropped for 4 s from 0.5 s into episode 0: the world loses defenders 1-4 after about
+    the lease and plays on with defender 0, episode after episode (alone, a lock-step
+    episode takes about 0.1 s: 60 episodes outlast the cut), so the heal falls in a later
+    episode. The defenders are readmitted there (its catch-up start, in whatever order it
+    and the welcome arrive), take part in the world's first decision after their return,
+    and all 60 episodes complete with every process exiting 0."""
     reason = _netns_unavailable()
     if reason:
         pytest.skip(reason)
-    n = 5
+    n, episodes = 5, 60
     run_id = unique_run_id("cutlater")
     out, status = tmp_path / "out", tmp_path / "status.jsonl"
     with TwoHosts(tmp_path, run_id, n) as h:
-        run = ["--run-id", run_id, "--defenders", str(n), "--episodes", "6", "--seed", str(SEED), "--mode", "client",
+        run = ["--run-id", run_id, "--defenders", str(n), "--episodes", str(episodes), "--seed", str(SEED),
+               "--mode", "client",
                "--model", tiny_models["partial"], "--timeout", "20", "--join-timeout", "25", "--rejoin-grace", "30",
                "--credentials", str(h.creds)]
         h.start("world", h.ns_a, ["world", *run, "--connect", h.ep_a, "--out", str(out), "--status", str(status),
@@ -331,7 +332,7 @@ def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp
         time.sleep(4.0)
         h.cut(False)
         t_heal = time.monotonic()
-        h.wait_all(["world"] + [f"defender_{i}" for i in range(n)], time.monotonic() + 90)
+        h.wait_all(["world"] + [f"defender_{i}" for i in range(n)], time.monotonic() + 180)
 
     events = [json.loads(line) for line in status.read_text().splitlines()]
     lost = [e for e in events if e["event"] == "defender_lost"]
@@ -342,7 +343,7 @@ def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp
     assert all(e["mono"] > t_heal for e in back)
     assert max(e["episode"] for e in back) > max(e["episode"] for e in lost)  # healed in a later episode
     recs = json.loads((out / "results.json").read_text())
-    assert len(recs) == 6 and all(r["ended"] and "aborted" not in r for r in recs)
+    assert len(recs) == episodes and all(r["ended"] and "aborted" not in r for r in recs)
     for e in back:  # each takes part in the first decision after its return
         later = [d for d in recs[e["episode"]]["decision_log"] if d["tick"] > e["tick"]]
         if not later and e["episode"] + 1 < len(recs):
