@@ -95,7 +95,8 @@ class ClockConfig:
         defender message while it waits for defenders.
     kill_wait_s: lock-step: how long the world waits for a requested kill to be seen.
     round_deadline_s: lock-step: the world declares lost the defenders an auction waits on
-        after this long without a valid defender message, and plays on without them.
+        after this long without a valid defender message, and plays on without them (at
+        most half of ``progress_timeout_s``, so that one member never ends the run).
     rehello_after_s: lock-step: a defender whose decision has not moved for this long says
         Hello again (the world may have lost it without its knowing).
     rejoin_grace_s: how long a defender waits for a world whose token went (a partition,
@@ -239,7 +240,7 @@ class RunConfig:
         c = self.clock
         return WorldSettings(time_scale=c.time_scale, join_timeout_s=self.join_timeout_s,
                              progress_timeout_s=c.progress_timeout_s, kill_wait_s=c.kill_wait_s,
-                             round_deadline_s=c.round_deadline_s, out_dir=out_dir)
+                             round_deadline_s=min(c.round_deadline_s, c.progress_timeout_s / 2), out_dir=out_dir)
 
     def with_zenoh(self, **changes) -> "RunConfig":
         """The same run with some Zenoh session settings of one process changed."""

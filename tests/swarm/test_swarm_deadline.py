@@ -156,3 +156,13 @@ def test_the_last_line_says_how_many_episodes_completed():
                                           "wall 12.35 s (join 1.50 s); results in runs/r")
     assert _last_line(_summary(3, 6, mean_success=None)).startswith(
         "swarm r: 3 of 6 episodes completed, 5 defenders, mean success n/a,")
+
+
+def test_a_run_configs_round_deadline_is_at_most_half_its_progress_timeout():
+    from dpdp.experiments.run_config import RunConfig
+
+    def deadline(**clock) -> float:
+        return RunConfig.from_doc({"run_id": "x", "clock": clock}).world_settings().round_deadline_s
+
+    assert deadline() == 10.0 and deadline(progress_timeout_s=5.0) == 2.5
+    assert deadline(progress_timeout_s=60.0, round_deadline_s=3.0) == 3.0

@@ -16,8 +16,9 @@ from swarm_helpers import swarm_run, unique_run_id
 def test_show_draws_the_same_picture_from_a_swarm_run_and_an_inprocess_run(tiny_models, tmp_path, capsys):
     run_id = unique_run_id("show")
     swarm_dir = tmp_path / "swarm"
-    swarm_run(swarm_dir, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2", "--seed", "4",
-              "--loss", "0.25", "--kill", "1@1.5")
+    s = swarm_run(swarm_dir, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2", "--seed", "4",
+                  "--loss", "0.25", "--kill", "1@1.5")
+    assert (s["episodes_completed"], s["episodes_planned"], s["aborted"], s["defender_failures"]) == (2, 2, None, {})
     config = RunConfig.load(swarm_dir / run_id / "run.json")
     run_inprocess(config, tmp_path / "inprocess")
     for e in range(2):
