@@ -46,12 +46,12 @@ module only moves bytes:
 6. Partitions heal: when the world's token comes back within the grace period (a healed
    link, a world that lost us), we say ``Hello`` again; so we do, too, when an episode
    starts without us, or a lock-step decision has not moved for ``rehello_after_s``
-   (the world may have lost us without our seeing its token go: a one-sided cut). The world readmits a lost defender that
-   returns (its Hello, or its token back) with a ``Welcome`` and the current episode's
-   ``EpisodeStart`` on its ``obs`` key (the catch-up), and counts it in from its next
-   decision (``WorldCore.defender_rejoined``). These three (welcome, catch-up, the first
-   Observation) travel on two keys and may arrive in any order (docs/protocol.md §6.4):
-   until the welcome, every world message is kept (``limbo``) and replayed in arrival
+   (the world may have lost us without our seeing its token go: a one-sided cut). The
+   world readmits a lost defender that returns (its Hello, or its token back) with a
+   ``Welcome`` and the current episode's ``EpisodeStart`` on its ``obs`` key (the
+   catch-up), and counts it in from its next decision (``WorldCore.defender_rejoined``).
+   These three (welcome, catch-up, the first Observation) travel on two keys and may
+   arrive in any order (docs/protocol.md §6.4): until the welcome, every world message is kept (``limbo``) and replayed in arrival
    order once it comes; a catch-up, and the first start after a welcome back, go to
    ``DefenderCore.catch_up``, which starts that episode whatever episode we were in
    (one we play already changes nothing); an Observation of an episode more than one
@@ -250,7 +250,6 @@ class _Defender:
         self.parked: deque = deque(maxlen=PARKED_MAX)  # (info, Observation) of an episode over one ahead
         self._moved = time.monotonic()  # when the decision last moved (``main_loop``)
         self._rehelloed = -1.0  # the stall (its ``_moved``) we said Hello again for
-        self._dropped_before = 0
         self.recent_peer: list = []  # (key, msg): our last peer messages of the decision under way
         self.recent_world: list = []  # (key, msg): our messages to the world in it (RoundDones)
         self._timed: tuple = (None, -2)  # (episode, tick) of the decision timed, its last round noted
@@ -718,7 +717,7 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
                              Listen("live", keys.alive_wildcard(run_id), liveliness=True)],
                        keys.alive_key(run_id, "defender", d.me), body, helpers=[d.hello_loop], farewell=farewell)
     finally:
-        d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped + d._dropped_before
+        d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped
         d.stats.rejected, d.stats.rejected_by_reason = d.core.rejections.total, d.core.rejections.by_reason()
         log.info("defender %d exits (%s): %s", d.me, d.stats.exit_reason, json.dumps(d.stats.to_dict(timings=False)))
     return d.stats

@@ -332,8 +332,8 @@ def partition_main(args) -> int:
             last_loss[ev["defender"]] = ev["episode"]
         elif ev["defender"] in last_loss and ev["episode"] > last_loss[ev["defender"]]:
             spans += 1  # readmitted in a later episode than it was lost in
-    print(f"cuts: {len(r['cuts'])} ({json.dumps(modes)}), lengths {min((c['length_s'] for c in r['cuts']), default=0):.2f}"
-          f"-{max((c['length_s'] for c in r['cuts']), default=0):.2f} s")
+    lengths = [c["length_s"] for c in r["cuts"]] or [0.0]
+    print(f"cuts: {len(r['cuts'])} ({json.dumps(modes)}), lengths {min(lengths):.2f}-{max(lengths):.2f} s")
     why: dict = {}
     for x in recs:
         for ev in x.get("team_events", []):

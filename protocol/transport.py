@@ -237,7 +237,8 @@ class InMemoryHub:
         parts = tuple(key.split("/"))
         for sub in list(self._subs):
             dst = self._owner[sub]
-            if dst is not publisher and self.hears(dst, publisher) and _intersects(tuple(sub.key_expr.split("/")), parts):
+            if (dst is not publisher and self.hears(dst, publisher)
+                    and _intersects(tuple(sub.key_expr.split("/")), parts)):
                 self._deliver(sub, dst, (key, payload))
 
     def _deliver(self, sub: Subscription, dst: "InMemoryBus", item: tuple[str, bytes]) -> None:

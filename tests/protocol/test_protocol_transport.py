@@ -136,3 +136,35 @@ def test_liveliness_history_and_events():
             assert hub.alive_keys() == []
 
     run(body())
+
+
+def test_a_cut_drops_publications_and_tokens_one_way_until_healed():
+    async def main():
+        hub = InMemoryHub()
+        a, b, c = hub.endpoint(), hub.endpoint(), hub.endpoint()
+        sub_b, sub_c = await b.subscribe("t/**"), await c.subscribe("t/**")
+        live_a, live_b = await a.liveliness_events("alive/**"), await b.liveliness_events("alive/**")
+        await a.declare_liveliness("alive/a")
+        await b.declare_liveliness("alive/b")
+        hub.cut(a, b)  # b stops hearing a; a still hears b, c hears both
+        a.publish("t/1", b"x")
+        b.publish("t/2", b"y")
+        assert sub_b.queue.empty() and sub_c.get_nowait() == ("t/1", b"x") and sub_c.get_nowait() == ("t/2", b"y")
+        seen_a = [live_a.get_nowait() for _ in range(live_a.queue.qsize())]
+        seen_b = [live_b.get_nowait() for _ in range(live_b.queue.qsize())]
+        assert seen_a == [("alive/a", True), ("alive/b", True)]  # its own token, then b's: nothing went
+        assert seen_b == [("alive/a", True), ("alive/b", True), ("alive/a", False)]  # a's token went for b
+        hub.cut(a, b)  # twice: no change
+        hub.heal(a, b)
+        assert live_b.get_nowait() == ("alive/a", True) and live_b.queue.empty() and live_a.queue.empty()
+        a.publish("t/3", b"z")
+        assert sub_b.get_nowait() == ("t/3", b"z")
+        late = await b.liveliness_events("alive/*")
+        hub.cut(c, b)  # c holds no token: nothing to report
+        assert late.get_nowait() == ("alive/a", True) and late.get_nowait() == ("alive/b", True) and late.queue.empty()
+        await a.close()  # a's token goes for everyone that saw it
+        assert live_b.get_nowait() == ("alive/a", False) and late.get_nowait() == ("alive/a", False)
+        await b.close()
+        await c.close()
+
+    run(main())

@@ -20,7 +20,6 @@ from dpdp.agents.defender_core import DefenderSettings
 from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.agents.node import NodeSettings, run_defender
 from dpdp.experiments.commands.swarm import _last_line
-from dpdp.experiments.episode_record import team_report
 from dpdp.protocol import keys
 from dpdp.protocol.codec import encode
 from dpdp.protocol.messages import Hello, RoundDone
