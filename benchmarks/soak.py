@@ -23,7 +23,7 @@ The partition profile (``--profile partition``, 200 episodes by default) plays a
 run of 5 defenders on the in-memory bus (``protocol.transport.InMemoryHub``, whose
 ``cut``/``heal`` drop publications and tokens one direction at a time) while a schedule of
 the seed cuts a random non-empty subset of the team off from the rest (the world and the
-other defenders) for 0.2-5 s, both ways or one way only, then heals it, 0.2-2 s later the
+other defenders) for 0.2-5 s, both ways or one way only, then heals it, 0.1-1 s later the
 next. It prints the episodes completed, hangs (the world aborting, or an episode longer
 than ``--hang-s``: must be 0), the records written, every loss by reason, and the rejoin
 times: wall s from a heal to the world's readmission of each defender the cut had cost
@@ -232,7 +232,7 @@ def partition_soak(out: Path, episodes: int, seed: int, model: str, n: int = 5) 
     async def schedule(team) -> None:
         loop = asyncio.get_running_loop()
         while True:
-            await asyncio.sleep(rng.uniform(0.2, 2.0))
+            await asyncio.sleep(rng.uniform(0.1, 1.0))
             subset = sorted(rng.sample(range(n), rng.randint(1, n)))
             mode = rng.choice(("both", "inbound", "outbound"))
             length = rng.uniform(0.2, 5.0)
