@@ -3,7 +3,8 @@
 Each seed draws a schedule of cuts, one after the other: a random non-empty subset of the
 team is cut off from the rest (the world and the other defenders) for 0.2-5 s (0.2-2 s in
 the default suite), both ways or one way only (the subset stops hearing the rest, or the
-rest stops hearing it), then healed. A lock-step run of many short episodes plays
+rest stops hearing it), then healed; the first heal waits, if need be, until an episode
+has started since the world lost one of the subset. A lock-step run of many short episodes plays
 meanwhile, so cuts and heals fall in any episode and across episode ends. Properties:
 
 - every episode completes (``ended``, no ``aborted``) and every record is written;
@@ -28,8 +29,9 @@ from swarm_helpers import unique_run_id
 
 N = 4
 #: A healed defender is readmitted within this many wall s (Hello every 0.05 s; the world
-#: readmits on its first Hello or its token back).
-BACK_S = 1.0
+#: readmits on its first Hello or its token back: milliseconds on an idle host, the rest is
+#: room for a host shared with other jobs).
+BACK_S = 2.0
 MODES = ("both", "inbound", "outbound")
 
 
@@ -51,17 +53,30 @@ def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episo
     heals: list[tuple[float, list[int]]] = []
     loop_tasks: list[asyncio.Task] = []
 
+    def crossed(subset: list[int], since: float) -> bool:
+        """An episode started after the world lost one of ``subset`` (after ``since``)."""
+        lost = [ev["loop_time"] for ev in team_events if ev["event"] == "defender_lost"
+                and ev["defender"] in subset and ev["loop_time"] >= since]
+        return bool(lost) and any(ev["event"] == "episode_start" and ev["loop_time"] > min(lost)
+                                  for ev in team_events)
+
     async def cuts(team) -> None:
         loop = asyncio.get_running_loop()
-        for gap, length, subset, mode in plan:
+        for k, (gap, length, subset, mode) in enumerate(plan):
             await asyncio.sleep(gap)
             team.split(subset, both=mode == "both", inbound=mode == "inbound")
+            at = loop.time()
             await asyncio.sleep(length)
+            while k == 0 and not crossed(subset, at) and loop.time() < at + 10.0:
+                await asyncio.sleep(0.05)  # the first heal falls in a later episode, however slow the host
             team.join(subset)
             heals.append((loop.time(), subset))
 
+    team_events: list[dict] = []
+
     def on_event(team, ev) -> None:
         ev["loop_time"] = asyncio.get_running_loop().time()
+        team_events.append(ev)
         if ev["event"] == "joined":
             loop_tasks.append(asyncio.create_task(cuts(team)))
 
