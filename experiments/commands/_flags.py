@@ -92,6 +92,11 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
                                                       "per defender for teams over 40)")
     p.add_argument("--rejoin-grace", type=float, help="wall s a defender waits for a world whose token went "
                                                       "before it exits (default 30); a world back in time readmits it")
+    p.add_argument("--round-deadline", type=float, help="lock-step: wall s without a valid message in an auction "
+                                                        "after which the world declares lost those it waits on "
+                                                        "(default 10, at most half the --timeout)")
+    p.add_argument("--rehello-after", type=float, help="lock-step: wall s a defender's decision may stand still "
+                                                       "before it says Hello again (default 10)")
     p.add_argument("--wall-timeout", type=float, help="abort the whole swarm after this many wall s "
                                                       "(default 120 + the join timeout + per episode 60, "
                                                       "or 4 per defender for teams over 15)")
@@ -126,6 +131,7 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
               "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
               "alpha": "team.decision.alpha", "max_cbba_rounds": "max_cbba_rounds", "replan_s": "replan_s", "replan_on_sight": "replan_on_sight",
               "round_s": "round_s", "timeout": "clock.progress_timeout_s", "join_timeout": "clock.join_timeout_s", "rejoin_grace": "clock.rejoin_grace_s",
+              "round_deadline": "clock.round_deadline_s", "rehello_after": "clock.rehello_after_s",
               "wall_timeout": "clock.wall_timeout_s", "mode": "zenoh.mode", "lease_ms": "zenoh.lease_ms",
               "zenoh_config": "zenoh.config_file", "authenticate": "authenticate"}
     for flag, path in simple.items():

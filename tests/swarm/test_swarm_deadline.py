@@ -165,3 +165,17 @@ def test_a_run_configs_round_deadline_is_at_most_half_its_progress_timeout():
 
     assert deadline() == 10.0 and deadline(progress_timeout_s=5.0) == 2.5
     assert deadline(progress_timeout_s=60.0, round_deadline_s=3.0) == 3.0
+
+
+def test_the_round_deadline_and_rehello_flags_set_the_clock():
+    import argparse
+
+    from dpdp.experiments.commands import _flags
+    from dpdp.experiments.commands import swarm as command
+
+    p = argparse.ArgumentParser()
+    command.add_arguments(p)
+    config = _flags.run_config_from_args(p.parse_args(["--model", "m.npz", "--round-deadline", "3", "--rehello-after",
+                                                       "4.5", "--timeout", "5"]))
+    assert (config.clock.round_deadline_s, config.clock.rehello_after_s) == (3.0, 4.5)
+    assert config.world_settings().round_deadline_s == 2.5  # half the progress timeout
