@@ -106,7 +106,7 @@ def check(run: dict, episodes: int, out_dir) -> tuple[list[float], list[int]]:
     end = next(ev["loop_time"] for ev in reversed(events) if ev["event"] == "episode_end")
     delays, spans = [], []
     for healed_at, subset in run["heals"]:
-        if healed_at + BACK_S > end:
+        if healed_at + 0.2 > end:
             continue  # the run ended (or nearly) before they could be back
         for i in subset:
             lost = [ev for ev in events if ev["event"] == "defender_lost" and ev["defender"] == i
@@ -117,6 +117,8 @@ def check(run: dict, episodes: int, out_dir) -> tuple[list[float], list[int]]:
                                        and lost[-1]["loop_time"] < ev["loop_time"] < healed_at for ev in events)
             if not was_out:
                 continue  # never lost, or back before the heal (a one-sided cut it could talk through)
+            if not back and end - healed_at < BACK_S:
+                continue  # the run ended before it had BACK_S to come back
             assert back, f"defender {i} not back after the heal at {healed_at:.2f}"
             delays.append(back[0]["loop_time"] - healed_at)
             spans.append(back[0]["episode"] - lost[-1]["episode"])
@@ -132,8 +134,8 @@ def check(run: dict, episodes: int, out_dir) -> tuple[list[float], list[int]]:
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_random_cuts_across_episodes_every_episode_completes_and_the_cut_off_come_back(tiny_models, tmp_path, seed):
-    run = run_partitioned(tiny_models["partial"], seed, windows=2, longest_s=2.0, episodes=14, out_dir=tmp_path)
-    delays, spans = check(run, 14, tmp_path)
+    run = run_partitioned(tiny_models["partial"], seed, windows=2, longest_s=2.0, episodes=20, out_dir=tmp_path)
+    delays, spans = check(run, 20, tmp_path)
     assert delays and max(spans) >= 1, f"no heal in a later episode: {run['plan']}, {spans}"
 
 
