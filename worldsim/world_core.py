@@ -59,6 +59,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Annotated, Literal, Union
@@ -703,6 +704,35 @@ class WorldCore:
         self.record.rejoined.append((self.tick, i))
         self._replan_pending = True
         return [ToDefender(i, dataclasses.replace(self._start, alive=tuple(sorted({*self.alive, i}))))]
+
+    def catch_up(self, i: int) -> list[WorldOutput]:
+        """The catch-up ``EpisodeStart`` again for defender i, back and not yet in a
+        decision (its Hello came again: the first copy may be lost); nothing otherwise."""
+        if self.ended or self._start is None or i not in self._returning:
+            return []
+        return [ToDefender(i, dataclasses.replace(self._start, alive=tuple(sorted({*self.alive, i}))))]
+
+    def silent_members(self, unheard: Collection[int] = ()) -> list[int]:
+        """Whom an auction that stopped moving waits on, as far as the world can tell (it
+        hears no peer message): the alive defenders that reported fewer rounds of it than
+        the others; else those readmitted that were not heard since (``unheard``); else
+        every alive defender (nothing tells them apart: all are let go, and those still
+        playing come back by saying Hello again). Pure; the node declares them lost at its
+        round deadline."""
+        d = self.decision
+        if self.phase is not WorldPhase.AUCTION or d is None or not self.alive:
+            return []
+        count = {i: sum(1 for r in d.done.values() if i in r) for i in self.alive}
+        fewest = min(count.values())
+        if fewest < max(count.values()):
+            return [i for i in self.alive if count[i] == fewest]
+        fresh = [i for i in self.alive if i in unheard]
+        return fresh or list(self.alive)
+
+    @property
+    def returning(self) -> frozenset[int]:
+        """Defenders readmitted that take part from the next decision."""
+        return frozenset(self._returning)
 
     # ------------------------------------------------------------------ time
 
