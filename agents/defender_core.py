@@ -60,7 +60,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import cached_property
 from enum import Enum
-from typing import Annotated, Literal, Protocol, Union
+from typing import Annotated, Literal, Protocol, Union, runtime_checkable
 
 import numpy as np
 
@@ -99,9 +99,11 @@ _RUN_CONSTANTS = ("run_id", "seed", "config_digest", "n_defenders", "tick_s", "c
                   "timing_mode")
 
 
+@runtime_checkable
 class Labeller(Protocol):
     """Anything that maps (n, 2m) spike times to (n, m) zone labels (an MLCSefron):
-    ``predict`` gives 0/1 labels, ``predict_proba`` calibrated probabilities in [0, 1]."""
+    ``predict`` gives 0/1 labels, ``predict_proba`` calibrated probabilities in [0, 1]
+    (``isinstance`` checks that both methods exist; ``experiments.plugins`` probes them)."""
 
     def predict(self, X: np.ndarray) -> np.ndarray: ...
 

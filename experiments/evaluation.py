@@ -12,7 +12,8 @@ Policies (``PolicySpec.name``):
   observation mode, its decision pipeline and CBBA, run by the in-process driver
   (``experiments.inprocess``) exactly as the swarm runs it. As ablations its zone labels
   can come from the expert instead of the network (re-solved from the world's state at
-  every decision: a perfect classifier) or be 1 for every observed intruder.
+  every decision: a perfect classifier) or be 1 for every observed intruder; a user's
+  plug-in labeller (``experiments.plugins``) can take the network's place.
 
 Evaluation scenarios are ``worldsim.scenario.episode_scenario(world, seed, k)`` with the
 evaluation seed (default 1, apart from the data set's seed 0), for a team of
@@ -47,6 +48,7 @@ from dpdp.worldsim.partitioning import adaptive_plans, naive_plans
 from dpdp.worldsim.scenario import Scenario, episode_scenario, load_scenario
 from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
 
+from . import plugins
 from .artifacts import encoding_of, load_model_for, resolve_model_path
 from .executor import InProcess, make_executor, map_ordered
 from .inprocess import run_episode
@@ -72,6 +74,8 @@ class PolicySpec:
         name: a CENTRAL or REPLANNING policy, or "dsl".
         observation: "partial" or "full" (dsl, and the replanning policies' decision times).
         model_path: MLC-SEFRON file (dsl with network labels).
+        labeller: a plug-in spec (``experiments.plugins``) in place of the MLC-SEFRON (dsl
+            with network labels; "" for none). Each worker loads it itself.
         alpha: neighbour-effect weight (dsl; None: the pipeline's default).
         pipeline: "priority" or "paper" (dsl; ``agents.defender_core``).
         labels: where a DSL defender's zone labels come from: "network" (its MLC-SEFRON),
@@ -90,6 +94,7 @@ class PolicySpec:
     name: str
     observation: Literal["partial", "full"] = "partial"
     model_path: str = ""
+    labeller: str = ""
     alpha: float | None = None
     pipeline: Literal["priority", "paper"] = "priority"
     labels: Literal["network", "expert", "seen"] = "network"
@@ -196,6 +201,8 @@ def forget_model(path: str | Path) -> None:
 
 
 def _labellers(spec: PolicySpec):
+    if spec.labels == "network" and spec.labeller:
+        return plugins.labeller(spec.labeller, spec.observation)
     if spec.labels == "network":
         return _model(spec.model_path, spec.observation, spec.decision.needs_calibration)
     if spec.labels == "seen":
@@ -212,7 +219,7 @@ def _one(spec: PolicySpec, world: WorldParams, seed: int, k: int) -> float:
         return teacher_episode(sc, dataclasses.replace(cfg, kills=(), channel=ChannelParams()),
                                REPLANNING[spec.name])[0]
     labellers = _labellers(spec)
-    encoding = encoding_of(labellers) if spec.labels == "network" else EncodingParams()
+    encoding = encoding_of(labellers) if spec.labels == "network" and not spec.labeller else EncodingParams()
     return run_episode(sc, labellers, cfg, spec.defender_settings(encoding)).success
 
 
@@ -222,6 +229,8 @@ def _chunk(args) -> list[float]:
 
 
 def _resolved(spec: PolicySpec) -> PolicySpec:
+    if spec.name == "dsl" and spec.labels == "network" and spec.labeller:
+        return dataclasses.replace(spec, labeller=plugins.parse(spec.labeller).spec)
     if spec.name == "dsl" and spec.labels == "network":
         return dataclasses.replace(spec, model_path=str(resolve_model_path(spec.observation, spec.model_path).resolve()))
     return spec

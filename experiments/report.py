@@ -21,7 +21,7 @@ import numpy as np
 from .provenance import code_version, file_digest
 
 __all__ = ["Series", "Panel", "Figure", "Table", "write_table", "plot", "print_rows", "provenance", "shown_path",
-           "mean_3sigma"]
+           "mean_3sigma", "all_captured"]
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,13 @@ def provenance(models: dict[str, Path] | None = None, **fields: Any) -> dict:
 def mean_3sigma(values: np.ndarray) -> tuple[float, float]:
     """Mean and 3 x standard deviation (population) of per-scenario success %."""
     return float(np.mean(values)), 3.0 * float(np.std(values))
+
+
+def all_captured(values: np.ndarray) -> float:
+    """Share (%) of episodes in which every intruder was captured: a per-scenario success of
+    exactly 100 (``worldsim.episode.success_percent`` is 100.0 then, and below 100 otherwise)."""
+    values = np.asarray(values, dtype=np.float64)
+    return 100.0 * float(np.mean(values == 100.0)) if values.size else float("nan")
 
 
 def _cell(v: Any, digits: int) -> str:

@@ -65,12 +65,18 @@ class TeamConfig:
 
     observation: "partial" (15 zones) or "full" (36 zones).
     model: MLC-SEFRON file; "" means the shipped model of the observation mode.
+    labeller: a plug-in ``module:factory`` or ``path/to/file.py:factory`` that replaces the
+        MLC-SEFRON (``experiments.plugins``); "" for none. Every defender process loads it.
+    labeller_digest: the digest of the plug-in's source, which every defender checks
+        (set by the launcher; "" for a run started by hand: each logs its own).
     decision: how they bid (``agents.defender_core.DecisionSettings``: pipeline,
         confidence, bonus, urgency, alpha).
     """
 
     observation: Literal["partial", "full"] = "partial"
     model: Annotated[str, MaxLen(4096)] = ""
+    labeller: Annotated[str, MaxLen(4096)] = ""
+    labeller_digest: Annotated[str, MaxLen(64)] = ""
     decision: DecisionSettings = field(default_factory=DecisionSettings)
 
     def __post_init__(self) -> None:
@@ -189,9 +195,12 @@ class RunConfig:
 
     def digest(self) -> str:
         """Digest of everything every process must agree on: not the wall clock, not the
-        Zenoh settings, not where a host keeps the model file (each process logs its digest)."""
+        Zenoh settings, not where a host keeps the model file or the plug-in (each process
+        logs its digest; a plug-in's digest is part of it)."""
         d = self.to_dict()
-        del d["clock"], d["zenoh"], d["team"]["model"]
+        del d["clock"], d["zenoh"], d["team"]["model"], d["team"]["labeller"]
+        if not d["team"]["labeller_digest"]:
+            del d["team"]["labeller_digest"]  # runs without a plug-in keep the digest they always had
         return config_digest(d)
 
     def episode_config(self, episode: int) -> EpisodeConfig:

@@ -17,6 +17,11 @@ and returns its table (with a figure where there is one); the commands under
 Studies: ``table1`` (paper Table I), ``table2`` (Table II), ``scalability`` (Fig. 6),
 ``alpha_sweep`` and ``priority_sweep`` (how the defaults were chosen, on validation seed
 2), ``ablation`` (labels and pipelines crossed), ``faults`` (loss, latency, crashes).
+
+Beside the mean success %, every table gives the share of episodes in which every
+intruder was captured ("all captured %", ``report.all_captured``) for the same cells, in
+columns after the existing ones. With a plug-in labeller (``StudySettings.labeller``,
+``experiments.plugins``) it takes the MLC-SEFRON's place in every DSL column.
 """
 
 from __future__ import annotations
@@ -32,9 +37,10 @@ from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
 from dpdp.worldsim.params import WorldParams
 
 from .artifacts import load_model_for, resolve_model_path
+from . import plugins
 from .evaluation import PolicySpec, successes_of
 from .progress import Progress
-from .report import Figure, Panel, Series, Table, mean_3sigma, provenance
+from .report import Figure, Panel, Series, Table, all_captured, mean_3sigma, provenance
 
 __all__ = ["Cell", "StudySettings", "PAPER", "ONCE", "table1", "table2", "scalability", "alpha_sweep", "priority_sweep",
            "ablation", "faults"]
@@ -66,7 +72,9 @@ class StudySettings:
     observation mode (``models``; empty: the shipped ones), the executor that runs the
     scenarios (``experiments.executor``; None: this process) and whether to show progress
     on stderr (None: when stderr is a terminal; it appears after a few seconds), labelled
-    ``label``. ``chunk`` scenarios of one cell make one job; results do not depend on it."""
+    ``label``. ``chunk`` scenarios of one cell make one job; results do not depend on it.
+    ``labeller``: a plug-in spec (``experiments.plugins``) that replaces the MLC-SEFRON in
+    the DSL cells with network labels (None: the MLC-SEFRON of ``models``)."""
 
     episodes: int
     seed: int = 1
@@ -76,6 +84,7 @@ class StudySettings:
     progress: bool | None = None
     label: str = "study"
     chunk: int = 50
+    labeller: str | None = None
 
     def __post_init__(self) -> None:
         for name, low in (("episodes", 1), ("seed", 0), ("chunk", 1)):
@@ -83,6 +92,22 @@ class StudySettings:
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"--{name}: must be an integer >= {low}, got {value!r}")
         object.__setattr__(self, "_checked", {})
+        if self.labeller:
+            plugins.parse(self.labeller)  # a malformed spec or a missing file fails now
+
+    @property
+    def learner(self) -> str:
+        """What gives the DSL's labels, as the tables name it."""
+        return f"plug-in {self.labeller}" if self.labeller else "MLC-SEFRON"
+
+    def plugin(self, mode: str) -> str:
+        """The canonical spec of the plug-in labeller, loaded and probed once for ``mode``
+        (one clear error, not one in a worker)."""
+        key = ("labeller", mode)
+        if key not in self._checked:
+            plugin, _ = plugins.check(self.labeller, mode)
+            self._checked[key] = plugin.spec
+        return self._checked[key]
 
     def model(self, mode: str) -> str:
         """The model path of ``mode``, checked once (one clear error, not one in a worker)."""
@@ -94,8 +119,11 @@ class StudySettings:
 
     def dsl(self, mode: str, **changes) -> PolicySpec:
         """The DSL with the network of ``mode`` (priority pipeline defaults unless changed)."""
-        labels = changes.get("labels", "network")
-        return PolicySpec("dsl", mode, self.model(mode) if labels == "network" else "", **changes)
+        if changes.get("labels", "network") != "network":
+            return PolicySpec("dsl", mode, "", **changes)
+        if self.labeller:
+            return PolicySpec("dsl", mode, "", labeller=self.plugin(mode), **changes)
+        return PolicySpec("dsl", mode, self.model(mode), **changes)
 
     def team(self, n_defenders: int | None) -> WorldParams:
         """The study's world with a team of ``n_defenders`` (None: the world's own)."""
@@ -118,6 +146,11 @@ class StudySettings:
         """Mean success % of every cell (``successes``)."""
         return {k: float(v.mean()) for k, v in self.successes(cells).items()}
 
+    def means_all_captured(self, cells: Mapping[K, PolicySpec | Cell]) -> tuple[dict[K, float], dict[K, float]]:
+        """Mean success % and all-captured % (``report.all_captured``) of every cell, one run."""
+        success = self.successes(cells)
+        return ({k: float(v.mean()) for k, v in success.items()}, {k: all_captured(v) for k, v in success.items()})
+
     def success(self, spec: PolicySpec, n_defenders: int | None = None, seed: int | None = None) -> np.ndarray:
         return self.successes({0: Cell(spec, n_defenders, seed)})[0]
 
@@ -125,8 +158,21 @@ class StudySettings:
         return float(self.success(spec, n_defenders, seed).mean())
 
     def provenance(self, **fields) -> dict:
+        if self.labeller:  # the plug-in replaces the networks: no model file is used
+            plugin = plugins.parse(self.labeller)
+            fields = {"labeller": {"spec": self.labeller, "digest": plugin.digest()}, **fields}
+            return provenance({}, episodes=self.episodes, seed=self.seed, world=self.world.to_dict(), **fields)
         models = {mode: resolve_model_path(mode, self.models.get(mode)) for mode in MODES}
         return provenance(models, episodes=self.episodes, seed=self.seed, world=self.world.to_dict(), **fields)
+
+
+#: What every table's notes say about its all-captured columns.
+ALL_CAPTURED_NOTE = "All captured %: the share of episodes in which every intruder was captured."
+
+
+def _all_captured_header(names: list[str]) -> list[str]:
+    """The headers of the all-captured columns of the success columns ``names``."""
+    return [f"all captured % ({name})" for name in names]
 
 
 def _defaults() -> dict:
@@ -143,25 +189,26 @@ def table1(s: StudySettings) -> Table:
     for mode in MODES:
         cells |= {(mode, "paper"): s.dsl(mode, **PAPER, alpha=0.0), (mode, "paper_nb"): s.dsl(mode, **PAPER),
                   (mode, "dsl"): s.dsl(mode), (mode, "seen"): s.dsl(mode, labels="seen")}
-    m = s.means(cells)
+    m, a = s.means_all_captured(cells)
     expert, optimum = m["expert"], m["optimum"]
     rows = []
     for mode in MODES:
         paper, paper_nb, dsl, seen = (m[mode, k] for k in ("paper", "paper_nb", "dsl", "seen"))
         rows.append([f"{mode} observation", expert, paper, paper_nb, dsl, seen, dsl - seen, 100 * dsl / expert,
-                     optimum])
+                     optimum, a["expert"], *(a[mode, k] for k in ("paper", "paper_nb", "dsl", "seen")), a["optimum"]])
     d = _defaults()
+    policies = ["expert", "paper DSL", f"paper DSL + nb (alpha={d['alpha_paper']})", f"DSL (priority, {s.learner})",
+                "same pipeline, all seen"]
     return Table("table1", f"Table I: success % over {s.episodes} scenarios (seed {s.seed})",
-                 ["observation", "expert", "paper DSL", f"paper DSL + nb (alpha={d['alpha_paper']})",
-                  "DSL (priority, MLC-SEFRON)", "same pipeline, all seen", "learning gain (points)",
-                  "learning efficiency %", "optimum"], rows,
+                 ["observation", *policies, "learning gain (points)", "learning efficiency %", "optimum",
+                  *_all_captured_header([*policies, "optimum"])], rows,
                  "Paper DSL: the network's labels gate the tasks, the paper's cost, one decision at t = 0. "
                  "DSL (priority): every known intruder is a task, the network's calibrated confidence is a bonus "
                  f"({d['bonus']} rad) on a capture-aware score with urgency {d['urgency']} rad/s, re-deciding every "
                  f"{d['replan_s']} s{' and on first sightings' if d['replan_on_sight'] else ''}. All seen: the "
                  "same pipeline with confidence 1 for every observed intruder (no learning). Learning gain = DSL "
                  "minus all seen; learning efficiency = DSL / expert. The expert and the optimum are centralised and "
-                 "see everything, so both rows show the same value.", extra={"defaults": d})
+                 f"see everything, so both rows show the same value. {ALL_CAPTURED_NOTE}", extra={"defaults": d})
 
 
 def table2(s: StudySettings) -> Table:
@@ -175,11 +222,12 @@ def table2(s: StudySettings) -> Table:
              ("Paper DSL + nb, partial observation", s.dsl("partial", **PAPER)),
              ("Exact optimum (t = 0)", PolicySpec("optimal"))]
     success = s.successes(dict(cells))
-    rows = [[label, *mean_3sigma(success[label])] for label, _ in cells]
+    rows = [[label, *mean_3sigma(success[label]), all_captured(success[label])] for label, _ in cells]
     return Table("table2", f"Table II: success % (mean, 3 sigma) over {s.episodes} runs (seed {s.seed})",
-                 ["policy", "mean success %", "3 sigma"], rows,
+                 ["policy", "mean success %", "3 sigma", "all captured %"], rows,
                  "DSL = the priority pipeline re-deciding over time (Table I); the re-deciding expert plans at the same "
-                 "decision times. 3 sigma is of the per-scenario success.", extra={"defaults": _defaults()})
+                 f"decision times. 3 sigma is of the per-scenario success. {ALL_CAPTURED_NOTE}",
+                 extra={"defaults": _defaults()})
 
 
 def scalability(s: StudySettings, teams: list[int]) -> Table:
@@ -192,35 +240,40 @@ def scalability(s: StudySettings, teams: list[int]) -> Table:
     specs = {"expert": PolicySpec("expert"), "optimal": PolicySpec("optimal")}
     for mode in modes:
         specs |= {("dsl", mode): s.dsl(mode), ("seen", mode): s.dsl(mode, labels="seen")}
-    m = s.means({(size, k): Cell(spec, size) for size in teams for k, spec in specs.items()})
+    m, a = s.means_all_captured({(size, k): Cell(spec, size) for size in teams for k, spec in specs.items()})
     columns = ["expert", "optimal", ("dsl", "partial"), ("seen", "partial"), ("dsl", "full"), ("seen", "full")]
-    rows = [[size, *(m.get((size, k), float("nan")) for k in columns)] for size in teams]
+    rows = [[size, *(m.get((size, k), float("nan")) for k in columns), *(a.get((size, k), float("nan")) for k in columns)]
+            for size in teams]
+    names = ["expert", "optimum", "DSL partial", "all seen partial", "DSL full", "all seen full"]
     panels = tuple(Panel(0, (Series(1, "Expert (STMTA)"), Series(col, "DSL (trained with 5)", "-s"),
                              Series(col + 1, "same pipeline, all seen", "--", color="gray"),
                              Series(2, "Exact optimum", ":", color="black")), "defenders",
                          "success %" if col == 3 else "", title, legend=col == 3)
                    for col, title in ((3, "(a) partial observation"), (5, "(b) full observation")))
     return Table("scalability", f"Scalability: success % vs team size ({s.episodes} scenarios each, seed {s.seed})",
-                 ["defenders", "expert", "optimum", "DSL partial", "all seen partial", "DSL full", "all seen full"],
+                 ["defenders", *names, *_all_captured_header(names)],
                  rows, "DSL networks were trained with 5 defenders on 36 segments and not retrained"
-                 f"{'' if 'full' in modes else f'; full observation needs the 36-segment circle (nan on {s.world.n_segments})'}.",
+                 f"{'' if 'full' in modes else f'; full observation needs the 36-segment circle (nan on {s.world.n_segments})'}. "
+                 f"{ALL_CAPTURED_NOTE}",
                  Figure(panels, size=(9.0, 3.6), sharey=True), extra={"teams": teams, "defaults": _defaults()})
 
 
 def alpha_sweep(s: StudySettings, alphas: list[float]) -> Table:
     """The neighbour-effect weight in both pipelines (the paper's at t = 0, the priority one re-deciding)."""
     cells = [[s.dsl(mode, alpha=a, **extra) for extra in (PAPER, {}) for mode in ("partial", "full")] for a in alphas]
-    m = s.means({(n, i): spec for n, specs in enumerate(cells) for i, spec in enumerate(specs)})
-    rows = [[a] + [m[n, i] for i in range(len(specs))] for n, (a, specs) in enumerate(zip(alphas, cells))]
+    m, ac = s.means_all_captured({(n, i): spec for n, specs in enumerate(cells) for i, spec in enumerate(specs)})
+    rows = [[a] + [m[n, i] for i in range(len(specs))] + [ac[n, i] for i in range(len(specs))]
+            for n, (a, specs) in enumerate(zip(alphas, cells))]
+    names = ["paper partial", "paper full", "priority partial", "priority full"]
     best = {name: rows[int(np.argmax([(r[i] + r[i + 1]) / 2 for r in rows]))][0]
             for i, name in ((1, "paper"), (3, "priority"))}
     figure = Figure((Panel(0, (Series(1, "paper, partial"), Series(2, "paper, full", "-s"),
                                Series(3, "priority, partial", "--o"), Series(4, "priority, full", "--s")),
                            "alpha (neighbour effect)", "DSL success %"),))
     return Table("alpha_sweep", f"Neighbour effect: DSL success % vs alpha ({s.episodes} scenarios, seed {s.seed})",
-                 ["alpha", "paper partial", "paper full", "priority partial", "priority full"], rows,
+                 ["alpha", *names, *_all_captured_header(names)], rows,
                  f"Best alpha (mean of both modes): paper pipeline {best['paper']}, priority pipeline "
-                 f"{best['priority']}.", figure, extra={"alphas": alphas, "best": best})
+                 f"{best['priority']}. {ALL_CAPTURED_NOTE}", figure, extra={"alphas": alphas, "best": best})
 
 
 def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float],
@@ -243,12 +296,13 @@ def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float
             for mode in ("partial", "full"):
                 cells[n, "net", mode] = s.dsl(mode, **knobs)
                 cells[n, "seen", mode] = s.dsl(mode, labels="seen", **knobs)
-        m = s.means(cells)
+        m, a = s.means_all_captured(cells)
         out = []
         for n, (bonus, urgency, replan_s, sight) in enumerate(settings):
             net = [m[n, "net", mode] for mode in ("partial", "full")]
             seen = [m[n, "seen", mode] for mode in ("partial", "full")]
-            out.append([bonus, urgency, replan_s, str(sight), *net, float(np.mean(net)), *seen, float(np.mean(seen))])
+            out.append([bonus, urgency, replan_s, str(sight), *net, float(np.mean(net)), *seen, float(np.mean(seen)),
+                        *(a[n, src, mode] for src in ("net", "seen") for mode in ("partial", "full"))])
         return out
 
     rows = rows_of([(b, u, d["replan_s"], d["replan_on_sight"]) for u in urgencies for b in bonuses])
@@ -259,10 +313,12 @@ def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float
     return Table("priority_sweep", f"Priority pipeline: score weights and decision times ({s.episodes} validation "
                  f"scenarios, seed {s.seed})",
                  ["bonus (rad)", "urgency (rad/s)", "replan_s", "on sight", "network partial", "network full",
-                  "network mean", "all seen partial", "all seen full", "all seen mean"], rows,
+                  "network mean", "all seen partial", "all seen full", "all seen mean",
+                  *_all_captured_header(["network partial", "network full", "all seen partial", "all seen full"])],
+                 rows,
                  f"Best mean with the network: bonus {chosen[0]}, urgency {chosen[1]}, replan every {chosen[2]} s, "
                  f"on first sightings {chosen[3]}. With all-seen labels the bonus is the same for every observed "
-                 "intruder.", extra={"chosen": chosen[:4]})
+                 f"intruder. {ALL_CAPTURED_NOTE}", extra={"chosen": chosen[:4]})
 
 
 def ablation(s: StudySettings) -> Table:
@@ -281,20 +337,24 @@ def ablation(s: StudySettings) -> Table:
         cells[mode, "replan"] = PolicySpec("expert-replan", mode)
         cells |= {(mode, v, i): s.dsl(mode, **extra, **src) for v, (_, extra) in enumerate(variants)
                   for i, (_, src) in enumerate(sources) if applicable(extra, src)}
-    m = s.means(cells)
+    m, a = s.means_all_captured(cells)
     rows = []
     for mode in MODES:
         for v, (name, extra) in enumerate(variants):
             row = [m.get((mode, v, i), float("nan")) for i in range(len(sources))]  # nan: not applicable
-            rows.append([mode, name, *row, row[0] - row[2], m["expert"], m[mode, "replan"], m["optimum"]])
-    header = ["observation", "pipeline", "MLC-SEFRON (soft)", "MLC-SEFRON (0/1)", "all seen", "expert labels",
-              "learning gain", "expert (t = 0)", "expert (re-deciding)", "optimum"]
+            rows.append([mode, name, *row, row[0] - row[2], m["expert"], m[mode, "replan"], m["optimum"],
+                         *(a.get((mode, v, i), float("nan")) for i in range(len(sources))),
+                         a["expert"], a[mode, "replan"], a["optimum"]])
+    labels = [f"{s.learner} (soft)", f"{s.learner} (0/1)", "all seen", "expert labels"]
+    baselines = ["expert (t = 0)", "expert (re-deciding)", "optimum"]
+    header = ["observation", "pipeline", *labels, "learning gain", *baselines, *_all_captured_header(labels + baselines)]
     return Table("ablation", f"DSL with four sources of zone labels, success % over {s.episodes} scenarios "
                  f"(seed {s.seed})", header, rows,
                  "Expert labels = the expert's own assignment for that defender, re-solved from the world's state "
                  "at each decision (a perfect classifier of the training labels). All seen = 1 for every observed "
                  "zone holding an intruder. Learning gain = MLC-SEFRON (soft) minus all seen (for the paper's "
-                 "pipeline the network's labels are 0/1). nan: not applicable.", extra={"defaults": _defaults()})
+                 f"pipeline the network's labels are 0/1). nan: not applicable. {ALL_CAPTURED_NOTE}",
+                 extra={"defaults": _defaults()})
 
 
 def faults(s: StudySettings, mode: str, losses: list[float], latencies_ms: list[float], crashes: list[int],
@@ -305,17 +365,19 @@ def faults(s: StudySettings, mode: str, losses: list[float], latencies_ms: list[
               ("crashes", "defenders killed", crashes, lambda v: {"kills": v})]
     cells = {(key, n, k): Cell(replace(base, **change(v)), seed=s.seed + k)
              for key, _, values, change in sweeps for n, v in enumerate(values) for k in range(seeds)}
-    m = s.means(cells)
+    m, a = s.means_all_captured(cells)
     rows = []
     for key, _, values, _ in sweeps:
         for n, v in enumerate(values):
             per_seed = [m[key, n, k] for k in range(seeds)]
-            rows.append([key, v, float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed)])
+            rows.append([key, v, float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed),
+                         float(np.mean([a[key, n, k] for k in range(seeds)]))])
     panels = tuple(Panel(1, (Series(2, yerr=3),), label, f"DSL success % ({mode})" if n == 0 else "",
                          where=lambda r, key=key: r[0] == key, legend=False)
                    for n, (key, label, _, _) in enumerate(sweeps))
     return Table("faults", f"DSL ({mode} observation) under faults, {s.episodes} scenarios x {seeds} seeds per cell",
-                 ["fault", "value", "mean success %", "std over seeds", "seeds"], rows,
+                 ["fault", "value", "mean success %", "std over seeds", "seeds", "all captured %"], rows,
+                 ALL_CAPTURED_NOTE,
                  figure=Figure(panels, size=(11.0, 3.4), sharey=True),
                  extra={"observation": mode, "seeds": seeds, "kill_time": kill_time,
                         "driver": "in-process lock-step", "defaults": _defaults()})

@@ -44,6 +44,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from . import plugins
 from .artifacts import load_model_for, resolve_model_path
 from .credentials import make_credentials
 from .episode_record import team_report
@@ -168,11 +169,12 @@ def batch(pid: int) -> None:
 
 
 def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None,
-                  batch_policy: bool = False) -> Proc:
+                  batch_policy: bool = False, env: dict[str, str] | None = None) -> Proc:
     """Start ``python <argv>`` in its own process group, output to ``log_dir/<name>.log``,
     ``nice`` steps below the launcher's priority, pinned to ``cpu`` (if given) and under
     ``SCHED_BATCH`` if ``batch_policy`` (all set before the child starts any thread: the
-    interpreter is still importing when ``Popen`` returns, and threads inherit them).
+    interpreter is still importing when ``Popen`` returns, and threads inherit them), with
+    ``env`` added to the launcher's environment.
 
     Its own process group: a terminal's Ctrl-C reaches the launcher only, which ends the
     rest by pid. The launcher's session, not a new one: Linux with autogroup scheduling
@@ -183,9 +185,9 @@ def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu:
     0.392 vs 0.355 s per episode, round 0 27.2 vs 21.4 ms)."""
     log_path = log_dir / f"{name}.log"
     with open(log_path, "ab") as log:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
         popen = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 cwd=str(REPO), env=env, process_group=0)
+                                 cwd=str(REPO), env=dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1"),
+                                 process_group=0)
     if nice:
         try:
             os.setpriority(os.PRIO_PROCESS, popen.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
@@ -303,7 +305,13 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     Every started process is ended by pid before this returns or raises.
     """
     model = resolve_model_path(config.team.observation, config.team.model).resolve()
-    load_model_for(config.team.observation, model, config.team.decision.needs_calibration)
+    env = None
+    if config.team.labeller:  # the plug-in replaces the model: check it (one line, before any process)
+        config = plugins.pin(config)
+        if not plugins.parse(config.team.labeller).is_file:  # the processes start in the repository
+            env = {"PYTHONPATH": os.pathsep.join(p for p in (os.getcwd(), os.environ.get("PYTHONPATH")) if p)}
+    else:
+        load_model_for(config.team.observation, model, config.team.decision.needs_calibration)
     zenoh_file = config.zenoh.config_file
     if zenoh_file:
         check_zenoh_config(config.zenoh)
@@ -342,7 +350,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         cpu = None if cpus is None else next(cpus)
         if cpu is not None:
             placed[name] = cpu
-        return start_process(name, argv, out / "logs", cpu=cpu, **kw)
+        return start_process(name, argv, out / "logs", cpu=cpu, env=env, **kw)
 
     try:
         if topo == "router":
@@ -421,7 +429,7 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         "topology": topo, "router_pid": router.pid if router else None, "cpus": placed,
         "defender_policy": "batch" if DEFENDER_BATCH and SCHED_BATCH is not None else "normal",
         "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
-        "round_s": config.round_s, "model": str(model), "config_digest": config.digest(),
+        "round_s": config.round_s, "model": config.team.labeller or str(model), "config_digest": config.digest(),
         "success": successes, "mean_success": sum(successes) / len(successes) if successes else None,
         "episode_wall_s": [rec["wall_s"] for rec in records], "total_wall_s": wall,
         "join_s": None if joined_at is None else joined_at - t0,

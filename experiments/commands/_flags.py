@@ -24,7 +24,7 @@ from dpdp.worldsim.params import WorldParams
 
 from ..run_config import RunConfig
 
-__all__ = ["add_run_flags", "run_config_from_args", "add_endpoint_flags", "with_endpoints", "add_study_flags",
+__all__ = ["add_labeller_flag", "add_run_flags", "run_config_from_args", "add_endpoint_flags", "with_endpoints", "add_study_flags",
            "add_executor_flags", "executor_of", "add_world_flags", "world_of", "run_study", "floats", "ints"]
 
 
@@ -49,6 +49,14 @@ def _link_loss(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"bad link loss {text!r}; expected SENDER->RECEIVER=P, e.g. 0->3=0.5") from None
 
 
+def add_labeller_flag(p: argparse.ArgumentParser, default=None) -> None:
+    """``--labeller SPEC``: a user's labeller in place of the MLC-SEFRON (``experiments.plugins``)."""
+    p.add_argument("--labeller", metavar="MODULE:FACTORY", default=default,
+                   help="a plug-in labeller in place of the MLC-SEFRON: module:factory or path/to/file.py:factory, "
+                        "a callable of the observation mode returning an object with predict and predict_proba "
+                        "((n, 2m) spike times -> (n, m) values in [0, 1])")
+
+
 def add_run_flags(p: argparse.ArgumentParser) -> None:
     """The options of a run (``RunConfig``); each overrides the same key of ``--config``."""
     p.add_argument("--config", help="run config file (run.json from a launcher, or .toml with the same keys); "
@@ -60,6 +68,7 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, help="episodes E (default 1)")
     p.add_argument("--observation", choices=["partial", "full"], help="default partial")
     p.add_argument("--model", help="MLC-SEFRON model file (default experiments/models/mlc_sefron_<mode>.npz)")
+    add_labeller_flag(p)
     p.add_argument("--pipeline", choices=["priority", "paper"],
                    help="decision pipeline (default priority: the network's confidence as a bonus on a capture-aware "
                         "score; paper: labels gate the tasks, the paper's cost)")
@@ -120,7 +129,7 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
     (``name_the_run``), or they would never find each other."""
     doc = RunConfig.load(args.config).to_dict() if args.config else {}
     simple = {"run_id": "run_id", "defenders": "world.n_defenders", "segments": "world.n_segments", "episodes": "episodes",
-              "observation": "team.observation", "model": "team.model", "pipeline": "team.decision.pipeline",
+              "observation": "team.observation", "model": "team.model", "labeller": "team.labeller", "pipeline": "team.decision.pipeline",
               "confidence": "team.decision.confidence", "bonus": "team.decision.bonus",
               "urgency": "team.decision.urgency", "seed": "seed",
               "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
@@ -227,10 +236,11 @@ def run_study(args: argparse.Namespace, study, **kwargs) -> int:
 
     models = {"partial": args.model_partial, "full": args.model_full}
     world = world_of(args)
-    StudySettings(args.episodes, args.seed, models, world=world)  # bad settings fail before any executor starts
+    labeller = getattr(args, "labeller", None)
+    StudySettings(args.episodes, args.seed, models, world=world, labeller=labeller)  # bad settings fail first
     with executor_of(args) as executor:
         settings = StudySettings(args.episodes, args.seed, models, executor, world, args.progress,
-                                 label=args.command)
+                                 label=args.command, labeller=labeller)
         table = study(settings, **kwargs)
     print_rows(table)
     files = write_table(table, args.out_dir, settings.provenance())

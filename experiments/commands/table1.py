@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 
 from .. import studies
-from ._flags import add_study_flags, run_study
+from ._flags import add_labeller_flag, add_study_flags, run_study
 
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_labeller_flag(p)
     add_study_flags(p, episodes=1000)
 
 
