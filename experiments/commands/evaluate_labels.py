@@ -31,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--model needs --observation partial or full")
     if args.model and args.labeller:
         raise ConfigError("--model and --labeller exclude each other: evaluate one labeller at a time")
-    for mode in modes:
+    for mode in modes:  # a broken plug-in or a missing data set fails before any evaluation
+        if args.labeller:
+            plugins.labeller(args.labeller, mode)
         data = default_dataset_path(mode, args.data_dir)
         if not data.exists():
             raise ConfigError(f"{data}: no data set; run `dpdp generate` first")
