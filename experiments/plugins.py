@@ -48,11 +48,14 @@ from .provenance import file_digest
 if TYPE_CHECKING:
     from .run_config import RunConfig
 
-__all__ = ["Plugin", "parse", "check", "labeller", "probe", "pin", "team_labeller", "PROBE_SCENARIOS"]
+__all__ = ["Plugin", "parse", "check", "labeller", "probe", "pin", "team_labeller", "PROBE_SCENARIOS",
+           "FILE_MODULE_PREFIX"]
 
 #: The probe holds every defender's view at t = 0 of this many scenarios of seed 0 (5 views
 #: each), and one view in which every input is silent.
 PROBE_SCENARIOS = 2
+#: Plug-in files are imported as modules of this name prefix (and a digest of their path).
+FILE_MODULE_PREFIX = "dpdp_plugin_"
 _MODULE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 
 
@@ -73,7 +76,7 @@ class Plugin:
     def load_factory(self) -> Callable[[str], object]:
         """Import the module (or execute the file) and return its factory."""
         if self.is_file:
-            name = "dpdp_plugin_" + hashlib.sha256(self.target.encode()).hexdigest()[:12]
+            name = FILE_MODULE_PREFIX + hashlib.sha256(self.target.encode()).hexdigest()[:12]
             module = sys.modules.get(name)
             if module is None:
                 loader_spec = importlib.util.spec_from_file_location(name, self.target)

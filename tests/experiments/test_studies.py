@@ -38,7 +38,10 @@ def test_table1_and_table2_end_to_end(models, tmp_path, capsys):
     assert main(["table1", *common]) == 0
     prov, rows = read_csv(tmp_path / "table1.csv")
     assert prov["episodes"] == 4 and prov["seed"] == 1 and prov["defaults"]["alpha_paper"] == 1.0
-    assert rows[0][0] == "observation" and len(rows) == 3 and len(rows[0]) == 9
+    assert rows[0][0] == "observation" and len(rows) == 3 and len(rows[0]) == 9 + 6
+    assert rows[0][9:] == [f"all captured % ({name})" for name in rows[0][1:6] + ["optimum"]]
+    expert = success_of(PolicySpec("expert"), 4, seed=1)
+    assert float(rows[1][9]) == pytest.approx(100 * np.mean(expert == 100.0), abs=1e-4)  # the same 4 scenarios
     full = [float(v) for v in rows[1][1:]]
     assert full[7] >= full[0] - 1e-9  # the optimum is at least the expert
     assert full[5] == pytest.approx(full[3] - full[4], abs=1e-3)  # learning gain = DSL - all seen
@@ -47,6 +50,8 @@ def test_table1_and_table2_end_to_end(models, tmp_path, capsys):
     assert main(["table2", *common]) == 0
     _, rows = read_csv(tmp_path / "table2.csv")
     assert [r[0] for r in rows[1:]][0] == "Naive partitioning" and len(rows) == 10
+    assert rows[0] == ["policy", "mean success %", "3 sigma", "all captured %"]
+    assert all(0.0 <= float(r[3]) <= 100.0 and (float(r[3]) == 0.0 or float(r[1]) > 0.0) for r in rows[1:])
 
 
 def test_scalability_and_alpha_sweep_end_to_end(models, tmp_path):
@@ -54,16 +59,16 @@ def test_scalability_and_alpha_sweep_end_to_end(models, tmp_path):
               "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]
     assert main(["scalability", "--teams", "2,3", *common]) == 0
     _, rows = read_csv(tmp_path / "scalability.csv")
-    assert [r[0] for r in rows[1:]] == ["2", "3"] and len(rows[0]) == 7
+    assert [r[0] for r in rows[1:]] == ["2", "3"] and len(rows[0]) == 7 + 6
     assert (tmp_path / "scalability.png").stat().st_size > 1000
     assert main(["alpha-sweep", "--alphas", "0,1", *common]) == 0
     prov, rows = read_csv(tmp_path / "alpha_sweep.csv")
-    assert [float(r[0]) for r in rows[1:]] == [0.0, 1.0] and prov["seed"] == 2 and len(rows[0]) == 5
+    assert [float(r[0]) for r in rows[1:]] == [0.0, 1.0] and prov["seed"] == 2 and len(rows[0]) == 5 + 4
     assert main(["priority-sweep", "--bonuses", "0.5,2", "--urgencies", "0,30", "--replans", "0:off,1:off",
                  *common]) == 0
     prov, rows = read_csv(tmp_path / "priority_sweep.csv")
     # the 2 x 2 weight grid at the default decision times, then the other decision times at the best weights
-    assert len(rows) == 1 + 4 + 1
+    assert len(rows) == 1 + 4 + 1 and len(rows[0]) == 10 + 4
     means = [float(r[6]) for r in rows[1:]]
     best = rows[1 + int(np.argmax(means))]
     assert prov["chosen"] == [float(best[0]), float(best[1]), float(best[2]), best[3]]
@@ -104,6 +109,8 @@ def test_faults_sweep_end_to_end(models, tmp_path):
                  "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
     _, rows = read_csv(tmp_path / "faults.csv")
     cells = {(r[0], float(r[1])): float(r[2]) for r in rows[1:]}
+    assert rows[0][2] == "mean success %" and rows[0][5] == "all captured %"
+    assert all(float(r[5]) == 0.0 for r in rows[1:] if float(r[2]) == 0.0)  # none captured: none all captured
     assert set(cells) == {("loss", 0.0), ("loss", 0.5), ("latency_ms", 0.0), ("latency_ms", 500.0),
                           ("crashes", 0.0), ("crashes", 4.0)}
     assert cells[("loss", 0.0)] == cells[("latency_ms", 0.0)] == cells[("crashes", 0.0)]
@@ -125,7 +132,7 @@ def test_ablation_end_to_end(models, tmp_path):
     assert main(["ablation", "--episodes", "2", "--workers", "1", "--out-dir", str(tmp_path),
                  "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
     _, rows = read_csv(tmp_path / "ablation.csv")
-    assert len(rows) == 1 + 2 * 5 and len(rows[1]) == 10
+    assert len(rows) == 1 + 2 * 5 and len(rows[1]) == 10 + 7
     for r in rows[1:]:
         if r[1].startswith("paper"):
             assert r[3] == "nan"  # the paper's pipeline has no soft confidence
