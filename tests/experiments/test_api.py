@@ -80,3 +80,15 @@ def test_evaluate_gives_the_same_success_on_two_workers(seen_file):
     one = api.evaluate(f"{seen_file}:factory", 4, seed=2, workers=1)
     two = api.evaluate(f"{seen_file}:factory", 4, seed=2, workers=2)
     np.testing.assert_array_equal(one.success, two.success)
+
+
+def test_a_plugin_module_on_the_path_plays_as_its_file_does(seen_file, monkeypatch):
+    from dpdp.experiments import plugins
+    from dpdp.experiments.provenance import file_digest
+
+    monkeypatch.syspath_prepend(str(seen_file.parent))
+    by_module = api.evaluate("seen_labels:factory", 3, seed=4)
+    by_file = api.evaluate(f"{seen_file}:factory", 3, seed=4)
+    np.testing.assert_array_equal(by_module.success, by_file.success)
+    assert by_module.policy == "dsl with seen_labels:factory"
+    assert plugins.parse("seen_labels:factory").digest() == file_digest(seen_file)

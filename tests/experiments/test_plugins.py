@@ -203,3 +203,15 @@ def test_a_three_defender_lockstep_swarm_with_a_plugin_equals_the_inprocess_all_
                          config.team.defender_settings(EncodingParams()))
     assert summary["record_digests"] == [oracle.doc["record_digest"]]
     assert summary["success"] == [oracle.success]
+
+
+def test_a_defender_refuses_a_plugin_whose_source_differs_from_the_run_config(plugin_file):
+    spec = f"{plugin_file / 'seen_plugin.py'}:factory"
+    assert isinstance(plugins.labeller(spec, "partial", file_digest(plugin_file / "seen_plugin.py")), object)
+    with pytest.raises(ConfigError, match="its source has digest .*, the run config says 0000000000000000"):
+        plugins.labeller(spec, "partial", "0" * 16)
+    config = RunConfig.from_doc({"run_id": "r", "team": {"labeller": spec, "labeller_digest": "0" * 16}})
+    with pytest.raises(ConfigError, match="the run config says 0000000000000000"):
+        plugins.pin(config)
+    pinned = plugins.pin(RunConfig.from_doc({"run_id": "r", "team": {"labeller": spec}}))
+    assert pinned.team.labeller_digest == file_digest(plugin_file / "seen_plugin.py")

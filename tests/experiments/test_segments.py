@@ -67,7 +67,9 @@ def test_scalability_on_a_larger_circle_has_nan_full_columns(tmp_path):
                  "--out-dir", str(tmp_path)]) == 0
     lines = (tmp_path / "scalability.csv").read_text().splitlines()
     row = lines[2].split(",")
-    assert row[0] == "3" and row[5:] == ["nan", "nan"] and all(v != "nan" for v in row[1:5])
+    # success, then all-captured %, of expert, optimum, DSL and all seen partial, DSL and all seen full
+    assert row[0] == "3" and row[5:7] == ["nan", "nan"] and all(v != "nan" for v in row[1:5])
+    assert row[11:] == ["nan", "nan"] and all(v != "nan" for v in row[7:11])
 
 
 def test_default_timeouts_grow_with_the_team_and_explicit_ones_stand():
