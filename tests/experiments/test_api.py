@@ -92,3 +92,15 @@ def test_a_plugin_module_on_the_path_plays_as_its_file_does(seen_file, monkeypat
     np.testing.assert_array_equal(by_module.success, by_file.success)
     assert by_module.policy == "dsl with seen_labels:factory"
     assert plugins.parse("seen_labels:factory").digest() == file_digest(seen_file)
+
+
+@pytest.mark.slow
+def test_a_plugin_on_a_dask_cluster_gives_the_success_of_this_process(seen_file):
+    """Each Dask worker loads the plug-in itself, from the same file."""
+    from distributed import LocalCluster
+
+    here = api.evaluate(f"{seen_file}:factory", 4, seed=6, observation="full")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        there = api.evaluate(f"{seen_file}:factory", 4, seed=6, observation="full", dask=cluster.scheduler_address)
+    np.testing.assert_array_equal(here.success, there.success)
