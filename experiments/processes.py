@@ -29,9 +29,8 @@ from dpdp.worldsim.node import EpisodeTimeout, JoinTimeout, run_world
 from dpdp.protocol.auth import Member
 from dpdp.protocol.edge import Guard
 
-from .artifacts import encoding_of, load_model_for, resolve_model_path
 from .credentials import load_guard
-from .provenance import file_digest
+from .plugins import team_labeller
 from .run_config import RunConfig
 
 if TYPE_CHECKING:
@@ -120,15 +119,15 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
 
     if not 0 <= defender_id < config.world.n_defenders:
         raise ConfigError(f"--id {defender_id}: no defender {defender_id} in a team of {config.world.n_defenders}")
-    path = resolve_model_path(config.team.observation, config.team.model)
-    model = load_model_for(config.team.observation, path, config.team.decision.needs_calibration)  # else ConfigError, exit 2
-    model.warm()  # before joining: the first decision would otherwise build the tables in every process
+    model, digest, encoding = team_labeller(config)  # the plug-in or the MLC-SEFRON; else ConfigError, exit 2
+    if hasattr(model, "warm"):
+        model.warm()  # before joining: the first decision would otherwise build the tables in every process
     check_zenoh_config(config.zenoh)
     guard = guard_of(config, Member("defender", defender_id), credentials)
     setup_logging(f"defender-{defender_id}", log_level)
     node = NodeSettings(join_timeout_s=config.join_timeout_s, rejoin_grace_s=config.clock.rejoin_grace_s,
                         rehello_after_s=config.clock.rehello_after_s,
-                        model_digest=file_digest(path),
+                        model_digest=digest,
                         config_digest=config.digest())
     recorder, observer = None, None
     if record is not None:
@@ -140,7 +139,7 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     async def amain() -> NodeStats:
         async with ZenohBus(config.zenoh) as bus:
             return await run_defender(bus, config.run_id, defender_id, model,
-                                      config.team.defender_settings(encoding_of(model)), node, guard, observer)
+                                      config.team.defender_settings(encoding), node, guard, observer)
 
     rc, result = 0, None
     try:
