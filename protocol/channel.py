@@ -20,25 +20,24 @@ drawing (the result is the same; it only saves time). Real-time tick/round indic
 whatever the sender stamps on the message (tick, CBBA round or 0).
 """
 
-from __future__ import annotations
-
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Annotated, Literal
 
-from . import schema
-from .schema import Bounds, MaxLen
+from msgspec import Meta
+
 from .errors import MalformedMessage
+from .fields import Frozen
 from .seeds import Stream, stream
 
 __all__ = ["LatencyKind", "LinkParams", "ChannelParams", "Fate", "link_name", "link_fate", "NO_FATE"]
 
 LatencyKind = Literal["none", "fixed", "uniform"]
-_Prob = Annotated[float, Bounds(ge=0.0, le=1.0)]
-_Rounds = Annotated[int, Bounds(ge=0, le=1000)]
-_Ms = Annotated[float, Bounds(ge=0.0, le=3_600_000.0)]
+_Prob = Annotated[float, Meta(ge=0.0, le=1.0)]
+_Rounds = Annotated[int, Meta(ge=0, le=1000)]
+_Ms = Annotated[float, Meta(ge=0.0, le=3_600_000.0)]
 _LINK_RE = re.compile(r"^(0|[1-9][0-9]{0,8})->(0|[1-9][0-9]{0,8})$")
 
 
@@ -52,8 +51,7 @@ def _check_latency(obj: "LinkParams | ChannelParams", prefix: str = "") -> None:
         raise MalformedMessage(f"{prefix}latency_ms_max", "must be >= latency_ms for uniform latency")
 
 
-@dataclass(frozen=True)
-class LinkParams:
+class LinkParams(Frozen, frozen=True):
     """Channel parameters of one directed link.
 
     loss: drop probability, in [0, 1].
@@ -70,9 +68,6 @@ class LinkParams:
     latency_ms_max: _Ms = 0.0
 
     def __post_init__(self) -> None:
-        schema.validate(self)
-
-    def _check(self) -> None:
         _check_latency(self)
 
     @property
@@ -81,8 +76,7 @@ class LinkParams:
         return self.loss == 0.0 and self.latency_kind == "none"
 
 
-@dataclass(frozen=True)
-class ChannelParams:
+class ChannelParams(Frozen, frozen=True, dict=True):
     """Channel parameters of a run: defaults for every link plus per-link overrides.
 
     The first five fields are the default ``LinkParams`` (same meaning and units).
@@ -95,14 +89,16 @@ class ChannelParams:
     latency_rounds: _Rounds = 0
     latency_ms: _Ms = 0.0
     latency_ms_max: _Ms = 0.0
-    per_link: tuple[tuple[Annotated[str, MaxLen(21)], LinkParams], ...] = ()
+    per_link: tuple[tuple[Annotated[str, Meta(max_length=21)], LinkParams], ...] = ()
+
+    @staticmethod
+    def _prepare(values: dict) -> dict:
+        per_link = values.get("per_link")
+        if isinstance(per_link, Mapping):
+            values = {**values, "per_link": tuple(sorted(per_link.items()))}
+        return values
 
     def __post_init__(self) -> None:
-        if isinstance(self.per_link, Mapping):
-            object.__setattr__(self, "per_link", tuple(sorted(self.per_link.items())))
-        schema.validate(self)
-
-    def _check(self) -> None:
         _check_latency(self)
         names = [k for k, _ in self.per_link]
         for i, name in enumerate(names):

@@ -1,10 +1,11 @@
-"""Message kinds of the wire protocol: one frozen dataclass per kind.
+"""Message kinds of the wire protocol: one frozen msgspec struct per kind.
 
-Each class has a ``KIND`` string (the envelope's ``k``) and typed fields; construction
-normalizes (numpy scalars -> Python scalars, lists / arrays -> tuples, int -> float where
-a float is declared) and validates every field through ``protocol.schema`` (the one
-place with the type and range rules), so an invalid message cannot be built, sent or
-decoded. Cross-field rules live in each class's ``_check``.
+Each class is a frozen ``msgspec.Struct`` (``protocol.fields.Frozen``) with a ``KIND``
+string (the envelope's ``k``) and typed fields whose bounds are ``msgspec.Meta``;
+construction normalizes (numpy scalars -> Python scalars, lists / arrays -> tuples, int ->
+float where a float is declared) and validates every field through msgspec, the same
+rules as decoding, so an invalid message cannot be built, sent or decoded. Cross-field
+rules live in each class's ``__post_init__``.
 
 Conventions: defender ids are ints >= 0; segments are ints >= 0 (``protocol.geometry``:
 0..n-1 anticlockwise; the upper bound n_segments is known only from ``EpisodeStart`` and
@@ -14,17 +15,15 @@ ids are intruder ids. Parallel lists (``task_ids``/``y``/``z``) replace int-keye
 which msgpack cannot round-trip with strict map keys. Field order is the wire order.
 """
 
-from __future__ import annotations
-
 import math
 import operator
-from dataclasses import dataclass
 from typing import Annotated, ClassVar, Literal, Union
 
-from . import schema
-from .schema import Bounds, Increasing, MaxLen, Packed
+from msgspec import Meta
+
 from .channel import ChannelParams
 from .errors import MalformedMessage
+from .fields import FINITE, Frozen, UInt64
 
 __all__ = [
     "Hello",
@@ -43,20 +42,19 @@ __all__ = [
     "NO_WINNER",
 ]
 
-NonNeg = Annotated[int, Bounds(ge=0)]
-DefenderId = Annotated[int, Bounds(ge=0, le=1_000_000)]
-IntruderId = Annotated[int, Bounds(ge=0, le=1_000_000)]
-Segment = Annotated[int, Bounds(ge=0, le=1_000_000)]
-Seconds = Annotated[float, Bounds(ge=0.0)]
-Digest = Annotated[str, MaxLen(128)]
-Text = Annotated[str, MaxLen(256)]
-RunId = Annotated[str, MaxLen(64, min=1)]
+_TWO_PI = 2.0 * math.pi
+NonNeg = UInt64
+DefenderId = Annotated[int, Meta(ge=0, le=1_000_000)]
+IntruderId = Annotated[int, Meta(ge=0, le=1_000_000)]
+Segment = Annotated[int, Meta(ge=0, le=1_000_000)]
+Seconds = Annotated[float, Meta(ge=0.0, le=FINITE.le)]
+Digest = Annotated[str, Meta(max_length=128)]
+Text = Annotated[str, Meta(max_length=256)]
+RunId = Annotated[str, Meta(min_length=1, max_length=64)]
 Role = Literal["world", "defender"]
 IntruderSeen = tuple[IntruderId, Segment, Seconds]
 """(intruder_id, segment, time_to_arrival_s): the intruder is on the radial line of
 ``segment`` and reaches the perimeter in ``time_to_arrival_s`` seconds."""
-
-_TWO_PI = 2.0 * math.pi
 
 NO_WINNER = -1
 """Value of ``Bids.z`` for a task nobody has won yet."""
@@ -80,15 +78,7 @@ def _unique(values: tuple[int, ...], name: str) -> None:
         seen.add(v)
 
 
-class _Msg:
-    KIND: ClassVar[str]
-
-    def __post_init__(self) -> None:
-        schema.validate(self)
-
-
-@dataclass(frozen=True)
-class Hello(_Msg):
+class Hello(Frozen, frozen=True):
     """defender -> world, on ``to_world/<id>``: a defender process has joined.
 
     defender_id: the id this process plays. observation_mode: "partial" (own zones only)
@@ -102,11 +92,10 @@ class Hello(_Msg):
     observation_mode: Literal["partial", "full"]
     model_digest: Digest
     config_digest: Digest
-    pid: Annotated[int, Bounds(ge=1, le=2**31 - 1)]
+    pid: Annotated[int, Meta(ge=1, le=2**31 - 1)]
 
 
-@dataclass(frozen=True)
-class Welcome(_Msg):
+class Welcome(Frozen, frozen=True):
     """world -> all, on ``world``: join acknowledgement for ``defender_id``.
 
     accepted: False when the id is out of range or taken, the observation mode or the run
@@ -119,8 +108,7 @@ class Welcome(_Msg):
     reason: Text
 
 
-@dataclass(frozen=True)
-class EpisodeStart(_Msg):
+class EpisodeStart(Frozen, frozen=True):
     """world -> all, on ``world``: parameters of the episode about to run.
 
     run_id: the run (also in every key). episode: index from 0. seed: the run seed (all
@@ -139,23 +127,23 @@ class EpisodeStart(_Msg):
     episode: NonNeg
     seed: NonNeg
     config_digest: Digest
-    n_defenders: Annotated[int, Bounds(ge=1, le=1_000_000)]
-    n_segments: Annotated[int, Bounds(ge=1, le=1_000_000)]
-    defender_speed: Annotated[float, Bounds(gt=0.0)]
-    tick_s: Annotated[float, Bounds(gt=0.0)]
+    n_defenders: Annotated[int, Meta(ge=1, le=1_000_000)]
+    n_segments: Annotated[int, Meta(ge=1, le=1_000_000)]
+    defender_speed: Annotated[float, Meta(gt=0.0, le=FINITE.le)]
+    tick_s: Annotated[float, Meta(gt=0.0, le=FINITE.le)]
     channel: ChannelParams
-    max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)]
+    max_cbba_rounds: Annotated[int, Meta(ge=1, le=100_000)]
     timing_mode: Literal["lockstep", "realtime"]
-    alive: Annotated[tuple[DefenderId, ...], Increasing()]
+    alive: tuple[DefenderId, ...]
 
-    def _check(self) -> None:
+    def __post_init__(self) -> None:
+        _strictly_increasing(self.alive, "alive")
         for i, d in enumerate(self.alive):
             if d >= self.n_defenders:
                 raise MalformedMessage(f"alive[{i}]", f"{d} >= n_defenders {self.n_defenders}")
 
 
-@dataclass(frozen=True)
-class Observation(_Msg):
+class Observation(Frozen, frozen=True):
     """world -> one defender, on ``obs/<defender_id>``: what it sees when a decision opens.
 
     time_s: simulated time, s. own_angle: the defender's angle on the perimeter, rad in
@@ -174,14 +162,16 @@ class Observation(_Msg):
     tick: NonNeg
     time_s: Seconds
     defender_id: DefenderId
-    own_angle: Annotated[float, Bounds(ge=0.0, lt=_TWO_PI)]
+    own_angle: Annotated[float, Meta(ge=0.0, lt=_TWO_PI)]
     own_segment: Segment
     defenders: tuple[tuple[DefenderId, Segment], ...]
     intruders: tuple[IntruderSeen, ...]
-    auction_ids: Annotated[tuple[IntruderId, ...], Increasing()]
-    alive: Annotated[tuple[DefenderId, ...], Increasing()]
+    auction_ids: tuple[IntruderId, ...]
+    alive: tuple[DefenderId, ...]
 
-    def _check(self) -> None:
+    def __post_init__(self) -> None:
+        _strictly_increasing(self.auction_ids, "auction_ids")
+        _strictly_increasing(self.alive, "alive")
         _strictly_increasing(tuple(d for d, _ in self.defenders), "defenders")
         _unique(tuple(i for i, _, _ in self.intruders), "intruders")
         universe = set(self.auction_ids)
@@ -190,8 +180,7 @@ class Observation(_Msg):
                 raise MalformedMessage(f"intruders[{k}][0]", f"intruder {i} not in auction_ids")
 
 
-@dataclass(frozen=True)
-class SharedObservation(_Msg):
+class SharedObservation(Frozen, frozen=True):
     """defender -> neighbours, on ``peer/<sender>``: the intruders the sender sees.
 
     intruders: (intruder_id, segment, time_to_arrival_s), ids unique.
@@ -203,12 +192,11 @@ class SharedObservation(_Msg):
     tick: NonNeg
     intruders: tuple[IntruderSeen, ...]
 
-    def _check(self) -> None:
+    def __post_init__(self) -> None:
         _unique(tuple(i for i, _, _ in self.intruders), "intruders")
 
 
-@dataclass(frozen=True)
-class Bids(_Msg):
+class Bids(Frozen, frozen=True):
     """defender -> neighbours, on ``peer/<sender>``: CBBA state after round ``round``.
 
     task_ids: task (intruder) ids, strictly increasing. y: winning bid per task
@@ -217,8 +205,7 @@ class Bids(_Msg):
     latest information the sender has from it (lock-step: the round index; real-time:
     seconds). changed: the sender's bundle or winners changed in this round.
 
-    The five lists travel packed (``schema.Packed``, protocol version 6): ids as int32,
-    ``y`` and ``s_times`` as float64, each list one msgpack bin.
+    The five lists travel as msgpack arrays (protocol version 7).
     """
 
     KIND: ClassVar[str] = "bids"
@@ -226,14 +213,16 @@ class Bids(_Msg):
     episode: NonNeg
     tick: NonNeg
     round: NonNeg
-    task_ids: Annotated[tuple[IntruderId, ...], Packed(), Increasing()]
-    y: Annotated[tuple[float, ...], Packed()]
-    z: Annotated[tuple[Annotated[int, Bounds(ge=NO_WINNER, le=1_000_000)], ...], Packed()]
-    s_agents: Annotated[tuple[DefenderId, ...], Packed(), Increasing()]
-    s_times: Annotated[tuple[Annotated[float, Bounds(ge=0.0)], ...], Packed()]
+    task_ids: tuple[IntruderId, ...]
+    y: tuple[Annotated[float, FINITE], ...]
+    z: tuple[Annotated[int, Meta(ge=NO_WINNER, le=1_000_000)], ...]
+    s_agents: tuple[DefenderId, ...]
+    s_times: tuple[Seconds, ...]
     changed: bool
 
-    def _check(self) -> None:
+    def __post_init__(self) -> None:
+        _strictly_increasing(self.task_ids, "task_ids")
+        _strictly_increasing(self.s_agents, "s_agents")
         if len(self.y) != len(self.task_ids):
             raise MalformedMessage("y", f"length {len(self.y)} != len(task_ids) {len(self.task_ids)}")
         if len(self.z) != len(self.task_ids):
@@ -242,8 +231,7 @@ class Bids(_Msg):
             raise MalformedMessage("s_times", f"length {len(self.s_times)} != len(s_agents) {len(self.s_agents)}")
 
 
-@dataclass(frozen=True)
-class RoundDone(_Msg):
+class RoundDone(Frozen, frozen=True):
     """defender -> world, on ``to_world/<sender>``: the sender finished CBBA round ``round``
     (and is already playing the next one: defenders pace the rounds themselves).
 
@@ -263,12 +251,11 @@ class RoundDone(_Msg):
     changed: bool
     path: tuple[IntruderId, ...]
 
-    def _check(self) -> None:
+    def __post_init__(self) -> None:
         _unique(self.path, "path")
 
 
-@dataclass(frozen=True)
-class AuctionEnd(_Msg):
+class AuctionEnd(Frozen, frozen=True):
     """world -> all, on ``world``: the auction of (episode, tick) ended after round ``round``
     (every alive defender reported it): each one's plan is the ``path`` of its RoundDone of
     that round, whatever rounds it played since, and the world flies the plans at once."""
@@ -279,8 +266,7 @@ class AuctionEnd(_Msg):
     round: NonNeg
 
 
-@dataclass(frozen=True)
-class Capture(_Msg):
+class Capture(Frozen, frozen=True):
     """world -> watchers, on ``captures`` (no process of the run subscribes to it):
     ``defender_id`` captured ``intruder_id`` at ``time_s`` (s) during ``tick``."""
 
@@ -292,8 +278,7 @@ class Capture(_Msg):
     defender_id: DefenderId
 
 
-@dataclass(frozen=True)
-class EpisodeEnd(_Msg):
+class EpisodeEnd(Frozen, frozen=True):
     """world -> all, on ``world``: the episode is over.
 
     captured / total: intruders captured / spawned. success_percent: 100 * captured /
@@ -304,16 +289,15 @@ class EpisodeEnd(_Msg):
     episode: NonNeg
     captured: NonNeg
     total: NonNeg
-    success_percent: Annotated[float, Bounds(ge=0.0, le=100.0)]
+    success_percent: Annotated[float, Meta(ge=0.0, le=100.0)]
     record_digest: Digest
 
-    def _check(self) -> None:
+    def __post_init__(self) -> None:
         if self.captured > self.total:
             raise MalformedMessage("captured", f"{self.captured} > total {self.total}")
 
 
-@dataclass(frozen=True)
-class Leave(_Msg):
+class Leave(Frozen, frozen=True):
     """either direction: the sender leaves the run. role: "world" | "defender"; sender:
     its id (the world is 0); reason: free text ("done", "shutdown", "error: ...")."""
 

@@ -24,10 +24,11 @@ import pytest
 
 from dpdp.agents.defender_core import (MAX_EARLY_PER_SENDER, DecisionSettings, DefenderCore, DefenderPhase,
                                   DefenderSettings, PeerOut, WorldOut)
-from dpdp.protocol import keys, schema
+from dpdp.protocol import keys
 from dpdp.protocol.channel import ChannelParams, LinkParams
 from dpdp.protocol.codec import PROTOCOL_VERSION, decode
 from dpdp.protocol.errors import MalformedMessage
+from dpdp.protocol.fields import to_builtins
 from dpdp.protocol.geometry import arc_between, segment_centre
 from dpdp.protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
                                RoundDone, SharedObservation, Welcome)
@@ -122,7 +123,7 @@ for base, origin in [(SHARED, PEER1), (BIDS0, PEER1)]:  # what every peer messag
     bad(r(base, tick=BIG), origin, "future_tick")
 for seg in (N, N + 1, 10**6):  # the issue's regression: segment 37 of 36
     bad(r(SHARED, intruders=((1, seg, 3.0),)), PEER1, "segment_out_of_range")
-for i in (2, 10**6):  # 10**6: the largest intruder id the wire carries (protocol v6)
+for i in (2, 10**6):  # 10**6: the largest intruder id the wire carries
     bad(r(SHARED, intruders=((i, 4, 3.0),)), PEER1, "unknown_intruder")
 for z in ((2, -1), (-1, 10**6)):
     bad(r(BIDS0, z=z), PEER1, "unknown_defender")
@@ -509,9 +510,9 @@ def _set(value, path, x):
 
 @pytest.mark.parametrize("kind", sorted(SAMPLES))
 def test_non_finite_floats_never_reach_a_core(kind):
-    """NaN and infinities are refused by the decoder (schema), in every float field of every
+    """NaN and infinities are refused by the decoder, in every float field of every
     kind, so the cores never see one; the cores check semantics only."""
-    body = schema.to_wire(SAMPLES[kind])
+    body = to_builtins(SAMPLES[kind])
     paths = list(_float_paths(body))
     for path in paths:
         for x in (math.nan, math.inf, -math.inf):

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pathlib
 import random
+import re
 import struct
 
 import msgpack
@@ -12,27 +14,67 @@ import numpy as np
 import pytest
 from protocol_samples import SAMPLES
 
-from dpdp.protocol import codec, schema
+from dpdp.protocol import codec
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.codec import PROTOCOL_VERSION, decode, encode
 from dpdp.protocol.errors import MalformedMessage, ProtocolError, UnknownKind, VersionMismatch
 from dpdp.protocol.messages import MESSAGE_TYPES, Bids, Observation
 
-# Golden envelope bytes of SAMPLES, protocol version 6 (bids' lists packed). If one of these changes, the wire
+DOC = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
+
+# Golden envelope bytes of SAMPLES, protocol version 7. If one of these changes, the wire
 # format changed: bump codec.PROTOCOL_VERSION (and docs/protocol.md), then regenerate.
 GOLDEN_HEX = {
-    "hello": "83a17606a16ba568656c6c6fa16285ab646566656e6465725f696403b06f62736572766174696f6e5f6d6f6465a77061727469616cac6d6f64656c5f646967657374ab7368613235363a61623132ad636f6e6669675f646967657374a66366673a3966a3706964cd1092",
-    "welcome": "83a17606a16ba777656c636f6d65a16283ab646566656e6465725f696403a86163636570746564c3a6726561736f6ea0",
-    "episode_start": "83a17606a16bad657069736f64655f7374617274a1628ca672756e5f6964a572756e2d37a7657069736f646502a473656564cd3039ad636f6e6669675f646967657374a66366673a3966ab6e5f646566656e6465727304aa6e5f7365676d656e747324ae646566656e6465725f7370656564cb3fe0000000000000a67469636b5f73cb3fa999999999999aa76368616e6e656c86a46c6f7373cb3fb999999999999aac6c6174656e63795f6b696e64a7756e69666f726dae6c6174656e63795f726f756e647302aa6c6174656e63795f6d73cb4024000000000000ae6c6174656e63795f6d735f6d6178cb4049000000000000a87065725f6c696e6b9192a4312d3e3085a46c6f7373cb3ff0000000000000ac6c6174656e63795f6b696e64a46e6f6e65ae6c6174656e63795f726f756e647300aa6c6174656e63795f6d73cb0000000000000000ae6c6174656e63795f6d735f6d6178cb0000000000000000af6d61785f636262615f726f756e647314ab74696d696e675f6d6f6465a86c6f636b73746570a5616c69766593000103",
-    "observation": "83a17606a16bab6f62736572766174696f6ea1628aa7657069736f646502a47469636b07a674696d655f73cb3fd6666666666666ab646566656e6465725f696401a96f776e5f616e676c65cb3fee666666666666ab6f776e5f7365676d656e7405a9646566656e6465727392920002920309a9696e7472756465727392930b06cb3ff4000000000000930403cb3fe0000000000000ab61756374696f6e5f6964739302040ba5616c69766593000103",
-    "shared_observation": "83a17606a16bb27368617265645f6f62736572766174696f6ea16284a673656e64657201a7657069736f646502a47469636b07a9696e7472756465727391930b06cb3ff4000000000000",
-    "bids": "83a17606a16ba462696473a1628aa673656e64657201a7657069736f646502a47469636b07a5726f756e6403a87461736b5f696473c408040000000b000000a179c410000000000000e83f000000000000e03fa17ac40801000000ffffffffa8735f6167656e7473c40c000000000100000003000000a7735f74696d6573c41800000000000000400000000000000840000000000000f03fa76368616e676564c3",
-    "round_done": "83a17606a16baa726f756e645f646f6e65a16286a673656e64657201a7657069736f646502a47469636b07a5726f756e6403a76368616e676564c2a470617468920b04",
-    "auction_end": "83a17606a16bab61756374696f6e5f656e64a16283a7657069736f646502a47469636b07a5726f756e6404",
-    "capture": "83a17606a16ba763617074757265a16285a7657069736f646502a47469636b09a674696d655f73cb3fdccccccccccccdab696e7472756465725f69640bab646566656e6465725f696401",
-    "episode_end": "83a17606a16bab657069736f64655f656e64a16285a7657069736f646502a8636170747572656403a5746f74616c04af737563636573735f70657263656e74cb4052c00000000000ad7265636f72645f646967657374a67265633a3737",
-    "leave": "83a17606a16ba56c65617665a16283a4726f6c65a8646566656e646572a673656e64657201a6726561736f6ea873687574646f776e",
+    "hello": "83a16ba568656c6c6fa17607a16285ab646566656e6465725f696403b06f62736572766174696f6e5f6d6f6465a77061727469616cac6d6f64656c5f646967657374ab7368613235363a61623132ad636f6e6669675f646967657374a66366673a3966a3706964cd1092",
+    "welcome": "83a16ba777656c636f6d65a17607a16283ab646566656e6465725f696403a86163636570746564c3a6726561736f6ea0",
+    "episode_start": "83a16bad657069736f64655f7374617274a17607a1628ca672756e5f6964a572756e2d37a7657069736f646502a473656564cd3039ad636f6e6669675f646967657374a66366673a3966ab6e5f646566656e6465727304aa6e5f7365676d656e747324ae646566656e6465725f7370656564cb3fe0000000000000a67469636b5f73cb3fa999999999999aa76368616e6e656c86a46c6f7373cb3fb999999999999aac6c6174656e63795f6b696e64a7756e69666f726dae6c6174656e63795f726f756e647302aa6c6174656e63795f6d73cb4024000000000000ae6c6174656e63795f6d735f6d6178cb4049000000000000a87065725f6c696e6b9192a4312d3e3085a46c6f7373cb3ff0000000000000ac6c6174656e63795f6b696e64a46e6f6e65ae6c6174656e63795f726f756e647300aa6c6174656e63795f6d73cb0000000000000000ae6c6174656e63795f6d735f6d6178cb0000000000000000af6d61785f636262615f726f756e647314ab74696d696e675f6d6f6465a86c6f636b73746570a5616c69766593000103",
+    "observation": "83a16bab6f62736572766174696f6ea17607a1628aa7657069736f646502a47469636b07a674696d655f73cb3fd6666666666666ab646566656e6465725f696401a96f776e5f616e676c65cb3fee666666666666ab6f776e5f7365676d656e7405a9646566656e6465727392920002920309a9696e7472756465727392930b06cb3ff4000000000000930403cb3fe0000000000000ab61756374696f6e5f6964739302040ba5616c69766593000103",
+    "shared_observation": "83a16bb27368617265645f6f62736572766174696f6ea17607a16284a673656e64657201a7657069736f646502a47469636b07a9696e7472756465727391930b06cb3ff4000000000000",
+    "bids": "83a16ba462696473a17607a1628aa673656e64657201a7657069736f646502a47469636b07a5726f756e6403a87461736b5f69647392040ba17992cb3fe8000000000000cb3fe0000000000000a17a9201ffa8735f6167656e747393000103a7735f74696d657393cb4000000000000000cb4008000000000000cb3ff0000000000000a76368616e676564c3",
+    "round_done": "83a16baa726f756e645f646f6e65a17607a16286a673656e64657201a7657069736f646502a47469636b07a5726f756e6403a76368616e676564c2a470617468920b04",
+    "auction_end": "83a16bab61756374696f6e5f656e64a17607a16283a7657069736f646502a47469636b07a5726f756e6404",
+    "capture": "83a16ba763617074757265a17607a16285a7657069736f646502a47469636b09a674696d655f73cb3fdccccccccccccdab696e7472756465725f69640bab646566656e6465725f696401",
+    "episode_end": "83a16bab657069736f64655f656e64a17607a16285a7657069736f646502a8636170747572656403a5746f74616c04af737563636573735f70657263656e74cb4052c00000000000ad7265636f72645f646967657374a67265633a3737",
+    "leave": "83a16ba56c65617665a17607a16283a4726f6c65a8646566656e646572a673656e64657201a6726561736f6ea873687574646f776e",
 }
+
+# The same messages as an outside client writes them from docs/protocol.md with plain msgpack:
+# the envelope map k, v, b; each body's fields in the order of the document's table (§2, §2.1);
+# sequences as arrays, floats as float64.
+_LINK = {"loss": 1.0, "latency_kind": "none", "latency_rounds": 0, "latency_ms": 0.0, "latency_ms_max": 0.0}
+PLAIN_BODIES = {
+    "hello": {"defender_id": 3, "observation_mode": "partial", "model_digest": "sha256:ab12",
+              "config_digest": "cfg:9f", "pid": 4242},
+    "welcome": {"defender_id": 3, "accepted": True, "reason": ""},
+    "episode_start": {"run_id": "run-7", "episode": 2, "seed": 12345, "config_digest": "cfg:9f", "n_defenders": 4,
+                      "n_segments": 36, "defender_speed": 0.5, "tick_s": 0.05,
+                      "channel": {"loss": 0.1, "latency_kind": "uniform", "latency_rounds": 2, "latency_ms": 10.0,
+                                  "latency_ms_max": 50.0, "per_link": [["1->0", _LINK]]},
+                      "max_cbba_rounds": 20, "timing_mode": "lockstep", "alive": [0, 1, 3]},
+    "observation": {"episode": 2, "tick": 7, "time_s": 0.35, "defender_id": 1, "own_angle": 0.95, "own_segment": 5,
+                    "defenders": [[0, 2], [3, 9]], "intruders": [[11, 6, 1.25], [4, 3, 0.5]],
+                    "auction_ids": [2, 4, 11], "alive": [0, 1, 3]},
+    "shared_observation": {"sender": 1, "episode": 2, "tick": 7, "intruders": [[11, 6, 1.25]]},
+    "bids": {"sender": 1, "episode": 2, "tick": 7, "round": 3, "task_ids": [4, 11], "y": [0.75, 0.5], "z": [1, -1],
+             "s_agents": [0, 1, 3], "s_times": [2.0, 3.0, 1.0], "changed": True},
+    "round_done": {"sender": 1, "episode": 2, "tick": 7, "round": 3, "changed": False, "path": [11, 4]},
+    "auction_end": {"episode": 2, "tick": 7, "round": 4},
+    "capture": {"episode": 2, "tick": 9, "time_s": 0.45, "intruder_id": 11, "defender_id": 1},
+    "episode_end": {"episode": 2, "captured": 3, "total": 4, "success_percent": 75.0, "record_digest": "rec:77"},
+    "leave": {"role": "defender", "sender": 1, "reason": "shutdown"},
+}
+
+
+def _doc_fields(kind: str) -> list[str]:
+    """The field names of ``kind`` in the order of docs/protocol.md's §2 table."""
+    section = DOC[DOC.index("## 2. Message kinds"):DOC.index("### 2.1")]
+    (row,) = re.findall(rf"^\| `{kind}` \|[^|]*\|(.*)\|$", section, flags=re.M)
+    return [m.group(1) for m in re.finditer(r"(?:^|; )`([a-z_]+)`", row.strip())]
+
+
+def _doc_channel_fields() -> list[str]:
+    section = DOC[DOC.index("### 2.1"):DOC.index("## 3.")]
+    return re.findall(r"^\| `([a-z_]+)` \|", section, flags=re.M)
 
 
 def _raw(msg) -> dict:
@@ -44,13 +86,8 @@ def _pack(env) -> bytes:
 
 
 def _f64(*xs: float) -> bytes:
-    """A packed float list as the wire carries it (docs/protocol.md: little-endian float64)."""
+    """Float64 items back to back in one bin (version 6's packed lists)."""
     return struct.pack(f"<{len(xs)}d", *xs)
-
-
-def _i32(*xs: int) -> bytes:
-    """A packed int list as the wire carries it (little-endian int32)."""
-    return struct.pack(f"<{len(xs)}i", *xs)
 
 
 def _body_variant(kind: str, **changes) -> bytes:
@@ -87,11 +124,38 @@ def test_golden_bytes(kind):
     assert decode(bytes.fromhex(GOLDEN_HEX[kind])) == SAMPLES[kind]
 
 
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_plain_msgpack_and_the_document_write_and_read_every_kind(kind):
+    """An outside client with only msgpack and docs/protocol.md: the body it writes, with the
+    document's fields in the document's order, packs to the golden bytes, and the golden
+    bytes unpack to exactly that body."""
+    body = PLAIN_BODIES[kind]
+    assert list(body) == _doc_fields(kind)
+    if kind == "episode_start":
+        assert list(body["channel"]) == _doc_channel_fields()[:6] and list(_LINK) == _doc_channel_fields()[:5]
+    frame = msgpack.packb({"k": kind, "v": 7, "b": body})
+    assert frame.hex() == GOLDEN_HEX[kind]
+    assert msgpack.unpackb(bytes.fromhex(GOLDEN_HEX[kind])) == {"k": kind, "v": 7, "b": body}
+    assert decode(frame) == SAMPLES[kind]
+
+
 def test_envelope_layout():
     env = msgpack.unpackb(encode(SAMPLES["auction_end"]), raw=False)
-    assert list(env) == ["v", "k", "b"]
-    assert env == {"v": PROTOCOL_VERSION, "k": "auction_end", "b": {"episode": 2, "tick": 7, "round": 4}}
-    assert PROTOCOL_VERSION == 6
+    assert list(env) == ["k", "v", "b"]
+    assert env == {"k": "auction_end", "v": PROTOCOL_VERSION, "b": {"episode": 2, "tick": 7, "round": 4}}
+    assert PROTOCOL_VERSION == 7
+    # keys and fields in any order decode (a client's map may be ordered differently)
+    shuffled = {"b": {"round": 4, "episode": 2, "tick": 7}, "v": 7, "k": "auction_end"}
+    assert decode(_pack(shuffled)) == SAMPLES["auction_end"]
+
+
+def test_channel_fields_left_out_take_their_defaults():
+    """docs/protocol.md §2.1: a ``channel`` map, and each ``per_link`` map, may leave out fields."""
+    env = _raw(SAMPLES["episode_start"])
+    env["b"]["channel"] = {"loss": 0.25, "per_link": [["2->0", {"latency_kind": "fixed", "latency_rounds": 1}]]}
+    ch = decode(_pack(env)).channel
+    assert ch.loss == 0.25 and ch.latency_kind == "none" and ch.latency_ms_max == 0.0
+    assert ch.for_link(2, 0).latency_rounds == 1 and ch.for_link(2, 0).loss == 0.0
 
 
 def test_numpy_inputs_encode_like_python():
@@ -146,7 +210,7 @@ def test_envelope_malformed(data, field):
     assert ei.value.field == field
 
 
-@pytest.mark.parametrize("v", [0, 1, 2, 3, 4, 5, 7, -1, 99])
+@pytest.mark.parametrize("v", [0, 1, 2, 3, 4, 5, 6, 8, -1, 99])
 def test_version_mismatch(v):
     env = _raw(SAMPLES["round_done"])
     env["v"] = v
@@ -228,21 +292,20 @@ def test_every_mistyped_field_is_named(kind):
         ("episode_start", {"alive": [1, 0]}, "alive[1]"),
         ("episode_start", {"alive": [0, 4]}, "alive[1]"),
         ("episode_start", {"max_cbba_rounds": 0}, "max_cbba_rounds"),
-        ("bids", {"y": _f64(0.5)}, "y"),
-        ("bids", {"z": _i32(1, -2)}, "z[1]"),
-        ("bids", {"s_times": _f64(1.0)}, "s_times"),
-        ("bids", {"task_ids": _i32(11, 4)}, "task_ids[1]"),
-        ("bids", {"task_ids": _i32(4, 1_000_001)}, "task_ids[1]"),
-        ("bids", {"y": _f64(0.5, float("-inf"))}, "y[1]"),
-        ("bids", {"y": _f64(float("inf"), float("-inf"))}, "y[0]"),  # their sum is NaN, not inf
-        ("bids", {"y": _f64(0.5, float("nan"))}, "y[1]"),
-        ("bids", {"s_times": _f64(1.0, -0.5)}, "s_times[1]"),
-        ("bids", {"s_agents": _i32(0, 1_000_001)}, "s_agents[1]"),
-        ("bids", {"s_agents": _i32(0, 3, 3)}, "s_agents[2]"),  # a repeat is not increasing
-        ("bids", {"y": [0.75, 0.5]}, "y"),  # a msgpack list where the field is packed
-        ("bids", {"z": [1, -1]}, "z"),
-        ("bids", {"y": b"\x00" * 12}, "y"),  # not a whole number of float64 items
-        ("bids", {"task_ids": b"\x04\x00\x00\x00\x0b\x00"}, "task_ids"),
+        ("bids", {"y": [0.5]}, "y"),
+        ("bids", {"z": [1, -2]}, "z[1]"),
+        ("bids", {"s_times": [1.0]}, "s_times"),
+        ("bids", {"task_ids": [11, 4]}, "task_ids[1]"),
+        ("bids", {"task_ids": [4, 1_000_001]}, "task_ids[1]"),
+        ("bids", {"y": [0.5, float("-inf")]}, "y[1]"),
+        ("bids", {"y": [float("inf"), float("-inf")]}, "y[0]"),
+        ("bids", {"y": [0.5, float("nan")]}, "y[1]"),
+        ("bids", {"s_times": [1.0, -0.5]}, "s_times[1]"),
+        ("bids", {"s_agents": [0, 1_000_001]}, "s_agents[1]"),
+        ("bids", {"s_agents": [0, 3, 3]}, "s_agents[2]"),  # a repeat is not increasing
+        ("bids", {"y": _f64(0.75, 0.5)}, "y"),  # version 6's packed bin where an array is due
+        ("bids", {"z": b"\x01\x00\x00\x00"}, "z"),
+        ("bids", {"changed": None}, "changed"),
         ("round_done", {"path": [4, 4]}, "path[1]"),
         ("episode_end", {"success_percent": 100.5}, "success_percent"),
         ("episode_end", {"captured": 5}, "captured"),
@@ -256,86 +319,38 @@ def test_out_of_range_or_mistyped(kind, changes, field):
     assert ei.value.field == field
 
 
-def test_finite_floats_whose_sum_overflows_decode():
-    """The fast check of a float list takes a finite sum as proof that every term is finite;
-    finite terms that overflow the sum still decode (the item-by-item check decides)."""
-    msg = decode(_body_variant("bids", y=_f64(1e308, 1e308)))
+def test_large_finite_floats_decode():
+    msg = decode(_body_variant("bids", y=[1e308, 1e308]))
     assert msg.y == (1e308, 1e308)
 
 
-def test_packed_lists_are_little_endian_bins():
-    """docs/protocol.md §1: each list of a bids is one bin, int32 ids, float64 values."""
+def test_bids_lists_are_msgpack_arrays():
+    """docs/protocol.md §2: the five lists of a bids are plain arrays."""
     body = _raw(SAMPLES["bids"])["b"]
-    assert body["task_ids"] == _i32(4, 11) and body["z"] == _i32(1, -1) and body["s_agents"] == _i32(0, 1, 3)
-    assert body["y"] == _f64(0.75, 0.5) and body["s_times"] == _f64(2.0, 3.0, 1.0)
+    assert body["task_ids"] == [4, 11] and body["z"] == [1, -1] and body["s_agents"] == [0, 1, 3]
+    assert body["y"] == [0.75, 0.5] and body["s_times"] == [2.0, 3.0, 1.0]
 
 
-def test_packed_lists_round_trip_their_extremes():
+def test_bids_lists_round_trip_their_extremes():
     m = dataclasses.replace(SAMPLES["bids"], task_ids=(0, 1_000_000), y=(-0.0, 5e-324), z=(-1, 1_000_000),
                             s_agents=(), s_times=())
     back = decode(encode(m))
     assert back == m and math.copysign(1.0, back.y[0]) == -1.0 and back.y[1] == 5e-324
     assert back.s_agents == () and type(back.task_ids) is tuple and type(back.task_ids[0]) is int
-    assert _raw(m)["b"]["s_agents"] == b""
+    assert _raw(m)["b"]["s_agents"] == []
 
 
-def test_the_same_packed_bytes_decode_to_the_same_tuple_and_garbage_is_not_remembered():
-    """The per-field memo (``schema.Packed``): equal bins give one shared tuple; a refused
-    bin is refused every time; thousands of distinct bins keep every answer right."""
-    a, b = decode(encode(SAMPLES["bids"])), decode(encode(SAMPLES["bids"]))
-    assert a.y is b.y and a.task_ids is b.task_ids
-    bad = _body_variant("bids", y=_f64(0.5, float("nan")))
-    for _ in range(2):
-        with pytest.raises(MalformedMessage, match=r"y\[1\]"):
-            decode(bad)
-    for i in range(1_000):  # more distinct lists than the memo keeps
-        ys = (i / 7.0, float(i))
-        assert decode(_body_variant("bids", y=_f64(*ys))).y == ys
-    assert decode(encode(SAMPLES["bids"])).y == (0.75, 0.5)
-
-
-def test_a_packed_int_field_needs_32_bit_bounds():
-    from typing import Annotated
-
-    from dpdp.protocol import schema
-    from dpdp.protocol.schema import Bounds, Packed
-    with pytest.raises(TypeError, match="32 bits"):
-        schema.normalize(Annotated[tuple[Annotated[int, Bounds(ge=0)], ...], Packed()], (1,), "x")
-    with pytest.raises(TypeError, match="only ints and floats"):
-        schema.normalize(Annotated[tuple[str, ...], Packed()], ("a",), "x", mode="wire")
-    ok = Annotated[tuple[Annotated[int, Bounds(ge=-5, le=5)], ...], Packed()]
-    assert schema.normalize(ok, _i32(-5, 5), "x", mode="wire") == (-5, 5)
-    with pytest.raises(MalformedMessage, match=r"x\[0\]: must be >= -5"):
-        schema.normalize(ok, _i32(-6), "x", mode="wire")
-
-
-def test_increasing_is_checked_in_every_mode_and_rides_the_packed_memo():
-    """``schema.Increasing``: the first item not above the one before it is named, from the
-    constructor, from a msgpack list and from a packed bin, every time (a refused bin is
-    not remembered); it marks only ``tuple[X, ...]``."""
-    from typing import Annotated
-
-    from dpdp.protocol import schema
-    from dpdp.protocol.schema import Bounds, Increasing, Packed
-    ids = Annotated[tuple[Annotated[int, Bounds(ge=0, le=9)], ...], Increasing()]
-    assert schema.normalize(ids, [0, 2, 9], "x") == (0, 2, 9)
-    assert schema.normalize(ids, [], "x", mode="wire") == ()
-    for mode in ("python", "wire"):
-        with pytest.raises(MalformedMessage, match=r"x\[2\]: must be strictly increasing"):
-            schema.normalize(ids, [1, 4, 4], "x", mode=mode)
-    packed = Annotated[tuple[Annotated[int, Bounds(ge=0, le=9)], ...], Packed(), Increasing()]
-    assert schema.normalize(packed, _i32(3, 5), "x", mode="wire") == (3, 5)
-    for _ in range(2):
-        with pytest.raises(MalformedMessage, match=r"x\[1\]: must be strictly increasing"):
-            schema.normalize(packed, _i32(5, 3), "x", mode="wire")
-    with pytest.raises(MalformedMessage, match=r"x\[0\]: must be <= 9"):  # the items first
-        schema.normalize(packed, _i32(10, 3), "x", mode="wire")
-    with pytest.raises(TypeError, match="Increasing marks"):
-        schema.normalize(Annotated[tuple[int, int], Increasing()], (1, 2), "x")
-    with pytest.raises(TypeError, match="Increasing marks"):
-        schema.normalize(Annotated[int, Increasing()], 1, "x")
-    with pytest.raises(MalformedMessage, match=r"task_ids\[1\]"):
-        dataclasses.replace(SAMPLES["bids"], task_ids=(11, 4))
+def test_increasing_sets_name_the_first_item_not_above_the_one_before():
+    """From the constructor and from the wire alike; the item's own bounds come first."""
+    for ids, field in (((11, 4), "task_ids[1]"), ((4, 4), "task_ids[1]"), ((1, 4, 4), "task_ids[2]")):
+        y, z = (0.0,) * len(ids), (-1,) * len(ids)
+        with pytest.raises(MalformedMessage, match=rf"^{re.escape(field)}: must be strictly increasing"):
+            dataclasses.replace(SAMPLES["bids"], task_ids=ids, y=y, z=z)
+        with pytest.raises(MalformedMessage) as ei:
+            decode(_body_variant("bids", task_ids=list(ids), y=list(y), z=list(z)))
+        assert ei.value.field == field
+    with pytest.raises(MalformedMessage, match=r"^task_ids\[0\]: must be <= 1000000"):
+        decode(_body_variant("bids", task_ids=[1_000_001, 3]))
 
 
 @pytest.mark.parametrize(
@@ -347,7 +362,8 @@ def test_increasing_is_checked_in_every_mode_and_rides_the_packed_memo():
         ({"latency_kind": "gauss"}, "channel.latency_kind"),
         ({"latency_rounds": -1}, "channel.latency_rounds"),
         ({"latency_ms_max": 5.0}, "channel.latency_ms_max"),  # < latency_ms for uniform
-        ({"per_link": [["1-0", {}]]}, "channel.per_link[0][1].loss"),
+        ({"per_link": [["1-0", {"loss": 2}]]}, "channel.per_link[0][1].loss"),
+        ({"per_link": [["1-0", {}]]}, "channel.per_link[0][0]"),  # a left-out field takes its default
         ({"per_link": [["1>0", _raw(SAMPLES["episode_start"])["b"]["channel"]["per_link"][0][1]]]},
          "channel.per_link[0][0]"),
         ({"extra": 1}, "channel.extra"),
@@ -473,33 +489,7 @@ def _outcome(fn, *args):
     try:
         return "ok", fn(*args)
     except MalformedMessage as exc:
-        return "error", str(exc)
-
-
-def test_the_generated_decoder_agrees_with_the_field_by_field_path():
-    """``from_wire`` tries the class's generated decoder first (``schema._fast_wire``): on
-    every sample and 6,000 structural mutations of their bodies it builds the same message,
-    or raises the same error, as the field-by-field path, and it takes the common case
-    itself (every sample)."""
-    rng = random.Random(5)
-    for kind, msg in SAMPLES.items():
-        body = msgpack.unpackb(encode(msg), raw=False)["b"]
-        assert schema._fast_wire(type(msg))(body) == msg
-    outcomes = {"ok": 0, "error": 0}
-    kinds = sorted(SAMPLES)
-    for _ in range(6000):
-        kind = rng.choice(kinds)
-        cls = MESSAGE_TYPES[kind]
-        raw = msgpack.unpackb(encode(SAMPLES[kind]), raw=False)["b"]
-        body = _mutate_structure(rng, msgpack.unpackb(msgpack.packb(raw), raw=False))
-        try:  # what msgpack yields for these bytes, as decode sees it
-            body = msgpack.unpackb(msgpack.packb(body, use_bin_type=True), raw=False, strict_map_key=False)
-        except (TypeError, ValueError, OverflowError):
-            continue
-        fast, slow = _outcome(schema.from_wire, cls, body), _outcome(schema._from_wire_fields, cls, body, "")
-        assert fast == slow, (kind, body)
-        outcomes[fast[0]] += 1
-    assert outcomes["ok"] > 300 and outcomes["error"] > 3000
+        return "error", exc.field
 
 
 def _python_value(rng: random.Random, value):
@@ -519,11 +509,28 @@ def _python_value(rng: random.Random, value):
     return value
 
 
-def test_the_generated_validator_agrees_with_the_field_by_field_rules():
-    """``validate`` (every constructor) runs a validator generated per class
-    (``schema._fast_python``): on 6,000 random constructions of every kind, with numpy
-    scalars and arrays, lists and junk in their fields, it sets the same values and raises
-    the same first error as checking every field with its compiled checker in order."""
+def _plain(value):
+    """``value`` as plain msgpack carries it: numpy values as Python scalars and lists,
+    structs as maps; TypeError for what msgpack has no plain form of (extension types)."""
+    if isinstance(value, (np.ndarray, np.generic)):
+        return value.tolist()
+    if type(value) in (list, tuple):
+        return [_plain(x) for x in value]
+    if type(value) is dict:
+        return {k: _plain(x) for k, x in value.items()}
+    if isinstance(value, ChannelParams):
+        return msgpack.unpackb(msgpack.packb(_raw(dataclasses.replace(SAMPLES["episode_start"], channel=value))))["b"][
+            "channel"]
+    if value is None or type(value) in (int, float, str, bool, bytes):
+        return value
+    raise TypeError(type(value).__name__)
+
+
+def test_construction_and_decoding_follow_one_rule():
+    """6,000 random constructions of every kind, with numpy scalars and arrays, lists and junk
+    in their fields: a construction succeeds exactly when the same values, sent as plain
+    msgpack, decode, to an equal message with canonical Python types, or both name the same
+    field."""
     rng = random.Random(9)
     kinds = sorted(SAMPLES)
     outcomes = {"ok": 0, "error": 0}
@@ -533,31 +540,21 @@ def test_the_generated_validator_agrees_with_the_field_by_field_rules():
         values = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
         for name in rng.sample(sorted(values), rng.randint(1, 3)):
             values[name] = _python_value(rng, values[name])
-        objs = [object.__new__(cls), object.__new__(cls)]
-        for obj in objs:
-            obj.__dict__.update(values)
-
-        def reference(obj):
-            for name, fn in schema._field_fns(cls, "python"):
-                object.__setattr__(obj, name, fn(getattr(obj, name), name))
-            return {k: getattr(obj, k) for k in values}
-
-        def generated(obj):
-            schema._fast_python(cls)(obj)
-            return {k: getattr(obj, k) for k in values}
-        got, want = _outcome(generated, objs[0]), _outcome(reference, objs[1])
-        assert got == want and (got[0] == "error" or all(type(got[1][k]) is type(want[1][k]) for k in values))
-        outcomes[got[0]] += 1
+        built = _outcome(lambda: cls(**values))
+        try:
+            body = {k: _plain(v) for k, v in values.items()}
+            data = _pack({"k": cls.KIND, "v": PROTOCOL_VERSION, "b": body})
+        except (TypeError, ValueError, OverflowError):
+            continue
+        decoded = _outcome(decode, data)
+        assert built == decoded, (cls.KIND, values)
+        if built[0] == "ok":
+            assert encode(built[1]) == encode(decoded[1])
+            for name in values:
+                v = getattr(built[1], name)
+                assert type(v) in (int, float, bool, str, tuple, ChannelParams), (name, type(v))
+        outcomes[built[0]] += 1
     assert outcomes["ok"] > 1500 and outcomes["error"] > 1500
-
-
-@pytest.mark.parametrize("kind", sorted(SAMPLES))
-def test_the_wire_map_packs_like_to_wire(kind):
-    """``codec.encode`` packs ``schema.wire_map`` (generated per class, tuples left as
-    tuples): the same bytes as the plain form of ``to_wire``."""
-    msg = SAMPLES[kind]
-    assert msgpack.packb(schema.wire_map(msg), use_bin_type=True) == msgpack.packb(schema.to_wire(msg),
-                                                                                    use_bin_type=True)
 
 
 def test_nan_never_decodes_anywhere():
@@ -586,10 +583,8 @@ def test_observation_from_numpy_arrays_round_trip():
 
 def test_the_documented_example_is_the_codec_s_bytes():
     """docs/protocol.md's worked example (AuctionEnd) and the kinds it lists are this codec's."""
-    import pathlib
-    import re
     from dpdp.protocol.messages import AuctionEnd
-    doc = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
+    doc = DOC
     (hexed,) = re.findall(r"^= ([0-9a-f]+)$", doc, flags=re.M)
     assert bytes.fromhex(hexed) == encode(AuctionEnd(episode=2, tick=7, round=4))
     assert f"# dpdp wire protocol, version {PROTOCOL_VERSION}" in doc

@@ -118,7 +118,7 @@ def mutations(msg, w: WorldCore):
     out += [(r(msg, round=w.config.max_cbba_rounds), to_world(i), "future_round"),
             (r(msg, round=BIG), to_world(i), "future_round"),
             (r(msg, path=msg.path + (w.scenario.n_intruders,)), to_world(i), "unknown_intruder"),
-            (r(msg, path=(10**6,)), to_world(i), "unknown_intruder")]  # the largest id the wire carries (v6)
+            (r(msg, path=(10**6,)), to_world(i), "unknown_intruder")]  # the largest id the wire carries
     gone = [j for j in range(w.scenario.n_intruders) if j not in set(d.auction_ids)]
     if gone:  # an intruder no longer in play (captured or arrived) is not in this auction
         out.append((r(msg, path=(gone[0],)), to_world(i), "unknown_intruder"))

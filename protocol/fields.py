@@ -1,0 +1,219 @@
+"""Typed, bounded, frozen fields on msgspec: the base of every message and parameter struct.
+
+A class derives from ``Frozen`` (a frozen ``msgspec.Struct`` that refuses unknown fields)
+and declares its fields as ``typing.Annotated[T, msgspec.Meta(...)]`` with their units in
+the docstring; ``msgspec`` is the one validation engine. Rules of the annotations used
+here: a bool is never an int; an int is accepted for a float and becomes a float; a float
+field refuses NaN and infinities when it has bounds on both sides (``FINITE`` for a float
+without bounds of its own); an int field has both bounds (at most 64 bits: ``U64``).
+Cross-field rules live in the class's ``__post_init__``, which raises ``MalformedMessage``
+naming the field; msgspec runs it after every decode and conversion.
+
+Three ways in, one engine:
+
+- Python construction (``Observation(tick=3, ...)``, positional or keyword): every field
+  goes through ``msgspec.convert``, so an invalid struct cannot be built. Numpy scalars and
+  arrays become Python scalars and lists first, lists become tuples.
+- ``protocol.codec.decode``: msgspec's msgpack decoder builds the struct directly.
+- ``from_doc``: a decoded JSON / TOML table; missing keys take their defaults.
+
+A failure is a ``MalformedMessage`` whose ``field`` is the path (``"intruders[2][1]"``,
+``"channel.loss"``); a class whose ``ERROR`` is ``ConfigError`` raises that instead, with
+the same text. The structs also answer ``dataclasses.fields``, ``dataclasses.replace``
+(validated like a construction) and ``dataclasses.asdict``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import sys
+from typing import Annotated, Any, ClassVar
+
+import msgspec
+from msgspec import Meta
+
+from .errors import ConfigError, DpdpError, MalformedMessage
+
+__all__ = ["Frozen", "FINITE", "FLOAT_MAX", "U64", "I64", "Finite", "UInt64", "field_error", "from_doc", "to_builtins"]
+
+FLOAT_MAX = sys.float_info.max
+U64 = 2**64 - 1
+"""The largest int msgpack carries."""
+I64 = -(2**63)
+"""The smallest int msgpack carries."""
+
+FINITE = Meta(ge=-FLOAT_MAX, le=FLOAT_MAX)
+"""The bounds of a float field without bounds of its own: every finite float (NaN and
+infinities fail any bound)."""
+Finite = Annotated[float, FINITE]
+UInt64 = Annotated[int, Meta(ge=0)]
+"""An int in 0..2**64 - 1 (a seed, a counter). msgspec's bounds fit int64, so the upper
+one is checked at construction; no larger int reaches a decoder (msgpack carries none)."""
+
+
+class _Validated(msgspec.StructMeta):
+    """Python construction of a ``Frozen`` class goes through ``msgspec.convert`` (decoding
+    does not call the class: msgspec builds the instance itself)."""
+
+    def __new__(mcls, name, bases, namespace, **kwargs):
+        cls = super().__new__(mcls, name, bases, namespace, **kwargs)
+        # dataclasses.fields / replace / asdict see the struct's fields, keyword-only
+        view = dataclasses.make_dataclass(name, [(f, Any, dataclasses.field(kw_only=True))
+                                                 for f in cls.__struct_fields__])
+        cls.__dataclass_fields__ = view.__dataclass_fields__
+        hints = {}
+        for klass in reversed(cls.__mro__):
+            hints.update(getattr(klass, "__annotations__", {}))
+        cls._u64 = tuple(f for f in cls.__struct_fields__ if hints.get(f) is UInt64)
+        return cls
+
+    def __call__(cls, *args, **kwargs):
+        names = cls.__struct_fields__
+        if args:
+            if len(args) > len(names):
+                raise TypeError(f"{cls.__name__} takes at most {len(names)} positional arguments")
+            values = dict(zip(names, args))
+            for k in kwargs:
+                if k in values:
+                    raise TypeError(f"{cls.__name__} got multiple values for argument {k!r}")
+            values.update(kwargs)
+        else:
+            values = kwargs
+        prepare = cls.__dict__.get("_prepare")
+        if prepare is not None:
+            values = prepare.__func__(values)
+        obj = _convert(cls, values)
+        for name in cls._u64:
+            if getattr(obj, name) > U64:
+                err = MalformedMessage(name, f"must be <= {U64} (64 bits)")
+                raise (ConfigError(str(err)) if issubclass(cls.ERROR, ConfigError) else err)
+        return obj
+
+
+def _convert(cls: type, values: Any, prefix: str = "") -> Any:
+    try:
+        return msgspec.convert(values, cls)
+    except msgspec.ValidationError as first:
+        plain = _plain(values)
+        exc = first
+        if plain is not None:  # numpy scalars / arrays: once more as Python values
+            try:
+                return msgspec.convert(plain, cls)
+            except msgspec.ValidationError as again:
+                exc = again
+    err = field_error(exc, prefix)
+    if issubclass(cls.ERROR, ConfigError):
+        raise ConfigError(str(err)) from None
+    raise err from None
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays (anything with ``tolist``) as Python values and
+    tuples as lists, or None when there is nothing to convert."""
+    changed = False
+
+    def walk(v):
+        nonlocal changed
+        t = type(v)
+        if t is int or t is float or t is str or t is bool or v is None:
+            return v
+        if t is tuple or t is list:
+            return [walk(x) for x in v]
+        if t is dict:
+            return {k: walk(x) for k, x in v.items()}
+        tolist = getattr(v, "tolist", None)
+        if tolist is not None and not isinstance(v, msgspec.Struct):
+            changed = True
+            return tolist()
+        return v
+    out = walk(value)
+    return out if changed else None
+
+
+class Frozen(msgspec.Struct, metaclass=_Validated, frozen=True, forbid_unknown_fields=True):
+    """Base of the validated frozen structs (module docstring)."""
+
+    ERROR: ClassVar[type[DpdpError]] = MalformedMessage
+
+
+_AT = re.compile(r"^(.*) - at `\$(.*)`$", re.S)
+_MISSING = re.compile(r"^Object missing required field `(.+)`$")
+_UNKNOWN = re.compile(r"^Object contains unknown field `(.+)`$")
+_BOUND = re.compile(r"^Expected `(\w+)` (>=|<=|>|<) (\S+)$")
+_LENGTH = re.compile(r"^Expected `(\w+)` of length (>=|<=) (\d+)$")
+_TYPE = re.compile(r"^Expected `(\w+)`, got `([\w.]+)`$")
+_NAMES = {"int": "an integer", "float": "a number", "bool": "true/false", "str": "a string", "array": "a list",
+          "object": "an object (table)", "null": "nothing"}
+
+
+def _join(path: str, field: str) -> str:
+    if not path:
+        return field
+    return path + field if field.startswith("[") else f"{path}.{field}"
+
+
+def _reason(text: str) -> str:
+    """msgspec's words for a failed field rule, in the project's: "must be >= 0", "expected
+    a number, got str"."""
+    m = _BOUND.match(text)
+    if m:
+        kind, op, bound = m.groups()
+        if kind == "float" and bound.lstrip("-") == repr(FLOAT_MAX):
+            return "must be finite (NaN and infinities are refused)"
+        return f"must be {op} {bound}"
+    m = _LENGTH.match(text)
+    if m:
+        kind, op, n = m.groups()
+        return f"{'string length' if kind == 'str' else 'length'} must be {op} {n}"
+    m = _TYPE.match(text)
+    if m:
+        want, got = m.groups()
+        return f"expected {_NAMES.get(want, want)}, got {got}"
+    return text
+
+
+def field_error(exc: msgspec.ValidationError, strip: str = "") -> MalformedMessage:
+    """The ``MalformedMessage`` of a msgspec validation error: the field is its path without
+    ``$.`` and without the leading ``strip`` (e.g. ``"b"``, the body of an envelope); an
+    error of a cross-field rule keeps its own field under the path."""
+    text = str(exc)
+    m = _AT.match(text)
+    msg, path = (m.group(1), m.group(2)) if m else (text, "")
+    path = path.lstrip(".")
+    if strip:
+        if path == strip:
+            path = ""
+        elif path.startswith(strip + ".") or path.startswith(strip + "["):
+            path = path[len(strip):].lstrip(".")
+    cause = exc.__cause__
+    if isinstance(cause, MalformedMessage):
+        return MalformedMessage(_join(path, cause.field), cause.reason)
+    if cause is not None:
+        return MalformedMessage(path or "<body>", str(cause))
+    m = _MISSING.match(msg)
+    if m:
+        return MalformedMessage(_join(path, m.group(1)), "missing field")
+    m = _UNKNOWN.match(msg)
+    if m:
+        return MalformedMessage(_join(path, m.group(1)), "unexpected field")
+    return MalformedMessage(path or "<body>", _reason(msg))
+
+
+def from_doc(cls: type, data: Any, where: str = "") -> Any:
+    """``cls`` built from a decoded JSON / TOML table: missing keys take their defaults,
+    an unknown key or a bad value raises ``ConfigError`` naming the field under ``where``."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'document'}: expected an object (table), got {type(data).__name__}")
+    try:
+        return msgspec.convert(data, cls)
+    except msgspec.ValidationError as exc:
+        err = field_error(exc)
+        field = err.field if err.field != "<body>" else ""
+        raise ConfigError(f"{_join(where, field) or 'document'}: {err.reason}") from None
+
+
+def to_builtins(value: Any) -> Any:
+    """The plain form of ``value`` (structs as maps in field order, tuples as lists), as a
+    JSON or msgpack library writes it."""
+    return msgspec.to_builtins(value)
