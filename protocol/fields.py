@@ -58,10 +58,16 @@ class _Validated(msgspec.StructMeta):
 
     def __new__(mcls, name, bases, namespace, **kwargs):
         cls = super().__new__(mcls, name, bases, namespace, **kwargs)
-        # dataclasses.fields / replace / asdict see the struct's fields, keyword-only
-        view = dataclasses.make_dataclass(name, [(f, Any, dataclasses.field(kw_only=True))
-                                                 for f in cls.__struct_fields__])
-        cls.__dataclass_fields__ = view.__dataclass_fields__
+        # dataclasses.fields / replace / asdict see the struct's fields (keyword-only, same defaults)
+        names, defaults = cls.__struct_fields__, cls.__struct_defaults__
+        specs = []
+        for i, f in enumerate(names):
+            k = i - (len(names) - len(defaults))
+            d = defaults[k] if k >= 0 else dataclasses.MISSING
+            spec = (dataclasses.field(kw_only=True, default_factory=d.factory) if hasattr(d, "factory") else
+                    dataclasses.field(kw_only=True, default=d))
+            specs.append((f, Any, spec))
+        cls.__dataclass_fields__ = dataclasses.make_dataclass(name, specs).__dataclass_fields__
         hints = {}
         for klass in reversed(cls.__mro__):
             hints.update(getattr(klass, "__annotations__", {}))

@@ -8,6 +8,8 @@ warped: task 0 from its start, 10 - arc(0, 1); task 1 after task 0, min(10 - arc
 that bid). Under the priority pipeline it bids bonus * p + 2 pi - d - urgency * t.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -156,7 +158,7 @@ def test_the_fates_of_shared_observations_use_their_own_channel_slot():
     seen = set()
     for seed in range(20):
         core = DefenderCore(0, Present(), PAPER)  # one run per seed (a run's seed never changes)
-        core.handle(EpisodeStart(**{**start(lossy).__dict__, "seed": seed}))
+        core.handle(dataclasses.replace(start(lossy), seed=seed))
         core.handle(observation())
         dropped = link_fate(lossy, seed, 0, 0, SHARE_ROUND, 1, 0).dropped
         assert core.decision.expect_shared == (frozenset() if dropped else frozenset({1}))
