@@ -64,14 +64,15 @@ from typing import Annotated, Literal, Protocol, Union
 
 import numpy as np
 
-from dpdp.protocol import schema
+import msgspec
+from msgspec import Meta
+
 from dpdp.protocol.channel import Fate, link_fate
-from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.keys import KeyInfo
 from dpdp.protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone,
                                SharedObservation)
 from dpdp.protocol.rejections import Rejections, origin_problem
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import Params
 
 from .cbba import NO_WINNER, AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
 from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable
@@ -120,8 +121,7 @@ DEFAULT_URGENCY = 30.0
 DEFAULT_ALPHA = {"paper": 1.0, "priority": 0.0}
 
 
-@dataclass(frozen=True)
-class DecisionSettings:
+class DecisionSettings(Params, frozen=True):
     """How a defender turns its network's output into bids (module doc).
 
     Attributes:
@@ -137,12 +137,9 @@ class DecisionSettings:
 
     pipeline: Literal["priority", "paper"] = "priority"
     confidence: Literal["soft", "hard"] = "soft"
-    bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
-    urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
-    alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] | None = None
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    bonus: Annotated[float, Meta(ge=0.0, le=1e6)] = DEFAULT_BONUS
+    urgency: Annotated[float, Meta(ge=0.0, le=1e6)] = DEFAULT_URGENCY
+    alpha: Annotated[float, Meta(ge=0.0, le=1.0)] | None = None
 
     @property
     def neighbour_alpha(self) -> float:
@@ -155,8 +152,7 @@ class DecisionSettings:
         return self.pipeline == "priority" and self.confidence == "soft"
 
 
-@dataclass(frozen=True)
-class DefenderSettings:
+class DefenderSettings(Params, frozen=True):
     """A defender's own choices.
 
     Attributes:
@@ -165,12 +161,9 @@ class DefenderSettings:
         encoding: the spike encoding its network was trained with.
     """
 
-    zones: Annotated[int, Bounds(ge=1)] = 15
-    decision: DecisionSettings = field(default_factory=DecisionSettings)
-    encoding: EncodingParams = field(default_factory=EncodingParams)
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    zones: Annotated[int, Meta(ge=1)] = 15
+    decision: DecisionSettings = msgspec.field(default_factory=DecisionSettings)
+    encoding: EncodingParams = msgspec.field(default_factory=EncodingParams)
 
 
 @dataclass(frozen=True)
@@ -456,7 +449,7 @@ class DefenderCore:
         return []
 
     def _observation_problem(self, obs: Observation) -> str | None:
-        """What the schema cannot know about an Observation: it is ours and of a new tick,
+        """What the decoder cannot know about an Observation: it is ours and of a new tick,
         its time fits its tick, and it names only segments of this circle and defenders
         of this team that take part in the decision, us among them."""
         s, d = self.start, self.decision

@@ -16,23 +16,20 @@ is encoded. m = 15 is the paper's partial observation (150 degrees), m = 36 the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Annotated
 
 import numpy as np
 
-from dpdp.protocol import schema
-from dpdp.protocol.errors import ConfigError
+from msgspec import Meta
+
 from dpdp.protocol.geometry import zone_segments
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import FLOAT_MAX, Params
 
 __all__ = ["EncodingParams", "encode_observation", "segment_channels", "encode_zones",
            "zone_labels"]
 
 
-
-@dataclass(frozen=True)
-class EncodingParams:
+class EncodingParams(Params, frozen=True):
     """Spike encoding constants.
 
     Attributes:
@@ -41,12 +38,9 @@ class EncodingParams:
         dt_ms: time grid, ms; spike times are rounded to it (sefron.md: 0.01 ms).
     """
 
-    window_ms: Annotated[float, Bounds(gt=0.0)] = 3.0
-    horizon_s: Annotated[float, Bounds(gt=0.0)] = 8.0
-    dt_ms: Annotated[float, Bounds(gt=0.0)] = 0.01
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    window_ms: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)] = 3.0
+    horizon_s: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)] = 8.0
+    dt_ms: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)] = 0.01
 
     def spike_time(self, time_to_arrival):
         """Intruder-channel spike time in ms for a time to arrival in s (clipped to the window)."""

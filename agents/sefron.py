@@ -83,9 +83,10 @@ from typing import Annotated, Callable
 
 import numpy as np
 
-from dpdp.protocol import schema
+from msgspec import Meta
+
 from dpdp.protocol.errors import ConfigError
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import Params, from_doc
 
 __all__ = [
     "SILENT",
@@ -120,11 +121,10 @@ _GRID_TOL = 1e-9  # relative tolerance for "is a multiple of dt"
 _RANGE_TOL = 1e-9  # ms; spike times may exceed the window by this much (rounding noise)
 
 
-_Ms = Annotated[float, Bounds(gt=0.0, le=1e6)]  # a positive duration, ms
+_Ms = Annotated[float, Meta(gt=0.0, le=1e6)]  # a positive duration, ms
 
 
-@dataclass(frozen=True)
-class SefronParams:
+class SefronParams(Params, frozen=True):
     """Constants of the SEFRON layer (sefron.md section 1; toolbox defaults).
 
     Attributes:
@@ -152,13 +152,10 @@ class SefronParams:
     tau_s: _Ms = 1.6
     sigma: _Ms = 0.55
     T_m: _Ms = 0.05
-    learning_rate: Annotated[float, Bounds(gt=0.0, le=1e6)] = 0.5
-    epochs: Annotated[int, Bounds(ge=1, le=1_000_000)] = 100
+    learning_rate: Annotated[float, Meta(gt=0.0, le=1e6)] = 0.5
+    epochs: Annotated[int, Meta(ge=1, le=1_000_000)] = 100
 
     def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
-
-    def _check(self) -> None:
         for name in ("T", "T_post", "T_d", "T_m"):
             ratio = float(getattr(self, name)) / float(self.dt)
             if abs(ratio - round(ratio)) > _GRID_TOL * max(1.0, abs(ratio)):
@@ -201,7 +198,7 @@ class SefronParams:
     @classmethod
     def from_dict(cls, d: dict) -> "SefronParams":
         """Strict inverse of ``to_dict``: unknown keys and bad values raise ``ConfigError``."""
-        return schema.from_doc(cls, dict(d), "SefronParams")
+        return from_doc(cls, dict(d), "SefronParams")
 
 
 def kernel(x: np.ndarray | float, tau: float) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 For the messages of a 5-defender decision (a ``bids`` over 12 tasks, its bids new each time, a ``round_done``, a
 ``shared_observation`` and an ``observation`` of 5 intruders each), the microseconds per
-call of: building the message (its constructor validates every field, ``schema.validate``),
+call of: building the message (its constructor validates every field through msgspec),
 ``codec.encode`` and ``codec.decode`` of its bytes. Medians of ``--runs`` runs of
 ``--calls`` calls each. Warm figures: a swarm process meets each message on colder caches
 (``benchmarks/bench_cold.py``), and the in-process runner does all three for every message

@@ -13,8 +13,9 @@ alternate base, head, head, base, ... for ``--pairs`` pairs. Printed per mode: t
 CPU ms per episode of each revision over all its episodes, head / base, and in how many
 pairs head's median was below base's.
 
-``--probe codec`` times instead the messages of a 5-defender decision (as
-``benchmarks/bench_codec.py``): microseconds of CPU per build, encode and decode.
+``--probe codec`` times instead the messages of a 5-defender decision
+(``benchmarks/bench_codec.py``'s, built with each revision's code): microseconds of CPU
+per build, encode and decode, the best of 3 timings per trial.
 
     python benchmarks/bench_revisions.py --base 3938b07 --pairs 5 --episodes 20
     python benchmarks/bench_revisions.py --base 3938b07 --probe codec --pairs 5
@@ -55,31 +56,18 @@ print(json.dumps(out))
 """
 
 CODEC_PROBE = r"""
-import json, statistics, sys, time
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from bench_codec import builders  # the head's messages of a decision, built with either revision's code
 from dpdp.protocol.codec import decode, encode
-from dpdp.protocol.messages import Bids, Observation, RoundDone, SharedObservation
 calls = int(sys.argv[2])
-TASKS, TEAM = 12, 5
-INTR = tuple((100 + j, 3 * j, 1.5 + 0.25 * j) for j in range(5))
-build = {
-    "bids": lambda k: Bids(sender=1, episode=0, tick=k, round=k % 5, task_ids=tuple(range(100, 100 + TASKS)),
-                           y=tuple(4.0 + 1e-6 * k + 0.01 * j for j in range(TASKS)),
-                           z=tuple((k + j) % (TEAM + 1) - 1 for j in range(TASKS)), s_agents=tuple(range(TEAM)),
-                           s_times=tuple(float(k % 5) for _ in range(TEAM)), changed=bool(k % 2)),
-    "round_done": lambda k: RoundDone(sender=1, episode=0, tick=k, round=k % 5, changed=False, path=(100, 104, 107)),
-    "shared_observation": lambda k: SharedObservation(sender=1, episode=0, tick=k, intruders=INTR),
-    "observation": lambda k: Observation(episode=0, tick=k, time_s=0.1 * k, defender_id=1, own_angle=0.6,
-                                         own_segment=3, defenders=((0, 0), (2, 12), (3, 20), (4, 28)),
-                                         intruders=INTR, auction_ids=tuple(range(100, 100 + TASKS)),
-                                         alive=tuple(range(TEAM))),
-}
 def us(fn, args):
     t = time.process_time()
     for a in args:
         fn(a)
     return 1e6 * (time.process_time() - t) / len(args)
 out = {}
-for kind, b in build.items():
+for kind, b in builders().items():
     ks = list(range(calls))
     msgs = [b(k) for k in ks]
     data = [encode(m) for m in msgs]
@@ -131,7 +119,7 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=3000, help="codec probe: calls per timing (default 3000)")
     args = ap.parse_args()
     probe, pargs = ((EPISODE_PROBE, [str(args.seed), str(args.episodes), args.modes]) if args.probe == "episode"
-                    else (CODEC_PROBE, ["0", str(args.calls)]))
+                    else (CODEC_PROBE, [str(REPO / "benchmarks"), str(args.calls)]))
     names = {"base": args.base, "head": args.head}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

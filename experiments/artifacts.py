@@ -12,8 +12,8 @@ from pathlib import Path
 
 from dpdp.agents.encoding import EncodingParams
 from dpdp.agents.mlc_sefron import MLCSefron
-from dpdp.protocol import schema
 from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.fields import from_doc
 
 __all__ = ["MODEL_DIR", "default_model_path", "resolve_model_path", "default_dataset_path", "load_model_for",
            "encoding_of", "load_toml"]
@@ -57,7 +57,7 @@ def encoding_of(model: MLCSefron) -> EncodingParams:
     """The spike encoding a model was trained with (recorded in its file; default if none),
     which the defenders using it must apply."""
     recorded = model.meta_.get("encoding")
-    return EncodingParams() if not recorded else schema.from_doc(EncodingParams, recorded, "model encoding")
+    return EncodingParams() if not recorded else from_doc(EncodingParams, recorded, "model encoding")
 
 
 def load_toml(path: str | Path) -> dict:

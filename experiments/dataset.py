@@ -28,18 +28,20 @@ import io
 import json
 import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Callable, Literal
 
 import numpy as np
 
+import msgspec
+from msgspec import Meta
+
 from dpdp.agents.encoding import EncodingParams, encode_observation, zone_labels
-from dpdp.protocol import schema
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
 from dpdp.protocol.messages import Observation
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import Params, UInt64, from_doc
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import episode_scenario
 from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
@@ -53,8 +55,7 @@ __all__ = ["DatasetConfig", "Dataset", "sample_of", "scenario_samples", "generat
            "load_dataset", "save_dataset"]
 
 
-@dataclass(frozen=True)
-class DatasetConfig:
+class DatasetConfig(Params, frozen=True):
     """How a data set is made.
 
     Attributes:
@@ -70,18 +71,15 @@ class DatasetConfig:
         encoding: the spike encoding.
     """
 
-    n_scenarios: Annotated[int, Bounds(ge=1, le=10_000_000)] = 3_000
-    n_train: Annotated[int, Bounds(ge=0)] = 100_000
+    n_scenarios: Annotated[int, Meta(ge=1, le=10_000_000)] = 3_000
+    n_train: Annotated[int, Meta(ge=0)] = 100_000
     teacher: Literal["expert", "optimal"] = "expert"
-    seed: Annotated[int, Bounds(ge=0)] = 0
-    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
+    seed: UInt64 = 0
+    replan_s: Annotated[float, Meta(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
-    tick_s: Annotated[float, Bounds(gt=0.0, le=1e3)] = 0.1
-    world: WorldParams = field(default_factory=WorldParams)
-    encoding: EncodingParams = field(default_factory=EncodingParams)
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    tick_s: Annotated[float, Meta(gt=0.0, le=1e3)] = 0.1
+    world: WorldParams = msgspec.field(default_factory=WorldParams)
+    encoding: EncodingParams = msgspec.field(default_factory=EncodingParams)
 
     def episode_config(self, mode: str, k: int) -> EpisodeConfig:
         """The world config of scenario k's rollout in observation ``mode``."""
@@ -90,7 +88,7 @@ class DatasetConfig:
 
     @classmethod
     def from_dict(cls, data) -> "DatasetConfig":
-        return schema.from_doc(cls, data, "dataset")
+        return from_doc(cls, data, "dataset")
 
     @classmethod
     def load(cls, path: str | Path | None, overrides: dict | None = None) -> "DatasetConfig":

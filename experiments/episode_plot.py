@@ -41,10 +41,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from dpdp.protocol import schema
+from msgspec import Meta
+
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import central_zone, segment_of_angle
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import FLOAT_MAX, Params
 from dpdp.worldsim.episode import Outcome
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import Scenario
@@ -302,8 +303,7 @@ def comparison_figure(pictures: Sequence[EpisodePicture], suptitle: str = "") ->
     return fig
 
 
-@dataclass(frozen=True)
-class AnimationParams:
+class AnimationParams(Params, frozen=True):
     """How the top view is drawn.
 
     Attributes:
@@ -315,14 +315,11 @@ class AnimationParams:
         dpi: resolution of the frames.
     """
 
-    sensing_zones: Annotated[int, Bounds(ge=1)] = 15
-    intruder_speed: Annotated[float, Bounds(gt=0.0)] = WorldParams().intruder_speed
-    view_radius: Annotated[float, Bounds(gt=1.0)] = 2.6
-    fps: Annotated[float, Bounds(gt=0.0, le=100.0)] = 10.0
-    dpi: Annotated[int, Bounds(ge=20, le=600)] = 80
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    sensing_zones: Annotated[int, Meta(ge=1)] = 15
+    intruder_speed: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)] = WorldParams().intruder_speed
+    view_radius: Annotated[float, Meta(gt=1.0, le=FLOAT_MAX)] = 2.6
+    fps: Annotated[float, Meta(gt=0.0, le=100.0)] = 10.0
+    dpi: Annotated[int, Meta(ge=20, le=600)] = 80
 
 
 def save_figure(fig: Figure, path: str | Path) -> None:

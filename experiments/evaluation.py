@@ -25,19 +25,19 @@ from __future__ import annotations
 
 import dataclasses
 from concurrent.futures import Executor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Callable, Literal, Sequence
 
 import numpy as np
 
+from msgspec import Meta
+
 from dpdp.agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DecisionSettings, DefenderSettings
 from dpdp.agents.encoding import EncodingParams, zone_labels
-from dpdp.protocol import schema
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import OBSERVATION_ZONES
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import FLOAT_MAX, Finite, Params
 from dpdp.protocol.seeds import Stream, stream
 from dpdp.worldsim.episode import execute_plans
 from dpdp.worldsim.expert import expert_plans
@@ -64,8 +64,7 @@ CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
 }
 REPLANNING = {"expert-replan": "expert", "optimal-replan": "optimal"}
 
-@dataclass(frozen=True)
-class PolicySpec:
+class PolicySpec(Params, frozen=True):
     """What to evaluate.
 
     Attributes:
@@ -90,24 +89,23 @@ class PolicySpec:
     name: str
     observation: Literal["partial", "full"] = "partial"
     model_path: str = ""
-    alpha: float | None = None
+    alpha: Finite | None = None
     pipeline: Literal["priority", "paper"] = "priority"
     labels: Literal["network", "expert", "seen"] = "network"
     confidence: Literal["soft", "hard"] = "soft"
-    bonus: float = DEFAULT_BONUS
-    urgency: float = DEFAULT_URGENCY
-    replan_s: float = DEFAULT_REPLAN_S
+    bonus: Finite = DEFAULT_BONUS
+    urgency: Finite = DEFAULT_URGENCY
+    replan_s: Finite = DEFAULT_REPLAN_S
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
-    loss: float = 0.0
-    round_s: float = 0.0
-    kills: Annotated[int, Bounds(ge=0, le=1_000_000)] = 0
-    kill_time: Annotated[float, Bounds(ge=0.0)] = 2.0
+    loss: Finite = 0.0
+    round_s: Finite = 0.0
+    kills: Annotated[int, Meta(ge=0, le=1_000_000)] = 0
+    kill_time: Annotated[float, Meta(ge=0.0, le=FLOAT_MAX)] = 2.0
 
     def __post_init__(self) -> None:
         known = sorted(CENTRAL) + sorted(REPLANNING) + ["dsl"]
         if self.name not in known:
             raise ConfigError(f"unknown policy {self.name!r}; known: {known}")
-        schema.validate(self, error=ConfigError)
         self.decision  # noqa: B018 - validates the decision fields now, not in a worker
         self.episode_config(0, 0, 1)  # likewise the world's fields
 

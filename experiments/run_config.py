@@ -22,17 +22,19 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import msgspec
+from msgspec import Meta
+
 from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
 from dpdp.agents.encoding import EncodingParams
-from dpdp.protocol import keys, schema
+from dpdp.protocol import keys
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
-from dpdp.protocol.schema import Bounds, MaxLen
+from dpdp.protocol.fields import FLOAT_MAX, Params, UInt64, from_doc, to_builtins
 from dpdp.protocol.transport import DEFAULT_LEASE_MS, ZenohConfig
 from dpdp.worldsim.node import WorldSettings
 from dpdp.worldsim.params import WorldParams
@@ -43,7 +45,7 @@ from .provenance import config_digest
 
 __all__ = ["TeamConfig", "ClockConfig", "RunConfig"]
 
-_Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
+_Seconds = Annotated[float, Meta(gt=0.0, lt=1e7)]
 #: Default timeouts for big teams (wall s per defender): the join (0.18 to 0.30 s per
 #: defender measured for teams of 10 to 100 on 2 cores) and one lock-step episode (0.4 s
 #: per defender for 40 on 40 segments, 0.6 to 0.8 s for 100 on 100; it grows faster than
@@ -56,11 +58,10 @@ EPISODE_S_PER_DEFENDER = 4.0
 #: Zenoh's own default. A frozen process is seen after about 0.75x the lease; a killed one
 #: is still seen in a few ms (the kernel closes its sockets).
 LEASE_MS_PER_DEFENDER = 100
-_Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
+_Kill = tuple[Annotated[int, Meta(ge=0)], Annotated[float, Meta(ge=0.0, le=FLOAT_MAX)]]
 
 
-@dataclass(frozen=True)
-class TeamConfig:
+class TeamConfig(Params, frozen=True):
     """The defenders' side.
 
     observation: "partial" (15 zones) or "full" (36 zones).
@@ -70,11 +71,8 @@ class TeamConfig:
     """
 
     observation: Literal["partial", "full"] = "partial"
-    model: Annotated[str, MaxLen(4096)] = ""
-    decision: DecisionSettings = field(default_factory=DecisionSettings)
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    model: Annotated[str, Meta(max_length=4096)] = ""
+    decision: DecisionSettings = msgspec.field(default_factory=DecisionSettings)
 
     @property
     def zones(self) -> int:
@@ -84,8 +82,7 @@ class TeamConfig:
         return DefenderSettings(zones=self.zones, decision=self.decision, encoding=encoding)
 
 
-@dataclass(frozen=True)
-class ClockConfig:
+class ClockConfig(Params, frozen=True):
     """Wall-clock behaviour (s of wall time, except ``time_scale``); never changes results.
 
     time_scale: real-time mode: simulated seconds per wall second.
@@ -101,43 +98,36 @@ class ClockConfig:
         ``RunConfig.wall_timeout_s``).
     """
 
-    time_scale: Annotated[float, Bounds(gt=0.0, le=1e6)] = 1.0
-    join_timeout_s: Annotated[float, Bounds(ge=0.0, lt=1e7)] = 0.0
+    time_scale: Annotated[float, Meta(gt=0.0, le=1e6)] = 1.0
+    join_timeout_s: Annotated[float, Meta(ge=0.0, lt=1e7)] = 0.0
     progress_timeout_s: _Seconds = 30.0
     kill_wait_s: _Seconds = 10.0
     rejoin_grace_s: _Seconds = 30.0
-    wall_timeout_s: Annotated[float, Bounds(ge=0.0, lt=1e7)] = 0.0
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    wall_timeout_s: Annotated[float, Meta(ge=0.0, lt=1e7)] = 0.0
 
 
-@dataclass(frozen=True)
-class RunConfig:
+class RunConfig(Params, frozen=True):
     """Everything a run's processes agree on (module doc). Units: seconds of simulated
     time unless a name says otherwise."""
 
-    run_id: Annotated[str, MaxLen(64, min=1)] = "local"
-    seed: Annotated[int, Bounds(ge=0)] = 0
-    episodes: Annotated[int, Bounds(ge=1, le=1_000_000)] = 1
-    world: WorldParams = field(default_factory=WorldParams)
-    team: TeamConfig = field(default_factory=TeamConfig)
+    run_id: Annotated[str, Meta(min_length=1, max_length=64)] = "local"
+    seed: UInt64 = 0
+    episodes: Annotated[int, Meta(ge=1, le=1_000_000)] = 1
+    world: WorldParams = msgspec.field(default_factory=WorldParams)
+    team: TeamConfig = msgspec.field(default_factory=TeamConfig)
     timing: Literal["lockstep", "realtime"] = "lockstep"
-    tick_s: Annotated[float, Bounds(gt=0.0, le=1e3)] = 0.1
-    max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
-    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
+    tick_s: Annotated[float, Meta(gt=0.0, le=1e3)] = 0.1
+    max_cbba_rounds: Annotated[int, Meta(ge=1, le=100_000)] = 100
+    replan_s: Annotated[float, Meta(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
-    round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
+    round_s: Annotated[float, Meta(ge=0.0, lt=1e6)] = 0.0
     kills: tuple[_Kill, ...] = ()
-    channel: ChannelParams = field(default_factory=ChannelParams)
-    clock: ClockConfig = field(default_factory=ClockConfig)
-    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    channel: ChannelParams = msgspec.field(default_factory=ChannelParams)
+    clock: ClockConfig = msgspec.field(default_factory=ClockConfig)
+    zenoh: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
     authenticate: bool = True
 
     def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
-
-    def _check(self) -> None:
         try:
             keys.validate_run_id(self.run_id)
         except ValueError as exc:
@@ -152,10 +142,10 @@ class RunConfig:
     @classmethod
     def from_doc(cls, data: Any, where: str = "") -> "RunConfig":
         """Validate a decoded JSON / TOML document (unknown keys and bad values: ConfigError)."""
-        return schema.from_doc(cls, data, where)
+        return from_doc(cls, data, where)
 
     def to_dict(self) -> dict:
-        return schema.to_wire(self)
+        return to_builtins(self)
 
     @classmethod
     def load(cls, path: str | Path) -> "RunConfig":

@@ -35,9 +35,9 @@ from .seeds import Stream, stream
 __all__ = ["LatencyKind", "LinkParams", "ChannelParams", "Fate", "link_name", "link_fate", "NO_FATE"]
 
 LatencyKind = Literal["none", "fixed", "uniform"]
-_Prob = Annotated[float, Meta(ge=0.0, le=1.0)]
-_Rounds = Annotated[int, Meta(ge=0, le=1000)]
-_Ms = Annotated[float, Meta(ge=0.0, le=3_600_000.0)]
+_Prob = Annotated[float, Meta(ge=0.0, le=1.0, description="probability")]
+_Rounds = Annotated[int, Meta(ge=0, le=1000, description="CBBA rounds")]
+_Ms = Annotated[float, Meta(ge=0.0, le=3_600_000.0, description="ms of wall time")]
 _LINK_RE = re.compile(r"^(0|[1-9][0-9]{0,8})->(0|[1-9][0-9]{0,8})$")
 
 

@@ -98,5 +98,5 @@ def _diagnosis(data: bytes, exc: Exception) -> ProtocolError:
     if not isinstance(k, str) or k not in MESSAGE_TYPES:
         return UnknownKind(k)
     if isinstance(exc, msgspec.ValidationError):
-        return field_error(exc, strip="b")
+        return field_error(exc, strip="b", root=env["b"])
     return MalformedMessage("<body>", f"{type(exc).__name__}: {exc}")

@@ -9,7 +9,7 @@ counts it and keeps going:
 - ``ProtocolError`` and its subclasses: bytes are not a valid message of this protocol
   version; ``codec.decode`` lets no other exception type escape.
 
-Both kinds of field check come from the one validation engine, ``protocol.schema``.
+Both kinds of field check come from the one validation engine, msgspec (``protocol.fields``).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ class MalformedMessage(ProtocolError):
 
     ``field`` is a path: ``"intruders[2][1]"``, ``"channel.loss"``, or ``"<envelope>"``
     / ``"<envelope>.k"`` for the envelope itself. The validation engine raises it for
-    every field error; configuration entry points turn it into a ``ConfigError``.
+    every field error of a message; a configuration struct raises a ``ConfigError`` instead.
     """
 
     def __init__(self, field: str, reason: str) -> None:

@@ -26,6 +26,7 @@ the same text. The structs also answer ``dataclasses.fields``, ``dataclasses.rep
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import sys
 from typing import Annotated, Any, ClassVar
@@ -35,7 +36,8 @@ from msgspec import Meta
 
 from .errors import ConfigError, DpdpError, MalformedMessage
 
-__all__ = ["Frozen", "FINITE", "FLOAT_MAX", "U64", "I64", "Finite", "UInt64", "field_error", "from_doc", "to_builtins"]
+__all__ = ["Frozen", "Params", "FINITE", "FLOAT_MAX", "U64", "I64", "Finite", "UInt64", "field_error", "from_doc",
+           "to_builtins"]
 
 FLOAT_MAX = sys.float_info.max
 U64 = 2**64 - 1
@@ -71,7 +73,7 @@ class _Validated(msgspec.StructMeta):
         hints = {}
         for klass in reversed(cls.__mro__):
             hints.update(getattr(klass, "__annotations__", {}))
-        cls._u64 = tuple(f for f in cls.__struct_fields__ if hints.get(f) is UInt64)
+        cls._u64 = tuple(f for f in cls.__struct_fields__ if hints.get(f) is UInt64 or hints.get(f) == "UInt64")
         return cls
 
     def __call__(cls, *args, **kwargs):
@@ -92,12 +94,12 @@ class _Validated(msgspec.StructMeta):
         obj = _convert(cls, values)
         for name in cls._u64:
             if getattr(obj, name) > U64:
-                err = MalformedMessage(name, f"must be <= {U64} (64 bits)")
+                err = MalformedMessage(name, f"must be <= {U64} (64 bits), got {getattr(obj, name)}")
                 raise (ConfigError(str(err)) if issubclass(cls.ERROR, ConfigError) else err)
         return obj
 
 
-def _convert(cls: type, values: Any, prefix: str = "") -> Any:
+def _convert(cls: type, values: Any) -> Any:
     try:
         return msgspec.convert(values, cls)
     except msgspec.ValidationError as first:
@@ -108,9 +110,10 @@ def _convert(cls: type, values: Any, prefix: str = "") -> Any:
                 return msgspec.convert(plain, cls)
             except msgspec.ValidationError as again:
                 exc = again
-    err = field_error(exc, prefix)
-    if issubclass(cls.ERROR, ConfigError):
-        raise ConfigError(str(err)) from None
+    err = field_error(exc, root=plain if plain is not None else values, config=issubclass(cls.ERROR, ConfigError))
+    if isinstance(err, MalformedMessage) and issubclass(cls.ERROR, ConfigError):
+        field = err.field if err.field not in ("", "<body>") else cls.__name__
+        raise ConfigError(f"{field}: {err.reason}") from None
     raise err from None
 
 
@@ -143,6 +146,12 @@ class Frozen(msgspec.Struct, metaclass=_Validated, frozen=True, forbid_unknown_f
     ERROR: ClassVar[type[DpdpError]] = MalformedMessage
 
 
+class Params(Frozen, frozen=True):
+    """Base of the parameter and configuration structs: a bad field is a ``ConfigError``."""
+
+    ERROR = ConfigError
+
+
 _AT = re.compile(r"^(.*) - at `\$(.*)`$", re.S)
 _MISSING = re.compile(r"^Object missing required field `(.+)`$")
 _UNKNOWN = re.compile(r"^Object contains unknown field `(.+)`$")
@@ -167,10 +176,13 @@ def _reason(text: str) -> str:
         kind, op, bound = m.groups()
         if kind == "float" and bound.lstrip("-") == repr(FLOAT_MAX):
             return "must be finite (NaN and infinities are refused)"
-        return f"must be {op} {bound}"
+        x = float(bound)
+        return f"must be {op} {int(x) if x.is_integer() else bound}"
     m = _LENGTH.match(text)
     if m:
         kind, op, n = m.groups()
+        if kind == "array" and op == ">=" and n == "1":
+            return "expected a non-empty list"
         return f"{'string length' if kind == 'str' else 'length'} must be {op} {n}"
     m = _TYPE.match(text)
     if m:
@@ -179,10 +191,34 @@ def _reason(text: str) -> str:
     return text
 
 
-def field_error(exc: msgspec.ValidationError, strip: str = "") -> MalformedMessage:
-    """The ``MalformedMessage`` of a msgspec validation error: the field is its path without
-    ``$.`` and without the leading ``strip`` (e.g. ``"b"``, the body of an envelope); an
-    error of a cross-field rule keeps its own field under the path."""
+_STEP = re.compile(r"\.?([A-Za-z_]\w*)|\[(\d+)\]")
+
+
+def _value_at(root: Any, path: str) -> Any:
+    """The value at ``path`` ("intruders[0].segment") under ``root`` (maps, lists, structs),
+    or ``_NOTHING``."""
+    v = root
+    for name, index in _STEP.findall(path):
+        try:
+            if name:
+                v = v[name] if isinstance(v, dict) else getattr(v, name)
+            else:
+                v = v[int(index)]
+        except (KeyError, IndexError, TypeError, AttributeError):
+            return _NOTHING
+    return v
+
+
+_NOTHING = object()
+
+
+def field_error(exc: msgspec.ValidationError, strip: str = "", root: Any = _NOTHING, config: bool = False) -> DpdpError:
+    """The error of a msgspec validation error: a ``MalformedMessage`` whose field is the path
+    without ``$.`` and without the leading ``strip`` (e.g. ``"b"``, the body of an envelope);
+    a cross-field rule's ``MalformedMessage`` keeps its own field under the path, its other
+    errors (``ConfigError``) their text under the path. ``root``, the value converted or
+    decoded, lets a refused bound say what it got. An unknown key is named as the field of a
+    message, and under the table that holds it in a ``config`` document."""
     text = str(exc)
     m = _AT.match(text)
     msg, path = (m.group(1), m.group(2)) if m else (text, "")
@@ -195,15 +231,26 @@ def field_error(exc: msgspec.ValidationError, strip: str = "") -> MalformedMessa
     cause = exc.__cause__
     if isinstance(cause, MalformedMessage):
         return MalformedMessage(_join(path, cause.field), cause.reason)
+    if isinstance(cause, DpdpError):
+        return type(cause)(f"{path}.{cause}" if path else str(cause))
     if cause is not None:
         return MalformedMessage(path or "<body>", str(cause))
     m = _MISSING.match(msg)
     if m:
-        return MalformedMessage(_join(path, m.group(1)), "missing field")
+        return MalformedMessage(_join(path, m.group(1)), f"missing key {m.group(1)!r}")
     m = _UNKNOWN.match(msg)
     if m:
-        return MalformedMessage(_join(path, m.group(1)), "unexpected field")
-    return MalformedMessage(path or "<body>", _reason(msg))
+        if config:
+            return MalformedMessage(path, f"unknown key {m.group(1)!r}")
+        return MalformedMessage(_join(path, m.group(1)), "unknown key")
+    reason = _reason(msg)
+    if _BOUND.match(msg) and root is not _NOTHING:
+        got = _value_at(root, path)
+        if type(got) is float and not math.isfinite(got):
+            reason = "NaN not allowed" if math.isnan(got) else "infinity not allowed"
+        elif got is not _NOTHING:
+            reason += f", got {got!r}"
+    return MalformedMessage(path or "<body>", reason)
 
 
 def from_doc(cls: type, data: Any, where: str = "") -> Any:
@@ -214,12 +261,22 @@ def from_doc(cls: type, data: Any, where: str = "") -> Any:
     try:
         return msgspec.convert(data, cls)
     except msgspec.ValidationError as exc:
-        err = field_error(exc)
-        field = err.field if err.field != "<body>" else ""
-        raise ConfigError(f"{_join(where, field) or 'document'}: {err.reason}") from None
+        err = field_error(exc, root=data, config=True)
+    if not isinstance(err, MalformedMessage):
+        raise ConfigError(f"{where}.{err}" if where else str(err)) from None
+    field = err.field if err.field != "<body>" else ""
+    raise ConfigError(f"{_join(where, field) or 'document'}: {err.reason}") from None
 
 
 def to_builtins(value: Any) -> Any:
     """The plain form of ``value`` (structs as maps in field order, tuples as lists), as a
-    JSON or msgpack library writes it."""
-    return msgspec.to_builtins(value)
+    JSON or msgpack library reads it back."""
+    return _lists(msgspec.to_builtins(value))
+
+
+def _lists(v: Any) -> Any:
+    if type(v) is tuple or type(v) is list:
+        return [_lists(x) for x in v]
+    if type(v) is dict:
+        return {k: _lists(x) for k, x in v.items()}
+    return v

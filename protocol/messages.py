@@ -23,7 +23,7 @@ from msgspec import Meta
 
 from .channel import ChannelParams
 from .errors import MalformedMessage
-from .fields import FINITE, Frozen, UInt64
+from .fields import FLOAT_MAX, Frozen, UInt64
 
 __all__ = [
     "Hello",
@@ -47,7 +47,7 @@ NonNeg = UInt64
 DefenderId = Annotated[int, Meta(ge=0, le=1_000_000)]
 IntruderId = Annotated[int, Meta(ge=0, le=1_000_000)]
 Segment = Annotated[int, Meta(ge=0, le=1_000_000)]
-Seconds = Annotated[float, Meta(ge=0.0, le=FINITE.le)]
+Seconds = Annotated[float, Meta(ge=0.0, le=FLOAT_MAX, description="s of simulated time")]
 Digest = Annotated[str, Meta(max_length=128)]
 Text = Annotated[str, Meta(max_length=256)]
 RunId = Annotated[str, Meta(min_length=1, max_length=64)]
@@ -129,8 +129,8 @@ class EpisodeStart(Frozen, frozen=True):
     config_digest: Digest
     n_defenders: Annotated[int, Meta(ge=1, le=1_000_000)]
     n_segments: Annotated[int, Meta(ge=1, le=1_000_000)]
-    defender_speed: Annotated[float, Meta(gt=0.0, le=FINITE.le)]
-    tick_s: Annotated[float, Meta(gt=0.0, le=FINITE.le)]
+    defender_speed: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX, description="rad/s along the perimeter")]
+    tick_s: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX, description="s of simulated time per tick")]
     channel: ChannelParams
     max_cbba_rounds: Annotated[int, Meta(ge=1, le=100_000)]
     timing_mode: Literal["lockstep", "realtime"]
@@ -162,7 +162,7 @@ class Observation(Frozen, frozen=True):
     tick: NonNeg
     time_s: Seconds
     defender_id: DefenderId
-    own_angle: Annotated[float, Meta(ge=0.0, lt=_TWO_PI)]
+    own_angle: Annotated[float, Meta(ge=0.0, lt=_TWO_PI, description="rad, anticlockwise")]
     own_segment: Segment
     defenders: tuple[tuple[DefenderId, Segment], ...]
     intruders: tuple[IntruderSeen, ...]
@@ -214,10 +214,11 @@ class Bids(Frozen, frozen=True):
     tick: NonNeg
     round: NonNeg
     task_ids: tuple[IntruderId, ...]
-    y: tuple[Annotated[float, FINITE], ...]
+    y: tuple[Annotated[float, Meta(ge=-FLOAT_MAX, le=FLOAT_MAX, description="bid score, dimensionless")], ...]
     z: tuple[Annotated[int, Meta(ge=NO_WINNER, le=1_000_000)], ...]
     s_agents: tuple[DefenderId, ...]
-    s_times: tuple[Seconds, ...]
+    s_times: tuple[Annotated[float, Meta(ge=0.0, le=FLOAT_MAX,
+                                         description="round index (lock-step) or s (real time)")], ...]
     changed: bool
 
     def __post_init__(self) -> None:
@@ -289,7 +290,7 @@ class EpisodeEnd(Frozen, frozen=True):
     episode: NonNeg
     captured: NonNeg
     total: NonNeg
-    success_percent: Annotated[float, Meta(ge=0.0, le=100.0)]
+    success_percent: Annotated[float, Meta(ge=0.0, le=100.0, description="percent")]
     record_digest: Digest
 
     def __post_init__(self) -> None:

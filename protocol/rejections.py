@@ -1,7 +1,7 @@
 """Receiver-side semantic checks shared by both cores: who may send what on which key, and
 a per-reason count of the messages a receiver dropped.
 
-The decoder (``protocol.codec`` with ``protocol.schema``) guarantees types and shapes:
+The decoder (``protocol.codec``, on msgspec) guarantees types and shapes:
 every field is present, typed, finite and inside its static range. What it cannot know
 is the episode a receiver is in (``n_segments``, the team, the alive set, the auction,
 the current episode / tick / round) or the key a message arrived on. Those checks belong

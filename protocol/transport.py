@@ -26,13 +26,13 @@ from __future__ import annotations
 import abc
 import asyncio
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import Annotated, Generic, Literal, TypeVar
 
-from . import schema
+from msgspec import Meta
+
 from .errors import ConfigError
-from .schema import Bounds, MaxLen
+from .fields import Params
 
 __all__ = [
     "Bus",
@@ -307,8 +307,7 @@ DEFAULT_LEASE_MS = 1000
 _ENDPOINT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "serial"})
 
 
-@dataclass(frozen=True)
-class ZenohConfig:
+class ZenohConfig(Params, frozen=True):
     """How to open one Zenoh session.
 
     mode: "peer" | "client" | "router".
@@ -323,17 +322,14 @@ class ZenohConfig:
     """
 
     mode: Literal["peer", "client", "router"] = "peer"
-    listen: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
-    connect: tuple[Annotated[str, MaxLen(256, min=1)], ...] = ()
-    lease_ms: Annotated[int, Bounds(ge=0, le=600_000)] = 0
+    listen: tuple[Annotated[str, Meta(min_length=1, max_length=256)], ...] = ()
+    connect: tuple[Annotated[str, Meta(min_length=1, max_length=256)], ...] = ()
+    lease_ms: Annotated[int, Meta(ge=0, le=600_000)] = 0
     congestion: Literal["drop", "block"] = "drop"
     express: bool = False
     config_file: str | None = None
 
     def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
-
-    def _check(self) -> None:
         if 0 < self.lease_ms < 100:
             raise ConfigError(f"lease_ms: {self.lease_ms} ms is too short for a link lease; use 100 ms or more, "
                               f"or 0 for the default")

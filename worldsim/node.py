@@ -54,18 +54,19 @@ import asyncio
 import json
 import logging
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Callable, Sequence
 
-from dpdp.protocol import keys, schema
+from msgspec import Meta
+
+from dpdp.protocol import keys
 from dpdp.protocol.codec import encode
 from dpdp.protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import MODE_OF_ZONES
 from dpdp.protocol.messages import AuctionEnd, Hello, Leave, Message, Observation, Welcome
 from dpdp.protocol.rejections import Rejections, origin_problem
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import Params
 from dpdp.protocol.transport import Bus
 
 from .scenario import Scenario
@@ -76,7 +77,7 @@ __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "run_world", "episo
 
 log = logging.getLogger("dpdp.worldsim.node")
 
-_Seconds = Annotated[float, Bounds(gt=0.0, lt=1e7)]
+_Seconds = Annotated[float, Meta(gt=0.0, lt=1e7)]
 
 
 class EpisodeTimeout(RuntimeError):
@@ -87,8 +88,7 @@ class JoinTimeout(RuntimeError):
     """Not every defender joined within ``join_timeout_s``."""
 
 
-@dataclass(frozen=True)
-class WorldSettings:
+class WorldSettings(Params, frozen=True):
     """Wall-clock behaviour of the world process (never changes what the algorithm decides).
 
     Attributes:
@@ -104,15 +104,12 @@ class WorldSettings:
         out_dir: where episode records are written (None: nowhere).
     """
 
-    time_scale: Annotated[float, Bounds(gt=0.0, le=1e6)] = 1.0
+    time_scale: Annotated[float, Meta(gt=0.0, le=1e6)] = 1.0
     join_timeout_s: _Seconds = 60.0
     progress_timeout_s: _Seconds = 30.0
     kill_wait_s: _Seconds = 10.0
     resend_after_s: _Seconds = 1.0
     out_dir: str | None = None
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
 
 
 def episode_record(core: WorldCore, run_id: str, wall_s: float, extra: dict | None = None) -> dict:

@@ -10,12 +10,12 @@ expert captures about 85 % of the intruders (``experiments/calibrate.py``; READM
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from typing import Annotated, Any, Mapping
 
-from dpdp.protocol import schema
+from msgspec import Meta
+
 from dpdp.protocol.errors import ConfigError
-from dpdp.protocol.schema import Bounds
+from dpdp.protocol.fields import FLOAT_MAX, Params, from_doc
 
 __all__ = ["WorldParams", "CALIBRATED_DEFENDER_SPEED"]
 
@@ -23,11 +23,10 @@ __all__ = ["WorldParams", "CALIBRATED_DEFENDER_SPEED"]
 #: scenario distribution; bisection by ``dpdp calibrate`` over 2,000 scenarios gave 1.098 (README).
 CALIBRATED_DEFENDER_SPEED = 1.1
 
-_Positive = Annotated[float, Bounds(gt=0.0)]
+_Positive = Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)]
 
 
-@dataclass(frozen=True)
-class WorldParams:
+class WorldParams(Params, frozen=True):
     """The d-PDP world and its scenario distribution.
 
     Attributes:
@@ -43,8 +42,8 @@ class WorldParams:
             radius 1 + intruder_speed * t_j so that it reaches the perimeter at t_j.
     """
 
-    n_segments: Annotated[int, Bounds(ge=3, le=1_000_000)] = 36
-    n_defenders: Annotated[int, Bounds(ge=1, le=1_000_000)] = 5
+    n_segments: Annotated[int, Meta(ge=3, le=1_000_000)] = 36
+    n_defenders: Annotated[int, Meta(ge=1, le=1_000_000)] = 5
     arrival_rate: _Positive = 4.0
     horizon: _Positive = 8.0
     one_intruder_per_segment: bool = True
@@ -53,9 +52,6 @@ class WorldParams:
     intruder_speed: _Positive = 0.25
 
     def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
-
-    def _check(self) -> None:
         if self.distinct_defender_segments and self.n_defenders > self.n_segments:
             raise ConfigError(
                 f"n_defenders: {self.n_defenders} defenders do not fit in {self.n_segments} segments (each starts "
@@ -69,7 +65,7 @@ class WorldParams:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "WorldParams":
-        return schema.from_doc(cls, dict(data), "world")
+        return from_doc(cls, dict(data), "world")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -24,11 +24,12 @@ from typing import Annotated, Any
 
 import numpy as np
 
-from dpdp.protocol import schema
+from msgspec import Meta
+
 from dpdp.protocol.geometry import arc_from_angle, segment_centre
 from dpdp.protocol.seeds import Stream, stream
 from dpdp.protocol.errors import ConfigError
-from dpdp.protocol.schema import Bounds, MaxLen
+from dpdp.protocol.fields import FLOAT_MAX, Params, from_doc
 
 from .params import WorldParams
 
@@ -128,30 +129,22 @@ def generate_scenario(params: WorldParams, rng: np.random.Generator) -> Scenario
                     times.astype(np.float64))
 
 
-@dataclass(frozen=True)
-class IntruderDoc:
+class IntruderDoc(Params, frozen=True):
     """One intruder of a scenario file: ``segment`` (0-based) and ``arrival_time`` (s, > 0)."""
 
-    segment: Annotated[int, Bounds(ge=0)]
-    arrival_time: Annotated[float, Bounds(gt=0.0)]
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    segment: Annotated[int, Meta(ge=0)]
+    arrival_time: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)]
 
 
-@dataclass(frozen=True)
-class ScenarioDoc:
-    """The scenario file format (module docstring); validated by ``protocol.schema``."""
+class ScenarioDoc(Params, frozen=True):
+    """The scenario file format (module docstring); validated by msgspec (``protocol.fields``)."""
 
-    n_segments: Annotated[int, Bounds(ge=2, le=1_000_000)]
-    defender_speed: Annotated[float, Bounds(gt=0.0)]
-    defenders: Annotated[tuple[Annotated[int, Bounds(ge=0)], ...], MaxLen(1_000_000, min=1)]
+    n_segments: Annotated[int, Meta(ge=2, le=1_000_000)]
+    defender_speed: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)]
+    defenders: Annotated[tuple[Annotated[int, Meta(ge=0)], ...], Meta(min_length=1, max_length=1_000_000)]
     intruders: tuple[IntruderDoc, ...]
 
     def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
-
-    def _check(self) -> None:
         n = self.n_segments
         for i, s in enumerate(self.defenders):
             if s >= n:
@@ -169,7 +162,7 @@ def scenario_from_dict(data: Any, one_intruder_per_segment: bool = True) -> Scen
     range, a non-positive arrival time, or two intruders in one segment when
     ``one_intruder_per_segment`` is set.
     """
-    doc = schema.from_doc(ScenarioDoc, data)
+    doc = from_doc(ScenarioDoc, data)
     if one_intruder_per_segment:
         seen: dict[int, int] = {}
         for j, item in enumerate(doc.intruders):

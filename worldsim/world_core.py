@@ -65,14 +65,16 @@ from typing import Annotated, Literal, Union
 
 import numpy as np
 
-from dpdp.protocol import schema
+import msgspec
+from msgspec import Meta
+
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import segment_centre, segment_of_angle
 from dpdp.protocol.keys import KeyInfo
 from dpdp.protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone
 from dpdp.protocol.rejections import Rejections, origin_problem
-from dpdp.protocol.schema import Bounds, MaxLen
+from dpdp.protocol.fields import FLOAT_MAX, Params, UInt64, from_doc, to_builtins
 
 from .episode import success_percent
 from .motion import Trajectory, captors, fly_chain
@@ -90,11 +92,10 @@ __all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "epis
 DEFAULT_REPLAN_S = 1.0
 DEFAULT_REPLAN_ON_SIGHT = False
 
-_Kill = tuple[Annotated[int, Bounds(ge=0)], Annotated[float, Bounds(ge=0.0)]]
+_Kill = tuple[Annotated[int, Meta(ge=0)], Annotated[float, Meta(ge=0.0, le=FLOAT_MAX)]]
 
 
-@dataclass(frozen=True)
-class EpisodeConfig:
+class EpisodeConfig(Params, frozen=True):
     """Parameters of one episode run by the world.
 
     Attributes:
@@ -121,23 +122,20 @@ class EpisodeConfig:
         config_digest: digest of the full run configuration (recorded, sent in EpisodeStart).
     """
 
-    run_id: Annotated[str, MaxLen(64, min=1)] = "local"
-    seed: Annotated[int, Bounds(ge=0)] = 0
-    episode: Annotated[int, Bounds(ge=0)] = 0
-    sensing_zones: Annotated[int, Bounds(ge=1)] = 15
-    tick_s: Annotated[float, Bounds(gt=0.0)] = 0.1
-    channel: ChannelParams = field(default_factory=ChannelParams)
-    max_cbba_rounds: Annotated[int, Bounds(ge=1, le=100_000)] = 100
-    replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
+    run_id: Annotated[str, Meta(min_length=1, max_length=64)] = "local"
+    seed: UInt64 = 0
+    episode: Annotated[int, Meta(ge=0)] = 0
+    sensing_zones: Annotated[int, Meta(ge=1)] = 15
+    tick_s: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)] = 0.1
+    channel: ChannelParams = msgspec.field(default_factory=ChannelParams)
+    max_cbba_rounds: Annotated[int, Meta(ge=1, le=100_000)] = 100
+    replan_s: Annotated[float, Meta(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
-    round_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
+    round_s: Annotated[float, Meta(ge=0.0, lt=1e6)] = 0.0
     timing_mode: Literal["lockstep", "realtime"] = "lockstep"
     kills: tuple[_Kill, ...] = ()
-    absent: tuple[Annotated[int, Bounds(ge=0)], ...] = ()
-    config_digest: Annotated[str, MaxLen(128)] = ""
-
-    def __post_init__(self) -> None:
-        schema.validate(self, error=ConfigError)
+    absent: tuple[Annotated[int, Meta(ge=0)], ...] = ()
+    config_digest: Annotated[str, Meta(max_length=128)] = ""
 
     @property
     def quiet_rounds(self) -> int:
@@ -335,7 +333,7 @@ class EpisodeRecord:
                                 if isinstance(d, dict) else d for n, d in enumerate(doc["decision_log"])] \
             if isinstance(doc["decision_log"], list) else doc["decision_log"]
         body["plans"] = _plan_pairs(plans, f"{where}.plans")
-        r = schema.from_doc(_RecordDoc, body, where)
+        r = from_doc(_RecordDoc, body, where)
         sc = r.scenario
         n, m = len(sc.defenders), len(sc.intruders)
         bad = ([f"captures[{k}]" for k, (_, j, i) in enumerate(r.captures) if not (0 <= j < m and 0 <= i < n)]
@@ -351,7 +349,7 @@ class EpisodeRecord:
                               f"(expected ticks + 1)")
         return cls(tick_digests=list(r.tick_digests), captures=[tuple(c) for c in r.captures],
                    plans={i: tuple(p) for i, p in r.plans}, decisions=[tuple(d) for d in r.decisions],
-                   lost=[tuple(x) for x in r.lost], scenario=schema.to_wire(sc), tick_s=r.tick_s,
+                   lost=[tuple(x) for x in r.lost], scenario=to_builtins(sc), tick_s=r.tick_s,
                    positions=[tuple(p) for p in r.positions], misses=[tuple(x) for x in r.misses],
                    decision_log=[DecisionEntry(d.tick, d.time_s, d.alive, d.rounds, d.applied_tick, dict(d.plans))
                                  for d in r.decision_log],
@@ -359,7 +357,7 @@ class EpisodeRecord:
 
 
 def _plan_pairs(plans, where: str):
-    """{"<defender>": [intruder, ...]} -> [[defender, [intruder, ...]], ...] (for the schema)."""
+    """{"<defender>": [intruder, ...]} -> [[defender, [intruder, ...]], ...] (the form ``_RecordDoc`` validates)."""
     if not isinstance(plans, dict):
         raise ConfigError(f"{where}: expected an object of defender id -> intruder ids")
     try:
@@ -368,29 +366,27 @@ def _plan_pairs(plans, where: str):
         raise ConfigError(f"{where}: keys must be defender ids, got {sorted(map(str, plans))}") from None
 
 
-_Id = Annotated[int, Bounds(ge=0)]
-_Time = Annotated[float, Bounds(ge=0.0)]
+_Id = Annotated[int, Meta(ge=0)]
+_Time = Annotated[float, Meta(ge=0.0, le=FLOAT_MAX)]
 _Plans = tuple[tuple[_Id, tuple[_Id, ...]], ...]
 
 
-@dataclass(frozen=True)
-class _DecisionDoc:
+class _DecisionDoc(Params, frozen=True):
     tick: _Id
     time_s: _Time
     alive: tuple[_Id, ...]
     rounds: _Id
-    applied_tick: Annotated[int, Bounds(ge=-1)]
+    applied_tick: Annotated[int, Meta(ge=-1)]
     plans: _Plans
 
 
-@dataclass(frozen=True)
-class _RecordDoc:
-    """The schema of ``EpisodeRecord.to_doc`` (plans as [defender, chain] pairs)."""
+class _RecordDoc(Params, frozen=True):
+    """The fields of ``EpisodeRecord.to_doc`` (plans as [defender, chain] pairs)."""
 
     KEYS = ("scenario", "tick_s", "tick_digests", "captures", "misses", "plans", "decisions", "decision_log", "lost",
             "positions")
     scenario: ScenarioDoc
-    tick_s: Annotated[float, Bounds(gt=0.0)]
+    tick_s: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)]
     tick_digests: tuple[str, ...]
     captures: tuple[tuple[_Time, _Id, _Id], ...]
     misses: tuple[tuple[_Time, _Id], ...]
