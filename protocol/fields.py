@@ -1,13 +1,17 @@
 """Typed, bounded, frozen fields on msgspec: the base of every message and parameter struct.
 
 A class derives from ``Frozen`` (a frozen ``msgspec.Struct`` that refuses unknown fields)
-and declares its fields as ``typing.Annotated[T, msgspec.Meta(...)]`` with their units in
-the docstring; ``msgspec`` is the one validation engine. Rules of the annotations used
-here: a bool is never an int; an int is accepted for a float and becomes a float; a float
-field refuses NaN and infinities when it has bounds on both sides (``FINITE`` for a float
-without bounds of its own); an int field has both bounds (at most 64 bits: ``U64``).
-Cross-field rules live in the class's ``__post_init__``, which raises ``MalformedMessage``
-naming the field; msgspec runs it after every decode and conversion.
+or ``Params`` (the same, for parameters and configuration: its errors are
+``ConfigError``) and declares its fields as ``typing.Annotated[T, msgspec.Meta(...)]``,
+units in the ``Meta``'s description or the docstring; msgspec is the one validation
+engine. Rules of the annotations used here: a bool is never an int; an int is accepted for
+a float and becomes a float; NaN fails every bound and infinity every bound on its side,
+so a float field closes an open side with ``FLOAT_MAX`` (``Finite``: any finite float);
+msgspec's int bounds fit int64, so a count up to 2**64 - 1 is ``UInt64``. Cross-field
+rules live in the class's ``__post_init__``, which raises ``MalformedMessage`` (or
+``ConfigError``) naming the field; msgspec runs it after every decode and conversion. A
+class may define a static ``_prepare(values) -> values`` that rewrites the keyword values
+of a Python construction first (``ChannelParams``: a dict of links becomes sorted pairs).
 
 Three ways in, one engine:
 
@@ -36,14 +40,12 @@ from msgspec import Meta
 
 from .errors import ConfigError, DpdpError, MalformedMessage
 
-__all__ = ["Frozen", "Params", "FINITE", "FLOAT_MAX", "U64", "I64", "Finite", "UInt64", "field_error", "from_doc",
+__all__ = ["Frozen", "Params", "FINITE", "FLOAT_MAX", "U64", "Finite", "UInt64", "field_error", "from_doc",
            "to_builtins"]
 
 FLOAT_MAX = sys.float_info.max
 U64 = 2**64 - 1
 """The largest int msgpack carries."""
-I64 = -(2**63)
-"""The smallest int msgpack carries."""
 
 FINITE = Meta(ge=-FLOAT_MAX, le=FLOAT_MAX)
 """The bounds of a float field without bounds of its own: every finite float (NaN and
