@@ -13,12 +13,17 @@ alternate base, head, head, base, ... for ``--pairs`` pairs. Printed per mode: t
 CPU ms per episode of each revision over all its episodes, head / base, and in how many
 pairs head's median was below base's.
 
+``--probe swarm`` launches instead ``dpdp swarm`` (lock-step, 5 defenders, seed 11,
+``--episodes`` episodes) from each tree: the CPU of the whole launch (every process it
+started, start-up and join included) and the wall time of each episode.
+
 ``--probe codec`` times instead the messages of a 5-defender decision
 (``benchmarks/bench_codec.py``'s, built with each revision's code): microseconds of CPU
 per build, encode and decode, the best of 3 timings per trial.
 
     python benchmarks/bench_revisions.py --base 3938b07 --pairs 5 --episodes 20
     python benchmarks/bench_revisions.py --base 3938b07 --probe codec --pairs 5
+    python benchmarks/bench_revisions.py --base 3938b07 --probe swarm --pairs 4 --episodes 3
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import argparse
 import io
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -107,11 +113,24 @@ def trial(path: Path, probe: str, args: list[str]) -> dict[str, list[float]]:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def swarm_trial(path: Path, out: Path, run_id: str, episodes: int) -> dict[str, list[float]]:
+    """One ``dpdp swarm`` launch from the tree on ``path``: its CPU s (every process) and the
+    wall s of each episode (its ``summary.json``)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
+                    "--defenders", "5", "--quiet", "--out", str(out), "--run-id", run_id],
+                   env={**os.environ, "PYTHONPATH": str(path)}, cwd=str(path), check=True, stdout=subprocess.DEVNULL)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    walls = json.loads((out / run_id / "summary.json").read_text())["episode_wall_s"]
+    return {"launch CPU s": [cpu], "episode wall s": list(walls)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", required=True, help="git revision of the base (e.g. main's commit)")
     ap.add_argument("--head", default=".", help="git revision of the head, or '.': the working tree (default)")
-    ap.add_argument("--probe", choices=("episode", "codec"), default="episode")
+    ap.add_argument("--probe", choices=("episode", "codec", "swarm"), default="episode")
     ap.add_argument("--pairs", type=int, default=5, help="trials of each revision, interleaved (default 5)")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per mode and trial (default 20)")
     ap.add_argument("--modes", default="partial,full", help="observation modes (default partial,full)")
@@ -127,8 +146,10 @@ def main() -> None:
         runs: dict[str, list[dict[str, list[float]]]] = {"base": [], "head": []}
         for k in range(args.pairs):
             for who in (("base", "head") if k % 2 == 0 else ("head", "base")):
-                runs[who].append(trial(paths[who], probe, pargs))
-    unit = "ms of CPU per episode" if args.probe == "episode" else "us of CPU per call (best of 3 per trial)"
+                runs[who].append(swarm_trial(paths[who], tmp / "runs", f"rev{k}{who}", args.episodes)
+                                 if args.probe == "swarm" else trial(paths[who], probe, pargs))
+    unit = {"episode": "ms of CPU per episode", "codec": "us of CPU per call (best of 3 per trial)",
+            "swarm": "per launch and per episode"}[args.probe]
     print(f"base {names['base']}, head {names['head']}: {args.pairs} interleaved trials each; medians, {unit}")
     for key in runs["base"][0]:
         base = [x for r in runs["base"] for x in r[key]]

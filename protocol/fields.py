@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import re
 import sys
 from typing import Annotated, Any, ClassVar
@@ -75,12 +76,17 @@ class _Validated(msgspec.StructMeta):
         hints = {}
         for klass in reversed(cls.__mro__):
             hints.update(getattr(klass, "__annotations__", {}))
-        cls._u64 = tuple(f for f in cls.__struct_fields__ if hints.get(f) is UInt64 or hints.get(f) == "UInt64")
+        u64 = tuple(f for f in cls.__struct_fields__ if hints.get(f) is UInt64 or hints.get(f) == "UInt64")
+        cls._u64 = u64
+        cls._u64_values = (None if not u64 else operator.attrgetter(*u64) if len(u64) > 1 else
+                           (lambda obj, name=u64[0]: (getattr(obj, name),)))
+        prepare = namespace.get("_prepare")
+        cls._prepare_values = prepare.__func__ if isinstance(prepare, staticmethod) else None
         return cls
 
     def __call__(cls, *args, **kwargs):
-        names = cls.__struct_fields__
         if args:
+            names = cls.__struct_fields__
             if len(args) > len(names):
                 raise TypeError(f"{cls.__name__} takes at most {len(names)} positional arguments")
             values = dict(zip(names, args))
@@ -90,30 +96,31 @@ class _Validated(msgspec.StructMeta):
             values.update(kwargs)
         else:
             values = kwargs
-        prepare = cls.__dict__.get("_prepare")
-        if prepare is not None:
-            values = prepare.__func__(values)
-        obj = _convert(cls, values)
-        for name in cls._u64:
-            if getattr(obj, name) > U64:
-                err = MalformedMessage(name, f"must be <= {U64} (64 bits), got {getattr(obj, name)}")
-                raise (ConfigError(str(err)) if issubclass(cls.ERROR, ConfigError) else err)
+        if cls._prepare_values is not None:
+            values = cls._prepare_values(values)
+        try:
+            obj = msgspec.convert(values, cls)
+        except msgspec.ValidationError as exc:
+            obj = _convert_again(cls, values, exc)
+        if cls._u64_values is not None and max(cls._u64_values(obj)) > U64:
+            name = next(n for n in cls._u64 if getattr(obj, n) > U64)
+            err = MalformedMessage(name, f"must be <= {U64} (64 bits), got {getattr(obj, name)}")
+            raise (ConfigError(str(err)) if issubclass(cls.ERROR, ConfigError) else err)
         return obj
 
 
-def _convert(cls: type, values: Any) -> Any:
-    try:
-        return msgspec.convert(values, cls)
-    except msgspec.ValidationError as first:
-        plain = _plain(values)
-        exc = first
-        if plain is not None:  # numpy scalars / arrays: once more as Python values
-            try:
-                return msgspec.convert(plain, cls)
-            except msgspec.ValidationError as again:
-                exc = again
-    err = field_error(exc, root=plain if plain is not None else values, config=issubclass(cls.ERROR, ConfigError))
-    if isinstance(err, MalformedMessage) and issubclass(cls.ERROR, ConfigError):
+def _convert_again(cls: type, values: Any, exc: msgspec.ValidationError) -> Any:
+    """``cls`` from ``values`` that msgspec refused with ``exc``: once more with numpy
+    scalars and arrays as Python values, else the error naming the field."""
+    plain = _plain(values)
+    if plain is not None:
+        try:
+            return msgspec.convert(plain, cls)
+        except msgspec.ValidationError as again:
+            exc = again
+    config = issubclass(cls.ERROR, ConfigError)
+    err = field_error(exc, root=plain if plain is not None else values, config=config)
+    if isinstance(err, MalformedMessage) and config:
         field = err.field if err.field not in ("", "<body>") else cls.__name__
         raise ConfigError(f"{field}: {err.reason}") from None
     raise err from None
