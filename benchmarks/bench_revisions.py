@@ -17,6 +17,9 @@ pairs head's median was below base's.
 ``--episodes`` episodes) from each tree: the CPU of the whole launch (every process it
 started, start-up and join included) and the wall time of each episode.
 
+``--probe cli --cli "ARGS"`` runs instead ``dpdp ARGS`` from each tree (``{out}`` in ARGS:
+a fresh directory per trial): the CPU s of the command (every process) and its wall s.
+
 ``--probe codec`` times instead the messages of a 5-defender decision
 (``benchmarks/bench_codec.py``'s, built with each revision's code): microseconds of CPU
 per build, encode and decode, the best of 3 timings per trial.
@@ -24,6 +27,8 @@ per build, encode and decode, the best of 3 timings per trial.
     python benchmarks/bench_revisions.py --base 3938b07 --pairs 5 --episodes 20
     python benchmarks/bench_revisions.py --base 3938b07 --probe codec --pairs 5
     python benchmarks/bench_revisions.py --base 3938b07 --probe swarm --pairs 4 --episodes 3
+    python benchmarks/bench_revisions.py --base 3938b07 --probe cli --pairs 3 \
+        --cli "generate --scenarios 10000 --replan-s 0 --train 10000 --workers 1 --out-dir {out}"
 """
 
 from __future__ import annotations
@@ -33,11 +38,13 @@ import io
 import json
 import os
 import resource
+import shlex
 import statistics
 import subprocess
 import sys
 import tarfile
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -113,30 +120,48 @@ def trial(path: Path, probe: str, args: list[str]) -> dict[str, list[float]]:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def _cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def cli_trial(path: Path, argv: list[str]) -> tuple[float, float]:
+    """``dpdp argv`` run from the tree on ``path``: (CPU s of every process it ran, wall s)."""
+    cpu, wall = _cpu_children(), time.perf_counter()
+    subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", *argv], env={**os.environ, "PYTHONPATH": str(path)},
+                   cwd=str(path), check=True, stdout=subprocess.DEVNULL)
+    return _cpu_children() - cpu, time.perf_counter() - wall
+
+
 def swarm_trial(path: Path, out: Path, run_id: str, episodes: int) -> dict[str, list[float]]:
     """One ``dpdp swarm`` launch from the tree on ``path``: its CPU s (every process) and the
     wall s of each episode (its ``summary.json``)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", "swarm", "--episodes", str(episodes), "--seed", "11",
-                    "--defenders", "5", "--quiet", "--out", str(out), "--run-id", run_id],
-                   env={**os.environ, "PYTHONPATH": str(path)}, cwd=str(path), check=True, stdout=subprocess.DEVNULL)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    cpu, _ = cli_trial(path, ["swarm", "--episodes", str(episodes), "--seed", "11", "--defenders", "5", "--quiet",
+                              "--out", str(out), "--run-id", run_id])
     walls = json.loads((out / run_id / "summary.json").read_text())["episode_wall_s"]
     return {"launch CPU s": [cpu], "episode wall s": list(walls)}
+
+
+def command_trial(path: Path, args: str, out: Path) -> dict[str, list[float]]:
+    out.mkdir(parents=True)
+    cpu, wall = cli_trial(path, [a.replace("{out}", str(out)) for a in shlex.split(args)])
+    return {"command CPU s": [cpu], "command wall s": [wall]}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", required=True, help="git revision of the base (e.g. main's commit)")
     ap.add_argument("--head", default=".", help="git revision of the head, or '.': the working tree (default)")
-    ap.add_argument("--probe", choices=("episode", "codec", "swarm"), default="episode")
+    ap.add_argument("--probe", choices=("episode", "codec", "swarm", "cli"), default="episode")
+    ap.add_argument("--cli", default="", help="cli probe: the dpdp command's arguments ({out}: a fresh directory)")
     ap.add_argument("--pairs", type=int, default=5, help="trials of each revision, interleaved (default 5)")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per mode and trial (default 20)")
     ap.add_argument("--modes", default="partial,full", help="observation modes (default partial,full)")
     ap.add_argument("--seed", type=int, default=1, help="scenario seed (default 1)")
     ap.add_argument("--calls", type=int, default=3000, help="codec probe: calls per timing (default 3000)")
     args = ap.parse_args()
+    if args.probe == "cli" and not args.cli:
+        ap.error("--probe cli needs --cli ARGS")
     probe, pargs = ((EPISODE_PROBE, [str(args.seed), str(args.episodes), args.modes]) if args.probe == "episode"
                     else (CODEC_PROBE, [str(REPO / "benchmarks"), str(args.calls)]))
     names = {"base": args.base, "head": args.head}
@@ -146,10 +171,14 @@ def main() -> None:
         runs: dict[str, list[dict[str, list[float]]]] = {"base": [], "head": []}
         for k in range(args.pairs):
             for who in (("base", "head") if k % 2 == 0 else ("head", "base")):
-                runs[who].append(swarm_trial(paths[who], tmp / "runs", f"rev{k}{who}", args.episodes)
-                                 if args.probe == "swarm" else trial(paths[who], probe, pargs))
+                if args.probe == "swarm":
+                    runs[who].append(swarm_trial(paths[who], tmp / "runs", f"rev{k}{who}", args.episodes))
+                elif args.probe == "cli":
+                    runs[who].append(command_trial(paths[who], args.cli, tmp / f"out{k}{who}"))
+                else:
+                    runs[who].append(trial(paths[who], probe, pargs))
     unit = {"episode": "ms of CPU per episode", "codec": "us of CPU per call (best of 3 per trial)",
-            "swarm": "per launch and per episode"}[args.probe]
+            "swarm": "per launch and per episode", "cli": f"of `dpdp {args.cli}`"}[args.probe]
     print(f"base {names['base']}, head {names['head']}: {args.pairs} interleaved trials each; medians, {unit}")
     for key in runs["base"][0]:
         base = [x for r in runs["base"] for x in r[key]]
