@@ -74,7 +74,7 @@ from dpdp.protocol.geometry import segment_centre, segment_of_angle
 from dpdp.protocol.keys import KeyInfo
 from dpdp.protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone
 from dpdp.protocol.rejections import Rejections, origin_problem
-from dpdp.protocol.fields import FLOAT_MAX, Params, UInt64, from_doc, to_builtins
+from dpdp.protocol.fields import FLOAT_MAX, Finite, Params, UInt64, from_doc, to_builtins
 
 from .episode import success_percent
 from .motion import Trajectory, captors, fly_chain
@@ -394,7 +394,7 @@ class _RecordDoc(Params, frozen=True):
     decisions: tuple[tuple[_Id, _Id], ...]
     decision_log: tuple[_DecisionDoc, ...]
     lost: tuple[tuple[_Id, _Id], ...]
-    positions: tuple[tuple[float, ...], ...]
+    positions: tuple[tuple[Finite, ...], ...]
     rejoined: tuple[tuple[_Id, _Id], ...] = ()
     alive_at_end: tuple[_Id, ...] = ()
     OPTIONAL = {"rejoined": [], "alive_at_end": []}
