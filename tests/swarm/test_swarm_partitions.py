@@ -1,7 +1,7 @@
 """Partitions that cross episodes, as a property over seeds (in-memory bus).
 
 Each seed draws a schedule of cuts, one after the other: a random non-empty subset of the
-team is cut off from the rest (the world and the other defenders) for 0.2-5 s (0.2-2 s in
+team is cut off from the rest (the world and the other defenders) for 0.2-5 s (0.2-1 s in
 the default suite), both ways or one way only (the subset stops hearing the rest, or the
 rest stops hearing it), then healed; the first heal waits, if need be, until an episode
 has started since the world lost one of the subset. A lock-step run of many short episodes plays
@@ -35,20 +35,23 @@ BACK_S = 2.0
 MODES = ("both", "inbound", "outbound")
 
 
-def schedule(seed: int, windows: int, longest_s: float) -> list[tuple[float, float, list[int], str]]:
-    """(gap before the cut s, cut length s, subset, mode) per window."""
+def schedule(seed: int, windows: int, longest_s: float, first_both: bool = False) -> list[tuple[float, float, list[int], str]]:
+    """(gap before the cut s, cut length s, subset, mode) per window; ``first_both``: the
+    first cut goes both ways (a one-way cut may let the subset talk its way back before the
+    heal, so only a two-way one is sure to cross an episode end)."""
     rng = random.Random(seed)
     out = []
-    for _ in range(windows):
+    for w in range(windows):
         k = rng.randint(1, N - 1)
+        mode = rng.choice(MODES)
         out.append((rng.uniform(0.05, 0.5), rng.uniform(0.2, longest_s), sorted(rng.sample(range(N), k)),
-                    rng.choice(MODES)))
+                    "both" if first_both and w == 0 else mode))
     return out
 
 
 def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episodes: int, out_dir,
-                    timeout_s: float = 120.0) -> dict:
-    plan = schedule(seed, windows, longest_s)
+                    timeout_s: float = 120.0, first_both: bool = False) -> dict:
+    plan = schedule(seed, windows, longest_s, first_both)
     hub = HoldingHub()
     heals: list[tuple[float, list[int]]] = []
     loop_tasks: list[asyncio.Task] = []
@@ -134,8 +137,9 @@ def check(run: dict, episodes: int, out_dir) -> tuple[list[float], list[int]]:
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_random_cuts_across_episodes_every_episode_completes_and_the_cut_off_come_back(tiny_models, tmp_path, seed):
-    run = run_partitioned(tiny_models["partial"], seed, windows=2, longest_s=2.0, episodes=20, out_dir=tmp_path)
-    delays, spans = check(run, 20, tmp_path)
+    run = run_partitioned(tiny_models["partial"], seed, windows=2, longest_s=1.0, episodes=120, out_dir=tmp_path,
+                          first_both=True)
+    delays, spans = check(run, 120, tmp_path)
     assert delays and max(spans) >= 1, f"no heal in a later episode: {run['plan']}, {spans}"
 
 
