@@ -25,6 +25,14 @@ One decision (docs/protocol.md):
      the tasks: only intruders in segments with l_eff > 0 (neighbour effect, "no
      intruder, no label"; agents.effective_labels), bid with the paper's cost
      l_eff * arc(S', s_j) (``PaperCostScore``, bid warping).
+   - ``"hybrid"``: a prior when heard, a gate when cut off. The defender's local plan is
+     what the paper's gate gives it alone: its own bundle over the intruders its 0/1
+     labels name (``PaperCostScore``, no competitor). It bids as the priority pipeline
+     with a bonus of ``prior`` rad on those intruders (0/1 confidence), and the path it
+     reports after each round (``_flown``) is the auction's when it heard every
+     neighbour, its local plan when it heard none (no shared observation and no bids
+     came through the channel), and on a partial hearing the auction's path with every
+     task of its local plan that no defender is known to have won inserted where it fits.
 3. CBBA (agents.cbba), rounds paced by the defenders themselves (docs/protocol.md §6.2):
    round r is the bundle phase and ``Bids`` to neighbours, then, once every bid due in
    round r is in, consensus over them (sorted by sender, then by sent round), and
@@ -57,6 +65,7 @@ Shared observations use round index ``SHARE_ROUND`` and are subject to loss only
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 from enum import Enum
@@ -74,11 +83,11 @@ from dpdp.protocol.rejections import Rejections, origin_problem
 from dpdp.protocol.schema import Bounds
 
 from .cbba import NO_WINNER, AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
-from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable
+from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable, insertion
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 
-__all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_URGENCY", "DefenderCore", "DecisionSettings", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
+__all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_PRIOR", "DEFAULT_URGENCY", "DefenderCore", "DecisionSettings", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
            "DefenderOutput", "SHARE_ROUND", "MAX_EARLY", "MAX_EARLY_PER_SENDER", "MAX_AHEAD_S"]
 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
@@ -117,7 +126,10 @@ DEFAULT_BONUS = 0.5
 DEFAULT_URGENCY = 30.0
 #: Neighbour-effect weight per pipeline: the paper's pipeline's from ``dpdp alpha-sweep
 #: --seed 2`` (results/alpha_sweep.md), the priority pipeline's from ``dpdp priority-sweep``.
-DEFAULT_ALPHA = {"paper": 1.0, "priority": 0.0}
+DEFAULT_ALPHA = {"paper": 1.0, "priority": 0.0, "hybrid": 0.0}
+#: Bonus (rad) of a task of the local plan in the hybrid pipeline's auction: large enough
+#: that the plan's tasks are taken before the urgency term orders the others.
+DEFAULT_PRIOR = 10.0
 
 
 @dataclass(frozen=True)
@@ -126,20 +138,23 @@ class DecisionSettings:
 
     Attributes:
         pipeline: "priority" (the network's confidence as a bonus on a capture-aware
-            score over every known intruder) or "paper" (labels gate the tasks, the
-            paper's bid cost).
+            score over every known intruder), "paper" (labels gate the tasks, the
+            paper's bid cost) or "hybrid" (the labels' local plan as a prior in the
+            priority auction when neighbours are heard, flown as it is when none is).
         confidence: priority pipeline: "soft" (calibrated probability) or "hard" (0/1 label).
         bonus: priority pipeline: rad of score per unit of confidence.
         urgency: priority pipeline: rad of score per second of arrival time (earlier first).
         alpha: the neighbour effect's weight in [0, 1] (paper, eq. l_eff), on the labels or
             confidences; None: the pipeline's default (``DEFAULT_ALPHA``).
+        prior: hybrid pipeline: rad of score for a task of the local plan.
     """
 
-    pipeline: Literal["priority", "paper"] = "priority"
+    pipeline: Literal["priority", "paper", "hybrid"] = "priority"
     confidence: Literal["soft", "hard"] = "soft"
     bonus: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_BONUS
     urgency: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_URGENCY
     alpha: Annotated[float, Bounds(ge=0.0, le=1.0)] | None = None
+    prior: Annotated[float, Bounds(ge=0.0, le=1e6)] = DEFAULT_PRIOR
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)
@@ -214,8 +229,9 @@ class DecisionState:
     CBBA path after each round's consensus: the plan if the auction ends there),
     ``end_round`` (the round the world ended the auction after, once it did), ``heard``
     (the latest round each neighbour sent bids of, whether the channel drops them or not),
-    ``changed_heard`` (the rounds some neighbour's bids said its bundle changed in) and
-    ``quiet`` (our rounds in a row without change).
+    ``changed_heard`` (the rounds some neighbour's bids said its bundle changed in),
+    ``quiet`` (our rounds in a row without change) and, in the hybrid pipeline,
+    ``local_plan`` (the path its labels give it alone, module doc).
     """
 
     obs: Observation
@@ -239,6 +255,7 @@ class DecisionState:
     heard: dict[int, int] = field(default_factory=dict)
     changed_heard: set[int] = field(default_factory=set)
     quiet: int = 0
+    local_plan: tuple[int, ...] = ()
 
     @cached_property
     def neighbours(self) -> tuple[int, ...]:
@@ -552,6 +569,10 @@ class DefenderCore:
         if st.pipeline == "paper":
             allowed = tuple(t for t in biddable if l_eff[known[t][0]] > 0)
             d.score = PaperCostScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n)
+        elif st.pipeline == "hybrid":
+            allowed = tuple(biddable)
+            mine = tuple(t for t in biddable if l_eff[known[t][0]] > 0)
+            d.score = PriorityScore({self.id: {t: 1.0 for t in mine}}, n, st.prior, st.urgency)
         else:
             allowed = tuple(biddable)
             d.score = PriorityScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n, st.bonus,
@@ -559,6 +580,10 @@ class DefenderCore:
         d.table = TaskTable.from_tasks(tasks)
         d.agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed, start_angle=obs.own_angle)
         d.cbba = initial_state(self.id, d.table.key, obs.alive)
+        if st.pipeline == "hybrid":
+            alone = bundle_phase(d.cbba, dataclasses.replace(d.agent, allowed=mine), d.table,
+                                 PaperCostScore({self.id: {t: 1.0 for t in mine}}, n))
+            d.local_plan = tuple(alone.path)
         out = self._play_round(0)
         pending, d.pending_bids = d.pending_bids, []
         for b in pending:
@@ -698,12 +723,36 @@ class DefenderCore:
         if not groups:
             state = consensus_phase(state, [], now=float(rnd + 1))
         d.cbba = state
-        d.paths[rnd] = tuple(state.path)
+        d.paths[rnd] = self._flown(state)
         d.consensus_changed = not same_decisions(before, state)
         changed = d.changed_in_bundle or d.consensus_changed
         d.quiet = 0 if changed else d.quiet + 1
         return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
                                    changed=changed, path=d.paths[rnd]))]
+
+    def _flown(self, state: AgentState) -> tuple[int, ...]:
+        """The path reported after a consensus: CBBA's, but in the hybrid pipeline the local
+        plan when no neighbour was heard, and on a partial hearing CBBA's path with every
+        local-plan task nobody is known to have won inserted where it keeps the path
+        feasible, earliest first (module doc, 2)."""
+        d = self.decision
+        if self.settings.decision.pipeline != "hybrid" or not d.neighbours:
+            return tuple(state.path)
+        heard = set(d.shared) | {s for s, _ in d.received}
+        if len(heard) == len(d.neighbours):
+            return tuple(state.path)
+        if not heard:
+            return d.local_plan
+        table, n = d.table, self.start.n_segments
+        won = dict(zip(state.task_ids, state.z))
+        path = [table.row[t] for t in state.path]
+        for t in d.local_plan:
+            if won[t] != NO_WINNER:
+                continue
+            ok, idx, _ = insertion(d.agent, path, table, table.row[t], n)
+            if ok:
+                path.insert(idx, table.row[t])
+        return tuple(table.key[p] for p in path)
 
     def _on_auction_end(self, msg: AuctionEnd) -> list[DefenderOutput]:
         """The world ended the auction after round ``msg.round`` (it has every RoundDone of

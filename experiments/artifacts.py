@@ -10,13 +10,20 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from dpdp.agents.defender_core import Labeller
 from dpdp.agents.encoding import EncodingParams
+from dpdp.agents.local_expert import LocalExpert
 from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.protocol.geometry import OBSERVATION_ZONES
 from dpdp.protocol import schema
 from dpdp.protocol.errors import ConfigError
 
 __all__ = ["MODEL_DIR", "default_model_path", "resolve_model_path", "default_dataset_path", "load_model_for",
-           "encoding_of", "load_toml"]
+           "encoding_of", "load_toml", "LABEL_SOURCES", "team_labeller"]
+
+#: Where a defender's zone labels can come from in a run (its own process: nothing that
+#: reads the world): its MLC-SEFRON, or the expert solved on its own view.
+LABEL_SOURCES = ("network", "local-expert")
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
 
@@ -58,6 +65,20 @@ def encoding_of(model: MLCSefron) -> EncodingParams:
     which the defenders using it must apply."""
     recorded = model.meta_.get("encoding")
     return EncodingParams() if not recorded else schema.from_doc(EncodingParams, recorded, "model encoding")
+
+
+def team_labeller(labels: str, mode: str, model: str | Path | None, calibrated: bool, n_segments: int,
+                  speed: float) -> tuple[Labeller, EncodingParams, str]:
+    """A defender's labeller, its encoding and a name for it (the model file, or
+    "local-expert"): the MLC-SEFRON of ``mode`` (``load_model_for``) or the local expert
+    (``agents.local_expert``) of a circle of ``n_segments`` at ``speed`` rad/s."""
+    if labels == "local-expert":
+        return LocalExpert(n_segments, OBSERVATION_ZONES[mode], speed), EncodingParams(), "local-expert"
+    if labels != "network":
+        raise ConfigError(f"labels: {labels!r} is not one of {list(LABEL_SOURCES)}")
+    path = resolve_model_path(mode, model).resolve()
+    net = load_model_for(mode, path, calibrated)
+    return net, encoding_of(net), str(path)
 
 
 def load_toml(path: str | Path) -> dict:

@@ -12,7 +12,9 @@ Policies (``PolicySpec.name``):
   observation mode, its decision pipeline and CBBA, run by the in-process driver
   (``experiments.inprocess``) exactly as the swarm runs it. As ablations its zone labels
   can come from the expert instead of the network (re-solved from the world's state at
-  every decision: a perfect classifier) or be 1 for every observed intruder.
+  every decision: a perfect classifier) or be 1 for every observed intruder; and as a
+  baseline from the local expert (``agents.local_expert``: the expert solved on the
+  defender's own view, no learning, no world).
 
 Evaluation scenarios are ``worldsim.scenario.episode_scenario(world, seed, k)`` with the
 evaluation seed (default 1, apart from the data set's seed 0), for a team of
@@ -31,8 +33,9 @@ from typing import Annotated, Callable, Literal, Sequence
 
 import numpy as np
 
-from dpdp.agents.defender_core import DEFAULT_BONUS, DEFAULT_URGENCY, DecisionSettings, DefenderSettings
+from dpdp.agents.defender_core import DEFAULT_BONUS, DEFAULT_PRIOR, DEFAULT_URGENCY, DecisionSettings, DefenderSettings
 from dpdp.agents.encoding import EncodingParams, zone_labels
+from dpdp.agents.local_expert import LocalExpert
 from dpdp.protocol import schema
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.errors import ConfigError
@@ -73,26 +76,29 @@ class PolicySpec:
         observation: "partial" or "full" (dsl, and the replanning policies' decision times).
         model_path: MLC-SEFRON file (dsl with network labels).
         alpha: neighbour-effect weight (dsl; None: the pipeline's default).
-        pipeline: "priority" or "paper" (dsl; ``agents.defender_core``).
+        pipeline: "priority", "paper" or "hybrid" (dsl; ``agents.defender_core``).
         labels: where a DSL defender's zone labels come from: "network" (its MLC-SEFRON),
-            or, as ablations, "expert" (the expert re-solved from the world's state at each
+            "local-expert" (the expert solved on its own view), or, as ablations, "expert" (the expert re-solved from the world's state at each
             decision, a perfect classifier) or "seen" (every observed zone holding an intruder).
         confidence: priority pipeline: "soft" (calibrated probabilities) or "hard" (0/1).
         bonus, urgency: priority pipeline score (rad, rad/s).
+        prior: hybrid pipeline: rad of score for a task of the local plan.
         replan_s, replan_on_sight: decisions over time (dsl and replanning policies;
             0 / False: one decision at t = 0, plus re-auctions after losses).
         loss: probability that a defender-to-defender message is lost (dsl).
         round_s: simulated seconds per CBBA round, i.e. message latency (dsl).
         kills: defenders killed at ``kill_time`` s, drawn per scenario from the FAULTS stream (dsl).
         kill_time: when they die, s.
+        partition: defenders 0..partition-1 cut off from the others (dsl; 0: no partition),
+            from ``partition_from_s`` to ``partition_to_s`` s (None: the end), on tick boundaries.
     """
 
     name: str
     observation: Literal["partial", "full"] = "partial"
     model_path: str = ""
     alpha: float | None = None
-    pipeline: Literal["priority", "paper"] = "priority"
-    labels: Literal["network", "expert", "seen"] = "network"
+    pipeline: Literal["priority", "paper", "hybrid"] = "priority"
+    labels: Literal["network", "expert", "seen", "local-expert"] = "network"
     confidence: Literal["soft", "hard"] = "soft"
     bonus: float = DEFAULT_BONUS
     urgency: float = DEFAULT_URGENCY
@@ -102,6 +108,10 @@ class PolicySpec:
     round_s: float = 0.0
     kills: Annotated[int, Bounds(ge=0, le=1_000_000)] = 0
     kill_time: Annotated[float, Bounds(ge=0.0)] = 2.0
+    prior: float = DEFAULT_PRIOR
+    partition: Annotated[int, Bounds(ge=0, le=1_000_000)] = 0
+    partition_from_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = 0.0
+    partition_to_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] | None = None
 
     def __post_init__(self) -> None:
         known = sorted(CENTRAL) + sorted(REPLANNING) + ["dsl"]
@@ -113,7 +123,7 @@ class PolicySpec:
 
     @property
     def decision(self) -> DecisionSettings:
-        return DecisionSettings(self.pipeline, self.confidence, self.bonus, self.urgency, self.alpha)
+        return DecisionSettings(self.pipeline, self.confidence, self.bonus, self.urgency, self.alpha, self.prior)
 
     @property
     def zones(self) -> int:
@@ -121,8 +131,13 @@ class PolicySpec:
 
     def episode_config(self, seed: int, k: int, n_defenders: int) -> EpisodeConfig:
         victims = stream(seed, Stream.FAULTS, k).choice(n_defenders, min(self.kills, n_defenders), replace=False)
-        return EpisodeConfig(seed=seed, episode=k, sensing_zones=self.zones,
-                             channel=ChannelParams(loss=self.loss), round_s=self.round_s, replan_s=self.replan_s,
+        tick_s = EpisodeConfig.tick_s
+        cut = {} if not self.partition else {
+            "partition": tuple(range(min(self.partition, n_defenders))),
+            "partition_from_tick": int(round(self.partition_from_s / tick_s)),
+            "partition_to_tick": None if self.partition_to_s is None else int(round(self.partition_to_s / tick_s))}
+        return EpisodeConfig(seed=seed, episode=k, sensing_zones=self.zones, tick_s=tick_s,
+                             channel=ChannelParams(loss=self.loss, **cut), round_s=self.round_s, replan_s=self.replan_s,
                              replan_on_sight=self.replan_on_sight,
                              kills=tuple((int(i), self.kill_time) for i in sorted(victims.tolist())))
 
@@ -195,7 +210,9 @@ def forget_model(path: str | Path) -> None:
     _MODELS.pop(str(Path(path).resolve()), None)
 
 
-def _labellers(spec: PolicySpec):
+def _labellers(spec: PolicySpec, scenario: Scenario):
+    if spec.labels == "local-expert":
+        return LocalExpert(scenario.n_segments, spec.zones, scenario.defender_speed)
     if spec.labels == "network":
         return _model(spec.model_path, spec.observation, spec.decision.needs_calibration)
     if spec.labels == "seen":
@@ -211,7 +228,7 @@ def _one(spec: PolicySpec, world: WorldParams, seed: int, k: int) -> float:
     if spec.name in REPLANNING:
         return teacher_episode(sc, dataclasses.replace(cfg, kills=(), channel=ChannelParams()),
                                REPLANNING[spec.name])[0]
-    labellers = _labellers(spec)
+    labellers = _labellers(spec, sc)
     encoding = encoding_of(labellers) if spec.labels == "network" else EncodingParams()
     return run_episode(sc, labellers, cfg, spec.defender_settings(encoding)).success
 

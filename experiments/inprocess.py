@@ -157,14 +157,16 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs") -> dict:
     wall-clock latency, which only the processes have). The episode files equal those of
     the lock-step swarm run of the same config, but for the world process's wall-clock
     measurements (``experiments.episode_record.MEASUREMENTS``)."""
-    from .artifacts import encoding_of, load_model_for, resolve_model_path
+    from .artifacts import team_labeller
     from .episode_record import team_report, write_episodes
 
     if config.timing != "lockstep":
         raise ConfigError("timing: the in-process driver runs lock-step only; use the swarm for --timing realtime")
-    model_path = resolve_model_path(config.team.observation, config.team.model).resolve()
-    model = load_model_for(config.team.observation, model_path, config.team.decision.needs_calibration)
-    settings = config.team.defender_settings(encoding_of(model))
+    team = config.team
+    model, encoding, model_path = team_labeller(team.labels, team.observation, team.model,
+                                                team.decision.needs_calibration, config.world.n_segments,
+                                                config.world.defender_speed)
+    settings = team.defender_settings(encoding)
     run_dir = (Path(out) / config.run_id).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     config.write(run_dir / "run.json")

@@ -28,7 +28,7 @@ from dpdp.worldsim.node import EpisodeTimeout, JoinTimeout, run_world
 from dpdp.protocol.auth import Member
 from dpdp.protocol.edge import Guard
 
-from .artifacts import encoding_of, load_model_for, resolve_model_path
+from .artifacts import team_labeller
 from .credentials import load_guard
 from .provenance import file_digest
 from .run_config import RunConfig
@@ -106,20 +106,22 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
 
     if not 0 <= defender_id < config.world.n_defenders:
         raise ConfigError(f"--id {defender_id}: no defender {defender_id} in a team of {config.world.n_defenders}")
-    path = resolve_model_path(config.team.observation, config.team.model)
-    model = load_model_for(config.team.observation, path, config.team.decision.needs_calibration)  # else ConfigError, exit 2
-    model.warm()  # before joining: the first decision would otherwise build the tables in every process
+    team = config.team
+    model, encoding, name = team_labeller(team.labels, team.observation, team.model, team.decision.needs_calibration,
+                                          config.world.n_segments, config.world.defender_speed)  # else ConfigError, exit 2
+    if hasattr(model, "warm"):
+        model.warm()  # before joining: the first decision would otherwise build the tables in every process
     check_zenoh_config(config.zenoh)
     guard = guard_of(config, Member("defender", defender_id), credentials)
     setup_logging(f"defender-{defender_id}", log_level)
     node = NodeSettings(join_timeout_s=config.join_timeout_s, rejoin_grace_s=config.clock.rejoin_grace_s,
-                        model_digest=file_digest(path),
+                        model_digest=file_digest(name) if team.labels == "network" else name,
                         config_digest=config.digest())
 
     async def amain() -> NodeStats:
         async with ZenohBus(config.zenoh) as bus:
             return await run_defender(bus, config.run_id, defender_id, model,
-                                      config.team.defender_settings(encoding_of(model)), node, guard)
+                                      team.defender_settings(encoding), node, guard)
 
     rc, result = 0, None
     try:

@@ -66,12 +66,16 @@ class TeamConfig:
     observation: "partial" (15 zones) or "full" (36 zones).
     model: MLC-SEFRON file; "" means the shipped model of the observation mode.
     decision: how they bid (``agents.defender_core.DecisionSettings``: pipeline,
-        confidence, bonus, urgency, alpha).
+        confidence, bonus, urgency, alpha, prior).
+    labels: where each defender's zone labels come from: "network" (its MLC-SEFRON,
+        ``model``) or "local-expert" (the expert solved on its own view,
+        ``agents.local_expert``; ``model`` is not read).
     """
 
     observation: Literal["partial", "full"] = "partial"
     model: Annotated[str, MaxLen(4096)] = ""
     decision: DecisionSettings = field(default_factory=DecisionSettings)
+    labels: Literal["network", "local-expert"] = "network"
 
     def __post_init__(self) -> None:
         schema.validate(self, error=ConfigError)

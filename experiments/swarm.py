@@ -44,7 +44,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from .artifacts import load_model_for, resolve_model_path
+from .artifacts import team_labeller
 from .credentials import make_credentials
 from .episode_record import team_report
 from .processes import check_zenoh_config
@@ -302,15 +302,16 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     other observation mode; ``SwarmError`` if the world fails or the wall timeout expires.
     Every started process is ended by pid before this returns or raises.
     """
-    model = resolve_model_path(config.team.observation, config.team.model).resolve()
-    load_model_for(config.team.observation, model, config.team.decision.needs_calibration)
+    team = config.team
+    _, _, model = team_labeller(team.labels, team.observation, team.model, team.decision.needs_calibration,
+                                config.world.n_segments, config.world.defender_speed)
     zenoh_file = config.zenoh.config_file
     if zenoh_file:
         check_zenoh_config(config.zenoh)
         zenoh_file = str(Path(zenoh_file).resolve())
     topo = topology(config.world.n_defenders, config.zenoh.mode, connect)
     # the processes start in the repository: every path they read is absolute
-    config = replace(config, team=replace(config.team, model=str(model)),
+    config = replace(config, team=replace(config.team, model=str(model) if team.labels == "network" else team.model),
                      zenoh=replace(config.zenoh, config_file=zenoh_file,
                                    mode="client" if topo == "router" else config.zenoh.mode))
     out = (Path(out) / config.run_id).resolve()

@@ -15,8 +15,11 @@ Rule (for the link's ``LinkParams`` p, with u0, u1, u2 = ``rng.random(3)`` from
 - ``delay_ms``: "none" -> 0; "fixed" -> ``p.latency_ms``; "uniform" -> lo + u2 * (hi - lo)
   with [lo, hi] = [``p.latency_ms``, ``p.latency_ms_max``] (real-time mode, milliseconds)
 
-A link whose parameters are loss 0 and latency "none" gets ``Fate(False, 0, 0.0)`` without
-drawing (the result is the same; it only saves time). Real-time tick/round indices are
+A partition (``ChannelParams.partition``: the defenders cut off from the rest, during ticks
+``partition_from_tick`` <= tick < ``partition_to_tick``, None: to the end) drops every message
+between the group and the others, both ways, without drawing: the other links' fates do
+not change. A link whose parameters are loss 0 and latency "none" gets
+``Fate(False, 0, 0.0)`` without drawing (the result is the same; it only saves time). Real-time tick/round indices are
 whatever the sender stamps on the message (tick, CBBA round or 0).
 """
 
@@ -33,7 +36,7 @@ from .schema import Bounds, MaxLen
 from .errors import MalformedMessage
 from .seeds import Stream, stream
 
-__all__ = ["LatencyKind", "LinkParams", "ChannelParams", "Fate", "link_name", "link_fate", "NO_FATE"]
+__all__ = ["LatencyKind", "LinkParams", "ChannelParams", "Fate", "link_name", "link_fate", "NO_FATE", "CUT"]
 
 LatencyKind = Literal["none", "fixed", "uniform"]
 _Prob = Annotated[float, Bounds(ge=0.0, le=1.0)]
@@ -88,6 +91,9 @@ class ChannelParams:
     The first five fields are the default ``LinkParams`` (same meaning and units).
     per_link: overrides keyed by ``link_name(sender, receiver)``; pass a dict, it is stored
     as a tuple of (key, LinkParams) pairs sorted by key (hashable, deterministic on the wire).
+    partition: defender ids cut off from the others (sorted, unique; empty: none).
+    partition_from_tick, partition_to_tick: the ticks of the cut, from (inclusive) to
+        (exclusive; None: the end of the episode), in world ticks.
     """
 
     loss: _Prob = 0.0
@@ -96,6 +102,9 @@ class ChannelParams:
     latency_ms: _Ms = 0.0
     latency_ms_max: _Ms = 0.0
     per_link: tuple[tuple[Annotated[str, MaxLen(21)], LinkParams], ...] = ()
+    partition: tuple[Annotated[int, Bounds(ge=0, le=999_999_999)], ...] = ()
+    partition_from_tick: Annotated[int, Bounds(ge=0)] = 0
+    partition_to_tick: Annotated[int, Bounds(ge=0)] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.per_link, Mapping):
@@ -110,6 +119,10 @@ class ChannelParams:
                 raise MalformedMessage(f"per_link[{i}][0]", f"{name!r} is not '<sender>-><receiver>'")
         if names != sorted(set(names)):
             raise MalformedMessage("per_link", "keys must be unique and sorted")
+        if list(self.partition) != sorted(set(self.partition)):
+            raise MalformedMessage("partition", "defender ids must be unique and sorted")
+        if self.partition_to_tick is not None and self.partition_to_tick < self.partition_from_tick:
+            raise MalformedMessage("partition_to_tick", "must be >= partition_from_tick")
 
     @cached_property
     def default_link(self) -> LinkParams:
@@ -125,6 +138,14 @@ class ChannelParams:
         if not self.per_link:
             return self.default_link
         return self._overrides.get(link_name(sender, receiver), self.default_link)
+
+    def cut(self, tick: int, sender: int, receiver: int) -> bool:
+        """True when the partition separates sender and receiver at ``tick`` (module doc)."""
+        if not self.partition or tick < self.partition_from_tick:
+            return False
+        if self.partition_to_tick is not None and tick >= self.partition_to_tick:
+            return False
+        return (sender in self.partition) != (receiver in self.partition)
 
     @cached_property
     def max_delay_rounds(self) -> int:
@@ -156,6 +177,8 @@ class Fate:
 
 
 NO_FATE = Fate(False, 0, 0.0)
+#: The fate of a message across a partition.
+CUT = Fate(True, 0, 0.0)
 
 
 def link_fate(
@@ -168,6 +191,8 @@ def link_fate(
     (``agents.defender_core.SHARE_ROUND``) for SharedObservation, so the two phases never
     share a draw (``EpisodeStart.max_cbba_rounds`` is at most 100_000).
     """
+    if params.cut(tick, sender, receiver):
+        return CUT
     lp = params.for_link(sender, receiver)
     if lp.is_perfect:
         return NO_FATE

@@ -35,7 +35,7 @@ __all__ = [
     "MalformedMessage",
 ]
 
-PROTOCOL_VERSION = 6
+PROTOCOL_VERSION = 7
 _MAX_BYTES = 16 * 1024 * 1024
 _ENVELOPE_KEYS = ("v", "k", "b")
 

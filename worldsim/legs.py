@@ -9,54 +9,23 @@ by index so two intruders can never form a cycle — and arc(s_k, s_j) / v_D <= 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from dpdp.protocol.geometry import arc_between, leg_feasible
+from dpdp.protocol.stmta import Legs, legs, time_order
 
 from .scenario import Scenario
 
 __all__ = ["Legs", "legs_of", "plan_feasible", "plan_travel", "time_order"]
 
 
-def time_order(arrival_times: np.ndarray) -> np.ndarray:
-    """Rank of each intruder in the strict order (t_j, j)."""
-    order = np.lexsort((np.arange(arrival_times.shape[0]), arrival_times))
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.shape[0])
-    return rank
-
-
-@dataclass(frozen=True, eq=False)
-class Legs:
-    """first_dist/first_ok: (N, M); next_dist/next_ok/precedes: (M, M) indexed [k, j]."""
-
-    first_dist: np.ndarray
-    first_ok: np.ndarray
-    next_dist: np.ndarray
-    next_ok: np.ndarray
-    precedes: np.ndarray
-
-
 def legs_of(scenario: Scenario, intruders: np.ndarray | None = None) -> Legs:
-    """Leg tables for the given intruder indices (all intruders by default)."""
+    """Leg tables for the given intruder indices (all intruders by default; ``protocol.stmta.legs``)."""
     idx = np.arange(scenario.n_intruders) if intruders is None else np.asarray(intruders, dtype=np.int64)
-    n, v = scenario.n_segments, scenario.defender_speed
-    segs, t = scenario.intruder_segments[idx], scenario.arrival_times[idx]
-    first = scenario.first_leg_distances(segs)
-    nxt = arc_between(segs[:, None], segs[None, :], n)
-    rank = time_order(t)
-    precedes = rank[:, None] < rank[None, :]
-    budget = t[None, :] - t[:, None]
-    return Legs(
-        first_dist=first,
-        first_ok=leg_feasible(first, v, t[None, :]),
-        next_dist=nxt,
-        next_ok=precedes & leg_feasible(nxt, v, budget),
-        precedes=precedes,
-    )
+    return legs(scenario.start_angle_of, scenario.intruder_segments[idx], scenario.arrival_times[idx],
+                scenario.n_segments, scenario.defender_speed)
 
 
 def _ordered(scenario: Scenario, plan: Sequence[int]) -> list[int]:

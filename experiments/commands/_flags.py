@@ -60,9 +60,14 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, help="episodes E (default 1)")
     p.add_argument("--observation", choices=["partial", "full"], help="default partial")
     p.add_argument("--model", help="MLC-SEFRON model file (default experiments/models/mlc_sefron_<mode>.npz)")
-    p.add_argument("--pipeline", choices=["priority", "paper"],
+    p.add_argument("--pipeline", choices=["priority", "paper", "hybrid"],
                    help="decision pipeline (default priority: the network's confidence as a bonus on a capture-aware "
-                        "score; paper: labels gate the tasks, the paper's cost)")
+                        "score; paper: labels gate the tasks, the paper's cost; hybrid: the labels' local plan as a "
+                        "prior when neighbours are heard, flown as it is when none is)")
+    p.add_argument("--labels", choices=["network", "local-expert"],
+                   help="where each defender's zone labels come from (default network: its MLC-SEFRON; local-expert: "
+                        "the expert solved on its own view, no model file)")
+    p.add_argument("--prior", type=float, help="hybrid pipeline: rad of score for a task of the local plan")
     p.add_argument("--confidence", choices=["soft", "hard"], help="priority pipeline: calibrated probabilities "
                                                                   "(default) or 0/1 labels")
     p.add_argument("--bonus", type=float, help="priority pipeline: rad of score per unit of confidence")
@@ -71,6 +76,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss", type=float, help="drop probability of a peer message")
     p.add_argument("--link-loss", action="append", type=_link_loss, metavar="S->R=P",
                    help="drop probability on one directed defender link (repeatable; overrides --loss there)")
+    p.add_argument("--partition", help="defender ids cut off from the others, comma-separated (e.g. 0,1)")
+    p.add_argument("--partition-ticks", metavar="FROM,TO",
+                   help="the partition's ticks: from (inclusive), to (exclusive; omitted: the end), e.g. 25,50")
     p.add_argument("--latency-rounds", type=int, help="lock-step delay of bids, CBBA rounds")
     p.add_argument("--latency-ms", type=float, help="real-time delay of peer messages, ms")
     p.add_argument("--latency-kind", choices=["fixed", "uniform"],
@@ -120,7 +128,7 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
     (``name_the_run``), or they would never find each other."""
     doc = RunConfig.load(args.config).to_dict() if args.config else {}
     simple = {"run_id": "run_id", "defenders": "world.n_defenders", "segments": "world.n_segments", "episodes": "episodes",
-              "observation": "team.observation", "model": "team.model", "pipeline": "team.decision.pipeline",
+              "observation": "team.observation", "model": "team.model", "pipeline": "team.decision.pipeline", "labels": "team.labels", "prior": "team.decision.prior",
               "confidence": "team.decision.confidence", "bonus": "team.decision.bonus",
               "urgency": "team.decision.urgency", "seed": "seed",
               "loss": "channel.loss", "timing": "timing", "time_scale": "clock.time_scale", "tick_s": "tick_s",
@@ -146,6 +154,14 @@ def run_config_from_args(args: argparse.Namespace, name_the_run: bool = False) -
             channel["latency_ms"], channel["latency_ms_max"] = (ms if kind == "fixed" else 0.0), ms
         some = channel.get("latency_rounds", 0) > 0 or channel.get("latency_ms_max", 0.0) > 0
         channel["latency_kind"] = kind if some else "none"
+    if getattr(args, "partition", None) is not None:
+        _set(doc, "channel.partition", sorted(set(ints(args.partition, "--partition"))))
+    if getattr(args, "partition_ticks", None) is not None:
+        ticks = ints(args.partition_ticks, "--partition-ticks")
+        if len(ticks) not in (1, 2):
+            raise ConfigError(f"--partition-ticks: expected FROM or FROM,TO, got {args.partition_ticks!r}")
+        _set(doc, "channel.partition_from_tick", ticks[0])
+        _set(doc, "channel.partition_to_tick", ticks[1] if len(ticks) == 2 else None)
     if args.link_loss:
         base = {k: v for k, v in doc.get("channel", {}).items() if k.startswith("latency")}
         per_link = dict(doc.get("channel", {}).get("per_link", []))

@@ -190,3 +190,32 @@ def test_the_largest_delay_bounds_every_fate_and_sets_the_quiet_rounds():
     delays = [link_fate(ch, 7, 0, t, r, s, 0).delay_rounds for t in range(50) for r in range(10) for s in (1, 2, 3, 4)]
     assert max(delays) == 5 and all(0 <= d <= ch.max_delay_rounds for d in delays)
     assert {link_fate(ch, 7, 0, t, 0, 3, 0).delay_rounds for t in range(200)} == {0, 1, 2, 3}
+
+
+# ---- partition -----------------------------------------------------------------------------
+
+def test_a_partition_cuts_both_ways_inside_its_window_and_draws_nothing_else():
+    base = ChannelParams(loss=0.4)
+    cut = ChannelParams(loss=0.4, partition=(0, 1), partition_from_tick=10, partition_to_tick=20)
+    for tick in (9, 10, 19, 20):
+        for s, r in [(0, 2), (2, 1), (0, 1), (3, 4)]:
+            across = (s in (0, 1)) != (r in (0, 1))
+            f = link_fate(cut, 7, 0, tick, 3, s, r)
+            if across and 10 <= tick < 20:
+                assert f == Fate(True, 0, 0.0)
+            else:  # outside the cut: the loss model's own fate, the same draw
+                assert f == link_fate(base, 7, 0, tick, 3, s, r)
+
+
+def test_a_partition_without_end_lasts_the_episode():
+    cut = ChannelParams(partition=(2,), partition_from_tick=0)
+    assert link_fate(cut, 1, 0, 10**6, 0, 2, 0).dropped and link_fate(cut, 1, 0, 10**6, 0, 0, 2).dropped
+    assert link_fate(cut, 1, 0, 10**6, 0, 0, 1) == NO_FATE
+
+
+@pytest.mark.parametrize("kw, field", [({"partition": (1, 0)}, "partition"), ({"partition": (1, 1)}, "partition"),
+                                       ({"partition": (0,), "partition_from_tick": 5, "partition_to_tick": 4},
+                                        "partition_to_tick")])
+def test_a_bad_partition_is_refused(kw, field):
+    with pytest.raises(MalformedMessage, match=field):
+        ChannelParams(**kw)

@@ -179,3 +179,40 @@ def test_a_message_lost_on_the_way_is_sent_again_and_the_run_is_unchanged(lost, 
     # the world resends observations; a lost auction_end is overtaken by the next observation (v5)
     assert resent >= 1 or lost in ("observation", "auction_end")
     assert all(set(s.rejected_by_reason) <= {"duplicate", "stale_round", "stale_tick", "out_of_turn"} for s in stats)
+
+
+def test_hybrid_local_expert_swarm_equals_the_inprocess_run_under_loss_and_a_partition(tmp_path):
+    """The hybrid pipeline with local-expert labels (no model file) under loss and a
+    partition (defender 0 cut off for ticks 5..30): the lock-step swarm's digests equal the
+    in-process run's, and the faults change the episode (else the check could not fail)."""
+    import json
+
+    from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
+    from dpdp.agents.local_expert import LocalExpert
+    from dpdp.experiments.inprocess import run_episode
+    from dpdp.worldsim.world_core import episode_config
+
+    from swarm_helpers import scenarios
+
+    run_id = unique_run_id("hybrid")
+    channel = ChannelParams(loss=0.3, partition=(0,), partition_from_tick=5, partition_to_tick=30)
+    settings = DefenderSettings(zones=15, decision=DecisionSettings(pipeline="hybrid"))
+
+    def ref_of(ch):
+        cfg = EpisodeConfig(run_id=run_id, seed=SEED, channel=ch)
+        out = []
+        for e, sc in enumerate(scenarios(N, E, SEED)):
+            r = run_episode(sc, LocalExpert(sc.n_segments, 15, sc.defender_speed), episode_config(cfg, e), settings)
+            out.append({"success": r.success, "tick_digests": r.record.tick_digests,
+                        "record_digest": r.record.digest()})
+        return out
+
+    ref = ref_of(channel)
+    clean = ref_of(ChannelParams())
+    assert any(first_difference(a["tick_digests"], b["tick_digests"]) for a, b in zip(ref, clean))
+    summary = swarm_run(tmp_path, "", run_id, "--defenders", str(N), "--episodes", str(E), "--seed", str(SEED),
+                        "--labels", "local-expert", "--pipeline", "hybrid", "--loss", "0.3", "--partition", "0",
+                        "--partition-ticks", "5,30")
+    recs = json.loads((tmp_path / run_id / "results.json").read_text())
+    _assert_same(ref, recs, "Zenoh processes")
+    assert summary["success"] == [r["success"] for r in ref]

@@ -1,0 +1,52 @@
+"""The hybrid pipeline (agents.defender_core): a prior when heard, the gate when cut off.
+
+Oracles: with every message lost it flies what the paper's gate flies on the same labels
+(alpha 0); with none lost it is the priority pipeline with its labels as 0/1 confidence
+and the prior as bonus."""
+
+import pytest
+
+from dpdp.experiments.evaluation import PolicySpec
+from dpdp.experiments.inprocess import run_episode
+from dpdp.agents.local_expert import LocalExpert
+from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
+
+
+def digests(spec: PolicySpec, seed: int = 2, episodes: int = 4) -> list[str]:
+    out = []
+    for k in range(episodes):
+        sc = episode_scenario(WorldParams(), seed, k)
+        r = run_episode(sc, LocalExpert(sc.n_segments, spec.zones, sc.defender_speed),
+                        spec.episode_config(seed, k, sc.n_defenders), spec.defender_settings())
+        out.append(r.record.digest())
+    return out
+
+
+@pytest.mark.parametrize("mode", ["partial", "full"])
+def test_silence_flies_the_gate(mode):
+    hybrid = PolicySpec("dsl", mode, pipeline="hybrid", labels="local-expert", loss=1.0)
+    gate = PolicySpec("dsl", mode, pipeline="paper", labels="local-expert", alpha=0.0, loss=1.0)
+    prior = PolicySpec("dsl", mode, pipeline="priority", labels="local-expert", confidence="hard", bonus=10.0,
+                       loss=1.0)
+    assert digests(hybrid) == digests(gate)
+    assert digests(hybrid) != digests(prior)  # the fallback changes what silence flies
+
+
+def test_full_hearing_is_the_prior_auction():
+    hybrid = PolicySpec("dsl", "partial", pipeline="hybrid", labels="local-expert", prior=10.0)
+    prior = PolicySpec("dsl", "partial", pipeline="priority", labels="local-expert", confidence="hard", bonus=10.0)
+    gate = PolicySpec("dsl", "partial", pipeline="paper", labels="local-expert", alpha=0.0)
+    assert digests(hybrid) == digests(prior)
+    assert digests(hybrid) != digests(gate)
+
+
+def test_a_partition_mid_episode_changes_the_episode_and_only_inside_its_window():
+    base = PolicySpec("dsl", "partial", pipeline="hybrid", labels="local-expert")
+    cut = PolicySpec("dsl", "partial", pipeline="hybrid", labels="local-expert", partition=2, partition_from_s=2.5,
+                     partition_to_s=5.0)
+    sc = episode_scenario(WorldParams(), 2, 0)
+    a, b = (run_episode(sc, LocalExpert(36, 15, sc.defender_speed), s.episode_config(2, 0, 5), s.defender_settings())
+            for s in (base, cut))
+    first = next(t for t, (x, y) in enumerate(zip(a.record.tick_digests, b.record.tick_digests)) if x != y)
+    assert first >= 25  # tick 25 = 2.5 s: nothing differs before the cut starts
