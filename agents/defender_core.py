@@ -127,9 +127,11 @@ DEFAULT_URGENCY = 30.0
 #: Neighbour-effect weight per pipeline: the paper's pipeline's from ``dpdp alpha-sweep
 #: --seed 2`` (results/alpha_sweep.md), the priority pipeline's from ``dpdp priority-sweep``.
 DEFAULT_ALPHA = {"paper": 1.0, "priority": 0.0, "hybrid": 0.0}
-#: Bonus (rad) of a task of the local plan in the hybrid pipeline's auction: large enough
-#: that the plan's tasks are taken before the urgency term orders the others.
-DEFAULT_PRIOR = 10.0
+#: Bonus (rad) of a task of the local plan in the hybrid pipeline's auction, chosen on
+#: validation seed 2 (docs/results.md): of 3, 10 and 30 the best mean over both modes at
+#: loss 0, 0.5 and 0.9, and the only one within a point of the best in every cell. It is
+#: one second of urgency: the plan's tasks go before the others of the next second.
+DEFAULT_PRIOR = 30.0
 
 
 @dataclass(frozen=True)

@@ -37,13 +37,24 @@ from .progress import Progress
 from .report import Figure, Panel, Series, Table, mean_3sigma, provenance
 
 __all__ = ["Cell", "StudySettings", "PAPER", "ONCE", "table1", "table2", "scalability", "alpha_sweep", "priority_sweep",
-           "ablation", "faults"]
+           "ablation", "faults", "FAULT_PIPELINES"]
 
 MODES = ("full", "partial")
 #: One decision at t = 0 (plus re-auctions after losses), as the paper's DSL.
 ONCE = {"replan_s": 0.0, "replan_on_sight": False}
 #: The paper's pipeline as the paper runs it: labels gate the tasks, its cost, t = 0 only.
 PAPER = {"pipeline": "paper", **ONCE}
+#: The pipelines of the fault study (``faults``): name -> the PolicySpec changes of the DSL.
+#: The paper's gate re-decides over time like the others (only the labels and the gate differ).
+FAULT_PIPELINES = {
+    "priority": {},
+    "gate-mlc": {"pipeline": "paper", "alpha": 0.0},
+    "gate-local": {"pipeline": "paper", "alpha": 0.0, "labels": "local-expert"},
+    "all-seen": {"labels": "seen"},
+    "hybrid": {"pipeline": "hybrid", "labels": "local-expert"},
+}
+FAULT_LABELS = {"priority": "DSL priority (MLC-SEFRON)", "gate-mlc": "gate, MLC-SEFRON", "gate-local": "gate, local expert",
+                "all-seen": "priority, all seen", "hybrid": "hybrid (local expert)"}
 #: A study's progress bar appears once it has run this long, s.
 PROGRESS_DELAY_S = 3.0
 K = TypeVar("K")
@@ -133,7 +144,7 @@ def _defaults() -> dict:
     d = PolicySpec("dsl")
     return {"bonus": d.bonus, "urgency": d.urgency, "replan_s": d.replan_s, "replan_on_sight": d.replan_on_sight,
             "alpha_priority": d.decision.neighbour_alpha,
-            "alpha_paper": replace(d, pipeline="paper").decision.neighbour_alpha}
+            "alpha_paper": replace(d, pipeline="paper").decision.neighbour_alpha, "prior": d.prior}
 
 
 def table1(s: StudySettings) -> Table:
@@ -142,26 +153,32 @@ def table1(s: StudySettings) -> Table:
     cells = {"expert": PolicySpec("expert"), "optimum": PolicySpec("optimal")}
     for mode in MODES:
         cells |= {(mode, "paper"): s.dsl(mode, **PAPER, alpha=0.0), (mode, "paper_nb"): s.dsl(mode, **PAPER),
-                  (mode, "dsl"): s.dsl(mode), (mode, "seen"): s.dsl(mode, labels="seen")}
+                  (mode, "dsl"): s.dsl(mode), (mode, "seen"): s.dsl(mode, labels="seen"),
+                  (mode, "gate_local"): s.dsl(mode, **FAULT_PIPELINES["gate-local"]),
+                  (mode, "hybrid"): s.dsl(mode, **FAULT_PIPELINES["hybrid"])}
     m = s.means(cells)
     expert, optimum = m["expert"], m["optimum"]
     rows = []
     for mode in MODES:
-        paper, paper_nb, dsl, seen = (m[mode, k] for k in ("paper", "paper_nb", "dsl", "seen"))
+        paper, paper_nb, dsl, seen, gate_local, hybrid = (m[mode, k] for k in ("paper", "paper_nb", "dsl", "seen",
+                                                                               "gate_local", "hybrid"))
         rows.append([f"{mode} observation", expert, paper, paper_nb, dsl, seen, dsl - seen, 100 * dsl / expert,
-                     optimum])
+                     gate_local, hybrid, optimum])
     d = _defaults()
     return Table("table1", f"Table I: success % over {s.episodes} scenarios (seed {s.seed})",
                  ["observation", "expert", "paper DSL", f"paper DSL + nb (alpha={d['alpha_paper']})",
                   "DSL (priority, MLC-SEFRON)", "same pipeline, all seen", "learning gain (points)",
-                  "learning efficiency %", "optimum"], rows,
+                  "learning efficiency %", "gate, local expert", "hybrid, local expert", "optimum"], rows,
                  "Paper DSL: the network's labels gate the tasks, the paper's cost, one decision at t = 0. "
                  "DSL (priority): every known intruder is a task, the network's calibrated confidence is a bonus "
                  f"({d['bonus']} rad) on a capture-aware score with urgency {d['urgency']} rad/s, re-deciding every "
                  f"{d['replan_s']} s{' and on first sightings' if d['replan_on_sight'] else ''}. All seen: the "
                  "same pipeline with confidence 1 for every observed intruder (no learning). Learning gain = DSL "
-                 "minus all seen; learning efficiency = DSL / expert. The expert and the optimum are centralised and "
-                 "see everything, so both rows show the same value.", extra={"defaults": d})
+                 "minus all seen; learning efficiency = DSL / expert. Local expert: no learning, each defender solves "
+                 "the expert on its own view; the gate with its labels (alpha 0) and the hybrid pipeline (its plan as "
+                 f"a prior of {d['prior']} rad when neighbours are heard, flown when none is) re-decide like the "
+                 "priority DSL. The expert and the optimum are centralised and see everything, so both rows show the "
+                 "same value.", extra={"defaults": d})
 
 
 def table2(s: StudySettings) -> Table:
@@ -266,15 +283,16 @@ def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float
 
 
 def ablation(s: StudySettings) -> Table:
-    """The same pipelines with four sources of zone labels, both modes."""
+    """The same pipelines with five sources of zone labels, both modes."""
     variants = [("paper, t = 0, alpha 0", {**PAPER, "alpha": 0.0}), ("paper, t = 0, nb", PAPER),
                 ("priority, t = 0", ONCE), ("priority, re-deciding", {}),
-                ("priority, re-deciding, no urgency", {"urgency": 0.0})]
+                ("priority, re-deciding, no urgency", {"urgency": 0.0}), ("hybrid, re-deciding", {"pipeline": "hybrid"})]
     sources = [("network", {}), ("network 0/1", {"confidence": "hard"}), ("all seen", {"labels": "seen"}),
-               ("expert", {"labels": "expert"})]
+               ("expert", {"labels": "expert"}), ("local expert", {"labels": "local-expert"})]
 
     def applicable(extra, src) -> bool:
-        return not (extra.get("pipeline") == "paper" and src.get("confidence") == "hard")  # the paper's is 0/1
+        # the paper's and the hybrid's labels are 0/1 already
+        return not (extra.get("pipeline") in ("paper", "hybrid") and src.get("confidence") == "hard")
 
     cells = {"expert": PolicySpec("expert"), "optimum": PolicySpec("optimal")}
     for mode in MODES:
@@ -288,34 +306,76 @@ def ablation(s: StudySettings) -> Table:
             row = [m.get((mode, v, i), float("nan")) for i in range(len(sources))]  # nan: not applicable
             rows.append([mode, name, *row, row[0] - row[2], m["expert"], m[mode, "replan"], m["optimum"]])
     header = ["observation", "pipeline", "MLC-SEFRON (soft)", "MLC-SEFRON (0/1)", "all seen", "expert labels",
-              "learning gain", "expert (t = 0)", "expert (re-deciding)", "optimum"]
-    return Table("ablation", f"DSL with four sources of zone labels, success % over {s.episodes} scenarios "
+              "local expert", "learning gain", "expert (t = 0)", "expert (re-deciding)", "optimum"]
+    return Table("ablation", f"DSL with five sources of zone labels, success % over {s.episodes} scenarios "
                  f"(seed {s.seed})", header, rows,
                  "Expert labels = the expert's own assignment for that defender, re-solved from the world's state "
                  "at each decision (a perfect classifier of the training labels). All seen = 1 for every observed "
-                 "zone holding an intruder. Learning gain = MLC-SEFRON (soft) minus all seen (for the paper's "
+                 "zone holding an intruder. Local expert = the expert solved on the defender's own view (no learning, "
+                 "no world). Learning gain = MLC-SEFRON (soft) minus all seen (for the paper's "
                  "pipeline the network's labels are 0/1). nan: not applicable.", extra={"defaults": _defaults()})
 
 
-def faults(s: StudySettings, mode: str, losses: list[float], latencies_ms: list[float], crashes: list[int],
-           seeds: int = 3, kill_time: float = 2.0) -> Table:
-    base = s.dsl(mode, kill_time=kill_time)
-    sweeps = [("loss", "loss", losses, lambda v: {"loss": v}),
-              ("latency_ms", "latency (ms)", latencies_ms, lambda v: {"round_s": v / 1000.0}),
-              ("crashes", "defenders killed", crashes, lambda v: {"kills": v})]
-    cells = {(key, n, k): Cell(replace(base, **change(v)), seed=s.seed + k)
-             for key, _, values, change in sweeps for n, v in enumerate(values) for k in range(seeds)}
+def faults(s: StudySettings, modes: list[str], losses: list[float], latencies_ms: list[float], crashes: list[int],
+           partitions: list[str], pipelines: list[str], seeds: int = 1, kill_time: float = 2.0,
+           partition_size: int = 2, window_s: tuple[float, float] = (2.5, 5.0), prior: float | None = None) -> Table:
+    """Every pipeline of ``pipelines`` (``FAULT_PIPELINES``) in every observation mode of
+    ``modes`` under message loss, latency (``round_s``), crashed defenders and partitions
+    (defenders 0..partition_size-1 cut off from the rest: "t0" from the start, "window"
+    during ``window_s``), each on the lock-step in-process driver; a row per (mode, fault,
+    value) with one column per pipeline (the mean over ``seeds`` seeds)."""
+    unknown = sorted(set(pipelines) - set(FAULT_PIPELINES))
+    if unknown or not pipelines:
+        raise ConfigError(f"--pipelines: unknown {unknown or pipelines}; known: {sorted(FAULT_PIPELINES)}")
+    bad = sorted(set(partitions) - {"t0", "window"})
+    if bad:
+        raise ConfigError(f"--partitions: unknown {bad}; known: t0, window")
+    if not 0 <= window_s[0] <= window_s[1]:
+        raise ConfigError(f"--partition-window: expected FROM <= TO, s, got {window_s}")
+    cut = {"t0": {"partition": partition_size, "partition_from_s": 0.0, "partition_to_s": None},
+           "window": {"partition": partition_size, "partition_from_s": window_s[0], "partition_to_s": window_s[1]}}
+    sweeps = [("loss", losses, lambda v: {"loss": v}),
+              ("latency_ms", latencies_ms, lambda v: {"round_s": v / 1000.0}),
+              ("crashes", crashes, lambda v: {"kills": int(v)}),
+              ("partition", partitions, lambda v: cut[v])]
+    extra_prior = {} if prior is None else {"prior": prior}
+    cells = {}
+    for mode in modes:
+        for key, values, change in sweeps:
+            for n, v in enumerate(values):
+                for name in pipelines:
+                    knobs = {**FAULT_PIPELINES[name], **(extra_prior if name == "hybrid" else {})}
+                    spec = s.dsl(mode, kill_time=kill_time, **knobs, **change(v))
+                    for k in range(seeds):
+                        cells[mode, key, n, name, k] = Cell(spec, seed=s.seed + k)
     m = s.means(cells)
     rows = []
-    for key, _, values, _ in sweeps:
-        for n, v in enumerate(values):
-            per_seed = [m[key, n, k] for k in range(seeds)]
-            rows.append([key, v, float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed)])
-    panels = tuple(Panel(1, (Series(2, yerr=3),), label, f"DSL success % ({mode})" if n == 0 else "",
-                         where=lambda r, key=key: r[0] == key, legend=False)
-                   for n, (key, label, _, _) in enumerate(sweeps))
-    return Table("faults", f"DSL ({mode} observation) under faults, {s.episodes} scenarios x {seeds} seeds per cell",
-                 ["fault", "value", "mean success %", "std over seeds", "seeds"], rows,
-                 figure=Figure(panels, size=(11.0, 3.4), sharey=True),
-                 extra={"observation": mode, "seeds": seeds, "kill_time": kill_time,
-                        "driver": "in-process lock-step", "defaults": _defaults()})
+    for mode in modes:
+        for key, values, _ in sweeps:
+            for n, v in enumerate(values):
+                rows.append([mode, key, v if key != "partition" else
+                             ("from t = 0" if v == "t0" else f"{window_s[0]}-{window_s[1]} s"),
+                             *(float(np.mean([m[mode, key, n, name, k] for k in range(seeds)])) for name in pipelines)])
+    series = tuple(Series(3 + i, FAULT_LABELS[name], ("-o", "-s", "--o", ":", "-D")[i % 5])
+                   for i, name in enumerate(pipelines))
+    panels = tuple(Panel(2, series, {"loss": "message loss", "latency_ms": "latency (ms)",
+                                     "crashes": "defenders killed"}[key],
+                         "success %" if j == 0 else "", f"{mode} observation",
+                         where=lambda r, key=key, mode=mode: r[0] == mode and r[1] == key, legend=j == 0)
+                   for j, (mode, key) in enumerate((mode, key) for mode in modes for key, values, _ in sweeps[:3]
+                                                   if len(values) > 1))
+    d = _defaults()
+    return Table("faults", f"Pipelines under faults, in-process lock-step, {s.episodes} scenarios x {seeds} seed(s) "
+                 f"per cell (seed {s.seed})", ["observation", "fault", "value", *(FAULT_LABELS[p] for p in pipelines)],
+                 rows, "Loss: every defender-to-defender message is dropped with that probability (the seeded channel "
+                 "model). Latency: plans take effect after the auction's rounds of that many ms each. Crashes: "
+                 f"defenders killed at {kill_time} s. Partition: defenders 0..{partition_size - 1} cut off from the "
+                 "others (both ways), from t = 0 or during the window. Gate = the paper's pipeline (labels gate the "
+                 "tasks, its cost, alpha 0), re-deciding like the others; local expert = the expert solved on the "
+                 "defender's own view; hybrid = the local plan as a prior when heard, flown when no neighbour is "
+                 "heard (agents.defender_core).",
+                 figure=Figure(panels, size=(4.2 * max(1, len(panels)), 3.6), sharey=True) if panels else None,
+                 extra={"observations": modes, "seeds": seeds, "kill_time": kill_time, "pipelines": pipelines,
+                        "partition_size": partition_size, "partition_window_s": list(window_s),
+                        "prior": d["prior"] if prior is None else prior,
+                        "driver": "in-process lock-step", "defaults": d})

@@ -1,4 +1,4 @@
-"""``dpdp ablation``: DSL pipelines crossed with four sources of zone labels (``experiments.studies.ablation``)."""
+"""``dpdp ablation``: DSL pipelines crossed with five sources of zone labels (``experiments.studies.ablation``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``dpdp table1``: paper Table I: expert, the paper's DSL, the priority DSL and its all-seen control (``experiments.studies.table1``)."""
+"""``dpdp table1``: paper Table I: expert, the paper's DSL, the priority DSL and its all-seen control, the gate and the hybrid with local-expert labels (``experiments.studies.table1``)."""
 
 from __future__ import annotations
 

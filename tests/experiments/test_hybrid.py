@@ -45,8 +45,12 @@ def test_a_partition_mid_episode_changes_the_episode_and_only_inside_its_window(
     base = PolicySpec("dsl", "partial", pipeline="hybrid", labels="local-expert")
     cut = PolicySpec("dsl", "partial", pipeline="hybrid", labels="local-expert", partition=2, partition_from_s=2.5,
                      partition_to_s=5.0)
-    sc = episode_scenario(WorldParams(), 2, 0)
-    a, b = (run_episode(sc, LocalExpert(36, 15, sc.defender_speed), s.episode_config(2, 0, 5), s.defender_settings())
-            for s in (base, cut))
-    first = next(t for t, (x, y) in enumerate(zip(a.record.tick_digests, b.record.tick_digests)) if x != y)
-    assert first >= 25  # tick 25 = 2.5 s: nothing differs before the cut starts
+    firsts = []
+    for k in range(4):
+        sc = episode_scenario(WorldParams(), 2, k)
+        a, b = (run_episode(sc, LocalExpert(36, 15, sc.defender_speed), s.episode_config(2, k, 5),
+                            s.defender_settings()) for s in (base, cut))
+        firsts += [next((t for t, (x, y) in enumerate(zip(a.record.tick_digests, b.record.tick_digests)) if x != y),
+                        None)]
+    changed = [t for t in firsts if t is not None]
+    assert changed and min(changed) >= 25  # tick 25 = 2.5 s: nothing differs before the cut starts

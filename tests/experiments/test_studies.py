@@ -38,9 +38,11 @@ def test_table1_and_table2_end_to_end(models, tmp_path, capsys):
     assert main(["table1", *common]) == 0
     prov, rows = read_csv(tmp_path / "table1.csv")
     assert prov["episodes"] == 4 and prov["seed"] == 1 and prov["defaults"]["alpha_paper"] == 1.0
-    assert rows[0][0] == "observation" and len(rows) == 3 and len(rows[0]) == 9
+    assert rows[0][0] == "observation" and len(rows) == 3 and len(rows[0]) == 11
+    assert rows[0][8:10] == ["gate, local expert", "hybrid, local expert"]
     full = [float(v) for v in rows[1][1:]]
-    assert full[7] >= full[0] - 1e-9  # the optimum is at least the expert
+    assert full[9] >= full[0] - 1e-9  # the optimum is at least the expert
+    assert all(0.0 <= v <= 100.0 for v in full[7:9])
     assert full[5] == pytest.approx(full[3] - full[4], abs=1e-3)  # learning gain = DSL - all seen
     assert full[6] == pytest.approx(100 * full[3] / full[0], abs=1e-3)  # efficiency = DSL / expert
     assert (tmp_path / "table1.md").read_text().startswith("# Table I")
@@ -99,16 +101,20 @@ def test_zone_metrics_by_hand():
 
 
 def test_faults_sweep_end_to_end(models, tmp_path):
-    assert main(["faults", "--episodes", "3", "--seeds", "2", "--workers", "1", "--loss", "0,0.5",
-                 "--latency-ms", "0,500", "--crashes", "0,4", "--out-dir", str(tmp_path),
+    assert main(["faults", "--episodes", "3", "--seeds", "2", "--workers", "1", "--loss", "0,1.0",
+                 "--latency-ms", "0,500", "--crashes", "0,4", "--pipelines", "priority,gate-local,hybrid",
+                 "--out-dir", str(tmp_path),
                  "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
     _, rows = read_csv(tmp_path / "faults.csv")
-    cells = {(r[0], float(r[1])): float(r[2]) for r in rows[1:]}
-    assert set(cells) == {("loss", 0.0), ("loss", 0.5), ("latency_ms", 0.0), ("latency_ms", 500.0),
-                          ("crashes", 0.0), ("crashes", 4.0)}
-    assert cells[("loss", 0.0)] == cells[("latency_ms", 0.0)] == cells[("crashes", 0.0)]
-    assert cells[("crashes", 4.0)] <= cells[("crashes", 0.0)]
-    assert cells[("latency_ms", 500.0)] < cells[("latency_ms", 0.0)]  # plans take effect late: fewer captures
+    assert rows[0][3:] == ["DSL priority (MLC-SEFRON)", "gate, local expert", "hybrid (local expert)"]
+    cells = {(r[1], r[2]): [float(v) for v in r[3:]] for r in rows[1:]}
+    assert set(cells) == {("loss", "0.0000"), ("loss", "1.0000"), ("latency_ms", "0.0000"), ("latency_ms", "500.0000"),
+                          ("crashes", "0"), ("crashes", "4"), ("partition", "from t = 0"),
+                          ("partition", "2.5-5.0 s")}
+    assert cells["loss", "0.0000"] == cells["latency_ms", "0.0000"] == cells["crashes", "0"]
+    assert all(a <= b for a, b in zip(cells["crashes", "4"], cells["crashes", "0"]))
+    assert cells["latency_ms", "500.0000"][0] < cells["latency_ms", "0.0000"][0]  # plans take effect late: fewer captures
+    assert cells["loss", "1.0000"][2] == cells["loss", "1.0000"][1]  # silence: the hybrid flies the gate's plans
     assert (tmp_path / "faults.png").stat().st_size > 1000
 
 
@@ -125,8 +131,9 @@ def test_ablation_end_to_end(models, tmp_path):
     assert main(["ablation", "--episodes", "2", "--workers", "1", "--out-dir", str(tmp_path),
                  "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
     _, rows = read_csv(tmp_path / "ablation.csv")
-    assert len(rows) == 1 + 2 * 5 and len(rows[1]) == 10
+    assert len(rows) == 1 + 2 * 6 and len(rows[1]) == 11 and rows[0][6] == "local expert"
     for r in rows[1:]:
-        if r[1].startswith("paper"):
-            assert r[3] == "nan"  # the paper's pipeline has no soft confidence
-        assert float(r[6]) == pytest.approx(float(r[2]) - float(r[4]), abs=1e-3)
+        if r[1].startswith(("paper", "hybrid")):
+            assert r[3] == "nan"  # these pipelines' labels are 0/1 already
+        assert 0.0 <= float(r[6]) <= 100.0
+        assert float(r[7]) == pytest.approx(float(r[2]) - float(r[4]), abs=1e-3)
