@@ -195,7 +195,7 @@ def test_hybrid_local_expert_swarm_equals_the_inprocess_run_under_loss_and_a_par
     from swarm_helpers import scenarios
 
     run_id = unique_run_id("hybrid")
-    channel = ChannelParams(loss=0.3, partition=(0,), partition_from_tick=5, partition_to_tick=30)
+    channel = ChannelParams(loss=0.6, partition=(0,), partition_from_tick=5, partition_to_tick=30)
     settings = DefenderSettings(zones=15, decision=DecisionSettings(pipeline="hybrid"))
 
     def ref_of(ch):
@@ -211,7 +211,7 @@ def test_hybrid_local_expert_swarm_equals_the_inprocess_run_under_loss_and_a_par
     clean = ref_of(ChannelParams())
     assert any(first_difference(a["tick_digests"], b["tick_digests"]) for a, b in zip(ref, clean))
     summary = swarm_run(tmp_path, "", run_id, "--defenders", str(N), "--episodes", str(E), "--seed", str(SEED),
-                        "--labels", "local-expert", "--pipeline", "hybrid", "--loss", "0.3", "--partition", "0",
+                        "--labels", "local-expert", "--pipeline", "hybrid", "--loss", "0.6", "--partition", "0",
                         "--partition-ticks", "5,30")
     recs = json.loads((tmp_path / run_id / "results.json").read_text())
     _assert_same(ref, recs, "Zenoh processes")
