@@ -10,13 +10,20 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from dpdp.agents.defender_core import Labeller
 from dpdp.agents.encoding import EncodingParams
+from dpdp.agents.local_expert import LocalExpert
 from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.protocol.geometry import OBSERVATION_ZONES
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.fields import from_doc
 
 __all__ = ["MODEL_DIR", "default_model_path", "resolve_model_path", "default_dataset_path", "load_model_for",
-           "encoding_of", "load_toml"]
+           "encoding_of", "load_toml", "LABEL_SOURCES"]
+
+#: Where a defender's zone labels can come from in a run (its own process: nothing that
+#: reads the world): its MLC-SEFRON, or the expert solved on its own view.
+LABEL_SOURCES = ("network", "local-expert")
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
 

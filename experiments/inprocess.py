@@ -219,9 +219,11 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs", record: RecordTar
     if config.timing != "lockstep":
         raise ConfigError("timing: the in-process driver runs lock-step only; use the swarm for --timing realtime")
     config = pin(config)
-    model_path = config.team.labeller or resolve_model_path(config.team.observation, config.team.model).resolve()
     model, _, encoding = team_labeller(config)
-    settings = config.team.defender_settings(encoding)
+    team = config.team
+    model_path = team.labeller or ("local-expert" if team.labels == "local-expert"
+                                   else resolve_model_path(team.observation, team.model).resolve())
+    settings = team.defender_settings(encoding)
     run_dir = (Path(out) / config.run_id).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     config.write(run_dir / "run.json")

@@ -236,12 +236,17 @@ def pin(config: "RunConfig") -> "RunConfig":
 
 
 def team_labeller(config: "RunConfig") -> tuple[Labeller, str, EncodingParams]:
-    """What a defender of ``config`` labels with: the plug-in (checked against the recorded
-    digest) or the MLC-SEFRON of ``team.model``, with the digest it announces and the spike
-    encoding of its inputs."""
+    """What a defender of ``config`` labels with: the local expert (``labels="local-expert"``,
+    ``agents.local_expert``), the plug-in (checked against the recorded digest) or the
+    MLC-SEFRON of ``team.model``, with the digest it announces and the spike encoding of its
+    inputs."""
     from .artifacts import encoding_of, load_model_for, resolve_model_path
 
     team = config.team
+    if team.labels == "local-expert":
+        from dpdp.agents.local_expert import LocalExpert
+
+        return LocalExpert(config.world.n_segments, team.zones, config.world.defender_speed), "local-expert", EncodingParams()
     if team.labeller:
         made = labeller(team.labeller, team.observation, team.labeller_digest)
         return made, parse(team.labeller).digest(), EncodingParams()

@@ -68,7 +68,10 @@ class TeamConfig(Params, frozen=True):
     labeller_digest: the digest of the plug-in's source, which every defender checks
         (set by the launcher; "" for a run started by hand: each logs its own).
     decision: how they bid (``agents.defender_core.DecisionSettings``: pipeline,
-        confidence, bonus, urgency, alpha).
+        confidence, bonus, urgency, alpha, prior).
+    labels: where each defender's zone labels come from: "network" (its MLC-SEFRON,
+        ``model``) or "local-expert" (the expert solved on its own view,
+        ``agents.local_expert``; ``model`` is not read).
     """
 
     observation: Literal["partial", "full"] = "partial"
@@ -76,6 +79,11 @@ class TeamConfig(Params, frozen=True):
     labeller: Annotated[str, Meta(max_length=4096)] = ""
     labeller_digest: Annotated[str, Meta(max_length=64)] = ""
     decision: DecisionSettings = msgspec.field(default_factory=DecisionSettings)
+    labels: Literal["network", "local-expert"] = "network"
+
+    def __post_init__(self) -> None:
+        if self.labels == "local-expert" and self.labeller:
+            raise ConfigError("team: labels 'local-expert' and a labeller plug-in both replace the network; choose one")
 
     @property
     def zones(self) -> int:

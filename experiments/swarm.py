@@ -301,21 +301,22 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     (its ``summary``: how far the run came, when the world wrote any record).
     Every started process is ended by pid before this returns or raises.
     """
-    model = resolve_model_path(config.team.observation, config.team.model).resolve()
+    team = config.team
+    model = resolve_model_path(team.observation, team.model).resolve() if team.labels == "network" else None
     env = None
-    if config.team.labeller:  # the plug-in replaces the model: check it (one line, before any process)
+    if team.labeller:  # the plug-in replaces the model: check it (one line, before any process)
         config = plugins.pin(config)
-        if not plugins.parse(config.team.labeller).is_file:  # the processes start in the repository
+        if not plugins.parse(team.labeller).is_file:  # the processes start in the repository
             env = {"PYTHONPATH": os.pathsep.join(p for p in (os.getcwd(), os.environ.get("PYTHONPATH")) if p)}
-    else:
-        load_model_for(config.team.observation, model, config.team.decision.needs_calibration)
+    elif team.labels == "network":
+        load_model_for(team.observation, model, team.decision.needs_calibration)
     zenoh_file = config.zenoh.config_file
     if zenoh_file:
         check_zenoh_config(config.zenoh)
         zenoh_file = str(Path(zenoh_file).resolve())
     topo = topology(config.world.n_defenders, config.zenoh.mode, connect)
     # the processes start in the repository: every path they read is absolute
-    config = replace(config, team=replace(config.team, model=str(model)),
+    config = replace(config, team=replace(config.team, model=str(model) if team.labels == "network" else team.model),
                      zenoh=replace(config.zenoh, config_file=zenoh_file,
                                    mode="client" if topo == "router" else config.zenoh.mode))
     out = (Path(out) / config.run_id).resolve()

@@ -38,12 +38,14 @@ def test_table1_and_table2_end_to_end(models, tmp_path, capsys):
     assert main(["table1", *common]) == 0
     prov, rows = read_csv(tmp_path / "table1.csv")
     assert prov["episodes"] == 4 and prov["seed"] == 1 and prov["defaults"]["alpha_paper"] == 1.0
-    assert rows[0][0] == "observation" and len(rows) == 3 and len(rows[0]) == 9 + 6
-    assert rows[0][9:] == [f"all captured % ({name})" for name in rows[0][1:6] + ["optimum"]]
+    assert rows[0][0] == "observation" and len(rows) == 3 and len(rows[0]) == 11 + 8
+    assert rows[0][8:10] == ["gate, local expert", "hybrid, local expert"]
+    assert rows[0][11:] == [f"all captured % ({name})" for name in rows[0][1:6] + rows[0][8:11]]
     expert = success_of(PolicySpec("expert"), 4, seed=1)
-    assert float(rows[1][9]) == pytest.approx(100 * np.mean(expert == 100.0), abs=1e-4)  # the same 4 scenarios
+    assert float(rows[1][11]) == pytest.approx(100 * np.mean(expert == 100.0), abs=1e-4)  # the same 4 scenarios
     full = [float(v) for v in rows[1][1:]]
-    assert full[7] >= full[0] - 1e-9  # the optimum is at least the expert
+    assert full[9] >= full[0] - 1e-9  # the optimum is at least the expert
+    assert all(0.0 <= v <= 100.0 for v in full[7:9])
     assert full[5] == pytest.approx(full[3] - full[4], abs=1e-3)  # learning gain = DSL - all seen
     assert full[6] == pytest.approx(100 * full[3] / full[0], abs=1e-3)  # efficiency = DSL / expert
     assert (tmp_path / "table1.md").read_text().startswith("# Table I")
@@ -104,18 +106,23 @@ def test_zone_metrics_by_hand():
 
 
 def test_faults_sweep_end_to_end(models, tmp_path):
-    assert main(["faults", "--episodes", "3", "--seeds", "2", "--workers", "1", "--loss", "0,0.5",
-                 "--latency-ms", "0,500", "--crashes", "0,4", "--out-dir", str(tmp_path),
+    assert main(["faults", "--episodes", "3", "--seeds", "2", "--workers", "1", "--loss", "0,1.0",
+                 "--latency-ms", "0,500", "--crashes", "0,4", "--pipelines", "priority,gate-local,hybrid",
+                 "--out-dir", str(tmp_path),
                  "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
     _, rows = read_csv(tmp_path / "faults.csv")
-    cells = {(r[0], float(r[1])): float(r[2]) for r in rows[1:]}
-    assert rows[0][2] == "mean success %" and rows[0][5] == "all captured %"
-    assert all(float(r[5]) == 0.0 for r in rows[1:] if float(r[2]) == 0.0)  # none captured: none all captured
-    assert set(cells) == {("loss", 0.0), ("loss", 0.5), ("latency_ms", 0.0), ("latency_ms", 500.0),
-                          ("crashes", 0.0), ("crashes", 4.0)}
-    assert cells[("loss", 0.0)] == cells[("latency_ms", 0.0)] == cells[("crashes", 0.0)]
-    assert cells[("crashes", 4.0)] <= cells[("crashes", 0.0)]
-    assert cells[("latency_ms", 500.0)] < cells[("latency_ms", 0.0)]  # plans take effect late: fewer captures
+    assert rows[0][3:6] == ["DSL priority (MLC-SEFRON)", "gate, local expert", "hybrid (local expert)"]
+    cells = {(r[1], r[2]): [float(v) for v in r[3:6]] for r in rows[1:]}
+    assert set(cells) == {("loss", "0.0000"), ("loss", "1.0000"), ("latency_ms", "0.0000"), ("latency_ms", "500.0000"),
+                          ("crashes", "0"), ("crashes", "4"), ("partition", "from t = 0"),
+                          ("partition", "2.5-5.0 s")}
+    assert cells["loss", "0.0000"] == cells["latency_ms", "0.0000"] == cells["crashes", "0"]
+    assert all(a <= b for a, b in zip(cells["crashes", "4"], cells["crashes", "0"]))
+    assert cells["latency_ms", "500.0000"][0] < cells["latency_ms", "0.0000"][0]  # plans take effect late: fewer captures
+    assert cells["loss", "1.0000"][2] == cells["loss", "1.0000"][1]  # silence: the hybrid flies the gate's plans
+    n = 3
+    assert rows[0][3 + n:] == [f"all captured % ({name})" for name in rows[0][3:3 + n]]
+    assert all(float(r[3 + n + i]) == 0.0 for r in rows[1:] for i in range(n) if float(r[3 + i]) == 0.0)
     assert (tmp_path / "faults.png").stat().st_size > 1000
 
 
@@ -132,8 +139,9 @@ def test_ablation_end_to_end(models, tmp_path):
     assert main(["ablation", "--episodes", "2", "--workers", "1", "--out-dir", str(tmp_path),
                  "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
     _, rows = read_csv(tmp_path / "ablation.csv")
-    assert len(rows) == 1 + 2 * 5 and len(rows[1]) == 10 + 7
+    assert len(rows) == 1 + 2 * 6 and len(rows[1]) == 11 + 8 and rows[0][6] == "local expert"
     for r in rows[1:]:
-        if r[1].startswith("paper"):
-            assert r[3] == "nan"  # the paper's pipeline has no soft confidence
-        assert float(r[6]) == pytest.approx(float(r[2]) - float(r[4]), abs=1e-3)
+        if r[1].startswith(("paper", "hybrid")):
+            assert r[3] == "nan"  # these pipelines' labels are 0/1 already
+        assert 0.0 <= float(r[6]) <= 100.0
+        assert float(r[7]) == pytest.approx(float(r[2]) - float(r[4]), abs=1e-3)
