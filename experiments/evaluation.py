@@ -49,7 +49,7 @@ from dpdp.worldsim.optimal import optimal_plans
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.partitioning import adaptive_plans, naive_plans
 from dpdp.worldsim.scenario import Scenario, episode_scenario, load_scenario
-from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig, WorldCore
+from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, DEFAULT_TICK_S, EpisodeConfig, WorldCore
 
 from . import plugins
 from .artifacts import encoding_of, load_model_for, resolve_model_path
@@ -134,7 +134,7 @@ class PolicySpec(Params, frozen=True):
 
     def episode_config(self, seed: int, k: int, n_defenders: int) -> EpisodeConfig:
         victims = stream(seed, Stream.FAULTS, k).choice(n_defenders, min(self.kills, n_defenders), replace=False)
-        tick_s = EpisodeConfig.tick_s
+        tick_s = DEFAULT_TICK_S
         cut = {} if not self.partition else {
             "partition": tuple(range(min(self.partition, n_defenders))),
             "partition_from_tick": int(round(self.partition_from_s / tick_s)),

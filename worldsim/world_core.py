@@ -82,7 +82,7 @@ from .motion import Trajectory, captors, fly_chain
 from .observation import live_intruders, observe, seen_intruders
 from .scenario import Scenario, ScenarioDoc
 
-__all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "episode_config", "WorldPhase", "Decision",
+__all__ = ["DEFAULT_REPLAN_S", "DEFAULT_TICK_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "episode_config", "WorldPhase", "Decision",
            "Broadcast", "ToWatchers", "ToDefender", "KillRequest",
            "WorldOutput", "WorldCore", "EpisodeRecord", "DecisionEntry", "POSITION_DECIMALS", "episode_doc"]
 
@@ -90,6 +90,8 @@ __all__ = ["DEFAULT_REPLAN_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "epis
 #: Decisions over time used by default: every second; re-deciding also on first sightings
 #: did not help on validation scenarios of seed 2 (``dpdp priority-sweep``,
 #: results/priority_sweep.md), so it is off by default.
+#: Simulated seconds per world tick.
+DEFAULT_TICK_S = 0.1
 DEFAULT_REPLAN_S = 1.0
 DEFAULT_REPLAN_ON_SIGHT = False
 
@@ -127,7 +129,7 @@ class EpisodeConfig(Params, frozen=True):
     seed: UInt64 = 0
     episode: Annotated[int, Meta(ge=0)] = 0
     sensing_zones: Annotated[int, Meta(ge=1)] = 15
-    tick_s: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)] = 0.1
+    tick_s: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)] = DEFAULT_TICK_S
     channel: ChannelParams = msgspec.field(default_factory=ChannelParams)
     max_cbba_rounds: Annotated[int, Meta(ge=1, le=100_000)] = 100
     replan_s: Annotated[float, Meta(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S

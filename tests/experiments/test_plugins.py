@@ -189,7 +189,7 @@ def test_table1_with_an_all_seen_plugin_equals_the_all_seen_column(plugin_file, 
         assert row[dsl] == row[seen] and float(row[header.index("learning gain (points)")]) == 0.0
         assert row[header.index(f"all captured % (DSL (priority, plug-in {spec}))")] == \
             row[header.index("all captured % (same pipeline, all seen)")]
-    assert len(header) == 9 + 6
+    assert len(header) == 11 + 8
 
 
 def test_a_three_defender_lockstep_swarm_with_a_plugin_equals_the_inprocess_all_seen_run(plugin_file, tmp_path):
