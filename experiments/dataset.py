@@ -5,6 +5,13 @@ Paper, "Expert policy-based data generation": 10,000 scenarios with a team of 5 
 one defender's observation (agents.encoding) with the m-zone labels of the teacher's
 assignment for that defender (expert by default, the exact optimum as an option).
 
+Labels of the defender's own view (``labels = "local-expert"``, beyond the paper): the
+teacher still flies the rollouts, so the views are the same, but each sample's label is the
+local expert's chain on that sample's own encoded X (``agents.local_expert``: the
+paper's expert solved on what the defender sees). The teacher's labels depend on
+defenders and intruders outside the view, which no classifier of X can learn; these
+labels are a function of X, so a perfect classifier of them exists.
+
 Decisions over time (beyond the paper): a defender that re-decides meets views the t = 0
 data never shows (defenders mid-flight, fewer intruders, shorter times to arrival). So
 samples are taken at the *decisions* of a teacher rollout (``experiments.rollout``): the
@@ -35,6 +42,7 @@ from typing import Annotated, Callable, Literal
 import numpy as np
 
 from dpdp.agents.encoding import EncodingParams, encode_observation, zone_labels
+from dpdp.agents.local_expert import LocalExpert
 from dpdp.protocol import schema
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
@@ -61,7 +69,10 @@ class DatasetConfig:
         n_scenarios: scenarios solved by the teacher (paper: 10,000 at t = 0; default 3,000
             rollouts of about 40 decisions x defenders each).
         n_train: samples in the training split, taken first (paper: 10,000 of 50,000).
-        teacher: "expert" (the paper's) or "optimal" (the exact optimum).
+        teacher: "expert" (the paper's) or "optimal" (the exact optimum): who flies the
+            rollouts and, with ``labels = "teacher"``, labels them.
+        labels: "teacher" (the teacher's plan for the defender, the paper's) or
+            "local-expert" (the local expert's chain on the sample's own X, module doc).
         seed: run seed; scenario k is ``episode_scenario(world, seed, k)``.
         replan_s: the rollout re-decides every this many simulated seconds (0: t = 0 only).
         replan_on_sight: the rollout also re-decides when a defender first sees an intruder.
@@ -73,6 +84,7 @@ class DatasetConfig:
     n_scenarios: Annotated[int, Bounds(ge=1, le=10_000_000)] = 3_000
     n_train: Annotated[int, Bounds(ge=0)] = 100_000
     teacher: Literal["expert", "optimal"] = "expert"
+    labels: Literal["teacher", "local-expert"] = "teacher"
     seed: Annotated[int, Bounds(ge=0)] = 0
     replan_s: Annotated[float, Bounds(ge=0.0, lt=1e6)] = DEFAULT_REPLAN_S
     replan_on_sight: bool = DEFAULT_REPLAN_ON_SIGHT
@@ -142,8 +154,11 @@ def scenario_samples(config: DatasetConfig, mode: str, k: int) -> tuple[np.ndarr
     _, decided = teacher_episode(sc, config.episode_config(mode, k), config.teacher, samples_only=True)
     rows = [sample_of(d.observation, d.plan, sc.intruder_segments, sc.n_segments, m, config.encoding)
             for d in decided]
-    return (np.stack([x for x, _ in rows]) if rows else np.zeros((0, 2 * m)),
-            np.stack([y for _, y in rows]) if rows else np.zeros((0, m), np.uint8))
+    X = np.stack([x for x, _ in rows]) if rows else np.zeros((0, 2 * m))
+    Y = np.stack([y for _, y in rows]) if rows else np.zeros((0, m), np.uint8)
+    if config.labels == "local-expert":
+        Y = LocalExpert(sc.n_segments, m, sc.defender_speed, config.encoding).predict(X)
+    return X, Y
 
 
 def _chunk(args) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -188,6 +203,7 @@ def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: 
             "observation_mode": mode,
             "zones": OBSERVATION_ZONES[mode],
             "teacher": config.teacher,
+            "labels": config.labels,
             "seed": config.seed,
             "config": config.to_dict(),
             "config_digest": config_digest(config.to_dict()),
@@ -239,6 +255,6 @@ def generate_files(config_path: str | None, overrides: dict, modes, out_dir: str
         path = default_dataset_path(mode, out_dir)
         save_dataset(ds, path)
         lines.append(f"{path}: {ds.X_train.shape[0]} train + {ds.X_test.shape[0]} test samples, "
-                     f"{ds.Y_train.shape[1]} zones, teacher {config.teacher}, seed {config.seed}")
+                     f"{ds.Y_train.shape[1]} zones, teacher {config.teacher}, labels {config.labels}, seed {config.seed}")
     lines.append(f"generated {config.n_scenarios} scenarios in {time.perf_counter() - t0:.1f} s")
     return lines

@@ -164,6 +164,7 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
         "dataset_config_digest": ds.meta.get("config_digest"),
         "dataset_seed": ds.meta.get("seed"),
         "teacher": ds.meta.get("teacher"),
+        "labels": ds.meta.get("labels", "teacher"),
         "sampling": {k: ds.meta.get("config", {}).get(k) for k in ("replan_s", "replan_on_sight")},
         "encoding": ds.meta.get("config", {}).get("encoding"),
         "order_seed": order_seed,

@@ -135,3 +135,27 @@ def test_t0_rollouts_stop_after_their_one_decision_with_the_same_samples():
     sc = episode_scenario(redecide.world, redecide.seed, 0)
     _, sampled = teacher_episode(sc, redecide.episode_config("partial", 0), samples_only=True)
     assert len(sampled) > len(sc.defenders)
+
+
+def test_local_expert_labels_are_the_local_expert_on_each_rows_own_view():
+    """labels = local-expert: the same rollouts (X bitwise the teacher data set's), and every
+    label row is the local expert's chain on that row's X, in both observation modes."""
+    from dpdp.agents.local_expert import LocalExpert
+
+    teacher = DatasetConfig(n_scenarios=6, n_train=40, seed=3)
+    local = DatasetConfig(n_scenarios=6, n_train=40, seed=3, labels="local-expert")
+    a, b = generate_dataset(teacher), generate_dataset(local)
+    for mode, m in (("partial", 15), ("full", 36)):
+        np.testing.assert_array_equal(a[mode].X_train, b[mode].X_train)
+        np.testing.assert_array_equal(a[mode].X_test, b[mode].X_test)
+        le = LocalExpert(36, m, local.world.defender_speed, local.encoding)
+        X = np.concatenate([b[mode].X_train, b[mode].X_test])
+        Y = np.concatenate([b[mode].Y_train, b[mode].Y_test])
+        assert X.shape[0] > 200
+        for x, y in zip(X, Y):
+            assert sorted(np.flatnonzero(y).tolist()) == sorted(le.chain(x))
+        # the labels differ from the teacher's somewhere (they see less), and only on seen zones
+        Ya = np.concatenate([a[mode].Y_train, a[mode].Y_test])
+        assert (Ya != Y).any()
+        assert not (Y.astype(bool) & np.isnan(X[:, m:])).any()
+        assert b[mode].meta["labels"] == "local-expert" and a[mode].meta["labels"] == "teacher"
