@@ -110,12 +110,15 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
                update_rule: str = "toolbox", margin_ms: float = 0.2, oversample_seed: int | None = None,
                holdout: int = 0, progress: Callable[[int, int, float], None] | None = None,
                n_train: int = 0, calibration_seed: int = 2, calibration_scenarios: int = 300,
-               select_episodes: int = 0, workers: int = 1, select_seed: int = 3) -> tuple[MLCSefron, dict]:
+               select_episodes: int = 0, workers: int = 1, select_seed: int = 3,
+               test_rows: int = 0) -> tuple[MLCSefron, dict]:
     """Train on the data set file ``data`` (of observation ``mode``), calibrate, and write the
     model to ``out``; returns the model and its metadata. ``n_train`` > 0 uses only the
     first N training samples; ``holdout`` > 0 keeps the last N of them out and records
     their label accuracy per epoch; ``select_episodes`` > 0 keeps the epoch with the best
-    held-out DSL success on episodes of ``select_seed`` (module doc)."""
+    held-out DSL success on episodes of ``select_seed`` (module doc); ``test_rows`` > 0
+    records after every epoch the label accuracy and exact match (all zones of a row right)
+    on the first N rows of the data set's test split (``test_curve``, never trained on)."""
     if not data.exists():
         raise ConfigError(f"{data}: no data set; run `dpdp generate` first")
     ds = load_dataset(data)
@@ -134,12 +137,20 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
         if not 0 < holdout < X.shape[0]:
             raise ConfigError(f"--holdout must be in 1..{X.shape[0] - 1}, got {holdout}")
         X, Y, held = X[:-holdout], Y[:-holdout], (X[-holdout:], Y[-holdout:])
+    if test_rows and not 0 < test_rows <= ds.X_test.shape[0]:
+        raise ConfigError(f"--test-rows must be in 1..{ds.X_test.shape[0]} (the test split), got {test_rows}")
     X_cal, Y_cal = _calibration_data(ds.meta, mode, calibration_seed, calibration_scenarios)
     curve: list[float] = []
+    test_curve: list[dict] = []
     best: dict = {}
     model_ref: list[MLCSefron] = []
 
     def on_epoch(epoch: int, n_epochs: int, acc: float) -> None:
+        if test_rows:
+            P = model_ref[0].predict(ds.X_test[:test_rows])
+            Yt = ds.Y_test[:test_rows].astype(P.dtype)
+            test_curve.append({"epoch": epoch, "label_accuracy": float((P == Yt).mean()),
+                               "exact_match": float((P == Yt).all(axis=1).mean())})
         if select_episodes:
             m = model_ref[0]
             curve.append(_held_out_dsl(m, mode, X_cal, Y_cal, select_seed, select_episodes, workers,
@@ -155,6 +166,8 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
         model.weights_, model.thresholds_ = best["weights"], best["thresholds"]
         summary.update(selected_epoch=best["epoch"], held_out_dsl_success=curve, select_episodes=select_episodes,
                        select_seed=select_seed)
+    if test_rows:
+        summary.update(test_rows=test_rows, test_curve=test_curve)
     model.calibrate(X_cal, Y_cal)
     P = model.predict_proba(X_cal)
     meta = {

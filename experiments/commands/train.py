@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-scenarios", type=int, default=300, help="scenarios of the calibration data")
     p.add_argument("--select-episodes", type=int, default=0,
                    help="keep the epoch with the best DSL success on this many validation episodes (0: the last)")
+    p.add_argument("--test-rows", type=int, default=0,
+                   help="after every epoch, print the label accuracy and exact match on the first N rows of the data "
+                        "set's test split (0: none)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
 
 
@@ -49,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
                                  args.holdout, lambda e, n, acc: bar.update(e, note=f"train label acc {acc:.4f}",
                                                                             force=True),
                                  args.n_train, args.calibration_seed, args.calibration_scenarios, args.select_episodes,
-                                 args.workers)
+                                 args.workers, test_rows=args.test_rows)
     print(f"{out}: {meta['epochs']} epochs on {meta['train_samples']} samples (+{meta['synthetic_samples']} synthetic) "
           f"in {meta['train_seconds']} s")
     print(f"training label accuracy per epoch: {', '.join(f'{a:.4f}' for a in model.history_)}")
@@ -58,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
     if args.select_episodes:
         print(f"held-out DSL success per epoch ({args.select_episodes} episodes): "
               f"{', '.join(f'{a:.2f}' for a in meta['held_out_dsl_success'])}; kept epoch {meta['selected_epoch']}")
+    if args.test_rows:
+        print(f"test split ({args.test_rows} rows) per epoch, label accuracy / exact match: "
+              + ", ".join(f"{c['label_accuracy']:.4f} / {c['exact_match']:.4f}" for c in meta["test_curve"]))
     if args.holdout:
         curve = meta["holdout_accuracy"]
         best = int(np.argmax(curve)) + 1

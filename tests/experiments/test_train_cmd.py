@@ -90,3 +90,25 @@ def test_train_keeps_the_epoch_with_the_best_held_out_dsl_success(tmp_path, caps
     assert main(["train", "--observation", "partial", "--data", str(data / "dataset_partial.npz"), "--out", str(again),
                  "--epochs", str(m.meta_["selected_epoch"]), "--calibration-scenarios", "20"]) == 0
     np.testing.assert_array_equal(MLCSefron.load(again).weights_, m.weights_)
+
+
+def test_train_records_the_test_split_curve(tmp_path, capsys):
+    """--test-rows: after every epoch, label accuracy and exact match on the test split's
+    first rows, equal to the final model's own predictions at the last epoch."""
+    from dpdp.experiments.dataset import load_dataset
+
+    ds = generate_dataset(DatasetConfig(n_scenarios=20, n_train=300, seed=9, labels="local-expert"),
+                          ("partial",))["partial"]
+    save_dataset(ds, tmp_path / "d.npz")
+    assert main(["train", "--observation", "partial", "--data", str(tmp_path / "d.npz"), "--out",
+                 str(tmp_path / "m.npz"), "--epochs", "2", "--test-rows", "100", "--calibration-scenarios", "20"]) == 0
+    assert "test split (100 rows) per epoch" in capsys.readouterr().out
+    m = MLCSefron.load(tmp_path / "m.npz")
+    curve = m.meta_["test_curve"]
+    assert [c["epoch"] for c in curve] == [1, 2] and m.meta_["labels"] == "local-expert"
+    d = load_dataset(tmp_path / "d.npz")
+    P = m.predict(d.X_test[:100])
+    assert curve[-1]["exact_match"] == float((P == d.Y_test[:100]).all(axis=1).mean())
+    assert curve[-1]["label_accuracy"] == float((P == d.Y_test[:100]).mean())
+    assert main(["train", "--observation", "partial", "--data", str(tmp_path / "d.npz"), "--out",
+                 str(tmp_path / "x.npz"), "--test-rows", "100000"]) == 2

@@ -1,0 +1,143 @@
+"""Learning the local expert: MLC-SEFRONs trained on local-expert labels, measured where it matters.
+
+A data set of ``dpdp generate --labels local-expert`` labels every sample with the local
+expert's chain on that sample's own encoded view (``experiments.dataset``,
+``agents.local_expert``), so its labels are a function of the network's input. This
+study measures, for each given model of one observation mode:
+
+- label agreement with the local expert on the data set's held-out rows (its test split,
+  never trained on): exact match (every zone of a row right), micro-F1 (all labels
+  pooled), the mean and the minimum over zones of the per-zone F1
+  (``experiments.label_metrics``; zones that never hold a positive are left out of the
+  minimum and the mean);
+- success of the paper's gate (pipeline "paper", alpha 0) under silence (message loss
+  ``loss``, default 1.0: no defender hears another) on evaluation scenarios 0..n-1 of
+  ``seed``, with the model as the labeller, against the same gate with the local expert
+  itself.
+
+Run as ``python -m dpdp.experiments.local_learning --observation partial --data D
+--model M [--model M2 ...]``; it writes ``learning_local_<mode>.{md,csv}`` (and the
+per-zone F1 as ``learning_local_<mode>_zones``) under ``--out-dir``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dpdp.agents.mlc_sefron import MLCSefron
+from dpdp.protocol.errors import ConfigError, DpdpError
+from dpdp.protocol.geometry import OBSERVATION_ZONES
+from dpdp.worldsim.params import WorldParams
+
+from .dataset import load_dataset
+from .evaluation import PolicySpec, successes_of
+from .executor import make_executor
+from .label_metrics import zone_metrics
+from .label_studies import micro_f1
+from .progress import Progress
+from .provenance import code_version, file_digest
+from .report import Table, print_rows, shown_path, write_table
+
+__all__ = ["agreement", "gate_spec", "learning_table", "main"]
+
+
+def agreement(Y_true: np.ndarray, Y_pred: np.ndarray) -> dict:
+    """Exact match, micro-F1 and per-zone F1 of (n, m) 0/1 predictions against 0/1 targets
+    (module doc); ``zone_f1`` has NaN on zones without a positive target."""
+    yt, yp = np.asarray(Y_true).astype(bool), np.asarray(Y_pred).astype(bool)
+    zm = zone_metrics(yt, yp)
+    f1 = np.where(zm.support > 0, zm.f1, np.nan)
+    return {"exact_match": float(np.all(yt == yp, axis=1).mean()), "micro_f1": micro_f1(yt, yp),
+            "label_accuracy": zm.label_accuracy, "zone_f1": f1,
+            "mean_zone_f1": float(np.nanmean(f1)) if np.isfinite(f1).any() else float("nan"),
+            "min_zone_f1": float(np.nanmin(f1)) if np.isfinite(f1).any() else float("nan")}
+
+
+def gate_spec(mode: str, labels: str, model_path: str = "", loss: float = 1.0) -> PolicySpec:
+    """The paper's gate (alpha 0) under message loss ``loss`` with the given labeller."""
+    return PolicySpec("dsl", mode, model_path, alpha=0.0, pipeline="paper", labels=labels, loss=loss)
+
+
+def learning_table(mode: str, data: Path, models: list[Path], episodes: int, seed: int, loss: float = 1.0,
+                   workers: int = 1, world: WorldParams = WorldParams(), show_progress: bool = False) -> tuple[Table, Table]:
+    """The study of the module doc: (summary table, per-zone F1 table)."""
+    if mode not in OBSERVATION_ZONES:
+        raise ConfigError(f"--observation must be one of {sorted(OBSERVATION_ZONES)}, got {mode!r}")
+    if not data.exists():
+        raise ConfigError(f"{data}: no data set; run `dpdp generate --labels local-expert` first")
+    ds = load_dataset(data)
+    if ds.meta.get("observation_mode") != mode or ds.meta.get("labels") != "local-expert":
+        raise ConfigError(f"{data}: not a local-expert-labelled {mode} data set (observation "
+                          f"{ds.meta.get('observation_mode')!r}, labels {ds.meta.get('labels', 'teacher')!r})")
+    if ds.X_test.shape[0] == 0:
+        raise ConfigError(f"{data}: the test split is empty; generate with --train below the sample count")
+    for m in models:
+        if not m.exists():
+            raise ConfigError(f"{m}: no model file")
+    loaded = [MLCSefron.load(m, {"observation_mode": mode}) for m in models]
+    cells = [(gate_spec(mode, "local-expert", loss=loss), world, seed)]
+    cells += [(gate_spec(mode, "network", str(m.resolve()), loss), world, seed) for m in models]
+    with make_executor(workers) as ex, Progress(episodes * len(cells), f"gate {mode}", enabled=show_progress) as bar:
+        success = [float(s.mean()) for s in successes_of(cells, episodes, ex, bar)]
+    rows = [["local expert", "", "", "", 1.0, 1.0, 1.0, 1.0, success[0], 0.0]]
+    zone_cols, zone_rows = [], []
+    for path, model, ok in zip(models, loaded, success[1:]):
+        a = agreement(ds.Y_test, model.predict(ds.X_test))
+        meta = model.meta_
+        rows.append([shown_path(path), meta.get("train_samples"), meta.get("epochs"), meta.get("T_m_ms"),
+                     a["exact_match"], a["micro_f1"], a["mean_zone_f1"], a["min_zone_f1"], ok, ok - success[0]])
+        zone_cols.append(Path(path).stem)
+        zone_rows.append(a["zone_f1"])
+    zones = [[j + 1, int(ds.Y_test[:, j].sum()), *[float(z[j]) for z in zone_rows]]
+             for j in range(ds.Y_test.shape[1])]
+    extra = {"observation": mode, "episodes": episodes, "seed": seed, "loss": loss, "pipeline": "paper, alpha 0",
+             "data": shown_path(data), "data_digest": file_digest(data), "held_out_rows": int(ds.X_test.shape[0]),
+             "models": {shown_path(m): file_digest(m) for m in models}, "world": world.to_dict()}
+    summary = Table(f"learning_local_{mode}",
+                    f"MLC-SEFRON trained on local-expert labels ({mode} observation): agreement with the local expert "
+                    f"on {ds.X_test.shape[0]} held-out rows and the gate's success at loss {loss:g} over {episodes} "
+                    f"scenarios (seed {seed})",
+                    ["labeller", "train samples", "epochs", "T_m (ms)", "exact match", "micro-F1", "mean zone F1",
+                     "min zone F1", "gate success %", "vs local expert"], rows,
+                    "Agreement is on the data set's test split (rows after the training split; labels = the local "
+                    "expert on each row's own X). Gate = pipeline paper, alpha 0; at loss 1.0 no message arrives. "
+                    "Zone F1 leaves out zones with no positive label.", extra=extra)
+    per_zone = Table(f"learning_local_{mode}_zones", f"Per-zone F1 against the local expert ({mode} observation, "
+                     f"held-out rows)", ["zone", "positives", *zone_cols], zones, extra=extra)
+    return summary, per_zone
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dpdp.experiments.local_learning", description=__doc__.split("\n")[0])
+    p.add_argument("--observation", choices=sorted(OBSERVATION_ZONES), default="partial")
+    p.add_argument("--data", required=True, help="a data set of `dpdp generate --labels local-expert`")
+    p.add_argument("--model", action="append", default=[], help="an MLC-SEFRON of this mode (repeatable)")
+    p.add_argument("--episodes", type=int, default=200, help="evaluation scenarios")
+    p.add_argument("--seed", type=int, default=1, help="evaluation seed")
+    p.add_argument("--loss", type=float, default=1.0, help="message loss probability")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out-dir", default="results")
+    p.add_argument("--progress", action="store_true")
+    args = p.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        if args.episodes < 1:
+            raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+        tables = learning_table(args.observation, Path(args.data), [Path(m) for m in args.model], args.episodes,
+                                args.seed, args.loss, args.workers, show_progress=args.progress)
+    except DpdpError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    prov = {"command": "python -m dpdp.experiments.local_learning " + " ".join(argv), "code_version": code_version()}
+    for t in tables:
+        print_rows(t)
+        print("->", ", ".join(str(f) for f in write_table(t, args.out_dir, prov)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
