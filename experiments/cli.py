@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "priority-sweep": "the priority pipeline's bonus, urgency and decision times on validation scenarios",
     "ablation": "DSL pipelines crossed with network, expert and all-seen labels",
     "faults": "DSL success under message loss, latency and crashed defenders",
+    "learn-local": "MLC-SEFRONs trained on local-expert labels: agreement and the gate under silence",
     "show": "draw an episode of a run directory: space-time diagram (PNG), top-view animation (GIF)",
     "swarm": "run episodes as a swarm of processes over Zenoh (world + N defenders)",
     "world": "start the world-simulator process alone (multi-host runs)",

@@ -15,34 +15,42 @@ study measures, for each given model of one observation mode:
   ``seed``, with the model as the labeller, against the same gate with the local expert
   itself.
 
-Run as ``python -m dpdp.experiments.local_learning --observation partial --data D
---model M [--model M2 ...]``; it writes ``learning_local_<mode>.{md,csv}`` (and the
-per-zone F1 as ``learning_local_<mode>_zones``) under ``--out-dir``.
+Run as ``dpdp learn-local --observation partial --data D --model M [--model M2 ...]``
+(``experiments.commands.learn_local``); it writes ``learning_local_<mode>.{md,csv}`` (and the
+per-zone F1 as ``learning_local_<mode>_zones``) under ``--out-dir``. With ``--pool K``
+it also trains, in this process, a ``PooledMLCSefron`` with K neurons per class and zone
+(``agents.mlc_sefron_pool``; toolbox rule, ``--pool-n`` first training rows,
+``--pool-epochs``, ``--pool-margin`` ms, presentation order seed 0) and measures it the
+same way (its gate runs in this process: the model is not a file).
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
+import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
 
 from dpdp.agents.mlc_sefron import MLCSefron
-from dpdp.protocol.errors import ConfigError, DpdpError
+from dpdp.agents.mlc_sefron_pool import PooledMLCSefron
+from dpdp.agents.sefron import SefronParams
+from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import OBSERVATION_ZONES
 from dpdp.worldsim.params import WorldParams
+from dpdp.worldsim.scenario import episode_scenario
 
 from .dataset import load_dataset
 from .evaluation import PolicySpec, successes_of
 from .executor import make_executor
+from .inprocess import run_episode
 from .label_metrics import zone_metrics
 from .label_studies import micro_f1
 from .progress import Progress
-from .provenance import code_version, file_digest
-from .report import Table, print_rows, shown_path, write_table
+from .provenance import file_digest
+from .report import Table, shown_path
 
-__all__ = ["agreement", "gate_spec", "learning_table", "main"]
+__all__ = ["agreement", "gate_spec", "gate_success_in_process", "train_pooled", "learning_table"]
 
 
 def agreement(Y_true: np.ndarray, Y_pred: np.ndarray) -> dict:
@@ -62,8 +70,37 @@ def gate_spec(mode: str, labels: str, model_path: str = "", loss: float = 1.0) -
     return PolicySpec("dsl", mode, model_path, alpha=0.0, pipeline="paper", labels=labels, loss=loss)
 
 
+def gate_success_in_process(labeller, mode: str, episodes: int, seed: int, loss: float = 1.0,
+                            world: WorldParams = WorldParams()) -> float:
+    """Mean success % of the gate under ``loss`` with an in-memory ``labeller`` on scenarios
+    0..n-1 of ``seed`` (the in-process driver, as ``experiments.evaluation`` runs a file)."""
+    spec = gate_spec(mode, "local-expert", loss=loss)  # labels unused: the labeller is given
+    out = []
+    for k in range(episodes):
+        sc = episode_scenario(world, seed, k)
+        out.append(run_episode(sc, labeller, spec.episode_config(seed, k, sc.n_defenders),
+                               spec.defender_settings()).success)
+    return float(np.mean(out))
+
+
+def train_pooled(data: Path, k: int, n_train: int, epochs: int, margin_ms: float, order_seed: int = 0,
+                 calibration: tuple[np.ndarray, np.ndarray] | None = None) -> PooledMLCSefron:
+    """A PooledMLCSefron (K per class) on the first ``n_train`` training rows of ``data``."""
+    ds = load_dataset(data)
+    if not 0 < n_train <= ds.X_train.shape[0]:
+        raise ConfigError(f"--pool-n must be in 1..{ds.X_train.shape[0]}, got {n_train}")
+    params = dataclasses.replace(SefronParams(), epochs=epochs, T_m=margin_ms)
+    model = PooledMLCSefron(params, k, shuffle_seed=order_seed)
+    t0 = time.perf_counter()
+    model.fit(ds.X_train[:n_train], ds.Y_train[:n_train])
+    model.meta_ = {"train_samples": n_train, "epochs": epochs, "T_m_ms": margin_ms, "neurons_per_class": k,
+                   "order_seed": order_seed, "train_seconds": round(time.perf_counter() - t0, 1)}
+    return model
+
+
 def learning_table(mode: str, data: Path, models: list[Path], episodes: int, seed: int, loss: float = 1.0,
-                   workers: int = 1, world: WorldParams = WorldParams(), show_progress: bool = False) -> tuple[Table, Table]:
+                   workers: int = 1, world: WorldParams = WorldParams(), show_progress: bool = False,
+                   pooled: list[PooledMLCSefron] = ()) -> tuple[Table, Table]:
     """The study of the module doc: (summary table, per-zone F1 table)."""
     if mode not in OBSERVATION_ZONES:
         raise ConfigError(f"--observation must be one of {sorted(OBSERVATION_ZONES)}, got {mode!r}")
@@ -84,19 +121,25 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     with make_executor(workers) as ex, Progress(episodes * len(cells), f"gate {mode}", enabled=show_progress) as bar:
         success = [float(s.mean()) for s in successes_of(cells, episodes, ex, bar)]
     rows = [["local expert", "", "", "", 1.0, 1.0, 1.0, 1.0, success[0], 0.0]]
+    names = [shown_path(m) for m in models]
+    for pm in pooled:
+        success.append(gate_success_in_process(pm, mode, episodes, seed, loss, world))
+        loaded.append(pm)
+        names.append(f"pooled K={pm.K} (in memory)")
     zone_cols, zone_rows = [], []
-    for path, model, ok in zip(models, loaded, success[1:]):
+    for name, model, ok in zip(names, loaded, success[1:]):
         a = agreement(ds.Y_test, model.predict(ds.X_test))
         meta = model.meta_
-        rows.append([shown_path(path), meta.get("train_samples"), meta.get("epochs"), meta.get("T_m_ms"),
+        rows.append([name, meta.get("train_samples"), meta.get("epochs"), meta.get("T_m_ms"),
                      a["exact_match"], a["micro_f1"], a["mean_zone_f1"], a["min_zone_f1"], ok, ok - success[0]])
-        zone_cols.append(Path(path).stem)
+        zone_cols.append(Path(name).stem)
         zone_rows.append(a["zone_f1"])
     zones = [[j + 1, int(ds.Y_test[:, j].sum()), *[float(z[j]) for z in zone_rows]]
              for j in range(ds.Y_test.shape[1])]
     extra = {"observation": mode, "episodes": episodes, "seed": seed, "loss": loss, "pipeline": "paper, alpha 0",
              "data": shown_path(data), "data_digest": file_digest(data), "held_out_rows": int(ds.X_test.shape[0]),
-             "models": {shown_path(m): file_digest(m) for m in models}, "world": world.to_dict()}
+             "models": {shown_path(m): file_digest(m) for m in models}, "world": world.to_dict(),
+             "pooled": [pm.meta_ for pm in pooled]}
     summary = Table(f"learning_local_{mode}",
                     f"MLC-SEFRON trained on local-expert labels ({mode} observation): agreement with the local expert "
                     f"on {ds.X_test.shape[0]} held-out rows and the gate's success at loss {loss:g} over {episodes} "
@@ -109,35 +152,3 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     per_zone = Table(f"learning_local_{mode}_zones", f"Per-zone F1 against the local expert ({mode} observation, "
                      f"held-out rows)", ["zone", "positives", *zone_cols], zones, extra=extra)
     return summary, per_zone
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dpdp.experiments.local_learning", description=__doc__.split("\n")[0])
-    p.add_argument("--observation", choices=sorted(OBSERVATION_ZONES), default="partial")
-    p.add_argument("--data", required=True, help="a data set of `dpdp generate --labels local-expert`")
-    p.add_argument("--model", action="append", default=[], help="an MLC-SEFRON of this mode (repeatable)")
-    p.add_argument("--episodes", type=int, default=200, help="evaluation scenarios")
-    p.add_argument("--seed", type=int, default=1, help="evaluation seed")
-    p.add_argument("--loss", type=float, default=1.0, help="message loss probability")
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--out-dir", default="results")
-    p.add_argument("--progress", action="store_true")
-    args = p.parse_args(argv)
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        if args.episodes < 1:
-            raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-        tables = learning_table(args.observation, Path(args.data), [Path(m) for m in args.model], args.episodes,
-                                args.seed, args.loss, args.workers, show_progress=args.progress)
-    except DpdpError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    prov = {"command": "python -m dpdp.experiments.local_learning " + " ".join(argv), "code_version": code_version()}
-    for t in tables:
-        print_rows(t)
-        print("->", ", ".join(str(f) for f in write_table(t, args.out_dir, prov)))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from dpdp.experiments.local_learning import agreement, gate_spec, main
+from dpdp.experiments.cli import main
+from dpdp.experiments.local_learning import agreement, gate_spec
 
 
 def test_agreement_hand_computed():
@@ -26,7 +27,7 @@ def test_gate_spec_is_the_silent_paper_gate():
 
 
 def test_bad_data_is_one_line_exit_2(tmp_path, capsys):
-    assert main(["--data", str(tmp_path / "none.npz")]) == 2
+    assert main(["learn-local", "--data", str(tmp_path / "none.npz")]) == 2
     assert "no data set" in capsys.readouterr().err
 
 
