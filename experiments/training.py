@@ -111,14 +111,16 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
                holdout: int = 0, progress: Callable[[int, int, float], None] | None = None,
                n_train: int = 0, calibration_seed: int = 2, calibration_scenarios: int = 300,
                select_episodes: int = 0, workers: int = 1, select_seed: int = 3,
-               test_rows: int = 0) -> tuple[MLCSefron, dict]:
+               test_rows: int = 0, decision_bias_ms: float = 0.0) -> tuple[MLCSefron, dict]:
     """Train on the data set file ``data`` (of observation ``mode``), calibrate, and write the
     model to ``out``; returns the model and its metadata. ``n_train`` > 0 uses only the
     first N training samples; ``holdout`` > 0 keeps the last N of them out and records
     their label accuracy per epoch; ``select_episodes`` > 0 keeps the epoch with the best
     held-out DSL success on episodes of ``select_seed`` (module doc); ``test_rows`` > 0
     records after every epoch the label accuracy and exact match (all zones of a row right)
-    on the first N rows of the data set's test split (``test_curve``, never trained on)."""
+    on the first N rows of the data set's test split (``test_curve``, never trained on);
+    ``decision_bias_ms`` is the operating point stored in the file (``MLCSefron``: label 1
+    iff t(assign) < t(do not assign) + bias; it does not change training)."""
     if not data.exists():
         raise ConfigError(f"{data}: no data set; run `dpdp generate` first")
     ds = load_dataset(data)
@@ -168,6 +170,7 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
                        select_seed=select_seed)
     if test_rows:
         summary.update(test_rows=test_rows, test_curve=test_curve)
+    model.decision_bias_ms = float(decision_bias_ms)
     model.calibrate(X_cal, Y_cal)
     P = model.predict_proba(X_cal)
     meta = {
@@ -183,6 +186,7 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
         "order_seed": order_seed,
         "update_rule": update_rule,
         "T_m_ms": margin_ms,
+        "decision_bias_ms": float(decision_bias_ms),
         "epochs": epochs,
         "oversample_seed": oversample_seed,
         "calibration": {"seed": calibration_seed, "scenarios": calibration_scenarios, "samples": int(X_cal.shape[0]),

@@ -39,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--test-rows", type=int, default=0,
                    help="after every epoch, print the label accuracy and exact match on the first N rows of the data "
                         "set's test split (0: none)")
+    p.add_argument("--decision-bias-ms", type=float, default=0.0,
+                   help="operating point stored in the model: label 1 iff t(assign) < t(do not assign) + bias (ms)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
 
 
@@ -52,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
                                  args.holdout, lambda e, n, acc: bar.update(e, note=f"train label acc {acc:.4f}",
                                                                             force=True),
                                  args.n_train, args.calibration_seed, args.calibration_scenarios, args.select_episodes,
-                                 args.workers, test_rows=args.test_rows)
+                                 args.workers, test_rows=args.test_rows,
+                                 decision_bias_ms=args.decision_bias_ms)
     print(f"{out}: {meta['epochs']} epochs on {meta['train_samples']} samples (+{meta['synthetic_samples']} synthetic) "
           f"in {meta['train_seconds']} s")
     print(f"training label accuracy per epoch: {', '.join(f'{a:.4f}' for a in model.history_)}")
