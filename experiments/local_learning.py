@@ -100,9 +100,11 @@ def train_pooled(data: Path, k: int, n_train: int, epochs: int, margin_ms: float
 
 def learning_table(mode: str, data: Path, models: list[Path], episodes: int, seed: int, loss: float = 1.0,
                    workers: int = 1, world: WorldParams = WorldParams(), show_progress: bool = False,
-                   pooled: list[PooledMLCSefron] = (), gate: bool = True) -> tuple[Table, Table]:
+                   pooled: list[PooledMLCSefron] = (), gate: bool = True,
+                   local_expert: bool = True) -> tuple[Table, Table]:
     """The study of the module doc: (summary table, per-zone F1 table); ``gate`` False
-    measures the agreement only (the success columns are NaN)."""
+    measures the agreement only (the success columns are NaN); ``local_expert`` False skips
+    the local expert's own gate run (deterministic: the same scenarios give the same figure)."""
     if mode not in OBSERVATION_ZONES:
         raise ConfigError(f"--observation must be one of {sorted(OBSERVATION_ZONES)}, got {mode!r}")
     if not data.exists():
@@ -119,12 +121,15 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     loaded = [MLCSefron.load(m, {"observation_mode": mode}) for m in models]
     cells = [(gate_spec(mode, "local-expert", loss=loss), world, seed)]
     cells += [(gate_spec(mode, "network", str(m.resolve()), loss), world, seed) for m in models]
-    if gate:
+    if gate and not local_expert:
+        with make_executor(workers) as ex, Progress(episodes * len(models), f"gate {mode}", enabled=show_progress) as bar:
+            success = [float("nan")] + [float(s.mean()) for s in successes_of(cells[1:], episodes, ex, bar)]
+    elif gate:
         with make_executor(workers) as ex, Progress(episodes * len(cells), f"gate {mode}", enabled=show_progress) as bar:
             success = [float(s.mean()) for s in successes_of(cells, episodes, ex, bar)]
     else:
         success = [float("nan")] * len(cells)
-    rows = [["local expert", "", "", "", 1.0, 1.0, 1.0, 1.0, success[0], 0.0]]
+    rows = [["local expert", "", "", "", 1.0, 1.0, 1.0, 1.0, success[0], success[0] - success[0]]]
     names = [shown_path(m) for m in models]
     for pm in pooled:
         success.append(gate_success_in_process(pm, mode, episodes, seed, loss, world) if gate else float("nan"))
@@ -143,7 +148,7 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     extra = {"observation": mode, "episodes": episodes, "seed": seed, "loss": loss, "pipeline": "paper, alpha 0",
              "data": shown_path(data), "data_digest": file_digest(data), "held_out_rows": int(ds.X_test.shape[0]),
              "models": {shown_path(m): file_digest(m) for m in models}, "world": world.to_dict(),
-             "pooled": [pm.meta_ for pm in pooled], "gate": gate}
+             "pooled": [pm.meta_ for pm in pooled], "gate": gate, "local_expert_run": local_expert}
     summary = Table(f"learning_local_{mode}",
                     f"MLC-SEFRON trained on local-expert labels ({mode} observation): agreement with the local expert "
                     f"on {ds.X_test.shape[0]} held-out rows and the gate's success at loss {loss:g} over {episodes} "
