@@ -37,3 +37,28 @@ def test_synaptic_operations_count_active_inputs_times_neurons():
     X = np.array([[0.0, np.nan, 1.5, np.nan], [0.0, 0.0, 0.3, 2.9]])  # 2 and 4 active inputs
     events, macs = synaptic_operations(X, n_neurons=6, n_t=401)
     assert events == pytest.approx(3 * 6) and macs == pytest.approx(3 * 6 * 401)
+
+
+def test_learning_table_on_a_tiny_data_set(tmp_path):
+    """Each row's agreement is the model's own predictions on the test split, and the gate
+    column is success_of of the same gate spec (one scenario of seed 1)."""
+    from dpdp.agents.mlc_sefron import MLCSefron
+    from dpdp.agents.sefron import SefronParams
+    from dpdp.experiments.dataset import DatasetConfig, generate_dataset, save_dataset
+    from dpdp.experiments.evaluation import success_of
+    from dpdp.experiments.local_learning import learning_table
+
+    ds = generate_dataset(DatasetConfig(n_scenarios=8, n_train=200, seed=5, labels="local-expert"),
+                          ("partial",))["partial"]
+    save_dataset(ds, tmp_path / "d.npz")
+    import dataclasses
+    model = MLCSefron(dataclasses.replace(SefronParams(), epochs=1), shuffle_seed=0,
+                      update_rule="toolbox").fit(ds.X_train, ds.Y_train)
+    model.save(tmp_path / "m.npz", {"observation_mode": "partial", "train_samples": 200, "epochs": 1})
+    summary, zones = learning_table("partial", tmp_path / "d.npz", [tmp_path / "m.npz"], episodes=1, seed=1)
+    le, row = summary.rows
+    a = agreement(ds.Y_test, model.predict(ds.X_test))
+    assert row[4] == a["exact_match"] and row[5] == a["micro_f1"]
+    assert le[8] == success_of(gate_spec("partial", "local-expert"), 1, 1)[0]
+    assert row[8] == success_of(gate_spec("partial", "network", str(tmp_path / "m.npz")), 1, 1)[0]
+    assert row[9] == row[8] - le[8] and len(zones.rows) == 15
