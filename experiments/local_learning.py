@@ -27,6 +27,7 @@ same way (its gate runs in this process: the model is not a file).
 from __future__ import annotations
 
 import dataclasses
+import tempfile
 import time
 from pathlib import Path
 
@@ -101,10 +102,13 @@ def train_pooled(data: Path, k: int, n_train: int, epochs: int, margin_ms: float
 def learning_table(mode: str, data: Path, models: list[Path], episodes: int, seed: int, loss: float = 1.0,
                    workers: int = 1, world: WorldParams = WorldParams(), show_progress: bool = False,
                    pooled: list[PooledMLCSefron] = (), gate: bool = True,
-                   local_expert: bool = True) -> tuple[Table, Table]:
+                   local_expert: bool = True, biases_ms: list[float] = ()) -> tuple[Table, Table]:
     """The study of the module doc: (summary table, per-zone F1 table); ``gate`` False
     measures the agreement only (the success columns are NaN); ``local_expert`` False skips
-    the local expert's own gate run (deterministic: the same scenarios give the same figure)."""
+    the local expert's own gate run (deterministic: the same scenarios give the same figure);
+    ``biases_ms`` measures every model at each of these operating points (``MLCSefron.
+    decision_bias_ms``: label 1 iff t(assign) < t(do not assign) + bias; empty: the bias of
+    the file), through a copy of the model with that bias in a temporary directory."""
     if mode not in OBSERVATION_ZONES:
         raise ConfigError(f"--observation must be one of {sorted(OBSERVATION_ZONES)}, got {mode!r}")
     if not data.exists():
@@ -118,6 +122,20 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     for m in models:
         if not m.exists():
             raise ConfigError(f"{m}: no model file")
+    tmp = tempfile.TemporaryDirectory()
+    names = [shown_path(m) for m in models]
+    if biases_ms:
+        files, names = [], []
+        for i, m in enumerate(models):
+            for b in biases_ms:
+                model = MLCSefron.load(m, {"observation_mode": mode})
+                model.decision_bias_ms = float(b)
+                files.append(Path(tmp.name) / f"m{i}_{b}.npz")
+                model.save(files[-1], {**model.meta_, "decision_bias_ms": float(b)})
+                names.append(f"{shown_path(m)} @ bias {b:g} ms")
+        source, models = models, files
+    else:
+        source = models
     loaded = [MLCSefron.load(m, {"observation_mode": mode}) for m in models]
     cells = [(gate_spec(mode, "local-expert", loss=loss), world, seed)]
     cells += [(gate_spec(mode, "network", str(m.resolve()), loss), world, seed) for m in models]
@@ -130,7 +148,6 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     else:
         success = [float("nan")] * len(cells)
     rows = [["local expert", "", "", "", 1.0, 1.0, 1.0, 1.0, success[0], success[0] - success[0]]]
-    names = [shown_path(m) for m in models]
     for pm in pooled:
         success.append(gate_success_in_process(pm, mode, episodes, seed, loss, world) if gate else float("nan"))
         loaded.append(pm)
@@ -147,7 +164,8 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
              for j in range(ds.Y_test.shape[1])]
     extra = {"observation": mode, "episodes": episodes, "seed": seed, "loss": loss, "pipeline": "paper, alpha 0",
              "data": shown_path(data), "data_digest": file_digest(data), "held_out_rows": int(ds.X_test.shape[0]),
-             "models": {shown_path(m): file_digest(m) for m in models}, "world": world.to_dict(),
+             "models": {shown_path(m): file_digest(m) for m in source}, "biases_ms": list(biases_ms),
+             "world": world.to_dict(),
              "pooled": [pm.meta_ for pm in pooled], "gate": gate, "local_expert_run": local_expert}
     summary = Table(f"learning_local_{mode}",
                     f"MLC-SEFRON trained on local-expert labels ({mode} observation): agreement with the local expert "
@@ -158,6 +176,7 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
                     "Agreement is on the data set's test split (rows after the training split; labels = the local "
                     "expert on each row's own X). Gate = pipeline paper, alpha 0; at loss 1.0 no message arrives. "
                     "Zone F1 leaves out zones with no positive label.", extra=extra)
+    tmp.cleanup()
     per_zone = Table(f"learning_local_{mode}_zones", f"Per-zone F1 against the local expert ({mode} observation, "
                      f"held-out rows)", ["zone", "positives", *zone_cols], zones, extra=extra)
     return summary, per_zone
