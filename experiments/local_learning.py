@@ -158,7 +158,7 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
         meta = model.meta_
         rows.append([name, meta.get("train_samples"), meta.get("epochs"), meta.get("T_m_ms"),
                      a["exact_match"], a["micro_f1"], a["mean_zone_f1"], a["min_zone_f1"], ok, ok - success[0]])
-        zone_cols.append(Path(name).stem)
+        zone_cols.append(name)
         zone_rows.append(a["zone_f1"])
     zones = [[j + 1, int(ds.Y_test[:, j].sum()), *[float(z[j]) for z in zone_rows]]
              for j in range(ds.Y_test.shape[1])]
