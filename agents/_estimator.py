@@ -55,8 +55,11 @@ class EstimatorContract:
     @classmethod
     def _param_names(cls) -> list[str]:
         sig = inspect.signature(cls.__init__)
-        return sorted(p.name for p in sig.parameters.values()
-                      if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD))
+        return sorted(
+            p.name
+            for p in sig.parameters.values()
+            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        )
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """The constructor arguments by name; with ``deep`` also ``<arg>__<field>`` for the
@@ -80,8 +83,9 @@ class EstimatorContract:
         for key, value in params.items():
             head, sep, sub = key.partition("__")
             if head not in valid:
-                raise ValueError(f"Invalid parameter {head!r} for estimator {type(self).__name__}; "
-                                 f"valid parameters are: {valid}")
+                raise ValueError(
+                    f"Invalid parameter {head!r} for estimator {type(self).__name__}; valid parameters are: {valid}"
+                )
             if sep:
                 nested.setdefault(head, {})[sub] = value
             else:
@@ -89,13 +93,16 @@ class EstimatorContract:
         for head, fields in nested.items():
             base = getattr(self, head)
             if not (dataclasses.is_dataclass(base) and not isinstance(base, type)):
-                raise ValueError(f"Invalid parameter {head}__{next(iter(fields))}: {head} is not a dataclass "
-                                 f"({type(base).__name__})")
+                raise ValueError(
+                    f"Invalid parameter {head}__{next(iter(fields))}: {head} is not a dataclass ({type(base).__name__})"
+                )
             names = {f.name for f in dataclasses.fields(base)}
             unknown = sorted(set(fields) - names)
             if unknown:
-                raise ValueError(f"Invalid parameter {head}__{unknown[0]} for estimator {type(self).__name__}; "
-                                 f"{type(base).__name__} has fields {sorted(names)}")
+                raise ValueError(
+                    f"Invalid parameter {head}__{unknown[0]} for estimator {type(self).__name__}; "
+                    f"{type(base).__name__} has fields {sorted(names)}"
+                )
             setattr(self, head, dataclasses.replace(base, **fields))
         return self
 

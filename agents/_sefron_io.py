@@ -30,7 +30,9 @@ def _meta_json(meta: Mapping) -> str:
         raise ValueError(f"meta must be JSON-serialisable: {exc}") from exc
 
 
-def save_model(path: str | os.PathLike, kind: str, params: SefronParams, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> None:
+def save_model(
+    path: str | os.PathLike, kind: str, params: SefronParams, meta: Mapping, arrays: Mapping[str, np.ndarray]
+) -> None:
     """Write one .npz at exactly ``path`` (no suffix is added)."""
     payload = {
         "format": np.array(FORMAT),

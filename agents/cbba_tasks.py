@@ -181,12 +181,12 @@ class TaskTable:
         return pos.astype(np.int64)
 
 
-
 # --------------------------------------------------------------------------- scores
 
 
-def insertion(agent: AgentSpec, path_pos: Sequence[int], table: TaskTable, cand: int,
-              n_segments: int) -> tuple[bool, int, int]:
+def insertion(
+    agent: AgentSpec, path_pos: Sequence[int], table: TaskTable, cand: int, n_segments: int
+) -> tuple[bool, int, int]:
     """Insert candidate row ``cand`` into a time-ordered path at its arrival-time position.
 
     ``path_pos`` are rows of ``table`` (the path, already feasible). Returns (feasible,
@@ -247,16 +247,25 @@ class Score(ABC):
         if hit is not None and hit[0] is agent and hit[1] is table:
             return hit[2]
         row = table.row
-        ranked = tuple(sorted(((v, pos) for pos in (row[t] for t in agent.allowed)
-                               if math.isfinite(v := self.value(agent, table, pos))), key=lambda vp: (-vp[0], vp[1])))
+        ranked = tuple(
+            sorted(
+                (
+                    (v, pos)
+                    for pos in (row[t] for t in agent.allowed)
+                    if math.isfinite(v := self.value(agent, table, pos))
+                ),
+                key=lambda vp: (-vp[0], vp[1]),
+            )
+        )
         if len(memo) >= 256:  # one decision's agents and tables; keep it bounded anyway
             memo.clear()
         memo[key] = (agent, table, ranked)
         return ranked
 
     @abstractmethod
-    def best_insertion(self, agent: AgentSpec, path_pos: Sequence[int], table: TaskTable,
-                       cand: int) -> tuple[float, int]:
+    def best_insertion(
+        self, agent: AgentSpec, path_pos: Sequence[int], table: TaskTable, cand: int
+    ) -> tuple[float, int]:
         """Best marginal score (``NO_BID`` if no feasible insertion) of candidate row
         ``cand`` of ``table`` and its insertion index into the path, given the agent's
         current path (rows ``path_pos``, a list of ints)."""
@@ -268,8 +277,10 @@ class Score(ABC):
         insertion indices (int64)."""
         path = [int(p) for p in np.asarray(path_pos).reshape(-1)]
         best = [self.best_insertion(agent, path, table, int(c)) for c in np.asarray(cand_pos).reshape(-1)]
-        return (np.array([b for b, _ in best], dtype=np.float64).reshape(-1),
-                np.array([i for _, i in best], dtype=np.int64).reshape(-1))
+        return (
+            np.array([b for b, _ in best], dtype=np.float64).reshape(-1),
+            np.array([i for _, i in best], dtype=np.int64).reshape(-1),
+        )
 
 
 @dataclass(frozen=True)

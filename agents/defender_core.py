@@ -67,29 +67,63 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from functools import cached_property
 from enum import Enum
+from functools import cached_property
 from typing import Annotated, Literal, Protocol, Union, runtime_checkable
 
-import numpy as np
-
 import msgspec
+import numpy as np
 from msgspec import Meta
 
 from dpdp.protocol.channel import Fate, link_fate
-from dpdp.protocol.keys import KeyInfo
-from dpdp.protocol.messages import (AuctionEnd, Bids, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone,
-                               SharedObservation)
-from dpdp.protocol.rejections import Rejections, origin_problem
 from dpdp.protocol.fields import Params
+from dpdp.protocol.keys import KeyInfo
+from dpdp.protocol.messages import (
+    AuctionEnd,
+    Bids,
+    EpisodeEnd,
+    EpisodeStart,
+    Message,
+    Observation,
+    RoundDone,
+    SharedObservation,
+)
+from dpdp.protocol.rejections import Rejections, origin_problem
 
-from .cbba import NO_WINNER, AgentState, CBBAMessage, bundle_phase, consensus_phase, initial_state, make_message, same_decisions
+from .cbba import (
+    NO_WINNER,
+    AgentState,
+    CBBAMessage,
+    bundle_phase,
+    consensus_phase,
+    initial_state,
+    make_message,
+    same_decisions,
+)
 from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable, insertion
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 
-__all__ = ["DEFAULT_ALPHA", "DEFAULT_BONUS", "DEFAULT_PRIOR", "DEFAULT_URGENCY", "DefenderCore", "DecisionSettings", "DefenderSettings", "DefenderPhase", "DecisionState", "Labeller", "PeerOut", "WorldOut",
-           "DefenderOutput", "observation_inputs", "SHARE_ROUND", "MAX_EARLY", "MAX_EARLY_PER_SENDER", "MAX_AHEAD_S"]
+__all__ = [
+    "DEFAULT_ALPHA",
+    "DEFAULT_BONUS",
+    "DEFAULT_PRIOR",
+    "DEFAULT_URGENCY",
+    "DefenderCore",
+    "DecisionSettings",
+    "DefenderSettings",
+    "DefenderPhase",
+    "DecisionState",
+    "Labeller",
+    "PeerOut",
+    "WorldOut",
+    "DefenderOutput",
+    "observation_inputs",
+    "SHARE_ROUND",
+    "MAX_EARLY",
+    "MAX_EARLY_PER_SENDER",
+    "MAX_AHEAD_S",
+]
 
 #: Channel-model round index used for shared observations (CBBA rounds are 0, 1, ...).
 SHARE_ROUND = 1_000_000
@@ -105,8 +139,16 @@ MAX_AHEAD_S = 3600.0
 #: that stay the same for a whole run.
 _CORE_KINDS = (EpisodeStart, Observation, SharedObservation, Bids, AuctionEnd, EpisodeEnd)
 _EARLY_KINDS = (Observation, SharedObservation, Bids)
-_RUN_CONSTANTS = ("run_id", "seed", "config_digest", "n_defenders", "tick_s", "channel", "max_cbba_rounds",
-                  "timing_mode")
+_RUN_CONSTANTS = (
+    "run_id",
+    "seed",
+    "config_digest",
+    "n_defenders",
+    "tick_s",
+    "channel",
+    "max_cbba_rounds",
+    "timing_mode",
+)
 
 
 @runtime_checkable
@@ -263,8 +305,15 @@ class DecisionState:
 def observation_inputs(obs: Observation, n_segments: int, settings: DefenderSettings) -> np.ndarray:
     """The 2m input spike times (ms, NaN = silent) of an Observation: what the defender's
     network is given (``agents.encoding.encode_observation`` of its view, m = ``settings.zones``)."""
-    return encode_observation(n_segments, settings.zones, obs.own_segment, [s for _, s in obs.defenders],
-                              [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders], settings.encoding)
+    return encode_observation(
+        n_segments,
+        settings.zones,
+        obs.own_segment,
+        [s for _, s in obs.defenders],
+        [s for _, s, _ in obs.intruders],
+        [t for _, _, t in obs.intruders],
+        settings.encoding,
+    )
 
 
 class DefenderCore:
@@ -282,8 +331,14 @@ class DefenderCore:
     ``run_id`` / ``config_digest``: when given, an ``EpisodeStart`` must carry them.
     """
 
-    def __init__(self, defender_id: int, model: Labeller, settings: DefenderSettings = DefenderSettings(),
-                 run_id: str | None = None, config_digest: str | None = None) -> None:
+    def __init__(
+        self,
+        defender_id: int,
+        model: Labeller,
+        settings: DefenderSettings = DefenderSettings(),
+        run_id: str | None = None,
+        config_digest: str | None = None,
+    ) -> None:
         self.id = int(defender_id)
         self.model = model
         self.settings = settings
@@ -460,8 +515,10 @@ class DefenderCore:
         at once the next decision's Observations, on two keys a node may read in either
         order). Anything else is rejected for ``reason``."""
         ended = self._ended.get((msg.episode, getattr(msg, "tick", None)))
-        if ended is not None and ((isinstance(msg, Bids) and msg.round < self.start.max_cbba_rounds)
-                                  or (isinstance(msg, AuctionEnd) and ended == -1)):
+        if ended is not None and (
+            (isinstance(msg, Bids) and msg.round < self.start.max_cbba_rounds)
+            or (isinstance(msg, AuctionEnd) and ended == -1)
+        ):
             self.late += 1
             return []
         return self.rejections.add(reason)
@@ -508,8 +565,10 @@ class DefenderCore:
         if isinstance(msg, Bids) and msg.round > 0 and (self.decision is None or msg.tick > self.decision.obs.tick):
             return self.rejections.add("future_round")  # round 1 needs our round-0 bids (module doc, 3)
         sender = getattr(msg, "sender", -1)
-        if (len(self._early) >= MAX_EARLY
-                or sum(1 for e in self._early if getattr(e, "sender", -1) == sender) >= MAX_EARLY_PER_SENDER):
+        if (
+            len(self._early) >= MAX_EARLY
+            or sum(1 for e in self._early if getattr(e, "sender", -1) == sender) >= MAX_EARLY_PER_SENDER
+        ):
             return self.rejections.add("early_overflow")
         self._early.append(msg)
         return []
@@ -531,11 +590,16 @@ class DefenderCore:
             return "time_mismatch"
         # any defender of the run: one lost (or absent at the start) may be readmitted
         # (WorldCore.defender_rejoined), so a decision's alive set need not be the start's
-        if (any(j >= s.n_defenders for j in obs.alive)
-                or any(j == self.id or j not in obs.alive for j, _ in obs.defenders)):
+        if any(j >= s.n_defenders for j in obs.alive) or any(
+            j == self.id or j not in obs.alive for j, _ in obs.defenders
+        ):
             return "unknown_defender"
         n = s.n_segments
-        if obs.own_segment >= n or any(seg >= n for _, seg in obs.defenders) or any(seg >= n for _, seg, _ in obs.intruders):
+        if (
+            obs.own_segment >= n
+            or any(seg >= n for _, seg in obs.defenders)
+            or any(seg >= n for _, seg, _ in obs.intruders)
+        ):
             return "segment_out_of_range"
         return None
 
@@ -560,8 +624,9 @@ class DefenderCore:
             labels = np.asarray(self.model.predict(x)[0], dtype=np.uint8)
         self.decision = d = DecisionState(obs=obs, labels=labels)
         self.phase = DefenderPhase.SHARING
-        out: list[DefenderOutput] = [PeerOut(SharedObservation(sender=self.id, episode=obs.episode, tick=obs.tick,
-                                                               intruders=obs.intruders))]
+        out: list[DefenderOutput] = [
+            PeerOut(SharedObservation(sender=self.id, episode=obs.episode, tick=obs.tick, intruders=obs.intruders))
+        ]
         d.expect_shared = frozenset(j for j in d.neighbours if not self._fate(SHARE_ROUND, j).dropped)
         out += self._maybe_start_auction()
         for e in early:
@@ -616,14 +681,17 @@ class DefenderCore:
             d.score = PriorityScore({self.id: {t: 1.0 for t in mine}}, n, st.prior, st.urgency)
         else:
             allowed = tuple(biddable)
-            d.score = PriorityScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n, st.bonus,
-                                    st.urgency)
+            d.score = PriorityScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n, st.bonus, st.urgency)
         d.table = TaskTable.from_tasks(tasks)
         d.agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed, start_angle=obs.own_angle)
         d.cbba = initial_state(self.id, d.table.key, obs.alive)
         if st.pipeline == "hybrid":
-            alone = bundle_phase(d.cbba, dataclasses.replace(d.agent, allowed=mine), d.table,
-                                 PaperCostScore({self.id: {t: 1.0 for t in mine}}, n))
+            alone = bundle_phase(
+                d.cbba,
+                dataclasses.replace(d.agent, allowed=mine),
+                d.table,
+                PaperCostScore({self.id: {t: 1.0 for t in mine}}, n),
+            )
             d.local_plan = tuple(alone.path)
         out = self._play_round(0)
         pending, d.pending_bids = d.pending_bids, []
@@ -646,9 +714,18 @@ class DefenderCore:
         else:
             d.changed_in_bundle = False
         m = make_message(d.cbba)
-        bids = Bids(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
-                    task_ids=d.cbba.task_ids, y=m.y, z=m.z, s_agents=d.cbba.agent_ids, s_times=m.s,
-                    changed=d.changed_in_bundle)
+        bids = Bids(
+            sender=self.id,
+            episode=self.start.episode,
+            tick=d.obs.tick,
+            round=rnd,
+            task_ids=d.cbba.task_ids,
+            y=m.y,
+            z=m.z,
+            s_agents=d.cbba.agent_ids,
+            s_times=m.s,
+            changed=d.changed_in_bundle,
+        )
         # which peer bids are due at this round: sent at r' <= rnd with r' + delay == rnd (so
         # r' >= rnd - the channel's largest delay)
         due = set()
@@ -768,8 +845,18 @@ class DefenderCore:
         d.consensus_changed = not same_decisions(before, state)
         changed = d.changed_in_bundle or d.consensus_changed
         d.quiet = 0 if changed else d.quiet + 1
-        return [WorldOut(RoundDone(sender=self.id, episode=self.start.episode, tick=d.obs.tick, round=rnd,
-                                   changed=changed, path=d.paths[rnd]))]
+        return [
+            WorldOut(
+                RoundDone(
+                    sender=self.id,
+                    episode=self.start.episode,
+                    tick=d.obs.tick,
+                    round=rnd,
+                    changed=changed,
+                    path=d.paths[rnd],
+                )
+            )
+        ]
 
     def _flown(self, state: AgentState) -> tuple[int, ...]:
         """The path reported after a consensus: CBBA's, but in the hybrid pipeline the local

@@ -19,14 +19,12 @@ from __future__ import annotations
 from typing import Annotated
 
 import numpy as np
-
 from msgspec import Meta
 
-from dpdp.protocol.geometry import zone_segments
 from dpdp.protocol.fields import FLOAT_MAX, Params
+from dpdp.protocol.geometry import zone_segments
 
-__all__ = ["EncodingParams", "encode_observation", "segment_channels", "encode_zones",
-           "zone_labels"]
+__all__ = ["EncodingParams", "encode_observation", "segment_channels", "encode_zones", "zone_labels"]
 
 
 class EncodingParams(Params, frozen=True):
@@ -55,8 +53,9 @@ def _segments(values, n_segments: int, what: str) -> np.ndarray:
     return seg
 
 
-def segment_channels(n_segments: int, defender_segments, intruder_segments, times_to_arrival,
-                     params: EncodingParams) -> tuple[np.ndarray, np.ndarray]:
+def segment_channels(
+    n_segments: int, defender_segments, intruder_segments, times_to_arrival, params: EncodingParams
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-segment channel values: defender spikes (0 or NaN) and intruder spikes (ms or NaN).
 
     Raises ValueError for a segment outside 0..n_segments-1 (numpy would wrap a negative
@@ -72,15 +71,23 @@ def segment_channels(n_segments: int, defender_segments, intruder_segments, time
     return dch, ich
 
 
-def encode_zones(observer_segment: int, m: int, defender_channel: np.ndarray,
-                 intruder_channel: np.ndarray) -> np.ndarray:
+def encode_zones(
+    observer_segment: int, m: int, defender_channel: np.ndarray, intruder_channel: np.ndarray
+) -> np.ndarray:
     """The 2m-input spike vector of a defender in ``observer_segment`` (defender channel first)."""
     idx = zone_segments(observer_segment, m, defender_channel.shape[0])
     return np.concatenate([defender_channel[idx], intruder_channel[idx]])
 
 
-def encode_observation(n_segments: int, m: int, own_segment: int, defender_segments, intruder_segments,
-                       times_to_arrival, params: EncodingParams) -> np.ndarray:
+def encode_observation(
+    n_segments: int,
+    m: int,
+    own_segment: int,
+    defender_segments,
+    intruder_segments,
+    times_to_arrival,
+    params: EncodingParams,
+) -> np.ndarray:
     """The 2m input spike times (ms, NaN silent) of a defender in ``own_segment`` observing m zones.
 
     ``defender_segments``: the other defenders' segments (any may lie outside the view;

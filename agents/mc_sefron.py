@@ -140,7 +140,9 @@ class MCSefron(EstimatorContract):
     def __sklearn_tags__(self):
         return self._base_tags(multi_label=False)
 
-    def fit(self, X: np.ndarray, y: np.ndarray, progress: Callable[[int, int, float], None] | None = None) -> "MCSefron":
+    def fit(
+        self, X: np.ndarray, y: np.ndarray, progress: Callable[[int, int, float], None] | None = None
+    ) -> "MCSefron":
         """Train on spike times X (n, n_inputs; ms, NaN = silent) and class labels y (n,)."""
         p = self._check_params()
         y = _validate_classes(y, None)  # the target first: its type errors are the clearer ones

@@ -304,8 +304,10 @@ class MLCSefron(EstimatorContract):
         (a RuntimeError and an AttributeError)."""
         self._check_fitted()
         if self.calibration_ is None:
-            raise NotCalibratedError("MLCSefron is not calibrated: call calibrate(X, Y) on held-out data first "
-                                     "(model files saved before calibration existed carry none)")
+            raise NotCalibratedError(
+                "MLCSefron is not calibrated: call calibrate(X, Y) on held-out data first "
+                "(model files saved before calibration existed carry none)"
+            )
         return self._predict_proba
 
     def _predict_proba(self, X: np.ndarray) -> np.ndarray:
@@ -349,7 +351,10 @@ class MLCSefron(EstimatorContract):
         Files written before calibration existed load with ``calibration_ = None``.
         """
         params, meta, a = load_model(
-            path, _KIND, ("weights", "thresholds", "n_labels", "n_inputs", "init_sample", "history"), expected,
+            path,
+            _KIND,
+            ("weights", "thresholds", "n_labels", "n_inputs", "init_sample", "history"),
+            expected,
             optional=("update_rule", "decision_bias_ms") + _CALIBRATION_KEYS,
         )
         L, n_in = int(a["n_labels"]), int(a["n_inputs"])
@@ -391,8 +396,9 @@ def _calibration_of(a: Mapping[str, np.ndarray], n_labels: int, path) -> Platt |
     if len(present) != len(_CALIBRATION_KEYS):
         raise ValueError(f"{path}: incomplete calibration, has {present} of {list(_CALIBRATION_KEYS)}")
     if a["platt_a"].shape != (n_labels,) or a["platt_b"].shape != (n_labels,):
-        raise ValueError(f"{path}: calibration arrays {a['platt_a'].shape}, {a['platt_b'].shape} "
-                         f"do not fit {n_labels} labels")
+        raise ValueError(
+            f"{path}: calibration arrays {a['platt_a'].shape}, {a['platt_b'].shape} do not fit {n_labels} labels"
+        )
     try:
         return Platt(a=a["platt_a"], b=a["platt_b"], n=int(a["platt_n"]))
     except ValueError as exc:

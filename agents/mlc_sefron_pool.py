@@ -42,10 +42,14 @@ class PooledMLCSefron:
     ``calibration_`` (after ``calibrate``).
     """
 
-    def __init__(self, params: SefronParams = SefronParams(), neurons_per_class: int = 2,
-                 shuffle_seed: int | None = None) -> None:
-        if isinstance(neurons_per_class, bool) or not isinstance(neurons_per_class, (int, np.integer)) \
-                or neurons_per_class < 1:
+    def __init__(
+        self, params: SefronParams = SefronParams(), neurons_per_class: int = 2, shuffle_seed: int | None = None
+    ) -> None:
+        if (
+            isinstance(neurons_per_class, bool)
+            or not isinstance(neurons_per_class, (int, np.integer))
+            or neurons_per_class < 1
+        ):
             raise ValueError(f"neurons_per_class must be an int >= 1, got {neurons_per_class!r}")
         self.params, self.K, self.shuffle_seed = params, int(neurons_per_class), shuffle_seed
         self.history_: list[float] = []

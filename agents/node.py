@@ -95,11 +95,29 @@ from dataclasses import dataclass, field
 from dpdp.protocol import keys
 from dpdp.protocol.channel import link_fate
 from dpdp.protocol.codec import encode
+from dpdp.protocol.edge import (
+    Complaints,
+    Guard,
+    Inbox,
+    Listen,
+    alive_or_complain,
+    decode_or_complain,
+    key_or_complain,
+    run_node,
+)
 from dpdp.protocol.geometry import MODE_OF_ZONES
-from dpdp.protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
 from dpdp.protocol.keys import KeyInfo
-from dpdp.protocol.messages import (Bids, EpisodeEnd, EpisodeStart, Hello, Leave, Observation, RoundDone,
-                                     SharedObservation, Welcome)
+from dpdp.protocol.messages import (
+    Bids,
+    EpisodeEnd,
+    EpisodeStart,
+    Hello,
+    Leave,
+    Observation,
+    RoundDone,
+    SharedObservation,
+    Welcome,
+)
 from dpdp.protocol.rejections import origin_problem
 from dpdp.protocol.transport import Bus
 
@@ -205,10 +223,27 @@ class NodeStats:
     round_ends: deque = field(default_factory=lambda: deque(maxlen=ROUND_ENDS_KEPT))
 
     def to_dict(self, timings: bool = True) -> dict:
-        out = {k: getattr(self, k) for k in ("handled", "direct", "invalid", "invalid_by_reason", "rejected",
-                                             "rejected_by_reason", "ignored", "dropped", "delayed", "sent",
-                                             "resent", "unreported", "episodes", "rejoins", "rehellos",
-                                             "exit_reason")}
+        out = {
+            k: getattr(self, k)
+            for k in (
+                "handled",
+                "direct",
+                "invalid",
+                "invalid_by_reason",
+                "rejected",
+                "rejected_by_reason",
+                "ignored",
+                "dropped",
+                "delayed",
+                "sent",
+                "resent",
+                "unreported",
+                "episodes",
+                "rejoins",
+                "rehellos",
+                "exit_reason",
+            )
+        }
         if timings:
             out["round_ends"] = list(self.round_ends)
         return out
@@ -237,8 +272,17 @@ class _CatchUp:
 
 
 class _Defender:
-    def __init__(self, bus: Bus, run_id: str, me: int, model: Labeller, settings: DefenderSettings,
-                 node: NodeSettings, guard: Guard, observer: DefenderObserver | None = None) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        run_id: str,
+        me: int,
+        model: Labeller,
+        settings: DefenderSettings,
+        node: NodeSettings,
+        guard: Guard,
+        observer: DefenderObserver | None = None,
+    ) -> None:
         self.bus, self.run_id, self.me, self.node = bus, run_id, me, node
         self.observer = observer
         self.guard = guard
@@ -313,30 +357,49 @@ class _Defender:
         wait, which it does anyway (it ends auctions on quiet rounds, docs/protocol.md
         §6.2): it is kept to ourselves, unless we have told the world nothing for
         ``report_after_s`` (module doc, 8)."""
-        return (isinstance(msg, RoundDone) and msg.changed and msg.round + 1 < self.start.max_cbba_rounds
-                and time.monotonic() - self._told_world < self.node.report_after_s)
+        return (
+            isinstance(msg, RoundDone)
+            and msg.changed
+            and msg.round + 1 < self.start.max_cbba_rounds
+            and time.monotonic() - self._told_world < self.node.report_after_s
+        )
 
     def _waiting_in_decision(self) -> bool:
         """A lock-step decision under way waits for others (a lost message would stall it)."""
         s, c = self.start, self.core
-        return (self.ever_welcomed and s is not None and s.timing_mode == "lockstep" and self.held is None
-                and (c.phase in _DECIDING or (c.phase is DefenderPhase.PLANNED and not c.episode_ended)))
+        return (
+            self.ever_welcomed
+            and s is not None
+            and s.timing_mode == "lockstep"
+            and self.held is None
+            and (c.phase in _DECIDING or (c.phase is DefenderPhase.PLANNED and not c.episode_ended))
+        )
 
     def _stalled(self) -> bool:
         """A lock-step episode under way whose decision (or first Observation) should have
         moved on by now if the world still counted us in (module doc, 6)."""
         s, c = self.start, self.core
-        return (self.ever_welcomed and s is not None and s.timing_mode == "lockstep" and self.held is None
-                and not c.episode_ended and c.phase is not DefenderPhase.IDLE)
+        return (
+            self.ever_welcomed
+            and s is not None
+            and s.timing_mode == "lockstep"
+            and self.held is None
+            and not c.episode_ended
+            and c.phase is not DefenderPhase.IDLE
+        )
 
     def resend(self) -> None:
         """The decision has not moved for ``resend_after_s`` (then twice as long, ...): publish our last
         messages of it again (module doc, 7). A copy the receiver already had is one of its
         ``duplicate`` rejections; a lost one unblocks the decision."""
         self.stats.resent += 1
-        log.warning("defender %d: no progress for %g s or more in phase %s; sending our last %d messages again",
-                    self.me, self.node.resend_after_s, self.core.phase.value,
-                    len(self.recent_peer) + len(self.recent_world))
+        log.warning(
+            "defender %d: no progress for %g s or more in phase %s; sending our last %d messages again",
+            self.me,
+            self.node.resend_after_s,
+            self.core.phase.value,
+            len(self.recent_peer) + len(self.recent_world),
+        )
         if self.observer is not None:
             self.observer.resent(self.core, self._wait, len(self.recent_peer) + len(self.recent_world))
         try:
@@ -381,8 +444,12 @@ class _Defender:
             return
         if force:
             missing = [j for j in self.start.alive if j != self.me and j not in self.peers_seen]
-            log.warning("defender %d: no token of neighbours %s after %.1f s; going on", self.me, missing,
-                        self.node.mesh_timeout_s)
+            log.warning(
+                "defender %d: no token of neighbours %s after %.1f s; going on",
+                self.me,
+                missing,
+                self.node.mesh_timeout_s,
+            )
         held, self.held = self.held, None
         for msg, origin in held:
             self.feed(msg, origin)
@@ -418,8 +485,11 @@ class _Defender:
         if role == "world":
             if not alive and self.world_gone is None:
                 self.world_gone = generation = time.monotonic_ns()
-                log.warning("defender %d: the world's token is gone; waiting up to %g s for it", self.me,
-                            self.node.rejoin_grace_s)
+                log.warning(
+                    "defender %d: the world's token is gone; waiting up to %g s for it",
+                    self.me,
+                    self.node.rejoin_grace_s,
+                )
                 self.inbox.put_later(self.node.rejoin_grace_s, "world_grace", generation)
             elif alive and self.world_gone is not None:
                 self.world_gone = None
@@ -461,8 +531,12 @@ class _Defender:
             self.bad(key, f"key: not subscribed to {info.channel}")
 
     def _from_world_key(self, info: KeyInfo, msg) -> None:
-        if (isinstance(msg, Observation) and info.channel == "obs" and self.start is not None
-                and msg.episode > self.start.episode + 1):
+        if (
+            isinstance(msg, Observation)
+            and info.channel == "obs"
+            and self.start is not None
+            and msg.episode > self.start.episode + 1
+        ):
             if len(self.parked) == self.parked.maxlen:
                 self._reject("future_episode")  # the oldest one kept gives way
             self.parked.append((info, msg))  # judged once a start lets the core (module doc, 6)
@@ -576,8 +650,13 @@ class _Defender:
 
     def _on_peer(self, msg, info: KeyInfo) -> None:
         s = self.start
-        if (s is not None and s.timing_mode == "realtime" and isinstance(msg, (SharedObservation, Bids))
-                and msg.sender == info.ident and msg.episode == s.episode):
+        if (
+            s is not None
+            and s.timing_mode == "realtime"
+            and isinstance(msg, (SharedObservation, Bids))
+            and msg.sender == info.ident
+            and msg.episode == s.episode
+        ):
             slot = msg.round if isinstance(msg, Bids) else SHARE_ROUND
             fate = link_fate(s.channel, s.seed, s.episode, msg.tick, slot, msg.sender, self.me)
             if fate.delay_ms > 0 and not fate.dropped:
@@ -588,8 +667,13 @@ class _Defender:
 
     # ------------------------------------------------------------------ tasks
     async def hello_loop(self, inbox: Inbox) -> None:
-        hello = Hello(defender_id=self.me, observation_mode=self.mode, model_digest=self.node.model_digest,
-                      config_digest=self.node.config_digest, pid=os.getpid())
+        hello = Hello(
+            defender_id=self.me,
+            observation_mode=self.mode,
+            model_digest=self.node.model_digest,
+            config_digest=self.node.config_digest,
+            pid=os.getpid(),
+        )
         while True:
             await self.need_hello.wait()
             while not self.welcomed.is_set():
@@ -635,8 +719,10 @@ class _Defender:
                 d = self.core.decision
                 # moved: a new phase, round or tick, or a new shared observation or bids taken (a
                 # round of a team of 100 takes seconds: its messages keep coming meanwhile)
-                now_state = (self.core.phase,
-                             None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)))
+                now_state = (
+                    self.core.phase,
+                    None if d is None else (d.obs.tick, d.round, len(d.shared), len(d.received)),
+                )
                 if now_state != state:
                     state, self._since, self._wait = now_state, time.monotonic(), self.node.resend_after_s
                     self._moved = self._since
@@ -697,18 +783,25 @@ class _Defender:
                 await asyncio.sleep(due - now)
             elif not self.ever_welcomed:
                 if now >= deadline:
-                    finished.set_exception(JoinTimeout(f"defender {self.me}: no Welcome within "
-                                                       f"{self.node.join_timeout_s} s"))
+                    finished.set_exception(
+                        JoinTimeout(f"defender {self.me}: no Welcome within {self.node.join_timeout_s} s")
+                    )
                     return
                 await asyncio.sleep(min(deadline - now, self.node.resend_after_s))
             else:
                 await asyncio.sleep(min(self.node.resend_after_s, rehello - now))
 
 
-async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
-                       settings: DefenderSettings = DefenderSettings(),
-                       node: NodeSettings = NodeSettings(), guard: Guard = Guard(),
-                       observer: DefenderObserver | None = None) -> NodeStats:
+async def run_defender(
+    bus: Bus,
+    run_id: str,
+    defender_id: int,
+    model: Labeller,
+    settings: DefenderSettings = DefenderSettings(),
+    node: NodeSettings = NodeSettings(),
+    guard: Guard = Guard(),
+    observer: DefenderObserver | None = None,
+) -> NodeStats:
     """Play defender ``defender_id`` of run ``run_id`` until the world leaves (see module doc).
 
     ``guard`` seals every payload published and opens every payload heard (an
@@ -731,11 +824,19 @@ async def run_defender(bus: Bus, run_id: str, defender_id: int, model: Labeller,
         d.send(keys.to_world_key(run_id, d.me), Leave(role="defender", sender=d.me, reason=reason[:256]))
 
     try:
-        await run_node(bus, [Listen("data", keys.world_key(run_id), urgent=True),
-                             Listen("data", keys.obs_key(run_id, d.me), urgent=True),
-                             Listen("data", keys.peer_wildcard(run_id), direct=d.direct),
-                             Listen("live", keys.alive_wildcard(run_id), liveliness=True)],
-                       keys.alive_key(run_id, "defender", d.me), body, helpers=[d.hello_loop], farewell=farewell)
+        await run_node(
+            bus,
+            [
+                Listen("data", keys.world_key(run_id), urgent=True),
+                Listen("data", keys.obs_key(run_id, d.me), urgent=True),
+                Listen("data", keys.peer_wildcard(run_id), direct=d.direct),
+                Listen("live", keys.alive_wildcard(run_id), liveliness=True),
+            ],
+            keys.alive_key(run_id, "defender", d.me),
+            body,
+            helpers=[d.hello_loop],
+            farewell=farewell,
+        )
     finally:
         d.stats.ignored, d.stats.dropped = d.core.ignored, d.core.dropped
         d.stats.rejected, d.stats.rejected_by_reason = d.core.rejections.total, d.core.rejections.by_reason()

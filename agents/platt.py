@@ -73,8 +73,7 @@ def _objective(m, y, a, b, l2) -> np.ndarray:
     return (np.logaddexp(0.0, z) - y * z).sum(axis=0) + 0.5 * l2 * (a * a + b * b)
 
 
-def fit_platt(margins: np.ndarray, Y: np.ndarray, l2: float = 1e-3, max_iter: int = 100,
-              tol: float = 1e-12) -> Platt:
+def fit_platt(margins: np.ndarray, Y: np.ndarray, l2: float = 1e-3, max_iter: int = 100, tol: float = 1e-12) -> Platt:
     """Maximum-likelihood Platt scaling per column (module docstring).
 
     Args:
@@ -130,7 +129,9 @@ def fit_platt(margins: np.ndarray, Y: np.ndarray, l2: float = 1e-3, max_iter: in
         a, b = a - step * da, b - step * db
         todo &= ~last
     if todo.any():
-        raise RuntimeError(f"Platt fit did not converge in {max_iter} Newton steps for labels {np.flatnonzero(todo).tolist()}")
+        raise RuntimeError(
+            f"Platt fit did not converge in {max_iter} Newton steps for labels {np.flatnonzero(todo).tolist()}"
+        )
     return Platt(a=a, b=b, n=n)
 
 

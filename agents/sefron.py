@@ -81,7 +81,6 @@ from functools import lru_cache
 from typing import Annotated, Callable
 
 import numpy as np
-
 from msgspec import Meta
 
 from dpdp.protocol.errors import ConfigError
@@ -166,9 +165,7 @@ class SefronParams(Params, frozen=True):
         if not self.T <= self.T_post:
             raise ConfigError(f"SefronParams needs T <= T_post, got T={self.T}, T_post={self.T_post}")
         if self.steps(self.T_d) + self.steps(self.T_m) > self.steps(self.T_post):
-            raise ConfigError(
-                f"SefronParams needs T_d + T_m <= T_post, got {self.T_d} + {self.T_m} > {self.T_post}"
-            )
+            raise ConfigError(f"SefronParams needs T_d + T_m <= T_post, got {self.T_d} + {self.T_m} > {self.T_post}")
 
     def steps(self, ms: float) -> int:
         """A duration in ms as a whole number of grid steps (for the grid-aligned constants)."""
@@ -283,8 +280,10 @@ def validate_spike_matrix(X: object, params: SefronParams, n_inputs: int | None 
     if not np.issubdtype(X.dtype, np.floating):
         raise TypeError(f"{name} must have a float dtype (spike times in ms, NaN = silent), got {X.dtype}")
     if X.ndim != 2:
-        raise ValueError(f"{name} must be 2-D (n_samples, n_inputs), got shape {X.shape}"
-                         + ("; Reshape your data with X.reshape(1, -1) for one sample" if X.ndim == 1 else ""))
+        raise ValueError(
+            f"{name} must be 2-D (n_samples, n_inputs), got shape {X.shape}"
+            + ("; Reshape your data with X.reshape(1, -1) for one sample" if X.ndim == 1 else "")
+        )
     if X.shape[0] == 0 or X.shape[1] == 0:
         what = "sample" if X.shape[0] == 0 else "feature"
         raise ValueError(f"{name} must be non-empty: 0 {what}(s) (shape={X.shape}) while a minimum of 1 is required.")
@@ -335,8 +334,14 @@ def weight_read_steps(s: np.ndarray) -> np.ndarray:
     return np.maximum(np.asarray(s) - 1, 0)
 
 
-def potentials(weights: np.ndarray, inputs: np.ndarray, steps: np.ndarray, params: SefronParams,
-               neurons: np.ndarray | None = None, eps: np.ndarray | None = None) -> np.ndarray:
+def potentials(
+    weights: np.ndarray,
+    inputs: np.ndarray,
+    steps: np.ndarray,
+    params: SefronParams,
+    neurons: np.ndarray | None = None,
+    eps: np.ndarray | None = None,
+) -> np.ndarray:
     """v_k(t) = sum_i w_ki(read(s_i)) eps(t - s_i) over the output grid t = 0 .. T_post.
 
     Args:
@@ -390,8 +395,9 @@ def first_spike_steps(weights: np.ndarray, thresholds: np.ndarray, S: np.ndarray
     return out
 
 
-def spike_steps_of(weights: np.ndarray, thresholds: np.ndarray, X: object, params: SefronParams,
-                   n_inputs: int) -> np.ndarray:
+def spike_steps_of(
+    weights: np.ndarray, thresholds: np.ndarray, X: object, params: SefronParams, n_inputs: int
+) -> np.ndarray:
     """Firing steps (n, n_neurons) of a fitted layer for raw spike times X (ms; validated, snapped)."""
     X = validate_spike_matrix(X, params, n_inputs)
     return first_spike_steps(weights, thresholds, snap_to_grid(X, params), params)
@@ -422,15 +428,18 @@ def _checked_steps(t: np.ndarray, s: np.ndarray, params: SefronParams) -> tuple[
     ``validate_spike_matrix`` and ``fire`` already keep in range.
     """
     out = []
-    for name, x, hi, silent_ok in (("postsynaptic times t", t, params.n_t, False),
-                                   ("spike steps s", s, params.n_q, True)):
+    for name, x, hi, silent_ok in (
+        ("postsynaptic times t", t, params.n_t, False),
+        ("spike steps s", s, params.n_q, True),
+    ):
         x = np.atleast_1d(np.asarray(x))
         if x.ndim != 1 or not np.issubdtype(x.dtype, np.integer):
             raise ValueError(f"{name} must be a 1-D array of integer grid steps, got {x.dtype} shape {x.shape}")
         bad = (x > hi) | ((x < 0) & ~((x == SILENT) & silent_ok))
         if bad.any():
-            raise ValueError(f"{name} must be grid steps in 0..{hi}{' (or SILENT)' if silent_ok else ''}, "
-                             f"got {x[bad].tolist()}")
+            raise ValueError(
+                f"{name} must be grid steps in 0..{hi}{' (or SILENT)' if silent_ok else ''}, got {x[bad].tolist()}"
+            )
         out.append(x.astype(np.int64))
     return out[0], out[1]
 
@@ -471,8 +480,9 @@ def initial_weights(s: np.ndarray, params: SefronParams) -> tuple[np.ndarray, fl
     return u[0][:, None] * tables(params).gauss_rows[s], float(V[0])
 
 
-def update_amplitudes(thresholds: np.ndarray, s: np.ndarray, t_hat: np.ndarray, t_ref: np.ndarray,
-                      params: SefronParams) -> np.ndarray:
+def update_amplitudes(
+    thresholds: np.ndarray, s: np.ndarray, t_hat: np.ndarray, t_ref: np.ndarray, params: SefronParams
+) -> np.ndarray:
     """lambda * Delta_ki = lambda * u_i(t_ref_k) * e_k for neurons k of one sample (eqs. error, update).
 
     ``e_k = theta_k / V_u(t_ref_k) - theta_k / V_u(t_hat_k)``; 0 when ``t_ref = t_hat`` or a
@@ -489,8 +499,14 @@ def update_amplitudes(thresholds: np.ndarray, s: np.ndarray, t_hat: np.ndarray, 
     return (params.learning_rate * e)[:, None] * u[:n]
 
 
-def apply_update(weights: np.ndarray, neurons: np.ndarray, inputs: np.ndarray, s: np.ndarray,
-                 amplitudes: np.ndarray, params: SefronParams) -> None:
+def apply_update(
+    weights: np.ndarray,
+    neurons: np.ndarray,
+    inputs: np.ndarray,
+    s: np.ndarray,
+    amplitudes: np.ndarray,
+    params: SefronParams,
+) -> None:
     """In place (eq. fin_update): ``weights[k, i, q] += amplitudes[a, i] G(q - s_i)`` for k = neurons[a].
 
     ``inputs`` (n,) and their spike steps ``s`` (n,) as given to ``update_amplitudes``;
@@ -547,8 +563,15 @@ class OnlineTrainer:
         thresholds: (n_neurons,) float64 (+inf: uninitialised, never fires, never updated).
     """
 
-    def __init__(self, S: np.ndarray, weights: np.ndarray, thresholds: np.ndarray, params: SefronParams,
-                 max_chunk: int | None = None, eps_budget_bytes: int = 32 << 20) -> None:
+    def __init__(
+        self,
+        S: np.ndarray,
+        weights: np.ndarray,
+        thresholds: np.ndarray,
+        params: SefronParams,
+        max_chunk: int | None = None,
+        eps_budget_bytes: int = 32 << 20,
+    ) -> None:
         S = np.asarray(S, dtype=np.int64)
         n, n_in = S.shape
         self.params, self.weights, self.thresholds = params, weights, thresholds

@@ -51,10 +51,12 @@ def main() -> None:
     ring = {m: Keyring.derive(m, private[m], roster) for m in members}
     world, d0, d1 = members[0], members[1], members[2]
     print(f"{N}-defender run, {len(PAYLOAD)}-byte envelope, one core; medians of {RUNS} runs of {CALLS} calls")
-    for name, key, sender, receiver in [("world", keys.world_key(RUN), world, d0),
-                                        ("peer/0", keys.peer_key(RUN, 0), d0, d1),
-                                        ("obs/1", keys.obs_key(RUN, 1), world, d1),
-                                        ("to_world/0", keys.to_world_key(RUN, 0), d0, world)]:
+    for name, key, sender, receiver in [
+        ("world", keys.world_key(RUN), world, d0),
+        ("peer/0", keys.peer_key(RUN, 0), d0, d1),
+        ("obs/1", keys.obs_key(RUN, 1), world, d1),
+        ("to_world/0", keys.to_world_key(RUN, 0), d0, world),
+    ]:
         sealer = Sealer(ring[sender], 1)
         seal = per_call_us(lambda: sealer.seal(key, PAYLOAD))
         fresh = Sealer(ring[sender], 1_000_000)
@@ -63,12 +65,16 @@ def main() -> None:
         unseal = per_call_us(lambda: opener.unseal(key, next(frames)))
         print(f"  {name:<11} seal {seal:5.2f} us   unseal {unseal:5.2f} us   frame {len(sealer.seal(key, PAYLOAD))} B")
     k, m = os.urandom(32), os.urandom(350)
-    print(f"  keyed BLAKE2b-128, 350 B: {per_call_us(lambda: blake2b(m, key=k, digest_size=16).digest()):.2f} us; "
-          f"HMAC-SHA256: {per_call_us(lambda: hmac.digest(k, m, 'sha256')):.2f} us")
+    print(
+        f"  keyed BLAKE2b-128, 350 B: {per_call_us(lambda: blake2b(m, key=k, digest_size=16).digest()):.2f} us; "
+        f"HMAC-SHA256: {per_call_us(lambda: hmac.digest(k, m, 'sha256')):.2f} us"
+    )
     sk = Ed25519PrivateKey.generate()
     pk, sig = sk.public_key(), sk.sign(m)
-    print(f"  Ed25519 (cryptography), 350 B: sign {per_call_us(lambda: sk.sign(m), 2000):.1f} us, "
-          f"verify {per_call_us(lambda: pk.verify(sig, m), 2000):.1f} us")
+    print(
+        f"  Ed25519 (cryptography), 350 B: sign {per_call_us(lambda: sk.sign(m), 2000):.1f} us, "
+        f"verify {per_call_us(lambda: pk.verify(sig, m), 2000):.1f} us"
+    )
 
 
 if __name__ == "__main__":

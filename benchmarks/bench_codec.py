@@ -31,16 +31,34 @@ INTRUDERS = tuple((100 + j, 3 * j, 1.5 + 0.25 * j) for j in range(5))
 def builders() -> dict[str, object]:
     """kind -> a function of k building the k-th message of that kind (fresh values each)."""
     return {
-        "bids": lambda k: Bids(sender=1, episode=0, tick=k, round=k % 5, task_ids=tuple(range(100, 100 + TASKS)),
-                               y=tuple(4.0 + 1e-6 * k + 0.01 * j for j in range(TASKS)),
-                               z=tuple((k + j) % (TEAM + 1) - 1 for j in range(TASKS)), s_agents=tuple(range(TEAM)),
-                               s_times=tuple(float(k % 5) for _ in range(TEAM)), changed=bool(k % 2)),
-        "round_done": lambda k: RoundDone(sender=1, episode=0, tick=k, round=k % 5, changed=False, path=(100, 104, 107)),
+        "bids": lambda k: Bids(
+            sender=1,
+            episode=0,
+            tick=k,
+            round=k % 5,
+            task_ids=tuple(range(100, 100 + TASKS)),
+            y=tuple(4.0 + 1e-6 * k + 0.01 * j for j in range(TASKS)),
+            z=tuple((k + j) % (TEAM + 1) - 1 for j in range(TASKS)),
+            s_agents=tuple(range(TEAM)),
+            s_times=tuple(float(k % 5) for _ in range(TEAM)),
+            changed=bool(k % 2),
+        ),
+        "round_done": lambda k: RoundDone(
+            sender=1, episode=0, tick=k, round=k % 5, changed=False, path=(100, 104, 107)
+        ),
         "shared_observation": lambda k: SharedObservation(sender=1, episode=0, tick=k, intruders=INTRUDERS),
-        "observation": lambda k: Observation(episode=0, tick=k, time_s=0.1 * k, defender_id=1, own_angle=0.6,
-                                             own_segment=3, defenders=((0, 0), (2, 12), (3, 20), (4, 28)),
-                                             intruders=INTRUDERS, auction_ids=tuple(range(100, 100 + TASKS)),
-                                             alive=tuple(range(TEAM))),
+        "observation": lambda k: Observation(
+            episode=0,
+            tick=k,
+            time_s=0.1 * k,
+            defender_id=1,
+            own_angle=0.6,
+            own_segment=3,
+            defenders=((0, 0), (2, 12), (3, 20), (4, 28)),
+            intruders=INTRUDERS,
+            auction_ids=tuple(range(100, 100 + TASKS)),
+            alive=tuple(range(TEAM)),
+        ),
     }
 
 
@@ -65,8 +83,11 @@ def main() -> None:
         msgs = [build(k) for k in ks]
         data = [encode(m) for m in msgs]
         assert [decode(d) for d in data] == msgs
-        b, e, d = (per_call_us(build, ks, args.runs), per_call_us(encode, msgs, args.runs),
-                   per_call_us(decode, data, args.runs))
+        b, e, d = (
+            per_call_us(build, ks, args.runs),
+            per_call_us(encode, msgs, args.runs),
+            per_call_us(decode, data, args.runs),
+        )
         print(f"  {kind:20s} ({len(data[0])} bytes): build {b:6.2f}, encode {e:6.2f}, decode {d:6.2f}")
 
 

@@ -39,9 +39,9 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from dpdp.agents.encoding import EncodingParams  # noqa: E402
 from dpdp.agents.local_expert import LocalExpert  # noqa: E402
 from dpdp.agents.mlc_sefron import MLCSefron  # noqa: E402
-from dpdp.agents.encoding import EncodingParams  # noqa: E402
 from dpdp.experiments.dataset import load_dataset  # noqa: E402
 from dpdp.worldsim.params import WorldParams  # noqa: E402
 
@@ -60,7 +60,7 @@ def cpu_per_call(fn, rows: np.ndarray, repeats: int) -> list[float]:
     for _ in range(repeats):
         t0 = time.process_time()
         for r in range(rows.shape[0]):
-            fn(rows[r:r + 1])
+            fn(rows[r : r + 1])
         out.append((time.process_time() - t0) / rows.shape[0])
     return out
 
@@ -80,17 +80,23 @@ def main(argv: list[str] | None = None) -> None:
     enc = EncodingParams(**ds.meta["config"]["encoding"])
     expert = LocalExpert(world.n_segments, m, world.defender_speed, enc)
     rows = ds.X_test[: args.rows]
-    print(f"{mode} observation: {rows.shape[0]} held-out rows of {rows.shape[1]} inputs, "
-          f"{np.isfinite(rows).sum(1).mean():.1f} active inputs per row; model {args.model}")
+    print(
+        f"{mode} observation: {rows.shape[0]} held-out rows of {rows.shape[1]} inputs, "
+        f"{np.isfinite(rows).sum(1).mean():.1f} active inputs per row; model {args.model}"
+    )
     expert.predict(rows[:1])
     for name, fn in (("MLC-SEFRON predict", model.predict), ("local expert", expert.predict)):
         per = cpu_per_call(fn, rows, args.repeats)
-        print(f"{name}: {1e3 * statistics.median(per):.3f} ms CPU per decision (median of {args.repeats} passes; "
-              f"passes {', '.join(f'{1e3 * p:.3f}' for p in per)} ms)")
+        print(
+            f"{name}: {1e3 * statistics.median(per):.3f} ms CPU per decision (median of {args.repeats} passes; "
+            f"passes {', '.join(f'{1e3 * p:.3f}' for p in per)} ms)"
+        )
     n_neurons, n_t = model.weights_.shape[0], model.params.n_t
     events, macs = synaptic_operations(rows, n_neurons, n_t)
-    print(f"synaptic operations per inference: {events:.0f} events (active inputs x {n_neurons} neurons), "
-          f"clock-driven bound {macs:.3g} MACs (x {n_t} output steps)")
+    print(
+        f"synaptic operations per inference: {events:.0f} events (active inputs x {n_neurons} neurons), "
+        f"clock-driven bound {macs:.3g} MACs (x {n_t} output steps)"
+    )
     agree = float((model.predict(rows) == expert.predict(rows)).all(axis=1).mean())
     print(f"exact-match agreement of the two on these rows: {agree:.3f}")
 

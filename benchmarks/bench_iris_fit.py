@@ -57,7 +57,9 @@ from dpdp.agents.sefron import SefronParams  # noqa: E402
 __all__ = ["TOOLBOX_SECONDS", "load_split", "iris_fit_times", "accuracy_after_training", "main"]
 
 TOOLBOX_SECONDS = 10.5  # the Octave toolbox's fit of this split (issue 10)
-DEFAULT_DIR = Path(os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "tests" / "data" / "mc_sefron_iris"))
+DEFAULT_DIR = Path(
+    os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "tests" / "data" / "mc_sefron_iris")
+)
 
 
 def load_split(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -66,8 +68,9 @@ def load_split(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return PopulationEncoder().encode(table[:, :-1]), table[:, -1].astype(np.int64)
 
 
-def iris_fit_times(runs: int, folder: Path = DEFAULT_DIR, epochs: int = 100,
-                   cpu: list[float] | None = None) -> tuple[list[float], MCSefron]:
+def iris_fit_times(
+    runs: int, folder: Path = DEFAULT_DIR, epochs: int = 100, cpu: list[float] | None = None
+) -> tuple[list[float], MCSefron]:
     """Wall times (s) of ``runs`` fits of the toolbox split, and the last fitted model.
 
     ``cpu``: if given, the process CPU times of the fits are appended to it (on a shared,
@@ -85,8 +88,9 @@ def iris_fit_times(runs: int, folder: Path = DEFAULT_DIR, epochs: int = 100,
     return times, model
 
 
-def accuracy_after_training(train, test, params: SefronParams, order: np.ndarray | None,
-                            shuffle_seed: int | None) -> tuple[float, float]:
+def accuracy_after_training(
+    train, test, params: SefronParams, order: np.ndarray | None, shuffle_seed: int | None
+) -> tuple[float, float]:
     """(train %, test %) after ``params.epochs`` epochs on ``train`` presented in ``order``."""
     (Xtr, ytr), (Xte, yte) = train, test
     if order is not None:
@@ -97,8 +101,10 @@ def accuracy_after_training(train, test, params: SefronParams, order: np.ndarray
 
 def _summary(name: str, accs: np.ndarray) -> str:
     tr, te = accs[:, 0], accs[:, 1]
-    return (f"{name:<28} test mean {te.mean():6.2f} std {te.std(ddof=1):5.2f} min {te.min():6.2f} max {te.max():6.2f}"
-            f" | train mean {tr.mean():6.2f} std {tr.std(ddof=1):5.2f} min {tr.min():6.2f} max {tr.max():6.2f}")
+    return (
+        f"{name:<28} test mean {te.mean():6.2f} std {te.std(ddof=1):5.2f} min {te.min():6.2f} max {te.max():6.2f}"
+        f" | train mean {tr.mean():6.2f} std {tr.std(ddof=1):5.2f} min {tr.min():6.2f} max {tr.max():6.2f}"
+    )
 
 
 def orders_study(folder: Path, n_orders: int, epochs: int = 100) -> None:
@@ -107,12 +113,18 @@ def orders_study(folder: Path, n_orders: int, epochs: int = 100) -> None:
     test = load_split(folder / "iris_test_1.csv")
     params = SefronParams(epochs=epochs)
     n = train[0].shape[0]
-    print(f"MC-SEFRON, toolbox iris files, {epochs} epochs, toolbox constants; {n_orders} seeded orders per "
-          f"kind (seeds 0..{n_orders - 1}); accuracy in %")
+    print(
+        f"MC-SEFRON, toolbox iris files, {epochs} epochs, toolbox constants; {n_orders} seeded orders per "
+        f"kind (seeds 0..{n_orders - 1}); accuracy in %"
+    )
     tr, te = accuracy_after_training(train, test, params, None, None)
     print(f"{'file order (published)':<28} test {te:6.2f} | train {tr:6.2f}")
-    fixed = np.array([accuracy_after_training(train, test, params, np.random.default_rng(k).permutation(n), None)
-                      for k in range(n_orders)])
+    fixed = np.array(
+        [
+            accuracy_after_training(train, test, params, np.random.default_rng(k).permutation(n), None)
+            for k in range(n_orders)
+        ]
+    )
     print(_summary("fixed random order", fixed))
     reshuffled = np.array([accuracy_after_training(train, test, params, None, k) for k in range(n_orders)])
     print(_summary("reshuffled every epoch", reshuffled))
@@ -153,8 +165,10 @@ def _float32_kernels() -> list[str]:
             for a, k in enumerate(neurons):
                 W[k, inputs] += amp[a][:, None] * g
 
-        lines.append(f"  {np.dtype(dtype).name}: iris chunk forward product {1e6 * _kernel_seconds(lambda: w @ eps):7.1f} us, "
-                     f"MLC update block {1e6 * _kernel_seconds(update):7.1f} us")
+        lines.append(
+            f"  {np.dtype(dtype).name}: iris chunk forward product {1e6 * _kernel_seconds(lambda: w @ eps):7.1f} us, "
+            f"MLC update block {1e6 * _kernel_seconds(update):7.1f} us"
+        )
     return lines
 
 
@@ -163,13 +177,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", type=int, default=7, help="fits to time (median reported; >= 5)")
     ap.add_argument("--dir", type=Path, default=DEFAULT_DIR, help="folder with the toolbox's iris csv files")
     ap.add_argument("--ablate", action="store_true", help="also time chunks of one and float32 kernels")
-    ap.add_argument("--orders", type=int, default=0,
-                    help="instead of timing, the accuracy over this many seeded orders of each kind")
+    ap.add_argument(
+        "--orders",
+        type=int,
+        default=0,
+        help="instead of timing, the accuracy over this many seeded orders of each kind",
+    )
     args = ap.parse_args(argv)
     missing = [f for f in ("iris_train_1.csv", "iris_test_1.csv") if not (args.dir / f).is_file()]
     if missing:
-        ap.exit(2, f"bench_iris_fit: {', '.join(missing)} not in {args.dir}; put the toolbox's iris files from "
-                   "github.com/Abeegithan/MC-SEFRON there, or pass --dir / set DPDP_IRIS_DIR\n")
+        ap.exit(
+            2,
+            f"bench_iris_fit: {', '.join(missing)} not in {args.dir}; put the toolbox's iris files from "
+            "github.com/Abeegithan/MC-SEFRON there, or pass --dir / set DPDP_IRIS_DIR\n",
+        )
     if args.orders:
         orders_study(args.dir, args.orders)
         return
@@ -181,14 +202,18 @@ def main(argv: list[str] | None = None) -> None:
     Xte, yte = load_split(args.dir / "iris_test_1.csv")
     acc_tr = 100.0 * float((model.predict(Xtr) == ytr).mean())
     acc_te = 100.0 * float((model.predict(Xte) == yte).mean())
-    print(f"iris fit (toolbox split, 75 samples, 100 epochs): median {med:.4f} s over {len(times)} fits "
-          f"[{', '.join(f'{t:.4f}' for t in times)}]; CPU time median {statistics.median(cpu):.4f} s")
-    print(f"  {TOOLBOX_SECONDS / med:.0f}x faster than the Octave toolbox's {TOOLBOX_SECONDS} s; "
-          f"target >= 100x (<= {TOOLBOX_SECONDS / 100:.3f} s)")
+    print(
+        f"iris fit (toolbox split, 75 samples, 100 epochs): median {med:.4f} s over {len(times)} fits "
+        f"[{', '.join(f'{t:.4f}' for t in times)}]; CPU time median {statistics.median(cpu):.4f} s"
+    )
+    print(
+        f"  {TOOLBOX_SECONDS / med:.0f}x faster than the Octave toolbox's {TOOLBOX_SECONDS} s; "
+        f"target >= 100x (<= {TOOLBOX_SECONDS / 100:.3f} s)"
+    )
     print(f"  train / test accuracy {acc_tr:.2f} / {acc_te:.2f} % (published 98.67 / 97.33 %)")
     lat = []
     for i in range(500):
-        xi = Xte[i % 75: i % 75 + 1]
+        xi = Xte[i % 75 : i % 75 + 1]
         t0 = time.perf_counter()
         model.predict(xi)
         lat.append(time.perf_counter() - t0)
@@ -196,8 +221,10 @@ def main(argv: list[str] | None = None) -> None:
 
     if args.ablate:
         one = statistics.median(_chunks_of_one(args.runs, args.dir))
-        print(f"ablation: no look-ahead (max_chunk=1, chunks of one sample; cache on): median {one:.4f} s "
-              f"-> batched forward passes are {one / med:.2f}x faster")
+        print(
+            f"ablation: no look-ahead (max_chunk=1, chunks of one sample; cache on): median {one:.4f} s "
+            f"-> batched forward passes are {one / med:.2f}x faster"
+        )
         print("ablation: float32 vs float64 kernels (best of 5; float32 not used):")
         for line in _float32_kernels():
             print(line)

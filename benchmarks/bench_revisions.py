@@ -97,8 +97,7 @@ def tree_of(rev: str, tmp: Path) -> Path:
     if rev == ".":
         return REPO
     dest = tmp / f"src-{rev}"
-    data = subprocess.run(["git", "-C", str(REPO), "archive", rev, *PACKAGES], check=True,
-                          capture_output=True).stdout
+    data = subprocess.run(["git", "-C", str(REPO), "archive", rev, *PACKAGES], check=True, capture_output=True).stdout
     with tarfile.open(fileobj=io.BytesIO(data)) as tar:
         tar.extractall(dest, filter="data")
     return dest
@@ -115,8 +114,9 @@ def layout(tree: Path, dest: Path) -> Path:
 
 def trial(path: Path, probe: str, args: list[str]) -> dict[str, list[float]]:
     env = {**os.environ, "PYTHONPATH": str(path)}
-    out = subprocess.run([sys.executable, "-c", probe, *args], env=env, check=True, capture_output=True, text=True,
-                         cwd=str(path)).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", probe, *args], env=env, check=True, capture_output=True, text=True, cwd=str(path)
+    ).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -128,16 +128,36 @@ def _cpu_children() -> float:
 def cli_trial(path: Path, argv: list[str]) -> tuple[float, float]:
     """``dpdp argv`` run from the tree on ``path``: (CPU s of every process it ran, wall s)."""
     cpu, wall = _cpu_children(), time.perf_counter()
-    subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", *argv], env={**os.environ, "PYTHONPATH": str(path)},
-                   cwd=str(path), check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "dpdp.experiments.cli", *argv],
+        env={**os.environ, "PYTHONPATH": str(path)},
+        cwd=str(path),
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
     return _cpu_children() - cpu, time.perf_counter() - wall
 
 
 def swarm_trial(path: Path, out: Path, run_id: str, episodes: int) -> dict[str, list[float]]:
     """One ``dpdp swarm`` launch from the tree on ``path``: its CPU s (every process) and the
     wall s of each episode (its ``summary.json``)."""
-    cpu, _ = cli_trial(path, ["swarm", "--episodes", str(episodes), "--seed", "11", "--defenders", "5", "--quiet",
-                              "--out", str(out), "--run-id", run_id])
+    cpu, _ = cli_trial(
+        path,
+        [
+            "swarm",
+            "--episodes",
+            str(episodes),
+            "--seed",
+            "11",
+            "--defenders",
+            "5",
+            "--quiet",
+            "--out",
+            str(out),
+            "--run-id",
+            run_id,
+        ],
+    )
     walls = json.loads((out / run_id / "summary.json").read_text())["episode_wall_s"]
     return {"launch CPU s": [cpu], "episode wall s": list(walls)}
 
@@ -162,31 +182,40 @@ def main() -> None:
     args = ap.parse_args()
     if args.probe == "cli" and not args.cli:
         ap.error("--probe cli needs --cli ARGS")
-    probe, pargs = ((EPISODE_PROBE, [str(args.seed), str(args.episodes), args.modes]) if args.probe == "episode"
-                    else (CODEC_PROBE, [str(REPO / "benchmarks"), str(args.calls)]))
+    probe, pargs = (
+        (EPISODE_PROBE, [str(args.seed), str(args.episodes), args.modes])
+        if args.probe == "episode"
+        else (CODEC_PROBE, [str(REPO / "benchmarks"), str(args.calls)])
+    )
     names = {"base": args.base, "head": args.head}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         paths = {k: layout(tree_of(rev, tmp), tmp / f"path-{k}") for k, rev in names.items()}
         runs: dict[str, list[dict[str, list[float]]]] = {"base": [], "head": []}
         for k in range(args.pairs):
-            for who in (("base", "head") if k % 2 == 0 else ("head", "base")):
+            for who in ("base", "head") if k % 2 == 0 else ("head", "base"):
                 if args.probe == "swarm":
                     runs[who].append(swarm_trial(paths[who], tmp / "runs", f"rev{k}{who}", args.episodes))
                 elif args.probe == "cli":
                     runs[who].append(command_trial(paths[who], args.cli, tmp / f"out{k}{who}"))
                 else:
                     runs[who].append(trial(paths[who], probe, pargs))
-    unit = {"episode": "ms of CPU per episode", "codec": "us of CPU per call (best of 3 per trial)",
-            "swarm": "per launch and per episode", "cli": f"of `dpdp {args.cli}`"}[args.probe]
+    unit = {
+        "episode": "ms of CPU per episode",
+        "codec": "us of CPU per call (best of 3 per trial)",
+        "swarm": "per launch and per episode",
+        "cli": f"of `dpdp {args.cli}`",
+    }[args.probe]
     print(f"base {names['base']}, head {names['head']}: {args.pairs} interleaved trials each; medians, {unit}")
     for key in runs["base"][0]:
         base = [x for r in runs["base"] for x in r[key]]
         head = [x for r in runs["head"] for x in r[key]]
         mb, mh = statistics.median(base), statistics.median(head)
         wins = sum(statistics.median(h[key]) < statistics.median(b[key]) for b, h in zip(runs["base"], runs["head"]))
-        print(f"  {key:28s} base {mb:9.2f}  head {mh:9.2f}  head/base {mh / mb:6.3f}  "
-              f"(n = {len(base)} / {len(head)}; head below base in {wins} of {args.pairs} pairs)")
+        print(
+            f"  {key:28s} base {mb:9.2f}  head {mh:9.2f}  head/base {mh / mb:6.3f}  "
+            f"(n = {len(base)} / {len(head)}; head below base in {wins} of {args.pairs} pairs)"
+        )
 
 
 if __name__ == "__main__":

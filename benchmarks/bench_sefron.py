@@ -26,10 +26,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import statistics  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
-
-import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -74,8 +73,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="2,000 samples, 2 epochs, 2 runs")
     ap.add_argument("--runs", type=int, default=None, help="repetitions (median reported)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--rule", choices=["paper", "toolbox"], default="toolbox",
-                    help="update rule (default: the one dpdp train uses)")
+    ap.add_argument(
+        "--rule", choices=["paper", "toolbox"], default="toolbox", help="update rule (default: the one dpdp train uses)"
+    )
     ap.add_argument("--margin", type=float, default=0.2, help="T_m, ms (dpdp train's default)")
     ap.add_argument("--data", help="a full-observation data set from dpdp generate instead of synthetic samples")
     ap.add_argument("--no-iris", action="store_true", help="skip the MC-SEFRON iris fit timing")
@@ -94,8 +94,10 @@ def main(argv: list[str] | None = None) -> None:
         X, Y = synthetic_full_observation(n, rng)
     params = SefronParams(epochs=epochs, T_m=args.margin)
     print(f"rule {args.rule}, T_m {args.margin} ms, data {'from ' + args.data if args.data else 'synthetic'}")
-    print(f"data: {n} samples, {X.shape[1]} inputs, {Y.shape[1]} labels, "
-          f"{np.isfinite(X).sum(1).mean():.1f} active inputs/sample, label density {Y.mean():.3f}")
+    print(
+        f"data: {n} samples, {X.shape[1]} inputs, {Y.shape[1]} labels, "
+        f"{np.isfinite(X).sum(1).mean():.1f} active inputs/sample, label density {Y.mean():.3f}"
+    )
 
     per_epoch: list[float] = []
     cpu_per_epoch: list[float] = []
@@ -114,9 +116,11 @@ def main(argv: list[str] | None = None) -> None:
         per_epoch.extend(b[0] - a[0] for a, b in zip(stamps[:-1], stamps[1:]))
         cpu_per_epoch.extend(b[1] - a[1] for a, b in zip(stamps[:-1], stamps[1:]))
         acc_last = model.history_[-1]
-    print(f"train: median {statistics.median(per_epoch):.3f} s/epoch over {len(per_epoch)} epochs "
-          f"(CPU time {statistics.median(cpu_per_epoch):.3f} s; {n} samples; online label accuracy after "
-          f"{epochs} epochs {acc_last:.4f}); target <= 5 s for 10,000")
+    print(
+        f"train: median {statistics.median(per_epoch):.3f} s/epoch over {len(per_epoch)} epochs "
+        f"(CPU time {statistics.median(cpu_per_epoch):.3f} s; {n} samples; online label accuracy after "
+        f"{epochs} epochs {acc_last:.4f}); target <= 5 s for 10,000"
+    )
 
     assert model is not None
     n_calls = 300 if args.quick else 2000
@@ -142,10 +146,12 @@ def main(argv: list[str] | None = None) -> None:
         cpu: list[float] = []
         times, _ = iris_fit_times(5, cpu=cpu)
         med = statistics.median(times)
-        print(f"MC-SEFRON iris fit (toolbox split, 100 epochs): median {med:.4f} s over {len(times)} fits "
-              f"(CPU time {statistics.median(cpu):.4f} s), "
-              f"{TOOLBOX_SECONDS / med:.0f}x faster than the toolbox's {TOOLBOX_SECONDS} s; target >= 100x "
-              f"(<= {TOOLBOX_SECONDS / 100:.3f} s)")
+        print(
+            f"MC-SEFRON iris fit (toolbox split, 100 epochs): median {med:.4f} s over {len(times)} fits "
+            f"(CPU time {statistics.median(cpu):.4f} s), "
+            f"{TOOLBOX_SECONDS / med:.0f}x faster than the toolbox's {TOOLBOX_SECONDS} s; target >= 100x "
+            f"(<= {TOOLBOX_SECONDS / 100:.3f} s)"
+        )
 
 
 if __name__ == "__main__":

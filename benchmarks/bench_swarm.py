@@ -69,19 +69,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from dpdp.agents.defender_core import DefenderSettings  # noqa: E402
 from dpdp.agents.mlc_sefron import MLCSefron  # noqa: E402
 from dpdp.experiments import swarm  # noqa: E402
-from dpdp.experiments.inprocess import run_episode  # noqa: E402
 from dpdp.experiments.artifacts import default_model_path  # noqa: E402
 from dpdp.experiments.commands import _flags  # noqa: E402
 from dpdp.experiments.commands import swarm as swarm_command  # noqa: E402
+from dpdp.experiments.inprocess import run_episode  # noqa: E402
 from dpdp.worldsim.params import WorldParams  # noqa: E402
 from dpdp.worldsim.scenario import episode_scenario  # noqa: E402
 from dpdp.worldsim.world_core import EpisodeConfig  # noqa: E402
-
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 # ---------------------------------------------------------------------------- model
+
 
 def tiny_model(directory: Path) -> str:
     """A one-epoch, calibrated partial-observation MLC-SEFRON (the tests/swarm/conftest.py recipe)."""
@@ -97,6 +97,7 @@ def tiny_model(directory: Path) -> str:
 
 
 # ---------------------------------------------------------------------------- peak RSS of our children
+
 
 class RssSampler:
     """Polls /proc every ``period`` s for this process's children; keeps each one's VmHWM (peak RSS)."""
@@ -164,8 +165,24 @@ def segments_for(n: int) -> int:
 def launch(model: str, out: Path, n: int, episodes: int, seed: int, *extra: str) -> dict:
     p = argparse.ArgumentParser()
     swarm_command.add_arguments(p)
-    args = p.parse_args(["--model", model, "--out", str(out), "--defenders", str(n), "--episodes", str(episodes),
-                         "--segments", str(segments_for(n)), "--seed", str(seed), "--quiet", *extra])
+    args = p.parse_args(
+        [
+            "--model",
+            model,
+            "--out",
+            str(out),
+            "--defenders",
+            str(n),
+            "--episodes",
+            str(episodes),
+            "--segments",
+            str(segments_for(n)),
+            "--seed",
+            str(seed),
+            "--quiet",
+            *extra,
+        ]
+    )
     return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect))
 
 
@@ -212,6 +229,7 @@ def fmt(xs: list[float], unit: str = "s", scale: float = 1.0, nd: int = 3) -> st
 
 # ---------------------------------------------------------------------------- (b) bare round trip
 
+
 async def _echo(endpoint: str, prefix: str) -> None:
     from dpdp.protocol.transport import ZenohConfig
     from dpdp.protocol.zenoh_bus import ZenohBus
@@ -234,8 +252,9 @@ async def _ping(n: int, prefix: str) -> list[float]:
     async with ZenohBus(ZenohConfig(listen=(ep,))) as bus:
         pongs = await bus.subscribe(f"{prefix}/pong")
         live = await bus.liveliness_events(f"{prefix}/alive/*")
-        child = subprocess.Popen([sys.executable, __file__, "--echo", ep, prefix], cwd=str(REPO),
-                                 stdin=subprocess.DEVNULL, process_group=0)
+        child = subprocess.Popen(
+            [sys.executable, __file__, "--echo", ep, prefix], cwd=str(REPO), stdin=subprocess.DEVNULL, process_group=0
+        )
         try:
             await asyncio.wait_for(live.get(), 30)
             payload = bytes(213)  # about the size of a Bids message
@@ -275,6 +294,7 @@ def bare_rtt(n: int) -> list[float]:
 # completions (round k ends when the last node finished it), as ``round_walls`` measures
 # the swarm's.
 
+
 async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
     from dpdp.protocol.edge import Inbox, Listen, run_node
     from dpdp.protocol.transport import ZenohConfig
@@ -311,8 +331,9 @@ async def _mesh_node(endpoint: str, prefix: str, me: int, n: int) -> None:
                 await play(playing + 1)
 
     async with ZenohBus(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(endpoint,))) as bus:
-        await run_node(bus, [Listen("data", f"{prefix}/go"), Listen("data", f"{prefix}/peer/*")],
-                       f"{prefix}/alive/{me}", body)
+        await run_node(
+            bus, [Listen("data", f"{prefix}/go"), Listen("data", f"{prefix}/peer/*")], f"{prefix}/alive/{me}", body
+        )
 
 
 async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
@@ -323,8 +344,15 @@ async def _mesh_rounds(n: int, rounds: int, prefix: str) -> list[float]:
     async with ZenohBus(ZenohConfig(listen=(ep,))) as bus:
         done = await bus.subscribe(f"{prefix}/done/*")
         live = await bus.liveliness_events(f"{prefix}/alive/*")
-        kids = [subprocess.Popen([sys.executable, __file__, "--mesh-node", ep, prefix, str(i), str(n)],
-                                 cwd=str(REPO), stdin=subprocess.DEVNULL, process_group=0) for i in range(n)]
+        kids = [
+            subprocess.Popen(
+                [sys.executable, __file__, "--mesh-node", ep, prefix, str(i), str(n)],
+                cwd=str(REPO),
+                stdin=subprocess.DEVNULL,
+                process_group=0,
+            )
+            for i in range(n)
+        ]
         try:
             seen: set[str] = set()
             while len(seen) < n:
@@ -375,15 +403,20 @@ def mesh_rounds(n: int, rounds: int) -> list[float]:
 
 # ---------------------------------------------------------------------------- main
 
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer episodes and runs; teams N = 10, 20 only")
     ap.add_argument("--repeats", type=int, default=0, help="swarm launches for (a)/(b) (default 3, quick 2)")
-    ap.add_argument("--teams", help="team sizes of (c), comma-separated (default 10,20,30,36,40,50,70,100; "
-                                    "quick 10,20)")
+    ap.add_argument(
+        "--teams", help="team sizes of (c), comma-separated (default 10,20,30,36,40,50,70,100; quick 10,20)"
+    )
     ap.add_argument("--teams-only", action="store_true", help="run (c) only")
-    ap.add_argument("--client", action="store_true", help="(c) every team in client mode through the "
-                                                          "launcher's router (default: teams over 50 only)")
+    ap.add_argument(
+        "--client",
+        action="store_true",
+        help="(c) every team in client mode through the launcher's router (default: teams over 50 only)",
+    )
     ap.add_argument("--echo", nargs=2, metavar=("ENDPOINT", "PREFIX"), help=argparse.SUPPRESS)
     ap.add_argument("--mesh-node", nargs=4, metavar=("ENDPOINT", "PREFIX", "ID", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -396,15 +429,22 @@ def main() -> None:
         return
     repeats = args.repeats or (2 if args.quick else 3)
     episodes = 3 if args.quick else 5
-    teams = ([int(v) for v in args.teams.split(",")] if args.teams else
-             [10, 20] if args.quick else [10, 20, 30, 36, 40, 50, 70, 100])
+    teams = (
+        [int(v) for v in args.teams.split(",")]
+        if args.teams
+        else [10, 20]
+        if args.quick
+        else [10, 20, 30, 36, 40, 50, 70, 100]
+    )
     seed = 11
     with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
         tmpd = Path(tmp)
         shipped = default_model_path("partial")
         model = str(shipped) if shipped.exists() else tiny_model(tmpd)
-        print(f"model: {model if shipped.exists() else 'tiny (conftest recipe, trained in a temp dir)'}; "
-              f"{os.cpu_count()} cores; {repeats} swarm launches x {episodes} episodes, seed {seed}")
+        print(
+            f"model: {model if shipped.exists() else 'tiny (conftest recipe, trained in a temp dir)'}; "
+            f"{os.cpu_count()} cores; {repeats} swarm launches x {episodes} episodes, seed {seed}"
+        )
 
         if not args.teams_only:
             # (a) episodes, swarm vs in-process
@@ -413,9 +453,10 @@ def main() -> None:
             ref_digests = inprocess_walls(model, 5, episodes, seed)[1]
             for k in range(repeats):  # sealed and unsealed launches back to back, their order alternating
                 pair = {}
-                for sealed in ((True, False) if k % 2 else (False, True)):
-                    pair[sealed] = launch(model, tmpd / "a", 5, episodes, seed,
-                                          *(() if sealed else ("--no-authenticate",)))
+                for sealed in (True, False) if k % 2 else (False, True):
+                    pair[sealed] = launch(
+                        model, tmpd / "a", 5, episodes, seed, *(() if sealed else ("--no-authenticate",))
+                    )
                     ok &= pair[sealed]["record_digests"] == ref_digests
                 plain, s = pair[False], pair[True]
                 plain_med.append(statistics.median(plain["episode_wall_s"]))
@@ -430,26 +471,38 @@ def main() -> None:
                 ip_next.append(statistics.median(ip_walls))
                 rtt_runs.append(bare_rtt(300 if args.quick else 1000))
                 if later:
-                    round_pairs.append((statistics.fmean(later) / statistics.fmean(rtt_runs[-1]),
-                                        statistics.median(later) / statistics.median(rtt_runs[-1])))
+                    round_pairs.append(
+                        (
+                            statistics.fmean(later) / statistics.fmean(rtt_runs[-1]),
+                            statistics.median(later) / statistics.median(rtt_runs[-1]),
+                        )
+                    )
             for _ in range(repeats):
                 ip_med.append(statistics.median(inprocess_walls(model, 5, episodes, seed)[0]))
             ip_med += ip_next
             a_sw, a_ip = statistics.median(sw_med), statistics.median(ip_med)
             a_pairs = [a / b for a, b in zip(sw_med, ip_next)]
-            print(f"(a) 5 defenders, lock-step, per episode: swarm median {a_sw:.3f} s (launch medians "
-                  f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio of the medians "
-                  f"{a_sw / a_ip:.2f}x; record digests equal: {ok}")
-            print(f"    each launch against the in-process episodes run right after it: "
-                  f"{', '.join(f'{x:.2f}x' for x in a_pairs)}; median {statistics.median(a_pairs):.2f}x "
-                  f"(target <= 3x)")
+            print(
+                f"(a) 5 defenders, lock-step, per episode: swarm median {a_sw:.3f} s (launch medians "
+                f"{fmt(sw_med)}), in-process median {a_ip:.3f} s ({fmt(ip_med)}); ratio of the medians "
+                f"{a_sw / a_ip:.2f}x; record digests equal: {ok}"
+            )
+            print(
+                f"    each launch against the in-process episodes run right after it: "
+                f"{', '.join(f'{x:.2f}x' for x in a_pairs)}; median {statistics.median(a_pairs):.2f}x "
+                f"(target <= 3x)"
+            )
             a_plain = statistics.median(plain_med)
             pairs = [a / b for a, b in zip(sw_med, plain_med)]
-            print(f"    authentication: unauthenticated swarm median {a_plain:.3f} s ({fmt(plain_med)}); sealed "
-                  f"{a_sw:.3f} s: overhead {100 * (a_sw / a_plain - 1):+.1f} % of the medians, median of the "
-                  f"{len(pairs)} back-to-back pairs {100 * (statistics.median(pairs) - 1):+.1f} % (target <= 10 %)")
-            print(f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
-                  f"({fmt(startups, nd=2)})")
+            print(
+                f"    authentication: unauthenticated swarm median {a_plain:.3f} s ({fmt(plain_med)}); sealed "
+                f"{a_sw:.3f} s: overhead {100 * (a_sw / a_plain - 1):+.1f} % of the medians, median of the "
+                f"{len(pairs)} back-to-back pairs {100 * (statistics.median(pairs) - 1):+.1f} % (target <= 10 %)"
+            )
+            print(
+                f"    start-up (launch -> every defender joined): median {statistics.median(startups):.2f} s "
+                f"({fmt(startups, nd=2)})"
+            )
 
             # (b) one CBBA round vs a bare round trip
             rtt = statistics.median([statistics.median(r) for r in rtt_runs])
@@ -461,40 +514,55 @@ def main() -> None:
             # processes of one core held up at once) cannot. Each is set against the round
             # trip's statistic of the same kind.
             rnd, rnd_med = statistics.fmean(rounds), statistics.median(rounds)
-            print(f"(b) bare ZenohBus pub/sub round trip, 2 processes, loopback, peer mode: median {rtt * 1e3:.3f} ms "
-                  f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; mean "
-                  f"{rtt_mean * 1e3:.3f} ms, p90 {allr[int(0.9 * len(allr))] * 1e3:.3f} ms)")
-            print(f"    one CBBA round in the 5-defender swarm (end of round r-1 -> of round r, the last defender's, "
-                  f"rounds >= 1, n = {len(rounds)}): "
-                  f"mean {rnd * 1e3:.3f} ms, median {rnd_med * 1e3:.3f} ms, p90 "
-                  f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms, max {max(rounds) * 1e3:.1f} ms; "
-                  f"to the round trip: means {rnd / rtt_mean:.2f}x, medians {rnd_med / rtt:.2f}x")
+            print(
+                f"(b) bare ZenohBus pub/sub round trip, 2 processes, loopback, peer mode: median {rtt * 1e3:.3f} ms "
+                f"(run medians {fmt([statistics.median(r) for r in rtt_runs], 'ms', 1e3)}; mean "
+                f"{rtt_mean * 1e3:.3f} ms, p90 {allr[int(0.9 * len(allr))] * 1e3:.3f} ms)"
+            )
+            print(
+                f"    one CBBA round in the 5-defender swarm (end of round r-1 -> of round r, the last defender's, "
+                f"rounds >= 1, n = {len(rounds)}): "
+                f"mean {rnd * 1e3:.3f} ms, median {rnd_med * 1e3:.3f} ms, p90 "
+                f"{sorted(rounds)[int(0.9 * len(rounds))] * 1e3:.3f} ms, max {max(rounds) * 1e3:.1f} ms; "
+                f"to the round trip: means {rnd / rtt_mean:.2f}x, medians {rnd_med / rtt:.2f}x"
+            )
             if round_pairs:
-                print(f"    each launch's rounds against the round trip measured right after it: means "
-                      f"{', '.join(f'{m:.2f}x' for m, _ in round_pairs)}, median "
-                      f"{statistics.median(m for m, _ in round_pairs):.2f}x; medians "
-                      f"{', '.join(f'{m:.2f}x' for _, m in round_pairs)}, median "
-                      f"{statistics.median(m for _, m in round_pairs):.2f}x (target <= 5x)")
+                print(
+                    f"    each launch's rounds against the round trip measured right after it: means "
+                    f"{', '.join(f'{m:.2f}x' for m, _ in round_pairs)}, median "
+                    f"{statistics.median(m for m, _ in round_pairs):.2f}x; medians "
+                    f"{', '.join(f'{m:.2f}x' for _, m in round_pairs)}, median "
+                    f"{statistics.median(m for _, m in round_pairs):.2f}x (target <= 5x)"
+                )
             mesh = [statistics.fmean(mesh_rounds(5, 100 if args.quick else 300)) for _ in range(repeats)]
-            print(f"    the round's message pattern without computation (5 processes pace rounds: each "
-                  f"broadcasts, waits for the 4 others and goes on; a 6th collects the times): mean, median of runs "
-                  f"{statistics.median(mesh) * 1e3:.3f} ms (runs {fmt(mesh, 'ms', 1e3)}; "
-                  f"{statistics.median(mesh) / rtt:.2f}x the round trip's median); mean CBBA round / this = "
-                  f"{rnd / statistics.median(mesh):.2f}x")
-            print(f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
-                  f"first bids, n = {len(rounds0)}): median "
-                  f"{statistics.median(rounds0) * 1e3:.3f} ms")
+            print(
+                f"    the round's message pattern without computation (5 processes pace rounds: each "
+                f"broadcasts, waits for the 4 others and goes on; a 6th collects the times): mean, median of runs "
+                f"{statistics.median(mesh) * 1e3:.3f} ms (runs {fmt(mesh, 'ms', 1e3)}; "
+                f"{statistics.median(mesh) / rtt:.2f}x the round trip's median); mean CBBA round / this = "
+                f"{rnd / statistics.median(mesh):.2f}x"
+            )
+            print(
+                f"    round 0 (first observation taken -> last consensus of round 0: shared observations and "
+                f"first bids, n = {len(rounds0)}): median "
+                f"{statistics.median(rounds0) * 1e3:.3f} ms"
+            )
 
         # (c) largest team
         via = ("--mode", "client") if args.client else ()
-        how = ("client mode through the launcher's router" if args.client else
-               f"peer mode up to {swarm.MESH_MAX_DEFENDERS}, then client mode through the launcher's router")
-        print(f"(c) team size on this machine (lock-step, {how}, every setting dpdp swarm's default, "
-              f"{team_episodes(SMALL_TEAM, args.quick)} episodes each up to {SMALL_TEAM} defenders, "
-              f"{team_episodes(SMALL_TEAM + 1, args.quick)} above; the in-process reference run just before and "
-              f"just after the swarm, its episodes pooled; teams up to {SMALL_TEAM} in {team_launches(SMALL_TEAM)} "
-              f"launches, the first one's figures shown, each launch also against the in-process run right after "
-              f"it):")
+        how = (
+            "client mode through the launcher's router"
+            if args.client
+            else f"peer mode up to {swarm.MESH_MAX_DEFENDERS}, then client mode through the launcher's router"
+        )
+        print(
+            f"(c) team size on this machine (lock-step, {how}, every setting dpdp swarm's default, "
+            f"{team_episodes(SMALL_TEAM, args.quick)} episodes each up to {SMALL_TEAM} defenders, "
+            f"{team_episodes(SMALL_TEAM + 1, args.quick)} above; the in-process reference run just before and "
+            f"just after the swarm, its episodes pooled; teams up to {SMALL_TEAM} in {team_launches(SMALL_TEAM)} "
+            f"launches, the first one's figures shown, each launch also against the in-process run right after "
+            f"it):"
+        )
         for n in teams:
             e = team_episodes(n, args.quick)
             before = inprocess_walls(model, n, e, seed)[0]
@@ -507,10 +575,17 @@ def main() -> None:
                 for _ in range(team_launches(n) - 1):
                     extra = launch(model, tmpd / "c", n, e, seed, *via)
                     walls, digests = inprocess_walls(model, n, e, seed)
-                    more.append((statistics.median(extra["episode_wall_s"]), statistics.median(walls),
-                                 extra["record_digests"] == digests))
+                    more.append(
+                        (
+                            statistics.median(extra["episode_wall_s"]),
+                            statistics.median(walls),
+                            extra["record_digests"] == digests,
+                        )
+                    )
             except (swarm.SwarmError, OSError) as exc:
-                print(f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}")
+                print(
+                    f"    N = {n} ({segments_for(n)} segments): FAILED after {time.monotonic() - t0:.1f} s: {str(exc)[:300]}"
+                )
                 continue
             ip = statistics.median(before + after)
             resent = sum((st or {}).get("resent", 0) for st in s["defender_stats"].values())
@@ -520,18 +595,22 @@ def main() -> None:
             paired = ""
             if more:
                 ratios = [ep / statistics.median(after)] + [a / b for a, b, _ in more]
-                paired = (f"; {len(ratios)} launches, each against the in-process episodes right after it: "
-                          f"{', '.join(f'{x:.1f}x' for x in ratios)}, median {statistics.median(ratios):.1f}x "
-                          f"(the later launches' digests equal too: {all(ok for _, _, ok in more)})")
-            print(f"    N = {n} ({segments_for(n)} segments, {s['topology']}): completed {s['episodes']}/{e} episodes, "
-                  f"all defenders exit 0: {all(c == 0 for c in s['defender_exit_codes'].values())}; defenders lost "
-                  f"{len(s['team']['losses'])}, resends {resent}; record digests equal the in-process run: "
-                  f"{s['record_digests'] == ip_digests}; per episode {ep:.3f} s "
-                  f"(in-process {ip:.3f} s: {statistics.median(before):.3f} before, {statistics.median(after):.3f} "
-                  f"after; ratio {ep / ip:.1f}x{paired}); join {s['join_s']:.2f} s "
-                  f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
-                  f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
-                  f"max {max(mb):.0f} MB ({len(mb)} processes sampled)")
+                paired = (
+                    f"; {len(ratios)} launches, each against the in-process episodes right after it: "
+                    f"{', '.join(f'{x:.1f}x' for x in ratios)}, median {statistics.median(ratios):.1f}x "
+                    f"(the later launches' digests equal too: {all(ok for _, _, ok in more)})"
+                )
+            print(
+                f"    N = {n} ({segments_for(n)} segments, {s['topology']}): completed {s['episodes']}/{e} episodes, "
+                f"all defenders exit 0: {all(c == 0 for c in s['defender_exit_codes'].values())}; defenders lost "
+                f"{len(s['team']['losses'])}, resends {resent}; record digests equal the in-process run: "
+                f"{s['record_digests'] == ip_digests}; per episode {ep:.3f} s "
+                f"(in-process {ip:.3f} s: {statistics.median(before):.3f} before, {statistics.median(after):.3f} "
+                f"after; ratio {ep / ip:.1f}x{paired}); join {s['join_s']:.2f} s "
+                f"({s['join_s'] / n * 1e3:.0f} ms per defender); total "
+                f"{s['total_wall_s']:.1f} s; peak RSS per process median {statistics.median(mb):.0f} MB, "
+                f"max {max(mb):.0f} MB ({len(mb)} processes sampled)"
+            )
 
 
 if __name__ == "__main__":

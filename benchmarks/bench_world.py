@@ -48,18 +48,25 @@ def main() -> None:
     gen = []
     for _ in range(args.repeats):
         t = time.perf_counter()
-        generate_dataset(DatasetConfig(n_scenarios=n_gen, n_train=min(10_000, n_gen * 5), replan_s=0.0,
-                                       replan_on_sight=False), ("partial", "full"), workers=workers)
+        generate_dataset(
+            DatasetConfig(n_scenarios=n_gen, n_train=min(10_000, n_gen * 5), replan_s=0.0, replan_on_sight=False),
+            ("partial", "full"),
+            workers=workers,
+        )
         gen.append(time.perf_counter() - t)
-    print(f"paper's data set (t = 0), {n_gen} scenarios x 5 defenders, both modes, {workers} workers: "
-          f"median {statistics.median(gen):.2f} s  (runs {', '.join(f'{x:.2f}' for x in gen)}; target <= 10 s "
-          f"for 10,000)")
+    print(
+        f"paper's data set (t = 0), {n_gen} scenarios x 5 defenders, both modes, {workers} workers: "
+        f"median {statistics.median(gen):.2f} s  (runs {', '.join(f'{x:.2f}' for x in gen)}; target <= 10 s "
+        f"for 10,000)"
+    )
     config = DatasetConfig(n_scenarios=300, n_train=10_000) if args.quick else DatasetConfig()
     t = time.perf_counter()
     ds = generate_dataset(config, ("partial", "full"), workers=workers)["partial"]
-    print(f"default data set (rollouts every {config.replan_s} s), {config.n_scenarios} scenarios, both modes, "
-          f"{workers} workers: {time.perf_counter() - t:.2f} s for {ds.X_train.shape[0] + ds.X_test.shape[0]} "
-          "samples per mode (one run)")
+    print(
+        f"default data set (rollouts every {config.replan_s} s), {config.n_scenarios} scenarios, both modes, "
+        f"{workers} workers: {time.perf_counter() - t:.2f} s for {ds.X_train.shape[0] + ds.X_test.shape[0]} "
+        "samples per mode (one run)"
+    )
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ Feeds docs/benchmarks.md, "Soak and partitions", and ``results/soak.txt`` (docs/
 
     python benchmarks/soak.py                          # 1,000 episodes (about 15 min on 2 cores)
     python benchmarks/soak.py --episodes 40 --restart-every 10
-    
+
 The partition profile (``--profile partition``, 200 episodes by default) plays a lock-step
 run of 5 defenders on the in-memory bus (``protocol.transport.InMemoryHub``, whose
 ``cut``/``heal`` drop publications and tokens one direction at a time) while a schedule of
@@ -60,6 +60,7 @@ __all__ = ["main", "soak"]
 
 # ---------------------------------------------------------------------------- the attacker
 
+
 async def _flood(endpoint: str, run_id: str, roster_file: str, stop_file: str) -> None:
     import numpy as np
 
@@ -79,8 +80,15 @@ async def _flood(endpoint: str, run_id: str, roster_file: str, stop_file: str) -
 
     impostors = [made_up(Member("defender", 0)), made_up(Member("world", 0)), made_up(Member("defender", n + 50))]
     P = keys.prefix(run_id)
-    targets = [f"{P}/world", f"{P}/obs/0", f"{P}/obs/1", f"{P}/peer/0", f"{P}/peer/1", f"{P}/to_world/0",
-               f"{P}/to_world/1"]
+    targets = [
+        f"{P}/world",
+        f"{P}/obs/0",
+        f"{P}/obs/1",
+        f"{P}/peer/0",
+        f"{P}/peer/1",
+        f"{P}/to_world/0",
+        f"{P}/to_world/1",
+    ]
     unsealed = []
     for msg in SAMPLES.values():
         if hasattr(msg, "run_id"):
@@ -129,12 +137,18 @@ async def _flood(endpoint: str, run_id: str, roster_file: str, stop_file: str) -
 
 # ---------------------------------------------------------------------------- the soak
 
+
 def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, flood: bool = True) -> dict:
     run_id = f"soak-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
-    doc = {"run_id": run_id, "seed": seed, "episodes": episodes, "world": {"n_defenders": 5},
-           "team": {"model": model},
-           "channel": {"loss": 0.1, "latency_kind": "uniform", "latency_rounds": 1},
-           "clock": {"progress_timeout_s": 20.0, "join_timeout_s": 60.0, "rejoin_grace_s": 30.0}}
+    doc = {
+        "run_id": run_id,
+        "seed": seed,
+        "episodes": episodes,
+        "world": {"n_defenders": 5},
+        "team": {"model": model},
+        "channel": {"loss": 0.1, "latency_kind": "uniform", "latency_rounds": 1},
+        "clock": {"progress_timeout_s": 20.0, "join_timeout_s": 60.0, "rejoin_grace_s": 30.0},
+    }
     config = RunConfig.from_doc(doc)
     run_dir = (out / run_id).resolve()
     (run_dir / "logs").mkdir(parents=True)
@@ -156,11 +170,24 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
     cpus = [None if cycle is None else next(cycle) for _ in range(2 + config.world.n_defenders)]
 
     def start_defender(i: int, generation: int) -> swarm.Proc:
-        p = swarm.start_process(f"defender_{i}" + (f"_r{generation}" if generation else ""),
-                                swarm.dpdp_argv("defender", *common, "--id", str(i), "--connect", endpoint,
-                                                "--listen", "tcp/127.0.0.1:0",
-                                                "--stats", str(run_dir / f"defender_{i}.json")), run_dir / "logs",
-                                cpu=cpus[2 + i], batch_policy=swarm.DEFENDER_BATCH)
+        p = swarm.start_process(
+            f"defender_{i}" + (f"_r{generation}" if generation else ""),
+            swarm.dpdp_argv(
+                "defender",
+                *common,
+                "--id",
+                str(i),
+                "--connect",
+                endpoint,
+                "--listen",
+                "tcp/127.0.0.1:0",
+                "--stats",
+                str(run_dir / f"defender_{i}.json"),
+            ),
+            run_dir / "logs",
+            cpu=cpus[2 + i],
+            batch_policy=swarm.DEFENDER_BATCH,
+        )
         procs.append(p)
         defenders[i] = p
         return p
@@ -168,14 +195,32 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
     t0 = time.monotonic()
     world_rc = None
     try:
-        world = swarm.start_process("world", swarm.dpdp_argv("world", *common, "--listen", endpoint, "--out",
-                                                             str(run_dir), "--status", str(status)), run_dir / "logs",
-                                    cpu=cpus[0])
+        world = swarm.start_process(
+            "world",
+            swarm.dpdp_argv("world", *common, "--listen", endpoint, "--out", str(run_dir), "--status", str(status)),
+            run_dir / "logs",
+            cpu=cpus[0],
+        )
         procs.append(world)
-        flooders = [swarm.start_process("flooder", [str(Path(__file__).resolve()), "--flood", endpoint, run_id,
-                                                    str(creds / "roster.json"), str(stop_file)], run_dir / "logs",
-                                          cpu=cpus[1])
-                    ] if flood else []
+        flooders = (
+            [
+                swarm.start_process(
+                    "flooder",
+                    [
+                        str(Path(__file__).resolve()),
+                        "--flood",
+                        endpoint,
+                        run_id,
+                        str(creds / "roster.json"),
+                        str(stop_file),
+                    ],
+                    run_dir / "logs",
+                    cpu=cpus[1],
+                )
+            ]
+            if flood
+            else []
+        )
         procs += flooders
         for i in range(config.world.n_defenders):
             start_defender(i, 0)
@@ -188,10 +233,14 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
                 victim = defenders[i]
                 os.kill(victim.pid, signal.SIGKILL)
                 start_defender(i, len(restarts) + 1)
-                restarts.append({"defender": i, "after_episode": ended, "killed_pid": victim.pid,
-                                 "new_pid": defenders[i].pid})
-                print(f"  after {ended} episodes: SIGKILL defender {i} (pid {victim.pid}), restarted as pid "
-                      f"{defenders[i].pid}", flush=True)
+                restarts.append(
+                    {"defender": i, "after_episode": ended, "killed_pid": victim.pid, "new_pid": defenders[i].pid}
+                )
+                print(
+                    f"  after {ended} episodes: SIGKILL defender {i} (pid {victim.pid}), restarted as pid "
+                    f"{defenders[i].pid}",
+                    flush=True,
+                )
                 next_restart += restart_every
             time.sleep(0.02)
         world_rc = world.popen.returncode
@@ -205,13 +254,24 @@ def soak(out: Path, episodes: int, restart_every: int, seed: int, model: str, fl
         swarm.stop_processes(procs)
     wall = time.monotonic() - t0
     records = json.loads((run_dir / "results.json").read_text()) if (run_dir / "results.json").exists() else []
-    return {"config": config, "run_dir": run_dir, "records": records, "world_rc": world_rc, "wall_s": wall,
-            "restarts": restarts, "flooder_log": (run_dir / "logs" / "flooder.log"),
-            "defender_stats": {i: json.loads(f.read_text()) for i in range(config.world.n_defenders)
-                               if (f := run_dir / f"defender_{i}.json").exists()}}
+    return {
+        "config": config,
+        "run_dir": run_dir,
+        "records": records,
+        "world_rc": world_rc,
+        "wall_s": wall,
+        "restarts": restarts,
+        "flooder_log": (run_dir / "logs" / "flooder.log"),
+        "defender_stats": {
+            i: json.loads(f.read_text())
+            for i in range(config.world.n_defenders)
+            if (f := run_dir / f"defender_{i}.json").exists()
+        },
+    }
 
 
 # ---------------------------------------------------------------------------- partitions
+
 
 def partition_soak(out: Path, episodes: int, seed: int, model: str, n: int = 5) -> dict:
     """The partition profile (module doc): returns the records, the world's events, the
@@ -272,8 +332,16 @@ def partition_soak(out: Path, episodes: int, seed: int, model: str, n: int = 5) 
     wall = time.monotonic() - t0
     records = json.loads((run_dir / "results.json").read_text()) if (run_dir / "results.json").exists() else []
     written = sum(1 for e in range(episodes) if (run_dir / f"episode_{e:04d}.json").exists())
-    return {"run_dir": run_dir, "records": records, "events": events, "cuts": cuts, "aborted": aborted,
-            "wall_s": wall, "written": written, "run_id": run_id}
+    return {
+        "run_dir": run_dir,
+        "records": records,
+        "events": events,
+        "cuts": cuts,
+        "aborted": aborted,
+        "wall_s": wall,
+        "written": written,
+        "run_id": run_id,
+    }
 
 
 def rejoin_times(events: list[dict], cuts: list[dict], records: list[dict]) -> tuple[list[float], int, int]:
@@ -288,8 +356,9 @@ def rejoin_times(events: list[dict], cuts: list[dict], records: list[dict]) -> t
         if h is None or h > end:
             continue
         for i in c["subset"]:
-            mine = [ev for ev in events if ev.get("defender") == i and ev["event"] in ("defender_lost",
-                                                                                        "defender_rejoined")]
+            mine = [
+                ev for ev in events if ev.get("defender") == i and ev["event"] in ("defender_lost", "defender_rejoined")
+            ]
             before = [ev for ev in mine if ev["loop_time"] <= h]
             if not before or before[-1]["event"] != "defender_lost":
                 continue  # not out at the heal
@@ -315,16 +384,21 @@ def partition_main(args) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     log_file = args.out / f"partition-soak-{os.getpid()}.log"
     logging.basicConfig(level=logging.INFO, filename=str(log_file))  # the nodes' warnings: one per cut and loss
-    print(f"soak, partition profile: {episodes} lock-step episodes, 5 defenders on the in-memory bus, random cuts "
-          f"of random subsets for 0.2-5 s (both ways or one way); seed {args.seed}", flush=True)
+    print(
+        f"soak, partition profile: {episodes} lock-step episodes, 5 defenders on the in-memory bus, random cuts "
+        f"of random subsets for 0.2-5 s (both ways or one way); seed {args.seed}",
+        flush=True,
+    )
     r = partition_soak(args.out, episodes, args.seed, model)
     recs = r["records"]
     done = sum(1 for x in recs if x["ended"] and not x.get("aborted"))
     long = [(x["episode"], round(x["wall_s"], 2)) for x in recs if x["wall_s"] > args.hang_s]
     hangs = len(long) + (1 if r["aborted"] else 0)
-    print(f"episodes completed: {done} of {episodes} in {r['wall_s']:.0f} s; records written: {r['written']}; "
-          f"hangs: {hangs} (aborted: {r['aborted'] or 'no'}; episodes over {args.hang_s:g} s: {long or 'none'}; "
-          f"max episode {max((x['wall_s'] for x in recs), default=0):.2f} s)")
+    print(
+        f"episodes completed: {done} of {episodes} in {r['wall_s']:.0f} s; records written: {r['written']}; "
+        f"hangs: {hangs} (aborted: {r['aborted'] or 'no'}; episodes over {args.hang_s:g} s: {long or 'none'}; "
+        f"max episode {max((x['wall_s'] for x in recs), default=0):.2f} s)"
+    )
     modes: dict = {}
     for c in r["cuts"]:
         modes[c["mode"]] = modes.get(c["mode"], 0) + 1
@@ -342,15 +416,19 @@ def partition_main(args) -> int:
             if ev["event"] == "lost":
                 k = ev.get("why", "?").split(" of ")[0]
                 why[k] = why.get(k, 0) + 1
-    print(f"losses by reason: {json.dumps(dict(sorted(why.items())))}; readmissions: "
-          f"{sum(1 for x in recs for ev in x.get('team_events', []) if ev['event'] == 'rejoined')} "
-          f"({spans} of them in a later episode than the loss)")
+    print(
+        f"losses by reason: {json.dumps(dict(sorted(why.items())))}; readmissions: "
+        f"{sum(1 for x in recs for ev in x.get('team_events', []) if ev['event'] == 'rejoined')} "
+        f"({spans} of them in a later episode than the loss)"
+    )
     times, never, not_named = rejoin_times(r["events"], r["cuts"], recs)
     ts = sorted(times)
     if ts:
-        print(f"rejoin after a heal: {len(ts)} readmissions, median {ts[len(ts) // 2]:.3f} s, 90th percentile "
-              f"{ts[int(0.9 * (len(ts) - 1))]:.3f} s, max {ts[-1]:.3f} s; never back: {never}; "
-              f"not in the first decision after it: {not_named}")
+        print(
+            f"rejoin after a heal: {len(ts)} readmissions, median {ts[len(ts) // 2]:.3f} s, 90th percentile "
+            f"{ts[int(0.9 * (len(ts) - 1))]:.3f} s, max {ts[-1]:.3f} s; never back: {never}; "
+            f"not in the first decision after it: {not_named}"
+        )
     ok = hangs == 0 and done == episodes and r["written"] == episodes and never == 0 and not_named == 0
     print(f"soak (partition) {'PASSED' if ok else 'FAILED'}; run directory {r['run_dir']}; log {log_file}")
     return 0 if ok else 1
@@ -363,8 +441,12 @@ def _add(into: dict, counts: dict) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", choices=("faults", "partition"), default="faults",
-                    help="faults: Zenoh, loss, restarts, a flooder; partition: random cuts (module doc)")
+    ap.add_argument(
+        "--profile",
+        choices=("faults", "partition"),
+        default="faults",
+        help="faults: Zenoh, loss, restarts, a flooder; partition: random cuts (module doc)",
+    )
     ap.add_argument("--episodes", type=int, default=None, help="default 1000 (faults), 200 (partition)")
     ap.add_argument("--restart-every", type=int, default=100, help="SIGKILL and restart a defender every K episodes")
     ap.add_argument("--seed", type=int, default=3)
@@ -382,15 +464,20 @@ def main() -> int:
         return partition_main(args)
     args.episodes = args.episodes or 1000
     model = str(resolve_model_path("partial", args.model).resolve())
-    print(f"soak: {args.episodes} lock-step episodes, 5 defenders, loss 0.1, delay 0..1 round, a restart every "
-          f"{args.restart_every} episodes, an outside flooder; seed {args.seed}", flush=True)
+    print(
+        f"soak: {args.episodes} lock-step episodes, 5 defenders, loss 0.1, delay 0..1 round, a restart every "
+        f"{args.restart_every} episodes, an outside flooder; seed {args.seed}",
+        flush=True,
+    )
     r = soak(args.out, args.episodes, args.restart_every, args.seed, model, flood=not args.no_flood)
     recs, config = r["records"], r["config"]
     long = [(x["episode"], round(x["wall_s"], 2)) for x in recs if x["wall_s"] > args.hang_s]
     hangs = len(long) + (0 if r["world_rc"] == 0 else 1)
-    print(f"episodes completed: {sum(x['ended'] for x in recs)} of {args.episodes} in {r['wall_s']:.0f} s; world exit "
-          f"code {r['world_rc']}; hangs: {hangs} (episodes over {args.hang_s:g} s: {long or 'none'}; max episode "
-          f"{max((x['wall_s'] for x in recs), default=0):.2f} s)")
+    print(
+        f"episodes completed: {sum(x['ended'] for x in recs)} of {args.episodes} in {r['wall_s']:.0f} s; world exit "
+        f"code {r['world_rc']}; hangs: {hangs} (episodes over {args.hang_s:g} s: {long or 'none'}; max episode "
+        f"{max((x['wall_s'] for x in recs), default=0):.2f} s)"
+    )
     world_rej: dict = {}
     for x in recs:
         _add(world_rej, x.get("garbage_by_reason", {}))
@@ -400,16 +487,22 @@ def main() -> int:
     for i, s in sorted(r["defender_stats"].items()):
         _add(defs, s.get("invalid_by_reason", {}))
         _add(defs, s.get("rejected_by_reason", {}))
-    print(f"defenders (the {len(r['defender_stats'])} processes alive at the end): messages rejected by reason: "
-          f"{json.dumps(dict(sorted(defs.items())))}")
+    print(
+        f"defenders (the {len(r['defender_stats'])} processes alive at the end): messages rejected by reason: "
+        f"{json.dumps(dict(sorted(defs.items())))}"
+    )
     flood = r["flooder_log"].read_text().strip().splitlines() if r["flooder_log"].exists() else []
     print(f"flooder sent: {flood[-1] if flood else '?'}")
     team = team_report(recs, config.world.n_defenders)
-    print(f"team: {team['start']} at the start, {team['end']} at the end; {len(team['losses'])} losses, "
-          f"{len(team['rejoins'])} rejoins; restarts done: {len(r['restarts'])}")
+    print(
+        f"team: {team['start']} at the start, {team['end']} at the end; {len(team['losses'])} losses, "
+        f"{len(team['rejoins'])} rejoins; restarts done: {len(r['restarts'])}"
+    )
     for a, b in zip(team["losses"], team["rejoins"] + [None] * len(team["losses"])):
-        print(f"    lost d{a['defender']} ep {a['episode']} t={a['time_s']:g} s"
-              + (f"; back ep {b['episode']} t={b['time_s']:g} s" if b else "; never back"))
+        print(
+            f"    lost d{a['defender']} ep {a['episode']} t={a['time_s']:g} s"
+            + (f"; back ep {b['episode']} t={b['time_s']:g} s" if b else "; never back")
+        )
     # the clean in-process run of the same config
     from dpdp.agents.mlc_sefron import MLCSefron
     from dpdp.experiments.artifacts import encoding_of
@@ -428,8 +521,10 @@ def main() -> int:
             equal += 1
         else:
             differ.append(e)
-    print(f"equal to the clean in-process run: {equal} of the {len(whole)} episodes the whole team played "
-          f"(differ: {differ or 'none'}); {len(recs) - len(whole)} episodes had a loss or rejoin")
+    print(
+        f"equal to the clean in-process run: {equal} of the {len(whole)} episodes the whole team played "
+        f"(differ: {differ or 'none'}); {len(recs) - len(whole)} episodes had a loss or rejoin"
+    )
     ok = hangs == 0 and not differ and len(recs) == args.episodes
     print(f"soak {'PASSED' if ok else 'FAILED'}; run directory {r['run_dir']}")
     return 0 if ok else 1

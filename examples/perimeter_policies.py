@@ -39,10 +39,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     ap.add_argument("--level", choices=perimeter_v0.LEVELS, default="labels", help="action level")
     args = ap.parse_args(argv)
     env = perimeter_v0.parallel_env(level=args.level)
-    means = {p: float(np.mean([play(env, p, args.seed, k) for k in range(args.episodes)]))
-             for p in ("random", "expert")}
-    print(f"perimeter_v0, {args.level} level, seed {args.seed}, {args.episodes} scenarios: "
-          + ", ".join(f"{p} {m:.1f} % success" for p, m in means.items()))
+    means = {
+        p: float(np.mean([play(env, p, args.seed, k) for k in range(args.episodes)])) for p in ("random", "expert")
+    }
+    print(
+        f"perimeter_v0, {args.level} level, seed {args.seed}, {args.episodes} scenarios: "
+        + ", ".join(f"{p} {m:.1f} % success" for p, m in means.items())
+    )
     return means
 
 

@@ -54,9 +54,17 @@ def main() -> int:
         F, Y = features(ds.X_train), ds.Y_train.astype(np.float64)
         W = np.stack([fit_zone(F, Y[:, z], args.l2) for z in range(Y.shape[1])], axis=1)
         accuracy = float((LogRegLabeller(W).predict(ds.X_test) == ds.Y_test).mean())
-        meta = {"observation": mode, "data": path.name, "data_digest": file_digest(path), "l2": args.l2,
-                "train_samples": int(F.shape[0]), "test_samples": int(ds.X_test.shape[0]),
-                "test_label_accuracy": round(accuracy, 6), "data_meta": ds.meta, "code_version": code_version()}
+        meta = {
+            "observation": mode,
+            "data": path.name,
+            "data_digest": file_digest(path),
+            "l2": args.l2,
+            "train_samples": int(F.shape[0]),
+            "test_samples": int(ds.X_test.shape[0]),
+            "test_label_accuracy": round(accuracy, 6),
+            "data_meta": ds.meta,
+            "code_version": code_version(),
+        }
         out = Path(args.out) / f"logreg_{mode}.npz"
         np.savez(out, W=W, meta=np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8))
         print(f"{mode}: {W.shape[1]} zones, test label accuracy {accuracy:.4f} -> {out}")

@@ -65,9 +65,15 @@ class Evaluation:
     def summary(self) -> dict:
         """Scenarios, mean success %, 3 sigma of the per-scenario success, all-captured %."""
         mean, three_sigma = mean_3sigma(self.success)
-        return {"policy": self.policy, "observation": self.observation, "seed": self.seed,
-                "scenarios": int(self.success.shape[0]), "mean_success": mean, "three_sigma": three_sigma,
-                "all_captured": all_captured(self.success)}
+        return {
+            "policy": self.policy,
+            "observation": self.observation,
+            "seed": self.seed,
+            "scenarios": int(self.success.shape[0]),
+            "mean_success": mean,
+            "three_sigma": three_sigma,
+            "all_captured": all_captured(self.success),
+        }
 
 
 def labeller_spec(labeller: str | Factory) -> str:
@@ -101,16 +107,34 @@ def _executor(executor: Executor | None, workers: int, dask: str | None) -> Iter
             yield ex
 
 
-def _settings(episodes: int, seed: int, executor, world: WorldParams, models: dict | None, labeller,
-              progress: bool | None, label: str) -> studies.StudySettings:
+def _settings(
+    episodes: int,
+    seed: int,
+    executor,
+    world: WorldParams,
+    models: dict | None,
+    labeller,
+    progress: bool | None,
+    label: str,
+) -> studies.StudySettings:
     spec = labeller if labeller is None or isinstance(labeller, str) else labeller_spec(labeller)  # as given
     return studies.StudySettings(episodes, seed, dict(models or {}), executor, world, progress, label, labeller=spec)
 
 
-def evaluate(policy: str | Factory | PolicySpec, n: int, seed: int = 1, observation: str = "partial", *,
-             workers: int = 1, dask: str | None = None, executor: Executor | None = None,
-             world: WorldParams = WorldParams(), model: str | None = None, progress: bool | None = False,
-             **knobs) -> Evaluation:
+def evaluate(
+    policy: str | Factory | PolicySpec,
+    n: int,
+    seed: int = 1,
+    observation: str = "partial",
+    *,
+    workers: int = 1,
+    dask: str | None = None,
+    executor: Executor | None = None,
+    world: WorldParams = WorldParams(),
+    model: str | None = None,
+    progress: bool | None = False,
+    **knobs,
+) -> Evaluation:
     """Per-scenario success of ``policy`` (module doc) on scenarios 0..n-1 of ``seed``.
 
     ``observation``: what a DSL defender observes (and when a re-deciding policy decides);
@@ -138,8 +162,19 @@ def evaluate(policy: str | Factory | PolicySpec, n: int, seed: int = 1, observat
         return Evaluation(name, observation, seed, s.success(spec))
 
 
-def _study(study, labeller, episodes: int, seed: int, workers: int, dask: str | None, executor: Executor | None,
-           world: WorldParams, models: dict | None, progress: bool | None, out_dir: str | Path | None) -> Table:
+def _study(
+    study,
+    labeller,
+    episodes: int,
+    seed: int,
+    workers: int,
+    dask: str | None,
+    executor: Executor | None,
+    world: WorldParams,
+    models: dict | None,
+    progress: bool | None,
+    out_dir: str | Path | None,
+) -> Table:
     _settings(episodes, seed, None, world, models, labeller, progress, study.__name__)  # bad settings fail first
     with _executor(executor, workers, dask) as ex:
         s = _settings(episodes, seed, ex, world, models, labeller, progress, study.__name__)
@@ -149,26 +184,54 @@ def _study(study, labeller, episodes: int, seed: int, workers: int, dask: str | 
     return table
 
 
-def table1(labeller: str | Factory | None = None, episodes: int = 1000, seed: int = 1, *, workers: int = 1,
-           dask: str | None = None, executor: Executor | None = None, world: WorldParams = WorldParams(),
-           models: dict | None = None, progress: bool | None = False, out_dir: str | Path | None = None) -> Table:
+def table1(
+    labeller: str | Factory | None = None,
+    episodes: int = 1000,
+    seed: int = 1,
+    *,
+    workers: int = 1,
+    dask: str | None = None,
+    executor: Executor | None = None,
+    world: WorldParams = WorldParams(),
+    models: dict | None = None,
+    progress: bool | None = False,
+    out_dir: str | Path | None = None,
+) -> Table:
     """The paper's Table I (``studies.table1``) with ``labeller`` in every DSL column (None:
     the MLC-SEFRON of ``models``, {"partial": path, "full": path}, default the shipped ones);
     with ``out_dir`` also written there (``report.write_table``)."""
     return _study(studies.table1, labeller, episodes, seed, workers, dask, executor, world, models, progress, out_dir)
 
 
-def ablation(labeller: str | Factory | None = None, episodes: int = 300, seed: int = 1, *, workers: int = 1,
-             dask: str | None = None, executor: Executor | None = None, world: WorldParams = WorldParams(),
-             models: dict | None = None, progress: bool | None = False, out_dir: str | Path | None = None) -> Table:
+def ablation(
+    labeller: str | Factory | None = None,
+    episodes: int = 300,
+    seed: int = 1,
+    *,
+    workers: int = 1,
+    dask: str | None = None,
+    executor: Executor | None = None,
+    world: WorldParams = WorldParams(),
+    models: dict | None = None,
+    progress: bool | None = False,
+    out_dir: str | Path | None = None,
+) -> Table:
     """The label ablation (``studies.ablation``) with ``labeller`` in the network's columns."""
-    return _study(studies.ablation, labeller, episodes, seed, workers, dask, executor, world, models, progress,
-                  out_dir)
+    return _study(studies.ablation, labeller, episodes, seed, workers, dask, executor, world, models, progress, out_dir)
 
 
-def swarm(labeller: str | Factory | None = None, defenders: int = 3, episodes: int = 1, seed: int = 0,
-          observation: str = "partial", *, out: str | Path = "runs", in_process: bool = False,
-          run_id: str | None = None, config: dict | None = None) -> dict:
+def swarm(
+    labeller: str | Factory | None = None,
+    defenders: int = 3,
+    episodes: int = 1,
+    seed: int = 0,
+    observation: str = "partial",
+    *,
+    out: str | Path = "runs",
+    in_process: bool = False,
+    run_id: str | None = None,
+    config: dict | None = None,
+) -> dict:
     """A run of ``defenders`` defender processes and a world over Zenoh (``experiments.swarm.
     launch``), or with ``in_process`` the same lock-step run in this process
     (``experiments.inprocess.run_inprocess``), with ``labeller`` in every defender (None: the

@@ -10,16 +10,21 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from dpdp.agents.defender_core import Labeller
 from dpdp.agents.encoding import EncodingParams
-from dpdp.agents.local_expert import LocalExpert
 from dpdp.agents.mlc_sefron import MLCSefron
-from dpdp.protocol.geometry import OBSERVATION_ZONES
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.fields import from_doc
 
-__all__ = ["MODEL_DIR", "default_model_path", "resolve_model_path", "default_dataset_path", "load_model_for",
-           "encoding_of", "load_toml", "LABEL_SOURCES"]
+__all__ = [
+    "MODEL_DIR",
+    "default_model_path",
+    "resolve_model_path",
+    "default_dataset_path",
+    "load_model_for",
+    "encoding_of",
+    "load_toml",
+    "LABEL_SOURCES",
+]
 
 #: Where a defender's zone labels can come from in a run (its own process: nothing that
 #: reads the world): its MLC-SEFRON, or the expert solved on its own view.
@@ -55,8 +60,10 @@ def load_model_for(mode: str, path: str | Path | None = None, calibrated: bool =
         text = str(exc)
         raise ConfigError(text if str(path) in text else f"{path}: {text}") from exc
     if calibrated and model.calibration_ is None:
-        raise ConfigError(f"{path}: the model carries no calibration, which soft confidences need; "
-                          f"retrain it with `dpdp train --observation {mode}` or use --confidence hard")
+        raise ConfigError(
+            f"{path}: the model carries no calibration, which soft confidences need; "
+            f"retrain it with `dpdp train --observation {mode}` or use --confidence hard"
+        )
     return model
 
 

@@ -72,8 +72,9 @@ def _name(cn: str) -> x509.Name:
 
 
 def _pem_key(key) -> bytes:
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                             serialization.NoEncryption())
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
 
 
 def _write_private(path: Path, data: bytes) -> None:
@@ -85,11 +86,21 @@ def _write_private(path: Path, data: bytes) -> None:
 def zenoh_tls_config(directory: Path, host: str) -> dict:
     """The Zenoh config document of ``host``'s processes (module doc)."""
     d = directory.resolve()
-    return {"transport": {"link": {"protocols": ["tls"], "tls": {
-        "root_ca_certificate": str(d / "ca.pem"),
-        "listen_certificate": str(d / f"{host}.pem"), "listen_private_key": str(d / f"{host}.key"),
-        "connect_certificate": str(d / f"{host}.pem"), "connect_private_key": str(d / f"{host}.key"),
-        "enable_mtls": True}}}}
+    return {
+        "transport": {
+            "link": {
+                "protocols": ["tls"],
+                "tls": {
+                    "root_ca_certificate": str(d / "ca.pem"),
+                    "listen_certificate": str(d / f"{host}.pem"),
+                    "listen_private_key": str(d / f"{host}.key"),
+                    "connect_certificate": str(d / f"{host}.pem"),
+                    "connect_private_key": str(d / f"{host}.key"),
+                    "enable_mtls": True,
+                },
+            }
+        }
+    }
 
 
 def make_certificates(directory: str | Path, hosts: list[Host], ca_name: str = "dpdp-run-ca") -> list[Path]:
@@ -103,28 +114,55 @@ def make_certificates(directory: str | Path, hosts: list[Host], ca_name: str = "
     now = datetime.datetime.now(datetime.timezone.utc)
     start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=VALID_DAYS)
     ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca = (x509.CertificateBuilder().subject_name(_name(ca_name)).issuer_name(_name(ca_name))
-          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
-          .not_valid_before(start).not_valid_after(end)
-          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                                       content_commitment=False, key_encipherment=False, data_encipherment=False,
-                                       key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
-          .sign(ca_key, hashes.SHA256()))
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(_name(ca_name))
+        .issuer_name(_name(ca_name))
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(start)
+        .not_valid_after(end)
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
     written = [directory / "ca.pem"]
     written[0].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     for h in hosts:
         key = ec.generate_private_key(ec.SECP256R1())
         names = dict.fromkeys([h.name, *h.addresses, "localhost", "127.0.0.1"])
         sans = [x509.IPAddress(ipaddress.ip_address(n)) if _is_ip(n) else x509.DNSName(n) for n in names]
-        cert = (x509.CertificateBuilder().subject_name(_name(h.name)).issuer_name(ca.subject)
-                .public_key(key.public_key()).serial_number(x509.random_serial_number())
-                .not_valid_before(start).not_valid_after(end)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .add_extension(x509.SubjectAlternativeName(sans), critical=False)
-                .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH,
-                                                      x509.oid.ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-                .sign(ca_key, hashes.SHA256()))
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(_name(h.name))
+            .issuer_name(ca.subject)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(start)
+            .not_valid_after(end)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+            .add_extension(
+                x509.ExtendedKeyUsage(
+                    [x509.oid.ExtendedKeyUsageOID.SERVER_AUTH, x509.oid.ExtendedKeyUsageOID.CLIENT_AUTH]
+                ),
+                critical=False,
+            )
+            .sign(ca_key, hashes.SHA256())
+        )
         (directory / f"{h.name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         _write_private(directory / f"{h.name}.key", _pem_key(key))
         (directory / f"{h.name}.json5").write_text(json.dumps(zenoh_tls_config(directory, h.name), indent=1) + "\n")

@@ -46,8 +46,12 @@ COMMANDS: dict[str, str] = {
 
 def build_parser(commands: dict[str, str] = COMMANDS) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dpdp", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"dpdp {code_version()}",
-                        help="print the package version and the code version, then exit")
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"dpdp {code_version()}",
+        help="print the package version and the code version, then exit",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help_text in commands.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -21,7 +21,17 @@ import os
 import time
 from pathlib import Path
 
-from dpdp.protocol.auth import Keyring, Member, Opener, Roster, Sealer, new_private_key, private_bytes, private_from_bytes, public_bytes
+from dpdp.protocol.auth import (
+    Keyring,
+    Member,
+    Opener,
+    Roster,
+    Sealer,
+    new_private_key,
+    private_bytes,
+    private_from_bytes,
+    public_bytes,
+)
 from dpdp.protocol.edge import Guard
 from dpdp.protocol.errors import ConfigError
 

@@ -39,17 +39,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Callable, Literal
 
-import numpy as np
-
 import msgspec
+import numpy as np
 from msgspec import Meta
 
 from dpdp.agents.encoding import EncodingParams, encode_observation, zone_labels
 from dpdp.agents.local_expert import LocalExpert
 from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.fields import Params, UInt64, from_doc
 from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
 from dpdp.protocol.messages import Observation
-from dpdp.protocol.fields import Params, UInt64, from_doc
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import episode_scenario
 from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
@@ -59,8 +58,16 @@ from .progress import Progress
 from .provenance import code_version, config_digest
 from .rollout import teacher_episode
 
-__all__ = ["DatasetConfig", "Dataset", "sample_of", "scenario_samples", "generate_dataset", "generate_files",
-           "load_dataset", "save_dataset"]
+__all__ = [
+    "DatasetConfig",
+    "Dataset",
+    "sample_of",
+    "scenario_samples",
+    "generate_dataset",
+    "generate_files",
+    "load_dataset",
+    "save_dataset",
+]
 
 
 class DatasetConfig(Params, frozen=True):
@@ -95,8 +102,14 @@ class DatasetConfig(Params, frozen=True):
 
     def episode_config(self, mode: str, k: int) -> EpisodeConfig:
         """The world config of scenario k's rollout in observation ``mode``."""
-        return EpisodeConfig(seed=self.seed, episode=k, sensing_zones=OBSERVATION_ZONES[mode], tick_s=self.tick_s,
-                             replan_s=self.replan_s, replan_on_sight=self.replan_on_sight)
+        return EpisodeConfig(
+            seed=self.seed,
+            episode=k,
+            sensing_zones=OBSERVATION_ZONES[mode],
+            tick_s=self.tick_s,
+            replan_s=self.replan_s,
+            replan_on_sight=self.replan_on_sight,
+        )
 
     @classmethod
     def from_dict(cls, data) -> "DatasetConfig":
@@ -135,12 +148,20 @@ class Dataset:
     meta: dict
 
 
-def sample_of(obs: Observation, plan, intruder_segments: np.ndarray, n_segments: int, m: int,
-              enc: EncodingParams) -> tuple[np.ndarray, np.ndarray]:
+def sample_of(
+    obs: Observation, plan, intruder_segments: np.ndarray, n_segments: int, m: int, enc: EncodingParams
+) -> tuple[np.ndarray, np.ndarray]:
     """(x, y) of one defender at one decision: its spikes (the run-time road) and the zone
     labels of the intruders ``plan`` gives it (segments outside its view cannot be labelled)."""
-    x = encode_observation(n_segments, m, obs.own_segment, [s for _, s in obs.defenders],
-                           [s for _, s, _ in obs.intruders], [t for _, _, t in obs.intruders], enc)
+    x = encode_observation(
+        n_segments,
+        m,
+        obs.own_segment,
+        [s for _, s in obs.defenders],
+        [s for _, s, _ in obs.intruders],
+        [t for _, _, t in obs.intruders],
+        enc,
+    )
     y = zone_labels(obs.own_segment, m, intruder_segments[np.asarray(plan, dtype=np.int64)], n_segments)
     return x, y
 
@@ -150,8 +171,7 @@ def scenario_samples(config: DatasetConfig, mode: str, k: int) -> tuple[np.ndarr
     sc = episode_scenario(config.world, config.seed, k)
     m = OBSERVATION_ZONES[mode]
     _, decided = teacher_episode(sc, config.episode_config(mode, k), config.teacher, samples_only=True)
-    rows = [sample_of(d.observation, d.plan, sc.intruder_segments, sc.n_segments, m, config.encoding)
-            for d in decided]
+    rows = [sample_of(d.observation, d.plan, sc.intruder_segments, sc.n_segments, m, config.encoding) for d in decided]
     X = np.stack([x for x, _ in rows]) if rows else np.zeros((0, 2 * m))
     Y = np.stack([y for _, y in rows]) if rows else np.zeros((0, m), np.uint8)
     if config.labels == "local-expert":
@@ -168,8 +188,12 @@ def _chunk(args) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: int = 1,
-                     progress: Callable[[int, int], None] | None = None) -> dict[str, Dataset]:
+def generate_dataset(
+    config: DatasetConfig,
+    modes=("partial", "full"),
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Dataset]:
     """Data sets for the given observation modes (one teacher rollout per scenario and mode)."""
     for mode in modes:
         if mode not in OBSERVATION_ZONES:
@@ -194,8 +218,10 @@ def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: 
         X = np.concatenate([p[mode][0] for p in parts])
         Y = np.concatenate([p[mode][1] for p in parts])
         if config.n_train > X.shape[0]:
-            raise ConfigError(f"n_train={config.n_train} exceeds the {X.shape[0]} samples of {config.n_scenarios} "
-                              f"scenarios ({mode} observation)")
+            raise ConfigError(
+                f"n_train={config.n_train} exceeds the {X.shape[0]} samples of {config.n_scenarios} "
+                f"scenarios ({mode} observation)"
+            )
         meta = {
             "format": "dpdp-dataset/2",
             "observation_mode": mode,
@@ -217,8 +243,14 @@ def generate_dataset(config: DatasetConfig, modes=("partial", "full"), workers: 
 def save_dataset(ds: Dataset, path: str | Path) -> None:
     """One .npz: X_train, Y_train, X_test, Y_test and the metadata as JSON (byte-stable)."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, X_train=ds.X_train, Y_train=ds.Y_train, X_test=ds.X_test, Y_test=ds.Y_test,
-                        meta=np.frombuffer(json.dumps(ds.meta, sort_keys=True).encode(), dtype=np.uint8))
+    np.savez_compressed(
+        buf,
+        X_train=ds.X_train,
+        Y_train=ds.Y_train,
+        X_test=ds.X_test,
+        Y_test=ds.Y_test,
+        meta=np.frombuffer(json.dumps(ds.meta, sort_keys=True).encode(), dtype=np.uint8),
+    )
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_bytes(buf.getvalue())
 
@@ -238,8 +270,9 @@ def load_dataset(path: str | Path) -> Dataset:
         raise ConfigError(f"{path}: cannot read data set: {exc}") from exc
 
 
-def generate_files(config_path: str | None, overrides: dict, modes, out_dir: str | Path = "data",
-                   workers: int = 1) -> list[str]:
+def generate_files(
+    config_path: str | None, overrides: dict, modes, out_dir: str | Path = "data", workers: int = 1
+) -> list[str]:
     """Generate the data sets of ``modes`` and write ``<out_dir>/dataset_<mode>.npz``;
     returns one line per file written plus the timing."""
     import time
@@ -252,7 +285,9 @@ def generate_files(config_path: str | None, overrides: dict, modes, out_dir: str
     for mode, ds in sets.items():
         path = default_dataset_path(mode, out_dir)
         save_dataset(ds, path)
-        lines.append(f"{path}: {ds.X_train.shape[0]} train + {ds.X_test.shape[0]} test samples, "
-                     f"{ds.Y_train.shape[1]} zones, teacher {config.teacher}, labels {config.labels}, seed {config.seed}")
+        lines.append(
+            f"{path}: {ds.X_train.shape[0]} train + {ds.X_test.shape[0]} test samples, "
+            f"{ds.Y_train.shape[1]} zones, teacher {config.teacher}, labels {config.labels}, seed {config.seed}"
+        )
     lines.append(f"generated {config.n_scenarios} scenarios in {time.perf_counter() - t0:.1f} s")
     return lines

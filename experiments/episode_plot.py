@@ -40,20 +40,33 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-
 from msgspec import Meta
 
 from dpdp.protocol.errors import ConfigError
-from dpdp.protocol.geometry import central_zone, segment_of_angle
 from dpdp.protocol.fields import FLOAT_MAX, Params
+from dpdp.protocol.geometry import central_zone, segment_of_angle
 from dpdp.worldsim.episode import Outcome
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import Scenario
 from dpdp.worldsim.world_core import EpisodeRecord
 
-__all__ = ["EpisodePicture", "AnimationParams", "defender_colour", "wrapped_line", "picture_of_record",
-           "picture_of_plans", "run_head", "scenario_pictures", "draw_space_time", "legend_handles",
-           "space_time_figure", "comparison_figure", "save_figure", "top_view_frames", "write_animation"]
+__all__ = [
+    "EpisodePicture",
+    "AnimationParams",
+    "defender_colour",
+    "wrapped_line",
+    "picture_of_record",
+    "picture_of_plans",
+    "run_head",
+    "scenario_pictures",
+    "draw_space_time",
+    "legend_handles",
+    "space_time_figure",
+    "comparison_figure",
+    "save_figure",
+    "top_view_frames",
+    "write_animation",
+]
 
 _MISSED_EDGE = "black"
 
@@ -84,11 +97,19 @@ class EpisodePicture:
 
     def plain(self) -> dict:
         """The picture as plain lists (NaN as None), for comparing two pictures."""
+
         def nums(a):
             return [None if math.isnan(x) else round(float(x), 9) for x in a]
-        return {"n_segments": self.n_segments, "t_end": self.t_end, "success": self.success,
-                "lines": [[nums(t), nums(y)] for t, y in self.lines], "intruders": [list(x) for x in self.intruders],
-                "decisions": list(self.decisions), "losses": [list(x) for x in self.losses]}
+
+        return {
+            "n_segments": self.n_segments,
+            "t_end": self.t_end,
+            "success": self.success,
+            "lines": [[nums(t), nums(y)] for t, y in self.lines],
+            "intruders": [list(x) for x in self.intruders],
+            "decisions": list(self.decisions),
+            "losses": [list(x) for x in self.losses],
+        }
 
 
 def defender_colour(i: int, n: int):
@@ -126,8 +147,9 @@ def wrapped_line(times, angles, n_segments: int) -> tuple[np.ndarray, np.ndarray
 
 
 def _intruders(scenario: dict, captors: dict[int, int]) -> tuple[tuple[float, int, int], ...]:
-    return tuple((float(x["arrival_time"]), int(x["segment"]), captors.get(j, -1))
-                 for j, x in enumerate(scenario["intruders"]))
+    return tuple(
+        (float(x["arrival_time"]), int(x["segment"]), captors.get(j, -1)) for j, x in enumerate(scenario["intruders"])
+    )
 
 
 def _title(head: str, captured: int, total: int) -> tuple[str, float]:
@@ -152,9 +174,16 @@ def picture_of_record(record: EpisodeRecord, head: str = "episode") -> EpisodePi
         lines.append(wrapped_line(times[:stop], pos[:stop, i], n_seg))
     captors = {j: i for _, j, i in record.captures}
     title, success = _title(head, len(captors), len(sc["intruders"]))
-    return EpisodePicture(title, n_seg, float(times[-1]) if times.size else 0.0, tuple(lines),
-                          _intruders(sc, captors), tuple(float(d.time_s) for d in record.decision_log),
-                          tuple((t * record.tick_s, i) for t, i in record.lost), success)
+    return EpisodePicture(
+        title,
+        n_seg,
+        float(times[-1]) if times.size else 0.0,
+        tuple(lines),
+        _intruders(sc, captors),
+        tuple(float(d.time_s) for d in record.decision_log),
+        tuple((t * record.tick_s, i) for t, i in record.lost),
+        success,
+    )
 
 
 def picture_of_plans(scenario: Scenario, outcome: Outcome, head: str, t_end: float | None = None) -> EpisodePicture:
@@ -170,8 +199,9 @@ def picture_of_plans(scenario: Scenario, outcome: Outcome, head: str, t_end: flo
         lines.append(wrapped_line(t, tr.angle_at(t), n_seg))
     captors = {j: int(i) for j, i in enumerate(outcome.captor.tolist()) if i >= 0}
     title, success = _title(head, len(captors), scenario.n_intruders)
-    return EpisodePicture(title, n_seg, t_end, tuple(lines), _intruders(scenario.to_dict(), captors), (0.0,), (),
-                          success)
+    return EpisodePicture(
+        title, n_seg, t_end, tuple(lines), _intruders(scenario.to_dict(), captors), (0.0,), (), success
+    )
 
 
 def run_head(doc: dict) -> str:
@@ -179,8 +209,10 @@ def run_head(doc: dict) -> str:
     shape it (timing, observation, channel, crash faults)."""
     cfg = doc.get("config") or {}
     ch = cfg.get("channel") or {}
-    bits = [{"lockstep": "lock-step", "realtime": "real-time"}.get(cfg.get("timing_mode"), "?"),
-            f"{cfg.get('sensing_zones', '?')} zones seen"]
+    bits = [
+        {"lockstep": "lock-step", "realtime": "real-time"}.get(cfg.get("timing_mode"), "?"),
+        f"{cfg.get('sensing_zones', '?')} zones seen",
+    ]
     if ch.get("loss"):
         bits.append(f"loss {ch['loss']:g}")
     if ch.get("latency_kind", "none") != "none":
@@ -195,8 +227,11 @@ def run_head(doc: dict) -> str:
     return f"run {doc.get('run_id', '?')}, episode {doc.get('episode', 0)} ({', '.join(bits)})"
 
 
-def scenario_pictures(scenario: Scenario, observation: str = "partial", model_path: str | Path | None = None,
-                      ) -> list[EpisodePicture]:
+def scenario_pictures(
+    scenario: Scenario,
+    observation: str = "partial",
+    model_path: str | Path | None = None,
+) -> list[EpisodePicture]:
     """The expert's, the optimum's and the DSL's episodes on one scenario: the two central
     solvers' plans flown from t = 0, and the DSL as ``dpdp swarm`` runs it by default
     (lock-step, no faults, the shipped model of ``observation`` unless ``model_path``), drawn
@@ -211,14 +246,20 @@ def scenario_pictures(scenario: Scenario, observation: str = "partial", model_pa
     from .run_config import TeamConfig
 
     t_end = float(scenario.arrival_times.max()) if scenario.n_intruders else 1.0
-    pics = [picture_of_plans(scenario, execute_plans(scenario, solve(scenario)), name, t_end)
-            for name, solve in (("expert (t = 0)", expert_plans), ("exact optimum (t = 0)", optimal_plans))]
+    pics = [
+        picture_of_plans(scenario, execute_plans(scenario, solve(scenario)), name, t_end)
+        for name, solve in (("expert (t = 0)", expert_plans), ("exact optimum (t = 0)", optimal_plans))
+    ]
     team = TeamConfig(observation=observation)
     if team.zones > scenario.n_segments:
-        raise ConfigError(f"the DSL's {observation} observation covers {team.zones} segments; the scenario has only "
-                          f"{scenario.n_segments}")
+        raise ConfigError(
+            f"the DSL's {observation} observation covers {team.zones} segments; the scenario has only "
+            f"{scenario.n_segments}"
+        )
     model = load_model_for(observation, resolve_model_path(observation, model_path), team.decision.needs_calibration)
-    r = run_episode(scenario, model, EpisodeConfig(sensing_zones=team.zones), team.defender_settings(encoding_of(model)))
+    r = run_episode(
+        scenario, model, EpisodeConfig(sensing_zones=team.zones), team.defender_settings(encoding_of(model))
+    )
     pics.append(picture_of_record(r.record, f"DSL ({observation}, in-process)"))
     return pics
 
@@ -232,8 +273,9 @@ def draw_space_time(ax, pic: EpisodePicture, legend: bool = True) -> None:
     if pic.decisions:
         ax.vlines(pic.decisions, 0, n, colors="0.6", linestyles=":", linewidth=0.9, gid="decisions", zorder=1)
     if pic.losses:
-        ax.vlines([t for t, _ in pic.losses], 0, n, colors="red", linestyles="--", linewidth=1.2, gid="losses",
-                  zorder=1)
+        ax.vlines(
+            [t for t, _ in pic.losses], 0, n, colors="red", linestyles="--", linewidth=1.2, gid="losses", zorder=1
+        )
         for t, i in pic.losses:
             ax.annotate(f"D{i} lost", (t, n), xytext=(2, -10), textcoords="offset points", color="red", fontsize=7)
     for i, (t, y) in enumerate(pic.lines):
@@ -243,8 +285,9 @@ def draw_space_time(ax, pic: EpisodePicture, legend: bool = True) -> None:
         ys = [s + 0.5 for _, s, _ in pic.intruders]
         face = [colours[c] if c >= 0 else (0.0, 0.0, 0.0, 0.0) for _, _, c in pic.intruders]
         edge = [colours[c] if c >= 0 else _MISSED_EDGE for _, _, c in pic.intruders]
-        ax.scatter(ts, ys, s=36, marker="o", facecolors=face, edgecolors=edge, linewidths=1.2, gid="intruders",
-                   zorder=3)
+        ax.scatter(
+            ts, ys, s=36, marker="o", facecolors=face, edgecolors=edge, linewidths=1.2, gid="intruders", zorder=3
+        )
     ax.set_xlim(0.0, max(pic.t_end, 1e-9) * 1.01)
     ax.set_ylim(0, n)
     ax.set_yticks(np.arange(0, n + 1, max(1, n // 6)))
@@ -256,20 +299,40 @@ def draw_space_time(ax, pic: EpisodePicture, legend: bool = True) -> None:
     ax.set_title(pic.title, fontsize=10)
     ax.grid(alpha=0.25, linewidth=0.5)
     if legend:
-        ax.legend(handles=legend_handles(n_def, bool(pic.losses)), loc="upper left", bbox_to_anchor=(1.1, 1.0), fontsize=8,
-                  frameon=False)
+        ax.legend(
+            handles=legend_handles(n_def, bool(pic.losses)),
+            loc="upper left",
+            bbox_to_anchor=(1.1, 1.0),
+            fontsize=8,
+            frameon=False,
+        )
 
 
 def legend_handles(n_def: int, losses: bool = True) -> list:
     """Legend entries: one per defender, then the marker and line kinds (the loss line
     only with ``losses``)."""
-    handles = [Line2D([], [], color=defender_colour(i, n_def), linewidth=1.8, label=f"defender {i}")
-               for i in range(n_def)]
+    handles = [
+        Line2D([], [], color=defender_colour(i, n_def), linewidth=1.8, label=f"defender {i}") for i in range(n_def)
+    ]
     handles += [
-        Line2D([], [], marker="o", linestyle="", markerfacecolor="0.45", markeredgecolor="0.45",
-               label="intruder captured\n(colour of its captor)"),
-        Line2D([], [], marker="o", linestyle="", markerfacecolor="none", markeredgecolor=_MISSED_EDGE,
-               label="intruder got through"),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            linestyle="",
+            markerfacecolor="0.45",
+            markeredgecolor="0.45",
+            label="intruder captured\n(colour of its captor)",
+        ),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            linestyle="",
+            markerfacecolor="none",
+            markeredgecolor=_MISSED_EDGE,
+            label="intruder got through",
+        ),
         Line2D([], [], color="0.6", linestyle=":", label="decision (auction)"),
     ]
     if losses:
@@ -379,25 +442,54 @@ def top_view_frames(record: EpisodeRecord, params: AnimationParams = AnimationPa
     ax.add_patch(Circle((0, 0), 1.0, fill=False, color="0.3", linewidth=1.2))
     for s in range(n):
         a = s * w
-        ax.plot([0.96 * math.cos(a), 1.04 * math.cos(a)], [0.96 * math.sin(a), 1.04 * math.sin(a)], color="0.3",
-                linewidth=0.6)
+        ax.plot(
+            [0.96 * math.cos(a), 1.04 * math.cos(a)],
+            [0.96 * math.sin(a), 1.04 * math.sin(a)],
+            color="0.3",
+            linewidth=0.6,
+        )
     for s in range(0, n, max(1, n // 12)):
         a = (s + 0.5) * w
         ax.text(0.86 * math.cos(a), 0.86 * math.sin(a), str(s), fontsize=6, ha="center", va="center", color="0.4")
-    wedges = [ax.add_patch(Wedge((0, 0), R, 0, 0, width=R - 1.0, color=colours[i], alpha=0.12, linewidth=0))
-              for i in range(n_def)]
-    defenders = [ax.plot([], [], marker="s", markersize=9, color=colours[i], linestyle="",
-                         markeredgecolor="black", label=f"defender {i}")[0] for i in range(n_def)]
+    wedges = [
+        ax.add_patch(Wedge((0, 0), R, 0, 0, width=R - 1.0, color=colours[i], alpha=0.12, linewidth=0))
+        for i in range(n_def)
+    ]
+    defenders = [
+        ax.plot(
+            [],
+            [],
+            marker="s",
+            markersize=9,
+            color=colours[i],
+            linestyle="",
+            markeredgecolor="black",
+            label=f"defender {i}",
+        )[0]
+        for i in range(n_def)
+    ]
     incoming = ax.scatter([], [], s=14, c="0.2", marker="o", zorder=4)
     arrived = ax.scatter([], [], s=40, marker="o", zorder=4, linewidths=1.2)
-    legend = [Line2D([], [], marker="s", linestyle="", color=colours[i], markeredgecolor="black",
-                     label=f"defender {i}") for i in range(n_def)]
-    legend += [Line2D([], [], marker="o", markersize=4, linestyle="", color="0.2", label="intruder coming in"),
-               Line2D([], [], marker="o", linestyle="", markerfacecolor="0.45", markeredgecolor="0.45",
-                      label="captured (captor's colour)"),
-               Line2D([], [], marker="o", linestyle="", markerfacecolor="none", markeredgecolor=_MISSED_EDGE,
-                      label="got through"),
-               Line2D([], [], marker="x", linestyle="", color="0.3", label="defender lost")]
+    legend = [
+        Line2D([], [], marker="s", linestyle="", color=colours[i], markeredgecolor="black", label=f"defender {i}")
+        for i in range(n_def)
+    ]
+    legend += [
+        Line2D([], [], marker="o", markersize=4, linestyle="", color="0.2", label="intruder coming in"),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            linestyle="",
+            markerfacecolor="0.45",
+            markeredgecolor="0.45",
+            label="captured (captor's colour)",
+        ),
+        Line2D(
+            [], [], marker="o", linestyle="", markerfacecolor="none", markeredgecolor=_MISSED_EDGE, label="got through"
+        ),
+        Line2D([], [], marker="x", linestyle="", color="0.3", label="defender lost"),
+    ]
     ax.legend(handles=legend, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False)
     title = ax.set_title("", fontsize=9)
 
@@ -451,8 +543,10 @@ def top_view_frames(record: EpisodeRecord, params: AnimationParams = AnimationPa
         got = sum(1 for _, j, _ in record.captures if arrivals[j] <= t)
         done = int((arrivals <= t).sum())
         lost = [f"D{i}" for i in range(n_def) if out["defenders"][i] is None]
-        title.set_text(f"t = {t:4.1f} s   captured {got} of {done} arrived ({arrivals.size} in all)"
-                       + (f"   lost: {', '.join(lost)}" if lost else ""))
+        title.set_text(
+            f"t = {t:4.1f} s   captured {got} of {done} arrived ({arrivals.size} in all)"
+            + (f"   lost: {', '.join(lost)}" if lost else "")
+        )
         return out
 
     return fig, draw

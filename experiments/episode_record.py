@@ -22,14 +22,32 @@ from pathlib import Path
 from dpdp.protocol.errors import ConfigError
 from dpdp.worldsim.world_core import EpisodeRecord
 
-__all__ = ["MEASUREMENTS", "EpisodeFile", "episode_path", "episode_numbers", "read_episode", "write_episodes",
-           "same_run_part", "team_report", "team_line"]
+__all__ = [
+    "MEASUREMENTS",
+    "EpisodeFile",
+    "episode_path",
+    "episode_numbers",
+    "read_episode",
+    "write_episodes",
+    "same_run_part",
+    "team_report",
+    "team_line",
+]
 
 #: Keys of an episode file that are measurements of the world process (wall clock, and
 #: what it heard and dropped: garbage, rejected messages): they differ between drivers and
 #: between runs; everything else is the same for the same lock-step run.
-MEASUREMENTS = ("wall_s", "lost_at_mono", "team_events", "garbage", "garbage_by_reason", "rejected", "rejected_by_reason",
-                "messages_handled", "auction_wall_s")
+MEASUREMENTS = (
+    "wall_s",
+    "lost_at_mono",
+    "team_events",
+    "garbage",
+    "garbage_by_reason",
+    "rejected",
+    "rejected_by_reason",
+    "messages_handled",
+    "auction_wall_s",
+)
 
 
 @dataclass(frozen=True)
@@ -122,12 +140,15 @@ def team_report(docs: list[dict], n_defenders: int) -> dict:
     end = list(range(n_defenders))
     for d in docs:
         if "team_events" in d:
-            events = [(0 if ev["event"] == "lost" else 1, ev["tick"], ev["time_s"], ev["defender"])
-                      for ev in d["team_events"]]
+            events = [
+                (0 if ev["event"] == "lost" else 1, ev["tick"], ev["time_s"], ev["defender"]) for ev in d["team_events"]
+            ]
         else:
-            events = sorted([(0, t, t * d["tick_s"], i) for t, i in d["lost"]]
-                            + [(1, t, t * d["tick_s"], i) for t, i in d.get("rejoined", [])],
-                            key=lambda x: (x[1], x[0], x[3]))
+            events = sorted(
+                [(0, t, t * d["tick_s"], i) for t, i in d["lost"]]
+                + [(1, t, t * d["tick_s"], i) for t, i in d.get("rejoined", [])],
+                key=lambda x: (x[1], x[0], x[3]),
+            )
         for kind, t, time_s, i in events:
             ev = {"episode": d["episode"], "tick": t, "time_s": round(time_s, 6), "defender": i}
             if kind == 0 and i not in down:
@@ -146,6 +167,9 @@ def team_line(team: dict) -> str:
         return ""
     lost = ", ".join(f"d{x['defender']} (ep {x['episode']}, {x['time_s']:g} s)" for x in team["losses"])
     back = ", ".join(f"d{x['defender']} (ep {x['episode']}, {x['time_s']:g} s)" for x in team["rejoins"])
-    head = (f"team ENDED WITH {team['end']} OF {team['start']} DEFENDERS" if team["end"] < team["start"]
-            else f"team whole at the end ({team['end']} of {team['start']})")
+    head = (
+        f"team ENDED WITH {team['end']} OF {team['start']} DEFENDERS"
+        if team["end"] < team["start"]
+        else f"team whole at the end ({team['end']} of {team['start']})"
+    )
     return f"{head}; lost: {lost}" + (f"; rejoined: {back}" if back else "")

@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Annotated, Callable, Literal, Sequence
 
 import numpy as np
-
 from msgspec import Meta
 
 from dpdp.agents.defender_core import DEFAULT_BONUS, DEFAULT_PRIOR, DEFAULT_URGENCY, DecisionSettings, DefenderSettings
@@ -40,8 +39,8 @@ from dpdp.agents.encoding import EncodingParams, zone_labels
 from dpdp.agents.local_expert import LocalExpert
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.errors import ConfigError
-from dpdp.protocol.geometry import OBSERVATION_ZONES
 from dpdp.protocol.fields import FLOAT_MAX, Finite, Params
+from dpdp.protocol.geometry import OBSERVATION_ZONES
 from dpdp.protocol.seeds import Stream, stream
 from dpdp.worldsim.episode import execute_plans
 from dpdp.worldsim.expert import expert_plans
@@ -58,8 +57,17 @@ from .inprocess import run_episode
 from .progress import Progress
 from .rollout import teacher_episode, teacher_plans
 
-__all__ = ["CENTRAL", "REPLANNING", "PolicySpec", "success_of", "successes_of", "solve_file", "SeenLabels", "ExpertLabels",
-           "forget_model"]
+__all__ = [
+    "CENTRAL",
+    "REPLANNING",
+    "PolicySpec",
+    "success_of",
+    "successes_of",
+    "solve_file",
+    "SeenLabels",
+    "ExpertLabels",
+    "forget_model",
+]
 
 CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
     "expert": expert_plans,
@@ -68,6 +76,7 @@ CENTRAL: dict[str, Callable[[Scenario], list[list[int]]]] = {
     "adaptive": adaptive_plans,
 }
 REPLANNING = {"expert-replan": "expert", "optimal-replan": "optimal"}
+
 
 class PolicySpec(Params, frozen=True):
     """What to evaluate.
@@ -135,14 +144,26 @@ class PolicySpec(Params, frozen=True):
     def episode_config(self, seed: int, k: int, n_defenders: int) -> EpisodeConfig:
         victims = stream(seed, Stream.FAULTS, k).choice(n_defenders, min(self.kills, n_defenders), replace=False)
         tick_s = DEFAULT_TICK_S
-        cut = {} if not self.partition else {
-            "partition": tuple(range(min(self.partition, n_defenders))),
-            "partition_from_tick": int(round(self.partition_from_s / tick_s)),
-            "partition_to_tick": None if self.partition_to_s is None else int(round(self.partition_to_s / tick_s))}
-        return EpisodeConfig(seed=seed, episode=k, sensing_zones=self.zones, tick_s=tick_s,
-                             channel=ChannelParams(loss=self.loss, **cut), round_s=self.round_s, replan_s=self.replan_s,
-                             replan_on_sight=self.replan_on_sight,
-                             kills=tuple((int(i), self.kill_time) for i in sorted(victims.tolist())))
+        cut = (
+            {}
+            if not self.partition
+            else {
+                "partition": tuple(range(min(self.partition, n_defenders))),
+                "partition_from_tick": int(round(self.partition_from_s / tick_s)),
+                "partition_to_tick": None if self.partition_to_s is None else int(round(self.partition_to_s / tick_s)),
+            }
+        )
+        return EpisodeConfig(
+            seed=seed,
+            episode=k,
+            sensing_zones=self.zones,
+            tick_s=tick_s,
+            channel=ChannelParams(loss=self.loss, **cut),
+            round_s=self.round_s,
+            replan_s=self.replan_s,
+            replan_on_sight=self.replan_on_sight,
+            kills=tuple((int(i), self.kill_time) for i in sorted(victims.tolist())),
+        )
 
     def defender_settings(self, encoding: EncodingParams = EncodingParams()) -> DefenderSettings:
         return DefenderSettings(zones=self.zones, decision=self.decision, encoding=encoding)
@@ -155,7 +176,7 @@ class SeenLabels:
         self.zones = zones
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        return (~np.isnan(np.asarray(X)[:, self.zones:])).astype(np.uint8)
+        return (~np.isnan(np.asarray(X)[:, self.zones :])).astype(np.uint8)
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         return self.predict(X).astype(np.float64)
@@ -231,8 +252,9 @@ def _one(spec: PolicySpec, world: WorldParams, seed: int, k: int) -> float:
         return execute_plans(sc, CENTRAL[spec.name](sc)).success
     cfg = spec.episode_config(seed, k, sc.n_defenders)
     if spec.name in REPLANNING:
-        return teacher_episode(sc, dataclasses.replace(cfg, kills=(), channel=ChannelParams()),
-                               REPLANNING[spec.name])[0]
+        return teacher_episode(sc, dataclasses.replace(cfg, kills=(), channel=ChannelParams()), REPLANNING[spec.name])[
+            0
+        ]
     labellers = _labellers(spec, sc)
     encoding = encoding_of(labellers) if spec.labels == "network" and not spec.labeller else EncodingParams()
     return run_episode(sc, labellers, cfg, spec.defender_settings(encoding)).success
@@ -247,27 +269,45 @@ def _resolved(spec: PolicySpec) -> PolicySpec:
     if spec.name == "dsl" and spec.labels == "network" and spec.labeller:
         return dataclasses.replace(spec, labeller=plugins.parse(spec.labeller).spec)
     if spec.name == "dsl" and spec.labels == "network":
-        return dataclasses.replace(spec, model_path=str(resolve_model_path(spec.observation, spec.model_path).resolve()))
+        return dataclasses.replace(
+            spec, model_path=str(resolve_model_path(spec.observation, spec.model_path).resolve())
+        )
     return spec
 
 
-def successes_of(cells: Sequence[tuple[PolicySpec, WorldParams, int]], n_scenarios: int,
-                 executor: Executor | None = None, progress: Progress | None = None,
-                 chunk: int = 50) -> list[np.ndarray]:
+def successes_of(
+    cells: Sequence[tuple[PolicySpec, WorldParams, int]],
+    n_scenarios: int,
+    executor: Executor | None = None,
+    progress: Progress | None = None,
+    chunk: int = 50,
+) -> list[np.ndarray]:
     """Per-scenario success % of every cell (policy, world, seed) on evaluation scenarios
     0..n-1: all cells' chunks go to ``executor`` at once (``experiments.executor``; None:
     this process), and come back in submission order."""
-    jobs = [(_resolved(spec), world, seed, s, min(s + chunk, n_scenarios))
-            for spec, world, seed in cells for s in range(0, n_scenarios, chunk)]
+    jobs = [
+        (_resolved(spec), world, seed, s, min(s + chunk, n_scenarios))
+        for spec, world, seed in cells
+        for s in range(0, n_scenarios, chunk)
+    ]
     parts = map_ordered(executor or InProcess(), _chunk, jobs, progress, sizes=[j[4] - j[3] for j in jobs])
     per_cell = -(-n_scenarios // chunk)
-    return [np.array([v for p in parts[i * per_cell:(i + 1) * per_cell] for v in p], dtype=np.float64)
-            for i in range(len(cells))]
+    return [
+        np.array([v for p in parts[i * per_cell : (i + 1) * per_cell] for v in p], dtype=np.float64)
+        for i in range(len(cells))
+    ]
 
 
-def success_of(spec: PolicySpec, n_scenarios: int, seed: int = 1, world: WorldParams = WorldParams(),
-               n_defenders: int | None = None, workers: int = 1, chunk: int = 50,
-               executor: Executor | None = None) -> np.ndarray:
+def success_of(
+    spec: PolicySpec,
+    n_scenarios: int,
+    seed: int = 1,
+    world: WorldParams = WorldParams(),
+    n_defenders: int | None = None,
+    workers: int = 1,
+    chunk: int = 50,
+    executor: Executor | None = None,
+) -> np.ndarray:
     """Per-scenario success % of ``spec`` on evaluation scenarios 0..n-1 (on ``executor``,
     or on a pool of ``workers`` processes opened for this call)."""
     if n_defenders is not None:
@@ -284,5 +324,10 @@ def solve_file(path: str, policy: str, one_intruder_per_segment: bool = True) ->
     scenario = load_scenario(path, one_intruder_per_segment=one_intruder_per_segment)
     plans = CENTRAL[policy](scenario)
     outcome = execute_plans(scenario, plans)
-    return {"policy": policy, "scenario": scenario, "plans": plans,
-            "captured": [int(j) for j in outcome.captured.nonzero()[0]], "success": outcome.success}
+    return {
+        "policy": policy,
+        "scenario": scenario,
+        "plans": plans,
+        "captured": [int(j) for j in outcome.captured.nonzero()[0]],
+        "success": outcome.success,
+    }

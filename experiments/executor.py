@@ -54,13 +54,15 @@ def _dask_client(address: str, timeout_s: float):
     try:
         from distributed import Client
     except ImportError:
-        raise ConfigError("--dask needs the 'distributed' package: pip install 'dask[distributed]' "
-                          "(or the project's [dask] extra)") from None
+        raise ConfigError(
+            "--dask needs the 'distributed' package: pip install 'dask[distributed]' (or the project's [dask] extra)"
+        ) from None
     try:
         client = Client(address, timeout=timeout_s, set_as_default=False)
     except Exception as exc:  # noqa: BLE001 - any failure to connect is one line for the user
-        raise ConfigError(f"--dask {address}: cannot reach a Dask scheduler within {timeout_s:g} s "
-                          f"({_first_line(exc)})") from None
+        raise ConfigError(
+            f"--dask {address}: cannot reach a Dask scheduler within {timeout_s:g} s ({_first_line(exc)})"
+        ) from None
     try:
         _check_workers(client, address, timeout_s)
     except BaseException:
@@ -91,8 +93,9 @@ def _check_workers(client, address: str, timeout_s: float) -> None:
     try:
         versions = client.run(worker_code_version)
     except Exception as exc:  # noqa: BLE001 - typically a worker that cannot import this project
-        raise ConfigError(f"--dask {address}: a worker cannot run this project ({_first_line(exc)}); install it "
-                          "on every worker") from None
+        raise ConfigError(
+            f"--dask {address}: a worker cannot run this project ({_first_line(exc)}); install it on every worker"
+        ) from None
     mine = code_version()
     other = sorted({v for v in versions.values() if v != mine})
     if other:
@@ -121,8 +124,13 @@ def make_executor(workers: int = 1, dask: str | None = None, timeout_s: float | 
         yield InProcess()
 
 
-def map_ordered(executor: Executor, fn: Callable[[T], R], items: Sequence[T], progress: Progress | None = None,
-                sizes: Sequence[int] | None = None) -> list[R]:
+def map_ordered(
+    executor: Executor,
+    fn: Callable[[T], R],
+    items: Sequence[T],
+    progress: Progress | None = None,
+    sizes: Sequence[int] | None = None,
+) -> list[R]:
     """``[fn(x) for x in items]`` on ``executor``, in the order of ``items``.
 
     ``progress`` is advanced by ``sizes[i]`` (default 1) when job i completes.

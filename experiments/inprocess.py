@@ -30,8 +30,16 @@ from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, 
 from dpdp.protocol.codec import decode, encode
 from dpdp.protocol.errors import ConfigError
 from dpdp.worldsim.scenario import Scenario
-from dpdp.worldsim.world_core import (Broadcast, EpisodeConfig, EpisodeRecord, KillRequest, ToDefender, ToWatchers,
-                                 WorldCore, episode_doc)
+from dpdp.worldsim.world_core import (
+    Broadcast,
+    EpisodeConfig,
+    EpisodeRecord,
+    KillRequest,
+    ToDefender,
+    ToWatchers,
+    WorldCore,
+    episode_doc,
+)
 
 if TYPE_CHECKING:
     from .recording import RecordTarget
@@ -59,9 +67,15 @@ class EpisodeResult:
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
 
 
-def run_episode(scenario: Scenario, model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
-                config: EpisodeConfig, settings: DefenderSettings = DefenderSettings(), max_messages: int = 5_000_000,
-                delivery_rng: np.random.Generator | None = None, observers=None) -> EpisodeResult:
+def run_episode(
+    scenario: Scenario,
+    model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
+    config: EpisodeConfig,
+    settings: DefenderSettings = DefenderSettings(),
+    max_messages: int = 5_000_000,
+    delivery_rng: np.random.Generator | None = None,
+    observers=None,
+) -> EpisodeResult:
     """Run one episode in-process. ``model`` is one network shared by all, one per defender,
     or a function of the world giving one per defender (ablation oracles that read the world).
 
@@ -83,11 +97,16 @@ class Episode:
     environment (``experiments.envs.perimeter``) pauses before each decision's
     Observations to ask its agents for their labels. ``observers``: as ``run_episode``'s."""
 
-    def __init__(self, scenario: Scenario,
-                 model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
-                 config: EpisodeConfig, settings: DefenderSettings = DefenderSettings(),
-                 max_messages: int = 5_000_000, delivery_rng: np.random.Generator | None = None,
-                 observers=None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        model: Labeller | Sequence[Labeller] | Callable[[WorldCore], Sequence[Labeller]],
+        config: EpisodeConfig,
+        settings: DefenderSettings = DefenderSettings(),
+        max_messages: int = 5_000_000,
+        delivery_rng: np.random.Generator | None = None,
+        observers=None,
+    ) -> None:
         n = scenario.n_defenders
         self.scenario = scenario
         self.world = world = WorldCore(scenario, config)
@@ -174,8 +193,10 @@ class Episode:
                     self._watch = None
                 return True
             if not world.ready:
-                raise RuntimeError(f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
-                                   f"round {world.round}, nothing in flight")
+                raise RuntimeError(
+                    f"deadlock: world waits in phase {world.phase.value!r} at tick {world.tick}, "
+                    f"round {world.round}, nothing in flight"
+                )
             self._from_world(world.step())
             if self._watch is not None:
                 self._watch.stepped(world)
@@ -221,8 +242,9 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs", record: RecordTar
     config = pin(config)
     model, _, encoding = team_labeller(config)
     team = config.team
-    model_path = team.labeller or ("local-expert" if team.labels == "local-expert"
-                                   else resolve_model_path(team.observation, team.model).resolve())
+    model_path = team.labeller or (
+        "local-expert" if team.labels == "local-expert" else resolve_model_path(team.observation, team.model).resolve()
+    )
     settings = team.defender_settings(encoding)
     run_dir = (Path(out) / config.run_id).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -239,8 +261,10 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs", record: RecordTar
             t = time.monotonic()
             observers = None
             if recorder is not None:
-                observers = (WorldRecorder(recorder, config.max_cbba_rounds),
-                             [DefenderRecorder(recorder, i, settings.zones) for i in range(config.world.n_defenders)])
+                observers = (
+                    WorldRecorder(recorder, config.max_cbba_rounds),
+                    [DefenderRecorder(recorder, i, settings.zones) for i in range(config.world.n_defenders)],
+                )
                 if record.path:
                     recordings.append(episode_part(record.path, e))
             r = run_episode(sc, model, config.episode_config(e), settings, observers=observers)
@@ -251,13 +275,26 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs", record: RecordTar
     write_episodes(run_dir, docs)
     successes = [d["success"] for d in docs]
     summary = {
-        "run_id": config.run_id, "out": str(run_dir), "driver": "in-process", "defenders": config.world.n_defenders,
-        "episodes": len(docs), "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
-        "round_s": config.round_s, "model": str(model_path), "config_digest": config.digest(),
-        "success": successes, "mean_success": sum(successes) / len(successes),
-        "episode_wall_s": [d["wall_s"] for d in docs], "total_wall_s": time.monotonic() - t0, "join_s": None,
-        "record_digests": [d["record_digest"] for d in docs], "kills": [],
-        "team": team_report(docs, config.world.n_defenders), "recordings": recordings,
+        "run_id": config.run_id,
+        "out": str(run_dir),
+        "driver": "in-process",
+        "defenders": config.world.n_defenders,
+        "episodes": len(docs),
+        "timing": config.timing,
+        "observation": config.team.observation,
+        "seed": config.seed,
+        "round_s": config.round_s,
+        "model": str(model_path),
+        "config_digest": config.digest(),
+        "success": successes,
+        "mean_success": sum(successes) / len(successes),
+        "episode_wall_s": [d["wall_s"] for d in docs],
+        "total_wall_s": time.monotonic() - t0,
+        "join_s": None,
+        "record_digests": [d["record_digest"] for d in docs],
+        "kills": [],
+        "team": team_report(docs, config.world.n_defenders),
+        "recordings": recordings,
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -23,10 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dpdp.protocol.geometry import OBSERVATION_ZONES
-
 from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
 from dpdp.agents.mlc_sefron import MLCSefron, decide
+from dpdp.protocol.geometry import OBSERVATION_ZONES
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import episode_scenario
 from dpdp.worldsim.world_core import EpisodeConfig
@@ -55,16 +54,39 @@ def zone_label_table(mode: str, model: MLCSefron, model_path: Path, data_path: P
     ds = load_dataset(data_path)
     X, Y = (ds.X_test[:limit], ds.Y_test[:limit]) if limit else (ds.X_test, ds.Y_test)
     m = zone_metrics(Y, model.predict(X))
-    figure = Figure((Panel(0, (Series(2, "Recall", "-o", color="purple"), Series(3, "F1-score", "-s", color="blue"),
-                               Series(1, "Precision", "-^", color="red")), "zone", "score",
-                           f"MLC-SEFRON, {mode} observation ({X.shape[0]} test samples)", ylim=(0.0, 1.02)),),
-                    size=(7.0, 3.6))
-    return Table(f"labels_{mode}", f"Per-zone labels, {mode} observation ({X.shape[0]} test samples)",
-                 ["zone", "precision", "recall", "f1", "support"], [list(r) for r in m.rows()],
-                 f"Label accuracy {m.label_accuracy:.4f}.", figure,
-                 extra={"model": shown_path(model_path), "model_digest": file_digest(model_path), "data": str(data_path),
-                        "data_digest": file_digest(data_path), "test_samples": int(X.shape[0]),
-                        "label_accuracy": round(m.label_accuracy, 6)})
+    figure = Figure(
+        (
+            Panel(
+                0,
+                (
+                    Series(2, "Recall", "-o", color="purple"),
+                    Series(3, "F1-score", "-s", color="blue"),
+                    Series(1, "Precision", "-^", color="red"),
+                ),
+                "zone",
+                "score",
+                f"MLC-SEFRON, {mode} observation ({X.shape[0]} test samples)",
+                ylim=(0.0, 1.02),
+            ),
+        ),
+        size=(7.0, 3.6),
+    )
+    return Table(
+        f"labels_{mode}",
+        f"Per-zone labels, {mode} observation ({X.shape[0]} test samples)",
+        ["zone", "precision", "recall", "f1", "support"],
+        [list(r) for r in m.rows()],
+        f"Label accuracy {m.label_accuracy:.4f}.",
+        figure,
+        extra={
+            "model": shown_path(model_path),
+            "model_digest": file_digest(model_path),
+            "data": str(data_path),
+            "data_digest": file_digest(data_path),
+            "test_samples": int(X.shape[0]),
+            "label_accuracy": round(m.label_accuracy, 6),
+        },
+    )
 
 
 def _bias_chunk(args) -> list[float]:
@@ -75,48 +97,86 @@ def _bias_chunk(args) -> list[float]:
     model.decision_bias_ms = bias
     m = OBSERVATION_ZONES[mode]
     settings = DefenderSettings(zones=m, decision=DecisionSettings(pipeline="paper", alpha=alpha))
-    return [run_episode(episode_scenario(WorldParams(), seed, k), model,
-                        EpisodeConfig(seed=seed, episode=k, sensing_zones=m, replan_s=0.0, replan_on_sight=False),
-                        settings).success for k in range(start, stop)]
+    return [
+        run_episode(
+            episode_scenario(WorldParams(), seed, k),
+            model,
+            EpisodeConfig(seed=seed, episode=k, sensing_zones=m, replan_s=0.0, replan_on_sight=False),
+            settings,
+        ).success
+        for k in range(start, stop)
+    ]
 
 
-def operating_point_table(mode: str, model: MLCSefron, model_path: Path, biases: list[float],
-                          validation_seed: int = 2, validation_scenarios: int = 1000,
-                          dsl_episodes: int = 100, executor: Executor | None = None,
-                          progress: bool | None = None, chunk: int = 25) -> tuple[Table, float]:
+def operating_point_table(
+    mode: str,
+    model: MLCSefron,
+    model_path: Path,
+    biases: list[float],
+    validation_seed: int = 2,
+    validation_scenarios: int = 1000,
+    dsl_episodes: int = 100,
+    executor: Executor | None = None,
+    progress: bool | None = None,
+    chunk: int = 25,
+) -> tuple[Table, float]:
     """The bias sweep of ``model`` (module doc); returns the table and the chosen bias (ms).
     The DSL episodes run on ``executor`` (``experiments.executor``; None: this process)."""
     # the views the paper's pipeline decides on: t = 0 only (the paper's data), whatever the training data
-    ds = generate_dataset(DatasetConfig(n_scenarios=validation_scenarios, n_train=0, seed=validation_seed,
-                                        replan_s=0.0, replan_on_sight=False), (mode,))[mode]
+    ds = generate_dataset(
+        DatasetConfig(
+            n_scenarios=validation_scenarios, n_train=0, seed=validation_seed, replan_s=0.0, replan_on_sight=False
+        ),
+        (mode,),
+    )[mode]
     # the bias only moves the decision, not the spikes: decide on grid steps, as predict does
     steps = np.round(model.first_spike_times(ds.X_test) / model.params.dt).astype(np.int64)
     alphas = (0.0, 0.5)
     path = str(Path(model_path).resolve())
-    jobs = [(path, mode, float(b), alpha, validation_seed, s, min(s + chunk, dsl_episodes))
-            for b in biases for alpha in alphas for s in range(0, dsl_episodes, chunk)]
-    with Progress(dsl_episodes * len(biases) * len(alphas), f"operating-point {mode}: DSL episodes",
-                  enabled=progress, delay_s=3.0) as bar:
+    jobs = [
+        (path, mode, float(b), alpha, validation_seed, s, min(s + chunk, dsl_episodes))
+        for b in biases
+        for alpha in alphas
+        for s in range(0, dsl_episodes, chunk)
+    ]
+    with Progress(
+        dsl_episodes * len(biases) * len(alphas), f"operating-point {mode}: DSL episodes", enabled=progress, delay_s=3.0
+    ) as bar:
         try:
             parts = map_ordered(executor or InProcess(), _bias_chunk, jobs, bar, sizes=[j[6] - j[5] for j in jobs])
         finally:
             forget_model(path)  # this process's copy (the file may be rewritten with the chosen bias)
     per_cell = -(-dsl_episodes // chunk)
-    dsl = [float(np.mean([v for p in parts[i * per_cell:(i + 1) * per_cell] for v in p]))
-           for i in range(len(biases) * len(alphas))] if dsl_episodes else []
+    dsl = (
+        [
+            float(np.mean([v for p in parts[i * per_cell : (i + 1) * per_cell] for v in p]))
+            for i in range(len(biases) * len(alphas))
+        ]
+        if dsl_episodes
+        else []
+    )
     rows = []
     for n, b in enumerate(biases):
         labels = decide(steps, model.params.steps(b))
         zm = zone_metrics(ds.Y_test, labels)
         row = [b, zm.label_accuracy, float(zm.f1.mean()), micro_f1(ds.Y_test, labels)]
-        row += dsl[n * len(alphas):(n + 1) * len(alphas)] if dsl_episodes else [""] * len(alphas)
+        row += dsl[n * len(alphas) : (n + 1) * len(alphas)] if dsl_episodes else [""] * len(alphas)
         rows.append(row)
     best = max(rows, key=lambda r: (r[3], -r[0]))[0]
-    table = Table(f"operating_point_{mode}", f"Decision bias of the {mode}-observation MLC-SEFRON "
-                  f"(validation seed {validation_seed})",
-                  ["bias_ms", "label_accuracy", "macro_f1", "micro_f1", "dsl_alpha0", "dsl_alpha0.5"], rows,
-                  f"Best micro-F1 at bias {best} ms.",
-                  extra={"model": shown_path(model_path), "model_digest": file_digest(model_path),
-                         "validation_seed": validation_seed, "validation_scenarios": validation_scenarios,
-                         "dsl_episodes": dsl_episodes, "criterion": "max micro-F1", "chosen_bias_ms": best})
+    table = Table(
+        f"operating_point_{mode}",
+        f"Decision bias of the {mode}-observation MLC-SEFRON (validation seed {validation_seed})",
+        ["bias_ms", "label_accuracy", "macro_f1", "micro_f1", "dsl_alpha0", "dsl_alpha0.5"],
+        rows,
+        f"Best micro-F1 at bias {best} ms.",
+        extra={
+            "model": shown_path(model_path),
+            "model_digest": file_digest(model_path),
+            "validation_seed": validation_seed,
+            "validation_scenarios": validation_scenarios,
+            "dsl_episodes": dsl_episodes,
+            "criterion": "max micro-F1",
+            "chosen_bias_ms": best,
+        },
+    )
     return table, best

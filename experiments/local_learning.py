@@ -60,10 +60,14 @@ def agreement(Y_true: np.ndarray, Y_pred: np.ndarray) -> dict:
     yt, yp = np.asarray(Y_true).astype(bool), np.asarray(Y_pred).astype(bool)
     zm = zone_metrics(yt, yp)
     f1 = np.where(zm.support > 0, zm.f1, np.nan)
-    return {"exact_match": float(np.all(yt == yp, axis=1).mean()), "micro_f1": micro_f1(yt, yp),
-            "label_accuracy": zm.label_accuracy, "zone_f1": f1,
-            "mean_zone_f1": float(np.nanmean(f1)) if np.isfinite(f1).any() else float("nan"),
-            "min_zone_f1": float(np.nanmin(f1)) if np.isfinite(f1).any() else float("nan")}
+    return {
+        "exact_match": float(np.all(yt == yp, axis=1).mean()),
+        "micro_f1": micro_f1(yt, yp),
+        "label_accuracy": zm.label_accuracy,
+        "zone_f1": f1,
+        "mean_zone_f1": float(np.nanmean(f1)) if np.isfinite(f1).any() else float("nan"),
+        "min_zone_f1": float(np.nanmin(f1)) if np.isfinite(f1).any() else float("nan"),
+    }
 
 
 def gate_spec(mode: str, labels: str, model_path: str = "", loss: float = 1.0) -> PolicySpec:
@@ -71,21 +75,30 @@ def gate_spec(mode: str, labels: str, model_path: str = "", loss: float = 1.0) -
     return PolicySpec("dsl", mode, model_path, alpha=0.0, pipeline="paper", labels=labels, loss=loss)
 
 
-def gate_success_in_process(labeller, mode: str, episodes: int, seed: int, loss: float = 1.0,
-                            world: WorldParams = WorldParams()) -> float:
+def gate_success_in_process(
+    labeller, mode: str, episodes: int, seed: int, loss: float = 1.0, world: WorldParams = WorldParams()
+) -> float:
     """Mean success % of the gate under ``loss`` with an in-memory ``labeller`` on scenarios
     0..n-1 of ``seed`` (the in-process driver, as ``experiments.evaluation`` runs a file)."""
     spec = gate_spec(mode, "local-expert", loss=loss)  # labels unused: the labeller is given
     out = []
     for k in range(episodes):
         sc = episode_scenario(world, seed, k)
-        out.append(run_episode(sc, labeller, spec.episode_config(seed, k, sc.n_defenders),
-                               spec.defender_settings()).success)
+        out.append(
+            run_episode(sc, labeller, spec.episode_config(seed, k, sc.n_defenders), spec.defender_settings()).success
+        )
     return float(np.mean(out))
 
 
-def train_pooled(data: Path, k: int, n_train: int, epochs: int, margin_ms: float, order_seed: int = 0,
-                 calibration: tuple[np.ndarray, np.ndarray] | None = None) -> PooledMLCSefron:
+def train_pooled(
+    data: Path,
+    k: int,
+    n_train: int,
+    epochs: int,
+    margin_ms: float,
+    order_seed: int = 0,
+    calibration: tuple[np.ndarray, np.ndarray] | None = None,
+) -> PooledMLCSefron:
     """A PooledMLCSefron (K per class) on the first ``n_train`` training rows of ``data``."""
     ds = load_dataset(data)
     if not 0 < n_train <= ds.X_train.shape[0]:
@@ -94,15 +107,32 @@ def train_pooled(data: Path, k: int, n_train: int, epochs: int, margin_ms: float
     model = PooledMLCSefron(params, k, shuffle_seed=order_seed)
     t0 = time.perf_counter()
     model.fit(ds.X_train[:n_train], ds.Y_train[:n_train])
-    model.meta_ = {"train_samples": n_train, "epochs": epochs, "T_m_ms": margin_ms, "neurons_per_class": k,
-                   "order_seed": order_seed, "train_seconds": round(time.perf_counter() - t0, 1)}
+    model.meta_ = {
+        "train_samples": n_train,
+        "epochs": epochs,
+        "T_m_ms": margin_ms,
+        "neurons_per_class": k,
+        "order_seed": order_seed,
+        "train_seconds": round(time.perf_counter() - t0, 1),
+    }
     return model
 
 
-def learning_table(mode: str, data: Path, models: list[Path], episodes: int, seed: int, loss: float = 1.0,
-                   workers: int = 1, world: WorldParams = WorldParams(), show_progress: bool = False,
-                   pooled: list[PooledMLCSefron] = (), gate: bool = True,
-                   local_expert: bool = True, biases_ms: list[float] = ()) -> tuple[Table, Table]:
+def learning_table(
+    mode: str,
+    data: Path,
+    models: list[Path],
+    episodes: int,
+    seed: int,
+    loss: float = 1.0,
+    workers: int = 1,
+    world: WorldParams = WorldParams(),
+    show_progress: bool = False,
+    pooled: list[PooledMLCSefron] = (),
+    gate: bool = True,
+    local_expert: bool = True,
+    biases_ms: list[float] = (),
+) -> tuple[Table, Table]:
     """The study of the module doc: (summary table, per-zone F1 table); ``gate`` False
     measures the agreement only (the success columns are NaN); ``local_expert`` False skips
     the local expert's own gate run (deterministic: the same scenarios give the same figure);
@@ -115,8 +145,10 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
         raise ConfigError(f"{data}: no data set; run `dpdp generate --labels local-expert` first")
     ds = load_dataset(data)
     if ds.meta.get("observation_mode") != mode or ds.meta.get("labels") != "local-expert":
-        raise ConfigError(f"{data}: not a local-expert-labelled {mode} data set (observation "
-                          f"{ds.meta.get('observation_mode')!r}, labels {ds.meta.get('labels', 'teacher')!r})")
+        raise ConfigError(
+            f"{data}: not a local-expert-labelled {mode} data set (observation "
+            f"{ds.meta.get('observation_mode')!r}, labels {ds.meta.get('labels', 'teacher')!r})"
+        )
     if ds.X_test.shape[0] == 0:
         raise ConfigError(f"{data}: the test split is empty; generate with --train below the sample count")
     for m in models:
@@ -140,10 +172,16 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     cells = [(gate_spec(mode, "local-expert", loss=loss), world, seed)]
     cells += [(gate_spec(mode, "network", str(m.resolve()), loss), world, seed) for m in models]
     if gate and not local_expert:
-        with make_executor(workers) as ex, Progress(episodes * len(models), f"gate {mode}", enabled=show_progress) as bar:
+        with (
+            make_executor(workers) as ex,
+            Progress(episodes * len(models), f"gate {mode}", enabled=show_progress) as bar,
+        ):
             success = [float("nan")] + [float(s.mean()) for s in successes_of(cells[1:], episodes, ex, bar)]
     elif gate:
-        with make_executor(workers) as ex, Progress(episodes * len(cells), f"gate {mode}", enabled=show_progress) as bar:
+        with (
+            make_executor(workers) as ex,
+            Progress(episodes * len(cells), f"gate {mode}", enabled=show_progress) as bar,
+        ):
             success = [float(s.mean()) for s in successes_of(cells, episodes, ex, bar)]
     else:
         success = [float("nan")] * len(cells)
@@ -156,27 +194,68 @@ def learning_table(mode: str, data: Path, models: list[Path], episodes: int, see
     for name, model, ok in zip(names, loaded, success[1:]):
         a = agreement(ds.Y_test, model.predict(ds.X_test))
         meta = model.meta_
-        rows.append([name, meta.get("train_samples"), meta.get("epochs"), meta.get("T_m_ms"),
-                     a["exact_match"], a["micro_f1"], a["mean_zone_f1"], a["min_zone_f1"], ok, ok - success[0]])
+        rows.append(
+            [
+                name,
+                meta.get("train_samples"),
+                meta.get("epochs"),
+                meta.get("T_m_ms"),
+                a["exact_match"],
+                a["micro_f1"],
+                a["mean_zone_f1"],
+                a["min_zone_f1"],
+                ok,
+                ok - success[0],
+            ]
+        )
         zone_cols.append(name)
         zone_rows.append(a["zone_f1"])
-    zones = [[j + 1, int(ds.Y_test[:, j].sum()), *[float(z[j]) for z in zone_rows]]
-             for j in range(ds.Y_test.shape[1])]
-    extra = {"observation": mode, "episodes": episodes, "seed": seed, "loss": loss, "pipeline": "paper, alpha 0",
-             "data": shown_path(data), "data_digest": file_digest(data), "held_out_rows": int(ds.X_test.shape[0]),
-             "models": {shown_path(m): file_digest(m) for m in source}, "biases_ms": list(biases_ms),
-             "world": world.to_dict(),
-             "pooled": [pm.meta_ for pm in pooled], "gate": gate, "local_expert_run": local_expert}
-    summary = Table(f"learning_local_{mode}",
-                    f"MLC-SEFRON trained on local-expert labels ({mode} observation): agreement with the local expert "
-                    f"on {ds.X_test.shape[0]} held-out rows and the gate's success at loss {loss:g} over {episodes} "
-                    f"scenarios (seed {seed})",
-                    ["labeller", "train samples", "epochs", "T_m (ms)", "exact match", "micro-F1", "mean zone F1",
-                     "min zone F1", "gate success %", "vs local expert"], rows,
-                    "Agreement is on the data set's test split (rows after the training split; labels = the local "
-                    "expert on each row's own X). Gate = pipeline paper, alpha 0; at loss 1.0 no message arrives. "
-                    "Zone F1 leaves out zones with no positive label.", extra=extra)
+    zones = [[j + 1, int(ds.Y_test[:, j].sum()), *[float(z[j]) for z in zone_rows]] for j in range(ds.Y_test.shape[1])]
+    extra = {
+        "observation": mode,
+        "episodes": episodes,
+        "seed": seed,
+        "loss": loss,
+        "pipeline": "paper, alpha 0",
+        "data": shown_path(data),
+        "data_digest": file_digest(data),
+        "held_out_rows": int(ds.X_test.shape[0]),
+        "models": {shown_path(m): file_digest(m) for m in source},
+        "biases_ms": list(biases_ms),
+        "world": world.to_dict(),
+        "pooled": [pm.meta_ for pm in pooled],
+        "gate": gate,
+        "local_expert_run": local_expert,
+    }
+    summary = Table(
+        f"learning_local_{mode}",
+        f"MLC-SEFRON trained on local-expert labels ({mode} observation): agreement with the local expert "
+        f"on {ds.X_test.shape[0]} held-out rows and the gate's success at loss {loss:g} over {episodes} "
+        f"scenarios (seed {seed})",
+        [
+            "labeller",
+            "train samples",
+            "epochs",
+            "T_m (ms)",
+            "exact match",
+            "micro-F1",
+            "mean zone F1",
+            "min zone F1",
+            "gate success %",
+            "vs local expert",
+        ],
+        rows,
+        "Agreement is on the data set's test split (rows after the training split; labels = the local "
+        "expert on each row's own X). Gate = pipeline paper, alpha 0; at loss 1.0 no message arrives. "
+        "Zone F1 leaves out zones with no positive label.",
+        extra=extra,
+    )
     tmp.cleanup()
-    per_zone = Table(f"learning_local_{mode}_zones", f"Per-zone F1 against the local expert ({mode} observation, "
-                     f"held-out rows)", ["zone", "positives", *zone_cols], zones, extra=extra)
+    per_zone = Table(
+        f"learning_local_{mode}_zones",
+        f"Per-zone F1 against the local expert ({mode} observation, held-out rows)",
+        ["zone", "positives", *zone_cols],
+        zones,
+        extra=extra,
+    )
     return summary, per_zone

@@ -48,8 +48,17 @@ from .provenance import file_digest
 if TYPE_CHECKING:
     from .run_config import RunConfig
 
-__all__ = ["Plugin", "parse", "check", "labeller", "probe", "pin", "team_labeller", "PROBE_SCENARIOS",
-           "FILE_MODULE_PREFIX"]
+__all__ = [
+    "Plugin",
+    "parse",
+    "check",
+    "labeller",
+    "probe",
+    "pin",
+    "team_labeller",
+    "PROBE_SCENARIOS",
+    "FILE_MODULE_PREFIX",
+]
 
 #: The probe holds every defender's view at t = 0 of this many scenarios of seed 0 (5 views
 #: each), and one view in which every input is silent.
@@ -93,14 +102,16 @@ class Plugin:
             try:
                 module = importlib.import_module(self.target)
             except BaseException as exc:  # noqa: BLE001
-                raise ConfigError(f"--labeller {self.spec}: cannot import module {self.target!r} "
-                                  f"({_line(exc)})") from None
+                raise ConfigError(
+                    f"--labeller {self.spec}: cannot import module {self.target!r} ({_line(exc)})"
+                ) from None
         factory = getattr(module, self.factory, None)
         if factory is None:
             raise ConfigError(f"--labeller {self.spec}: {self.target} has no attribute {self.factory!r}")
         if not callable(factory):
-            raise ConfigError(f"--labeller {self.spec}: {self.factory!r} is a {type(factory).__name__}, "
-                              f"not a callable factory")
+            raise ConfigError(
+                f"--labeller {self.spec}: {self.factory!r} is a {type(factory).__name__}, not a callable factory"
+            )
         return factory
 
     def source(self) -> Path:
@@ -147,8 +158,11 @@ def probe(observation: str) -> np.ndarray:
         sc = episode_scenario(world, 0, k)
         for i in range(sc.n_defenders):
             others = np.delete(sc.defenders, i)
-            rows.append(encode_observation(sc.n_segments, m, int(sc.defenders[i]), others, sc.intruder_segments,
-                                           sc.arrival_times, enc))
+            rows.append(
+                encode_observation(
+                    sc.n_segments, m, int(sc.defenders[i]), others, sc.intruder_segments, sc.arrival_times, enc
+                )
+            )
     rows.append(np.full(2 * m, np.nan))
     return np.stack(rows)
 
@@ -158,18 +172,21 @@ def _check_output(spec: str, method: str, out, n: int, m: int) -> None:
     try:
         y = np.asarray(out, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ConfigError(f"--labeller {spec}: {method} returned {type(out).__name__}, not an array of numbers") from None
+        raise ConfigError(
+            f"--labeller {spec}: {method} returned {type(out).__name__}, not an array of numbers"
+        ) from None
     if y.shape != (n, m):
-        raise ConfigError(f"--labeller {spec}: {method} on a probe of shape ({n}, {2 * m}) returned shape "
-                          f"{y.shape}, expected ({n}, {m})")
+        raise ConfigError(
+            f"--labeller {spec}: {method} on a probe of shape ({n}, {2 * m}) returned shape "
+            f"{y.shape}, expected ({n}, {m})"
+        )
     if not np.isfinite(y).all():
         raise ConfigError(f"--labeller {spec}: {method} returned non-finite values (NaN or inf)")
     if method == "predict" and not np.isin(y, (0.0, 1.0)).all():
         bad = y[~np.isin(y, (0.0, 1.0))][0]
         raise ConfigError(f"--labeller {spec}: predict returned {bad:g}; labels must be 0 or 1")
     if y.min() < 0.0 or y.max() > 1.0:
-        raise ConfigError(f"--labeller {spec}: {method} returned values in [{y.min():g}, {y.max():g}]; "
-                          f"expected [0, 1]")
+        raise ConfigError(f"--labeller {spec}: {method} returned values in [{y.min():g}, {y.max():g}]; expected [0, 1]")
 
 
 def _build(plugin: Plugin, observation: str) -> Labeller:
@@ -181,16 +198,19 @@ def _build(plugin: Plugin, observation: str) -> Labeller:
         raise ConfigError(f"--labeller {spec}: {plugin.factory}({observation!r}) raised {_line(exc)}") from None
     if not isinstance(made, Labeller):
         missing = [m for m in ("predict", "predict_proba") if not callable(getattr(made, m, None))]
-        raise ConfigError(f"--labeller {spec}: {plugin.factory}({observation!r}) returned a {type(made).__name__}, "
-                          f"not a Labeller (no {' or '.join(missing)} method)")
+        raise ConfigError(
+            f"--labeller {spec}: {plugin.factory}({observation!r}) returned a {type(made).__name__}, "
+            f"not a Labeller (no {' or '.join(missing)} method)"
+        )
     X = probe(observation)
     m = OBSERVATION_ZONES[observation]
     for method in ("predict", "predict_proba"):
         try:
             out = getattr(made, method)(X.copy())
         except BaseException as exc:  # noqa: BLE001
-            raise ConfigError(f"--labeller {spec}: {method} on a probe of shape {X.shape} raised "
-                              f"{_line(exc)}") from None
+            raise ConfigError(
+                f"--labeller {spec}: {method} on a probe of shape {X.shape} raised {_line(exc)}"
+            ) from None
         _check_output(spec, method, out, X.shape[0], m)
     return made
 
@@ -230,8 +250,9 @@ def pin(config: "RunConfig") -> "RunConfig":
         return config
     plugin, digest = check(team.labeller, team.observation)
     if team.labeller_digest and team.labeller_digest != digest:
-        raise ConfigError(f"--labeller {plugin.spec}: its source has digest {digest}, the run config says "
-                          f"{team.labeller_digest}")
+        raise ConfigError(
+            f"--labeller {plugin.spec}: its source has digest {digest}, the run config says {team.labeller_digest}"
+        )
     return dataclasses.replace(config, team=dataclasses.replace(team, labeller=plugin.spec, labeller_digest=digest))
 
 
@@ -246,7 +267,11 @@ def team_labeller(config: "RunConfig") -> tuple[Labeller, str, EncodingParams]:
     if team.labels == "local-expert":
         from dpdp.agents.local_expert import LocalExpert
 
-        return LocalExpert(config.world.n_segments, team.zones, config.world.defender_speed), "local-expert", EncodingParams()
+        return (
+            LocalExpert(config.world.n_segments, team.zones, config.world.defender_speed),
+            "local-expert",
+            EncodingParams(),
+        )
     if team.labeller:
         made = labeller(team.labeller, team.observation, team.labeller_digest)
         return made, parse(team.labeller).digest(), EncodingParams()

@@ -21,13 +21,11 @@ from typing import TYPE_CHECKING
 
 from dpdp.agents.node import JoinTimeout as DefenderJoinTimeout
 from dpdp.agents.node import NodeSettings, NodeStats, Refused, run_defender
-from dpdp.protocol.edge import setup_logging
+from dpdp.protocol.auth import Member
+from dpdp.protocol.edge import Guard, setup_logging
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.transport import ZenohConfig
 from dpdp.worldsim.node import EpisodeTimeout, JoinTimeout, run_world
-
-from dpdp.protocol.auth import Member
-from dpdp.protocol.edge import Guard
 
 from .credentials import load_guard
 from .plugins import team_labeller
@@ -58,13 +56,21 @@ def guard_of(config: RunConfig, member: Member, credentials: str | None) -> Guar
     if not config.authenticate:
         return Guard()
     if not credentials:
-        raise ConfigError(f"run {config.run_id!r} authenticates its messages: give {member}'s --credentials DIR "
-                          f"(made by dpdp credentials or dpdp swarm), or run every process with --no-authenticate")
+        raise ConfigError(
+            f"run {config.run_id!r} authenticates its messages: give {member}'s --credentials DIR "
+            f"(made by dpdp credentials or dpdp swarm), or run every process with --no-authenticate"
+        )
     return load_guard(credentials, member, config.run_id)
 
 
-def world_main(config: RunConfig, out_dir: str | None = None, status: str | None = None,
-               log_level: str = "INFO", credentials: str | None = None, record: RecordTarget | None = None) -> int:
+def world_main(
+    config: RunConfig,
+    out_dir: str | None = None,
+    status: str | None = None,
+    log_level: str = "INFO",
+    credentials: str | None = None,
+    record: RecordTarget | None = None,
+) -> int:
     """Run the world of ``config`` until its last episode; records go to ``out_dir``, and
     the truth of every tick to the rerun recording ``record`` if given."""
     from dpdp.protocol.zenoh_bus import ZenohBus
@@ -90,8 +96,17 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
     async def amain() -> list[dict]:
         async with ZenohBus(config.zenoh) as bus:
             try:
-                return await run_world(bus, config.run_id, scenarios, episode_config, config.world.n_defenders,
-                                       settings, events, guard, observer)
+                return await run_world(
+                    bus,
+                    config.run_id,
+                    scenarios,
+                    episode_config,
+                    config.world.n_defenders,
+                    settings,
+                    events,
+                    guard,
+                    observer,
+                )
             finally:
                 await asyncio.sleep(0.1)  # let the Leave reach the defenders before the session closes
 
@@ -106,13 +121,28 @@ def world_main(config: RunConfig, out_dir: str | None = None, status: str | None
         if recorder is not None:
             recorder.close()
     for r in records:
-        print(json.dumps({"episode": r["episode"], "success": r["success"], "wall_s": round(r["wall_s"], 4),
-                          "record_digest": r["record_digest"]}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "episode": r["episode"],
+                    "success": r["success"],
+                    "wall_s": round(r["wall_s"], 4),
+                    "record_digest": r["record_digest"],
+                }
+            ),
+            flush=True,
+        )
     return 0
 
 
-def defender_main(config: RunConfig, defender_id: int, stats: str | None = None, log_level: str = "INFO",
-                  credentials: str | None = None, record: RecordTarget | None = None) -> int:
+def defender_main(
+    config: RunConfig,
+    defender_id: int,
+    stats: str | None = None,
+    log_level: str = "INFO",
+    credentials: str | None = None,
+    record: RecordTarget | None = None,
+) -> int:
     """Play defender ``defender_id`` of ``config`` until the world leaves; its belief goes to
     the rerun recording ``record`` if given."""
     from dpdp.protocol.zenoh_bus import ZenohBus
@@ -125,10 +155,13 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
     check_zenoh_config(config.zenoh)
     guard = guard_of(config, Member("defender", defender_id), credentials)
     setup_logging(f"defender-{defender_id}", log_level)
-    node = NodeSettings(join_timeout_s=config.join_timeout_s, rejoin_grace_s=config.clock.rejoin_grace_s,
-                        rehello_after_s=config.clock.rehello_after_s,
-                        model_digest=digest,
-                        config_digest=config.digest())
+    node = NodeSettings(
+        join_timeout_s=config.join_timeout_s,
+        rejoin_grace_s=config.clock.rejoin_grace_s,
+        rehello_after_s=config.clock.rehello_after_s,
+        model_digest=digest,
+        config_digest=config.digest(),
+    )
     recorder, observer = None, None
     if record is not None:
         from .recording import DefenderRecorder, Recorder
@@ -138,8 +171,9 @@ def defender_main(config: RunConfig, defender_id: int, stats: str | None = None,
 
     async def amain() -> NodeStats:
         async with ZenohBus(config.zenoh) as bus:
-            return await run_defender(bus, config.run_id, defender_id, model,
-                                      config.team.defender_settings(encoding), node, guard, observer)
+            return await run_defender(
+                bus, config.run_id, defender_id, model, config.team.defender_settings(encoding), node, guard, observer
+            )
 
     rc, result = 0, None
     try:

@@ -27,8 +27,15 @@ class Progress:
     Shows done/total, elapsed time, the rate (items per second) and the ETA.
     """
 
-    def __init__(self, total: int, label: str, enabled: bool | None = None, stream=None, delay_s: float = 0.0,
-                 line_every_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        total: int,
+        label: str,
+        enabled: bool | None = None,
+        stream=None,
+        delay_s: float = 0.0,
+        line_every_s: float = 10.0,
+    ) -> None:
         self.total = max(int(total), 1)
         self.label = label
         self.stream = stream or sys.stderr
@@ -51,8 +58,10 @@ class Progress:
         bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
         rate = done / elapsed if elapsed > 0 else float("nan")
         eta = elapsed / frac - elapsed if frac > 0 else float("nan")
-        return (f"{self.label} [{bar}] {done}/{self.total} {_duration(elapsed)} {rate:.3g}/s eta {_duration(eta)}"
-                f"{' ' + note if note else ''}")
+        return (
+            f"{self.label} [{bar}] {done}/{self.total} {_duration(elapsed)} {rate:.3g}/s eta {_duration(eta)}"
+            f"{' ' + note if note else ''}"
+        )
 
     def update(self, done: int, note: str = "", force: bool = False) -> None:
         self._done = done

@@ -71,10 +71,32 @@ from dpdp.protocol.geometry import segment_centre
 from dpdp.protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
 from dpdp.worldsim.params import WorldParams
 
-__all__ = ["APP_ID", "INSTALL_HINT", "TRAIL_TICKS", "VIEW_RADIUS", "LIVE_FLUSH_S", "FLUSH_TIMEOUT_S", "check_rerun",
-           "import_rerun", "recording_id", "defender_rgba", "Columns", "Truth", "TruthCursor", "TruthSlice",
-           "record_truth", "Belief", "RecordTarget", "Recorder", "WorldRecorder", "DefenderRecorder",
-           "record_episode_file", "episode_part", "merge_episode_parts", "merge_recordings"]
+__all__ = [
+    "APP_ID",
+    "INSTALL_HINT",
+    "TRAIL_TICKS",
+    "VIEW_RADIUS",
+    "LIVE_FLUSH_S",
+    "FLUSH_TIMEOUT_S",
+    "check_rerun",
+    "import_rerun",
+    "recording_id",
+    "defender_rgba",
+    "Columns",
+    "Truth",
+    "TruthCursor",
+    "TruthSlice",
+    "record_truth",
+    "Belief",
+    "RecordTarget",
+    "Recorder",
+    "WorldRecorder",
+    "DefenderRecorder",
+    "record_episode_file",
+    "episode_part",
+    "merge_episode_parts",
+    "merge_recordings",
+]
 
 APP_ID = "dpdp"
 INSTALL_HINT = "install dpdp[viewer]"
@@ -89,8 +111,7 @@ FLUSH_TIMEOUT_S = 30.0
 
 log = logging.getLogger("dpdp.experiments.recording")
 #: Matplotlib's tab10, the colours of ``episode_plot.defender_colour`` for teams up to 10.
-_TAB10 = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-          "#17becf")
+_TAB10 = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 _GREY, _MISSED, _INCOMING, _TRACK = 0xA0A0A0FF, 0x202020FF, 0x606060FF, 0x90909060
 _RING = 24  # points of a missed intruder's ring
 
@@ -137,6 +158,7 @@ def _xy(angle: float, radius: float = 1.0) -> tuple[float, float]:
 
 
 # ---------------------------------------------------------------------- rows, sent in columns
+
 
 @dataclass
 class _Entity:
@@ -191,8 +213,16 @@ class Columns:
 def _warm(rr) -> None:
     """Build one column of every kind once: the first build imports and sets up most of the
     SDK (near a second of CPU), which must not fall into a run's first episode."""
-    one = {"positions": [(0.0, 0.0)], "colors": [0], "labels": [""], "radii": [0.0], "strips": [[(0.0, 0.0), (1.0, 0.0)]],
-           "text": "", "level": "INFO", "value": 0.0}
+    one = {
+        "positions": [(0.0, 0.0)],
+        "colors": [0],
+        "labels": [""],
+        "radii": [0.0],
+        "strips": [[(0.0, 0.0), (1.0, 0.0)]],
+        "text": "",
+        "level": "INFO",
+        "value": 0.0,
+    }
     for kind in ("points", "strips", "text", "scalar"):
         _columns(rr, kind, [one])
     _archetype(rr, "bars", {"values": [0.0]})
@@ -213,9 +243,12 @@ def _set_time(rec, name: str, value) -> None:
 
 def _archetype(rr, kind: str, row: dict):
     if kind == "points":
-        return rr.Points2D(np.asarray(row["positions"], dtype=np.float64).reshape(-1, 2),
-                           colors=np.asarray(row["colors"], dtype=np.uint32), labels=row.get("labels"),
-                           radii=row.get("radii"))
+        return rr.Points2D(
+            np.asarray(row["positions"], dtype=np.float64).reshape(-1, 2),
+            colors=np.asarray(row["colors"], dtype=np.uint32),
+            labels=row.get("labels"),
+            radii=row.get("radii"),
+        )
     if kind == "strips":
         return rr.LineStrips2D(row["strips"], colors=np.asarray(row["colors"], dtype=np.uint32), radii=row.get("radii"))
     if kind == "text":
@@ -244,6 +277,7 @@ def _columns(rr, kind: str, rows: list[dict]):
 
 
 # ---------------------------------------------------------------------- truth
+
 
 @dataclass(frozen=True)
 class TruthSlice:
@@ -278,10 +312,16 @@ class TruthCursor:
         rows = len(record.positions)
         # a decision is settled once a tick after it exists (its rounds and plans are known)
         settled = len(record.decision_log) if ended else sum(1 for d in record.decision_log if d.tick < rows - 1)
-        s = TruthSlice(self.rows, tuple(record.positions[self.rows:rows]), tuple(record.captures[self.captures:]),
-                       tuple(record.misses[self.misses:]), tuple(record.lost[self.lost:]),
-                       tuple(record.rejoined[self.rejoined:]),
-                       tuple(d.to_doc() for d in record.decision_log[self.decisions:settled]), ended)
+        s = TruthSlice(
+            self.rows,
+            tuple(record.positions[self.rows : rows]),
+            tuple(record.captures[self.captures :]),
+            tuple(record.misses[self.misses :]),
+            tuple(record.lost[self.lost :]),
+            tuple(record.rejoined[self.rejoined :]),
+            tuple(d.to_doc() for d in record.decision_log[self.decisions : settled]),
+            ended,
+        )
         self.rows, self.captures, self.misses = rows, len(record.captures), len(record.misses)
         self.lost, self.rejoined, self.decisions = len(record.lost), len(record.rejoined), max(self.decisions, settled)
         return s
@@ -291,8 +331,14 @@ class Truth:
     """The world of one episode as rows of ``Columns`` (module doc), from ``TruthSlice`` s
     in order. ``scenario``: the record's scenario (``Scenario.to_dict``)."""
 
-    def __init__(self, columns: Columns, scenario: dict, tick_s: float, max_cbba_rounds: int = 100,
-                 intruder_speed: float = WorldParams().intruder_speed) -> None:
+    def __init__(
+        self,
+        columns: Columns,
+        scenario: dict,
+        tick_s: float,
+        max_cbba_rounds: int = 100,
+        intruder_speed: float = WorldParams().intruder_speed,
+    ) -> None:
         self.c, self.tick_s, self.rounds, self.v = columns, float(tick_s), int(max_cbba_rounds), float(intruder_speed)
         self.n_seg = int(scenario["n_segments"])
         self.n_def = len(scenario["defenders"])
@@ -313,12 +359,23 @@ class Truth:
         circle = [_xy(a) for a in np.linspace(0.0, 2.0 * math.pi, 181)]
         w = 2.0 * math.pi / self.n_seg
         ticks = [[_xy(s * w, 0.96), _xy(s * w, 1.04)] for s in range(self.n_seg)]
-        self.c.add_static("world/perimeter", "strips", strips=[circle] + ticks, colors=[0x505050FF] * (1 + self.n_seg),
-                          radii=[0.006] + [0.003] * self.n_seg)
+        self.c.add_static(
+            "world/perimeter",
+            "strips",
+            strips=[circle] + ticks,
+            colors=[0x505050FF] * (1 + self.n_seg),
+            radii=[0.006] + [0.003] * self.n_seg,
+        )
         every = max(1, self.n_seg // 12)
         ids = list(range(0, self.n_seg, every))
-        self.c.add_static("world/segment_ids", "points", positions=[_xy((s + 0.5) * w, 0.88) for s in ids],
-                          colors=[0x808080FF] * len(ids), labels=[str(s) for s in ids], radii=[0.004] * len(ids))
+        self.c.add_static(
+            "world/segment_ids",
+            "points",
+            positions=[_xy((s + 0.5) * w, 0.88) for s in ids],
+            colors=[0x808080FF] * len(ids),
+            labels=[str(s) for s in ids],
+            radii=[0.004] * len(ids),
+        )
 
     def add(self, s: TruthSlice) -> None:
         for t, i in s.lost:
@@ -334,8 +391,11 @@ class Truth:
             self._event(self._tick_of(tj), "WARN", f"I{j} got through (segment {self._segment(j)}) at {tj:.3f} s")
         for d in s.decisions:
             plans = ", ".join(f"D{i}: {p}" for i, p in d["plans"].items()) or "none"
-            how = (f"{d['rounds']} CBBA rounds, plans from tick {d['applied_tick']}: {plans}" if d["rounds"]
-                   else "abandoned (a defender was lost)")
+            how = (
+                f"{d['rounds']} CBBA rounds, plans from tick {d['applied_tick']}: {plans}"
+                if d["rounds"]
+                else "abandoned (a defender was lost)"
+            )
             self._event(d["tick"], "INFO", f"decision at {d['time_s']:.2f} s among {d['alive']}: {how}")
         for k, row in enumerate(s.positions, start=s.first):
             self._row(k, row)
@@ -362,9 +422,15 @@ class Truth:
         times = self._times(k)
         pos = [_xy(a) for a in angles]
         up = [i not in self.down for i in range(self.n_def)]
-        self.c.add("world/defenders", "points", times, positions=pos,
-                   colors=[self.colours[i] if up[i] else _GREY for i in range(self.n_def)],
-                   labels=[f"D{i}" if up[i] else f"D{i} lost" for i in range(self.n_def)], radii=[0.05] * self.n_def)
+        self.c.add(
+            "world/defenders",
+            "points",
+            times,
+            positions=pos,
+            colors=[self.colours[i] if up[i] else _GREY for i in range(self.n_def)],
+            labels=[f"D{i}" if up[i] else f"D{i} lost" for i in range(self.n_def)],
+            radii=[0.05] * self.n_def,
+        )
         strips, colours = [], []
         for i in range(self.n_def):
             if up[i]:
@@ -376,22 +442,47 @@ class Truth:
         t = k * self.tick_s
         r = 1.0 + self.v * (self.arrival - t)
         coming = [j for j in range(self.arrival.size) if r[j] > 1.0 and r[j] <= VIEW_RADIUS]
-        self.c.add("world/intruders/incoming", "points", times, positions=[_xy(self.ray[j], r[j]) for j in coming],
-                   colors=[_INCOMING] * len(coming), labels=[f"I{j}" for j in coming], radii=[0.03] * len(coming))
-        self.c.add("world/intruders/tracks", "strips", times,
-                   strips=[[_xy(self.ray[j], r[j]), _xy(self.ray[j])] for j in coming], colors=[_TRACK] * len(coming),
-                   radii=[0.004] * len(coming))
+        self.c.add(
+            "world/intruders/incoming",
+            "points",
+            times,
+            positions=[_xy(self.ray[j], r[j]) for j in coming],
+            colors=[_INCOMING] * len(coming),
+            labels=[f"I{j}" for j in coming],
+            radii=[0.03] * len(coming),
+        )
+        self.c.add(
+            "world/intruders/tracks",
+            "strips",
+            times,
+            strips=[[_xy(self.ray[j], r[j]), _xy(self.ray[j])] for j in coming],
+            colors=[_TRACK] * len(coming),
+            radii=[0.004] * len(coming),
+        )
         arrived = self.arrival <= t + 1e-9
         caught = [j for j in sorted(self.captor) if arrived[j]]
-        self.c.add("world/intruders/captured", "points", times, positions=[_xy(self.ray[j]) for j in caught],
-                   colors=[self.colours[self.captor[j]] for j in caught], labels=[f"I{j}" for j in caught],
-                   radii=[0.045] * len(caught))
+        self.c.add(
+            "world/intruders/captured",
+            "points",
+            times,
+            positions=[_xy(self.ray[j]) for j in caught],
+            colors=[self.colours[self.captor[j]] for j in caught],
+            labels=[f"I{j}" for j in caught],
+            radii=[0.045] * len(caught),
+        )
         missed = [j for j in sorted(self.missed) if arrived[j]]
         ring = np.linspace(0.0, 2.0 * math.pi, _RING + 1)
-        self.c.add("world/intruders/missed", "strips", times,
-                   strips=[[(x + 0.045 * math.cos(a), y + 0.045 * math.sin(a)) for a in ring]
-                           for x, y in (_xy(self.ray[j]) for j in missed)],
-                   colors=[_MISSED] * len(missed), radii=[0.008] * len(missed))
+        self.c.add(
+            "world/intruders/missed",
+            "strips",
+            times,
+            strips=[
+                [(x + 0.045 * math.cos(a), y + 0.045 * math.sin(a)) for a in ring]
+                for x, y in (_xy(self.ray[j]) for j in missed)
+            ],
+            colors=[_MISSED] * len(missed),
+            radii=[0.008] * len(missed),
+        )
         self.c.add("world/score/captured", "scalar", times, value=float(len(caught)))
         self.c.add("world/score/missed", "scalar", times, value=float(len(missed)))
 
@@ -405,13 +496,15 @@ def record_truth(columns: Columns, record, max_cbba_rounds: int = 100) -> Truth:
 
 # ---------------------------------------------------------------------- belief
 
+
 class Belief:
     """One defender's belief as rows of ``Columns`` (module doc), from the messages its
     core took and sent (``observed``, ``bids``, ``round_done``, ``planned``) and its
     waits (``waited``)."""
 
-    def __init__(self, columns: Columns, defender: int, zones: int,
-                 intruder_speed: float = WorldParams().intruder_speed) -> None:
+    def __init__(
+        self, columns: Columns, defender: int, zones: int, intruder_speed: float = WorldParams().intruder_speed
+    ) -> None:
         self.c, self.me, self.zones, self.v = columns, int(defender), int(zones), float(intruder_speed)
         self.root = f"defenders/{self.me}"
         self.start: EpisodeStart | None = None
@@ -436,19 +529,41 @@ class Belief:
         times = self._times(obs.tick)
         colour = defender_rgba(self.me, start.n_defenders)
         seen = list(obs.intruders)
-        self.c.add(f"{self.root}/view", "points", times,
-                   positions=[_xy(float(segment_centre(seg, n)), 1.0 + self.v * tta) for _, seg, tta in seen],
-                   colors=[colour] * len(seen), labels=[f"I{j}" for j, _, _ in seen], radii=[0.022] * len(seen))
-        self.c.add(f"{self.root}/view/neighbours", "points", times,
-                   positions=[_xy(float(segment_centre(seg, n)), 0.93) for _, seg in obs.defenders],
-                   colors=[colour] * len(obs.defenders), labels=[f"D{j}" for j, _ in obs.defenders],
-                   radii=[0.02] * len(obs.defenders))
-        self.c.add(f"{self.root}/view/self", "points", times, positions=[_xy(obs.own_angle, 0.93)], colors=[colour],
-                   labels=[f"D{self.me} view"], radii=[0.025])
+        self.c.add(
+            f"{self.root}/view",
+            "points",
+            times,
+            positions=[_xy(float(segment_centre(seg, n)), 1.0 + self.v * tta) for _, seg, tta in seen],
+            colors=[colour] * len(seen),
+            labels=[f"I{j}" for j, _, _ in seen],
+            radii=[0.022] * len(seen),
+        )
+        self.c.add(
+            f"{self.root}/view/neighbours",
+            "points",
+            times,
+            positions=[_xy(float(segment_centre(seg, n)), 0.93) for _, seg in obs.defenders],
+            colors=[colour] * len(obs.defenders),
+            labels=[f"D{j}" for j, _ in obs.defenders],
+            radii=[0.02] * len(obs.defenders),
+        )
+        self.c.add(
+            f"{self.root}/view/self",
+            "points",
+            times,
+            positions=[_xy(obs.own_angle, 0.93)],
+            colors=[colour],
+            labels=[f"D{self.me} view"],
+            radii=[0.025],
+        )
         self.c.add(f"{self.root}/confidence", "bars", times, values=[float(x) for x in np.ravel(labels)])
-        self._text("cbba/bundle", times, f"tick {obs.tick}: sees {[j for j, _, _ in seen]}, neighbours "
-                                         f"{[j for j, _ in obs.defenders]}, zone values "
-                                         f"{[round(float(x), 3) for x in np.ravel(labels)]}")
+        self._text(
+            "cbba/bundle",
+            times,
+            f"tick {obs.tick}: sees {[j for j, _, _ in seen]}, neighbours "
+            f"{[j for j, _ in obs.defenders]}, zone values "
+            f"{[round(float(x), 3) for x in np.ravel(labels)]}",
+        )
 
     def shared(self, msgs: Sequence[SharedObservation]) -> None:
         """The neighbours' shared observations its auction started from (intruder segments)."""
@@ -462,47 +577,74 @@ class Belief:
             return
         times = self._times(b.tick, b.round)
         mine = [t for t, z in zip(b.task_ids, b.z) if z == self.me]
-        self._text("cbba/bundle", times, f"tick {b.tick}, round {b.round}: bundle phase wins {mine}"
-                                         f"{' (changed)' if b.changed else ''}")
+        self._text(
+            "cbba/bundle",
+            times,
+            f"tick {b.tick}, round {b.round}: bundle phase wins {mine}{' (changed)' if b.changed else ''}",
+        )
         self.c.add(f"{self.root}/cbba/bundle_size", "scalar", times, value=float(len(mine)))
         s = self.start
-        dropped = [j for j in self.obs.alive if j != self.me
-                   and link_fate(s.channel, s.seed, s.episode, b.tick, b.round, j, self.me).dropped]
+        dropped = [
+            j
+            for j in self.obs.alive
+            if j != self.me and link_fate(s.channel, s.seed, s.episode, b.tick, b.round, j, self.me).dropped
+        ]
         if dropped:
-            self._text("lost", times, f"tick {b.tick}, round {b.round}: the channel dropped the bids of "
-                                      f"{['D%d' % j for j in dropped]}", "WARN")
+            self._text(
+                "lost",
+                times,
+                f"tick {b.tick}, round {b.round}: the channel dropped the bids of {['D%d' % j for j in dropped]}",
+                "WARN",
+            )
 
     def round_done(self, m: RoundDone) -> None:
         """Round ``m.round``'s consensus: our path after it."""
         if self.obs is None or m.tick != self.obs.tick:
             return
         times = self._times(m.tick, m.round)
-        self._text("cbba/bundle", times, f"tick {m.tick}, round {m.round}: path after consensus {list(m.path)}"
-                                         f"{' (changed)' if m.changed else ' (quiet)'}")
+        self._text(
+            "cbba/bundle",
+            times,
+            f"tick {m.tick}, round {m.round}: path after consensus {list(m.path)}"
+            f"{' (changed)' if m.changed else ' (quiet)'}",
+        )
         n = self.start.n_segments
-        pts = [_xy(self.obs.own_angle)] + [_xy(float(segment_centre(self.known[j], n)), 1.0)
-                                           for j in m.path if j in self.known]
-        self.c.add(f"{self.root}/cbba/path", "strips", times, strips=[pts] if len(pts) > 1 else [],
-                   colors=[defender_rgba(self.me, self.start.n_defenders)] * (len(pts) > 1),
-                   radii=[0.01] * (len(pts) > 1))
+        pts = [_xy(self.obs.own_angle)] + [
+            _xy(float(segment_centre(self.known[j], n)), 1.0) for j in m.path if j in self.known
+        ]
+        self.c.add(
+            f"{self.root}/cbba/path",
+            "strips",
+            times,
+            strips=[pts] if len(pts) > 1 else [],
+            colors=[defender_rgba(self.me, self.start.n_defenders)] * (len(pts) > 1),
+            radii=[0.01] * (len(pts) > 1),
+        )
 
     def planned(self, end: AuctionEnd, plan: Sequence[int]) -> None:
         if self.obs is None or end.tick != self.obs.tick:
             return
-        self._text("plan", self._times(end.tick, end.round), f"tick {end.tick}: plan after round {end.round}: "
-                                                             f"{list(plan)}")
+        self._text(
+            "plan", self._times(end.tick, end.round), f"tick {end.tick}: plan after round {end.round}: {list(plan)}"
+        )
 
     def waited(self, tick: int, rnd: int, phase: str, waited_s: float, messages: int) -> None:
         if self.start is None:
             return
         self.waits += 1
         times = self._times(tick, max(rnd, 0))
-        self._text("lost", times, f"tick {tick}, round {rnd} ({phase}): nothing moved for {waited_s:g} s; sent our "
-                                  f"last {messages} messages again", "ERROR")
+        self._text(
+            "lost",
+            times,
+            f"tick {tick}, round {rnd} ({phase}): nothing moved for {waited_s:g} s; sent our "
+            f"last {messages} messages again",
+            "ERROR",
+        )
         self.c.add(f"{self.root}/lost/waits", "scalar", times, value=float(self.waits))
 
 
 # ---------------------------------------------------------------------- sinks
+
 
 @dataclass(frozen=True)
 class RecordTarget:
@@ -689,6 +831,7 @@ class DefenderRecorder:
 
 
 # ---------------------------------------------------------------------- files
+
 
 def record_episode_file(ep, out: str | Path) -> int:
     """Write the recording of an episode file (``episode_record.EpisodeFile``) to ``out``

@@ -20,8 +20,19 @@ import numpy as np
 
 from .provenance import code_version, file_digest
 
-__all__ = ["Series", "Panel", "Figure", "Table", "write_table", "plot", "print_rows", "provenance", "shown_path",
-           "mean_3sigma", "all_captured"]
+__all__ = [
+    "Series",
+    "Panel",
+    "Figure",
+    "Table",
+    "write_table",
+    "plot",
+    "print_rows",
+    "provenance",
+    "shown_path",
+    "mean_3sigma",
+    "all_captured",
+]
 
 
 @dataclass(frozen=True)

@@ -42,8 +42,9 @@ def teacher_plans(world: WorldCore, teacher: str) -> dict[int, tuple[int, ...]]:
     return {i: tuple(int(live[j]) for j in plans[row]) for row, i in enumerate(alive)}
 
 
-def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "expert",
-                    samples_only: bool = False) -> tuple[float | None, list[Decided]]:
+def teacher_episode(
+    scenario: Scenario, config: EpisodeConfig, teacher: str = "expert", samples_only: bool = False
+) -> tuple[float | None, list[Decided]]:
     """Fly ``scenario`` under ``config`` with the teacher deciding centrally (module doc).
 
     ``samples_only``: the caller wants only the decisions, so the episode stops as soon as
@@ -67,8 +68,9 @@ def teacher_episode(scenario: Scenario, config: EpisodeConfig, teacher: str = "e
             r = 0
             while world.phase is WorldPhase.AUCTION:  # quiet rounds naming the teacher's plans end it
                 for i in world.alive:
-                    world.handle(RoundDone(sender=i, episode=config.episode, tick=d.tick, round=r, changed=False,
-                                           path=plans[i]))
+                    world.handle(
+                        RoundDone(sender=i, episode=config.episode, tick=d.tick, round=r, changed=False, path=plans[i])
+                    )
                 r += 1
         pending = world.step()
         assert not any(isinstance(o, KillRequest) for o in pending)

@@ -33,8 +33,8 @@ from dpdp.agents.encoding import EncodingParams
 from dpdp.protocol import keys
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.errors import ConfigError
-from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
 from dpdp.protocol.fields import FLOAT_MAX, Params, UInt64, from_doc, to_builtins
+from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
 from dpdp.protocol.transport import DEFAULT_LEASE_MS, ZenohConfig
 from dpdp.worldsim.node import WorldSettings
 from dpdp.worldsim.params import WorldParams
@@ -208,10 +208,21 @@ class RunConfig(Params, frozen=True):
     def episode_config(self, episode: int) -> EpisodeConfig:
         """The world's config of episode ``episode`` (``worldsim.world_core.episode_config``:
         crash faults in episode 0, the killed defenders dead afterwards)."""
-        template = EpisodeConfig(run_id=self.run_id, seed=self.seed, episode=0, sensing_zones=self.team.zones,
-                                 tick_s=self.tick_s, channel=self.channel, max_cbba_rounds=self.max_cbba_rounds,
-                                 replan_s=self.replan_s, replan_on_sight=self.replan_on_sight, round_s=self.round_s,
-                                 timing_mode=self.timing, kills=self.kills, config_digest=self.digest())
+        template = EpisodeConfig(
+            run_id=self.run_id,
+            seed=self.seed,
+            episode=0,
+            sensing_zones=self.team.zones,
+            tick_s=self.tick_s,
+            channel=self.channel,
+            max_cbba_rounds=self.max_cbba_rounds,
+            replan_s=self.replan_s,
+            replan_on_sight=self.replan_on_sight,
+            round_s=self.round_s,
+            timing_mode=self.timing,
+            kills=self.kills,
+            config_digest=self.digest(),
+        )
         return episode_config(template, episode)
 
     def scenarios(self) -> list[Scenario]:
@@ -242,9 +253,14 @@ class RunConfig(Params, frozen=True):
 
     def world_settings(self, out_dir: str | None = None) -> WorldSettings:
         c = self.clock
-        return WorldSettings(time_scale=c.time_scale, join_timeout_s=self.join_timeout_s,
-                             progress_timeout_s=c.progress_timeout_s, kill_wait_s=c.kill_wait_s,
-                             round_deadline_s=min(c.round_deadline_s, c.progress_timeout_s / 2), out_dir=out_dir)
+        return WorldSettings(
+            time_scale=c.time_scale,
+            join_timeout_s=self.join_timeout_s,
+            progress_timeout_s=c.progress_timeout_s,
+            kill_wait_s=c.kill_wait_s,
+            round_deadline_s=min(c.round_deadline_s, c.progress_timeout_s / 2),
+            out_dir=out_dir,
+        )
 
     def with_zenoh(self, **changes) -> "RunConfig":
         """The same run with some Zenoh session settings of one process changed."""

@@ -36,14 +36,26 @@ from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
 from dpdp.worldsim.params import WorldParams
 
-from .artifacts import load_model_for, resolve_model_path
 from . import plugins
+from .artifacts import load_model_for, resolve_model_path
 from .evaluation import PolicySpec, successes_of
 from .progress import Progress
 from .report import Figure, Panel, Series, Table, all_captured, mean_3sigma, provenance
 
-__all__ = ["Cell", "StudySettings", "PAPER", "ONCE", "table1", "table2", "scalability", "alpha_sweep", "priority_sweep",
-           "ablation", "faults", "FAULT_PIPELINES"]
+__all__ = [
+    "Cell",
+    "StudySettings",
+    "PAPER",
+    "ONCE",
+    "table1",
+    "table2",
+    "scalability",
+    "alpha_sweep",
+    "priority_sweep",
+    "ablation",
+    "faults",
+    "FAULT_PIPELINES",
+]
 
 MODES = ("full", "partial")
 #: One decision at t = 0 (plus re-auctions after losses), as the paper's DSL.
@@ -59,8 +71,13 @@ FAULT_PIPELINES = {
     "all-seen": {"labels": "seen"},
     "hybrid": {"pipeline": "hybrid", "labels": "local-expert"},
 }
-FAULT_LABELS = {"priority": "DSL priority (MLC-SEFRON)", "gate-mlc": "gate, MLC-SEFRON", "gate-local": "gate, local expert",
-                "all-seen": "priority, all seen", "hybrid": "hybrid (local expert)"}
+FAULT_LABELS = {
+    "priority": "DSL priority (MLC-SEFRON)",
+    "gate-mlc": "gate, MLC-SEFRON",
+    "gate-local": "gate, local expert",
+    "all-seen": "priority, all seen",
+    "hybrid": "hybrid (local expert)",
+}
 #: A study's progress bar appears once it has run this long, s.
 PROGRESS_DELAY_S = 3.0
 K = TypeVar("K")
@@ -148,8 +165,12 @@ class StudySettings:
         for k, c in cells.items():
             check_observation(c.spec.observation if c.spec.name == "dsl" else "", worlds[k].n_segments)
         triples = [(c.spec, worlds[k], self.seed if c.seed is None else c.seed) for k, c in cells.items()]
-        with Progress(len(triples) * self.episodes, f"{self.label}: {len(triples)} cells x {self.episodes} scenarios",
-                      enabled=self.progress, delay_s=PROGRESS_DELAY_S) as bar:
+        with Progress(
+            len(triples) * self.episodes,
+            f"{self.label}: {len(triples)} cells x {self.episodes} scenarios",
+            enabled=self.progress,
+            delay_s=PROGRESS_DELAY_S,
+        ) as bar:
             values = successes_of(triples, self.episodes, self.executor, bar, self.chunk)
         return dict(zip(cells, values))
 
@@ -188,9 +209,15 @@ def _all_captured_header(names: list[str]) -> list[str]:
 
 def _defaults() -> dict:
     d = PolicySpec("dsl")
-    return {"bonus": d.bonus, "urgency": d.urgency, "replan_s": d.replan_s, "replan_on_sight": d.replan_on_sight,
-            "alpha_priority": d.decision.neighbour_alpha,
-            "alpha_paper": replace(d, pipeline="paper").decision.neighbour_alpha, "prior": d.prior}
+    return {
+        "bonus": d.bonus,
+        "urgency": d.urgency,
+        "replan_s": d.replan_s,
+        "replan_on_sight": d.replan_on_sight,
+        "alpha_priority": d.decision.neighbour_alpha,
+        "alpha_paper": replace(d, pipeline="paper").decision.neighbour_alpha,
+        "prior": d.prior,
+    }
 
 
 def table1(s: StudySettings) -> Table:
@@ -198,55 +225,98 @@ def table1(s: StudySettings) -> Table:
     and its all-seen control, both observation modes (paper Table I)."""
     cells = {"expert": PolicySpec("expert"), "optimum": PolicySpec("optimal")}
     for mode in MODES:
-        cells |= {(mode, "paper"): s.dsl(mode, **PAPER, alpha=0.0), (mode, "paper_nb"): s.dsl(mode, **PAPER),
-                  (mode, "dsl"): s.dsl(mode), (mode, "seen"): s.dsl(mode, labels="seen"),
-                  (mode, "gate_local"): s.dsl(mode, **FAULT_PIPELINES["gate-local"]),
-                  (mode, "hybrid"): s.dsl(mode, **FAULT_PIPELINES["hybrid"])}
+        cells |= {
+            (mode, "paper"): s.dsl(mode, **PAPER, alpha=0.0),
+            (mode, "paper_nb"): s.dsl(mode, **PAPER),
+            (mode, "dsl"): s.dsl(mode),
+            (mode, "seen"): s.dsl(mode, labels="seen"),
+            (mode, "gate_local"): s.dsl(mode, **FAULT_PIPELINES["gate-local"]),
+            (mode, "hybrid"): s.dsl(mode, **FAULT_PIPELINES["hybrid"]),
+        }
     m, a = s.means_all_captured(cells)
     expert, optimum = m["expert"], m["optimum"]
     rows = []
     for mode in MODES:
-        paper, paper_nb, dsl, seen, gate_local, hybrid = (m[mode, k] for k in ("paper", "paper_nb", "dsl", "seen",
-                                                                               "gate_local", "hybrid"))
-        rows.append([f"{mode} observation", expert, paper, paper_nb, dsl, seen, dsl - seen, 100 * dsl / expert,
-                     gate_local, hybrid, optimum, a["expert"],
-                     *(a[mode, k] for k in ("paper", "paper_nb", "dsl", "seen", "gate_local", "hybrid")), a["optimum"]])
+        paper, paper_nb, dsl, seen, gate_local, hybrid = (
+            m[mode, k] for k in ("paper", "paper_nb", "dsl", "seen", "gate_local", "hybrid")
+        )
+        rows.append(
+            [
+                f"{mode} observation",
+                expert,
+                paper,
+                paper_nb,
+                dsl,
+                seen,
+                dsl - seen,
+                100 * dsl / expert,
+                gate_local,
+                hybrid,
+                optimum,
+                a["expert"],
+                *(a[mode, k] for k in ("paper", "paper_nb", "dsl", "seen", "gate_local", "hybrid")),
+                a["optimum"],
+            ]
+        )
     d = _defaults()
-    policies = ["expert", "paper DSL", f"paper DSL + nb (alpha={d['alpha_paper']})", f"DSL (priority, {s.learner})",
-                "same pipeline, all seen"]
+    policies = [
+        "expert",
+        "paper DSL",
+        f"paper DSL + nb (alpha={d['alpha_paper']})",
+        f"DSL (priority, {s.learner})",
+        "same pipeline, all seen",
+    ]
     local = ["gate, local expert", "hybrid, local expert"]
-    return Table("table1", f"Table I: success % over {s.episodes} scenarios (seed {s.seed})",
-                 ["observation", *policies, "learning gain (points)", "learning efficiency %", *local, "optimum",
-                  *_all_captured_header([*policies, *local, "optimum"])], rows,
-                 "Paper DSL: the network's labels gate the tasks, the paper's cost, one decision at t = 0. "
-                 "DSL (priority): every known intruder is a task, the network's calibrated confidence is a bonus "
-                 f"({d['bonus']} rad) on a capture-aware score with urgency {d['urgency']} rad/s, re-deciding every "
-                 f"{d['replan_s']} s{' and on first sightings' if d['replan_on_sight'] else ''}. All seen: the "
-                 "same pipeline with confidence 1 for every observed intruder (no learning). Learning gain = DSL "
-                 "minus all seen; learning efficiency = DSL / expert. Local expert: no learning, each defender solves "
-                 "the expert on its own view; the gate with its labels (alpha 0) and the hybrid pipeline (its plan as "
-                 f"a prior of {d['prior']} rad when neighbours are heard, flown when none is) re-decide like the "
-                 "priority DSL. The expert and the optimum are centralised and see everything, so both rows show the "
-                 f"same value. {ALL_CAPTURED_NOTE}", extra={"defaults": d})
+    return Table(
+        "table1",
+        f"Table I: success % over {s.episodes} scenarios (seed {s.seed})",
+        [
+            "observation",
+            *policies,
+            "learning gain (points)",
+            "learning efficiency %",
+            *local,
+            "optimum",
+            *_all_captured_header([*policies, *local, "optimum"]),
+        ],
+        rows,
+        "Paper DSL: the network's labels gate the tasks, the paper's cost, one decision at t = 0. "
+        "DSL (priority): every known intruder is a task, the network's calibrated confidence is a bonus "
+        f"({d['bonus']} rad) on a capture-aware score with urgency {d['urgency']} rad/s, re-deciding every "
+        f"{d['replan_s']} s{' and on first sightings' if d['replan_on_sight'] else ''}. All seen: the "
+        "same pipeline with confidence 1 for every observed intruder (no learning). Learning gain = DSL "
+        "minus all seen; learning efficiency = DSL / expert. Local expert: no learning, each defender solves "
+        "the expert on its own view; the gate with its labels (alpha 0) and the hybrid pipeline (its plan as "
+        f"a prior of {d['prior']} rad when neighbours are heard, flown when none is) re-decide like the "
+        "priority DSL. The expert and the optimum are centralised and see everything, so both rows show the "
+        f"same value. {ALL_CAPTURED_NOTE}",
+        extra={"defaults": d},
+    )
 
 
 def table2(s: StudySettings) -> Table:
-    cells = [("Naive partitioning", PolicySpec("naive")),
-             ("Adaptive partitioning (reconstruction)", PolicySpec("adaptive")),
-             ("Expert (centralised, t = 0)", PolicySpec("expert")),
-             ("Expert (centralised, re-deciding)", PolicySpec("expert-replan")),
-             ("DSL, full observation", s.dsl("full")),
-             ("DSL, partial observation", s.dsl("partial")),
-             ("Paper DSL + nb, full observation", s.dsl("full", **PAPER)),
-             ("Paper DSL + nb, partial observation", s.dsl("partial", **PAPER)),
-             ("Exact optimum (t = 0)", PolicySpec("optimal"))]
+    cells = [
+        ("Naive partitioning", PolicySpec("naive")),
+        ("Adaptive partitioning (reconstruction)", PolicySpec("adaptive")),
+        ("Expert (centralised, t = 0)", PolicySpec("expert")),
+        ("Expert (centralised, re-deciding)", PolicySpec("expert-replan")),
+        ("DSL, full observation", s.dsl("full")),
+        ("DSL, partial observation", s.dsl("partial")),
+        ("Paper DSL + nb, full observation", s.dsl("full", **PAPER)),
+        ("Paper DSL + nb, partial observation", s.dsl("partial", **PAPER)),
+        ("Exact optimum (t = 0)", PolicySpec("optimal")),
+    ]
     success = s.successes(dict(cells))
     rows = [[label, *mean_3sigma(success[label]), all_captured(success[label])] for label, _ in cells]
-    return Table("table2", f"Table II: success % (mean, 3 sigma) over {s.episodes} runs (seed {s.seed})",
-                 ["policy", "mean success %", "3 sigma", "all captured %"], rows,
-                 "DSL = the priority pipeline re-deciding over time (Table I); the re-deciding expert plans at the same "
-                 f"decision times. 3 sigma is of the per-scenario success. {ALL_CAPTURED_NOTE}",
-                 extra={"defaults": _defaults()})
+    return Table(
+        "table2",
+        f"Table II: success % (mean, 3 sigma) over {s.episodes} runs (seed {s.seed})",
+        ["policy", "mean success %", "3 sigma", "all captured %"],
+        rows,
+        "DSL = the priority pipeline re-deciding over time (Table I); the re-deciding expert plans at the same "
+        f"decision times. 3 sigma is of the per-scenario success. {ALL_CAPTURED_NOTE}",
+        extra={"defaults": _defaults()},
+    )
 
 
 def scalability(s: StudySettings, teams: list[int]) -> Table:
@@ -261,42 +331,83 @@ def scalability(s: StudySettings, teams: list[int]) -> Table:
         specs |= {("dsl", mode): s.dsl(mode), ("seen", mode): s.dsl(mode, labels="seen")}
     m, a = s.means_all_captured({(size, k): Cell(spec, size) for size in teams for k, spec in specs.items()})
     columns = ["expert", "optimal", ("dsl", "partial"), ("seen", "partial"), ("dsl", "full"), ("seen", "full")]
-    rows = [[size, *(m.get((size, k), float("nan")) for k in columns), *(a.get((size, k), float("nan")) for k in columns)]
-            for size in teams]
+    rows = [
+        [size, *(m.get((size, k), float("nan")) for k in columns), *(a.get((size, k), float("nan")) for k in columns)]
+        for size in teams
+    ]
     names = ["expert", "optimum", "DSL partial", "all seen partial", "DSL full", "all seen full"]
-    panels = tuple(Panel(0, (Series(1, "Expert (STMTA)"), Series(col, "DSL (trained with 5)", "-s"),
-                             Series(col + 1, "same pipeline, all seen", "--", color="gray"),
-                             Series(2, "Exact optimum", ":", color="black")), "defenders",
-                         "success %" if col == 3 else "", title, legend=col == 3)
-                   for col, title in ((3, "(a) partial observation"), (5, "(b) full observation")))
-    return Table("scalability", f"Scalability: success % vs team size ({s.episodes} scenarios each, seed {s.seed})",
-                 ["defenders", *names, *_all_captured_header(names)],
-                 rows, "DSL networks were trained with 5 defenders on 36 segments and not retrained"
-                 f"{'' if 'full' in modes else f'; full observation needs the 36-segment circle (nan on {s.world.n_segments})'}. "
-                 f"{ALL_CAPTURED_NOTE}",
-                 Figure(panels, size=(9.0, 3.6), sharey=True), extra={"teams": teams, "defaults": _defaults()})
+    panels = tuple(
+        Panel(
+            0,
+            (
+                Series(1, "Expert (STMTA)"),
+                Series(col, "DSL (trained with 5)", "-s"),
+                Series(col + 1, "same pipeline, all seen", "--", color="gray"),
+                Series(2, "Exact optimum", ":", color="black"),
+            ),
+            "defenders",
+            "success %" if col == 3 else "",
+            title,
+            legend=col == 3,
+        )
+        for col, title in ((3, "(a) partial observation"), (5, "(b) full observation"))
+    )
+    return Table(
+        "scalability",
+        f"Scalability: success % vs team size ({s.episodes} scenarios each, seed {s.seed})",
+        ["defenders", *names, *_all_captured_header(names)],
+        rows,
+        "DSL networks were trained with 5 defenders on 36 segments and not retrained"
+        f"{'' if 'full' in modes else f'; full observation needs the 36-segment circle (nan on {s.world.n_segments})'}. "
+        f"{ALL_CAPTURED_NOTE}",
+        Figure(panels, size=(9.0, 3.6), sharey=True),
+        extra={"teams": teams, "defaults": _defaults()},
+    )
 
 
 def alpha_sweep(s: StudySettings, alphas: list[float]) -> Table:
     """The neighbour-effect weight in both pipelines (the paper's at t = 0, the priority one re-deciding)."""
     cells = [[s.dsl(mode, alpha=a, **extra) for extra in (PAPER, {}) for mode in ("partial", "full")] for a in alphas]
     m, ac = s.means_all_captured({(n, i): spec for n, specs in enumerate(cells) for i, spec in enumerate(specs)})
-    rows = [[a] + [m[n, i] for i in range(len(specs))] + [ac[n, i] for i in range(len(specs))]
-            for n, (a, specs) in enumerate(zip(alphas, cells))]
+    rows = [
+        [a] + [m[n, i] for i in range(len(specs))] + [ac[n, i] for i in range(len(specs))]
+        for n, (a, specs) in enumerate(zip(alphas, cells))
+    ]
     names = ["paper partial", "paper full", "priority partial", "priority full"]
-    best = {name: rows[int(np.argmax([(r[i] + r[i + 1]) / 2 for r in rows]))][0]
-            for i, name in ((1, "paper"), (3, "priority"))}
-    figure = Figure((Panel(0, (Series(1, "paper, partial"), Series(2, "paper, full", "-s"),
-                               Series(3, "priority, partial", "--o"), Series(4, "priority, full", "--s")),
-                           "alpha (neighbour effect)", "DSL success %"),))
-    return Table("alpha_sweep", f"Neighbour effect: DSL success % vs alpha ({s.episodes} scenarios, seed {s.seed})",
-                 ["alpha", *names, *_all_captured_header(names)], rows,
-                 f"Best alpha (mean of both modes): paper pipeline {best['paper']}, priority pipeline "
-                 f"{best['priority']}. {ALL_CAPTURED_NOTE}", figure, extra={"alphas": alphas, "best": best})
+    best = {
+        name: rows[int(np.argmax([(r[i] + r[i + 1]) / 2 for r in rows]))][0]
+        for i, name in ((1, "paper"), (3, "priority"))
+    }
+    figure = Figure(
+        (
+            Panel(
+                0,
+                (
+                    Series(1, "paper, partial"),
+                    Series(2, "paper, full", "-s"),
+                    Series(3, "priority, partial", "--o"),
+                    Series(4, "priority, full", "--s"),
+                ),
+                "alpha (neighbour effect)",
+                "DSL success %",
+            ),
+        )
+    )
+    return Table(
+        "alpha_sweep",
+        f"Neighbour effect: DSL success % vs alpha ({s.episodes} scenarios, seed {s.seed})",
+        ["alpha", *names, *_all_captured_header(names)],
+        rows,
+        f"Best alpha (mean of both modes): paper pipeline {best['paper']}, priority pipeline "
+        f"{best['priority']}. {ALL_CAPTURED_NOTE}",
+        figure,
+        extra={"alphas": alphas, "best": best},
+    )
 
 
-def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float],
-                   replans: list[tuple[float, bool]]) -> Table:
+def priority_sweep(
+    s: StudySettings, bonuses: list[float], urgencies: list[float], replans: list[tuple[float, bool]]
+) -> Table:
     """The priority pipeline's score weights and decision times, with the network and with
     all-seen labels. Rows: every (bonus, urgency) at the default decision times, then every
     (replan_s, on sight) at the best (bonus, urgency) of the network."""
@@ -320,33 +431,72 @@ def priority_sweep(s: StudySettings, bonuses: list[float], urgencies: list[float
         for n, (bonus, urgency, replan_s, sight) in enumerate(settings):
             net = [m[n, "net", mode] for mode in ("partial", "full")]
             seen = [m[n, "seen", mode] for mode in ("partial", "full")]
-            out.append([bonus, urgency, replan_s, str(sight), *net, float(np.mean(net)), *seen, float(np.mean(seen)),
-                        *(a[n, src, mode] for src in ("net", "seen") for mode in ("partial", "full"))])
+            out.append(
+                [
+                    bonus,
+                    urgency,
+                    replan_s,
+                    str(sight),
+                    *net,
+                    float(np.mean(net)),
+                    *seen,
+                    float(np.mean(seen)),
+                    *(a[n, src, mode] for src in ("net", "seen") for mode in ("partial", "full")),
+                ]
+            )
         return out
 
     rows = rows_of([(b, u, d["replan_s"], d["replan_on_sight"]) for u in urgencies for b in bonuses])
     best = max(rows, key=lambda r: r[6])
-    rows += rows_of([(best[0], best[1], replan_s, sight) for replan_s, sight in replans
-                     if (replan_s, str(sight)) != (best[2], best[3])])
+    rows += rows_of(
+        [
+            (best[0], best[1], replan_s, sight)
+            for replan_s, sight in replans
+            if (replan_s, str(sight)) != (best[2], best[3])
+        ]
+    )
     chosen = max(rows, key=lambda r: r[6])
-    return Table("priority_sweep", f"Priority pipeline: score weights and decision times ({s.episodes} validation "
-                 f"scenarios, seed {s.seed})",
-                 ["bonus (rad)", "urgency (rad/s)", "replan_s", "on sight", "network partial", "network full",
-                  "network mean", "all seen partial", "all seen full", "all seen mean",
-                  *_all_captured_header(["network partial", "network full", "all seen partial", "all seen full"])],
-                 rows,
-                 f"Best mean with the network: bonus {chosen[0]}, urgency {chosen[1]}, replan every {chosen[2]} s, "
-                 f"on first sightings {chosen[3]}. With all-seen labels the bonus is the same for every observed "
-                 f"intruder. {ALL_CAPTURED_NOTE}", extra={"chosen": chosen[:4]})
+    return Table(
+        "priority_sweep",
+        f"Priority pipeline: score weights and decision times ({s.episodes} validation scenarios, seed {s.seed})",
+        [
+            "bonus (rad)",
+            "urgency (rad/s)",
+            "replan_s",
+            "on sight",
+            "network partial",
+            "network full",
+            "network mean",
+            "all seen partial",
+            "all seen full",
+            "all seen mean",
+            *_all_captured_header(["network partial", "network full", "all seen partial", "all seen full"]),
+        ],
+        rows,
+        f"Best mean with the network: bonus {chosen[0]}, urgency {chosen[1]}, replan every {chosen[2]} s, "
+        f"on first sightings {chosen[3]}. With all-seen labels the bonus is the same for every observed "
+        f"intruder. {ALL_CAPTURED_NOTE}",
+        extra={"chosen": chosen[:4]},
+    )
 
 
 def ablation(s: StudySettings) -> Table:
     """The same pipelines with five sources of zone labels, both modes."""
-    variants = [("paper, t = 0, alpha 0", {**PAPER, "alpha": 0.0}), ("paper, t = 0, nb", PAPER),
-                ("priority, t = 0", ONCE), ("priority, re-deciding", {}),
-                ("priority, re-deciding, no urgency", {"urgency": 0.0}), ("hybrid, re-deciding", {"pipeline": "hybrid"})]
-    sources = [("network", {}), ("network 0/1", {"confidence": "hard"}), ("all seen", {"labels": "seen"}),
-               ("expert", {"labels": "expert"}), ("local expert", {"labels": "local-expert"})]
+    variants = [
+        ("paper, t = 0, alpha 0", {**PAPER, "alpha": 0.0}),
+        ("paper, t = 0, nb", PAPER),
+        ("priority, t = 0", ONCE),
+        ("priority, re-deciding", {}),
+        ("priority, re-deciding, no urgency", {"urgency": 0.0}),
+        ("hybrid, re-deciding", {"pipeline": "hybrid"}),
+    ]
+    sources = [
+        ("network", {}),
+        ("network 0/1", {"confidence": "hard"}),
+        ("all seen", {"labels": "seen"}),
+        ("expert", {"labels": "expert"}),
+        ("local expert", {"labels": "local-expert"}),
+    ]
 
     def applicable(extra, src) -> bool:
         # the paper's and the hybrid's labels are 0/1 already
@@ -355,32 +505,70 @@ def ablation(s: StudySettings) -> Table:
     cells = {"expert": PolicySpec("expert"), "optimum": PolicySpec("optimal")}
     for mode in MODES:
         cells[mode, "replan"] = PolicySpec("expert-replan", mode)
-        cells |= {(mode, v, i): s.dsl(mode, **extra, **src) for v, (_, extra) in enumerate(variants)
-                  for i, (_, src) in enumerate(sources) if applicable(extra, src)}
+        cells |= {
+            (mode, v, i): s.dsl(mode, **extra, **src)
+            for v, (_, extra) in enumerate(variants)
+            for i, (_, src) in enumerate(sources)
+            if applicable(extra, src)
+        }
     m, a = s.means_all_captured(cells)
     rows = []
     for mode in MODES:
         for v, (name, extra) in enumerate(variants):
             row = [m.get((mode, v, i), float("nan")) for i in range(len(sources))]  # nan: not applicable
-            rows.append([mode, name, *row, row[0] - row[2], m["expert"], m[mode, "replan"], m["optimum"],
-                         *(a.get((mode, v, i), float("nan")) for i in range(len(sources))),
-                         a["expert"], a[mode, "replan"], a["optimum"]])
+            rows.append(
+                [
+                    mode,
+                    name,
+                    *row,
+                    row[0] - row[2],
+                    m["expert"],
+                    m[mode, "replan"],
+                    m["optimum"],
+                    *(a.get((mode, v, i), float("nan")) for i in range(len(sources))),
+                    a["expert"],
+                    a[mode, "replan"],
+                    a["optimum"],
+                ]
+            )
     labels = [f"{s.learner} (soft)", f"{s.learner} (0/1)", "all seen", "expert labels", "local expert"]
     baselines = ["expert (t = 0)", "expert (re-deciding)", "optimum"]
-    header = ["observation", "pipeline", *labels, "learning gain", *baselines, *_all_captured_header(labels + baselines)]
-    return Table("ablation", f"DSL with five sources of zone labels, success % over {s.episodes} scenarios "
-                 f"(seed {s.seed})", header, rows,
-                 "Expert labels = the expert's own assignment for that defender, re-solved from the world's state "
-                 "at each decision (a perfect classifier of the training labels). All seen = 1 for every observed "
-                 "zone holding an intruder. Local expert = the expert solved on the defender's own view (no learning, "
-                 "no world). Learning gain = MLC-SEFRON (soft) minus all seen (for the paper's "
-                 f"pipeline the network's labels are 0/1). nan: not applicable. {ALL_CAPTURED_NOTE}",
-                 extra={"defaults": _defaults()})
+    header = [
+        "observation",
+        "pipeline",
+        *labels,
+        "learning gain",
+        *baselines,
+        *_all_captured_header(labels + baselines),
+    ]
+    return Table(
+        "ablation",
+        f"DSL with five sources of zone labels, success % over {s.episodes} scenarios (seed {s.seed})",
+        header,
+        rows,
+        "Expert labels = the expert's own assignment for that defender, re-solved from the world's state "
+        "at each decision (a perfect classifier of the training labels). All seen = 1 for every observed "
+        "zone holding an intruder. Local expert = the expert solved on the defender's own view (no learning, "
+        "no world). Learning gain = MLC-SEFRON (soft) minus all seen (for the paper's "
+        f"pipeline the network's labels are 0/1). nan: not applicable. {ALL_CAPTURED_NOTE}",
+        extra={"defaults": _defaults()},
+    )
 
 
-def faults(s: StudySettings, modes: list[str], losses: list[float], latencies_ms: list[float], crashes: list[int],
-           partitions: list[str], pipelines: list[str], seeds: int = 1, kill_time: float = 2.0,
-           partition_size: int = 2, window_s: tuple[float, float] = (2.5, 5.0), prior: float | None = None) -> Table:
+def faults(
+    s: StudySettings,
+    modes: list[str],
+    losses: list[float],
+    latencies_ms: list[float],
+    crashes: list[int],
+    partitions: list[str],
+    pipelines: list[str],
+    seeds: int = 1,
+    kill_time: float = 2.0,
+    partition_size: int = 2,
+    window_s: tuple[float, float] = (2.5, 5.0),
+    prior: float | None = None,
+) -> Table:
     """Every pipeline of ``pipelines`` (``FAULT_PIPELINES``) in every observation mode of
     ``modes`` under message loss, latency (``round_s``), crashed defenders and partitions
     (defenders 0..partition_size-1 cut off from the rest: "t0" from the start, "window"
@@ -394,12 +582,16 @@ def faults(s: StudySettings, modes: list[str], losses: list[float], latencies_ms
         raise ConfigError(f"--partitions: unknown {bad}; known: t0, window")
     if not 0 <= window_s[0] <= window_s[1]:
         raise ConfigError(f"--partition-window: expected FROM <= TO, s, got {window_s}")
-    cut = {"t0": {"partition": partition_size, "partition_from_s": 0.0, "partition_to_s": None},
-           "window": {"partition": partition_size, "partition_from_s": window_s[0], "partition_to_s": window_s[1]}}
-    sweeps = [("loss", losses, lambda v: {"loss": v}),
-              ("latency_ms", latencies_ms, lambda v: {"round_s": v / 1000.0}),
-              ("crashes", crashes, lambda v: {"kills": int(v)}),
-              ("partition", partitions, lambda v: cut[v])]
+    cut = {
+        "t0": {"partition": partition_size, "partition_from_s": 0.0, "partition_to_s": None},
+        "window": {"partition": partition_size, "partition_from_s": window_s[0], "partition_to_s": window_s[1]},
+    }
+    sweeps = [
+        ("loss", losses, lambda v: {"loss": v}),
+        ("latency_ms", latencies_ms, lambda v: {"round_s": v / 1000.0}),
+        ("crashes", crashes, lambda v: {"kills": int(v)}),
+        ("partition", partitions, lambda v: cut[v]),
+    ]
     extra_prior = {} if prior is None else {"prior": prior}
     cells = {}
     for mode in modes:
@@ -415,31 +607,62 @@ def faults(s: StudySettings, modes: list[str], losses: list[float], latencies_ms
     for mode in modes:
         for key, values, _ in sweeps:
             for n, v in enumerate(values):
-                rows.append([mode, key, v if key != "partition" else
-                             ("from t = 0" if v == "t0" else f"{window_s[0]}-{window_s[1]} s"),
-                             *(float(np.mean([m[mode, key, n, name, k] for k in range(seeds)])) for name in pipelines),
-                             *(float(np.mean([a[mode, key, n, name, k] for k in range(seeds)])) for name in pipelines)])
-    series = tuple(Series(3 + i, FAULT_LABELS[name], ("-o", "-s", "--o", ":", "-D")[i % 5])
-                   for i, name in enumerate(pipelines))
-    panels = tuple(Panel(2, series, {"loss": "message loss", "latency_ms": "latency (ms)",
-                                     "crashes": "defenders killed"}[key],
-                         "success %" if j == 0 else "", f"{mode} observation",
-                         where=lambda r, key=key, mode=mode: r[0] == mode and r[1] == key, legend=j == 0)
-                   for j, (mode, key) in enumerate((mode, key) for mode in modes for key, values, _ in sweeps[:3]
-                                                   if len(values) > 1))
+                rows.append(
+                    [
+                        mode,
+                        key,
+                        v if key != "partition" else ("from t = 0" if v == "t0" else f"{window_s[0]}-{window_s[1]} s"),
+                        *(float(np.mean([m[mode, key, n, name, k] for k in range(seeds)])) for name in pipelines),
+                        *(float(np.mean([a[mode, key, n, name, k] for k in range(seeds)])) for name in pipelines),
+                    ]
+                )
+    series = tuple(
+        Series(3 + i, FAULT_LABELS[name], ("-o", "-s", "--o", ":", "-D")[i % 5]) for i, name in enumerate(pipelines)
+    )
+    panels = tuple(
+        Panel(
+            2,
+            series,
+            {"loss": "message loss", "latency_ms": "latency (ms)", "crashes": "defenders killed"}[key],
+            "success %" if j == 0 else "",
+            f"{mode} observation",
+            where=lambda r, key=key, mode=mode: r[0] == mode and r[1] == key,
+            legend=j == 0,
+        )
+        for j, (mode, key) in enumerate(
+            (mode, key) for mode in modes for key, values, _ in sweeps[:3] if len(values) > 1
+        )
+    )
     d = _defaults()
-    return Table("faults", f"Pipelines under faults, in-process lock-step, {s.episodes} scenarios x {seeds} seed(s) "
-                 f"per cell (seed {s.seed})", ["observation", "fault", "value", *(FAULT_LABELS[p] for p in pipelines),
-                  *_all_captured_header([FAULT_LABELS[p] for p in pipelines])],
-                 rows, "Loss: every defender-to-defender message is dropped with that probability (the seeded channel "
-                 "model). Latency: plans take effect after the auction's rounds of that many ms each. Crashes: "
-                 f"defenders killed at {kill_time} s. Partition: defenders 0..{partition_size - 1} cut off from the "
-                 "others (both ways), from t = 0 or during the window. Gate = the paper's pipeline (labels gate the "
-                 "tasks, its cost, alpha 0), re-deciding like the others; local expert = the expert solved on the "
-                 "defender's own view; hybrid = the local plan as a prior when heard, flown when no neighbour is "
-                 f"heard (agents.defender_core). {ALL_CAPTURED_NOTE}",
-                 figure=Figure(panels, size=(4.2 * max(1, len(panels)), 3.6), sharey=True) if panels else None,
-                 extra={"observations": modes, "seeds": seeds, "kill_time": kill_time, "pipelines": pipelines,
-                        "partition_size": partition_size, "partition_window_s": list(window_s),
-                        "prior": d["prior"] if prior is None else prior,
-                        "driver": "in-process lock-step", "defaults": d})
+    return Table(
+        "faults",
+        f"Pipelines under faults, in-process lock-step, {s.episodes} scenarios x {seeds} seed(s) "
+        f"per cell (seed {s.seed})",
+        [
+            "observation",
+            "fault",
+            "value",
+            *(FAULT_LABELS[p] for p in pipelines),
+            *_all_captured_header([FAULT_LABELS[p] for p in pipelines]),
+        ],
+        rows,
+        "Loss: every defender-to-defender message is dropped with that probability (the seeded channel "
+        "model). Latency: plans take effect after the auction's rounds of that many ms each. Crashes: "
+        f"defenders killed at {kill_time} s. Partition: defenders 0..{partition_size - 1} cut off from the "
+        "others (both ways), from t = 0 or during the window. Gate = the paper's pipeline (labels gate the "
+        "tasks, its cost, alpha 0), re-deciding like the others; local expert = the expert solved on the "
+        "defender's own view; hybrid = the local plan as a prior when heard, flown when no neighbour is "
+        f"heard (agents.defender_core). {ALL_CAPTURED_NOTE}",
+        figure=Figure(panels, size=(4.2 * max(1, len(panels)), 3.6), sharey=True) if panels else None,
+        extra={
+            "observations": modes,
+            "seeds": seeds,
+            "kill_time": kill_time,
+            "pipelines": pipelines,
+            "partition_size": partition_size,
+            "partition_window_s": list(window_s),
+            "prior": d["prior"] if prior is None else prior,
+            "driver": "in-process lock-step",
+            "defaults": d,
+        },
+    )

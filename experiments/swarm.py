@@ -155,8 +155,15 @@ def batch(pid: int) -> None:
             pass
 
 
-def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None,
-                  batch_policy: bool = False, env: dict[str, str] | None = None) -> Proc:
+def start_process(
+    name: str,
+    argv: list[str],
+    log_dir: Path,
+    nice: int = 0,
+    cpu: int | None = None,
+    batch_policy: bool = False,
+    env: dict[str, str] | None = None,
+) -> Proc:
     """Start ``python <argv>`` in its own process group, output to ``log_dir/<name>.log``,
     ``nice`` steps below the launcher's priority, pinned to ``cpu`` (if given) and under
     ``SCHED_BATCH`` if ``batch_policy`` (all set before the child starts any thread: the
@@ -171,9 +178,15 @@ def start_process(name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu:
     and a run of 5 was slower (docs/benchmarks.md)."""
     log_path = log_dir / f"{name}.log"
     with open(log_path, "ab") as log:
-        popen = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 cwd=str(REPO), env=dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1"),
-                                 process_group=0)
+        popen = subprocess.Popen(
+            [sys.executable, *argv],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=str(REPO),
+            env=dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1"),
+            process_group=0,
+        )
     if nice:
         try:
             os.setpriority(os.PRIO_PROCESS, popen.pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
@@ -246,8 +259,9 @@ def _wait_listening(port: int, proc: Proc, timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.popen.poll() is not None:
-            raise SwarmError(f"the router exited with code {proc.popen.returncode}; see {proc.log_path}: "
-                             f"{_tail(proc.log_path)}")
+            raise SwarmError(
+                f"the router exited with code {proc.popen.returncode}; see {proc.log_path}: {_tail(proc.log_path)}"
+            )
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
@@ -283,12 +297,18 @@ def _record_flags(record: RecordTarget | None, part: Path) -> list[str]:
     """A process's ``--record`` / ``--record-live`` flags: its own file ``part``, the viewer's URL."""
     if record is None:
         return []
-    return (["--record", str(part)] if record.path else []) + (["--record-live", record.live_url]
-                                                               if record.live_url is not None else [])
+    return (["--record", str(part)] if record.path else []) + (
+        ["--record-live", record.live_url] if record.live_url is not None else []
+    )
 
 
-def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: tuple[str, ...] = (),
-           record: RecordTarget | None = None) -> dict:
+def launch(
+    config: RunConfig,
+    out: str | Path = "runs",
+    port: int = 0,
+    connect: tuple[str, ...] = (),
+    record: RecordTarget | None = None,
+) -> dict:
     """Run ``config`` as a swarm (module doc) and return the summary dict.
 
     ``record``: every process records (the world its truth, each defender its belief) to a
@@ -316,9 +336,11 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
         zenoh_file = str(Path(zenoh_file).resolve())
     topo = topology(config.world.n_defenders, config.zenoh.mode, connect)
     # the processes start in the repository: every path they read is absolute
-    config = replace(config, team=replace(config.team, model=str(model) if team.labels == "network" else team.model),
-                     zenoh=replace(config.zenoh, config_file=zenoh_file,
-                                   mode="client" if topo == "router" else config.zenoh.mode))
+    config = replace(
+        config,
+        team=replace(config.team, model=str(model) if team.labels == "network" else team.model),
+        zenoh=replace(config.zenoh, config_file=zenoh_file, mode="client" if topo == "router" else config.zenoh.mode),
+    )
     out = (Path(out) / config.run_id).resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
     parts = out / "recording"
@@ -358,42 +380,71 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     try:
         if topo == "router":
             zconf = ["--zenoh-config", config.zenoh.config_file] if config.zenoh.config_file else []
-            router = start("router", dpdp_argv("router", "--listen", endpoint, "--lease-ms", str(config.lease_ms),
-                                               *zconf))
+            router = start(
+                "router", dpdp_argv("router", "--listen", endpoint, "--lease-ms", str(config.lease_ms), *zconf)
+            )
             procs.append(router)
             _wait_listening(port, router)
-        world = start("world", dpdp_argv("world", "--config", str(run_file), "--out", str(out),
-                                         "--status", str(status), *creds, *_endpoint_flags("--listen", world_listen),
-                                         *_endpoint_flags("--connect", world_connect),
-                                         *_record_flags(record, parts / "world.rrd")))
+        world = start(
+            "world",
+            dpdp_argv(
+                "world",
+                "--config",
+                str(run_file),
+                "--out",
+                str(out),
+                "--status",
+                str(status),
+                *creds,
+                *_endpoint_flags("--listen", world_listen),
+                *_endpoint_flags("--connect", world_connect),
+                *_record_flags(record, parts / "world.rrd"),
+            ),
+        )
         procs.append(world)
         offset, welcomed = 0, set()
         for i in range(config.world.n_defenders):
             # at most START_WINDOW defenders starting at once (started, not yet welcomed): a
             # hundred Python processes importing at once starve the world past its lease
             while i - len(welcomed) >= START_WINDOW:
-                if (world.popen.poll() is not None or time.monotonic() - t0 > wall_timeout
-                        or any(p.popen.poll() not in (None, 0) for p in pids.values())):
+                if (
+                    world.popen.poll() is not None
+                    or time.monotonic() - t0 > wall_timeout
+                    or any(p.popen.poll() not in (None, 0) for p in pids.values())
+                ):
                     break  # the main loop below reports it
                 events, offset = _read_events(status, offset)
                 welcomed.update(ev["defender"] for ev in events if ev["event"] == "welcomed")
                 time.sleep(0.01)
             listen = ["tcp/127.0.0.1:0"] if config.zenoh.mode == "peer" else []
-            p = start(f"defender_{i}", dpdp_argv("defender", "--config", str(run_file), "--id", str(i),
-                                                 "--stats", str(out / f"defender_{i}.json"), *creds,
-                                                 *_endpoint_flags("--listen", listen),
-                                                 *_endpoint_flags("--connect", peers),
-                                                 *_record_flags(record, parts / f"defender_{i}.rrd")),
-                      nice=DEFENDER_NICE,
-                      batch_policy=DEFENDER_BATCH)
+            p = start(
+                f"defender_{i}",
+                dpdp_argv(
+                    "defender",
+                    "--config",
+                    str(run_file),
+                    "--id",
+                    str(i),
+                    "--stats",
+                    str(out / f"defender_{i}.json"),
+                    *creds,
+                    *_endpoint_flags("--listen", listen),
+                    *_endpoint_flags("--connect", peers),
+                    *_record_flags(record, parts / f"defender_{i}.rrd"),
+                ),
+                nice=DEFENDER_NICE,
+                batch_policy=DEFENDER_BATCH,
+            )
             procs.append(p)
             pids[i] = p
         while world.popen.poll() is None:
             if time.monotonic() - t0 > wall_timeout:
                 raise SwarmError(f"wall timeout: the swarm did not finish within {wall_timeout} s")
             if router is not None and router.popen.poll() is not None:
-                raise SwarmError(f"the router exited with code {router.popen.returncode} before the world ended; see "
-                                 f"{router.log_path}: {_tail(router.log_path)}")
+                raise SwarmError(
+                    f"the router exited with code {router.popen.returncode} before the world ended; see "
+                    f"{router.log_path}: {_tail(router.log_path)}"
+                )
             events, offset = _read_events(status, offset)
             for ev in events:
                 if ev["event"] == "joined" and joined_at is None:
@@ -402,20 +453,33 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
                     p = pids[ev["defender"]]
                     p.killed_at = time.monotonic()  # just before the signal: the delay is an upper bound
                     _signal(p.pid, signal.SIGKILL)
-                    kills.append({"defender": ev["defender"], "pid": p.pid, "episode": ev["episode"],
-                                  "tick": ev["tick"], "time_s": ev["time_s"], "killed_at_mono": p.killed_at})
+                    kills.append(
+                        {
+                            "defender": ev["defender"],
+                            "pid": p.pid,
+                            "episode": ev["episode"],
+                            "tick": ev["tick"],
+                            "time_s": ev["time_s"],
+                            "killed_at_mono": p.killed_at,
+                        }
+                    )
             for i, p in pids.items():
                 if p.killed_at is None and i not in failures and p.popen.poll() not in (None, 0):
                     if joined_at is None:
-                        raise SwarmError(f"defender {i} exited with code {p.popen.returncode}; see {p.log_path}: "
-                                         f"{_tail(p.log_path)}")
+                        raise SwarmError(
+                            f"defender {i} exited with code {p.popen.returncode}; see {p.log_path}: {_tail(p.log_path)}"
+                        )
                     failures[i] = p.popen.returncode  # the world loses it and plays on
-                    print(f"dpdp swarm: defender {i} exited with code {p.popen.returncode}; the run goes on without "
-                          f"it; see {p.log_path}", file=sys.stderr)
+                    print(
+                        f"dpdp swarm: defender {i} exited with code {p.popen.returncode}; the run goes on without "
+                        f"it; see {p.log_path}",
+                        file=sys.stderr,
+                    )
             time.sleep(0.01)
         if world.popen.returncode != 0:
-            failure = (f"the world exited with code {world.popen.returncode}; see {world.log_path}: "
-                       f"{_tail(world.log_path)}")
+            failure = (
+                f"the world exited with code {world.popen.returncode}; see {world.log_path}: {_tail(world.log_path)}"
+            )
         # the defenders leave once the world has ended the run; a big team on 2 cores
         # needs a while to close its sessions and interpreters (0.1 s of CPU each, say)
         deadline = time.monotonic() + 5.0 + 0.1 * config.world.n_defenders + (RECORD_CLOSE_S if record else 0.0)
@@ -445,16 +509,28 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
 
         recordings = merge_episode_parts(parts, config.run_id, len(records), record.path)
     summary = {
-        "run_id": config.run_id, "out": str(out), "defenders": config.world.n_defenders, "episodes": len(records),
+        "run_id": config.run_id,
+        "out": str(out),
+        "defenders": config.world.n_defenders,
+        "episodes": len(records),
         "recordings": recordings,
-        "topology": topo, "router_pid": router.pid if router else None, "cpus": placed,
+        "topology": topo,
+        "router_pid": router.pid if router else None,
+        "cpus": placed,
         "defender_policy": "batch" if DEFENDER_BATCH and SCHED_BATCH is not None else "normal",
-        "timing": config.timing, "observation": config.team.observation, "seed": config.seed,
-        "round_s": config.round_s, "model": config.team.labeller or str(model), "config_digest": config.digest(),
-        "success": successes, "mean_success": sum(successes) / len(successes) if successes else None,
-        "episode_wall_s": [rec["wall_s"] for rec in records], "total_wall_s": wall,
+        "timing": config.timing,
+        "observation": config.team.observation,
+        "seed": config.seed,
+        "round_s": config.round_s,
+        "model": config.team.labeller or str(model),
+        "config_digest": config.digest(),
+        "success": successes,
+        "mean_success": sum(successes) / len(successes) if successes else None,
+        "episode_wall_s": [rec["wall_s"] for rec in records],
+        "total_wall_s": wall,
         "join_s": None if joined_at is None else joined_at - t0,
-        "record_digests": [rec["record_digest"] for rec in records], "kills": kills,
+        "record_digests": [rec["record_digest"] for rec in records],
+        "kills": kills,
         "episodes_planned": config.episodes,
         "episodes_completed": sum(1 for rec in records if rec.get("ended") and not rec.get("aborted")),
         "aborted": next((rec["aborted"] for rec in records if rec.get("aborted")), None) or failure,
@@ -466,6 +542,9 @@ def launch(config: RunConfig, out: str | Path = "runs", port: int = 0, connect: 
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     if failure is not None or summary["episodes_completed"] < config.episodes:
-        raise SwarmError(f"{failure or summary['aborted'] or 'the run ended early'}; "
-                         f"{summary['episodes_completed']} of {config.episodes} episodes completed", summary)
+        raise SwarmError(
+            f"{failure or summary['aborted'] or 'the run ended early'}; "
+            f"{summary['episodes_completed']} of {config.episodes} episodes completed",
+            summary,
+        )
     return summary

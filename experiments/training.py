@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import tempfile
-from dataclasses import dataclass
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -48,10 +48,18 @@ __all__ = ["DEFAULT_EPOCHS", "train_model", "train_file", "log_loss", "TrainingC
 DEFAULT_EPOCHS = {"partial": 6, "full": 6}
 
 
-def train_model(X: np.ndarray, Y: np.ndarray, epochs: int, order_seed: int | None, oversample_seed: int | None,
-                update_rule: str = "toolbox", margin_ms: float = 0.2, progress=None,
-                holdout: tuple[np.ndarray, np.ndarray] | None = None,
-                on_model: Callable[[MLCSefron], None] | None = None) -> tuple[MLCSefron, dict]:
+def train_model(
+    X: np.ndarray,
+    Y: np.ndarray,
+    epochs: int,
+    order_seed: int | None,
+    oversample_seed: int | None,
+    update_rule: str = "toolbox",
+    margin_ms: float = 0.2,
+    progress=None,
+    holdout: tuple[np.ndarray, np.ndarray] | None = None,
+    on_model: Callable[[MLCSefron], None] | None = None,
+) -> tuple[MLCSefron, dict]:
     """Fit an MLCSefron; returns the model and a summary of what was done.
 
     With ``holdout`` = (X, Y), the label accuracy on it after every epoch is recorded in
@@ -75,9 +83,12 @@ def train_model(X: np.ndarray, Y: np.ndarray, epochs: int, order_seed: int | Non
 
     t0 = time.perf_counter()
     model.fit(X, Y, progress=on_epoch)
-    summary = {"train_samples": n_orig, "synthetic_samples": int(X.shape[0] - n_orig),
-               "train_seconds": round(time.perf_counter() - t0, 1),
-               "final_train_accuracy": model.history_[-1] if model.history_ else None}
+    summary = {
+        "train_samples": n_orig,
+        "synthetic_samples": int(X.shape[0] - n_orig),
+        "train_seconds": round(time.perf_counter() - t0, 1),
+        "final_train_accuracy": model.history_[-1] if model.history_ else None,
+    }
     if holdout is not None:
         summary["holdout_samples"] = int(holdout[0].shape[0])
         summary["holdout_accuracy"] = held
@@ -85,14 +96,16 @@ def train_model(X: np.ndarray, Y: np.ndarray, epochs: int, order_seed: int | Non
 
 
 def _calibration_data(ds_meta: dict, mode: str, seed: int, n_scenarios: int) -> tuple[np.ndarray, np.ndarray]:
-    config = DatasetConfig.from_dict({**ds_meta.get("config", {}), "seed": seed, "n_scenarios": n_scenarios,
-                                      "n_train": 0})
+    config = DatasetConfig.from_dict(
+        {**ds_meta.get("config", {}), "seed": seed, "n_scenarios": n_scenarios, "n_train": 0}
+    )
     held = generate_dataset(config, (mode,))[mode]
     return held.X_test, held.Y_test
 
 
-def _held_out_dsl(model: MLCSefron, mode: str, X_cal, Y_cal, seed: int, episodes: int, workers: int,
-                  encoding: dict | None) -> float:
+def _held_out_dsl(
+    model: MLCSefron, mode: str, X_cal, Y_cal, seed: int, episodes: int, workers: int, encoding: dict | None
+) -> float:
     """The default DSL's mean success on validation episodes with ``model`` (calibrated on X_cal, Y_cal)."""
     from .evaluation import PolicySpec, forget_model, success_of
 
@@ -106,12 +119,26 @@ def _held_out_dsl(model: MLCSefron, mode: str, X_cal, Y_cal, seed: int, episodes
             forget_model(path)
 
 
-def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, order_seed: int | None = 0,
-               update_rule: str = "toolbox", margin_ms: float = 0.2, oversample_seed: int | None = None,
-               holdout: int = 0, progress: Callable[[int, int, float], None] | None = None,
-               n_train: int = 0, calibration_seed: int = 2, calibration_scenarios: int = 300,
-               select_episodes: int = 0, workers: int = 1, select_seed: int = 3,
-               test_rows: int = 0, decision_bias_ms: float = 0.0) -> tuple[MLCSefron, dict]:
+def train_file(
+    mode: str,
+    data: Path,
+    out: Path,
+    epochs: int | None = None,
+    order_seed: int | None = 0,
+    update_rule: str = "toolbox",
+    margin_ms: float = 0.2,
+    oversample_seed: int | None = None,
+    holdout: int = 0,
+    progress: Callable[[int, int, float], None] | None = None,
+    n_train: int = 0,
+    calibration_seed: int = 2,
+    calibration_scenarios: int = 300,
+    select_episodes: int = 0,
+    workers: int = 1,
+    select_seed: int = 3,
+    test_rows: int = 0,
+    decision_bias_ms: float = 0.0,
+) -> tuple[MLCSefron, dict]:
     """Train on the data set file ``data`` (of observation ``mode``), calibrate, and write the
     model to ``out``; returns the model and its metadata. ``n_train`` > 0 uses only the
     first N training samples; ``holdout`` > 0 keeps the last N of them out and records
@@ -151,23 +178,43 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
         if test_rows:
             P = model_ref[0].predict(ds.X_test[:test_rows])
             Yt = ds.Y_test[:test_rows].astype(P.dtype)
-            test_curve.append({"epoch": epoch, "label_accuracy": float((P == Yt).mean()),
-                               "exact_match": float((P == Yt).all(axis=1).mean())})
+            test_curve.append(
+                {
+                    "epoch": epoch,
+                    "label_accuracy": float((P == Yt).mean()),
+                    "exact_match": float((P == Yt).all(axis=1).mean()),
+                }
+            )
         if select_episodes:
             m = model_ref[0]
-            curve.append(_held_out_dsl(m, mode, X_cal, Y_cal, select_seed, select_episodes, workers,
-                                       ds.meta.get("config", {}).get("encoding")))
+            curve.append(
+                _held_out_dsl(
+                    m,
+                    mode,
+                    X_cal,
+                    Y_cal,
+                    select_seed,
+                    select_episodes,
+                    workers,
+                    ds.meta.get("config", {}).get("encoding"),
+                )
+            )
             if curve[-1] > best.get("dsl", -1.0):
                 best.update(dsl=curve[-1], epoch=epoch, weights=m.weights_.copy(), thresholds=m.thresholds_.copy())
         if progress is not None:
             progress(epoch, n_epochs, acc)
 
-    model, summary = train_model(X, Y, epochs, order_seed, oversample_seed, update_rule, margin_ms, on_epoch, held,
-                                 on_model=model_ref.append)
+    model, summary = train_model(
+        X, Y, epochs, order_seed, oversample_seed, update_rule, margin_ms, on_epoch, held, on_model=model_ref.append
+    )
     if select_episodes:
         model.weights_, model.thresholds_ = best["weights"], best["thresholds"]
-        summary.update(selected_epoch=best["epoch"], held_out_dsl_success=curve, select_episodes=select_episodes,
-                       select_seed=select_seed)
+        summary.update(
+            selected_epoch=best["epoch"],
+            held_out_dsl_success=curve,
+            select_episodes=select_episodes,
+            select_seed=select_seed,
+        )
     if test_rows:
         summary.update(test_rows=test_rows, test_curve=test_curve)
     model.decision_bias_ms = float(decision_bias_ms)
@@ -189,8 +236,12 @@ def train_file(mode: str, data: Path, out: Path, epochs: int | None = None, orde
         "decision_bias_ms": float(decision_bias_ms),
         "epochs": epochs,
         "oversample_seed": oversample_seed,
-        "calibration": {"seed": calibration_seed, "scenarios": calibration_scenarios, "samples": int(X_cal.shape[0]),
-                        "log_loss": log_loss(Y_cal, P)},
+        "calibration": {
+            "seed": calibration_seed,
+            "scenarios": calibration_scenarios,
+            "samples": int(X_cal.shape[0]),
+            "log_loss": log_loss(Y_cal, P),
+        },
         "code_version": code_version(),
         **summary,
     }
@@ -220,8 +271,14 @@ class TrainingCandidate:
     @classmethod
     def parse(cls, text: str) -> "TrainingCandidate":
         """``rule=toolbox,margin=0.2,n=30000,epochs=3,order=0,smote=0`` (any subset, in any order)."""
-        names = {"rule": ("update_rule", str), "margin": ("margin_ms", float), "n": ("n_train", int),
-                 "epochs": ("epochs", int), "order": ("order_seed", int), "smote": ("oversample", lambda v: v == "1")}
+        names = {
+            "rule": ("update_rule", str),
+            "margin": ("margin_ms", float),
+            "n": ("n_train", int),
+            "epochs": ("epochs", int),
+            "order": ("order_seed", int),
+            "smote": ("oversample", lambda v: v == "1"),
+        }
         values = {}
         for item in filter(None, text.split(",")):
             key, _, value = item.partition("=")
@@ -235,9 +292,16 @@ class TrainingCandidate:
         return cls(**values)
 
 
-def training_table(mode: str, data: Path, candidates: list[TrainingCandidate], select_episodes: int = 100,
-                   calibration_seed: int = 2, calibration_scenarios: int = 300, workers: int = 1,
-                   report: Callable[[str], None] = print):
+def training_table(
+    mode: str,
+    data: Path,
+    candidates: list[TrainingCandidate],
+    select_episodes: int = 100,
+    calibration_seed: int = 2,
+    calibration_scenarios: int = 300,
+    workers: int = 1,
+    report: Callable[[str], None] = print,
+):
     """Train every candidate (epochs chosen by held-out DSL success) and tabulate its held-out
     label quality (micro-F1 of p > 0.5, log-loss) and DSL success; returns a report.Table."""
     from .label_studies import micro_f1
@@ -250,20 +314,60 @@ def training_table(mode: str, data: Path, candidates: list[TrainingCandidate], s
     for c in candidates:
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
-            model, meta = train_file(mode, data, Path(d) / "m.npz", c.epochs, c.order_seed, c.update_rule, c.margin_ms,
-                                     0 if c.oversample else None, n_train=c.n_train, calibration_seed=calibration_seed,
-                                     calibration_scenarios=calibration_scenarios, select_episodes=select_episodes,
-                                     workers=workers)
+            model, meta = train_file(
+                mode,
+                data,
+                Path(d) / "m.npz",
+                c.epochs,
+                c.order_seed,
+                c.update_rule,
+                c.margin_ms,
+                0 if c.oversample else None,
+                n_train=c.n_train,
+                calibration_seed=calibration_seed,
+                calibration_scenarios=calibration_scenarios,
+                select_episodes=select_episodes,
+                workers=workers,
+            )
         f1 = micro_f1(Y_cal, model.predict_proba(X_cal) > 0.5)
-        rows.append([c.update_rule, c.margin_ms, meta["train_samples"], str(c.oversample), str(c.order_seed),
-                     meta["selected_epoch"], c.epochs, f1, meta["calibration"]["log_loss"],
-                     max(meta["held_out_dsl_success"]), round(time.perf_counter() - t0, 1)])
-        report(f"{c}: epoch {meta['selected_epoch']}/{c.epochs}, micro-F1 {f1:.3f}, log-loss "
-               f"{meta['calibration']['log_loss']:.4f}, held-out DSL {rows[-1][9]:.2f} %")
-    return Table(f"training_{mode}", f"Training the {mode}-observation MLC-SEFRON: held-out quality per configuration "
-                 f"({select_episodes} held-out episodes of seed 3 per epoch)",
-                 ["update rule", "T_m (ms)", "train samples", "SMOTE", "order seed", "selected epoch", "epochs",
-                  "micro-F1", "log-loss", "held-out DSL %", "train + select s"], rows,
-                 f"Micro-F1 of p > 0.5 and log-loss are on the calibration set (seed {calibration_seed}); held-out "
-                 "DSL % is the default pipeline's success with the network at the selected epoch (seed 3).",
-                 extra={"data": str(data), "data_digest": file_digest(data)})
+        rows.append(
+            [
+                c.update_rule,
+                c.margin_ms,
+                meta["train_samples"],
+                str(c.oversample),
+                str(c.order_seed),
+                meta["selected_epoch"],
+                c.epochs,
+                f1,
+                meta["calibration"]["log_loss"],
+                max(meta["held_out_dsl_success"]),
+                round(time.perf_counter() - t0, 1),
+            ]
+        )
+        report(
+            f"{c}: epoch {meta['selected_epoch']}/{c.epochs}, micro-F1 {f1:.3f}, log-loss "
+            f"{meta['calibration']['log_loss']:.4f}, held-out DSL {rows[-1][9]:.2f} %"
+        )
+    return Table(
+        f"training_{mode}",
+        f"Training the {mode}-observation MLC-SEFRON: held-out quality per configuration "
+        f"({select_episodes} held-out episodes of seed 3 per epoch)",
+        [
+            "update rule",
+            "T_m (ms)",
+            "train samples",
+            "SMOTE",
+            "order seed",
+            "selected epoch",
+            "epochs",
+            "micro-F1",
+            "log-loss",
+            "held-out DSL %",
+            "train + select s",
+        ],
+        rows,
+        f"Micro-F1 of p > 0.5 and log-loss are on the calibration set (seed {calibration_seed}); held-out "
+        "DSL % is the default pipeline's success with the network at the selected epoch (seed 3).",
+        extra={"data": str(data), "data_digest": file_digest(data)},
+    )

@@ -50,10 +50,10 @@ clocks (``experiments.credentials`` reads and writes keys).
 from __future__ import annotations
 
 import hmac
-from hashlib import blake2b
 import struct
 from dataclasses import dataclass, field
 from functools import lru_cache
+from hashlib import blake2b
 
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
@@ -62,9 +62,24 @@ from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 from . import keys
 from .errors import ProtocolError
 
-__all__ = ["MAGIC", "REPLAY_WINDOW", "REASONS", "TAG_BYTES", "DIGEST_BYTES", "AuthRejected", "Member", "Roster", "Keyring",
-           "Sealer", "Opener", "key_owner", "new_private_key", "public_bytes", "private_bytes",
-           "private_from_bytes"]
+__all__ = [
+    "MAGIC",
+    "REPLAY_WINDOW",
+    "REASONS",
+    "TAG_BYTES",
+    "DIGEST_BYTES",
+    "AuthRejected",
+    "Member",
+    "Roster",
+    "Keyring",
+    "Sealer",
+    "Opener",
+    "key_owner",
+    "new_private_key",
+    "public_bytes",
+    "private_bytes",
+    "private_from_bytes",
+]
 
 MAGIC = b"DPA4"
 TAG_BYTES = 16
@@ -121,8 +136,7 @@ def public_bytes(key: X25519PrivateKey | X25519PublicKey) -> bytes:
 
 def private_bytes(key: X25519PrivateKey) -> bytes:
     """The 32 raw bytes of a private key."""
-    return key.private_bytes(serialization.Encoding.Raw, serialization.PrivateFormat.Raw,
-                             serialization.NoEncryption())
+    return key.private_bytes(serialization.Encoding.Raw, serialization.PrivateFormat.Raw, serialization.NoEncryption())
 
 
 def private_from_bytes(raw: bytes) -> X25519PrivateKey:
@@ -277,8 +291,10 @@ class Sealer:
         head = _HEAD.pack(MAGIC, self._role, self.member.ident, self._seq, len(to))
         digest = _digest(head, key, payload)
         pair = self._ring.pairwise
-        tags = [_ZERO_TAG if r == self.member else blake2b(digest, key=pair[r.index], digest_size=TAG_BYTES).digest()
-                for r in to]
+        tags = [
+            _ZERO_TAG if r == self.member else blake2b(digest, key=pair[r.index], digest_size=TAG_BYTES).digest()
+            for r in to
+        ]
         return b"".join((head, *tags, payload))
 
 
@@ -313,8 +329,11 @@ class Opener:
         self._n = len(keyring.roster.defenders)
         me = keyring.member
         # (role byte, id) -> (member, our pairwise key with it, its replay window); us excluded
-        self._senders = {(_ROLES[m.role], m.ident): (m, keyring.pairwise[m.index], _Window())
-                         for m in keyring.roster.members() if m != me}
+        self._senders = {
+            (_ROLES[m.role], m.ident): (m, keyring.pairwise[m.index], _Window())
+            for m in keyring.roster.members()
+            if m != me
+        }
         self._keys: dict[str, tuple[int, int, Member | None, bytes]] = {}  # key -> (tags, our slot, owner, bytes)
 
     def _key(self, key: str) -> tuple[int, int, Member | None, bytes]:
@@ -335,14 +354,14 @@ class Opener:
         n_tags, slot, owner, key_bytes = self._key(key)
         start = _HEAD.size + n * TAG_BYTES
         if n != n_tags or len(frame) < start:
-            raise AuthRejected("unsealed", f"a seal of {n} tags in {len(frame)} bytes, the key has {n_tags} "
-                                           f"receivers")
+            raise AuthRejected("unsealed", f"a seal of {n} tags in {len(frame)} bytes, the key has {n_tags} receivers")
         known = self._senders.get((role, ident))
         if known is None:
             if (role, ident) == (_ROLES[self._ring.member.role], self._ring.member.ident):
                 raise AuthRejected("forged", f"a frame in our own name ({self._ring.member})")
-            raise AuthRejected("unknown_sender", f"role {role} id {ident} is not in the roster of run "
-                                                 f"{self._roster.run_id}")
+            raise AuthRejected(
+                "unknown_sender", f"role {role} id {ident} is not in the roster of run {self._roster.run_id}"
+            )
         sender, k, window = known
         if owner != sender:
             raise AuthRejected("wrong_sender", f"{sender} sealed a message on the key of {owner or 'nobody'}")
@@ -350,9 +369,9 @@ class Opener:
             raise AuthRejected("forged", f"a frame of {sender} on {key} holds no tag for {self._ring.member}")
         at = _HEAD.size + slot * TAG_BYTES
         payload = frame[start:]
-        digest = blake2b(b"".join((frame[:_HEAD.size], key_bytes, payload)), digest_size=DIGEST_BYTES).digest()
+        digest = blake2b(b"".join((frame[: _HEAD.size], key_bytes, payload)), digest_size=DIGEST_BYTES).digest()
         want = blake2b(digest, key=k, digest_size=TAG_BYTES).digest()
-        if not hmac.compare_digest(want, frame[at:at + TAG_BYTES]):
+        if not hmac.compare_digest(want, frame[at : at + TAG_BYTES]):
             raise AuthRejected("forged", f"the tag of {sender} for {self._ring.member} does not verify")
         if not window.fresh(seq):
             raise AuthRejected("replay", f"{sender} sequence number {seq} seen before (highest {window.top})")

@@ -42,8 +42,14 @@ _MAX_BYTES = 16 * 1024 * 1024
 _ENVELOPE_KEYS = ("k", "v", "b")
 
 _ENVELOPES: dict[type, type] = {
-    cls: msgspec.defstruct(f"{cls.__name__}Envelope", [("v", int), ("b", cls)], tag_field="k", tag=kind,
-                           frozen=True, forbid_unknown_fields=True)
+    cls: msgspec.defstruct(
+        f"{cls.__name__}Envelope",
+        [("v", int), ("b", cls)],
+        tag_field="k",
+        tag=kind,
+        frozen=True,
+        forbid_unknown_fields=True,
+    )
     for kind, cls in MESSAGE_TYPES.items()
 }
 _ENCODER = msgspec.msgpack.Encoder()

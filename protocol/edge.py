@@ -46,8 +46,17 @@ from .errors import ProtocolError
 from .messages import Message
 from .transport import Bus
 
-__all__ = ["Complaints", "Guard", "Inbox", "Listen", "run_node", "key_or_complain", "alive_or_complain", "decode_or_complain",
-           "setup_logging"]
+__all__ = [
+    "Complaints",
+    "Guard",
+    "Inbox",
+    "Listen",
+    "run_node",
+    "key_or_complain",
+    "alive_or_complain",
+    "decode_or_complain",
+    "setup_logging",
+]
 
 T = TypeVar("T")
 
@@ -170,18 +179,24 @@ class Listen:
     direct: Callable[[tuple[str, Any]], bool] | None = None
 
 
-async def run_node(bus: Bus, listens: Sequence[Listen], token_key: str,
-                   body: Callable[[Inbox], Awaitable[T]],
-                   helpers: Sequence[Callable[[Inbox], Awaitable[Any]]] = (),
-                   farewell: Callable[[BaseException | None], Awaitable[None]] | None = None) -> T:
+async def run_node(
+    bus: Bus,
+    listens: Sequence[Listen],
+    token_key: str,
+    body: Callable[[Inbox], Awaitable[T]],
+    helpers: Sequence[Callable[[Inbox], Awaitable[Any]]] = (),
+    farewell: Callable[[BaseException | None], Awaitable[None]] | None = None,
+) -> T:
     """Run one node over ``bus`` (see module doc) and return what ``body`` returns.
 
     ``farewell(error)`` runs after the body in every case (also on errors and
     cancellation); a failing farewell is logged, never masks the body's error.
     """
     inbox = Inbox()
-    subs = [(ln, await (bus.liveliness_events(ln.key_expr) if ln.liveliness else bus.subscribe(ln.key_expr)))
-            for ln in listens]
+    subs = [
+        (ln, await (bus.liveliness_events(ln.key_expr) if ln.liveliness else bus.subscribe(ln.key_expr)))
+        for ln in listens
+    ]
     await bus.declare_liveliness(token_key)
     error: BaseException | None = None
     result: T | None = None
@@ -270,5 +285,6 @@ class Guard:
 
 def setup_logging(who: str, level: str = "INFO") -> None:
     """Log lines ``<time> <who> <LEVEL> <message>`` to stderr (one format for every process)."""
-    logging.basicConfig(level=level, stream=sys.stderr, format=f"%(asctime)s {who} %(levelname)s %(message)s",
-                        force=True)
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format=f"%(asctime)s {who} %(levelname)s %(message)s", force=True
+    )

@@ -41,8 +41,18 @@ from msgspec import Meta
 
 from .errors import ConfigError, DpdpError, MalformedMessage
 
-__all__ = ["Frozen", "Params", "FINITE", "FLOAT_MAX", "U64", "Finite", "UInt64", "field_error", "from_doc",
-           "to_builtins"]
+__all__ = [
+    "Frozen",
+    "Params",
+    "FINITE",
+    "FLOAT_MAX",
+    "U64",
+    "Finite",
+    "UInt64",
+    "field_error",
+    "from_doc",
+    "to_builtins",
+]
 
 FLOAT_MAX = sys.float_info.max
 U64 = 2**64 - 1
@@ -69,8 +79,11 @@ class _Validated(msgspec.StructMeta):
         for i, f in enumerate(names):
             k = i - (len(names) - len(defaults))
             d = defaults[k] if k >= 0 else dataclasses.MISSING
-            spec = (dataclasses.field(kw_only=True, default_factory=d.factory) if hasattr(d, "factory") else
-                    dataclasses.field(kw_only=True, default=d))
+            spec = (
+                dataclasses.field(kw_only=True, default_factory=d.factory)
+                if hasattr(d, "factory")
+                else dataclasses.field(kw_only=True, default=d)
+            )
             specs.append((f, Any, spec))
         cls.__dataclass_fields__ = dataclasses.make_dataclass(name, specs).__dataclass_fields__
         hints = {}
@@ -78,8 +91,13 @@ class _Validated(msgspec.StructMeta):
             hints.update(getattr(klass, "__annotations__", {}))
         u64 = tuple(f for f in cls.__struct_fields__ if hints.get(f) is UInt64 or hints.get(f) == "UInt64")
         cls._u64 = u64
-        cls._u64_values = (None if not u64 else operator.attrgetter(*u64) if len(u64) > 1 else
-                           (lambda obj, name=u64[0]: (getattr(obj, name),)))
+        cls._u64_values = (
+            None
+            if not u64
+            else operator.attrgetter(*u64)
+            if len(u64) > 1
+            else (lambda obj, name=u64[0]: (getattr(obj, name),))
+        )
         prepare = namespace.get("_prepare")
         cls._prepare_values = prepare.__func__ if isinstance(prepare, staticmethod) else None
         return cls
@@ -145,6 +163,7 @@ def _plain(value: Any) -> Any:
             changed = True
             return tolist()
         return v
+
     out = walk(value)
     return out if changed else None
 
@@ -167,8 +186,15 @@ _UNKNOWN = re.compile(r"^Object contains unknown field `(.+)`$")
 _BOUND = re.compile(r"^Expected `(\w+)` (>=|<=|>|<) (\S+)$")
 _LENGTH = re.compile(r"^Expected `(\w+)` of length (>=|<=) (\d+)$")
 _TYPE = re.compile(r"^Expected `(\w+)`, got `([\w.]+)`$")
-_NAMES = {"int": "an integer", "float": "a number", "bool": "true/false", "str": "a string", "array": "a list",
-          "object": "an object (table)", "null": "nothing"}
+_NAMES = {
+    "int": "an integer",
+    "float": "a number",
+    "bool": "true/false",
+    "str": "a string",
+    "array": "a list",
+    "object": "an object (table)",
+    "null": "nothing",
+}
 
 
 def _join(path: str, field: str) -> str:
@@ -236,7 +262,7 @@ def field_error(exc: msgspec.ValidationError, strip: str = "", root: Any = _NOTH
         if path == strip:
             path = ""
         elif path.startswith(strip + ".") or path.startswith(strip + "["):
-            path = path[len(strip):].lstrip(".")
+            path = path[len(strip) :].lstrip(".")
     cause = exc.__cause__
     if isinstance(cause, MalformedMessage):
         return MalformedMessage(_join(path, cause.field), cause.reason)

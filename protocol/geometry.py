@@ -70,13 +70,18 @@ def check_observation(mode: str, n_segments: int) -> None:
     36-segment circle. ``mode`` "" (a centralised policy) fits every circle.
     """
     if mode == "full" and n_segments != OBSERVATION_ZONES["full"]:
-        raise ConfigError(f"full observation is {OBSERVATION_ZONES['full']} zones (the paper's "
-                          f"{OBSERVATION_ZONES['full']}-segment circle; its network has 2 x {OBSERVATION_ZONES['full']} "
-                          f"inputs), not the {n_segments} segments of this circle: use --observation partial or "
-                          f"--segments {OBSERVATION_ZONES['full']}")
+        raise ConfigError(
+            f"full observation is {OBSERVATION_ZONES['full']} zones (the paper's "
+            f"{OBSERVATION_ZONES['full']}-segment circle; its network has 2 x {OBSERVATION_ZONES['full']} "
+            f"inputs), not the {n_segments} segments of this circle: use --observation partial or "
+            f"--segments {OBSERVATION_ZONES['full']}"
+        )
     if mode == "partial" and n_segments < OBSERVATION_ZONES["partial"]:
-        raise ConfigError(f"partial observation sees {OBSERVATION_ZONES['partial']} zones, more than the "
-                          f"{n_segments} segments of the circle")
+        raise ConfigError(
+            f"partial observation sees {OBSERVATION_ZONES['partial']} zones, more than the "
+            f"{n_segments} segments of the circle"
+        )
+
 
 #: Slack, in seconds, when comparing a travel time with a time budget (float round-off).
 FEASIBILITY_TOL = 1e-9

@@ -217,8 +217,9 @@ class Bids(Frozen, frozen=True):
     y: tuple[Annotated[float, Meta(ge=-FLOAT_MAX, le=FLOAT_MAX, description="bid score, dimensionless")], ...]
     z: tuple[Annotated[int, Meta(ge=NO_WINNER, le=1_000_000)], ...]
     s_agents: tuple[DefenderId, ...]
-    s_times: tuple[Annotated[float, Meta(ge=0.0, le=FLOAT_MAX,
-                                         description="round index (lock-step) or s (real time)")], ...]
+    s_times: tuple[
+        Annotated[float, Meta(ge=0.0, le=FLOAT_MAX, description="round index (lock-step) or s (real time)")], ...
+    ]
     changed: bool
 
     def __post_init__(self) -> None:
@@ -309,15 +310,33 @@ class Leave(Frozen, frozen=True):
 
 
 Message = Union[
-    Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone,
-    AuctionEnd, Capture, EpisodeEnd, Leave,
+    Hello,
+    Welcome,
+    EpisodeStart,
+    Observation,
+    SharedObservation,
+    Bids,
+    RoundDone,
+    AuctionEnd,
+    Capture,
+    EpisodeEnd,
+    Leave,
 ]
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.KIND: cls
     for cls in (
-        Hello, Welcome, EpisodeStart, Observation, SharedObservation, Bids, RoundDone,
-        AuctionEnd, Capture, EpisodeEnd, Leave,
+        Hello,
+        Welcome,
+        EpisodeStart,
+        Observation,
+        SharedObservation,
+        Bids,
+        RoundDone,
+        AuctionEnd,
+        Capture,
+        EpisodeEnd,
+        Leave,
     )
 }
 """KIND -> class; the set of kinds of this protocol version."""

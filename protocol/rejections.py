@@ -19,8 +19,20 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from .keys import KeyInfo
-from .messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Message, Observation,
-                       RoundDone, SharedObservation, Welcome)
+from .messages import (
+    AuctionEnd,
+    Bids,
+    Capture,
+    EpisodeEnd,
+    EpisodeStart,
+    Hello,
+    Leave,
+    Message,
+    Observation,
+    RoundDone,
+    SharedObservation,
+    Welcome,
+)
 
 __all__ = ["REASONS", "Rejections", "origin_problem", "KEY_OF_KIND"]
 
@@ -51,11 +63,16 @@ REASONS: Mapping[str, str] = {
 
 #: Which key carries each kind, and the role that publishes on it.
 KEY_OF_KIND: Mapping[type, tuple[str, str]] = {
-    Hello: ("to_world", "defender"), RoundDone: ("to_world", "defender"),
-    SharedObservation: ("peer", "defender"), Bids: ("peer", "defender"),
+    Hello: ("to_world", "defender"),
+    RoundDone: ("to_world", "defender"),
+    SharedObservation: ("peer", "defender"),
+    Bids: ("peer", "defender"),
     Observation: ("obs", "world"),
-    Welcome: ("world", "world"), EpisodeStart: ("world", "world"),
-    AuctionEnd: ("world", "world"), EpisodeEnd: ("world", "world"), Capture: ("captures", "world"),
+    Welcome: ("world", "world"),
+    EpisodeStart: ("world", "world"),
+    AuctionEnd: ("world", "world"),
+    EpisodeEnd: ("world", "world"),
+    Capture: ("captures", "world"),
 }
 
 

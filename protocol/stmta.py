@@ -51,8 +51,9 @@ class Legs:
     precedes: np.ndarray
 
 
-def legs(start_angles: np.ndarray, segments: np.ndarray, arrival_times: np.ndarray, n_segments: int,
-         speed: float) -> Legs:
+def legs(
+    start_angles: np.ndarray, segments: np.ndarray, arrival_times: np.ndarray, n_segments: int, speed: float
+) -> Legs:
     """Leg tables of defenders at ``start_angles`` (rad) and intruders at ``segments``
     arriving after ``arrival_times`` (s), at ``speed`` rad/s (module doc)."""
     segs = np.asarray(segments, dtype=np.int64)
@@ -62,8 +63,13 @@ def legs(start_angles: np.ndarray, segments: np.ndarray, arrival_times: np.ndarr
     rank = time_order(t)
     precedes = rank[:, None] < rank[None, :]
     budget = t[None, :] - t[:, None]
-    return Legs(first_dist=first, first_ok=leg_feasible(first, speed, t[None, :]), next_dist=nxt,
-                next_ok=precedes & leg_feasible(nxt, speed, budget), precedes=precedes)
+    return Legs(
+        first_dist=first,
+        first_ok=leg_feasible(first, speed, t[None, :]),
+        next_dist=nxt,
+        next_ok=precedes & leg_feasible(nxt, speed, budget),
+        precedes=precedes,
+    )
 
 
 def _decode(n_def: int, active: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> list[list[int]]:
@@ -84,8 +90,9 @@ def _decode(n_def: int, active: np.ndarray, rows: np.ndarray, cols: np.ndarray) 
     return plans
 
 
-def expert_chains(start_angles: np.ndarray, segments: np.ndarray, arrival_times: np.ndarray, n_segments: int,
-                  speed: float) -> list[list[int]]:
+def expert_chains(
+    start_angles: np.ndarray, segments: np.ndarray, arrival_times: np.ndarray, n_segments: int, speed: float
+) -> list[list[int]]:
     """Every defender's chain (intruder indices in visiting order) under the expert (module doc)."""
     n_def = int(np.asarray(start_angles).shape[0])
     t_all = np.asarray(arrival_times, dtype=np.float64)
@@ -93,10 +100,12 @@ def expert_chains(start_angles: np.ndarray, segments: np.ndarray, arrival_times:
     lg = legs(start_angles, segments, t_all, n_segments, speed)
     kappa = 2.0 * math.pi * (m_all + n_def) + 1.0  # above any total of feasible legs
     forbidden = kappa * (m_all + 1) * 4.0  # above any assignment built from kappa entries
-    full = np.vstack([
-        np.where(lg.first_ok, lg.first_dist, kappa),
-        np.where(lg.next_ok, lg.next_dist, np.where(lg.precedes, kappa, forbidden)),
-    ])
+    full = np.vstack(
+        [
+            np.where(lg.first_ok, lg.first_dist, kappa),
+            np.where(lg.next_ok, lg.next_dist, np.where(lg.precedes, kappa, forbidden)),
+        ]
+    )
     active = np.arange(m_all)
     while active.size:
         cost = full[np.concatenate([np.arange(n_def), n_def + active])][:, active]

@@ -237,8 +237,11 @@ class InMemoryHub:
         parts = tuple(key.split("/"))
         for sub in list(self._subs):
             dst = self._owner[sub]
-            if (dst is not publisher and self.hears(dst, publisher)
-                    and _intersects(tuple(sub.key_expr.split("/")), parts)):
+            if (
+                dst is not publisher
+                and self.hears(dst, publisher)
+                and _intersects(tuple(sub.key_expr.split("/")), parts)
+            ):
                 self._deliver(sub, dst, (key, payload))
 
     def _deliver(self, sub: Subscription, dst: "InMemoryBus", item: tuple[str, bytes]) -> None:
@@ -248,8 +251,11 @@ class InMemoryHub:
     def _visible(self, sub: Subscription) -> set[str]:
         dst = self._owner[sub]
         parts = tuple(sub.key_expr.split("/"))
-        return {k for k, holders in self._holders.items()
-                if any(self.hears(dst, h) for h in holders) and _intersects(parts, tuple(k.split("/")))}
+        return {
+            k
+            for k, holders in self._holders.items()
+            if any(self.hears(dst, h) for h in holders) and _intersects(parts, tuple(k.split("/")))
+        }
 
     def _refresh_live(self) -> None:
         """Tell every liveliness subscription what appeared or went since it last heard."""
@@ -306,6 +312,7 @@ class InMemoryBus(Bus):
             registry.remove(sub)
             self._hub._owner.pop(sub, None)
             self._hub._seen.pop(sub, None)
+
         sub._on_close.append(gone)
 
     async def subscribe(self, key_expr: str) -> Subscription[tuple[str, bytes]]:
@@ -373,11 +380,14 @@ class ZenohConfig(Params, frozen=True):
 
     def __post_init__(self) -> None:
         if 0 < self.lease_ms < 100:
-            raise ConfigError(f"lease_ms: {self.lease_ms} ms is too short for a link lease; use 100 ms or more, "
-                              f"or 0 for the default")
+            raise ConfigError(
+                f"lease_ms: {self.lease_ms} ms is too short for a link lease; use 100 ms or more, or 0 for the default"
+            )
         for name in ("listen", "connect"):
             for i, endpoint in enumerate(getattr(self, name)):
                 proto, sep, address = endpoint.partition("/")
                 if not sep or not address or proto not in _ENDPOINT_PROTOCOLS:
-                    raise ConfigError(f"{name}[{i}]: {endpoint!r} is not an endpoint <protocol>/<address> with a "
-                                      f"protocol of {sorted(_ENDPOINT_PROTOCOLS)}")
+                    raise ConfigError(
+                        f"{name}[{i}]: {endpoint!r} is not an endpoint <protocol>/<address> with a "
+                        f"protocol of {sorted(_ENDPOINT_PROTOCOLS)}"
+                    )

@@ -34,6 +34,7 @@ import asyncio
 import json
 import logging
 import threading
+
 import zenoh
 
 from .errors import ConfigError
@@ -134,7 +135,8 @@ class ZenohBus(Bus):
             if len(self._publishers) >= _MAX_PUBLISHERS:  # a node publishes on a few keys; bound it anyway
                 self._publishers.pop(next(iter(self._publishers))).undeclare()
             pub = self._publishers[key] = self.session.declare_publisher(
-                key, congestion_control=self._cc, express=self.cfg.express, allowed_destination=zenoh.Locality.REMOTE)
+                key, congestion_control=self._cc, express=self.cfg.express, allowed_destination=zenoh.Locality.REMOTE
+            )
         pub.put(bytes(payload))
 
     async def subscribe(self, key_expr: str) -> Subscription[tuple[str, bytes]]:
@@ -195,16 +197,28 @@ class ZenohBus(Bus):
             session.close()
 
 
-def open_router(listen: tuple[str, ...] | list[str], connect: tuple[str, ...] | list[str] = (),
-                *, lease_ms: int = 1000, config_file: str | None = None) -> zenoh.Session:
+def open_router(
+    listen: tuple[str, ...] | list[str],
+    connect: tuple[str, ...] | list[str] = (),
+    *,
+    lease_ms: int = 1000,
+    config_file: str | None = None,
+) -> zenoh.Session:
     """Open a router-mode session (a working zenohd replacement). Caller must ``close()`` it."""
-    cfg = ZenohConfig(mode="router", listen=tuple(listen), connect=tuple(connect), lease_ms=lease_ms,
-                      config_file=config_file)
+    cfg = ZenohConfig(
+        mode="router", listen=tuple(listen), connect=tuple(connect), lease_ms=lease_ms, config_file=config_file
+    )
     return zenoh.open(build_config(cfg))
 
 
-def run_router(listen: tuple[str, ...] | list[str], connect: tuple[str, ...] | list[str] = (),
-               *, lease_ms: int = 1000, stop: threading.Event | None = None, config_file: str | None = None) -> None:
+def run_router(
+    listen: tuple[str, ...] | list[str],
+    connect: tuple[str, ...] | list[str] = (),
+    *,
+    lease_ms: int = 1000,
+    stop: threading.Event | None = None,
+    config_file: str | None = None,
+) -> None:
     """Run a router until ``stop`` is set (or KeyboardInterrupt); always closes the session."""
     stop = stop or threading.Event()
     session = open_router(listen, connect, lease_ms=lease_ms, config_file=config_file)

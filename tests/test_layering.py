@@ -72,10 +72,12 @@ def test_protocol_imports_nothing_of_ours():
 
 def test_libraries_never_import_commands():
     """Commands are leaves: only the CLI imports ``experiments.commands`` (and commands import each other's flags)."""
+
     def rule(p, ms):
         if rel(p) == "experiments/cli.py" or rel(p).startswith("experiments/commands/"):
             return set()
         return {m for m in ms if m.startswith("dpdp.experiments.commands")}
+
     assert offenders(PACKAGES, rule) == []
 
 
@@ -94,16 +96,23 @@ def test_core_modules_do_no_io():
     """Outside the listed edge modules, the library packages import no asyncio, clock, socket,
     thread, signal, process or zenoh module (experiments is composition and may)."""
     assert all((ROOT / e).exists() for e in EDGES)
-    assert offenders(["agents", "worldsim", "protocol"],
-                     lambda p, ms: set() if rel(p) in EDGES else {m for m in ms if m.split(".")[0] in IO}) == []
+    assert (
+        offenders(
+            ["agents", "worldsim", "protocol"],
+            lambda p, ms: set() if rel(p) in EDGES else {m for m in ms if m.split(".")[0] in IO},
+        )
+        == []
+    )
 
 
 def test_argparse_lives_in_the_commands_only():
     """Flags are parsed by the CLI and the commands; every library takes typed configs."""
+
     def rule(p, ms):
         if rel(p) == "experiments/cli.py" or rel(p).startswith("experiments/commands/"):
             return set()
         return {m for m in ms if m == "argparse"}
+
     assert offenders(PACKAGES, rule) == []
 
 
@@ -114,6 +123,10 @@ FILE_CALLS = ("open(", ".read_text(", ".write_text(", ".read_bytes(", ".write_by
 
 def test_core_modules_touch_no_files_but_the_listed_ones():
     assert all((ROOT / e).exists() for e in FILE_EDGES)
-    bad = [rel(p) for pkg in ("agents", "worldsim", "protocol") for p in modules(pkg)
-           if rel(p) not in FILE_EDGES | EDGES and any(c in p.read_text() for c in FILE_CALLS)]
+    bad = [
+        rel(p)
+        for pkg in ("agents", "worldsim", "protocol")
+        for p in modules(pkg)
+        if rel(p) not in FILE_EDGES | EDGES and any(c in p.read_text() for c in FILE_CALLS)
+    ]
     assert bad == []

@@ -68,9 +68,16 @@ def execute_plans(scenario: Scenario, plans: Sequence[Sequence[int]]) -> Outcome
     trajs = []
     for i, plan in enumerate(plans):
         idx = np.asarray(sorted(plan, key=lambda j: (scenario.arrival_times[j], j)), dtype=np.int64)
-        trajs.append(fly_chain(float(scenario.start_angle_of[i]), 0.0,
-                               scenario.intruder_segments[idx], scenario.arrival_times[idx],
-                               scenario.defender_speed, n))
+        trajs.append(
+            fly_chain(
+                float(scenario.start_angle_of[i]),
+                0.0,
+                scenario.intruder_segments[idx],
+                scenario.arrival_times[idx],
+                scenario.defender_speed,
+                n,
+            )
+        )
     m = scenario.n_intruders
     if m == 0:
         return Outcome(np.zeros(0, bool), np.zeros(0, np.int64), tuple(trajs))

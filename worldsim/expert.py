@@ -17,5 +17,10 @@ __all__ = ["expert_plans"]
 
 def expert_plans(scenario: Scenario) -> list[list[int]]:
     """Plans (intruder indices in visiting order) of every defender under the expert."""
-    return expert_chains(scenario.start_angle_of, scenario.intruder_segments, scenario.arrival_times,
-                         scenario.n_segments, scenario.defender_speed)
+    return expert_chains(
+        scenario.start_angle_of,
+        scenario.intruder_segments,
+        scenario.arrival_times,
+        scenario.n_segments,
+        scenario.defender_speed,
+    )

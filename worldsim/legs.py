@@ -24,8 +24,13 @@ __all__ = ["Legs", "legs_of", "plan_feasible", "plan_travel", "time_order"]
 def legs_of(scenario: Scenario, intruders: np.ndarray | None = None) -> Legs:
     """Leg tables for the given intruder indices (all intruders by default; ``protocol.stmta.legs``)."""
     idx = np.arange(scenario.n_intruders) if intruders is None else np.asarray(intruders, dtype=np.int64)
-    return legs(scenario.start_angle_of, scenario.intruder_segments[idx], scenario.arrival_times[idx],
-                scenario.n_segments, scenario.defender_speed)
+    return legs(
+        scenario.start_angle_of,
+        scenario.intruder_segments[idx],
+        scenario.arrival_times[idx],
+        scenario.n_segments,
+        scenario.defender_speed,
+    )
 
 
 def _ordered(scenario: Scenario, plan: Sequence[int]) -> list[int]:
@@ -37,8 +42,11 @@ def plan_feasible(scenario: Scenario, defender: int, plan: Sequence[int]) -> boo
     n, v = scenario.n_segments, scenario.defender_speed
     seg, t = None, 0.0
     for j in _ordered(scenario, plan):
-        d = (float(scenario.first_leg_distances([scenario.intruder_segments[j]])[defender, 0]) if seg is None
-             else float(arc_between(seg, scenario.intruder_segments[j], n)))
+        d = (
+            float(scenario.first_leg_distances([scenario.intruder_segments[j]])[defender, 0])
+            if seg is None
+            else float(arc_between(seg, scenario.intruder_segments[j], n))
+        )
         if not leg_feasible(d, v, scenario.arrival_times[j] - t):
             return False
         seg, t = int(scenario.intruder_segments[j]), float(scenario.arrival_times[j])
@@ -50,7 +58,10 @@ def plan_travel(scenario: Scenario, defender: int, plan: Sequence[int]) -> float
     n = scenario.n_segments
     seg, total = None, 0.0
     for j in _ordered(scenario, plan):
-        total += (float(scenario.first_leg_distances([scenario.intruder_segments[j]])[defender, 0]) if seg is None
-                  else float(arc_between(seg, scenario.intruder_segments[j], n)))
+        total += (
+            float(scenario.first_leg_distances([scenario.intruder_segments[j]])[defender, 0])
+            if seg is None
+            else float(arc_between(seg, scenario.intruder_segments[j], n))
+        )
         seg = int(scenario.intruder_segments[j])
     return total

@@ -63,8 +63,7 @@ class Trajectory:
         return segment_of_angle(self.angle_at(t), n_segments)
 
 
-def fly_chain(angle: float, t0: float, chain_segments, chain_times, speed: float,
-              n_segments: int) -> Trajectory:
+def fly_chain(angle: float, t0: float, chain_segments, chain_times, speed: float, n_segments: int) -> Trajectory:
     """The trajectory of a defender at ``angle`` at time ``t0`` flying its chain.
 
     ``chain_segments`` / ``chain_times`` list the chain's tasks in the order the plan

@@ -70,17 +70,35 @@ from msgspec import Meta
 
 from dpdp.protocol import keys
 from dpdp.protocol.codec import encode
-from dpdp.protocol.edge import Complaints, Guard, Inbox, Listen, alive_or_complain, decode_or_complain, key_or_complain, run_node
+from dpdp.protocol.edge import (
+    Complaints,
+    Guard,
+    Inbox,
+    Listen,
+    alive_or_complain,
+    decode_or_complain,
+    key_or_complain,
+    run_node,
+)
 from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.fields import Params
 from dpdp.protocol.geometry import MODE_OF_ZONES
 from dpdp.protocol.messages import AuctionEnd, Hello, Leave, Message, Observation, Welcome
 from dpdp.protocol.rejections import Rejections, origin_problem
-from dpdp.protocol.fields import Params
 from dpdp.protocol.transport import Bus
 
 from .scenario import Scenario
-from .world_core import (EpisodeConfig, KillRequest, ToDefender, ToWatchers, WorldCore, WorldOutput, WorldPhase, episode_config,
-                         episode_doc)
+from .world_core import (
+    EpisodeConfig,
+    KillRequest,
+    ToDefender,
+    ToWatchers,
+    WorldCore,
+    WorldOutput,
+    WorldPhase,
+    episode_config,
+    episode_doc,
+)
 
 __all__ = ["WorldSettings", "EpisodeTimeout", "JoinTimeout", "WorldObserver", "run_world", "episode_record"]
 
@@ -151,8 +169,18 @@ class WorldObserver:
 
 
 class _World:
-    def __init__(self, bus: Bus, run_id: str, n: int, mode: str, config_digest: str, settings: WorldSettings,
-                 events: Callable[[dict], None] | None, guard: Guard, observer: WorldObserver | None = None) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        run_id: str,
+        n: int,
+        mode: str,
+        config_digest: str,
+        settings: WorldSettings,
+        events: Callable[[dict], None] | None,
+        guard: Guard,
+        observer: WorldObserver | None = None,
+    ) -> None:
         self.bus, self.run_id, self.n, self.mode, self.s = bus, run_id, n, mode, settings
         self.observer = observer
         self.guard = guard
@@ -195,12 +223,18 @@ class _World:
                 continue
             if isinstance(o.msg, Observation) and (self._auction_open is None or self._auction_open[0] != o.msg.tick):
                 self._auction_open = (o.msg.tick, time.monotonic())
-            elif isinstance(o.msg, AuctionEnd) and self._auction_open is not None \
-                    and self._auction_open[0] == o.msg.tick:
+            elif (
+                isinstance(o.msg, AuctionEnd) and self._auction_open is not None and self._auction_open[0] == o.msg.tick
+            ):
                 self.auction_wall.append([o.msg.tick, o.msg.round + 1, time.monotonic() - self._auction_open[1]])
                 self._auction_open = None
-            key = (keys.obs_key(self.run_id, o.defender) if isinstance(o, ToDefender)
-                   else keys.captures_key(self.run_id) if isinstance(o, ToWatchers) else keys.world_key(self.run_id))
+            key = (
+                keys.obs_key(self.run_id, o.defender)
+                if isinstance(o, ToDefender)
+                else keys.captures_key(self.run_id)
+                if isinstance(o, ToWatchers)
+                else keys.world_key(self.run_id)
+            )
             if isinstance(o.msg, Observation):  # what a resend repeats (_resend)
                 if any(m.tick != o.msg.tick for _, m in self._decision_sent):
                     self._decision_sent = []
@@ -289,8 +323,14 @@ class _World:
 
     def _team_event(self, event: str, i: int, why: str = "") -> None:
         c = self.core
-        ev = {"event": event, "defender": i, "episode": c.config.episode, "tick": c.tick, "time_s": c.time,
-              "mono": time.monotonic()}
+        ev = {
+            "event": event,
+            "defender": i,
+            "episode": c.config.episode,
+            "tick": c.tick,
+            "time_s": c.time,
+            "mono": time.monotonic(),
+        }
         if why:
             ev["why"] = why
         self.team_events.append(ev)
@@ -316,8 +356,13 @@ class _World:
         (self.confirmed.add if confirmed else self.confirmed.discard)(i)
         self.unheard.add(i)
         self.welcome_at[i] = time.monotonic()
-        log.info("defender %d rejoined (%s, pid %d) at tick %d", i, "hello" if confirmed else "token back", pid,
-                 self.core.tick)
+        log.info(
+            "defender %d rejoined (%s, pid %d) at tick %d",
+            i,
+            "hello" if confirmed else "token back",
+            pid,
+            self.core.tick,
+        )
         self._team_event("rejoined", i)
         self.last_progress = time.monotonic()
         await self.send(keys.world_key(self.run_id), Welcome(defender_id=i, accepted=True, reason=""))
@@ -332,8 +377,13 @@ class _World:
             reason = f"observation mode {msg.observation_mode!r}, the world runs {self.mode!r}"
         elif msg.config_digest != self.config_digest:
             reason = f"run config digest {msg.config_digest!r}, the world's is {self.config_digest!r}"
-        elif (i in self.welcomed and i not in self.dead and self.welcomed[i] != msg.pid and i in self.present
-              and i in self.confirmed):
+        elif (
+            i in self.welcomed
+            and i not in self.dead
+            and self.welcomed[i] != msg.pid
+            and i in self.present
+            and i in self.confirmed
+        ):
             reason = f"defender id {i} is taken by pid {self.welcomed[i]}"
         c = self.core
         if reason:
@@ -353,8 +403,12 @@ class _World:
                 await self.send(keys.world_key(self.run_id), Welcome(defender_id=i, accepted=True, reason=""))
                 await self.publish(c.catch_up(i))  # the first copy may be lost
                 return
-            if (c is not None and not c.ended and i in c.alive
-                    and time.monotonic() - self.welcome_at.get(i, -float("inf")) > REHELLO_GRACE_S):
+            if (
+                c is not None
+                and not c.ended
+                and i in c.alive
+                and time.monotonic() - self.welcome_at.get(i, -float("inf")) > REHELLO_GRACE_S
+            ):
                 await self._lose(i, "said Hello again: it lost us")
                 await self._readmit(i, msg.pid)
                 return
@@ -370,11 +424,14 @@ class _World:
                 item = await self.inbox.get(deadline - time.monotonic())
             except TimeoutError:
                 missing = [i for i in range(self.n) if not (i in self.welcomed and i in self.present)]
-                raise JoinTimeout(f"defenders {missing} did not join within {self.s.join_timeout_s} s "
-                                  f"(welcomed {sorted(self.welcomed)}, tokens seen {sorted(self.present)})") from None
+                raise JoinTimeout(
+                    f"defenders {missing} did not join within {self.s.join_timeout_s} s "
+                    f"(welcomed {sorted(self.welcomed)}, tokens seen {sorted(self.present)})"
+                ) from None
             await self.dispatch(item)
-        self.events({"event": "joined", "pids": {str(i): p for i, p in sorted(self.welcomed.items())},
-                     "mono": time.monotonic()})
+        self.events(
+            {"event": "joined", "pids": {str(i): p for i, p in sorted(self.welcomed.items())}, "mono": time.monotonic()}
+        )
 
     async def _wait_one(self) -> None:
         """Wait for and dispatch one inbox item; EpisodeTimeout after the progress timeout."""
@@ -386,15 +443,22 @@ class _World:
             self._resend_since, self._resend_wait = self.last_progress, self.s.resend_after_s
         deadline = self.last_progress + self.s.round_deadline_s if resend else float("inf")
         try:
-            item = await self.inbox.get(min(remaining, max(0.0, deadline - now),
-                                            max(0.0, self._resend_since + self._resend_wait - now))
-                                        if resend else remaining)
+            item = await self.inbox.get(
+                min(remaining, max(0.0, deadline - now), max(0.0, self._resend_since + self._resend_wait - now))
+                if resend
+                else remaining
+            )
         except TimeoutError:
             now = time.monotonic()
             if now >= deadline and now < self.last_progress + self.s.progress_timeout_s:
                 silent = c.silent_members(self.unheard)
-                log.warning("no valid message for %g s at tick %d (waiting for %s); declaring %s lost",
-                            self.s.round_deadline_s, c.tick, c.waiting_for(), silent)
+                log.warning(
+                    "no valid message for %g s at tick %d (waiting for %s); declaring %s lost",
+                    self.s.round_deadline_s,
+                    c.tick,
+                    c.waiting_for(),
+                    silent,
+                )
                 for i in silent:
                     await self._lose(i, f"no answer within the round deadline of {self.s.round_deadline_s:g} s")
                 return
@@ -403,8 +467,10 @@ class _World:
                 self._resend_since = time.monotonic()
                 self._resend_wait = min(2 * self._resend_wait, 16 * self.s.resend_after_s)  # back off
                 return
-            raise EpisodeTimeout(f"episode {c.config.episode}: no progress for {self.s.progress_timeout_s} s at "
-                                 f"tick {c.tick} (phase {c.phase.value}); waiting for {c.waiting_for()}") from None
+            raise EpisodeTimeout(
+                f"episode {c.config.episode}: no progress for {self.s.progress_timeout_s} s at "
+                f"tick {c.tick} (phase {c.phase.value}); waiting for {c.waiting_for()}"
+            ) from None
         await self.dispatch(item)
 
     async def _resend(self) -> None:
@@ -416,16 +482,30 @@ class _World:
         d = self.core.decision
         again = [(k, m) for k, m in self._decision_sent if m.defender_id in self.core.alive]
         self.resent += 1
-        log.warning("nothing accepted for %g s at tick %d (waiting for %s); sending the decision's %d messages again",
-                    self._resend_wait, d.tick, self.core.waiting_for(), len(again))
+        log.warning(
+            "nothing accepted for %g s at tick %d (waiting for %s); sending the decision's %d messages again",
+            self._resend_wait,
+            d.tick,
+            self.core.waiting_for(),
+            len(again),
+        )
         for key, msg in again:
             await self.send(key, msg)
 
     async def _kill(self, i: int, realtime: bool) -> None:
         c = self.core
         log.info("kill point of defender %d reached at tick %d (t = %.3f s)", i, c.tick, c.time)
-        self.events({"event": "kill_request", "defender": i, "episode": c.config.episode, "tick": c.tick,
-                     "time_s": c.time, "pid": self.welcomed.get(i), "mono": time.monotonic()})
+        self.events(
+            {
+                "event": "kill_request",
+                "defender": i,
+                "episode": c.config.episode,
+                "tick": c.tick,
+                "time_s": c.time,
+                "pid": self.welcomed.get(i),
+                "mono": time.monotonic(),
+            }
+        )
         if realtime:
             return
         deadline = time.monotonic() + self.s.kill_wait_s
@@ -437,8 +517,9 @@ class _World:
             try:
                 await self.dispatch(await self.inbox.get(deadline - time.monotonic()))
             except TimeoutError:
-                log.warning("defender %d still alive %.1f s after its kill request; declaring it lost",
-                            i, self.s.kill_wait_s)
+                log.warning(
+                    "defender %d still alive %.1f s after its kill request; declaring it lost", i, self.s.kill_wait_s
+                )
                 await self._lose(i, "kill not seen")
 
     async def episode(self, scenario: Scenario, config: EpisodeConfig) -> dict:
@@ -506,26 +587,54 @@ class _World:
         self._counted = (self.bad.count, dict(self.bad.by_reason), self.handled, time.monotonic())
         rejected = self._rejected_since_last(core)
         team_events, self.team_events = self.team_events, []
-        rec = episode_record(core, self.run_id, wall, {"lost_at_mono": lost_at, "team_events": team_events,
-                                                        "garbage": self.bad.count - count0,
-                                                        "garbage_by_reason": garbage,
-                                                        "rejected": sum(rejected.values()),
-                                                        "rejected_by_reason": rejected,
-                                                        "messages_handled": self.handled - handled0,
-                                                        "auction_wall_s": self.auction_wall})
+        rec = episode_record(
+            core,
+            self.run_id,
+            wall,
+            {
+                "lost_at_mono": lost_at,
+                "team_events": team_events,
+                "garbage": self.bad.count - count0,
+                "garbage_by_reason": garbage,
+                "rejected": sum(rejected.values()),
+                "rejected_by_reason": rejected,
+                "messages_handled": self.handled - handled0,
+                "auction_wall_s": self.auction_wall,
+            },
+        )
         if aborted:
             rec["aborted"] = aborted
-        self.events({"event": "episode_end", "episode": config.episode, "success": core.success,
-                     "mono": time.monotonic(), **({"aborted": aborted} if aborted else {})})
-        log.info("episode %d: success %.1f %% (%d/%d) in %.3f s", config.episode, core.success,
-                 rec["captured"], rec["total"], wall)
+        self.events(
+            {
+                "event": "episode_end",
+                "episode": config.episode,
+                "success": core.success,
+                "mono": time.monotonic(),
+                **({"aborted": aborted} if aborted else {}),
+            }
+        )
+        log.info(
+            "episode %d: success %.1f %% (%d/%d) in %.3f s",
+            config.episode,
+            core.success,
+            rec["captured"],
+            rec["total"],
+            wall,
+        )
         return rec
 
 
-async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config: EpisodeConfig, n_defenders: int,
-                    settings: WorldSettings = WorldSettings(),
-                    events: Callable[[dict], None] | None = None, guard: Guard = Guard(),
-                    observer: WorldObserver | None = None) -> list[dict]:
+async def run_world(
+    bus: Bus,
+    run_id: str,
+    scenarios: Sequence[Scenario],
+    config: EpisodeConfig,
+    n_defenders: int,
+    settings: WorldSettings = WorldSettings(),
+    events: Callable[[dict], None] | None = None,
+    guard: Guard = Guard(),
+    observer: WorldObserver | None = None,
+) -> list[dict]:
     """Run ``scenarios`` as episodes 0, 1, ... (``config`` with ``episode`` replaced) and return
     their records (see ``episode_record``); writes them to ``settings.out_dir`` if set.
 
@@ -545,8 +654,17 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
     out_dir = Path(settings.out_dir) if settings.out_dir else None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-    w = _World(bus, run_id, n_defenders, MODE_OF_ZONES[config.sensing_zones], config.config_digest, settings, events,
-               guard, observer)
+    w = _World(
+        bus,
+        run_id,
+        n_defenders,
+        MODE_OF_ZONES[config.sensing_zones],
+        config.config_digest,
+        settings,
+        events,
+        guard,
+        observer,
+    )
     records: list[dict] = []
 
     async def body(inbox: Inbox) -> list[dict]:
@@ -571,9 +689,16 @@ async def run_world(bus: Bus, run_id: str, scenarios: Sequence[Scenario], config
         await w.send(keys.world_key(run_id), Leave(role="world", sender=0, reason=reason))
 
     try:
-        return await run_node(bus, [Listen("data", keys.to_world_wildcard(run_id)),
-                                    Listen("live", keys.alive_wildcard(run_id, "defender"), liveliness=True)],
-                              keys.alive_key(run_id, "world", 0), body, farewell=farewell)
+        return await run_node(
+            bus,
+            [
+                Listen("data", keys.to_world_wildcard(run_id)),
+                Listen("live", keys.alive_wildcard(run_id, "defender"), liveliness=True),
+            ],
+            keys.alive_key(run_id, "world", 0),
+            body,
+            farewell=farewell,
+        )
     finally:
         if out_dir is not None:
             (out_dir / "results.json").write_text(json.dumps(records, indent=1))

@@ -34,8 +34,17 @@ def seen_intruders(scenario: Scenario, angle: float, m: int, live: np.ndarray) -
     return live[segment_zone(own, scenario.intruder_segments[live], m, scenario.n_segments) >= 0]
 
 
-def observe(scenario: Scenario, m: int, time_s: float, angles: Mapping[int, float], alive: Sequence[int],
-            resolved: np.ndarray, defender: int, episode: int, tick: int) -> Observation:
+def observe(
+    scenario: Scenario,
+    m: int,
+    time_s: float,
+    angles: Mapping[int, float],
+    alive: Sequence[int],
+    resolved: np.ndarray,
+    defender: int,
+    episode: int,
+    tick: int,
+) -> Observation:
     """The ``Observation`` defender ``defender`` (alive, at ``angles[defender]``) gets now."""
     n = scenario.n_segments
     own = int(segment_of_angle(angles[defender], n))
@@ -46,8 +55,19 @@ def observe(scenario: Scenario, m: int, time_s: float, angles: Mapping[int, floa
             if segment_zone(own, s, m, n) >= 0:
                 seen_d.append((j, s))
     live = live_intruders(scenario, time_s, resolved)
-    seen_i = tuple((int(j), int(scenario.intruder_segments[j]), float(scenario.arrival_times[j] - time_s))
-                   for j in seen_intruders(scenario, angles[defender], m, live).tolist())
-    return Observation(episode=episode, tick=tick, time_s=time_s, defender_id=defender,
-                       own_angle=float(wrap_angle(angles[defender])), own_segment=own, defenders=tuple(seen_d),
-                       intruders=seen_i, auction_ids=tuple(int(j) for j in live), alive=tuple(alive))
+    seen_i = tuple(
+        (int(j), int(scenario.intruder_segments[j]), float(scenario.arrival_times[j] - time_s))
+        for j in seen_intruders(scenario, angles[defender], m, live).tolist()
+    )
+    return Observation(
+        episode=episode,
+        tick=tick,
+        time_s=time_s,
+        defender_id=defender,
+        own_angle=float(wrap_angle(angles[defender])),
+        own_segment=own,
+        defenders=tuple(seen_d),
+        intruders=seen_i,
+        auction_ids=tuple(int(j) for j in live),
+        alive=tuple(alive),
+    )

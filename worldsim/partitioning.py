@@ -38,8 +38,9 @@ def naive_cuts(n_segments: int, n_arcs: int) -> np.ndarray:
     return np.round(np.arange(n_arcs) * n_segments / n_arcs).astype(np.int64)
 
 
-def adaptive_cuts(intruder_segments: np.ndarray, n_segments: int, n_arcs: int, offset: int,
-                  prior: float = 1.0) -> np.ndarray:
+def adaptive_cuts(
+    intruder_segments: np.ndarray, n_segments: int, n_arcs: int, offset: int, prior: float = 1.0
+) -> np.ndarray:
     """Start segments of N arcs of equal estimated arrival mass, the first cut at ``offset``.
 
     The mass of segment s is count(s) + prior / n. Walking anticlockwise from ``offset``,
@@ -104,8 +105,9 @@ def serve_arcs(scenario: Scenario, arcs: list[np.ndarray]) -> list[list[int]]:
 
 def naive_plans(scenario: Scenario) -> list[list[int]]:
     """Naive partitioning: fixed equal arcs, greedy service inside each."""
-    arcs, _ = assign_arcs(scenario.defenders, naive_cuts(scenario.n_segments, scenario.n_defenders),
-                          scenario.n_segments)
+    arcs, _ = assign_arcs(
+        scenario.defenders, naive_cuts(scenario.n_segments, scenario.n_defenders), scenario.n_segments
+    )
     return serve_arcs(scenario, arcs)
 
 

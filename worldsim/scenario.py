@@ -23,18 +23,25 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-
 from msgspec import Meta
 
-from dpdp.protocol.geometry import arc_from_angle, segment_centre
-from dpdp.protocol.seeds import Stream, stream
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.fields import FLOAT_MAX, Params, from_doc
+from dpdp.protocol.geometry import arc_from_angle, segment_centre
+from dpdp.protocol.seeds import Stream, stream
 
 from .params import WorldParams
 
-__all__ = ["Scenario", "ScenarioDoc", "IntruderDoc", "generate_scenario", "episode_scenario", "load_scenario",
-           "scenario_from_dict", "save_scenario"]
+__all__ = [
+    "Scenario",
+    "ScenarioDoc",
+    "IntruderDoc",
+    "generate_scenario",
+    "episode_scenario",
+    "load_scenario",
+    "scenario_from_dict",
+    "save_scenario",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,8 +87,13 @@ class Scenario:
 
     def with_defenders(self, defenders) -> "Scenario":
         """The same intruders with another team (team-size studies), starting at segment centres."""
-        return Scenario(self.n_segments, self.defender_speed, np.asarray(defenders, dtype=np.int64),
-                        self.intruder_segments, self.arrival_times)
+        return Scenario(
+            self.n_segments,
+            self.defender_speed,
+            np.asarray(defenders, dtype=np.int64),
+            self.intruder_segments,
+            self.arrival_times,
+        )
 
     @property
     def start_angle_of(self) -> np.ndarray:
@@ -125,8 +137,9 @@ def generate_scenario(params: WorldParams, rng: np.random.Generator) -> Scenario
         segments = rng.integers(0, n, size=count)
     # 1 - U is in (0, 1], so no intruder arrives at exactly t = 0.
     times = np.sort(params.horizon * (1.0 - rng.random(count)))
-    return Scenario(n, params.defender_speed, defenders.astype(np.int64), segments.astype(np.int64),
-                    times.astype(np.float64))
+    return Scenario(
+        n, params.defender_speed, defenders.astype(np.int64), segments.astype(np.int64), times.astype(np.float64)
+    )
 
 
 class IntruderDoc(Params, frozen=True):
@@ -167,12 +180,18 @@ def scenario_from_dict(data: Any, one_intruder_per_segment: bool = True) -> Scen
         seen: dict[int, int] = {}
         for j, item in enumerate(doc.intruders):
             if item.segment in seen:
-                raise ConfigError(f"intruders[{j}].segment: segment {item.segment} already holds "
-                                  f"intruders[{seen[item.segment]}] (at most one intruder per segment)")
+                raise ConfigError(
+                    f"intruders[{j}].segment: segment {item.segment} already holds "
+                    f"intruders[{seen[item.segment]}] (at most one intruder per segment)"
+                )
             seen[item.segment] = j
-    return Scenario(doc.n_segments, doc.defender_speed, np.array(doc.defenders, dtype=np.int64),
-                    np.array([i.segment for i in doc.intruders], dtype=np.int64),
-                    np.array([i.arrival_time for i in doc.intruders], dtype=np.float64))
+    return Scenario(
+        doc.n_segments,
+        doc.defender_speed,
+        np.array(doc.defenders, dtype=np.int64),
+        np.array([i.segment for i in doc.intruders], dtype=np.int64),
+        np.array([i.arrival_time for i in doc.intruders], dtype=np.float64),
+    )
 
 
 def load_scenario(path: str | Path, one_intruder_per_segment: bool = True) -> Scenario:

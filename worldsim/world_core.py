@@ -64,27 +64,42 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Annotated, Literal, Union
 
-import numpy as np
-
 import msgspec
+import numpy as np
 from msgspec import Meta
 
 from dpdp.protocol.channel import ChannelParams
 from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.fields import FLOAT_MAX, Finite, Params, UInt64, from_doc, to_builtins
 from dpdp.protocol.geometry import segment_centre, segment_of_angle
 from dpdp.protocol.keys import KeyInfo
 from dpdp.protocol.messages import AuctionEnd, Capture, EpisodeEnd, EpisodeStart, Message, Observation, RoundDone
 from dpdp.protocol.rejections import Rejections, origin_problem
-from dpdp.protocol.fields import FLOAT_MAX, Finite, Params, UInt64, from_doc, to_builtins
 
 from .episode import success_percent
 from .motion import Trajectory, captors, fly_chain
 from .observation import live_intruders, observe, seen_intruders
 from .scenario import Scenario, ScenarioDoc
 
-__all__ = ["DEFAULT_REPLAN_S", "DEFAULT_TICK_S", "DEFAULT_REPLAN_ON_SIGHT", "EpisodeConfig", "episode_config", "WorldPhase", "Decision",
-           "Broadcast", "ToWatchers", "ToDefender", "KillRequest",
-           "WorldOutput", "WorldCore", "EpisodeRecord", "DecisionEntry", "POSITION_DECIMALS", "episode_doc"]
+__all__ = [
+    "DEFAULT_REPLAN_S",
+    "DEFAULT_TICK_S",
+    "DEFAULT_REPLAN_ON_SIGHT",
+    "EpisodeConfig",
+    "episode_config",
+    "WorldPhase",
+    "Decision",
+    "Broadcast",
+    "ToWatchers",
+    "ToDefender",
+    "KillRequest",
+    "WorldOutput",
+    "WorldCore",
+    "EpisodeRecord",
+    "DecisionEntry",
+    "POSITION_DECIMALS",
+    "episode_doc",
+]
 
 
 #: Decisions over time used by default: every second; re-deciding also on first sightings
@@ -225,8 +240,10 @@ class Decision:
                 return f"round_done of a quiet round from {list(alive)} (none reported yet)"
             r = max(self.done)
             quiet = [i for i in alive if self.done[r].get(i) is False]
-            return (f"round_done of a quiet round: the latest reported, {r}, is quiet for {quiet}, "
-                    f"not (yet) for {[i for i in alive if i not in quiet]}")
+            return (
+                f"round_done of a quiet round: the latest reported, {r}, is quiet for {quiet}, "
+                f"not (yet) for {[i for i in alive if i not in quiet]}"
+            )
         return f"phase {phase.value}"
 
 
@@ -250,8 +267,14 @@ class DecisionEntry:
     plans: dict[int, tuple[int, ...]] = field(default_factory=dict)
 
     def to_doc(self) -> dict:
-        return {"tick": self.tick, "time_s": self.time_s, "alive": list(self.alive), "rounds": self.rounds,
-                "applied_tick": self.applied_tick, "plans": {str(i): list(p) for i, p in sorted(self.plans.items())}}
+        return {
+            "tick": self.tick,
+            "time_s": self.time_s,
+            "alive": list(self.alive),
+            "rounds": self.rounds,
+            "applied_tick": self.applied_tick,
+            "plans": {str(i): list(p) for i, p in sorted(self.plans.items())},
+        }
 
 
 @dataclass
@@ -332,31 +355,51 @@ class EpisodeRecord:
         body = {k: doc[k] for k in _RecordDoc.KEYS if k != "plans"}
         for k, default in _RecordDoc.OPTIONAL.items():  # absent from files written before rejoins existed
             body[k] = doc.get(k, default)
-        body["decision_log"] = [dict(d, plans=_plan_pairs(d.get("plans"), f"{where}.decision_log[{n}].plans"))
-                                if isinstance(d, dict) else d for n, d in enumerate(doc["decision_log"])] \
-            if isinstance(doc["decision_log"], list) else doc["decision_log"]
+        body["decision_log"] = (
+            [
+                dict(d, plans=_plan_pairs(d.get("plans"), f"{where}.decision_log[{n}].plans"))
+                if isinstance(d, dict)
+                else d
+                for n, d in enumerate(doc["decision_log"])
+            ]
+            if isinstance(doc["decision_log"], list)
+            else doc["decision_log"]
+        )
         body["plans"] = _plan_pairs(plans, f"{where}.plans")
         r = from_doc(_RecordDoc, body, where)
         sc = r.scenario
         n, m = len(sc.defenders), len(sc.intruders)
-        bad = ([f"captures[{k}]" for k, (_, j, i) in enumerate(r.captures) if not (0 <= j < m and 0 <= i < n)]
-               + [f"misses[{k}]" for k, (_, j) in enumerate(r.misses) if not 0 <= j < m]
-               + [f"lost[{k}]" for k, (_, i) in enumerate(r.lost) if not 0 <= i < n]
-               + [f"rejoined[{k}]" for k, (_, i) in enumerate(r.rejoined) if not 0 <= i < n]
-               + [f"alive_at_end[{k}]" for k, i in enumerate(r.alive_at_end) if not 0 <= i < n]
-               + [f"positions[{k}]" for k, p in enumerate(r.positions) if len(p) != n])
+        bad = (
+            [f"captures[{k}]" for k, (_, j, i) in enumerate(r.captures) if not (0 <= j < m and 0 <= i < n)]
+            + [f"misses[{k}]" for k, (_, j) in enumerate(r.misses) if not 0 <= j < m]
+            + [f"lost[{k}]" for k, (_, i) in enumerate(r.lost) if not 0 <= i < n]
+            + [f"rejoined[{k}]" for k, (_, i) in enumerate(r.rejoined) if not 0 <= i < n]
+            + [f"alive_at_end[{k}]" for k, i in enumerate(r.alive_at_end) if not 0 <= i < n]
+            + [f"positions[{k}]" for k, p in enumerate(r.positions) if len(p) != n]
+        )
         if bad:
             raise ConfigError(f"{where}.{bad[0]}: id or length out of range for {n} defenders and {m} intruders")
         if len(r.positions) != len(r.tick_digests) + 1:
-            raise ConfigError(f"{where}.positions: {len(r.positions)} rows for {len(r.tick_digests)} ticks "
-                              f"(expected ticks + 1)")
-        return cls(tick_digests=list(r.tick_digests), captures=[tuple(c) for c in r.captures],
-                   plans={i: tuple(p) for i, p in r.plans}, decisions=[tuple(d) for d in r.decisions],
-                   lost=[tuple(x) for x in r.lost], scenario=to_builtins(sc), tick_s=r.tick_s,
-                   positions=[tuple(p) for p in r.positions], misses=[tuple(x) for x in r.misses],
-                   decision_log=[DecisionEntry(d.tick, d.time_s, d.alive, d.rounds, d.applied_tick, dict(d.plans))
-                                 for d in r.decision_log],
-                   rejoined=[tuple(x) for x in r.rejoined], alive_at_end=tuple(r.alive_at_end))
+            raise ConfigError(
+                f"{where}.positions: {len(r.positions)} rows for {len(r.tick_digests)} ticks (expected ticks + 1)"
+            )
+        return cls(
+            tick_digests=list(r.tick_digests),
+            captures=[tuple(c) for c in r.captures],
+            plans={i: tuple(p) for i, p in r.plans},
+            decisions=[tuple(d) for d in r.decisions],
+            lost=[tuple(x) for x in r.lost],
+            scenario=to_builtins(sc),
+            tick_s=r.tick_s,
+            positions=[tuple(p) for p in r.positions],
+            misses=[tuple(x) for x in r.misses],
+            decision_log=[
+                DecisionEntry(d.tick, d.time_s, d.alive, d.rounds, d.applied_tick, dict(d.plans))
+                for d in r.decision_log
+            ],
+            rejoined=[tuple(x) for x in r.rejoined],
+            alive_at_end=tuple(r.alive_at_end),
+        )
 
 
 def _plan_pairs(plans, where: str):
@@ -386,8 +429,18 @@ class _DecisionDoc(Params, frozen=True):
 class _RecordDoc(Params, frozen=True):
     """The fields of ``EpisodeRecord.to_doc`` (plans as [defender, chain] pairs)."""
 
-    KEYS = ("scenario", "tick_s", "tick_digests", "captures", "misses", "plans", "decisions", "decision_log", "lost",
-            "positions")
+    KEYS = (
+        "scenario",
+        "tick_s",
+        "tick_digests",
+        "captures",
+        "misses",
+        "plans",
+        "decisions",
+        "decision_log",
+        "lost",
+        "positions",
+    )
     scenario: ScenarioDoc
     tick_s: Annotated[float, Meta(gt=0.0, le=FLOAT_MAX)]
     tick_digests: tuple[str, ...]
@@ -439,13 +492,22 @@ class WorldCore:
         self.alive: list[int] = [i for i in ids if i not in config.absent]
         self.tick = 0
         self.time = 0.0
-        self.n_ticks = max(1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0)
-                                        / config.tick_s - 1e-9))
+        self.n_ticks = max(
+            1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0) / config.tick_s - 1e-9)
+        )
         self.resolved = np.zeros(scenario.n_intruders, bool)  # captured or arrived
         self.captor = np.full(scenario.n_intruders, -1, np.int64)
         self.traj: dict[int, Trajectory] = {
-            i: fly_chain(float(segment_centre(scenario.defenders[i], scenario.n_segments)), 0.0, [], [],
-                         scenario.defender_speed, scenario.n_segments) for i in ids}
+            i: fly_chain(
+                float(segment_centre(scenario.defenders[i], scenario.n_segments)),
+                0.0,
+                [],
+                [],
+                scenario.defender_speed,
+                scenario.n_segments,
+            )
+            for i in ids
+        }
         self.record = EpisodeRecord(scenario=scenario.to_dict(), tick_s=config.tick_s)
         self.record.lost.extend((0, i) for i in sorted(set(config.absent)))
         self._record_positions()
@@ -500,15 +562,26 @@ class WorldCore:
             raise RuntimeError("start() called twice")
         sc, cfg = self.scenario, self.config
         start = EpisodeStart(
-            run_id=cfg.run_id, episode=cfg.episode, seed=cfg.seed, config_digest=cfg.config_digest,
-            n_defenders=sc.n_defenders, n_segments=sc.n_segments, defender_speed=sc.defender_speed,
-            tick_s=cfg.tick_s, channel=cfg.channel, max_cbba_rounds=cfg.max_cbba_rounds,
-            timing_mode=cfg.timing_mode, alive=tuple(self.alive))
+            run_id=cfg.run_id,
+            episode=cfg.episode,
+            seed=cfg.seed,
+            config_digest=cfg.config_digest,
+            n_defenders=sc.n_defenders,
+            n_segments=sc.n_segments,
+            defender_speed=sc.defender_speed,
+            tick_s=cfg.tick_s,
+            channel=cfg.channel,
+            max_cbba_rounds=cfg.max_cbba_rounds,
+            timing_mode=cfg.timing_mode,
+            alive=tuple(self.alive),
+        )
         self._start = start
         return [Broadcast(start)] + self._open_decision()
 
     def _record_positions(self) -> None:
-        self.record.positions.append(tuple(round(self.angle(i, self.time), POSITION_DECIMALS) for i in sorted(self.traj)))
+        self.record.positions.append(
+            tuple(round(self.angle(i, self.time), POSITION_DECIMALS) for i in sorted(self.traj))
+        )
 
     def angles(self) -> dict[int, float]:
         """Every defender's angle now, rad (unwrapped)."""
@@ -516,8 +589,17 @@ class WorldCore:
 
     def observation(self, i: int) -> Observation:
         """What defender i senses now (``worldsim.observation.observe``)."""
-        return observe(self.scenario, self.config.sensing_zones, self.time, self.angles(), self.alive, self.resolved,
-                       i, self.config.episode, self.tick)
+        return observe(
+            self.scenario,
+            self.config.sensing_zones,
+            self.time,
+            self.angles(),
+            self.alive,
+            self.resolved,
+            i,
+            self.config.episode,
+            self.tick,
+        )
 
     def snapshot(self) -> tuple[Scenario, list[int], np.ndarray]:
         """The episode from now on as a scenario for a central solver: the alive defenders at
@@ -527,16 +609,24 @@ class WorldCore:
         live = live_intruders(sc, self.time, self.resolved)
         alive = list(self.alive)
         angles = np.array([self.angle(i, self.time) for i in alive], dtype=np.float64)
-        state = Scenario(sc.n_segments, sc.defender_speed, segment_of_angle(angles, sc.n_segments).astype(np.int64),
-                         sc.intruder_segments[live], sc.arrival_times[live] - self.time, start_angles=angles)
+        state = Scenario(
+            sc.n_segments,
+            sc.defender_speed,
+            segment_of_angle(angles, sc.n_segments).astype(np.int64),
+            sc.intruder_segments[live],
+            sc.arrival_times[live] - self.time,
+            start_angles=angles,
+        )
         return state, alive, live
 
     def _first_sightings(self) -> bool:
         """True when some alive defender sees a live intruder it was never shown."""
         live = live_intruders(self.scenario, self.time, self.resolved)
         m = self.config.sensing_zones
-        return any(not set(seen_intruders(self.scenario, self.angle(i, self.time), m, live).tolist()) <= self.shown[i]
-                   for i in self.alive)
+        return any(
+            not set(seen_intruders(self.scenario, self.angle(i, self.time), m, live).tolist()) <= self.shown[i]
+            for i in self.alive
+        )
 
     def _open_decision(self) -> list[WorldOutput]:
         self._replan_pending = False
@@ -549,8 +639,9 @@ class WorldCore:
         self.phase = WorldPhase.AUCTION
         self._pending = None
         live = live_intruders(self.scenario, self.time, self.resolved)
-        self.decision = Decision(tick=self.tick, time_s=self.time, alive=tuple(self.alive),
-                                 auction_ids=tuple(int(j) for j in live))
+        self.decision = Decision(
+            tick=self.tick, time_s=self.time, alive=tuple(self.alive), auction_ids=tuple(int(j) for j in live)
+        )
         self.record.decision_log.append(DecisionEntry(self.tick, self.time, tuple(self.alive)))
         out: list[WorldOutput] = []
         for i in self.alive:
@@ -664,8 +755,14 @@ class WorldCore:
             self.record.plans[i] = tuple(chain)
             entry.plans[i] = tuple(chain)
             idx = np.asarray(chain, dtype=np.int64)
-            self.traj[i] = fly_chain(self.angle(i, self.time), self.time, sc.intruder_segments[idx],
-                                     sc.arrival_times[idx], sc.defender_speed, sc.n_segments)
+            self.traj[i] = fly_chain(
+                self.angle(i, self.time),
+                self.time,
+                sc.intruder_segments[idx],
+                sc.arrival_times[idx],
+                sc.defender_speed,
+                sc.n_segments,
+            )
 
     def defender_lost(self, i: int) -> list[WorldOutput]:
         """Defender i died: it stops, its plan is void, survivors re-decide at the next tick."""
@@ -676,8 +773,9 @@ class WorldCore:
         if i not in self.alive or self.ended:
             return []
         self.alive.remove(i)
-        self.traj[i] = fly_chain(self.angle(i, self.time), self.time, [], [], self.scenario.defender_speed,
-                                 self.scenario.n_segments)
+        self.traj[i] = fly_chain(
+            self.angle(i, self.time), self.time, [], [], self.scenario.defender_speed, self.scenario.n_segments
+        )
         self.record.lost.append((self.tick, i))
         self.record.plans.pop(i, None)
         if self._pending is not None:
@@ -695,8 +793,13 @@ class WorldCore:
         it) and takes part from the next decision on, which opens at the next tick, or when
         the decision under way has ended. Nothing for a defender that is alive, unknown, or
         back already, or once the episode has ended."""
-        if self.ended or self._start is None or not 0 <= i < self.scenario.n_defenders or i in self.alive \
-                or i in self._returning:
+        if (
+            self.ended
+            or self._start is None
+            or not 0 <= i < self.scenario.n_defenders
+            or i in self.alive
+            or i in self._returning
+        ):
             return []
         self._returning.add(i)
         self.record.rejoined.append((self.tick, i))
@@ -755,7 +858,9 @@ class WorldCore:
         due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
         due = due[np.lexsort((due, sc.arrival_times[due]))]
         alive = np.array(self.alive, dtype=np.int64)
-        angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(alive.size, due.size)
+        angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(
+            alive.size, due.size
+        )
         who = captors(angles, sc.intruder_segments[due], sc.n_segments)
         self.resolved[due] = True
         for j, row in zip(due.tolist(), who.tolist()):
@@ -765,8 +870,9 @@ class WorldCore:
                 tj, i = float(sc.arrival_times[j]), int(alive[row])
                 self.captor[j] = i
                 self.record.captures.append((tj, j, i))
-                out.append(ToWatchers(Capture(episode=cfg.episode, tick=self.tick, time_s=tj,
-                                              intruder_id=j, defender_id=i)))
+                out.append(
+                    ToWatchers(Capture(episode=cfg.episode, tick=self.tick, time_s=tj, intruder_id=j, defender_id=i))
+                )
         self.tick += 1
         self.time = t1
         if self._pending is not None and self._apply_at <= t1 + 1e-12:
@@ -793,9 +899,17 @@ class WorldCore:
         self.record.alive_at_end = tuple(sorted({*self.alive, *self._returning}))
         total = self.scenario.n_intruders
         captured = int((self.captor >= 0).sum())
-        return [Broadcast(EpisodeEnd(episode=self.config.episode, captured=captured, total=total,
-                                     success_percent=success_percent(captured, total),
-                                     record_digest=self.record.digest()))]
+        return [
+            Broadcast(
+                EpisodeEnd(
+                    episode=self.config.episode,
+                    captured=captured,
+                    total=total,
+                    success_percent=success_percent(captured, total),
+                    record_digest=self.record.digest(),
+                )
+            )
+        ]
 
     @property
     def success(self) -> float:

@@ -23,6 +23,8 @@ def run(args: argparse.Namespace) -> int:
     if args.defenders < 1:
         raise ConfigError(f"--defenders {args.defenders}: a run needs at least one defender")
     roster = make_credentials(args.out, args.run_id, args.defenders)
-    print(f"credentials of run {roster.run_id}: world + {len(roster.defenders)} defenders in {args.out} "
-          f"(roster.json is public; each *.key belongs on its process's host only)")
+    print(
+        f"credentials of run {roster.run_id}: world + {len(roster.defenders)} defenders in {args.out} "
+        f"(roster.json is public; each *.key belongs on its process's host only)"
+    )
     return 0

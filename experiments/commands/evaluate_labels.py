@@ -47,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
         table = zone_label_table(mode, model, path, data, args.limit)
         files = write_table(table, args.out_dir, provenance({mode: path}))
         f1 = table.column(3)
-        print(f"{mode}: label accuracy {table.extra['label_accuracy']:.4f}; F1 per zone {min(f1):.3f} .. "
-              f"{max(f1):.3f} -> {', '.join(map(str, files))}")
+        print(
+            f"{mode}: label accuracy {table.extra['label_accuracy']:.4f}; F1 per zone {min(f1):.3f} .. "
+            f"{max(f1):.3f} -> {', '.join(map(str, files))}"
+        )
     return 0

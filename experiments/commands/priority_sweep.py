@@ -18,8 +18,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(seed=2)
     p.add_argument("--bonuses", default="0.5,2,8", help="rad per unit of confidence")
     p.add_argument("--urgencies", default="0,3,10,30", help="rad per second of arrival time")
-    p.add_argument("--replans", default="0.5:off,1:on,2:off",
-                   help="decision times to compare at the best weights: REPLAN_S:on|off (on: also on first sightings)")
+    p.add_argument(
+        "--replans",
+        default="0.5:off,1:on,2:off",
+        help="decision times to compare at the best weights: REPLAN_S:on|off (on: also on first sightings)",
+    )
 
 
 def _replans(text: str) -> list[tuple[float, bool]]:
@@ -36,5 +39,10 @@ def _replans(text: str) -> list[tuple[float, bool]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_study(args, studies.priority_sweep, bonuses=floats(args.bonuses, "--bonuses"),
-                     urgencies=floats(args.urgencies, "--urgencies"), replans=_replans(args.replans))
+    return run_study(
+        args,
+        studies.priority_sweep,
+        bonuses=floats(args.bonuses, "--bonuses"),
+        urgencies=floats(args.urgencies, "--urgencies"),
+        replans=_replans(args.replans),
+    )

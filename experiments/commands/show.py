@@ -14,10 +14,14 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (runs/<run-id>/ of dpdp swarm)")
     p.add_argument("--episode", type=int, default=0, help="episode number (default 0)")
-    p.add_argument("--out", help="PNG file of the space-time diagram (default RUN_DIR/episode_NNNN.png), or an .rrd "
-                                 "file: a rerun recording of the episode (needs dpdp[viewer]; open it with rerun FILE)")
-    p.add_argument("--animate", metavar="FILE", help="also write the top view as an animation (.gif, or .mp4 "
-                                                     "where ffmpeg exists)")
+    p.add_argument(
+        "--out",
+        help="PNG file of the space-time diagram (default RUN_DIR/episode_NNNN.png), or an .rrd "
+        "file: a rerun recording of the episode (needs dpdp[viewer]; open it with rerun FILE)",
+    )
+    p.add_argument(
+        "--animate", metavar="FILE", help="also write the top view as an animation (.gif, or .mp4 where ffmpeg exists)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -27,11 +31,20 @@ def run(args: argparse.Namespace) -> int:
         import_rerun()  # before reading anything: without the extra, one line and exit 2
         ep = read_episode(args.run_dir, args.episode)
         rows = record_episode_file(ep, args.out)
-        print(f"run {ep.doc.get('run_id', '?')}, episode {ep.episode}: success {ep.success:.1f} %, "
-              f"{len(ep.record.positions)} ticks ({rows} rows) -> {args.out}")
+        print(
+            f"run {ep.doc.get('run_id', '?')}, episode {ep.episode}: success {ep.success:.1f} %, "
+            f"{len(ep.record.positions)} ticks ({rows} rows) -> {args.out}"
+        )
         if not args.animate:
             return 0
-    from ..episode_plot import AnimationParams, picture_of_record, run_head, save_figure, space_time_figure, write_animation
+    from ..episode_plot import (
+        AnimationParams,
+        picture_of_record,
+        run_head,
+        save_figure,
+        space_time_figure,
+        write_animation,
+    )
 
     ep = read_episode(args.run_dir, args.episode)
     doc = ep.doc

@@ -16,8 +16,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", choices=["expert", "optimal"], default="expert")
     p.add_argument("--allow-shared-segments", action="store_true", help="accept several intruders in one segment")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", metavar="FILE.png", help="also draw the space-time diagrams of the expert, the exact "
-                                                      "optimum and the DSL on this scenario")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="also draw the space-time diagrams of the expert, the exact optimum and the DSL on this scenario",
+    )
     p.add_argument("--observation", choices=["partial", "full"], default="partial", help="--plot: the DSL's mode")
     p.add_argument("--model", help="--plot: the DSL's MLC-SEFRON (default: the shipped model of --observation)")
 
@@ -42,8 +45,13 @@ def run(args: argparse.Namespace) -> int:
     if pics is not None:
         from ..episode_plot import comparison_figure, save_figure
 
-        save_figure(comparison_figure(pics, f"{args.scenario}: {sc.n_defenders} defenders, {sc.n_intruders} "
-                                            f"intruders, {sc.n_segments} segments"), args.plot)
+        save_figure(
+            comparison_figure(
+                pics,
+                f"{args.scenario}: {sc.n_defenders} defenders, {sc.n_intruders} intruders, {sc.n_segments} segments",
+            ),
+            args.plot,
+        )
         if not args.json:
             for p in pics:
                 print(f"  {p.title}")

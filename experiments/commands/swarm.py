@@ -8,8 +8,8 @@ import argparse
 import signal
 import sys
 
-from ..inprocess import run_inprocess
 from ..episode_record import team_line
+from ..inprocess import run_inprocess
 from ..swarm import SwarmError, launch
 from ._flags import add_record_flags, add_run_flags, record_of, run_config_from_args
 
@@ -18,14 +18,21 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_flags(p)
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint every process connects to (e.g. a router), instead of the world's port")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint every process connects to (e.g. a router), instead of the world's port",
+    )
     p.add_argument("--port", type=int, default=0, help="the world's port on 127.0.0.1 (default: a free one)")
     p.add_argument("--out", default="runs", help="results go to OUT/<run_id>/ (default runs/)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
-    p.add_argument("--in-process", action="store_true",
-                   help="run the same lock-step episodes in this process (no Zenoh, no processes); "
-                        "writes the same run directory")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="run the same lock-step episodes in this process (no Zenoh, no processes); writes the same run directory",
+    )
     add_record_flags(p, "the run (the world's truth and every defender's belief)")
 
 
@@ -41,9 +48,12 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet:
             for e, (succ, w) in enumerate(zip(s["success"], s["episode_wall_s"])):
                 print(f"episode {e}: success {succ:.1f} %  ({w:.3f} s wall)")
-        print(f"in-process {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
-              f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s; results in {s['out']}"
-              + _team(s) + _recordings(s))
+        print(
+            f"in-process {s['run_id']}: {s['defenders']} defenders, {s['episodes']} episodes, mean success "
+            f"{s['mean_success']:.2f} %, wall {s['total_wall_s']:.2f} s; results in {s['out']}"
+            + _team(s)
+            + _recordings(s)
+        )
         return 0
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
@@ -60,8 +70,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"episode {e}: success {succ:.1f} %  ({w:.3f} s wall)")
         for k in s["kills"]:
             d = k["detected_after_s"]
-            print(f"killed defender {k['defender']} (pid {k['pid']}) at t = {k['time_s']:.2f} s; "
-                  f"world saw it after {'?' if d is None else f'{d * 1000:.1f} ms'}")
+            print(
+                f"killed defender {k['defender']} (pid {k['pid']}) at t = {k['time_s']:.2f} s; "
+                f"world saw it after {'?' if d is None else f'{d * 1000:.1f} ms'}"
+            )
     print(_last_line(s) + _recordings(s))
     return 0
 
@@ -71,9 +83,11 @@ def _last_line(s: dict) -> str:
     when all did)."""
     via = " (client mode through the launcher's router)" if s["topology"] == "router" else ""
     mean = "n/a" if s["mean_success"] is None else f"{s['mean_success']:.2f} %"
-    return (f"swarm {s['run_id']}: {s['episodes_completed']} of {s['episodes_planned']} episodes completed, "
-            f"{s['defenders']} defenders{via}, mean success {mean}, wall {s['total_wall_s']:.2f} s "
-            f"(join {s['join_s'] or 0:.2f} s); results in {s['out']}" + _team(s))
+    return (
+        f"swarm {s['run_id']}: {s['episodes_completed']} of {s['episodes_planned']} episodes completed, "
+        f"{s['defenders']} defenders{via}, mean success {mean}, wall {s['total_wall_s']:.2f} s "
+        f"(join {s['join_s'] or 0:.2f} s); results in {s['out']}" + _team(s)
+    )
 
 
 def _team(summary: dict) -> str:

@@ -65,8 +65,19 @@ try:
 except ImportError as exc:  # pragma: no cover - the extra is not installed
     raise ImportError("the PettingZoo environment needs the pettingzoo extra: pip install 'dpdp[pettingzoo]'") from exc
 
-__all__ = ["VERSION", "LEVELS", "ACTIONS", "POLICIES", "SILENT_MS", "MOTION", "PerimeterEnv", "env", "parallel_env",
-           "raw_env", "episode_config"]
+__all__ = [
+    "VERSION",
+    "LEVELS",
+    "ACTIONS",
+    "POLICIES",
+    "SILENT_MS",
+    "MOTION",
+    "PerimeterEnv",
+    "env",
+    "parallel_env",
+    "raw_env",
+    "episode_config",
+]
 
 VERSION = 0
 LEVELS = ("labels", "motion")
@@ -85,10 +96,20 @@ _MODELS: dict[tuple, object] = {}
 def episode_config(config: RunConfig, seed: int, k: int) -> EpisodeConfig:
     """The world's config of scenario ``k`` of ``seed`` under ``config``: its channel, decision
     rules and crash faults, in every episode (each reset is a fresh episode)."""
-    return EpisodeConfig(run_id=config.run_id, seed=seed, episode=k, sensing_zones=config.team.zones,
-                         tick_s=config.tick_s, channel=config.channel, max_cbba_rounds=config.max_cbba_rounds,
-                         replan_s=config.replan_s, replan_on_sight=config.replan_on_sight, round_s=config.round_s,
-                         timing_mode="lockstep", kills=config.kills)
+    return EpisodeConfig(
+        run_id=config.run_id,
+        seed=seed,
+        episode=k,
+        sensing_zones=config.team.zones,
+        tick_s=config.tick_s,
+        channel=config.channel,
+        max_cbba_rounds=config.max_cbba_rounds,
+        replan_s=config.replan_s,
+        replan_on_sight=config.replan_on_sight,
+        round_s=config.round_s,
+        timing_mode="lockstep",
+        kills=config.kills,
+    )
 
 
 class _ActionLabeller:
@@ -117,22 +138,38 @@ class _MotionWorld:
         self.tick, self.time = 0, 0.0
         self.resolved = np.zeros(scenario.n_intruders, bool)
         self.captor = np.full(scenario.n_intruders, -1, np.int64)
-        self.n_ticks = max(1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0)
-                                        / config.tick_s - 1e-9))
+        self.n_ticks = max(
+            1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0) / config.tick_s - 1e-9)
+        )
         self._kills = sorted((float(t), int(i)) for i, t in config.kills)
         self.ended = False
 
     def observation(self, i: int) -> Observation:
-        return observe(self.scenario, self.config.sensing_zones, self.time, self.angles, self.alive, self.resolved,
-                       i, self.config.episode, self.tick)
+        return observe(
+            self.scenario,
+            self.config.sensing_zones,
+            self.time,
+            self.angles,
+            self.alive,
+            self.resolved,
+            i,
+            self.config.episode,
+            self.tick,
+        )
 
     def snapshot(self) -> tuple[Scenario, list[int], np.ndarray]:
         """As ``WorldCore.snapshot``: the episode from now on, for a central solver."""
         sc = self.scenario
         live = live_intruders(sc, self.time, self.resolved)
         angles = np.array([self.angles[i] for i in self.alive], dtype=np.float64)
-        state = Scenario(sc.n_segments, sc.defender_speed, segment_of_angle(angles, sc.n_segments).astype(np.int64),
-                         sc.intruder_segments[live], sc.arrival_times[live] - self.time, start_angles=angles)
+        state = Scenario(
+            sc.n_segments,
+            sc.defender_speed,
+            segment_of_angle(angles, sc.n_segments).astype(np.int64),
+            sc.intruder_segments[live],
+            sc.arrival_times[live] - self.time,
+            start_angles=angles,
+        )
         return state, list(self.alive), live
 
     def step(self, directions: dict[int, int]) -> None:
@@ -143,8 +180,13 @@ class _MotionWorld:
                 self.alive.remove(i)
         sc, t0 = self.scenario, self.time
         t1 = (self.tick + 1) * self.config.tick_s
-        traj = {i: Trajectory(np.array([t0, t1]), np.array([self.angles[i], self.angles[i] + directions.get(i, 0)
-                                                            * sc.defender_speed * (t1 - t0)])) for i in self.alive}
+        traj = {
+            i: Trajectory(
+                np.array([t0, t1]),
+                np.array([self.angles[i], self.angles[i] + directions.get(i, 0) * sc.defender_speed * (t1 - t0)]),
+            )
+            for i in self.alive
+        }
         due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
         due = due[np.lexsort((due, sc.arrival_times[due]))]
         at = np.array([traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(len(self.alive), due.size)
@@ -180,11 +222,22 @@ class PerimeterEnv(ParallelEnv):
         model: the MLC-SEFRON file of the "dsl" reference policy ("" = the team's model).
     """
 
-    metadata = {"name": f"perimeter_v{VERSION}", "render_modes": ["rgb_array"], "is_parallelizable": True,
-                "render_fps": 10}
+    metadata = {
+        "name": f"perimeter_v{VERSION}",
+        "render_modes": ["rgb_array"],
+        "is_parallelizable": True,
+        "render_fps": 10,
+    }
 
-    def __init__(self, config: RunConfig | None = None, level: str = "labels", actions: str = "binary",
-                 max_cycles: int = 500, render_mode: str | None = None, model: str = "") -> None:
+    def __init__(
+        self,
+        config: RunConfig | None = None,
+        level: str = "labels",
+        actions: str = "binary",
+        max_cycles: int = 500,
+        render_mode: str | None = None,
+        model: str = "",
+    ) -> None:
         config = RunConfig() if config is None else config
         if not isinstance(config, RunConfig):
             raise ConfigError(f"config must be a RunConfig, got {type(config).__name__}")
@@ -195,7 +248,9 @@ class PerimeterEnv(ParallelEnv):
         if actions not in ACTIONS:
             raise ConfigError(f"actions must be one of {ACTIONS}, got {actions!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ConfigError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ConfigError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         if isinstance(max_cycles, bool) or not isinstance(max_cycles, int) or max_cycles < 1:
             raise ConfigError(f"max_cycles must be a positive int, got {max_cycles!r}")
         self.config, self.level, self.actions, self.max_cycles = config, level, actions, max_cycles
@@ -302,8 +357,13 @@ class PerimeterEnv(ParallelEnv):
 
     def _info(self) -> dict[str, Any]:
         w = self._world
-        return {"tick": int(w.tick), "time_s": float(w.time), "captured": int((w.captor >= 0).sum()),
-                "intruders": int(self.scenario.n_intruders), "success": float(w.success)}
+        return {
+            "tick": int(w.tick),
+            "time_s": float(w.time),
+            "captured": int((w.captor >= 0).sum()),
+            "intruders": int(self.scenario.n_intruders),
+            "success": float(w.success),
+        }
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
@@ -386,7 +446,7 @@ class PerimeterEnv(ParallelEnv):
         for a in self.agents:
             x = np.where(obs[a] == SILENT_MS, np.nan, obs[a])
             if policy == "seen":
-                out[a] = (~np.isnan(x[self.zones:])).astype(np.uint8)
+                out[a] = (~np.isnan(x[self.zones :])).astype(np.uint8)
             elif policy == "dsl":
                 if self.settings.decision.needs_calibration and self.actions == "confidence":
                     out[a] = np.asarray(self.model.predict_proba(x[None, :])[0], dtype=np.float64)
@@ -412,8 +472,9 @@ class PerimeterEnv(ParallelEnv):
             chain.sort(key=lambda j: (sc.arrival_times[j], j))
             idx = np.asarray(chain, dtype=np.int64)
             a = w.angle(i, w.time)
-            traj = fly_chain(a, w.time, sc.intruder_segments[idx], sc.arrival_times[idx], sc.defender_speed,
-                             sc.n_segments)
+            traj = fly_chain(
+                a, w.time, sc.intruder_segments[idx], sc.arrival_times[idx], sc.defender_speed, sc.n_segments
+            )
             d = float(traj.angle_at(w.time + tick)) - a
             move = 0 if abs(d) < 0.5 * sc.defender_speed * tick else (1 if d > 0 else -1)
             out[self.possible_agents[i]] = {1: 0, 0: 1, -1: 2}[move]
@@ -451,7 +512,7 @@ def _top_view(sc: Scenario, world, alive: set[int], intruder_speed: float) -> np
 
     def disc(x: float, y: float, radius: float, colour) -> None:
         px, py = c + x * scale, c - y * scale
-        img[(xx - px) ** 2 + (yy - py) ** 2 <= radius ** 2] = colour
+        img[(xx - px) ** 2 + (yy - py) ** 2 <= radius**2] = colour
 
     rr = np.hypot(xx - c, yy - c) / scale
     img[np.abs(rr - 1.0) < 1.2 / scale] = (90, 90, 90)  # the perimeter

@@ -14,8 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dpdp.agents.cbba import (NO_WINNER, AgentState, _pick, bundle_phase, consensus_phase, initial_state, make_message,
-                         same_decisions)
+from dpdp.agents.cbba import (
+    NO_WINNER,
+    AgentState,
+    _pick,
+    bundle_phase,
+    consensus_phase,
+    initial_state,
+    make_message,
+    same_decisions,
+)
 from dpdp.agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, Score, Task, TaskTable
 from dpdp.protocol.geometry import arc_between, leg_feasible
 
@@ -253,8 +261,11 @@ def path_feasible(agent: AgentSpec, path: Sequence[Task], n_segments: int) -> bo
         key = (task.arrival_time, task.task_id)
         if prev_key is not None and not prev_key < key:
             return False
-        d = agent.first_leg(task.segment, n_segments) if prev_seg is None else arc_between(prev_seg, task.segment,
-                                                                                          n_segments)
+        d = (
+            agent.first_leg(task.segment, n_segments)
+            if prev_seg is None
+            else arc_between(prev_seg, task.segment, n_segments)
+        )
         if not leg_feasible(d, agent.speed, task.arrival_time - prev_t):
             return False
         prev_seg, prev_t, prev_key = task.segment, task.arrival_time, key
@@ -264,6 +275,7 @@ def path_feasible(agent: AgentSpec, path: Sequence[Task], n_segments: int) -> bo
 def best_insertion(score: Score, agent: AgentSpec, path: Sequence[Task], task: Task) -> tuple[float, int]:
     """Single-candidate form of ``score.best_insertions`` on Task objects: (bid, insertion index)."""
     table = TaskTable.from_tasks([*path, task])
-    bids, idx = score.best_insertions(agent, table.positions([t.task_id for t in path]), table,
-                                      table.positions([task.task_id]))
+    bids, idx = score.best_insertions(
+        agent, table.positions([t.task_id for t in path]), table, table.positions([task.task_id])
+    )
     return float(bids[0]), int(idx[0])

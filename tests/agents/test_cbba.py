@@ -7,13 +7,28 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
+from cbba_reference import (
+    best_insertion,
+    graph_components,
+    graph_diameter,
+    neighbour_lists,
+    path_feasible,
+    round_bound,
+    run_cbba,
+    sequential_greedy,
+)
 
-from dpdp.agents.cbba import (NO_WINNER, CBBAMessage, _table_action, bundle_phase, consensus_phase, initial_state,
-                         make_message, same_decisions)
+from dpdp.agents.cbba import (
+    NO_WINNER,
+    CBBAMessage,
+    _table_action,
+    bundle_phase,
+    consensus_phase,
+    initial_state,
+    make_message,
+    same_decisions,
+)
 from dpdp.agents.cbba_tasks import BID_EPS, NO_BID, AgentSpec, PaperCostScore, PriorityScore, Task, TaskTable
-
-from cbba_reference import (best_insertion, graph_components, graph_diameter, neighbour_lists, path_feasible,
-                            round_bound, run_cbba, sequential_greedy)
 
 N_SEG = 36
 W = 2 * math.pi / N_SEG
@@ -189,7 +204,9 @@ def test_table_rows_sender_knows_no_winner():
 
 def _state(agent_id, task_ids, agent_ids, y, z, s, bundle, path):
     st = initial_state(agent_id, task_ids, agent_ids)
-    return type(st)(agent_id, st.task_ids, st.agent_ids, np.array(y, float), np.array(z), np.array(s, float), bundle, path)
+    return type(st)(
+        agent_id, st.task_ids, st.agent_ids, np.array(y, float), np.array(z), np.array(s, float), bundle, path
+    )
 
 
 def test_release_first_outbid_task_and_later_ones():
@@ -278,8 +295,11 @@ def test_priority_score_has_diminishing_marginal_gains_a_new_task_only_removes_i
         angle = float(rng.uniform(0, 2 * math.pi)) if case % 2 else None
         agent = AgentSpec(0, int(rng.integers(n)), float(rng.uniform(0.3, 2.0)), tuple(range(nt)), start_angle=angle)
         conf = {0: {j: float(rng.uniform(0, 1)) for j in range(nt)}}
-        score = PriorityScore(conf, n, float(rng.uniform(0, 3)), float(rng.uniform(0, 0.5))) if case % 3 \
+        score = (
+            PriorityScore(conf, n, float(rng.uniform(0, 3)), float(rng.uniform(0, 0.5)))
+            if case % 3
             else PriorityScore(n_segments=n)
+        )
         path: list[int] = []
         for j in rng.permutation(nt)[: int(rng.integers(0, nt))]:
             value, idx = score.best_insertion(agent, path, table, int(j))
@@ -400,8 +420,9 @@ def test_a_path_independent_score_ranks_once_per_agent_and_table():
     score = PriorityScore(n_segments=36, urgency=0.1)
     first = score.ranked(agent, table)
     assert [row for _, row in first] == [0, 2, 1]  # tasks 1, 3, 2
-    assert [v for v, _ in first] == pytest.approx([2 * math.pi - W - 0.1, 2 * math.pi - 2 * W - 0.2,
-                                                   2 * math.pi - 17 * W - 0.1])
+    assert [v for v, _ in first] == pytest.approx(
+        [2 * math.pi - W - 0.1, 2 * math.pi - 2 * W - 0.2, 2 * math.pi - 17 * W - 0.1]
+    )
     assert score.ranked(agent, table) is first
     again = TaskTable.from_tasks(tasks)
     assert score.ranked(agent, again) == first and score.ranked(agent, again) is not first
@@ -627,16 +648,18 @@ def test_priority_score_by_hand():
     bids, idx = score.best_insertions(agent, np.zeros(0, np.int64), table, table.positions([1, 2, 3]))
     d1 = (1.5 * W) - start  # to the centre of segment 1
     d2 = start + 0.5 * W  # backwards to the centre of segment 35
-    np.testing.assert_allclose(bids[:2], [2.0 * 0.5 + 2 * math.pi - d1 - 3.0 * 1.0,
-                                          2.0 * 1.0 + 2 * math.pi - d2 - 3.0 * 2.0])
+    np.testing.assert_allclose(
+        bids[:2], [2.0 * 0.5 + 2 * math.pi - d1 - 3.0 * 1.0, 2.0 * 1.0 + 2 * math.pi - d2 - 3.0 * 2.0]
+    )
     assert bids[2] == NO_BID and list(idx) == [0, 0, 0]
 
 
 def test_first_leg_feasibility_is_the_worlds_controller():
     """A task is feasible from a start angle exactly when the world's controller (fly_chain,
     same rule and tolerance) flies to its segment's centre by its arrival time."""
-    from dpdp.worldsim.motion import fly_chain
     from dpdp.protocol.geometry import segment_centre, segment_of_angle
+    from dpdp.worldsim.motion import fly_chain
+
     rng = np.random.default_rng(0)
     both = set()
     for _ in range(2000):
@@ -660,8 +683,16 @@ def test_priority_score_with_confidences_and_start_angles_equals_sga(urgency):
     equal = 0
     for _ in range(60):
         agents, tasks = random_instance(rng)
-        agents = [AgentSpec(a.agent_id, a.start_segment, a.speed, a.allowed,
-                            start_angle=float((a.start_segment + rng.uniform(0, 1)) * W)) for a in agents]
+        agents = [
+            AgentSpec(
+                a.agent_id,
+                a.start_segment,
+                a.speed,
+                a.allowed,
+                start_angle=float((a.start_segment + rng.uniform(0, 1)) * W),
+            )
+            for a in agents
+        ]
         conf = {a.agent_id: {t: float(rng.choice([0.0, rng.uniform(0, 1)])) for t in a.allowed} for a in agents}
         score = PriorityScore(conf, N_SEG, bonus=1.5, urgency=urgency)
         res = run_cbba(agents, tasks, score, random_connected(rng, len(agents)))
@@ -691,6 +722,8 @@ def test_bundle_phase_is_idempotent_on_every_state_an_auction_reaches():
                 assert same_decisions(again, b) and np.array_equal(again.s, b.s), (seed, r, a.agent_id)
                 checked += 1
             msgs = [make_message(b) for b in bid]
-            states = [consensus_phase(bid[p], [msgs[q] for q in range(len(agents)) if q != p], float(r))
-                      for p in range(len(agents))]
+            states = [
+                consensus_phase(bid[p], [msgs[q] for q in range(len(agents)) if q != p], float(r))
+                for p in range(len(agents))
+            ]
     assert checked > 3000

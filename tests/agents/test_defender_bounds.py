@@ -22,18 +22,35 @@ import msgpack
 import numpy as np
 import pytest
 
-from dpdp.agents.defender_core import (MAX_EARLY_PER_SENDER, DecisionSettings, DefenderCore, DefenderPhase,
-                                  DefenderSettings, PeerOut, WorldOut)
+from dpdp.agents.defender_core import (
+    MAX_EARLY_PER_SENDER,
+    DecisionSettings,
+    DefenderCore,
+    DefenderPhase,
+    DefenderSettings,
+    PeerOut,
+    WorldOut,
+)
 from dpdp.protocol import keys
 from dpdp.protocol.channel import ChannelParams, LinkParams
 from dpdp.protocol.codec import PROTOCOL_VERSION, decode
 from dpdp.protocol.errors import MalformedMessage
 from dpdp.protocol.fields import to_builtins
 from dpdp.protocol.geometry import arc_between, segment_centre
-from dpdp.protocol.messages import (AuctionEnd, Bids, Capture, EpisodeEnd, EpisodeStart, Hello, Leave, Observation,
-                               RoundDone, SharedObservation, Welcome)
+from dpdp.protocol.messages import (
+    AuctionEnd,
+    Bids,
+    Capture,
+    EpisodeEnd,
+    EpisodeStart,
+    Hello,
+    Leave,
+    Observation,
+    RoundDone,
+    SharedObservation,
+    Welcome,
+)
 from dpdp.protocol.rejections import REASONS
-
 from tests.protocol.protocol_samples import SAMPLES
 
 N, EP, T, RUN = 36, 3, 5, "t"
@@ -60,14 +77,45 @@ class Present:
         return 0.8 * self.predict(X)
 
 
-START = EpisodeStart(run_id=RUN, episode=EP, seed=7, config_digest="cfg", n_defenders=3, n_segments=N,
-                     defender_speed=1.1, tick_s=0.1, channel=ChannelParams(), max_cbba_rounds=100,
-                     timing_mode="lockstep", alive=(0, 1))
-OBS = Observation(episode=EP, tick=T, time_s=0.5, defender_id=0, own_angle=HOME, own_segment=0, defenders=((1, 3),),
-                  intruders=MINE, auction_ids=(0, 1), alive=(0, 1))
+START = EpisodeStart(
+    run_id=RUN,
+    episode=EP,
+    seed=7,
+    config_digest="cfg",
+    n_defenders=3,
+    n_segments=N,
+    defender_speed=1.1,
+    tick_s=0.1,
+    channel=ChannelParams(),
+    max_cbba_rounds=100,
+    timing_mode="lockstep",
+    alive=(0, 1),
+)
+OBS = Observation(
+    episode=EP,
+    tick=T,
+    time_s=0.5,
+    defender_id=0,
+    own_angle=HOME,
+    own_segment=0,
+    defenders=((1, 3),),
+    intruders=MINE,
+    auction_ids=(0, 1),
+    alive=(0, 1),
+)
 SHARED = SharedObservation(sender=1, episode=EP, tick=T, intruders=((1, 4, 3.0),))
-BIDS0 = Bids(sender=1, episode=EP, tick=T, round=0, task_ids=(0, 1), y=(0.0, 0.0), z=(-1, -1), s_agents=(0, 1),
-             s_times=(0.0, 0.0), changed=False)
+BIDS0 = Bids(
+    sender=1,
+    episode=EP,
+    tick=T,
+    round=0,
+    task_ids=(0, 1),
+    y=(0.0, 0.0),
+    z=(-1, -1),
+    s_agents=(0, 1),
+    s_times=(0.0, 0.0),
+    changed=False,
+)
 BIDS1 = dataclasses.replace(BIDS0, round=1, y=(Y0, Y1), z=(0, 0), s_times=(1.0, 1.0))
 END1 = AuctionEnd(episode=EP, tick=T, round=1)
 CAPTURE = Capture(episode=EP, tick=8, time_s=0.85, intruder_id=0, defender_id=0)
@@ -77,17 +125,34 @@ SCRIPT = [(START, WORLD), (OBS, OBS0), (SHARED, PEER1), (BIDS0, PEER1), (BIDS1, 
 
 
 def my_bids(rnd, s_times, changed):
-    return PeerOut(Bids(sender=0, episode=EP, tick=T, round=rnd, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
-                        s_agents=(0, 1), s_times=s_times, changed=changed))
+    return PeerOut(
+        Bids(
+            sender=0,
+            episode=EP,
+            tick=T,
+            round=rnd,
+            task_ids=(0, 1),
+            y=(Y0, Y1),
+            z=(0, 0),
+            s_agents=(0, 1),
+            s_times=s_times,
+            changed=changed,
+        )
+    )
 
 
-CLEAN = [[], [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))],
-         [my_bids(0, (0.0, 0.0), True)],
-         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True, path=(0, 1))),
-          my_bids(1, (1.0, 1.0), False)],
-         [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False, path=(0, 1)))],
-         [],  # the world has our plan: the path of our RoundDone of round 1
-         []]
+CLEAN = [
+    [],
+    [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))],
+    [my_bids(0, (0.0, 0.0), True)],
+    [
+        WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True, path=(0, 1))),
+        my_bids(1, (1.0, 1.0), False),
+    ],
+    [WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=1, changed=False, path=(0, 1)))],
+    [],  # the world has our plan: the path of our RoundDone of round 1
+    [],
+]
 
 
 def core():
@@ -153,8 +218,12 @@ bad(EP_END, WORLD, "duplicate", (7, 7))
 
 # observations: the field checks before ours arrives (a later one starts a new decision)
 BEFORE_OBS = (1, 1)
-for seg_obs in (r(OBS, own_segment=N), r(OBS, own_segment=N + 1), r(OBS, defenders=((1, N),)),
-                r(OBS, intruders=((0, N + 1, 2.0), (1, 4, 3.0)))):
+for seg_obs in (
+    r(OBS, own_segment=N),
+    r(OBS, own_segment=N + 1),
+    r(OBS, defenders=((1, N),)),
+    r(OBS, intruders=((0, N + 1, 2.0), (1, 4, 3.0))),
+):
     bad(seg_obs, OBS0, "segment_out_of_range", BEFORE_OBS)
 bad(r(OBS, defender_id=1), OBS1, "wrong_addressee", BEFORE_OBS)
 bad(r(OBS, defender_id=1), OBS0, "wrong_addressee", BEFORE_OBS)
@@ -297,6 +366,7 @@ def test_a_tick_within_the_bound_waits_and_one_past_it_is_refused():
     """Peer messages of a later tick are kept for their Observation (a peer may be one
     decision ahead); past MAX_AHEAD_S of simulated time they are refused."""
     from dpdp.agents.defender_core import MAX_AHEAD_S
+
     ahead = int(MAX_AHEAD_S / START.tick_s)
     c = core()
     c.handle(START, WORLD)
@@ -333,8 +403,14 @@ def test_replayed_observations_neither_reset_nor_hang_the_decision():
 def test_forged_episode_starts_do_not_reset_the_episode():
     c = core()
     outs = []
-    forged = [r(START, episode=EP + 1), r(START, episode=EP + 1000), r(START, episode=EP - 1), START,
-              r(START, run_id="evil"), r(START, seed=8)]
+    forged = [
+        r(START, episode=EP + 1),
+        r(START, episode=EP + 1000),
+        r(START, episode=EP - 1),
+        START,
+        r(START, run_id="evil"),
+        r(START, seed=8),
+    ]
     for msg, origin in SCRIPT[:-1]:  # up to the EpisodeEnd
         outs.append(c.handle(msg, origin))
         for f in forged[:-1]:
@@ -342,8 +418,13 @@ def test_forged_episode_starts_do_not_reset_the_episode():
     outs.append(c.handle(*SCRIPT[-1]))
     assert outs == CLEAN
     n = len(SCRIPT) - 1
-    assert c.rejections.by_reason() == {"duplicate": n, "future_episode": n, "out_of_turn": n,
-                                        "stale_episode": n, "wrong_run": n}
+    assert c.rejections.by_reason() == {
+        "duplicate": n,
+        "future_episode": n,
+        "out_of_turn": n,
+        "stale_episode": n,
+        "wrong_run": n,
+    }
     # after EpisodeEnd the next episode may start, with the run's constants only
     assert c.handle(r(START, episode=EP + 1, seed=8), WORLD) == []
     assert c.rejections["config_mismatch"] == 1 and c.start.episode == EP
@@ -359,9 +440,23 @@ def test_messages_of_the_next_episode_wait_for_its_start_and_stale_ones_are_coun
     assert c.handle(nxt, PEER1) == [] and c.rejections.total == 0  # kept for episode EP + 1
     c.handle(r(START, episode=EP + 1), WORLD)
     out = c.handle(r(OBS, episode=EP + 1, tick=0, time_s=0.0), OBS0)
-    assert out == [PeerOut(SharedObservation(sender=0, episode=EP + 1, tick=0, intruders=MINE)),
-                   PeerOut(Bids(sender=0, episode=EP + 1, tick=0, round=0, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
-                                s_agents=(0, 1), s_times=(0.0, 0.0), changed=True))]
+    assert out == [
+        PeerOut(SharedObservation(sender=0, episode=EP + 1, tick=0, intruders=MINE)),
+        PeerOut(
+            Bids(
+                sender=0,
+                episode=EP + 1,
+                tick=0,
+                round=0,
+                task_ids=(0, 1),
+                y=(Y0, Y1),
+                z=(0, 0),
+                s_agents=(0, 1),
+                s_times=(0.0, 0.0),
+                changed=True,
+            )
+        ),
+    ]
     assert c.rejections.total == 0
     # a peer message kept for a tick whose decision never comes here is counted when ours passes it
     c.handle(r(SHARED, episode=EP + 1, tick=3), PEER1)
@@ -432,8 +527,10 @@ def test_a_round_goes_on_only_when_the_auction_surely_does():
         if trigger.round == 2:
             assert c.handle(BIDS1, PEER1) == CLEAN[4] and c.phase is DefenderPhase.ROUND_DONE
             out = c.handle(trigger, PEER1)  # defender 1 plays round 2: so do we (and its bids finish it)
-            assert out == [my_bids(2, (2.0, 2.0), False),
-                           WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=2, changed=False, path=(0, 1)))]
+            assert out == [
+                my_bids(2, (2.0, 2.0), False),
+                WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=2, changed=False, path=(0, 1))),
+            ]
         else:
             out = c.handle(trigger, PEER1)  # its bundle changed in round 1: round 2 will come
             assert out == CLEAN[4] + [my_bids(2, (2.0, 2.0), False)]
@@ -461,7 +558,12 @@ def test_alone_a_defender_stops_after_its_quiet_rounds():
     out = c.handle(r(OBS, alive=(0,), defenders=()), OBS0)
     # round 0 changes (first bids), round 1 does not: the world ends after round 1, so no round 2
     assert [(type(o.msg).__name__, getattr(o.msg, "round", None)) for o in out] == [
-        ("SharedObservation", None), ("Bids", 0), ("RoundDone", 0), ("Bids", 1), ("RoundDone", 1)]
+        ("SharedObservation", None),
+        ("Bids", 0),
+        ("RoundDone", 0),
+        ("Bids", 1),
+        ("RoundDone", 1),
+    ]
     assert [o.msg.changed for o in out[2::2]] == [True, False] and c.phase is DefenderPhase.ROUND_DONE
 
 

@@ -13,8 +13,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dpdp.agents.defender_core import (SHARE_ROUND, DecisionSettings, DefenderCore, DefenderPhase, DefenderSettings, PeerOut,
-                                  WorldOut)
+from dpdp.agents.defender_core import (
+    SHARE_ROUND,
+    DecisionSettings,
+    DefenderCore,
+    DefenderPhase,
+    DefenderSettings,
+    PeerOut,
+    WorldOut,
+)
 from dpdp.protocol.channel import ChannelParams, LinkParams
 from dpdp.protocol.geometry import arc_between, segment_centre
 from dpdp.protocol.messages import AuctionEnd, Bids, EpisodeStart, Observation, RoundDone, SharedObservation
@@ -39,19 +46,41 @@ PAPER = DefenderSettings(decision=DecisionSettings(pipeline="paper", alpha=0.0))
 
 
 def start(channel=ChannelParams(), alive=(0, 1)):
-    return EpisodeStart(run_id="t", episode=0, seed=7, config_digest="", n_defenders=2, n_segments=N,
-                        defender_speed=SPEED, tick_s=0.1, channel=channel, max_cbba_rounds=100,
-                        timing_mode="lockstep", alive=alive)
+    return EpisodeStart(
+        run_id="t",
+        episode=0,
+        seed=7,
+        config_digest="",
+        n_defenders=2,
+        n_segments=N,
+        defender_speed=SPEED,
+        tick_s=0.1,
+        channel=channel,
+        max_cbba_rounds=100,
+        timing_mode="lockstep",
+        alive=alive,
+    )
 
 
 def observation(tick=0, alive=(0, 1)):
-    return Observation(episode=0, tick=tick, time_s=0.1 * tick, defender_id=0, own_angle=HOME, own_segment=0,
-                       defenders=((1, 3),) if 1 in alive else (), intruders=MINE, auction_ids=(0, 1), alive=alive)
+    return Observation(
+        episode=0,
+        tick=tick,
+        time_s=0.1 * tick,
+        defender_id=0,
+        own_angle=HOME,
+        own_segment=0,
+        defenders=((1, 3),) if 1 in alive else (),
+        intruders=MINE,
+        auction_ids=(0, 1),
+        alive=alive,
+    )
 
 
 def peer_bids(rnd=0, tick=0, y=(0.0, 0.0), z=(-1, -1), s=(0.0, 0.0)):
-    return Bids(sender=1, episode=0, tick=tick, round=rnd, task_ids=(0, 1), y=y, z=z, s_agents=(0, 1),
-                s_times=s, changed=False)
+    return Bids(
+        sender=1, episode=0, tick=tick, round=rnd, task_ids=(0, 1), y=y, z=z, s_agents=(0, 1), s_times=s, changed=False
+    )
 
 
 def shared(tick=0):
@@ -63,8 +92,20 @@ Y1 = min(10.0 - float(arc_between(1, 4, N)), Y0)
 
 
 def my_bids(rnd, s_times, changed):
-    return PeerOut(Bids(sender=0, episode=0, tick=0, round=rnd, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
-                        s_agents=(0, 1), s_times=s_times, changed=changed))
+    return PeerOut(
+        Bids(
+            sender=0,
+            episode=0,
+            tick=0,
+            round=rnd,
+            task_ids=(0, 1),
+            y=(Y0, Y1),
+            z=(0, 0),
+            s_agents=(0, 1),
+            s_times=s_times,
+            changed=changed,
+        )
+    )
 
 
 def test_one_decision_step_by_step():
@@ -78,11 +119,14 @@ def test_one_decision_step_by_step():
     out = core.handle(shared())
     assert out == [my_bids(0, (0.0, 0.0), True)] and core.phase is DefenderPhase.BIDDING
     out = core.handle(peer_bids())  # round 0 done: report it and play round 1 at once
-    assert out == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
-                   my_bids(1, (1.0, 1.0), False)]
+    assert out == [
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
+        my_bids(1, (1.0, 1.0), False),
+    ]
     assert core.phase is DefenderPhase.BIDDING and core.decision.round == 1
     assert core.handle(peer_bids(rnd=1, y=(Y0, Y1), z=(0, 0), s=(1.0, 1.0))) == [
-        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False, path=(0, 1)))]  # nothing changed: wait
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False, path=(0, 1)))
+    ]  # nothing changed: wait
     assert core.decision.paths == {0: (0, 1), 1: (0, 1)}
     assert core.handle(AuctionEnd(episode=0, tick=0, round=1)) == []  # the world has the plan from round 1
     assert core.phase is DefenderPhase.PLANNED and core.plan == (0, 1)
@@ -95,10 +139,12 @@ def test_early_messages_are_replayed_in_order_after_our_observation():
     assert core.handle(shared()) == [] and core.handle(peer_bids()) == []
     assert core.handle(start()) == []
     out = core.handle(observation())
-    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
-                   my_bids(0, (0.0, 0.0), True),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
-                   my_bids(1, (1.0, 1.0), False)]
+    assert out == [
+        PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
+        my_bids(0, (0.0, 0.0), True),
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
+        my_bids(1, (1.0, 1.0), False),
+    ]
     assert core.ignored == 0
 
 
@@ -108,16 +154,31 @@ def test_a_shared_observation_the_channel_drops_is_not_waited_for():
     core.handle(start(cut))
     out = core.handle(observation())
     # nothing from defender 1 survives the channel: bid at once and finish round 0 alone
-    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
-                   my_bids(0, (0.0, 0.0), True),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1)))]
+    assert out == [
+        PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
+        my_bids(0, (0.0, 0.0), True),
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
+    ]
     assert core.decision.expect_shared == frozenset()
     assert core.handle(shared()) == []
     # its round-0 bids are dropped too, but heard: defender 1 has played round 0, so round 1 may start
     assert core.handle(peer_bids()) == [
-        PeerOut(Bids(sender=0, episode=0, tick=0, round=1, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0), s_agents=(0, 1),
-                     s_times=(1.0, 0.0), changed=False)),
-        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False, path=(0, 1)))]
+        PeerOut(
+            Bids(
+                sender=0,
+                episode=0,
+                tick=0,
+                round=1,
+                task_ids=(0, 1),
+                y=(Y0, Y1),
+                z=(0, 0),
+                s_agents=(0, 1),
+                s_times=(1.0, 0.0),
+                changed=False,
+            )
+        ),
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=1, changed=False, path=(0, 1))),
+    ]
     assert core.dropped == 2 and core.ignored == 0
 
 
@@ -129,9 +190,18 @@ def test_stale_and_out_of_turn_messages_are_ignored_and_counted():
     assert core.handle(AuctionEnd(episode=0, tick=5, round=0)) == []  # no round 0 played yet
     assert core.handle(AuctionEnd(episode=0, tick=3, round=1)) == []
     assert core.ignored == 3 and core.phase is DefenderPhase.SHARING
-    other = Observation(episode=0, tick=5, time_s=0.5, defender_id=1, own_angle=0.6, own_segment=3, defenders=(),
-                        intruders=(),
-                        auction_ids=(0, 1), alive=(0, 1))
+    other = Observation(
+        episode=0,
+        tick=5,
+        time_s=0.5,
+        defender_id=1,
+        own_angle=0.6,
+        own_segment=3,
+        defenders=(),
+        intruders=(),
+        auction_ids=(0, 1),
+        alive=(0, 1),
+    )
     assert core.handle(other) == [] and core.ignored == 4  # addressed to defender 1
 
 
@@ -141,19 +211,46 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
     core.handle(observation())
     out = core.handle(observation(tick=21, alive=(0,)))
     # alone it knows the world's verdict: round 1 changes nothing, so it ends after round 1
-    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=21, intruders=MINE)),
-                   PeerOut(Bids(sender=0, episode=0, tick=21, round=0, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
-                                s_agents=(0,), s_times=(0.0,), changed=True)),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True, path=(0, 1))),
-                   PeerOut(Bids(sender=0, episode=0, tick=21, round=1, task_ids=(0, 1), y=(Y0, Y1), z=(0, 0),
-                                s_agents=(0,), s_times=(1.0,), changed=False)),
-                   WorldOut(RoundDone(sender=0, episode=0, tick=21, round=1, changed=False, path=(0, 1)))]
+    assert out == [
+        PeerOut(SharedObservation(sender=0, episode=0, tick=21, intruders=MINE)),
+        PeerOut(
+            Bids(
+                sender=0,
+                episode=0,
+                tick=21,
+                round=0,
+                task_ids=(0, 1),
+                y=(Y0, Y1),
+                z=(0, 0),
+                s_agents=(0,),
+                s_times=(0.0,),
+                changed=True,
+            )
+        ),
+        WorldOut(RoundDone(sender=0, episode=0, tick=21, round=0, changed=True, path=(0, 1))),
+        PeerOut(
+            Bids(
+                sender=0,
+                episode=0,
+                tick=21,
+                round=1,
+                task_ids=(0, 1),
+                y=(Y0, Y1),
+                z=(0, 0),
+                s_agents=(0,),
+                s_times=(1.0,),
+                changed=False,
+            )
+        ),
+        WorldOut(RoundDone(sender=0, episode=0, tick=21, round=1, changed=False, path=(0, 1))),
+    ]
     # the lost peer's late messages are not from a neighbour any more
     assert core.handle(peer_bids(tick=21)) == [] and core.ignored == 1
 
 
 def test_the_fates_of_shared_observations_use_their_own_channel_slot():
     from dpdp.protocol.channel import link_fate
+
     lossy = ChannelParams(loss=0.5)
     seen = set()
     for seed in range(20):
@@ -168,6 +265,7 @@ def test_the_fates_of_shared_observations_use_their_own_channel_slot():
 
 def test_settings_are_checked():
     from dpdp.protocol.errors import ConfigError
+
     with pytest.raises(ConfigError, match="pipeline"):
         DecisionSettings(pipeline="best")
     with pytest.raises(ConfigError, match="urgency: must be >= 0"):
@@ -181,8 +279,18 @@ def test_priority_pipeline_bids_on_every_known_intruder_with_its_confidence():
     core = DefenderCore(0, Present(), settings)
     core.handle(start())
     angle = HOME + 0.02
-    obs = Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=angle, own_segment=0,
-                      defenders=((1, 3),), intruders=MINE, auction_ids=(0, 1, 2), alive=(0, 1))
+    obs = Observation(
+        episode=0,
+        tick=0,
+        time_s=0.0,
+        defender_id=0,
+        own_angle=angle,
+        own_segment=0,
+        defenders=((1, 3),),
+        intruders=MINE,
+        auction_ids=(0, 1, 2),
+        alive=(0, 1),
+    )
     core.handle(obs)
     out = core.handle(SharedObservation(sender=1, episode=0, tick=0, intruders=((2, 6, 4.0),)))
     (bids,) = [o.msg for o in out]
@@ -201,14 +309,56 @@ def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
     the team, an observation that leaves us out. Each is counted; nothing raises."""
     core = DefenderCore(0, Present(), PAPER)
     core.handle(start())
-    bad_obs = [Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=36,
-                           defenders=(), intruders=(), auction_ids=(), alive=(0, 1)),
-               Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=0,
-                           defenders=(), intruders=((0, 40, 1.0),), auction_ids=(0,), alive=(0, 1)),
-               Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=0,
-                           defenders=(), intruders=(), auction_ids=(), alive=(1,)),
-               Observation(episode=0, tick=0, time_s=0.0, defender_id=0, own_angle=HOME, own_segment=0,
-                           defenders=((7, 3),), intruders=(), auction_ids=(), alive=(0, 1, 7))]
+    bad_obs = [
+        Observation(
+            episode=0,
+            tick=0,
+            time_s=0.0,
+            defender_id=0,
+            own_angle=HOME,
+            own_segment=36,
+            defenders=(),
+            intruders=(),
+            auction_ids=(),
+            alive=(0, 1),
+        ),
+        Observation(
+            episode=0,
+            tick=0,
+            time_s=0.0,
+            defender_id=0,
+            own_angle=HOME,
+            own_segment=0,
+            defenders=(),
+            intruders=((0, 40, 1.0),),
+            auction_ids=(0,),
+            alive=(0, 1),
+        ),
+        Observation(
+            episode=0,
+            tick=0,
+            time_s=0.0,
+            defender_id=0,
+            own_angle=HOME,
+            own_segment=0,
+            defenders=(),
+            intruders=(),
+            auction_ids=(),
+            alive=(1,),
+        ),
+        Observation(
+            episode=0,
+            tick=0,
+            time_s=0.0,
+            defender_id=0,
+            own_angle=HOME,
+            own_segment=0,
+            defenders=((7, 3),),
+            intruders=(),
+            auction_ids=(),
+            alive=(0, 1, 7),
+        ),
+    ]
     for obs in bad_obs:
         assert core.handle(obs) == []
     assert core.ignored == 4 and core.decision is None
@@ -217,8 +367,10 @@ def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
     core.handle(shared())
     assert core.handle(peer_bids(z=(5, -1))) == []  # defender 5 is not in this run
     assert core.ignored == 6 and core.phase is DefenderPhase.BIDDING
-    assert core.handle(peer_bids()) == [WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
-                                        my_bids(1, (1.0, 1.0), False)]
+    assert core.handle(peer_bids()) == [
+        WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
+        my_bids(1, (1.0, 1.0), False),
+    ]
 
 
 def test_a_catch_up_start_starts_its_episode_from_any_earlier_one():

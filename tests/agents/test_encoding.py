@@ -74,8 +74,9 @@ def test_the_defender_road_and_the_data_set_road_give_the_same_spikes():
         for mode, m in (("partial", 15), ("full", 36)):
             X, _ = scenario_samples(config, mode, k)
             models = [Recorder(m) for _ in range(sc.n_defenders)]
-            run_episode(sc, models, EpisodeConfig(seed=3, episode=k, sensing_zones=m, replan_s=0.0),
-                        DefenderSettings(zones=m))
+            run_episode(
+                sc, models, EpisodeConfig(seed=3, episode=k, sensing_zones=m, replan_s=0.0), DefenderSettings(zones=m)
+            )
             assert X.shape == (sc.n_defenders, 2 * m)
             for i, model in enumerate(models):
                 np.testing.assert_array_equal(model.seen[0][0], X[i])
@@ -84,6 +85,7 @@ def test_the_defender_road_and_the_data_set_road_give_the_same_spikes():
 
 def test_segments_off_the_circle_are_refused_not_wrapped():
     import pytest
+
     for d, i in (([36], [1]), ([0], [36]), ([-1], [1]), ([0], [-1])):
         with pytest.raises(ValueError, match="segment out of range 0..35"):
             segment_channels(36, d, i, [1.0], ENC)

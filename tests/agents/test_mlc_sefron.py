@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from dpdp.agents import sefron as sf
 from dpdp.agents.mc_sefron import MCSefron
 from dpdp.agents.mlc_sefron import MLCSefron, _desired_times, _desired_times_toolbox, decide
-from dpdp.agents import sefron as sf
 from dpdp.agents.sefron import SefronParams
 
 

@@ -36,7 +36,9 @@ def test_properties():
     # stay at 0, and each interpolated time lies between that original and another positive
     act = ~np.isnan(X)
     for x, y in zip(Xn, Yn):
-        same = np.flatnonzero((act == ~np.isnan(x)).all(1) & (Y == y).all(1) & (X[:, :6] == x[:6])[:, ~np.isnan(x[:6])].all(1))
+        same = np.flatnonzero(
+            (act == ~np.isnan(x)).all(1) & (Y == y).all(1) & (X[:, :6] == x[:6])[:, ~np.isnan(x[:6])].all(1)
+        )
         assert same.size > 0
     assert np.all(Xn[~np.isnan(Xn)] >= 0.0) and np.all(Xn[~np.isnan(Xn)] <= 3.0)
     # no spike invented: NaN count per synthetic row equals that of a real row

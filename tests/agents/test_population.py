@@ -33,8 +33,9 @@ def test_spike_times_golden():
 
 def test_encode_takes_unit_scale_features_unclipped():
     enc = PopulationEncoder()  # encode needs no fit: the toolbox's pre-scaled data
-    np.testing.assert_array_equal(enc.encode(np.array([[0.125]])), PopulationEncoder().fit(
-        np.array([[0.0], [8.0]])).transform(np.array([[1.0]])))
+    np.testing.assert_array_equal(
+        enc.encode(np.array([[0.125]])), PopulationEncoder().fit(np.array([[0.0], [8.0]])).transform(np.array([[1.0]]))
+    )
     # far outside [0, 1] every phi is ~0: round(300 (1 - phi)) + 1 = 301 steps = T + dt
     np.testing.assert_allclose(enc.encode(np.array([[9.0]]))[0], 3.01)
 

@@ -19,8 +19,9 @@ def logistic_sample(rng, n, a, b):
 
 
 def test_sigmoid_golden_and_no_overflow():
-    np.testing.assert_allclose(sigmoid(np.array([0.0, 1.0, -2.0])), [0.5, 0.7310585786300049, 0.11920292202211755],
-                               rtol=1e-15)
+    np.testing.assert_allclose(
+        sigmoid(np.array([0.0, 1.0, -2.0])), [0.5, 0.7310585786300049, 0.11920292202211755], rtol=1e-15
+    )
     assert sigmoid(np.array([-1000.0, 1000.0])).tolist() == [0.0, 1.0]  # no overflow warning (warnings are errors)
 
 
@@ -37,8 +38,9 @@ def test_fit_by_hand_two_groups_and_one_class_labels():
     np.testing.assert_allclose(c.a, [math.log(3), 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(c.b, [0.0, -math.log(9), math.log(9)], atol=1e-9)
     assert c.n == 8
-    np.testing.assert_allclose(platt_proba(np.array([[-1.0, 5.0, -5.0], [1.0, 0.0, 0.0]]), c),
-                               [[0.25, 0.1, 0.9], [0.75, 0.1, 0.9]], atol=1e-9)
+    np.testing.assert_allclose(
+        platt_proba(np.array([[-1.0, 5.0, -5.0], [1.0, 0.0, 0.0]]), c), [[0.25, 0.1, 0.9], [0.75, 0.1, 0.9]], atol=1e-9
+    )
     # the L2 term shrinks (a, b) towards 0: a little for l2 = 1e-3, a lot for l2 = 10
     assert c.a[0] - 1e-3 < fit_platt(m, Y, l2=1e-3).a[0] < c.a[0]
     assert fit_platt(m, Y, l2=10.0).a[0] < 0.5 * c.a[0]

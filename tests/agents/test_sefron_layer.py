@@ -23,7 +23,17 @@ def test_kernel_golden_values():
 
 def test_params_defaults_and_grid():
     assert (P.dt, P.T, P.T_post, P.T_d, P.tau, P.tau_s, P.sigma, P.T_m, P.learning_rate, P.epochs) == (
-        0.01, 3.0, 4.0, 2.0, 3.0, 1.6, 0.55, 0.05, 0.5, 100)
+        0.01,
+        3.0,
+        4.0,
+        2.0,
+        3.0,
+        1.6,
+        0.55,
+        0.05,
+        0.5,
+        100,
+    )
     assert (P.n_q, P.n_t, P.no_spike_step) == (301, 401, 400)
     assert SefronParams.from_dict(P.to_dict()) == P
 
@@ -78,8 +88,9 @@ def test_stdp_fractions_three_inputs():
     np.testing.assert_allclose(sf.stdp_fractions(200, np.array([0, SILENT, 250]), P)[0], [1.0, 0.0, -1.0])
     # no input before t: all fractions acausal, summing to -1
     a, b = math.exp(-0.5 / 1.6), math.exp(-1.5 / 1.6)
-    np.testing.assert_allclose(sf.stdp_fractions(50, np.array([100, 200]), P)[0], [-a / (a + b), -b / (a + b)],
-                               rtol=1e-15)
+    np.testing.assert_allclose(
+        sf.stdp_fractions(50, np.array([100, 200]), P)[0], [-a / (a + b), -b / (a + b)], rtol=1e-15
+    )
 
 
 def test_helper_potential_three_inputs():

@@ -9,9 +9,8 @@ a neuron whose potential first exceeds its threshold at grid time c fires at c +
 thresholds after two epochs on real d-PDP samples.
 """
 
-import pytest
-
 import numpy as np
+import pytest
 
 from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.agents.sefron import SefronParams
@@ -53,7 +52,7 @@ def fire(w, theta, s):
 
 
 def gauss(si):
-    return np.exp(-(Q - si) ** 2 / (2 * SIG ** 2))
+    return np.exp(-((Q - si) ** 2) / (2 * SIG**2))
 
 
 def desired_times(rule, y, ta, tn):

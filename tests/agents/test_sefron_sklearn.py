@@ -44,6 +44,7 @@ def mc_blobs(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 # ---------------------------------------------------------------- the contract by hand
 
+
 def test_init_stores_arguments_as_given_and_fit_checks_them():
     m = MLCSefron(TINY, 3, update_rule="margin", decision_bias_ms=-1)
     assert (m.params, m.shuffle_seed, m.update_rule, m.decision_bias_ms) == (TINY, 3, "margin", -1)
@@ -117,6 +118,7 @@ def test_unfitted_and_uncalibrated_errors_are_what_sklearn_expects():
 
 # ---------------------------------------------------------------- scikit-learn's tools
 
+
 def test_cross_val_score_on_both_heads():
     X, Y = mlc_blobs(60, 4)
     s = cross_val_score(MLCSefron(SefronParams(epochs=2, dt=0.1, T_m=0.1)), X, Y, cv=KFold(3))
@@ -125,8 +127,7 @@ def test_cross_val_score_on_both_heads():
     Xc, yc = mc_blobs(60, 4)
     est = MCSefron(SefronParams(epochs=2, dt=0.1, T_m=0.1))
     s = cross_val_score(est, Xc, yc, cv=3)  # a classifier: stratified folds
-    by_hand = [clone(est).fit(Xc[tr], yc[tr]).score(Xc[te], yc[te])
-               for tr, te in StratifiedKFold(3).split(Xc, yc)]
+    by_hand = [clone(est).fit(Xc[tr], yc[tr]).score(Xc[te], yc[te]) for tr, te in StratifiedKFold(3).split(Xc, yc)]
     np.testing.assert_array_equal(s, by_hand)  # the same fits, the same path
     assert s.mean() > 0.45  # three classes: chance is 1/3
 
@@ -170,23 +171,37 @@ def test_shipped_models_load_and_predict_as_before(name):
 
 # ---------------------------------------------------------------- scikit-learn's own checks
 
-_WINDOW = ("the check's X holds values outside the spike-time window [0, T + dt] ms (negative, or past "
-           "T); inputs are spike times, so such X is refused with a ValueError")
+_WINDOW = (
+    "the check's X holds values outside the spike-time window [0, T + dt] ms (negative, or past "
+    "T); inputs are spike times, so such X is refused with a ValueError"
+)
 _DTYPE = "X must be float spike times in ms (NaN = silent); this dtype is refused with a TypeError"
 _COMMON = {
     "check_parameters_default_constructible": "the default of params is a SefronParams instance (a frozen, "
-                                              "immutable dataclass), not a scalar",
+    "immutable dataclass), not a scalar",
     "check_estimators_unfitted": "raises dpdp's NotFittedError (RuntimeError, ValueError, AttributeError), not "
-                                 "sklearn.exceptions.NotFittedError: scikit-learn is optional",
+    "sklearn.exceptions.NotFittedError: scikit-learn is optional",
     "check_classifier_data_not_an_array": "X must be a numpy array; other array-likes are refused, not coerced",
     "check_estimators_dtypes": _DTYPE,
     "check_complex_data": _DTYPE,
     "check_dtype_object": _DTYPE,
-    **{c: _WINDOW for c in ("check_classifiers_classes", "check_classifiers_train", "check_estimators_fit_returns_self",
-                            "check_estimators_overwrite_params", "check_estimators_pickle", "check_fit_check_is_fitted",
-                            "check_fit_idempotent", "check_n_features_in", "check_n_features_in_after_fitting",
-                            "check_pipeline_consistency", "check_readonly_memmap_input",
-                            "check_positive_only_tag_during_fit")},
+    **{
+        c: _WINDOW
+        for c in (
+            "check_classifiers_classes",
+            "check_classifiers_train",
+            "check_estimators_fit_returns_self",
+            "check_estimators_overwrite_params",
+            "check_estimators_pickle",
+            "check_fit_check_is_fitted",
+            "check_fit_idempotent",
+            "check_n_features_in",
+            "check_n_features_in_after_fitting",
+            "check_pipeline_consistency",
+            "check_readonly_memmap_input",
+            "check_positive_only_tag_during_fit",
+        )
+    },
 }
 _ONE_D = "the check gives a 1-D target; MLC-SEFRON learns a 2-D 0/1 label matrix (n_samples, n_labels)"
 EXPECTED_FAILURES = {
@@ -197,15 +212,21 @@ EXPECTED_FAILURES = {
         "check_classifiers_regression_target": _ONE_D,
         "check_classifier_not_supporting_multiclass": _ONE_D,
         "check_fit2d_1feature": "the check's target has three classes; a multi-label target is 0/1",
-        **{c: _WINDOW for c in ("check_classifier_multioutput", "check_classifiers_multilabel_representation_invariance",
-                                "check_classifiers_multilabel_output_format_predict",
-                                "check_classifiers_multilabel_output_format_predict_proba",
-                                "check_classifiers_multilabel_output_format_decision_function")},
+        **{
+            c: _WINDOW
+            for c in (
+                "check_classifier_multioutput",
+                "check_classifiers_multilabel_representation_invariance",
+                "check_classifiers_multilabel_output_format_predict",
+                "check_classifiers_multilabel_output_format_predict_proba",
+                "check_classifiers_multilabel_output_format_decision_function",
+            )
+        },
     },
     "MCSefron": {
         **_COMMON,
         "check_classifiers_one_label": "with one class there is one output neuron; a sample it does not fire "
-                                       "for before T_post is a miss (-1), not that class",
+        "for before T_post is a miss (-1), not that class",
         "check_supervised_y_2d": "a (n, 1) target is refused (y must be 1-D), not raveled with a warning",
     },
 }
@@ -215,8 +236,11 @@ EXPECTED_FAILURES = {
 _NOT_BASE = ".*does not inherit from `sklearn.base.BaseEstimator`"
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=_NOT_BASE, category=UserWarning)
-    _checks = parametrize_with_checks([MLCSefron(TINY), MCSefron(TINY)], xfail_strict=True,
-                                      expected_failed_checks=lambda est: EXPECTED_FAILURES[type(est).__name__])
+    _checks = parametrize_with_checks(
+        [MLCSefron(TINY), MCSefron(TINY)],
+        xfail_strict=True,
+        expected_failed_checks=lambda est: EXPECTED_FAILURES[type(est).__name__],
+    )
 
 
 @pytest.mark.filterwarnings(f"ignore:{_NOT_BASE}:UserWarning")

@@ -19,7 +19,6 @@ from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.agents.population import PopulationEncoder
 from dpdp.agents.sefron import SILENT, SefronParams
 
-
 #: Weights of the trainer and of the per-sample loop agree to this (absolute; the weights are O(1)).
 WEIGHTS_TOL = dict(rtol=0.0, atol=1e-12)
 
@@ -161,8 +160,9 @@ def test_chunk_of_one_is_the_same_training():
 
     trainer = sf.OnlineTrainer(S, W, theta, p, max_chunk=1)
     for _ in range(p.epochs):
-        trainer.epoch(np.arange(60), lambda rows, t: (_desired_times(t, y[rows], td, tm, tp),
-                                                      earliest_class(t, tp) == y[rows]))
+        trainer.epoch(
+            np.arange(60), lambda rows, t: (_desired_times(t, y[rows], td, tm, tp), earliest_class(t, tp) == y[rows])
+        )
     assert np.abs(W - initial_state(model, X)[0]).max() > 0.05  # updates happened
     np.testing.assert_allclose(W, model.weights_, **WEIGHTS_TOL)
 

@@ -13,7 +13,7 @@ from dpdp.protocol.errors import ConfigError
 ROOT = Path(__file__).resolve().parents[2]
 BLOCKS = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "api.md").read_text(), re.S)
 
-SEEN = '''
+SEEN = """
 import numpy as np
 
 def factory(observation):
@@ -27,7 +27,7 @@ def factory(observation):
             return self.predict(X).astype(float)
 
     return Seen()
-'''
+"""
 
 
 def test_the_doc_has_examples_of_every_part_of_the_api():
@@ -100,7 +100,8 @@ def test_a_plugin_on_a_dask_cluster_gives_the_success_of_this_process(seen_file)
     from distributed import LocalCluster
 
     here = api.evaluate(f"{seen_file}:factory", 4, seed=6, observation="full")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
         there = api.evaluate(f"{seen_file}:factory", 4, seed=6, observation="full", dask=cluster.scheduler_address)
     np.testing.assert_array_equal(here.success, there.success)

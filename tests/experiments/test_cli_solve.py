@@ -4,9 +4,16 @@ import sys
 
 from dpdp.experiments.cli import main
 
-DOC = {"n_segments": 36, "defender_speed": 1.0, "defenders": [0, 18],
-       "intruders": [{"segment": 2, "arrival_time": 1.0}, {"segment": 20, "arrival_time": 1.0},
-                     {"segment": 9, "arrival_time": 0.1}]}
+DOC = {
+    "n_segments": 36,
+    "defender_speed": 1.0,
+    "defenders": [0, 18],
+    "intruders": [
+        {"segment": 2, "arrival_time": 1.0},
+        {"segment": 20, "arrival_time": 1.0},
+        {"segment": 9, "arrival_time": 0.1},
+    ],
+}
 
 
 def test_solve_json(tmp_path, capsys):

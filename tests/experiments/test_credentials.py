@@ -53,8 +53,9 @@ def test_load_guard_names_what_is_wrong(tmp_path):
 
 
 def _dpdp(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", *argv], capture_output=True, text=True,
-                          timeout=60, cwd=REPO)
+    return subprocess.run(
+        [sys.executable, "-m", "dpdp.experiments.cli", *argv], capture_output=True, text=True, timeout=60, cwd=REPO
+    )
 
 
 def test_a_process_of_an_authenticated_run_without_credentials_is_one_line_exit_2(tmp_path):
@@ -62,7 +63,8 @@ def test_a_process_of_an_authenticated_run_without_credentials_is_one_line_exit_
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [
         "dpdp defender: error: run 'r1' authenticates its messages: give defender 0's --credentials DIR (made by "
-        "dpdp credentials or dpdp swarm), or run every process with --no-authenticate"]
+        "dpdp credentials or dpdp swarm), or run every process with --no-authenticate"
+    ]
     make_credentials(tmp_path, "r1", 2)
     r = _dpdp("world", "--run-id", "r2", "--credentials", str(tmp_path))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "is of run 'r1'" in r.stderr

@@ -5,8 +5,8 @@ import pytest
 
 from dpdp.agents.encoding import encode_zones, segment_channels, zone_labels
 from dpdp.experiments.dataset import DatasetConfig, generate_dataset, load_dataset, save_dataset
-from dpdp.worldsim.expert import expert_plans
 from dpdp.protocol.errors import ConfigError
+from dpdp.worldsim.expert import expert_plans
 from dpdp.worldsim.scenario import episode_scenario
 
 
@@ -77,15 +77,32 @@ def test_bad_config_and_files(tmp_path):
 
 def test_generate_config_files(tmp_path, capsys):
     from dpdp.experiments.cli import main
+
     good = tmp_path / "good.toml"
-    good.write_text('[dataset]\nn_scenarios = 3\nn_train = 5\nseed = 4\n[dataset.world]\nn_defenders = 4\n')
-    assert main(["generate", "--config", str(good), "--out-dir", str(tmp_path / "d"), "--workers", "1",
-                 "--observation", "partial"]) == 0
+    good.write_text("[dataset]\nn_scenarios = 3\nn_train = 5\nseed = 4\n[dataset.world]\nn_defenders = 4\n")
+    assert (
+        main(
+            [
+                "generate",
+                "--config",
+                str(good),
+                "--out-dir",
+                str(tmp_path / "d"),
+                "--workers",
+                "1",
+                "--observation",
+                "partial",
+            ]
+        )
+        == 0
+    )
     assert "3 scenarios" in capsys.readouterr().out
-    for text, message in [("[dataset\n", "not valid TOML"),
-                          ("[dataset]\nscenarios = 3\n", "unknown key"),
-                          ("[datasets]\n", "unknown table"),
-                          ("[dataset.world]\ndefender_speed = 'fast'\n", "dataset.world.defender_speed: expected a number")]:
+    for text, message in [
+        ("[dataset\n", "not valid TOML"),
+        ("[dataset]\nscenarios = 3\n", "unknown key"),
+        ("[datasets]\n", "unknown table"),
+        ("[dataset.world]\ndefender_speed = 'fast'\n", "dataset.world.defender_speed: expected a number"),
+    ]:
         bad = tmp_path / "bad.toml"
         bad.write_text(text)
         assert main(["generate", "--config", str(bad), "--out-dir", str(tmp_path / "d")]) == 2
@@ -98,6 +115,7 @@ def test_rollout_sampling_labels_every_decision_with_the_re_solved_teacher():
     by the expert re-solved from the world's state then; the first five are the t = 0 data."""
     from dpdp.experiments.dataset import scenario_samples
     from dpdp.experiments.rollout import teacher_episode
+
     t0 = DatasetConfig(n_scenarios=1, n_train=0, seed=4, replan_s=0.0)
     cfg = DatasetConfig(n_scenarios=1, n_train=0, seed=4, replan_s=1.0)
     for k in range(4):

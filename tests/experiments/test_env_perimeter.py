@@ -22,8 +22,8 @@ from dpdp.experiments.run_config import RunConfig  # noqa: E402
 from dpdp.experiments.studies import StudySettings  # noqa: E402
 from dpdp.protocol.channel import ChannelParams  # noqa: E402
 from dpdp.protocol.geometry import segment_centre  # noqa: E402
-from dpdp.worldsim.scenario import episode_scenario  # noqa: E402
 from dpdp.worldsim.params import WorldParams  # noqa: E402
+from dpdp.worldsim.scenario import episode_scenario  # noqa: E402
 
 LEVELS = ("labels", "motion")
 
@@ -35,8 +35,11 @@ def run(env, policy, seed: int, k: int) -> tuple[float, float, int]:
         env.action_space(a).seed(k)
     total, steps, info = 0.0, 0, None
     while env.agents:
-        acts = ({a: env.action_space(a).sample() for a in env.agents} if policy == "random"
-                else env.reference_actions(policy))
+        acts = (
+            {a: env.action_space(a).sample() for a in env.agents}
+            if policy == "random"
+            else env.reference_actions(policy)
+        )
         _, rew, _, _, infos = env.step(acts)
         total += next(iter(rew.values()))
         info = next(iter(infos.values()))
@@ -45,6 +48,7 @@ def run(env, policy, seed: int, k: int) -> tuple[float, float, int]:
 
 
 # ---------------------------------------------------------------- PettingZoo's own tests
+
 
 @pytest.mark.parametrize("level", LEVELS)
 def test_parallel_api(level):
@@ -58,8 +62,10 @@ def test_parallel_seed(level):
 
 @pytest.mark.parametrize("level", LEVELS)
 def test_max_cycles(level):
-    mod = types.SimpleNamespace(parallel_env=functools.partial(perimeter_v0.parallel_env, level=level),
-                                env=functools.partial(perimeter_v0.env, level=level))
+    mod = types.SimpleNamespace(
+        parallel_env=functools.partial(perimeter_v0.parallel_env, level=level),
+        env=functools.partial(perimeter_v0.env, level=level),
+    )
     max_cycles_test(mod)
 
 
@@ -93,6 +99,7 @@ def test_registered_with_pettingzoo():
 
 # ---------------------------------------------------------------- what the env says
 
+
 def test_spaces_observations_and_state_at_reset():
     e = perimeter_v0.parallel_env()
     obs, infos = e.reset(seed=3, options={"episode": 2})
@@ -105,13 +112,12 @@ def test_spaces_observations_and_state_at_reset():
     s = e.state()
     n = sc.n_defenders
     np.testing.assert_allclose(s[:n], [segment_centre(d, 36) for d in sc.defenders], atol=1e-12)
-    assert (s[n:2 * n] == 1).all()
-    tta = s[2 * n:]
+    assert (s[n : 2 * n] == 1).all()
+    tta = s[2 * n :]
     assert (tta >= 0).sum() == sc.n_intruders  # one intruder per segment
     np.testing.assert_allclose(tta[sc.intruder_segments], sc.arrival_times, atol=1e-12)
     assert e.state_space.contains(s)
-    assert infos["defender_0"] == {"tick": 0, "time_s": 0.0, "captured": 0, "intruders": sc.n_intruders,
-                                   "success": 0.0}
+    assert infos["defender_0"] == {"tick": 0, "time_s": 0.0, "captured": 0, "intruders": sc.n_intruders, "success": 0.0}
 
 
 @pytest.mark.parametrize("level", LEVELS)
@@ -177,6 +183,7 @@ def test_bad_arguments_and_actions_are_one_clear_error():
 
 
 # ---------------------------------------------------------------- the same success as the studies
+
 
 def _table1_dsl(mode: str, n: int) -> np.ndarray:
     """Per-scenario success of ``dpdp table1``'s DSL column (the study's own cell)."""

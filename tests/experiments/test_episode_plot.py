@@ -8,8 +8,15 @@ import pytest
 from PIL import Image
 
 from dpdp.experiments.cli import main
-from dpdp.experiments.episode_plot import (AnimationParams, picture_of_plans, picture_of_record, scenario_pictures,
-                                      space_time_figure, top_view_frames, wrapped_line)
+from dpdp.experiments.episode_plot import (
+    AnimationParams,
+    picture_of_plans,
+    picture_of_record,
+    scenario_pictures,
+    space_time_figure,
+    top_view_frames,
+    wrapped_line,
+)
 from dpdp.experiments.episode_record import read_episode
 from dpdp.experiments.evaluation import SeenLabels
 from dpdp.experiments.inprocess import run_episode, run_inprocess
@@ -41,15 +48,18 @@ def test_a_wrapping_line_is_cut_at_the_edges_never_drawn_across():
         assert abs(y[b] - y[a]) <= 0.2 * k + 1e-9
     # two laps in one step cross two edges; a line that never wraps has no break
     t2, y2 = wrapped_line([0.0, 1.0], [0.1, 2 * TAU + 0.1], 36)
-    assert np.isnan(y2).sum() == 2 and t2[1] == pytest.approx(0.5 - 0.1 / (2 * TAU)) and y2[-1] == pytest.approx(0.1 * k)
+    assert (
+        np.isnan(y2).sum() == 2 and t2[1] == pytest.approx(0.5 - 0.1 / (2 * TAU)) and y2[-1] == pytest.approx(0.1 * k)
+    )
     assert not np.isnan(wrapped_line([0, 1], [1.0, 2.0], 36)[1]).any()
 
 
 @pytest.fixture(scope="module")
 def lossy():
     sc = episode_scenario(WorldParams(), 1, 0)
-    return sc, run_episode(sc, SeenLabels(15), EpisodeConfig(seed=1, channel=ChannelParams(loss=0.2),
-                                                             kills=((1, 2.0),)))
+    return sc, run_episode(
+        sc, SeenLabels(15), EpisodeConfig(seed=1, channel=ChannelParams(loss=0.2), kills=((1, 2.0),))
+    )
 
 
 def _by_gid(ax, gid):
@@ -103,8 +113,14 @@ def test_central_plans_are_drawn_from_their_trajectories():
 def short_run(tmp_path_factory):
     """An in-process run of the shipped model, 2 short episodes (horizon 2 s), one kill."""
     out = tmp_path_factory.mktemp("runs")
-    cfg = RunConfig(run_id="short", seed=3, episodes=2, world=WorldParams(horizon=2.0),
-                    channel=ChannelParams(loss=0.2), kills=((2, 1.0),))
+    cfg = RunConfig(
+        run_id="short",
+        seed=3,
+        episodes=2,
+        world=WorldParams(horizon=2.0),
+        channel=ChannelParams(loss=0.2),
+        kills=((2, 1.0),),
+    )
     run_inprocess(cfg, out)
     return out / "short"
 
@@ -144,6 +160,7 @@ def test_bad_run_directory_or_episode_is_one_line_and_exit_2(short_run, tmp_path
         e = capsys.readouterr().err
         assert e.count("\n") == 1 and e.startswith("dpdp show: error: ")
         return e
+
     assert "no such run directory" in err(str(tmp_path / "nope"))
     assert "not a run directory" in err(str(tmp_path))
     assert "no episode 7 (the run holds episodes 0..1)" in err(str(short_run), "--episode", "7")
@@ -172,13 +189,20 @@ def test_solve_plot_draws_expert_optimum_and_dsl_side_by_side(tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"diagrams -> {png}" in out and "  DSL (partial, in-process): success" in out and _image(png)[0] == "PNG"
     pics = scenario_pictures(sc)
-    assert [p.title.split(":")[0] for p in pics] == ["expert (t = 0)", "exact optimum (t = 0)",
-                                                     "DSL (partial, in-process)"]
+    assert [p.title.split(":")[0] for p in pics] == [
+        "expert (t = 0)",
+        "exact optimum (t = 0)",
+        "DSL (partial, in-process)",
+    ]
     assert pics[0].success == pytest.approx(execute_plans(sc, expert_plans(sc)).success)
     assert len(pics[2].decisions) == 8  # the DSL re-decided every second
     assert all(len(p.lines) == 5 and len(p.intruders) == sc.n_intruders for p in pics)
-    small = {"n_segments": 12, "defender_speed": 1.0, "defenders": [0, 6], "intruders": [{"segment": 2,
-                                                                                         "arrival_time": 1.0}]}
+    small = {
+        "n_segments": 12,
+        "defender_speed": 1.0,
+        "defenders": [0, 6],
+        "intruders": [{"segment": 2, "arrival_time": 1.0}],
+    }
     f.write_text(json.dumps(small))
     assert main(["solve", "--scenario", str(f), "--json", "--plot", str(png)]) == 2
     out = capsys.readouterr()

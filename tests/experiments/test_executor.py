@@ -102,14 +102,14 @@ def test_table1_is_identical_in_process_in_a_pool_and_on_a_dask_cluster(models):
     serial = _table1(models, InProcess())
     with make_executor(2) as pool:
         pooled = _table1(models, pool)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
         with make_executor(dask=cluster.scheduler_address) as executor:
             dasked = _table1(models, executor)
         with Client(cluster.scheduler_address) as client:  # every worker ran this checkout's code
             files = client.run(lambda: __import__("dpdp.experiments.executor").experiments.executor.__file__)
-    assert len(files) == 2 and all(f == studies.__file__.replace("studies.py", "executor.py")
-                                   for f in files.values())
+    assert len(files) == 2 and all(f == studies.__file__.replace("studies.py", "executor.py") for f in files.values())
     assert serial.rows == pooled.rows == dasked.rows
     assert len(serial.rows) == 2 and all(isinstance(v, float) for v in serial.rows[0][1:])
 
@@ -122,8 +122,17 @@ def _free_port() -> int:
 
 def test_a_bad_dask_address_is_one_line_and_exit_2(models, capsys, tmp_path, monkeypatch):
     monkeypatch.setattr("dpdp.experiments.executor.DASK_CONNECT_TIMEOUT_S", 2.0)
-    args = ["table1", "--episodes", "1", "--out-dir", str(tmp_path), "--model-partial", models["partial"],
-            "--model-full", models["full"]]
+    args = [
+        "table1",
+        "--episodes",
+        "1",
+        "--out-dir",
+        str(tmp_path),
+        "--model-partial",
+        models["partial"],
+        "--model-full",
+        models["full"],
+    ]
     t = time.perf_counter()
     assert main([*args, "--dask", f"tcp://127.0.0.1:{_free_port()}"]) == 2
     err = capsys.readouterr().err
@@ -141,8 +150,24 @@ def test_a_bad_dask_address_is_one_line_and_exit_2(models, capsys, tmp_path, mon
 
 def test_dask_missing_is_one_line_naming_the_package(models, capsys, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
-    assert main(["table1", "--episodes", "1", "--out-dir", str(tmp_path), "--model-partial", models["partial"],
-                 "--model-full", models["full"], "--dask", "tcp://127.0.0.1:8786"]) == 2
+    assert (
+        main(
+            [
+                "table1",
+                "--episodes",
+                "1",
+                "--out-dir",
+                str(tmp_path),
+                "--model-partial",
+                models["partial"],
+                "--model-full",
+                models["full"],
+                "--dask",
+                "tcp://127.0.0.1:8786",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--dask needs the 'distributed' package" in err
 
@@ -153,8 +178,9 @@ def test_the_dask_flag_end_to_end_matches_one_process(models, tmp_path):
 
     args = ["table2", "--episodes", "3", "--model-partial", models["partial"], "--model-full", models["full"]]
     assert main([*args, "--workers", "1", "--out-dir", str(tmp_path / "one")]) == 0
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
         assert main([*args, "--dask", cluster.scheduler_address, "--out-dir", str(tmp_path / "dask")]) == 0
     rows = [(tmp_path / d / "table2.csv").read_text().splitlines()[1:] for d in ("one", "dask")]
     assert rows[0] == rows[1] and len(rows[0]) == 10

@@ -6,15 +6,13 @@ import numpy as np
 import pytest
 
 from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
+from dpdp.experiments.evaluation import SeenLabels as PresentZones  # labels every observed zone holding an intruder
 from dpdp.experiments.inprocess import run_episode
 from dpdp.protocol.channel import ChannelParams
 from dpdp.worldsim.episode import execute_plans
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import episode_scenario
 from dpdp.worldsim.world_core import EpisodeConfig
-
-
-from dpdp.experiments.evaluation import SeenLabels as PresentZones  # labels every observed zone holding an intruder
 
 ONCE = {"replan_s": 0.0, "replan_on_sight": False}  # one decision at t = 0 (plus re-auctions after losses)
 
@@ -26,6 +24,7 @@ class NoZones(PresentZones):
 
 def scenario(k, n_def=5):
     import dataclasses
+
     return episode_scenario(dataclasses.replace(WorldParams(), n_defenders=n_def), 31, k)
 
 
@@ -44,7 +43,9 @@ def test_world_flies_the_agreed_plans_exactly_like_execute_plans(m):
 def test_no_labels_no_bids_no_captures_except_in_passing():
     """The paper's pipeline gates the tasks by the labels: no label, no bid."""
     sc = scenario(0)
-    r = run_episode(sc, NoZones(15), EpisodeConfig(**ONCE), DefenderSettings(decision=DecisionSettings(pipeline="paper")))
+    r = run_episode(
+        sc, NoZones(15), EpisodeConfig(**ONCE), DefenderSettings(decision=DecisionSettings(pipeline="paper"))
+    )
     assert all(p == () for p in r.record.plans.values())
     # defenders that never move capture only intruders arriving in their own segments
     own = set(sc.defenders.tolist())
@@ -68,8 +69,9 @@ def test_channel_seed_changes_lossy_runs_only():
     sc = scenario(2)
     lossless = [run_episode(sc, PresentZones(15), EpisodeConfig(seed=s)).record.digest() for s in (1, 2)]
     assert lossless[0] == lossless[1]
-    runs = [run_episode(sc, PresentZones(15), EpisodeConfig(seed=s, channel=ChannelParams(loss=0.5)))
-            for s in range(1, 6)]
+    runs = [
+        run_episode(sc, PresentZones(15), EpisodeConfig(seed=s, channel=ChannelParams(loss=0.5))) for s in range(1, 6)
+    ]
     assert all(r.dropped > 0 for r in runs)
     assert len({r.dropped for r in runs}) > 1 and len({r.record.digest() for r in runs}) > 1
     # CBBA needs more rounds when half the bids are lost than without loss
@@ -116,6 +118,7 @@ def test_slow_auctions_delay_the_plans_and_cost_captures():
 
 def test_realtime_world_keeps_flying_during_an_auction():
     from dpdp.worldsim.world_core import WorldCore, WorldPhase
+
     sc = scenario(0)
     lock = WorldCore(sc, EpisodeConfig())
     rt = WorldCore(sc, EpisodeConfig(timing_mode="realtime"))
@@ -127,6 +130,7 @@ def test_realtime_world_keeps_flying_during_an_auction():
     assert rt.phase is WorldPhase.AUCTION and rt.tick == 1
     # the defenders' answers for the tick-0 auction still count after the world moved on
     from dpdp.protocol.messages import RoundDone
+
     for i in rt.alive:
         rt.handle(RoundDone(sender=i, episode=0, tick=0, round=0, changed=False, path=()))
     assert rt.phase is WorldPhase.FLYING and rt.record.decisions == [(0, 1)]

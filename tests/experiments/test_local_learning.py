@@ -22,8 +22,13 @@ def test_agreement_hand_computed():
 
 def test_gate_spec_is_the_silent_paper_gate():
     s = gate_spec("full", "network", "m.npz")
-    assert (s.pipeline, s.labels, s.loss, s.decision.neighbour_alpha, s.model_path) == ("paper", "network", 1.0, 0.0,
-                                                                                           "m.npz")
+    assert (s.pipeline, s.labels, s.loss, s.decision.neighbour_alpha, s.model_path) == (
+        "paper",
+        "network",
+        1.0,
+        0.0,
+        "m.npz",
+    )
 
 
 def test_bad_data_is_one_line_exit_2(tmp_path, capsys):
@@ -48,12 +53,15 @@ def test_learning_table_on_a_tiny_data_set(tmp_path):
     from dpdp.experiments.evaluation import success_of
     from dpdp.experiments.local_learning import learning_table
 
-    ds = generate_dataset(DatasetConfig(n_scenarios=8, n_train=200, seed=5, labels="local-expert"),
-                          ("partial",))["partial"]
+    ds = generate_dataset(DatasetConfig(n_scenarios=8, n_train=200, seed=5, labels="local-expert"), ("partial",))[
+        "partial"
+    ]
     save_dataset(ds, tmp_path / "d.npz")
     import dataclasses
-    model = MLCSefron(dataclasses.replace(SefronParams(), epochs=1), shuffle_seed=0,
-                      update_rule="toolbox").fit(ds.X_train, ds.Y_train)
+
+    model = MLCSefron(dataclasses.replace(SefronParams(), epochs=1), shuffle_seed=0, update_rule="toolbox").fit(
+        ds.X_train, ds.Y_train
+    )
     model.save(tmp_path / "m.npz", {"observation_mode": "partial", "train_samples": 200, "epochs": 1})
     summary, zones = learning_table("partial", tmp_path / "d.npz", [tmp_path / "m.npz"], episodes=1, seed=1)
     le, row = summary.rows

@@ -82,34 +82,42 @@ def plugin_file(tmp_path_factory):
 
 
 def cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "dpdp.experiments.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=120
+    )
 
 
-@pytest.mark.parametrize("spec, words", [
-    ("broken.py:factory", "cannot import"),
-    ("no_such_module_of_dpdp:factory", "cannot import module 'no_such_module_of_dpdp'"),
-    ("seen_plugin.py:not_a_labeller", "returned a int, not a Labeller (no predict or predict_proba method)"),
-    ("seen_plugin.py:wrong_shape", "returned shape (11, 37), expected (11, 36)"),
-    ("seen_plugin.py:out_of_range", "predict_proba returned values in [0, 2]; expected [0, 1]"),
-])
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("broken.py:factory", "cannot import"),
+        ("no_such_module_of_dpdp:factory", "cannot import module 'no_such_module_of_dpdp'"),
+        ("seen_plugin.py:not_a_labeller", "returned a int, not a Labeller (no predict or predict_proba method)"),
+        ("seen_plugin.py:wrong_shape", "returned shape (11, 37), expected (11, 36)"),
+        ("seen_plugin.py:out_of_range", "predict_proba returned values in [0, 2]; expected [0, 1]"),
+    ],
+)
 def test_a_broken_plugin_is_one_line_and_exit_2_in_table1(plugin_file, spec, words, tmp_path):
-    r = cli("table1", "--labeller", spec, "--episodes", "1", "--workers", "1", "--out-dir", str(tmp_path),
-            cwd=plugin_file)
+    r = cli(
+        "table1", "--labeller", spec, "--episodes", "1", "--workers", "1", "--out-dir", str(tmp_path), cwd=plugin_file
+    )
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and r.stderr.startswith("dpdp table1: error: --labeller "), r.stderr
     assert words in r.stderr
     assert not (tmp_path / "table1.csv").exists()
 
 
-@pytest.mark.parametrize("spec, words", [
-    ("syntax.py:factory", "cannot import"),
-    ("missing.py:factory", "no such file missing.py"),
-    ("seen_plugin.py:nowhere", "has no attribute 'nowhere'"),
-    ("seen_plugin.py:NOT_CALLABLE", "not a callable factory"),
-    ("seen_plugin.py:raises", "raised RuntimeError: no weights for"),
-    ("seen_plugin.py:not_binary", "predict returned 0.5; labels must be 0 or 1"),
-])
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("syntax.py:factory", "cannot import"),
+        ("missing.py:factory", "no such file missing.py"),
+        ("seen_plugin.py:nowhere", "has no attribute 'nowhere'"),
+        ("seen_plugin.py:NOT_CALLABLE", "not a callable factory"),
+        ("seen_plugin.py:raises", "raised RuntimeError: no weights for"),
+        ("seen_plugin.py:not_binary", "predict returned 0.5; labels must be 0 or 1"),
+    ],
+)
 def test_more_broken_plugins_are_one_line_each(plugin_file, spec, words, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(plugin_file)
     assert main(["table1", "--labeller", spec, "--episodes", "1", "--workers", "1", "--out-dir", str(tmp_path)]) == 2
@@ -119,10 +127,12 @@ def test_more_broken_plugins_are_one_line_each(plugin_file, spec, words, tmp_pat
 
 @pytest.mark.parametrize("command", ["ablation", "evaluate-labels", "swarm", "defender"])
 def test_every_command_refuses_a_broken_plugin_before_starting(plugin_file, command, tmp_path):
-    extra = {"ablation": ["--episodes", "1", "--workers", "1", "--out-dir", str(tmp_path)],
-             "evaluate-labels": ["--data-dir", str(tmp_path / "no_data"), "--out-dir", str(tmp_path)],
-             "swarm": ["--defenders", "3", "--out", str(tmp_path / "runs"), "--run-id", "broken"],
-             "defender": ["--id", "0", "--run-id", "broken", "--no-authenticate"]}[command]
+    extra = {
+        "ablation": ["--episodes", "1", "--workers", "1", "--out-dir", str(tmp_path)],
+        "evaluate-labels": ["--data-dir", str(tmp_path / "no_data"), "--out-dir", str(tmp_path)],
+        "swarm": ["--defenders", "3", "--out", str(tmp_path / "runs"), "--run-id", "broken"],
+        "defender": ["--id", "0", "--run-id", "broken", "--no-authenticate"],
+    }[command]
     r = cli(command, "--labeller", "seen_plugin.py:wrong_shape", *extra, cwd=plugin_file)
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and "returned shape (11, " in r.stderr, r.stderr
@@ -178,8 +188,10 @@ def read_csv(path):
 @pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_table1_with_an_all_seen_plugin_equals_the_all_seen_column(plugin_file, tmp_path, workers):
     spec = f"{plugin_file / 'seen_plugin.py'}:factory"
-    assert main(["table1", "--labeller", spec, "--episodes", "2", "--workers", str(workers),
-                 "--out-dir", str(tmp_path)]) == 0
+    assert (
+        main(["table1", "--labeller", spec, "--episodes", "2", "--workers", str(workers), "--out-dir", str(tmp_path)])
+        == 0
+    )
     prov, rows = read_csv(tmp_path / "table1.csv")
     header = rows[0]
     assert prov["labeller"] == {"spec": spec, "digest": file_digest(plugin_file / "seen_plugin.py")}
@@ -187,20 +199,42 @@ def test_table1_with_an_all_seen_plugin_equals_the_all_seen_column(plugin_file, 
     dsl, seen = header.index(f"DSL (priority, plug-in {spec})"), header.index("same pipeline, all seen")
     for row in rows[1:]:
         assert row[dsl] == row[seen] and float(row[header.index("learning gain (points)")]) == 0.0
-        assert row[header.index(f"all captured % (DSL (priority, plug-in {spec}))")] == \
-            row[header.index("all captured % (same pipeline, all seen)")]
+        assert (
+            row[header.index(f"all captured % (DSL (priority, plug-in {spec}))")]
+            == row[header.index("all captured % (same pipeline, all seen)")]
+        )
     assert len(header) == 11 + 8
 
 
 def test_a_three_defender_lockstep_swarm_with_a_plugin_equals_the_inprocess_all_seen_run(plugin_file, tmp_path):
     spec = f"{plugin_file / 'seen_plugin.py'}:factory"
-    assert main(["swarm", "--labeller", spec, "--defenders", "3", "--episodes", "1", "--seed", "3",
-                 "--out", str(tmp_path), "--run-id", "plugged", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "swarm",
+                "--labeller",
+                spec,
+                "--defenders",
+                "3",
+                "--episodes",
+                "1",
+                "--seed",
+                "3",
+                "--out",
+                str(tmp_path),
+                "--run-id",
+                "plugged",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((tmp_path / "plugged" / "summary.json").read_text())
     config = RunConfig.load(tmp_path / "plugged" / "run.json")
     assert config.team.labeller == spec and config.team.labeller_digest == file_digest(plugin_file / "seen_plugin.py")
-    oracle = run_episode(config.scenarios()[0], SeenLabels(15), config.episode_config(0),
-                         config.team.defender_settings(EncodingParams()))
+    oracle = run_episode(
+        config.scenarios()[0], SeenLabels(15), config.episode_config(0), config.team.defender_settings(EncodingParams())
+    )
     assert summary["record_digests"] == [oracle.doc["record_digest"]]
     assert summary["success"] == [oracle.success]
 

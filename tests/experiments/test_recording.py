@@ -82,8 +82,7 @@ def test_without_the_viewer_extra_a_recording_is_one_line_and_exit_2(tmp_path, c
     assert len(err) == 1 and err[0].endswith("install dpdp[viewer]") and not (tmp_path / "ep.rrd").exists()
 
 
-def test_swarm_record_without_the_extra_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsys,
-                                                                                       monkeypatch):
+def test_swarm_record_without_the_extra_is_one_line_and_exit_2_before_anything_starts(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "rerun", None)
     for flags in (["--record", str(tmp_path / "ep.rrd")], ["--record-live"], ["--in-process", "--record", "x.rrd"]):
         assert main(["swarm", "--defenders", "3", "--out", str(tmp_path / "runs"), *flags]) == 2
@@ -104,9 +103,11 @@ def test_a_run_without_a_recording_never_imports_rerun(tmp_path):
     """Recording off costs nothing: neither rerun nor the recording module is imported."""
     import subprocess
 
-    code = ("import sys; from dpdp.experiments.cli import main; "
-            f"rc = main(['swarm', '--in-process', '--defenders', '3', '--quiet', '--out', {str(tmp_path)!r}]); "
-            "print(rc, 'rerun' in sys.modules, 'dpdp.experiments.recording' in sys.modules)")
+    code = (
+        "import sys; from dpdp.experiments.cli import main; "
+        f"rc = main(['swarm', '--in-process', '--defenders', '3', '--quiet', '--out', {str(tmp_path)!r}]); "
+        "print(rc, 'rerun' in sys.modules, 'dpdp.experiments.recording' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "0 False False"
 
@@ -137,16 +138,38 @@ def test_record_live_streams_truth_and_beliefs_to_a_viewer(tmp_path):
         pytest.skip("no rerun executable beside this interpreter")
     port, got = free_port(), tmp_path / "live.rrd"
     # its own process group: the rerun script starts the viewer binary as a child, ended with it
-    server = subprocess.Popen([exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port), "--save", str(got)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, process_group=0)
+    server = subprocess.Popen(
+        [exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port), "--save", str(got)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        process_group=0,
+    )
     try:
         deadline = time.monotonic() + 30
         while not _listening(port):
             assert time.monotonic() < deadline and server.poll() is None, "the rerun server did not start"
             time.sleep(0.1)
         url = f"rerun+http://127.0.0.1:{port}/proxy"
-        assert main(["swarm", "--in-process", "--defenders", "3", "--seed", "4", "--quiet", "--run-id", "live",
-                     "--out", str(tmp_path / "runs"), "--record-live", url]) == 0
+        assert (
+            main(
+                [
+                    "swarm",
+                    "--in-process",
+                    "--defenders",
+                    "3",
+                    "--seed",
+                    "4",
+                    "--quiet",
+                    "--run-id",
+                    "live",
+                    "--out",
+                    str(tmp_path / "runs"),
+                    "--record-live",
+                    url,
+                ]
+            )
+            == 0
+        )
     finally:
         time.sleep(1.0)
         os.killpg(server.pid, signal.SIGTERM)

@@ -18,8 +18,9 @@ def config_of(*flags):
 
 
 def test_segments_72_defenders_40_run_in_process_each_in_its_own_segment():
-    cfg = config_of("--segments", "72", "--defenders", "40", "--episodes", "3", "--replan-s", "0",
-                    "--no-replan-on-sight")
+    cfg = config_of(
+        "--segments", "72", "--defenders", "40", "--episodes", "3", "--replan-s", "0", "--no-replan-on-sight"
+    )
     assert (cfg.world.n_segments, cfg.world.n_defenders, cfg.world.distinct_defender_segments) == (72, 40, True)
     scenarios = cfg.scenarios()
     for sc in scenarios:
@@ -44,20 +45,23 @@ def test_a_team_larger_than_the_circle_is_an_error_not_shared_segments():
     assert WorldParams(n_segments=40).for_team(40).distinct_defender_segments
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["swarm", "--defenders", "40"], "world.n_defenders: 40 defenders do not fit in 36 segments"),
-    (["swarm", "--segments", "2"], "world.n_segments: must be >= 3, got 2"),
-    (["swarm", "--segments", "72", "--defenders", "73"], "73 defenders do not fit in 72 segments"),
-    (["swarm", "--segments", "72", "--observation", "full"], "full observation is 36 zones .* not the 72 segments"),
-    (["swarm", "--segments", "10"], "partial observation sees 15 zones, more than the 10 segments"),
-    (["world", "--segments", "72", "--defenders", "80", "--run-id", "x"], "80 defenders do not fit in 72"),
-    (["defender", "--id", "0", "--segments", "0", "--run-id", "x"], "n_segments: must be >= 3"),
-    (["table1", "--segments", "72", "--episodes", "1"], "full observation is 36 zones .* not the 72 segments"),
-    (["scalability", "--teams", "5,40", "--episodes", "1"], "40 defenders do not fit in 36 segments"),
-    (["faults", "--segments", "-1", "--episodes", "1"], "n_segments: must be >= 3, got -1"),
-    (["generate", "--segments", "72", "--scenarios", "1"], "full observation is 36 zones"),
-    (["calibrate", "--defenders", "40", "--scenarios", "1"], "40 defenders do not fit in 36 segments"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["swarm", "--defenders", "40"], "world.n_defenders: 40 defenders do not fit in 36 segments"),
+        (["swarm", "--segments", "2"], "world.n_segments: must be >= 3, got 2"),
+        (["swarm", "--segments", "72", "--defenders", "73"], "73 defenders do not fit in 72 segments"),
+        (["swarm", "--segments", "72", "--observation", "full"], "full observation is 36 zones .* not the 72 segments"),
+        (["swarm", "--segments", "10"], "partial observation sees 15 zones, more than the 10 segments"),
+        (["world", "--segments", "72", "--defenders", "80", "--run-id", "x"], "80 defenders do not fit in 72"),
+        (["defender", "--id", "0", "--segments", "0", "--run-id", "x"], "n_segments: must be >= 3"),
+        (["table1", "--segments", "72", "--episodes", "1"], "full observation is 36 zones .* not the 72 segments"),
+        (["scalability", "--teams", "5,40", "--episodes", "1"], "40 defenders do not fit in 36 segments"),
+        (["faults", "--segments", "-1", "--episodes", "1"], "n_segments: must be >= 3, got -1"),
+        (["generate", "--segments", "72", "--scenarios", "1"], "full observation is 36 zones"),
+        (["calibrate", "--defenders", "40", "--scenarios", "1"], "40 defenders do not fit in 36 segments"),
+    ],
+)
 def test_bad_segments_are_one_line_and_exit_2(argv, message, capsys, tmp_path):
     out = ["--out-dir", str(tmp_path)] if argv[0] in ("table1", "scalability", "faults", "generate") else []
     assert main([*argv, *out]) == 2
@@ -67,8 +71,24 @@ def test_bad_segments_are_one_line_and_exit_2(argv, message, capsys, tmp_path):
 
 
 def test_scalability_on_a_larger_circle_has_nan_full_columns(tmp_path):
-    assert main(["scalability", "--segments", "40", "--teams", "3", "--episodes", "1", "--workers", "1",
-                 "--out-dir", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "scalability",
+                "--segments",
+                "40",
+                "--teams",
+                "3",
+                "--episodes",
+                "1",
+                "--workers",
+                "1",
+                "--out-dir",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     lines = (tmp_path / "scalability.csv").read_text().splitlines()
     row = lines[2].split(",")
     # success, then all-captured %, of expert, optimum, DSL and all seen partial, DSL and all seen full
@@ -84,7 +104,8 @@ def test_default_timeouts_grow_with_the_team_and_explicit_ones_stand():
     assert small.join_timeout_s == 60.0 and small.wall_timeout_s == 120.0 + 60.0 + 60.0
     big = RunConfig(episodes=2, world=WorldParams(n_segments=100).for_team(100))
     assert big.join_timeout_s == 150.0 and big.wall_timeout_s == 120.0 + 150.0 + 2 * 400.0
-    fixed = RunConfig(world=WorldParams(n_segments=100).for_team(100), clock=ClockConfig(join_timeout_s=7.0,
-                                                                                          wall_timeout_s=9.0))
+    fixed = RunConfig(
+        world=WorldParams(n_segments=100).for_team(100), clock=ClockConfig(join_timeout_s=7.0, wall_timeout_s=9.0)
+    )
     assert fixed.join_timeout_s == 7.0 and fixed.wall_timeout_s == 9.0
     assert fixed.world_settings().join_timeout_s == 7.0

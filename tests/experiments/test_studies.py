@@ -33,8 +33,18 @@ def read_csv(path):
 
 
 def test_table1_and_table2_end_to_end(models, tmp_path, capsys):
-    common = ["--episodes", "4", "--workers", "1", "--out-dir", str(tmp_path),
-              "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]
+    common = [
+        "--episodes",
+        "4",
+        "--workers",
+        "1",
+        "--out-dir",
+        str(tmp_path),
+        "--model-partial",
+        str(models["partial"]),
+        "--model-full",
+        str(models["full"]),
+    ]
     assert main(["table1", *common]) == 0
     prov, rows = read_csv(tmp_path / "table1.csv")
     assert prov["episodes"] == 4 and prov["seed"] == 1 and prov["defaults"]["alpha_paper"] == 1.0
@@ -57,8 +67,18 @@ def test_table1_and_table2_end_to_end(models, tmp_path, capsys):
 
 
 def test_scalability_and_alpha_sweep_end_to_end(models, tmp_path):
-    common = ["--episodes", "2", "--workers", "1", "--out-dir", str(tmp_path),
-              "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]
+    common = [
+        "--episodes",
+        "2",
+        "--workers",
+        "1",
+        "--out-dir",
+        str(tmp_path),
+        "--model-partial",
+        str(models["partial"]),
+        "--model-full",
+        str(models["full"]),
+    ]
     assert main(["scalability", "--teams", "2,3", *common]) == 0
     _, rows = read_csv(tmp_path / "scalability.csv")
     assert [r[0] for r in rows[1:]] == ["2", "3"] and len(rows[0]) == 7 + 6
@@ -66,8 +86,9 @@ def test_scalability_and_alpha_sweep_end_to_end(models, tmp_path):
     assert main(["alpha-sweep", "--alphas", "0,1", *common]) == 0
     prov, rows = read_csv(tmp_path / "alpha_sweep.csv")
     assert [float(r[0]) for r in rows[1:]] == [0.0, 1.0] and prov["seed"] == 2 and len(rows[0]) == 5 + 4
-    assert main(["priority-sweep", "--bonuses", "0.5,2", "--urgencies", "0,30", "--replans", "0:off,1:off",
-                 *common]) == 0
+    assert (
+        main(["priority-sweep", "--bonuses", "0.5,2", "--urgencies", "0,30", "--replans", "0:off,1:off", *common]) == 0
+    )
     prov, rows = read_csv(tmp_path / "priority_sweep.csv")
     # the 2 x 2 weight grid at the default decision times, then the other decision times at the best weights
     assert len(rows) == 1 + 4 + 1 and len(rows[0]) == 10 + 4
@@ -77,14 +98,42 @@ def test_scalability_and_alpha_sweep_end_to_end(models, tmp_path):
 
 
 def test_missing_model_is_a_clear_error(tmp_path, capsys):
-    assert main(["table1", "--episodes", "1", "--model-partial", str(tmp_path / "none.npz"),
-                 "--model-full", str(tmp_path / "none.npz"), "--out-dir", str(tmp_path)]) == 2
+    assert (
+        main(
+            [
+                "table1",
+                "--episodes",
+                "1",
+                "--model-partial",
+                str(tmp_path / "none.npz"),
+                "--model-full",
+                str(tmp_path / "none.npz"),
+                "--out-dir",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
     assert "no full-observation model" in capsys.readouterr().err
 
 
 def test_model_of_the_other_mode_is_refused(models, capsys, tmp_path):
-    assert main(["table1", "--episodes", "1", "--model-partial", str(models["full"]),
-                 "--model-full", str(models["full"]), "--out-dir", str(tmp_path)]) == 2
+    assert (
+        main(
+            [
+                "table1",
+                "--episodes",
+                "1",
+                "--model-partial",
+                str(models["full"]),
+                "--model-full",
+                str(models["full"]),
+                "--out-dir",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
     assert "observation_mode" in capsys.readouterr().err
 
 
@@ -106,22 +155,55 @@ def test_zone_metrics_by_hand():
 
 
 def test_faults_sweep_end_to_end(models, tmp_path):
-    assert main(["faults", "--episodes", "3", "--seeds", "2", "--workers", "1", "--loss", "0,1.0",
-                 "--latency-ms", "0,500", "--crashes", "0,4", "--pipelines", "priority,gate-local,hybrid",
-                 "--out-dir", str(tmp_path),
-                 "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
+    assert (
+        main(
+            [
+                "faults",
+                "--episodes",
+                "3",
+                "--seeds",
+                "2",
+                "--workers",
+                "1",
+                "--loss",
+                "0,1.0",
+                "--latency-ms",
+                "0,500",
+                "--crashes",
+                "0,4",
+                "--pipelines",
+                "priority,gate-local,hybrid",
+                "--out-dir",
+                str(tmp_path),
+                "--model-partial",
+                str(models["partial"]),
+                "--model-full",
+                str(models["full"]),
+            ]
+        )
+        == 0
+    )
     _, rows = read_csv(tmp_path / "faults.csv")
     assert rows[0][3:6] == ["DSL priority (MLC-SEFRON)", "gate, local expert", "hybrid (local expert)"]
     cells = {(r[1], r[2]): [float(v) for v in r[3:6]] for r in rows[1:]}
-    assert set(cells) == {("loss", "0.0000"), ("loss", "1.0000"), ("latency_ms", "0.0000"), ("latency_ms", "500.0000"),
-                          ("crashes", "0"), ("crashes", "4"), ("partition", "from t = 0"),
-                          ("partition", "2.5-5.0 s")}
+    assert set(cells) == {
+        ("loss", "0.0000"),
+        ("loss", "1.0000"),
+        ("latency_ms", "0.0000"),
+        ("latency_ms", "500.0000"),
+        ("crashes", "0"),
+        ("crashes", "4"),
+        ("partition", "from t = 0"),
+        ("partition", "2.5-5.0 s"),
+    }
     assert cells["loss", "0.0000"] == cells["latency_ms", "0.0000"] == cells["crashes", "0"]
     assert all(a <= b for a, b in zip(cells["crashes", "4"], cells["crashes", "0"]))
-    assert cells["latency_ms", "500.0000"][0] < cells["latency_ms", "0.0000"][0]  # plans take effect late: fewer captures
+    assert (
+        cells["latency_ms", "500.0000"][0] < cells["latency_ms", "0.0000"][0]
+    )  # plans take effect late: fewer captures
     assert cells["loss", "1.0000"][2] == cells["loss", "1.0000"][1]  # silence: the hybrid flies the gate's plans
     n = 3
-    assert rows[0][3 + n:] == [f"all captured % ({name})" for name in rows[0][3:3 + n]]
+    assert rows[0][3 + n :] == [f"all captured % ({name})" for name in rows[0][3 : 3 + n]]
     assert all(float(r[3 + n + i]) == 0.0 for r in rows[1:] for i in range(n) if float(r[3 + i]) == 0.0)
     assert (tmp_path / "faults.png").stat().st_size > 1000
 
@@ -130,14 +212,31 @@ def test_expert_labels_reproduce_the_expert_under_full_observation():
     """A perfect classifier (the expert's own labels) in the paper's pipeline (one decision
     at t = 0, alpha 0, full observation) gives back the expert's plans, scenario by scenario."""
     from dpdp.experiments.studies import PAPER
+
     dsl = success_of(PolicySpec("dsl", "full", alpha=0.0, labels="expert", **PAPER), 8, seed=3)
     expert = success_of(PolicySpec("expert"), 8, seed=3)
     np.testing.assert_allclose(dsl, expert)
 
 
 def test_ablation_end_to_end(models, tmp_path):
-    assert main(["ablation", "--episodes", "2", "--workers", "1", "--out-dir", str(tmp_path),
-                 "--model-partial", str(models["partial"]), "--model-full", str(models["full"])]) == 0
+    assert (
+        main(
+            [
+                "ablation",
+                "--episodes",
+                "2",
+                "--workers",
+                "1",
+                "--out-dir",
+                str(tmp_path),
+                "--model-partial",
+                str(models["partial"]),
+                "--model-full",
+                str(models["full"]),
+            ]
+        )
+        == 0
+    )
     _, rows = read_csv(tmp_path / "ablation.csv")
     assert len(rows) == 1 + 2 * 6 and len(rows[1]) == 11 + 8 and rows[0][6] == "local expert"
     for r in rows[1:]:

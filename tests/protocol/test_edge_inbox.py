@@ -56,6 +56,7 @@ def test_a_served_inbox_hands_each_burst_over_in_one_callback_urgent_items_first
     """Items queued before ``serve`` and items of one burst (put without the loop running in
     between) reach the handler in the inbox's order, urgent first, from one loop callback
     per burst; an item the handler puts is served in the same pass."""
+
     async def main():
         inbox = Inbox()
         inbox.put("data", 1)

@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 import logging
-from hashlib import blake2b
 import struct
+from hashlib import blake2b
 
 import pytest
 
 from dpdp.protocol import keys
-from dpdp.protocol.auth import (MAGIC, REPLAY_WINDOW, TAG_BYTES, AuthRejected, Keyring, Member, Opener, Roster, Sealer,
-                           new_private_key, public_bytes)
+from dpdp.protocol.auth import (
+    MAGIC,
+    REPLAY_WINDOW,
+    TAG_BYTES,
+    AuthRejected,
+    Keyring,
+    Member,
+    Opener,
+    Roster,
+    Sealer,
+    new_private_key,
+    public_bytes,
+)
 from dpdp.protocol.codec import decode, encode
 from dpdp.protocol.edge import Complaints, Guard
 from tests.protocol.protocol_samples import SAMPLES
@@ -60,9 +71,12 @@ def test_pairwise_keys_agree_and_differ_per_pair(team):
 def test_every_receiver_unseals_what_a_member_sealed_on_its_own_keys(team):
     for msg in SAMPLES.values():
         payload = encode(msg)
-        for member, key, receivers, n_tags in [(WORLD, keys.world_key(RUN), D, 3), (WORLD, keys.obs_key(RUN, 2), D[2:], 1),
-                                               (D[1], keys.peer_key(RUN, 1), [D[0], D[2]], 3),
-                                               (D[2], keys.to_world_key(RUN, 2), [WORLD], 1)]:
+        for member, key, receivers, n_tags in [
+            (WORLD, keys.world_key(RUN), D, 3),
+            (WORLD, keys.obs_key(RUN, 2), D[2:], 1),
+            (D[1], keys.peer_key(RUN, 1), [D[0], D[2]], 3),
+            (D[2], keys.to_world_key(RUN, 2), [WORLD], 1),
+        ]:
             frame = sealer(team, member).seal(key, payload)
             assert len(frame) == 4 + 1 + 4 + 8 + 2 + n_tags * TAG_BYTES + len(payload)
             assert frame[:4] == MAGIC
@@ -77,12 +91,12 @@ def test_the_tag_is_the_hmac_of_the_digest_under_the_pairwise_key(team):
     key = keys.peer_key(RUN, 0)
     frame = sealer(team, D[0], start=41).seal(key, b"hello")
     head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 3)
-    assert frame[:len(head)] == head and frame.endswith(b"hello") and len(frame) == len(head) + 3 * TAG_BYTES + 5
+    assert frame[: len(head)] == head and frame.endswith(b"hello") and len(frame) == len(head) + 3 * TAG_BYTES + 5
     k01 = ring(team, D[0]).pairwise[D[1].index]
-    tag_of_d1 = frame[len(head) + TAG_BYTES:len(head) + 2 * TAG_BYTES]
+    tag_of_d1 = frame[len(head) + TAG_BYTES : len(head) + 2 * TAG_BYTES]
     digest = blake2b(head + key.encode() + b"\x00" + b"hello", digest_size=32).digest()
     assert MAGIC == b"DPA4" and tag_of_d1 == blake2b(digest, key=k01, digest_size=16).digest()
-    assert frame[len(head):len(head) + TAG_BYTES] == bytes(TAG_BYTES)  # its own slot
+    assert frame[len(head) : len(head) + TAG_BYTES] == bytes(TAG_BYTES)  # its own slot
     key = keys.to_world_key(RUN, 0)
     frame = sealer(team, D[0], start=41).seal(key, b"plan")
     head = struct.pack(">4sBIQH", MAGIC, 1, 0, 42, 1)
@@ -102,11 +116,12 @@ def test_each_rejection_reason(team):
     assert reason(o, peer0, good[:17] + b"\x00\x05" + good[19:] + bytes(2 * TAG_BYTES)) == "unsealed"
     # a sender outside the roster, a role byte that is no role
     big_private = {m: new_private_key() for m in [WORLD] + [Member("defender", i) for i in range(8)]}
-    big = Roster(RUN, public_bytes(big_private[WORLD]), tuple(public_bytes(big_private[Member("defender", i)])
-                                                              for i in range(8)))
+    big = Roster(
+        RUN, public_bytes(big_private[WORLD]), tuple(public_bytes(big_private[Member("defender", i)]) for i in range(8))
+    )
     stranger = Sealer(Keyring.derive(Member("defender", 7), big_private[Member("defender", 7)], big), 5)
     frame7 = stranger.seal(keys.peer_key(RUN, 7), payload)
-    frame7 = frame7[:17] + struct.pack(">H", 3) + frame7[19:19 + 3 * TAG_BYTES] + frame7[19 + 8 * TAG_BYTES:]
+    frame7 = frame7[:17] + struct.pack(">H", 3) + frame7[19 : 19 + 3 * TAG_BYTES] + frame7[19 + 8 * TAG_BYTES :]
     assert reason(o, keys.peer_key(RUN, 7), frame7) == "unknown_sender"
     assert reason(o, peer0, good[:4] + b"\x02" + good[5:]) == "unknown_sender"
     # one member speaking for another: defender 2 on defender 0's key, a defender on the world's keys
@@ -120,7 +135,7 @@ def test_each_rejection_reason(team):
     assert reason(o, peer0, bytes(forged)) == "forged"
     # an outsider with keys of its own, a flipped payload byte, a frame moved to another key or run
     outsider = Sealer(Keyring.derive(D[0], big_private[Member("defender", 0)], big), 10**12).seal(peer0, payload)
-    outsider = outsider[:17] + struct.pack(">H", 3) + outsider[19:19 + 3 * TAG_BYTES] + outsider[19 + 8 * TAG_BYTES:]
+    outsider = outsider[:17] + struct.pack(">H", 3) + outsider[19 : 19 + 3 * TAG_BYTES] + outsider[19 + 8 * TAG_BYTES :]
     assert reason(o, peer0, outsider) == "forged"
     assert reason(o, peer0, good[:-1] + bytes([good[-1] ^ 1])) == "forged"
     other_run = keys.peer_key("another-run", 0)
@@ -140,8 +155,10 @@ def test_each_rejection_reason(team):
 
 def test_replay_window_accepts_reordering_refuses_old_and_seen_numbers(team):
     key = keys.peer_key(RUN, 2)
-    frames = {n: sealer(team, D[2], n - 1).seal(key, b"x%d" % n) for n in
-              (10, 11, 12, 9, 10 + REPLAY_WINDOW, 10 + REPLAY_WINDOW + 1)}
+    frames = {
+        n: sealer(team, D[2], n - 1).seal(key, b"x%d" % n)
+        for n in (10, 11, 12, 9, 10 + REPLAY_WINDOW, 10 + REPLAY_WINDOW + 1)
+    }
     o = opener(team, D[0])
     assert o.unseal(key, frames[12]) == b"x12"
     assert o.unseal(key, frames[10]) == b"x10"  # late but within the window, never seen: accepted
@@ -197,9 +214,12 @@ def test_guard_counts_rejections_by_reason_and_passes_through_when_off(team):
 def test_roster_round_trips_and_refuses_bad_documents(team):
     roster, _ = team
     assert Roster.from_doc(roster.to_doc()) == roster
-    for bad in ({}, {"run_id": RUN, "world": "zz", "defenders": []},
-                {"run_id": RUN, "world": roster.world.hex()[:10], "defenders": []},
-                {"run_id": "bad/run", "world": roster.world.hex(), "defenders": []},
-                {"run_id": RUN, "world": roster.world.hex(), "defenders": [], "extra": 1}):
+    for bad in (
+        {},
+        {"run_id": RUN, "world": "zz", "defenders": []},
+        {"run_id": RUN, "world": roster.world.hex()[:10], "defenders": []},
+        {"run_id": "bad/run", "world": roster.world.hex(), "defenders": []},
+        {"run_id": RUN, "world": roster.world.hex(), "defenders": [], "extra": 1},
+    ):
         with pytest.raises(ValueError):
             Roster.from_doc(bad)

@@ -12,12 +12,18 @@ from dpdp.protocol.channel import NO_FATE, ChannelParams, Fate, LinkParams, link
 from dpdp.protocol.errors import MalformedMessage
 from dpdp.protocol.seeds import Stream, seed_sequence, stream
 
-
 # ---- seeds ---------------------------------------------------------------------------------
+
 
 def test_stream_ids_are_fixed():
     # Part of the protocol: renumbering changes every result. Never edit these numbers.
-    assert {s.name: int(s) for s in Stream} == {"SCENARIO": 1, "CHANNEL": 2, "TRAIN_ORDER": 3, "DATASET": 7, "FAULTS": 9}
+    assert {s.name: int(s) for s in Stream} == {
+        "SCENARIO": 1,
+        "CHANNEL": 2,
+        "TRAIN_ORDER": 3,
+        "DATASET": 7,
+        "FAULTS": 9,
+    }
 
 
 def test_stream_is_seedsequence_with_spawn_key():
@@ -32,8 +38,12 @@ def test_stream_is_seedsequence_with_spawn_key():
 def test_streams_differ_and_repeat():
     a = stream(1, Stream.SCENARIO, 0).random(4)
     assert np.array_equal(a, stream(1, "SCENARIO", 0).random(4))
-    for other in (stream(1, Stream.SCENARIO, 1), stream(1, Stream.FAULTS, 0), stream(2, Stream.SCENARIO, 0),
-                  stream(1, Stream.SCENARIO, 0, 0)):
+    for other in (
+        stream(1, Stream.SCENARIO, 1),
+        stream(1, Stream.FAULTS, 0),
+        stream(2, Stream.SCENARIO, 0),
+        stream(1, Stream.SCENARIO, 0, 0),
+    ):
         assert not np.array_equal(a, other.random(4))
 
 
@@ -48,6 +58,7 @@ def test_stream_indices_validated(bad):
 
 
 # ---- channel -------------------------------------------------------------------------------
+
 
 def test_perfect_channel_never_touches_rng():
     assert link_fate(ChannelParams(), 1, 0, 0, 0, 0, 1) is NO_FATE
@@ -65,7 +76,13 @@ def test_fate_is_the_documented_function_of_the_stream():
     # golden
     got = [link_fate(p, 42, 0, 0, r, 0, 1) for r in range(6)]
     assert [(f.dropped, f.delay_rounds) for f in got] == [
-        (False, 1), (False, 0), (False, 2), (True, 0), (True, 0), (False, 1)]
+        (False, 1),
+        (False, 0),
+        (False, 2),
+        (True, 0),
+        (True, 0),
+        (False, 1),
+    ]
     assert [round(f.delay_ms, 6) for f in got] == [17.870584, 11.891023, 16.29593, 15.47572, 15.648973, 13.231353]
 
 
@@ -131,7 +148,9 @@ def test_same_inputs_same_fate_independent_of_call_order():
 
 
 def test_per_link_override():
-    p = ChannelParams(loss=0.0, per_link={"2->0": LinkParams(loss=1.0), "0->2": LinkParams(latency_kind="fixed", latency_rounds=4)})
+    p = ChannelParams(
+        loss=0.0, per_link={"2->0": LinkParams(loss=1.0), "0->2": LinkParams(latency_kind="fixed", latency_rounds=4)}
+    )
     assert [k for k, _ in p.per_link] == ["0->2", "2->0"]
     assert p.for_link(2, 0).loss == 1.0 and p.for_link(0, 2).latency_rounds == 4
     assert p.for_link(1, 0) == p.default_link == LinkParams()
@@ -145,9 +164,15 @@ def test_per_link_override():
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"loss": -0.01}, {"loss": 1.01}, {"loss": float("nan")}, {"latency_kind": "normal"},
-        {"latency_rounds": -1}, {"latency_kind": "uniform", "latency_ms": 5.0, "latency_ms_max": 4.0},
-        {"per_link": {"a->b": LinkParams()}}, {"per_link": {"01->2": LinkParams()}}, {"per_link": {"1->0\n": LinkParams()}},
+        {"loss": -0.01},
+        {"loss": 1.01},
+        {"loss": float("nan")},
+        {"latency_kind": "normal"},
+        {"latency_rounds": -1},
+        {"latency_kind": "uniform", "latency_ms": 5.0, "latency_ms_max": 4.0},
+        {"per_link": {"a->b": LinkParams()}},
+        {"per_link": {"01->2": LinkParams()}},
+        {"per_link": {"1->0\n": LinkParams()}},
         {"per_link": (("2->1", LinkParams()), ("1->2", LinkParams()))},
     ],
 )
@@ -167,9 +192,20 @@ def test_decoded_channel_params_work_like_constructed_ones():
     from dpdp.protocol.messages import EpisodeStart
 
     p = ChannelParams(loss=0.25, latency_kind="uniform", latency_rounds=2, per_link={"1->0": LinkParams(loss=1.0)})
-    start = EpisodeStart(run_id="r", episode=0, seed=5, config_digest="", n_defenders=2, n_segments=8,
-                         defender_speed=1.0, tick_s=0.1, channel=p, max_cbba_rounds=5,
-                         timing_mode="lockstep", alive=(0, 1))
+    start = EpisodeStart(
+        run_id="r",
+        episode=0,
+        seed=5,
+        config_digest="",
+        n_defenders=2,
+        n_segments=8,
+        defender_speed=1.0,
+        tick_s=0.1,
+        channel=p,
+        max_cbba_rounds=5,
+        timing_mode="lockstep",
+        alive=(0, 1),
+    )
     q = decode(encode(start)).channel
     assert q == p
     assert q.for_link(1, 0).loss == 1.0 and q.for_link(0, 1) == p.default_link
@@ -182,9 +218,14 @@ def test_the_largest_delay_bounds_every_fate_and_sets_the_quiet_rounds():
     """``max_delay_rounds``: the largest lock-step delay any link can give (a fixed link its
     k, a uniform one at most its k, none 0), over the default and every override; no fate
     of 2,000 draws exceeds it, and ``quiet_rounds`` is one more."""
-    ch = ChannelParams(latency_kind="uniform", latency_rounds=3,
-                       per_link={"1->0": LinkParams(latency_kind="fixed", latency_rounds=5),
-                                 "2->0": LinkParams(latency_kind="none", latency_rounds=9)})
+    ch = ChannelParams(
+        latency_kind="uniform",
+        latency_rounds=3,
+        per_link={
+            "1->0": LinkParams(latency_kind="fixed", latency_rounds=5),
+            "2->0": LinkParams(latency_kind="none", latency_rounds=9),
+        },
+    )
     assert ch.max_delay_rounds == 5 and ch.quiet_rounds == 6
     assert ChannelParams().max_delay_rounds == 0 and ChannelParams().quiet_rounds == 1
     delays = [link_fate(ch, 7, 0, t, r, s, 0).delay_rounds for t in range(50) for r in range(10) for s in (1, 2, 3, 4)]
@@ -193,6 +234,7 @@ def test_the_largest_delay_bounds_every_fate_and_sets_the_quiet_rounds():
 
 
 # ---- partition -----------------------------------------------------------------------------
+
 
 def test_a_partition_cuts_both_ways_inside_its_window_and_draws_nothing_else():
     base = ChannelParams(loss=0.4)
@@ -213,9 +255,14 @@ def test_a_partition_without_end_lasts_the_episode():
     assert link_fate(cut, 1, 0, 10**6, 0, 0, 1) == NO_FATE
 
 
-@pytest.mark.parametrize("kw, field", [({"partition": (1, 0)}, "partition"), ({"partition": (1, 1)}, "partition"),
-                                       ({"partition": (0,), "partition_from_tick": 5, "partition_to_tick": 4},
-                                        "partition_to_tick")])
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        ({"partition": (1, 0)}, "partition"),
+        ({"partition": (1, 1)}, "partition"),
+        ({"partition": (0,), "partition_from_tick": 5, "partition_to_tick": 4}, "partition_to_tick"),
+    ],
+)
 def test_a_bad_partition_is_refused(kw, field):
     with pytest.raises(MalformedMessage, match=field):
         ChannelParams(**kw)

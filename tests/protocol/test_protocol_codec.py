@@ -43,21 +43,63 @@ GOLDEN_HEX = {
 # sequences as arrays, floats as float64.
 _LINK = {"loss": 1.0, "latency_kind": "none", "latency_rounds": 0, "latency_ms": 0.0, "latency_ms_max": 0.0}
 PLAIN_BODIES = {
-    "hello": {"defender_id": 3, "observation_mode": "partial", "model_digest": "sha256:ab12",
-              "config_digest": "cfg:9f", "pid": 4242},
+    "hello": {
+        "defender_id": 3,
+        "observation_mode": "partial",
+        "model_digest": "sha256:ab12",
+        "config_digest": "cfg:9f",
+        "pid": 4242,
+    },
     "welcome": {"defender_id": 3, "accepted": True, "reason": ""},
-    "episode_start": {"run_id": "run-7", "episode": 2, "seed": 12345, "config_digest": "cfg:9f", "n_defenders": 4,
-                      "n_segments": 36, "defender_speed": 0.5, "tick_s": 0.05,
-                      "channel": {"loss": 0.1, "latency_kind": "uniform", "latency_rounds": 2, "latency_ms": 10.0,
-                                  "latency_ms_max": 50.0, "per_link": [["1->0", _LINK]],
-                                  "partition": [], "partition_from_tick": 0, "partition_to_tick": None},
-                      "max_cbba_rounds": 20, "timing_mode": "lockstep", "alive": [0, 1, 3]},
-    "observation": {"episode": 2, "tick": 7, "time_s": 0.35, "defender_id": 1, "own_angle": 0.95, "own_segment": 5,
-                    "defenders": [[0, 2], [3, 9]], "intruders": [[11, 6, 1.25], [4, 3, 0.5]],
-                    "auction_ids": [2, 4, 11], "alive": [0, 1, 3]},
+    "episode_start": {
+        "run_id": "run-7",
+        "episode": 2,
+        "seed": 12345,
+        "config_digest": "cfg:9f",
+        "n_defenders": 4,
+        "n_segments": 36,
+        "defender_speed": 0.5,
+        "tick_s": 0.05,
+        "channel": {
+            "loss": 0.1,
+            "latency_kind": "uniform",
+            "latency_rounds": 2,
+            "latency_ms": 10.0,
+            "latency_ms_max": 50.0,
+            "per_link": [["1->0", _LINK]],
+            "partition": [],
+            "partition_from_tick": 0,
+            "partition_to_tick": None,
+        },
+        "max_cbba_rounds": 20,
+        "timing_mode": "lockstep",
+        "alive": [0, 1, 3],
+    },
+    "observation": {
+        "episode": 2,
+        "tick": 7,
+        "time_s": 0.35,
+        "defender_id": 1,
+        "own_angle": 0.95,
+        "own_segment": 5,
+        "defenders": [[0, 2], [3, 9]],
+        "intruders": [[11, 6, 1.25], [4, 3, 0.5]],
+        "auction_ids": [2, 4, 11],
+        "alive": [0, 1, 3],
+    },
     "shared_observation": {"sender": 1, "episode": 2, "tick": 7, "intruders": [[11, 6, 1.25]]},
-    "bids": {"sender": 1, "episode": 2, "tick": 7, "round": 3, "task_ids": [4, 11], "y": [0.75, 0.5], "z": [1, -1],
-             "s_agents": [0, 1, 3], "s_times": [2.0, 3.0, 1.0], "changed": True},
+    "bids": {
+        "sender": 1,
+        "episode": 2,
+        "tick": 7,
+        "round": 3,
+        "task_ids": [4, 11],
+        "y": [0.75, 0.5],
+        "z": [1, -1],
+        "s_agents": [0, 1, 3],
+        "s_times": [2.0, 3.0, 1.0],
+        "changed": True,
+    },
     "round_done": {"sender": 1, "episode": 2, "tick": 7, "round": 3, "changed": False, "path": [11, 4]},
     "auction_end": {"episode": 2, "tick": 7, "round": 4},
     "capture": {"episode": 2, "tick": 9, "time_s": 0.45, "intruder_id": 11, "defender_id": 1},
@@ -68,13 +110,13 @@ PLAIN_BODIES = {
 
 def _doc_fields(kind: str) -> list[str]:
     """The field names of ``kind`` in the order of docs/protocol.md's §2 table."""
-    section = DOC[DOC.index("## 2. Message kinds"):DOC.index("### 2.1")]
+    section = DOC[DOC.index("## 2. Message kinds") : DOC.index("### 2.1")]
     (row,) = re.findall(rf"^\| `{kind}` \|[^|]*\|(.*)\|$", section, flags=re.M)
     return [m.group(1) for m in re.finditer(r"(?:^|; )`([a-z_]+)`", row.strip())]
 
 
 def _doc_channel_fields() -> list[str]:
-    section = DOC[DOC.index("### 2.1"):DOC.index("## 3.")]
+    section = DOC[DOC.index("### 2.1") : DOC.index("## 3.")]
     return re.findall(r"^\| `([a-z_]+)` \|", section, flags=re.M)
 
 
@@ -162,9 +204,16 @@ def test_channel_fields_left_out_take_their_defaults():
 def test_numpy_inputs_encode_like_python():
     py = SAMPLES["bids"]
     npb = Bids(
-        sender=np.int64(1), episode=np.int32(2), tick=np.uint8(7), round=np.int16(3),
-        task_ids=np.array([4, 11]), y=np.array([0.75, 0.5], dtype=np.float32), z=np.array([1, -1]),
-        s_agents=np.arange(4)[[0, 1, 3]], s_times=np.array([2, 3, 1]), changed=np.bool_(True),
+        sender=np.int64(1),
+        episode=np.int32(2),
+        tick=np.uint8(7),
+        round=np.int16(3),
+        task_ids=np.array([4, 11]),
+        y=np.array([0.75, 0.5], dtype=np.float32),
+        z=np.array([1, -1]),
+        s_agents=np.arange(4)[[0, 1, 3]],
+        s_times=np.array([2, 3, 1]),
+        changed=np.bool_(True),
     )
     assert npb == py
     assert encode(npb) == encode(py)
@@ -186,6 +235,7 @@ def test_big_seed_round_trips():
 
 
 # ---- envelope errors -------------------------------------------------------------------
+
 
 @pytest.mark.parametrize(
     "data, field",
@@ -234,6 +284,7 @@ def test_non_bytes_input_rejected():
 
 
 # ---- body errors: every field of every kind ---------------------------------------------
+
 
 def _top(field: str) -> str:
     return field.split(".")[0].split("[")[0]
@@ -333,8 +384,9 @@ def test_bids_lists_are_msgpack_arrays():
 
 
 def test_bids_lists_round_trip_their_extremes():
-    m = dataclasses.replace(SAMPLES["bids"], task_ids=(0, 1_000_000), y=(-0.0, 5e-324), z=(-1, 1_000_000),
-                            s_agents=(), s_times=())
+    m = dataclasses.replace(
+        SAMPLES["bids"], task_ids=(0, 1_000_000), y=(-0.0, 5e-324), z=(-1, 1_000_000), s_agents=(), s_times=()
+    )
     back = decode(encode(m))
     assert back == m and math.copysign(1.0, back.y[0]) == -1.0 and back.y[1] == 5e-324
     assert back.s_agents == () and type(back.task_ids) is tuple and type(back.task_ids[0]) is int
@@ -365,8 +417,10 @@ def test_increasing_sets_name_the_first_item_not_above_the_one_before():
         ({"latency_ms_max": 5.0}, "channel.latency_ms_max"),  # < latency_ms for uniform
         ({"per_link": [["1-0", {"loss": 2}]]}, "channel.per_link[0][1].loss"),
         ({"per_link": [["1-0", {}]]}, "channel.per_link[0][0]"),  # a left-out field takes its default
-        ({"per_link": [["1>0", _raw(SAMPLES["episode_start"])["b"]["channel"]["per_link"][0][1]]]},
-         "channel.per_link[0][0]"),
+        (
+            {"per_link": [["1>0", _raw(SAMPLES["episode_start"])["b"]["channel"]["per_link"][0][1]]]},
+            "channel.per_link[0][0]",
+        ),
         ({"extra": 1}, "channel.extra"),
     ],
 )
@@ -394,6 +448,7 @@ def test_errors_are_value_errors_and_protocol_errors():
 
 
 # ---- fuzz --------------------------------------------------------------------------------
+
 
 def _check_decode(data: bytes) -> str:
     try:
@@ -505,8 +560,14 @@ def _python_value(rng: random.Random, value):
     if isinstance(value, float):
         return rng.choice([np.float64(value), np.float32(value), int(value), -value, math.nan])
     if isinstance(value, tuple) and value and r < 0.6:
-        return rng.choice([list(value), np.asarray(value) if not isinstance(value[0], tuple) else list(value),
-                           value[:-1], value + value[-1:]])
+        return rng.choice(
+            [
+                list(value),
+                np.asarray(value) if not isinstance(value[0], tuple) else list(value),
+                value[:-1],
+                value + value[-1:],
+            ]
+        )
     return value
 
 
@@ -521,7 +582,8 @@ def _plain(value):
         return {k: _plain(x) for k, x in value.items()}
     if isinstance(value, ChannelParams):
         return msgpack.unpackb(msgpack.packb(_raw(dataclasses.replace(SAMPLES["episode_start"], channel=value))))["b"][
-            "channel"]
+            "channel"
+        ]
     if value is None or type(value) in (int, float, str, bool, bytes):
         return value
     raise TypeError(type(value).__name__)
@@ -572,10 +634,16 @@ def test_observation_from_numpy_arrays_round_trip():
     rng = np.random.default_rng(3)
     ids = rng.permutation(50)[:5]
     obs = Observation(
-        episode=0, tick=1, time_s=0.05, defender_id=0, own_angle=np.float64(1.5), own_segment=int(rng.integers(36)),
+        episode=0,
+        tick=1,
+        time_s=0.05,
+        defender_id=0,
+        own_angle=np.float64(1.5),
+        own_segment=int(rng.integers(36)),
         defenders=np.stack([np.arange(1, 4), rng.integers(0, 36, 3)], axis=1),
         intruders=tuple(zip(ids, rng.integers(0, 36, 5), rng.random(5) * 3)),
-        auction_ids=np.sort(ids), alive=np.arange(4),
+        auction_ids=np.sort(ids),
+        alive=np.arange(4),
     )
     back = decode(encode(obs))
     assert back == obs
@@ -585,6 +653,7 @@ def test_observation_from_numpy_arrays_round_trip():
 def test_the_documented_example_is_the_codec_s_bytes():
     """docs/protocol.md's worked example (AuctionEnd) and the kinds it lists are this codec's."""
     from dpdp.protocol.messages import AuctionEnd
+
     doc = DOC
     (hexed,) = re.findall(r"^= ([0-9a-f]+)$", doc, flags=re.M)
     assert bytes.fromhex(hexed) == encode(AuctionEnd(episode=2, tick=7, round=4))

@@ -38,7 +38,9 @@ def test_import_rules():
 
 
 def test_importing_protocol_does_not_load_zenoh():
-    code = ("import sys, dpdp.protocol.codec, dpdp.protocol.keys, dpdp.protocol.transport, dpdp.protocol.channel, dpdp.protocol.seeds;"
-            "print('zenoh' in sys.modules)")
+    code = (
+        "import sys, dpdp.protocol.codec, dpdp.protocol.keys, dpdp.protocol.transport, dpdp.protocol.channel, dpdp.protocol.seeds;"
+        "print('zenoh' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, check=True)
     assert out.stdout.strip() == "False"

@@ -60,9 +60,18 @@ def test_bad_run_ids_rejected(bad):
 
 @pytest.mark.parametrize(
     "bad",
-    ["dpdp/v2/r/world", "dpdp/v7/r/worlds", "dpdp/v7/r/peer/01", "dpdp/v7/r/peer/-1", "dpdp/v7/r/peer/x",
-     "dpdp/v7/r/alive/router/1", "dpdp/v7/r/alive/defender", "other/v1/r/world", "dpdp/v7/r/obs/1/2",
-     "dpdp/v7/a*b/world"],
+    [
+        "dpdp/v2/r/world",
+        "dpdp/v7/r/worlds",
+        "dpdp/v7/r/peer/01",
+        "dpdp/v7/r/peer/-1",
+        "dpdp/v7/r/peer/x",
+        "dpdp/v7/r/alive/router/1",
+        "dpdp/v7/r/alive/defender",
+        "other/v1/r/world",
+        "dpdp/v7/r/obs/1/2",
+        "dpdp/v7/a*b/world",
+    ],
 )
 def test_parse_rejects_foreign_keys(bad):
     with pytest.raises(ValueError):
@@ -81,14 +90,24 @@ def test_bad_ids_rejected(bad):
 
 def _all_keys(run: str) -> list[str]:
     return [
-        keys.world_key(run), keys.obs_key(run, 1), keys.to_world_key(run, 1), keys.peer_key(run, 1),
-        keys.alive_key(run, "defender", 1), keys.alive_key(run, "world", 0),
+        keys.world_key(run),
+        keys.obs_key(run, 1),
+        keys.to_world_key(run, 1),
+        keys.peer_key(run, 1),
+        keys.alive_key(run, "defender", 1),
+        keys.alive_key(run, "world", 0),
     ]
 
 
 def _all_wildcards(run: str) -> list[str]:
-    return [keys.run_wildcard(run), keys.peer_wildcard(run), keys.obs_wildcard(run),
-            keys.to_world_wildcard(run), keys.alive_wildcard(run), keys.alive_wildcard(run, "defender")]
+    return [
+        keys.run_wildcard(run),
+        keys.peer_wildcard(run),
+        keys.obs_wildcard(run),
+        keys.to_world_wildcard(run),
+        keys.alive_wildcard(run),
+        keys.alive_wildcard(run, "defender"),
+    ]
 
 
 def test_two_runs_never_overlap():

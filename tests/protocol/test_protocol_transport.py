@@ -22,10 +22,20 @@ def run(coro, timeout: float = 5.0):
 @pytest.mark.parametrize(
     "a, b, expected",
     [
-        ("a/b", "a/b", True), ("a/b", "a/c", False), ("a/*", "a/b", True), ("a/*", "a", False),
-        ("a/*", "a/b/c", False), ("a/**", "a", True), ("a/**", "a/b/c", True), ("**", "x/y", True),
-        ("a/**/c", "a/c", True), ("a/**/c", "a/b/d/c", True), ("a/**/c", "a/b/d", False),
-        ("*/b", "a/*", True), ("a/*/c", "a/**/d", False), ("**/z", "a/**", True),
+        ("a/b", "a/b", True),
+        ("a/b", "a/c", False),
+        ("a/*", "a/b", True),
+        ("a/*", "a", False),
+        ("a/*", "a/b/c", False),
+        ("a/**", "a", True),
+        ("a/**", "a/b/c", True),
+        ("**", "x/y", True),
+        ("a/**/c", "a/c", True),
+        ("a/**/c", "a/b/d/c", True),
+        ("a/**/c", "a/b/d", False),
+        ("*/b", "a/*", True),
+        ("a/*/c", "a/**/d", False),
+        ("**/z", "a/**", True),
     ],
 )
 def test_matcher_table(a, b, expected):

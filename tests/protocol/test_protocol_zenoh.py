@@ -40,11 +40,13 @@ def run(coro, timeout: float):
 
 async def _until(sub, pred, timeout: float):
     """Next item of ``sub`` satisfying ``pred`` within ``timeout`` seconds."""
+
     async def loop():
         while True:
             item = await sub.get()
             if pred(item):
                 return item
+
     return await asyncio.wait_for(loop(), timeout)
 
 
@@ -80,8 +82,18 @@ def test_config_forces_multicast_off_and_lease():
 def test_two_sessions_exchange_and_liveliness():
     run_id = f"zt-{os.getpid()}"
     ep = f"tcp/127.0.0.1:{free_port()}"
-    bid = Bids(sender=2, episode=0, tick=3, round=1, task_ids=(5,), y=(0.5,), z=(2,), s_agents=(2,),
-               s_times=(1.0,), changed=True)
+    bid = Bids(
+        sender=2,
+        episode=0,
+        tick=3,
+        round=1,
+        task_ids=(5,),
+        y=(0.5,),
+        z=(2,),
+        s_agents=(2,),
+        s_times=(1.0,),
+        changed=True,
+    )
 
     async def body():
         world = await ZenohBus.open(ZenohConfig(listen=(ep,)))
@@ -131,7 +143,10 @@ asyncio.run(main())
 def _spawn_child(ep: str, key: str, log: Path) -> subprocess.Popen:
     with open(log, "wb") as err:
         return subprocess.Popen(
-            [sys.executable, "-c", CHILD, ep, key], cwd=REPO, stdout=subprocess.DEVNULL, stderr=err,
+            [sys.executable, "-c", CHILD, ep, key],
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
             start_new_session=True,
         )
 
@@ -232,8 +247,10 @@ def test_a_session_never_hears_its_own_publications(mode):
             await _until_routed(a, keys.peer_key(run_id, 1), theirs)
             for i in range(20):
                 a.publish(keys.peer_key(run_id, 1), bytes([i]))
-            assert [await asyncio.wait_for(theirs.get(), 2.0) for _ in range(20)][-1] == (keys.peer_key(run_id, 1),
-                                                                                         bytes([19]))
+            assert [await asyncio.wait_for(theirs.get(), 2.0) for _ in range(20)][-1] == (
+                keys.peer_key(run_id, 1),
+                bytes([19]),
+            )
             b.publish(keys.peer_key(run_id, 2), b"from b")
             assert await asyncio.wait_for(mine.get(), 2.0) == (keys.peer_key(run_id, 2), b"from b")
             await asyncio.sleep(0.1)
@@ -253,8 +270,7 @@ async def _routed_pair(run_id: str):
     to ``peer/*``, the route up and the hellos that proved it drained: yields (a, b's
     subscription)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, \
-            ZenohBus(ZenohConfig(connect=(ep,))) as b:
+    async with ZenohBus(ZenohConfig(listen=(ep,), congestion="block")) as a, ZenohBus(ZenohConfig(connect=(ep,))) as b:
         sub = await b.subscribe(keys.peer_wildcard(run_id))
         await _until_routed(a, keys.peer_key(run_id, 1), sub)
         await asyncio.sleep(0.2)

@@ -7,6 +7,8 @@ from __future__ import annotations
 import asyncio
 from dataclasses import dataclass, field
 
+from swarm_helpers import scenarios
+
 from dpdp.agents.defender_core import DefenderSettings
 from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.agents.node import NodeSettings, run_defender
@@ -16,8 +18,6 @@ from dpdp.protocol.messages import EpisodeStart, Observation, Welcome
 from dpdp.protocol.transport import InMemoryBus, InMemoryHub
 from dpdp.worldsim.node import WorldSettings, run_world
 from dpdp.worldsim.world_core import EpisodeConfig
-
-from swarm_helpers import scenarios
 
 #: The kinds of a readmission, as the permutations name them.
 KINDS = ("welcome", "catch_up", "observation")
@@ -105,8 +105,17 @@ class Team:
                     fn(a, b)
 
 
-async def run_team(hub: InMemoryHub, model_path: str, n: int, episodes: int, seed: int, run_id: str, on_event,
-                   settings: WorldSettings, node: NodeSettings) -> tuple[list[dict], list, Team]:
+async def run_team(
+    hub: InMemoryHub,
+    model_path: str,
+    n: int,
+    episodes: int,
+    seed: int,
+    run_id: str,
+    on_event,
+    settings: WorldSettings,
+    node: NodeSettings,
+) -> tuple[list[dict], list, Team]:
     """World and ``n`` defenders on ``hub``; ``on_event(team, ev)`` sees every world event
     (inside the world's loop). Returns the records, the defenders' stats (None: still
     running 2 s after the world ended) and the team."""
@@ -118,8 +127,10 @@ async def run_team(hub: InMemoryHub, model_path: str, n: int, episodes: int, see
         team.events.append(ev)
         on_event(team, ev)
 
-    tasks = [asyncio.create_task(run_defender(team.defenders[i], run_id, i, model, DefenderSettings(), node))
-             for i in range(n)]
+    tasks = [
+        asyncio.create_task(run_defender(team.defenders[i], run_id, i, model, DefenderSettings(), node))
+        for i in range(n)
+    ]
     try:
         recs = await run_world(team.world, run_id, scenarios(n, episodes, seed), cfg, n, settings, events)
         await asyncio.wait(tasks, timeout=2.0)  # a defender that cannot hear the world's Leave stays

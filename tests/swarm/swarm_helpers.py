@@ -45,10 +45,15 @@ def inprocess(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones:
     model = MLCSefron.load(model_path)
     out = []
     for e, sc in enumerate(scenarios(n, episodes, cfg.seed)):
-        r = run_episode(sc, model, episode_config(cfg, e),
-                        DefenderSettings(zones=zones))
-        out.append({"success": r.success, "tick_digests": r.record.tick_digests, "record_digest": r.record.digest(),
-                    "lost": [list(x) for x in r.record.lost]})
+        r = run_episode(sc, model, episode_config(cfg, e), DefenderSettings(zones=zones))
+        out.append(
+            {
+                "success": r.success,
+                "tick_digests": r.record.tick_digests,
+                "record_digest": r.record.digest(),
+                "lost": [list(x) for x in r.record.lost],
+            }
+        )
     return out
 
 
@@ -56,9 +61,10 @@ async def _inmemory(n, episodes, model_path, cfg, zones, flood, settings, node):
     model = MLCSefron.load(model_path)
     hub = InMemoryHub()
     buses = [hub.endpoint() for _ in range(n)]
-    defenders = [asyncio.create_task(run_defender(buses[i], cfg.run_id, i, model, DefenderSettings(zones=zones),
-                                                  node))
-                 for i in range(n)]
+    defenders = [
+        asyncio.create_task(run_defender(buses[i], cfg.run_id, i, model, DefenderSettings(zones=zones), node))
+        for i in range(n)
+    ]
     flooder = asyncio.create_task(flood(hub)) if flood is not None else None
     wbus = hub.endpoint()
     try:
@@ -76,13 +82,20 @@ async def _inmemory(n, episodes, model_path, cfg, zones, flood, settings, node):
     return recs, stats
 
 
-def inmemory(n: int, episodes: int, model_path: str, cfg: EpisodeConfig, zones: int = 15, flood=None,
-             settings: WorldSettings = WorldSettings(progress_timeout_s=10.0), timeout: float = 30.0,
-             node: NodeSettings = NodeSettings(hello_period_s=0.05)):
+def inmemory(
+    n: int,
+    episodes: int,
+    model_path: str,
+    cfg: EpisodeConfig,
+    zones: int = 15,
+    flood=None,
+    settings: WorldSettings = WorldSettings(progress_timeout_s=10.0),
+    timeout: float = 30.0,
+    node: NodeSettings = NodeSettings(hello_period_s=0.05),
+):
     """World and defender nodes as asyncio tasks of this process over one InMemoryHub.
     ``flood(hub)`` (async) runs as a task beside them."""
-    return asyncio.run(asyncio.wait_for(_inmemory(n, episodes, model_path, cfg, zones, flood, settings, node),
-                                        timeout))
+    return asyncio.run(asyncio.wait_for(_inmemory(n, episodes, model_path, cfg, zones, flood, settings, node), timeout))
 
 
 def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
@@ -92,10 +105,26 @@ def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
 
     p = argparse.ArgumentParser()
     command.add_arguments(p)
-    args = p.parse_args(["--model", model, "--run-id", run_id, "--out", str(tmp_path), "--wall-timeout", "40",
-                         "--timeout", "15", "--join-timeout", "20", *flags])
-    return swarm.launch(_flags.run_config_from_args(args), args.out, args.port, tuple(args.connect),
-                        _flags.record_of(args))
+    args = p.parse_args(
+        [
+            "--model",
+            model,
+            "--run-id",
+            run_id,
+            "--out",
+            str(tmp_path),
+            "--wall-timeout",
+            "40",
+            "--timeout",
+            "15",
+            "--join-timeout",
+            "20",
+            *flags,
+        ]
+    )
+    return swarm.launch(
+        _flags.run_config_from_args(args), args.out, args.port, tuple(args.connect), _flags.record_of(args)
+    )
 
 
 def swarm_beside(tmp_path, model: str, run_id: str, outsider) -> dict:
@@ -108,8 +137,20 @@ def swarm_beside(tmp_path, model: str, run_id: str, outsider) -> dict:
     th.start()
     try:
         assert ready.wait(10)
-        return swarm_run(tmp_path, model, run_id, "--defenders", "3", "--episodes", "2", "--seed", "3",
-                         "--connect", endpoint, "--no-authenticate")
+        return swarm_run(
+            tmp_path,
+            model,
+            run_id,
+            "--defenders",
+            "3",
+            "--episodes",
+            "2",
+            "--seed",
+            "3",
+            "--connect",
+            endpoint,
+            "--no-authenticate",
+        )
     finally:
         th.join(15)
 
@@ -135,12 +176,20 @@ def start_by_hand(tmp_path, run_id: str, n: int, toml_body: str, status, out) ->
     creds = tmp_path / "credentials"
     make_credentials(creds, run_id, n)
     common = ["--config", str(config), "--credentials", str(creds)]
-    procs = [swarm.start_process("world", dpdp("world", *common, "--listen", ep, "--status", str(status),
-                                               "--out", str(out)), tmp_path)]
+    procs = [
+        swarm.start_process(
+            "world", dpdp("world", *common, "--listen", ep, "--status", str(status), "--out", str(out)), tmp_path
+        )
+    ]
     try:
         for i in range(n):
-            procs.append(swarm.start_process(f"d{i}", dpdp("defender", *common, "--id", str(i), "--connect", ep,
-                                                           "--stats", str(tmp_path / f"d{i}.json")), tmp_path))
+            procs.append(
+                swarm.start_process(
+                    f"d{i}",
+                    dpdp("defender", *common, "--id", str(i), "--connect", ep, "--stats", str(tmp_path / f"d{i}.json")),
+                    tmp_path,
+                )
+            )
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):
             assert time.monotonic() < deadline, "the episode did not start"

@@ -26,16 +26,16 @@ import os
 import threading
 import time
 
+from swarm_helpers import inprocess, swarm_run, unique_run_id
+
+from dpdp.experiments import swarm
 from dpdp.protocol import keys
 from dpdp.protocol.auth import Keyring, Member, Roster, Sealer, private_from_bytes
 from dpdp.protocol.codec import decode, encode
 from dpdp.protocol.transport import ZenohConfig
 from dpdp.protocol.zenoh_bus import ZenohBus
 from dpdp.worldsim.world_core import EpisodeConfig
-from dpdp.experiments import swarm
 from tests.protocol.protocol_samples import SAMPLES
-
-from swarm_helpers import inprocess, swarm_run, unique_run_id
 
 N, E, SEED = 3, 2, 4
 
@@ -75,6 +75,7 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
             async def pub(key: str, frame: bytes) -> None:
                 done.add(frame)
                 bus.publish(key, frame)
+
             while not stop.is_set():
                 loop += 1
                 while True:
@@ -120,8 +121,19 @@ def test_forged_cross_speaking_and_replayed_messages_are_rejected_and_the_run_is
     th.start()
     try:
         assert ready.wait(10)
-        summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N), "--episodes", str(E),
-                            "--seed", str(SEED), "--connect", f"tcp/127.0.0.1:{port}")
+        summary = swarm_run(
+            tmp_path,
+            tiny_models["partial"],
+            run_id,
+            "--defenders",
+            str(N),
+            "--episodes",
+            str(E),
+            "--seed",
+            str(SEED),
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+        )
     finally:
         stop.set()
         th.join(10)

@@ -13,12 +13,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from swarm_helpers import first_difference, unique_run_id
 
 from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.experiments.artifacts import encoding_of
 from dpdp.experiments.inprocess import run_episode
-
-from swarm_helpers import first_difference, unique_run_id
 
 pytestmark = pytest.mark.slow
 
@@ -29,8 +28,21 @@ def test_a_team_of_100_completes_on_the_defaults_and_equals_the_inprocess_run(ti
     from dpdp.experiments.commands._flags import run_config_from_args
 
     run_id = unique_run_id("hundred")
-    args = build_parser().parse_args(["swarm", "--run-id", run_id, "--model", tiny_models["partial"],
-                                      "--defenders", "100", "--segments", "100", "--seed", "7"])
+    args = build_parser().parse_args(
+        [
+            "swarm",
+            "--run-id",
+            run_id,
+            "--model",
+            tiny_models["partial"],
+            "--defenders",
+            "100",
+            "--segments",
+            "100",
+            "--seed",
+            "7",
+        ]
+    )
     cfg = run_config_from_args(args)
     assert cfg.lease_ms == 10_000 and cfg.join_timeout_s == 150.0
     summary = swarm.launch(cfg, tmp_path)

@@ -15,13 +15,13 @@ import dataclasses
 import json
 import threading
 
+from swarm_helpers import first_difference, inmemory, inprocess, swarm_beside, unique_run_id
+
 from dpdp.protocol import keys
 from dpdp.protocol.codec import decode, encode
 from dpdp.protocol.messages import EpisodeStart, Leave, RoundDone, SharedObservation
 from dpdp.protocol.transport import ZenohConfig
 from dpdp.worldsim.world_core import EpisodeConfig
-
-from swarm_helpers import first_difference, inmemory, inprocess, swarm_beside, unique_run_id
 
 
 def forgeries(run_id: str, start_payload: bytes, obs_payload: bytes) -> list[tuple[str, bytes]]:
@@ -38,8 +38,10 @@ def forgeries(run_id: str, start_payload: bytes, obs_payload: bytes) -> list[tup
         (f"{P}/world", encode(dataclasses.replace(start, seed=start.seed + 1))),  # all: duplicate
         (f"{P}/obs/0", obs_payload),  # defender 0: duplicate (or stale_tick once it has moved on)
         (f"{P}/to_world/2", encode(RoundDone(sender=1, episode=0, tick=obs.tick, round=0, changed=True, path=()))),
-        (f"{P}/to_world/1", encode(RoundDone(sender=1, episode=0, tick=obs.tick + 1000, round=0, changed=True,
-                                             path=()))),
+        (
+            f"{P}/to_world/1",
+            encode(RoundDone(sender=1, episode=0, tick=obs.tick + 1000, round=0, changed=True, path=())),
+        ),
     ]
 
 

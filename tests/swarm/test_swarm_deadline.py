@@ -15,6 +15,7 @@ import asyncio
 import json
 
 import pytest
+from swarm_helpers import scenarios, unique_run_id
 
 from dpdp.agents.defender_core import DefenderSettings
 from dpdp.agents.mlc_sefron import MLCSefron
@@ -26,8 +27,6 @@ from dpdp.protocol.messages import Hello, RoundDone
 from dpdp.protocol.transport import InMemoryHub
 from dpdp.worldsim.node import EpisodeTimeout, WorldSettings, run_world
 from dpdp.worldsim.world_core import EpisodeConfig, WorldCore, WorldPhase
-
-from swarm_helpers import scenarios, unique_run_id
 
 
 def test_silent_members_are_those_behind_else_the_unheard_readmitted_else_all():
@@ -53,26 +52,38 @@ async def _silent_member(bus, run_id: str, i: int, hello_s: float = 0.3) -> None
     loop = asyncio.get_running_loop()
     end = loop.time() + hello_s
     while loop.time() < end:
-        bus.publish(keys.to_world_key(run_id, i), encode(Hello(defender_id=i, observation_mode="partial",
-                                                               model_digest="", config_digest="", pid=4242)))
+        bus.publish(
+            keys.to_world_key(run_id, i),
+            encode(Hello(defender_id=i, observation_mode="partial", model_digest="", config_digest="", pid=4242)),
+        )
         await asyncio.sleep(0.05)
     await asyncio.Event().wait()
 
 
-async def _run(model_path: str, n: int, episodes: int, settings: WorldSettings, silent: int,
-               node: NodeSettings = NodeSettings(hello_period_s=0.05)):
+async def _run(
+    model_path: str,
+    n: int,
+    episodes: int,
+    settings: WorldSettings,
+    silent: int,
+    node: NodeSettings = NodeSettings(hello_period_s=0.05),
+):
     run_id = unique_run_id("deadline")
     model = MLCSefron.load(model_path)
     hub = InMemoryHub()
     buses = [hub.endpoint() for _ in range(n)]
-    tasks = [asyncio.create_task(_silent_member(buses[i], run_id, i)) if i == silent else
-             asyncio.create_task(run_defender(buses[i], run_id, i, model, DefenderSettings(), node))
-             for i in range(n)]
+    tasks = [
+        asyncio.create_task(_silent_member(buses[i], run_id, i))
+        if i == silent
+        else asyncio.create_task(run_defender(buses[i], run_id, i, model, DefenderSettings(), node))
+        for i in range(n)
+    ]
     wbus = hub.endpoint()
     events: list[dict] = []
     try:
-        return await run_world(wbus, run_id, scenarios(n, episodes, 3), EpisodeConfig(run_id=run_id, seed=3), n,
-                               settings, events.append), events
+        return await run_world(
+            wbus, run_id, scenarios(n, episodes, 3), EpisodeConfig(run_id=run_id, seed=3), n, settings, events.append
+        ), events
     finally:
         for t in tasks:
             t.cancel()
@@ -87,12 +98,12 @@ def test_a_member_silent_from_the_start_costs_one_decision_and_the_run_goes_on(t
     starts without them, and are back."""
     settings = WorldSettings(progress_timeout_s=10.0, round_deadline_s=0.5)
     node = NodeSettings(hello_period_s=0.05, rehello_after_s=0.5)
-    recs, events = asyncio.run(asyncio.wait_for(_run(tiny_models["partial"], 3, 3, settings, silent=2, node=node),
-                                                30))
+    recs, events = asyncio.run(asyncio.wait_for(_run(tiny_models["partial"], 3, 3, settings, silent=2, node=node), 30))
     assert len(recs) == 3 and all(r["ended"] and "aborted" not in r for r in recs)
     lost = [e for e in events if e["event"] == "defender_lost"]
     assert [e["defender"] for e in lost] == [0, 1, 2] and {e["why"] for e in lost} == {
-        "no answer within the round deadline of 0.5 s"}
+        "no answer within the round deadline of 0.5 s"
+    }
     back = [(e["defender"], e["episode"]) for e in events if e["event"] == "defender_rejoined"]
     assert sorted(back) == [(0, 1), (1, 1)]  # as episode 1 starts without them; the silent one stays out
     assert recs[0]["decision_log"][0]["alive"] == [0, 1, 2] and recs[0]["decision_log"][0]["applied_tick"] == -1
@@ -118,13 +129,29 @@ def test_a_readmitted_member_that_never_answers_is_lost_again_and_the_others_pla
             asyncio.get_running_loop().call_soon(team.join, [2])
 
     settings = WorldSettings(progress_timeout_s=10.0, round_deadline_s=0.5)
-    recs, stats, team = asyncio.run(asyncio.wait_for(
-        run_team(hub, tiny_models["partial"], 3, 4, 3, unique_run_id("mute"), on_event, settings,
-                 NodeSettings(hello_period_s=0.05, rejoin_grace_s=60.0)), 30))
+    recs, stats, team = asyncio.run(
+        asyncio.wait_for(
+            run_team(
+                hub,
+                tiny_models["partial"],
+                3,
+                4,
+                3,
+                unique_run_id("mute"),
+                on_event,
+                settings,
+                NodeSettings(hello_period_s=0.05, rejoin_grace_s=60.0),
+            ),
+            30,
+        )
+    )
     assert len(recs) == 4 and all(r["ended"] and "aborted" not in r for r in recs)
     ev = [(e["event"], e["defender"], e.get("why", "")) for e in team.events if e["event"].startswith("defender_")]
-    assert ev == [("defender_lost", 2, "token gone"), ("defender_rejoined", 2, ""),
-                  ("defender_lost", 2, "no answer within the round deadline of 0.5 s")]
+    assert ev == [
+        ("defender_lost", 2, "token gone"),
+        ("defender_rejoined", 2, ""),
+        ("defender_lost", 2, "no answer within the round deadline of 0.5 s"),
+    ]
     back = [e for e in team.events if e["event"] == "defender_rejoined"][0]
     rec = recs[back["episode"]]
     waited, then = [d for d in rec["decision_log"] if d["tick"] > back["tick"]][:2]
@@ -144,17 +171,29 @@ def test_a_world_that_cannot_go_on_writes_every_record_first(tiny_models, tmp_pa
 
 
 def _summary(completed: int, planned: int, **kw) -> dict:
-    s = {"run_id": "r", "episodes_completed": completed, "episodes_planned": planned, "defenders": 5,
-         "topology": "mesh", "mean_success": 50.0, "total_wall_s": 12.345, "join_s": 1.5, "out": "runs/r",
-         "team": {"start": 5, "end": 5, "alive_at_end": [0, 1, 2, 3, 4], "losses": [], "rejoins": []}}
+    s = {
+        "run_id": "r",
+        "episodes_completed": completed,
+        "episodes_planned": planned,
+        "defenders": 5,
+        "topology": "mesh",
+        "mean_success": 50.0,
+        "total_wall_s": 12.345,
+        "join_s": 1.5,
+        "out": "runs/r",
+        "team": {"start": 5, "end": 5, "alive_at_end": [0, 1, 2, 3, 4], "losses": [], "rejoins": []},
+    }
     return dict(s, **kw)
 
 
 def test_the_last_line_says_how_many_episodes_completed():
-    assert _last_line(_summary(6, 6)) == ("swarm r: 6 of 6 episodes completed, 5 defenders, mean success 50.00 %, "
-                                          "wall 12.35 s (join 1.50 s); results in runs/r")
+    assert _last_line(_summary(6, 6)) == (
+        "swarm r: 6 of 6 episodes completed, 5 defenders, mean success 50.00 %, "
+        "wall 12.35 s (join 1.50 s); results in runs/r"
+    )
     assert _last_line(_summary(3, 6, mean_success=None)).startswith(
-        "swarm r: 3 of 6 episodes completed, 5 defenders, mean success n/a,")
+        "swarm r: 3 of 6 episodes completed, 5 defenders, mean success n/a,"
+    )
 
 
 def test_a_run_configs_round_deadline_is_at_most_half_its_progress_timeout():
@@ -175,7 +214,8 @@ def test_the_round_deadline_and_rehello_flags_set_the_clock():
 
     p = argparse.ArgumentParser()
     command.add_arguments(p)
-    config = _flags.run_config_from_args(p.parse_args(["--model", "m.npz", "--round-deadline", "3", "--rehello-after",
-                                                       "4.5", "--timeout", "5"]))
+    config = _flags.run_config_from_args(
+        p.parse_args(["--model", "m.npz", "--round-deadline", "3", "--rehello-after", "4.5", "--timeout", "5"])
+    )
     assert (config.clock.round_deadline_s, config.clock.rehello_after_s) == (3.0, 4.5)
     assert config.world_settings().round_deadline_s == 2.5  # half the progress timeout

@@ -8,18 +8,19 @@ is reported.
 from __future__ import annotations
 
 import pytest
+from swarm_helpers import first_difference, inmemory, inprocess, swarm_run, unique_run_id
 
 from dpdp.agents.node import NodeSettings
 from dpdp.protocol.channel import ChannelParams
 from dpdp.worldsim.world_core import EpisodeConfig
 
-from swarm_helpers import first_difference, inmemory, inprocess, swarm_run, unique_run_id
-
 N, E, SEED = 3, 2, 11
 CHANNELS = {
     "perfect": (ChannelParams(), []),
-    "lossy": (ChannelParams(loss=0.25, latency_kind="uniform", latency_rounds=2),
-              ["--loss", "0.25", "--latency-rounds", "2", "--latency-kind", "uniform"]),
+    "lossy": (
+        ChannelParams(loss=0.25, latency_kind="uniform", latency_rounds=2),
+        ["--loss", "0.25", "--latency-rounds", "2", "--latency-kind", "uniform"],
+    ),
 }
 
 
@@ -49,9 +50,20 @@ def test_inprocess_equals_inmemory_bus_equals_zenoh_processes(name, tiny_models,
     else:
         assert sum(s.dropped for s in stats) == 0
 
-    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N), "--episodes", str(E),
-                        "--seed", str(SEED), *flags)
+    summary = swarm_run(
+        tmp_path,
+        tiny_models["partial"],
+        run_id,
+        "--defenders",
+        str(N),
+        "--episodes",
+        str(E),
+        "--seed",
+        str(SEED),
+        *flags,
+    )
     import json
+
     recs = json.loads((tmp_path / run_id / "results.json").read_text())
     _assert_same(ref, recs, "Zenoh processes")
     assert summary["success"] == [r["success"] for r in ref]
@@ -71,13 +83,25 @@ def test_round_s_latency_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_pa
     """``dpdp swarm --round-s 0.2`` reaches the world's EpisodeConfig: the lock-step swarm
     equals the in-process run with ``EpisodeConfig(round_s=0.2)``, which differs from round_s=0."""
     import json
+
     run_id = unique_run_id("rounds")
     ref = inprocess(N, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=SEED, round_s=0.2))
     ref0 = inprocess(N, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=SEED))
     # the latency really changes the episode (else the check below could not fail)
     assert first_difference(ref0[0]["tick_digests"], ref[0]["tick_digests"]) is not None
-    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N), "--episodes", "1",
-                        "--seed", str(SEED), "--round-s", "0.2")
+    summary = swarm_run(
+        tmp_path,
+        tiny_models["partial"],
+        run_id,
+        "--defenders",
+        str(N),
+        "--episodes",
+        "1",
+        "--seed",
+        str(SEED),
+        "--round-s",
+        "0.2",
+    )
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert rec["config"]["round_s"] == 0.2 and summary["round_s"] == 0.2
     _assert_same(ref, [rec], "Zenoh processes, round_s=0.2")
@@ -98,18 +122,33 @@ def test_per_link_loss_of_a_swarm_equals_the_inprocess_run(tiny_models, tmp_path
     import json
 
     from dpdp.protocol.channel import ChannelParams, LinkParams
+
     run_id = unique_run_id("links")
     channel = ChannelParams(per_link={"0->1": LinkParams(loss=1.0), "1->0": LinkParams(loss=1.0)})
     ref = inprocess(N, 1, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=SEED, channel=channel))
-    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", str(N), "--episodes", "1",
-                        "--seed", str(SEED), "--link-loss", "0->1=1", "--link-loss", "1->0=1")
+    summary = swarm_run(
+        tmp_path,
+        tiny_models["partial"],
+        run_id,
+        "--defenders",
+        str(N),
+        "--episodes",
+        "1",
+        "--seed",
+        str(SEED),
+        "--link-loss",
+        "0->1=1",
+        "--link-loss",
+        "1->0=1",
+    )
     (rec,) = json.loads((tmp_path / run_id / "results.json").read_text())
     assert summary["episodes"] == 1
     _assert_same(ref, [rec], "Zenoh processes, per-link loss")
 
 
 def test_defenders_keep_the_reports_of_rounds_they_changed_in_unless_silent_and_the_run_is_unchanged(
-        tiny_models, monkeypatch):
+    tiny_models, monkeypatch
+):
     """Protocol v4 (agents.node, 8): in fast rounds a defender publishes RoundDone only for
     quiet rounds (and the cap's last), so the world hears fewer reports than rounds were
     played; with ``report_after_s=0`` it reports every round, as before. Either way the
@@ -135,8 +174,9 @@ def test_defenders_keep_the_reports_of_rounds_they_changed_in_unless_silent_and_
     runs = {}
     for after in (0.5, 0.0):
         heard.clear()
-        mem, stats = inmemory(N, 1, tiny_models["partial"], cfg,
-                              node=NodeSettings(hello_period_s=0.05, report_after_s=after))
+        mem, stats = inmemory(
+            N, 1, tiny_models["partial"], cfg, node=NodeSettings(hello_period_s=0.05, report_after_s=after)
+        )
         _assert_same(ref, mem, f"in-memory bus, report_after_s={after}")
         runs[after] = (list(heard), sum(s.unreported for s in stats))
     (quiet_only, kept), (every, none_kept) = runs[0.5], runs[0.0]
@@ -187,12 +227,12 @@ def test_hybrid_local_expert_swarm_equals_the_inprocess_run_under_loss_and_a_par
     in-process run's, and the faults change the episode (else the check could not fail)."""
     import json
 
+    from swarm_helpers import scenarios
+
     from dpdp.agents.defender_core import DecisionSettings, DefenderSettings
     from dpdp.agents.local_expert import LocalExpert
     from dpdp.experiments.inprocess import run_episode
     from dpdp.worldsim.world_core import episode_config
-
-    from swarm_helpers import scenarios
 
     run_id = unique_run_id("hybrid")
     channel = ChannelParams(loss=0.6, partition=(0,), partition_from_tick=5, partition_to_tick=30)
@@ -203,16 +243,35 @@ def test_hybrid_local_expert_swarm_equals_the_inprocess_run_under_loss_and_a_par
         out = []
         for e, sc in enumerate(scenarios(N, E, SEED)):
             r = run_episode(sc, LocalExpert(sc.n_segments, 15, sc.defender_speed), episode_config(cfg, e), settings)
-            out.append({"success": r.success, "tick_digests": r.record.tick_digests,
-                        "record_digest": r.record.digest()})
+            out.append(
+                {"success": r.success, "tick_digests": r.record.tick_digests, "record_digest": r.record.digest()}
+            )
         return out
 
     ref = ref_of(channel)
     clean = ref_of(ChannelParams())
     assert any(first_difference(a["tick_digests"], b["tick_digests"]) for a, b in zip(ref, clean))
-    summary = swarm_run(tmp_path, "", run_id, "--defenders", str(N), "--episodes", str(E), "--seed", str(SEED),
-                        "--labels", "local-expert", "--pipeline", "hybrid", "--loss", "0.6", "--partition", "0",
-                        "--partition-ticks", "5,30")
+    summary = swarm_run(
+        tmp_path,
+        "",
+        run_id,
+        "--defenders",
+        str(N),
+        "--episodes",
+        str(E),
+        "--seed",
+        str(SEED),
+        "--labels",
+        "local-expert",
+        "--pipeline",
+        "hybrid",
+        "--loss",
+        "0.6",
+        "--partition",
+        "0",
+        "--partition-ticks",
+        "5,30",
+    )
     recs = json.loads((tmp_path / run_id / "results.json").read_text())
     _assert_same(ref, recs, "Zenoh processes")
     assert summary["success"] == [r["success"] for r in ref]

@@ -13,6 +13,16 @@ import time
 
 import numpy as np
 import pytest
+from swarm_helpers import (
+    dpdp,
+    first_difference,
+    inmemory,
+    inprocess,
+    scenarios,
+    start_by_hand,
+    swarm_run,
+    unique_run_id,
+)
 
 from dpdp.agents.defender_core import DefenderSettings
 from dpdp.agents.mlc_sefron import MLCSefron
@@ -28,15 +38,27 @@ from dpdp.protocol.zenoh_bus import ZenohBus
 from dpdp.worldsim.node import WorldSettings, run_world
 from dpdp.worldsim.world_core import EpisodeConfig
 
-from swarm_helpers import dpdp, first_difference, inmemory, inprocess, scenarios, start_by_hand, swarm_run, unique_run_id
-
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models, tmp_path):
     run_id = unique_run_id("kill")
-    summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2", "--seed", "5",
-                        "--kill", "1@1.0", "--replan-s", "0", "--no-replan-on-sight")
+    summary = swarm_run(
+        tmp_path,
+        tiny_models["partial"],
+        run_id,
+        "--defenders",
+        "3",
+        "--episodes",
+        "2",
+        "--seed",
+        "5",
+        "--kill",
+        "1@1.0",
+        "--replan-s",
+        "0",
+        "--no-replan-on-sight",
+    )
     (kill,) = summary["kills"]
     assert kill["defender"] == 1 and kill["tick"] == 10 and kill["time_s"] == pytest.approx(1.0)
     assert kill["detected_after_s"] is not None and 0 <= kill["detected_after_s"] < 1.0
@@ -47,8 +69,12 @@ def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models,
     assert [d[0] for d in recs[0]["decisions"]] == [0, 11]  # the survivors re-decided at the next tick
     assert recs[1]["lost"] == [[0, 1]]  # and the dead defender stays dead in the next episode
     # the lock-step kill point is the in-process runner's, so the run replays exactly, episode by episode
-    ref = inprocess(3, 2, tiny_models["partial"], EpisodeConfig(run_id=run_id, seed=5, kills=((1, 1.0),),
-                                                                replan_s=0.0, replan_on_sight=False))
+    ref = inprocess(
+        3,
+        2,
+        tiny_models["partial"],
+        EpisodeConfig(run_id=run_id, seed=5, kills=((1, 1.0),), replan_s=0.0, replan_on_sight=False),
+    )
     for a, b in zip(ref, recs):
         assert first_difference(a["tick_digests"], b["tick_digests"]) is None
         assert b["record_digest"] == a["record_digest"] and a["lost"] == b["lost"]
@@ -57,31 +83,69 @@ def test_killed_defender_is_detected_within_1s_and_the_episode_ends(tiny_models,
 def _garbage(run_id: str, target: int, rng: np.random.Generator) -> list[tuple[str, bytes]]:
     """(key, payload) pairs, each one a message defender ``target`` (or the world) must drop."""
     P = keys.prefix(run_id)
-    ep = EpisodeStart(run_id="other-run", episode=0, seed=0, config_digest="", n_defenders=3, n_segments=36,
-                      defender_speed=1.0, tick_s=0.1, channel=ChannelParams(), max_cbba_rounds=5,
-                      timing_mode="lockstep", alive=(0, 1, 2))
-    other_obs = Observation(episode=0, tick=0, time_s=0.0, defender_id=2, own_angle=0.6, own_segment=3, defenders=(),
-                            intruders=(), auction_ids=(), alive=(0, 1, 2))
-    forged = Bids(sender=2, episode=0, tick=0, round=0, task_ids=(), y=(), z=(), s_agents=(0, 1, 2),
-                  s_times=(0.0, 0.0, 0.0), changed=False)
+    ep = EpisodeStart(
+        run_id="other-run",
+        episode=0,
+        seed=0,
+        config_digest="",
+        n_defenders=3,
+        n_segments=36,
+        defender_speed=1.0,
+        tick_s=0.1,
+        channel=ChannelParams(),
+        max_cbba_rounds=5,
+        timing_mode="lockstep",
+        alive=(0, 1, 2),
+    )
+    other_obs = Observation(
+        episode=0,
+        tick=0,
+        time_s=0.0,
+        defender_id=2,
+        own_angle=0.6,
+        own_segment=3,
+        defenders=(),
+        intruders=(),
+        auction_ids=(),
+        alive=(0, 1, 2),
+    )
+    forged = Bids(
+        sender=2,
+        episode=0,
+        tick=0,
+        round=0,
+        task_ids=(),
+        y=(),
+        z=(),
+        s_agents=(0, 1, 2),
+        s_times=(0.0, 0.0, 0.0),
+        changed=False,
+    )
     hello = Hello(defender_id=target, observation_mode="partial", model_digest="x", config_digest="", pid=1)
     out = []
     for k in range(20):
         junk = rng.bytes(int(rng.integers(0, 64)))
         out += [(f"{P}/world", junk), (f"{P}/obs/{target}", junk), (f"{P}/peer/0", junk)]
-    out += [(f"{P}/world", encode(hello)), (f"{P}/world", encode(ep)),
-            (f"{P}/world", encode(Leave(role="defender", sender=0, reason="x"))),
-            (f"{P}/obs/{target}", encode(other_obs)), (f"{P}/obs/{target}", encode(forged)),
-            (f"{P}/peer/0", encode(forged)), (f"{P}/peer/0", encode(hello))]
+    out += [
+        (f"{P}/world", encode(hello)),
+        (f"{P}/world", encode(ep)),
+        (f"{P}/world", encode(Leave(role="defender", sender=0, reason="x"))),
+        (f"{P}/obs/{target}", encode(other_obs)),
+        (f"{P}/obs/{target}", encode(forged)),
+        (f"{P}/peer/0", encode(forged)),
+        (f"{P}/peer/0", encode(hello)),
+    ]
     return out
 
 
 def _world_garbage(run_id: str, rng: np.random.Generator) -> list[tuple[str, bytes]]:
     P = keys.prefix(run_id)
     out = [(f"{P}/to_world/1", rng.bytes(16)) for _ in range(10)]
-    out += [(f"{P}/to_world/1", encode(Welcome(defender_id=1, accepted=True, reason=""))),
-            (f"{P}/to_world/1", encode(RoundDone(sender=2, episode=0, tick=0, round=0, changed=False, path=()))),
-            (f"{P}/to_world/x", b"\x93\x01\x02\x03")]
+    out += [
+        (f"{P}/to_world/1", encode(Welcome(defender_id=1, accepted=True, reason=""))),
+        (f"{P}/to_world/1", encode(RoundDone(sender=2, episode=0, tick=0, round=0, changed=False, path=()))),
+        (f"{P}/to_world/x", b"\x93\x01\x02\x03"),
+    ]
     return out
 
 
@@ -107,8 +171,12 @@ def test_flooded_agents_keep_working_and_count_the_garbage(tiny_models):
     # defender 1 hears the world key, its obs key and peer/0: every item of ``junk``; the
     # undecodable ones are invalid, the well-formed ones rejected by its core, each for its reason
     assert stats[1].invalid == 60 and stats[1].invalid_by_reason == {"decode": 60}
-    assert stats[1].rejected_by_reason == {"wrong_key": 4, "wrong_run": 1, "wrong_addressee": 1,
-                                           "sender_key_mismatch": 1}
+    assert stats[1].rejected_by_reason == {
+        "wrong_key": 4,
+        "wrong_run": 1,
+        "wrong_addressee": 1,
+        "sender_key_mismatch": 1,
+    }
     assert stats[1].rejected == len(junk) - 60
     # defender 0 never hears obs/1, and what arrives on its own peer key is another's (its bus
     # never hands it its own): 20 junk + 2 well-formed, invalid for their key before decoding
@@ -144,8 +212,19 @@ def test_zenoh_flood_during_a_swarm_run(tiny_models, tmp_path):
     th.start()
     try:
         assert ready.wait(10)
-        summary = swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "3",
-                            "--seed", "3", "--connect", f"tcp/127.0.0.1:{port}")
+        summary = swarm_run(
+            tmp_path,
+            tiny_models["partial"],
+            run_id,
+            "--defenders",
+            "3",
+            "--episodes",
+            "3",
+            "--seed",
+            "3",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+        )
     finally:
         stop.set()
         th.join(10)
@@ -161,18 +240,40 @@ def test_zenoh_flood_during_a_swarm_run(tiny_models, tmp_path):
 def test_model_of_the_other_observation_mode_is_refused_at_start(tiny_models, tmp_path):
     from dpdp.experiments.artifacts import load_model_for
     from dpdp.protocol.errors import ConfigError
+
     with pytest.raises(ConfigError, match="observation_mode' is 'full', expected 'partial'"):
         load_model_for("partial", tiny_models["full"])
-    proc = subprocess.run([sys.executable, *dpdp("defender", "--id", "0", "--model", tiny_models["full"],
-                                                 "--observation", "partial", "--run-id", "refuse")],
-                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            *dpdp(
+                "defender",
+                "--id",
+                "0",
+                "--model",
+                tiny_models["full"],
+                "--observation",
+                "partial",
+                "--run-id",
+                "refuse",
+            ),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dpdp defender: error:") and "'full'" in lines[0]
     # the launcher refuses it before starting any process
-    proc = subprocess.run([sys.executable, *dpdp("swarm", "--model", tiny_models["full"], "--out", str(tmp_path),
-                                                 "--run-id", "refuse2")], capture_output=True, text=True, timeout=60,
-                          cwd=REPO)
+    proc = subprocess.run(
+        [sys.executable, *dpdp("swarm", "--model", tiny_models["full"], "--out", str(tmp_path), "--run-id", "refuse2")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert proc.returncode == 2 and "'full'" in proc.stderr and not (tmp_path / "refuse2").exists()
 
 
@@ -182,13 +283,23 @@ def test_world_refuses_a_defender_of_the_other_mode(tiny_models):
 
     async def main():
         hub = InMemoryHub()
-        d = asyncio.create_task(run_defender(hub.endpoint(), run_id, 0, full, DefenderSettings(zones=36),
-                                             NodeSettings(hello_period_s=0.05)))
-        w = asyncio.create_task(run_world(hub.endpoint(), run_id, scenarios(1, 1, 0),
-                                          EpisodeConfig(run_id=run_id), 1, WorldSettings(join_timeout_s=0.5)))
+        d = asyncio.create_task(
+            run_defender(hub.endpoint(), run_id, 0, full, DefenderSettings(zones=36), NodeSettings(hello_period_s=0.05))
+        )
+        w = asyncio.create_task(
+            run_world(
+                hub.endpoint(),
+                run_id,
+                scenarios(1, 1, 0),
+                EpisodeConfig(run_id=run_id),
+                1,
+                WorldSettings(join_timeout_s=0.5),
+            )
+        )
         with pytest.raises(Refused, match="observation mode 'full', the world runs 'partial'"):
             await d
         from dpdp.worldsim.node import JoinTimeout
+
         with pytest.raises(JoinTimeout, match=r"defenders \[0\] did not join"):
             await w
 
@@ -199,6 +310,7 @@ def test_a_defender_without_a_world_gives_up_after_its_join_timeout_saying_hello
     """No world: Hello every ``hello_period_s``, then ``JoinTimeout`` at ``join_timeout_s``
     (the defender's watchdog: its inbox serves a handler, nothing waits on it)."""
     from dpdp.agents.node import JoinTimeout
+
     run_id = unique_run_id("nojoin")
     model = MLCSefron.load(tiny_models["partial"])
 
@@ -207,8 +319,14 @@ def test_a_defender_without_a_world_gives_up_after_its_join_timeout_saying_hello
         ear = await hub.endpoint().subscribe(keys.to_world_wildcard(run_id))
         t = time.monotonic()
         with pytest.raises(JoinTimeout, match=r"defender 3: no Welcome within 0.3 s"):
-            await run_defender(hub.endpoint(), run_id, 3, model, DefenderSettings(),
-                               NodeSettings(hello_period_s=0.05, join_timeout_s=0.3))
+            await run_defender(
+                hub.endpoint(),
+                run_id,
+                3,
+                model,
+                DefenderSettings(),
+                NodeSettings(hello_period_s=0.05, join_timeout_s=0.3),
+            )
         return time.monotonic() - t, ear.queue.qsize()
 
     waited, heard = asyncio.run(asyncio.wait_for(main(), 20))
@@ -248,16 +366,55 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
     try:
         creds = tmp_path / "credentials"
         make_credentials(creds, run_id, 2)
-        procs.append(swarm.start_process("world", dpdp("world", "--run-id", run_id, "--defenders", "2",
-                                                       "--timing", "realtime", "--listen", ep, "--status", str(status),
-                                                       "--credentials", str(creds)),
-                                         tmp_path))
+        procs.append(
+            swarm.start_process(
+                "world",
+                dpdp(
+                    "world",
+                    "--run-id",
+                    run_id,
+                    "--defenders",
+                    "2",
+                    "--timing",
+                    "realtime",
+                    "--listen",
+                    ep,
+                    "--status",
+                    str(status),
+                    "--credentials",
+                    str(creds),
+                ),
+                tmp_path,
+            )
+        )
         for i in range(2):
-            procs.append(swarm.start_process(f"d{i}", dpdp("defender", "--id", str(i), "--model", tiny_models["partial"],
-                                                           "--run-id", run_id, "--defenders", "2", "--timing",
-                                                           "realtime", "--connect", ep, "--credentials", str(creds),
-                                                           "--rejoin-grace", "1",
-                                                           "--stats", str(tmp_path / f"d{i}.json")), tmp_path))
+            procs.append(
+                swarm.start_process(
+                    f"d{i}",
+                    dpdp(
+                        "defender",
+                        "--id",
+                        str(i),
+                        "--model",
+                        tiny_models["partial"],
+                        "--run-id",
+                        run_id,
+                        "--defenders",
+                        "2",
+                        "--timing",
+                        "realtime",
+                        "--connect",
+                        ep,
+                        "--credentials",
+                        str(creds),
+                        "--rejoin-grace",
+                        "1",
+                        "--stats",
+                        str(tmp_path / f"d{i}.json"),
+                    ),
+                    tmp_path,
+                )
+            )
         deadline = time.monotonic() + 30
         while "episode_start" not in (status.read_text() if status.exists() else ""):
             assert time.monotonic() < deadline, "the episode did not start"
@@ -275,6 +432,7 @@ def test_defenders_exit_cleanly_when_the_world_dies(tiny_models, tmp_path):
 
 def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
     from dpdp.worldsim.node import EpisodeTimeout
+
     run_id = unique_run_id("silent")
 
     async def main():
@@ -282,18 +440,31 @@ def test_a_silent_defender_aborts_the_episode_with_a_clear_timeout():
         mute = hub.endpoint()
         watch = await mute.subscribe(keys.world_key(run_id))
         await mute.declare_liveliness(keys.alive_key(run_id, "defender", 0))
-        world = asyncio.create_task(run_world(hub.endpoint(), run_id, scenarios(1, 1, 0),
-                                              EpisodeConfig(run_id=run_id), 1,
-                                              WorldSettings(progress_timeout_s=0.3)))
+        world = asyncio.create_task(
+            run_world(
+                hub.endpoint(),
+                run_id,
+                scenarios(1, 1, 0),
+                EpisodeConfig(run_id=run_id),
+                1,
+                WorldSettings(progress_timeout_s=0.3),
+            )
+        )
         await asyncio.sleep(0)
-        mute.publish(keys.to_world_key(run_id, 0),
-                     encode(Hello(defender_id=0, observation_mode="partial", model_digest="", config_digest="", pid=1)))
+        mute.publish(
+            keys.to_world_key(run_id, 0),
+            encode(Hello(defender_id=0, observation_mode="partial", model_digest="", config_digest="", pid=1)),
+        )
         t0 = time.monotonic()
-        with pytest.raises(EpisodeTimeout, match=r"episode 0: no progress for 0.3 s at tick 0 \(phase auction\); "
-                                                 r"waiting for round_done of a quiet round from \[0\] \(none reported yet\)"):
+        with pytest.raises(
+            EpisodeTimeout,
+            match=r"episode 0: no progress for 0.3 s at tick 0 \(phase auction\); "
+            r"waiting for round_done of a quiet round from \[0\] \(none reported yet\)",
+        ):
             await world
         assert 0.25 < time.monotonic() - t0 < 2.0
         from dpdp.protocol.codec import decode
+
         kinds = []
         while not watch.queue.empty():
             kinds.append(type(decode(watch.get_nowait()[1])).__name__)
@@ -307,10 +478,16 @@ def test_frozen_defender_is_declared_lost_after_about_the_lease_and_the_run_ends
     the world declares it lost within 1.5 s, the survivors finish every episode, exit 0."""
     run_id = unique_run_id("frozen")
     status, out = tmp_path / "status.jsonl", tmp_path / "out"
-    procs = start_by_hand(tmp_path, run_id, 3, f'episodes = 3\nseed = 2\n[world]\nn_defenders = 3\n'
-                          f'[team]\nmodel = "{tiny_models["partial"]}"\n'
-                          '[clock]\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n[zenoh]\nlease_ms = 1000\n',
-                          status, out)
+    procs = start_by_hand(
+        tmp_path,
+        run_id,
+        3,
+        f"episodes = 3\nseed = 2\n[world]\nn_defenders = 3\n"
+        f'[team]\nmodel = "{tiny_models["partial"]}"\n'
+        "[clock]\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n[zenoh]\nlease_ms = 1000\n",
+        status,
+        out,
+    )
     try:
         victim = procs[2]  # defender 1
         os.kill(victim.pid, signal.SIGSTOP)
@@ -343,14 +520,30 @@ def test_world_refuses_a_defender_started_from_another_run_config(tiny_models):
 
     async def main():
         hub = InMemoryHub()
-        d = asyncio.create_task(run_defender(hub.endpoint(), run_id, 0, model, DefenderSettings(),
-                                             NodeSettings(hello_period_s=0.05, config_digest="other")))
-        w = asyncio.create_task(run_world(hub.endpoint(), run_id, scenarios(1, 1, 0),
-                                          EpisodeConfig(run_id=run_id, config_digest="mine"), 1,
-                                          WorldSettings(join_timeout_s=0.5)))
+        d = asyncio.create_task(
+            run_defender(
+                hub.endpoint(),
+                run_id,
+                0,
+                model,
+                DefenderSettings(),
+                NodeSettings(hello_period_s=0.05, config_digest="other"),
+            )
+        )
+        w = asyncio.create_task(
+            run_world(
+                hub.endpoint(),
+                run_id,
+                scenarios(1, 1, 0),
+                EpisodeConfig(run_id=run_id, config_digest="mine"),
+                1,
+                WorldSettings(join_timeout_s=0.5),
+            )
+        )
         with pytest.raises(Refused, match="run config digest 'other', the world's is 'mine'"):
             await d
         from dpdp.worldsim.node import JoinTimeout
+
         with pytest.raises(JoinTimeout):
             await w
 
@@ -361,4 +554,5 @@ def test_processes_started_by_hand_must_name_their_run(tmp_path):
     for command in (["world"], ["defender", "--id", "0"]):
         proc = subprocess.run([sys.executable, *dpdp(*command)], capture_output=True, text=True, timeout=60, cwd=REPO)
         assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
-            f"dpdp {command[0]}: error: --run-id or --config is needed: every process of a run must name the same run"]
+            f"dpdp {command[0]}: error: --run-id or --config is needed: every process of a run must name the same run"
+        ]

@@ -26,10 +26,9 @@ import time
 from pathlib import Path
 
 import pytest
+from swarm_helpers import first_difference, inprocess, unique_run_id
 
 from dpdp.worldsim.world_core import EpisodeConfig
-
-from swarm_helpers import first_difference, inprocess, unique_run_id
 
 pytestmark = pytest.mark.slow
 
@@ -58,8 +57,7 @@ def _ip(*argv: str) -> None:
 
 
 def _listening(ns: str, addr: str, port: int) -> bool:
-    r = subprocess.run(["ip", "netns", "exec", ns, "ss", "-Htln"], capture_output=True,
-                       text=True, timeout=10)
+    r = subprocess.run(["ip", "netns", "exec", ns, "ss", "-Htln"], capture_output=True, text=True, timeout=10)
     return r.returncode == 0 and f"{addr}:{port}" in r.stdout
 
 
@@ -81,14 +79,25 @@ except Exception as exc:
 def _outsider_refused(ns: str, addr: str, certs: Path) -> dict[str, str]:
     """What router B (mTLS, listening on ``addr``) says to three clients in its namespace."""
     bare = certs / "no_certificate.json5"
-    bare.write_text(json.dumps({"transport": {"link": {"protocols": ["tls"],
-                                                       "tls": {"root_ca_certificate": str(certs / "ca.pem")}}}}))
-    tries = {"no certificate": (f"tls/{addr}:{PORT}", str(bare)), "plain tcp": (f"tcp/{addr}:{PORT}", ""),
-             "certificate of the CA": (f"tls/{addr}:{PORT}", str(certs / "b.json5"))}
+    bare.write_text(
+        json.dumps(
+            {"transport": {"link": {"protocols": ["tls"], "tls": {"root_ca_certificate": str(certs / "ca.pem")}}}}
+        )
+    )
+    tries = {
+        "no certificate": (f"tls/{addr}:{PORT}", str(bare)),
+        "plain tcp": (f"tcp/{addr}:{PORT}", ""),
+        "certificate of the CA": (f"tls/{addr}:{PORT}", str(certs / "b.json5")),
+    }
     out = {}
     for what, (endpoint, conf) in tries.items():
-        r = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c", _PROBE, endpoint, conf],
-                           capture_output=True, text=True, timeout=30, cwd=str(REPO))
+        r = subprocess.run(
+            ["ip", "netns", "exec", ns, sys.executable, "-c", _PROBE, endpoint, conf],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            cwd=str(REPO),
+        )
         out[what] = (r.stdout.strip().splitlines() or [f"exit {r.returncode}"])[-1]
     return out
 
@@ -124,11 +133,16 @@ class TwoHosts:
         self.addr_a, self.addr_b = f"10.213.{net}.1", f"10.213.{net}.2"
         self.ep_a, self.ep_b = f"tls/{self.addr_a}:{PORT}", f"tls/{self.addr_b}:{PORT}"
         self.creds, self.certs = tmp_path / "credentials", tmp_path / "certs"
-        for argv in (["credentials", "--run-id", run_id, "--defenders", str(n), "--out", str(self.creds)],
-                     ["certificates", "--out", str(self.certs), "--host", f"a={self.addr_a}",
-                      "--host", f"b={self.addr_b}"]):
-            assert subprocess.run([sys.executable, "-m", "dpdp.experiments.cli", *argv], cwd=str(REPO),
-                                  capture_output=True).returncode == 0
+        for argv in (
+            ["credentials", "--run-id", run_id, "--defenders", str(n), "--out", str(self.creds)],
+            ["certificates", "--out", str(self.certs), "--host", f"a={self.addr_a}", "--host", f"b={self.addr_b}"],
+        ):
+            assert (
+                subprocess.run(
+                    [sys.executable, "-m", "dpdp.experiments.cli", *argv], cwd=str(REPO), capture_output=True
+                ).returncode
+                == 0
+            )
         self.tls_a, self.tls_b = str(self.certs / "a.json5"), str(self.certs / "b.json5")
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
@@ -137,10 +151,15 @@ class TwoHosts:
     def start(self, name: str, ns: str, argv: list[str]) -> subprocess.Popen:
         self.logs[name] = self.tmp / f"{name}.log"
         with open(self.logs[name], "wb") as log:
-            self.procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "dpdp.experiments.cli",
-                                                 *argv], stdout=log, stderr=subprocess.STDOUT,
-                                                stdin=subprocess.DEVNULL, cwd=str(REPO),
-                                                env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+            self.procs[name] = subprocess.Popen(
+                ["ip", "netns", "exec", ns, sys.executable, "-m", "dpdp.experiments.cli", *argv],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                cwd=str(REPO),
+                env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                start_new_session=True,
+            )
         return self.procs[name]
 
     def cut(self, on: bool) -> None:
@@ -158,16 +177,31 @@ class TwoHosts:
                 _ip("netns", "add", ns)
                 self.created.append(ns)
                 _ip("-n", ns, "link", "set", "lo", "up")
-            _ip("-n", self.ns_a, "link", "add", self.veth_a, "type", "veth", "peer", "name", self.veth_b,
-                "netns", self.ns_b)
+            _ip(
+                "-n",
+                self.ns_a,
+                "link",
+                "add",
+                self.veth_a,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                self.veth_b,
+                "netns",
+                self.ns_b,
+            )
             _ip("-n", self.ns_a, "addr", "add", f"{self.addr_a}/30", "dev", self.veth_a)
             _ip("-n", self.ns_b, "addr", "add", f"{self.addr_b}/30", "dev", self.veth_b)
             _ip("-n", self.ns_a, "link", "set", self.veth_a, "up")
             _ip("-n", self.ns_b, "link", "set", self.veth_b, "up")
             self.start("router_a", self.ns_a, ["router", "--listen", self.ep_a, "--zenoh-config", self.tls_a])
             _wait(lambda: _listening(self.ns_a, self.addr_a, PORT), deadline, "router A to listen", self.procs)
-            self.start("router_b", self.ns_b, ["router", "--listen", self.ep_b, "--connect", self.ep_a,
-                                               "--zenoh-config", self.tls_b])
+            self.start(
+                "router_b",
+                self.ns_b,
+                ["router", "--listen", self.ep_b, "--connect", self.ep_a, "--zenoh-config", self.tls_b],
+            )
             _wait(lambda: _listening(self.ns_b, self.addr_b, PORT), deadline, "router B to listen", self.procs)
         except BaseException:
             self.__exit__(None, None, None)
@@ -221,13 +255,44 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
     run_id = unique_run_id("netns")
     out = tmp_path / "out"
     with TwoHosts(tmp_path, run_id, N) as h:
-        run = ["--run-id", run_id, "--defenders", str(N), "--episodes", "1", "--seed", str(SEED), "--mode", "client",
-               "--model", tiny_models["partial"], "--timeout", "15", "--join-timeout", "25",
-               "--credentials", str(h.creds)]
+        run = [
+            "--run-id",
+            run_id,
+            "--defenders",
+            str(N),
+            "--episodes",
+            "1",
+            "--seed",
+            str(SEED),
+            "--mode",
+            "client",
+            "--model",
+            tiny_models["partial"],
+            "--timeout",
+            "15",
+            "--join-timeout",
+            "25",
+            "--credentials",
+            str(h.creds),
+        ]
         h.start("world", h.ns_a, ["world", *run, "--connect", h.ep_a, "--out", str(out), "--zenoh-config", h.tls_a])
         for i in range(N):
-            h.start(f"defender_{i}", h.ns_b, ["defender", "--id", str(i), *run, "--connect", h.ep_b,
-                                              "--zenoh-config", h.tls_b, "--stats", str(tmp_path / f"defender_{i}.json")])
+            h.start(
+                f"defender_{i}",
+                h.ns_b,
+                [
+                    "defender",
+                    "--id",
+                    str(i),
+                    *run,
+                    "--connect",
+                    h.ep_b,
+                    "--zenoh-config",
+                    h.tls_b,
+                    "--stats",
+                    str(tmp_path / f"defender_{i}.json"),
+                ],
+            )
         h.wait_all(["world"] + [f"defender_{i}" for i in range(N)], deadline)
         refused = _outsider_refused(h.ns_b, h.addr_b, h.certs)  # the routers are still up
 
@@ -258,17 +323,61 @@ def test_a_partition_heals_and_the_team_is_whole_again(tiny_models, tmp_path):
     run_id = unique_run_id("cut")
     out, status = tmp_path / "out", tmp_path / "status.jsonl"
     with TwoHosts(tmp_path, run_id, N) as h:
-        run = ["--run-id", run_id, "--defenders", str(N), "--episodes", "4", "--seed", str(SEED), "--mode", "client",
-               "--model", tiny_models["partial"], "--timeout", "20", "--join-timeout", "25", "--timing", "realtime",
-               "--time-scale", "2", "--rejoin-grace", "30", "--credentials", str(h.creds)]
-        h.start("world", h.ns_a, ["world", *run, "--connect", h.ep_a, "--out", str(out), "--status", str(status),
-                                  "--zenoh-config", h.tls_a])
+        run = [
+            "--run-id",
+            run_id,
+            "--defenders",
+            str(N),
+            "--episodes",
+            "4",
+            "--seed",
+            str(SEED),
+            "--mode",
+            "client",
+            "--model",
+            tiny_models["partial"],
+            "--timeout",
+            "20",
+            "--join-timeout",
+            "25",
+            "--timing",
+            "realtime",
+            "--time-scale",
+            "2",
+            "--rejoin-grace",
+            "30",
+            "--credentials",
+            str(h.creds),
+        ]
+        h.start(
+            "world",
+            h.ns_a,
+            ["world", *run, "--connect", h.ep_a, "--out", str(out), "--status", str(status), "--zenoh-config", h.tls_a],
+        )
         for i in range(N):
             ns, ep, tls = (h.ns_a, h.ep_a, h.tls_a) if i == 0 else (h.ns_b, h.ep_b, h.tls_b)
-            h.start(f"defender_{i}", ns, ["defender", "--id", str(i), *run, "--connect", ep, "--zenoh-config", tls,
-                                          "--stats", str(tmp_path / f"defender_{i}.json")])
-        _wait(lambda: status.exists() and "episode_start" in status.read_text(), time.monotonic() + 40,
-              "the first episode", h.procs)
+            h.start(
+                f"defender_{i}",
+                ns,
+                [
+                    "defender",
+                    "--id",
+                    str(i),
+                    *run,
+                    "--connect",
+                    ep,
+                    "--zenoh-config",
+                    tls,
+                    "--stats",
+                    str(tmp_path / f"defender_{i}.json"),
+                ],
+            )
+        _wait(
+            lambda: status.exists() and "episode_start" in status.read_text(),
+            time.monotonic() + 40,
+            "the first episode",
+            h.procs,
+        )
         time.sleep(1.0)
         t_cut = time.monotonic()
         h.cut(True)
@@ -293,9 +402,11 @@ def test_a_partition_heals_and_the_team_is_whole_again(tiny_models, tmp_path):
         assert stats["rejoins"] == (i > 0) and stats["exit_reason"].startswith("world left"), stats
     sizes = [len(d["alive"]) for r in recs for d in r["decision_log"]]
     assert sizes[0] == 3 and 1 in sizes and sizes[-1] == 3
-    assert sizes[sizes.index(1):].count(3) > 0  # whole again after the cut
-    print(f"team size per decision: {sizes}; lost after {min(e['mono'] for e in lost) - t_cut:.2f} s of cut, "
-          f"back {max(e['mono'] for e in back) - t_heal:.2f} s after the heal")
+    assert sizes[sizes.index(1) :].count(3) > 0  # whole again after the cut
+    print(
+        f"team size per decision: {sizes}; lost after {min(e['mono'] for e in lost) - t_cut:.2f} s of cut, "
+        f"back {max(e['mono'] for e in back) - t_heal:.2f} s after the heal"
+    )
 
 
 def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp_path):
@@ -314,18 +425,57 @@ def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp
     run_id = unique_run_id("cutlater")
     out, status = tmp_path / "out", tmp_path / "status.jsonl"
     with TwoHosts(tmp_path, run_id, n) as h:
-        run = ["--run-id", run_id, "--defenders", str(n), "--episodes", str(episodes), "--seed", str(SEED),
-               "--mode", "client",
-               "--model", tiny_models["partial"], "--timeout", "20", "--join-timeout", "25", "--rejoin-grace", "30",
-               "--credentials", str(h.creds)]
-        h.start("world", h.ns_a, ["world", *run, "--connect", h.ep_a, "--out", str(out), "--status", str(status),
-                                  "--zenoh-config", h.tls_a])
+        run = [
+            "--run-id",
+            run_id,
+            "--defenders",
+            str(n),
+            "--episodes",
+            str(episodes),
+            "--seed",
+            str(SEED),
+            "--mode",
+            "client",
+            "--model",
+            tiny_models["partial"],
+            "--timeout",
+            "20",
+            "--join-timeout",
+            "25",
+            "--rejoin-grace",
+            "30",
+            "--credentials",
+            str(h.creds),
+        ]
+        h.start(
+            "world",
+            h.ns_a,
+            ["world", *run, "--connect", h.ep_a, "--out", str(out), "--status", str(status), "--zenoh-config", h.tls_a],
+        )
         for i in range(n):
             ns, ep, tls = (h.ns_a, h.ep_a, h.tls_a) if i == 0 else (h.ns_b, h.ep_b, h.tls_b)
-            h.start(f"defender_{i}", ns, ["defender", "--id", str(i), *run, "--connect", ep, "--zenoh-config", tls,
-                                          "--stats", str(tmp_path / f"defender_{i}.json")])
-        _wait(lambda: status.exists() and "episode_start" in status.read_text(), time.monotonic() + 40,
-              "the first episode", h.procs)
+            h.start(
+                f"defender_{i}",
+                ns,
+                [
+                    "defender",
+                    "--id",
+                    str(i),
+                    *run,
+                    "--connect",
+                    ep,
+                    "--zenoh-config",
+                    tls,
+                    "--stats",
+                    str(tmp_path / f"defender_{i}.json"),
+                ],
+            )
+        _wait(
+            lambda: status.exists() and "episode_start" in status.read_text(),
+            time.monotonic() + 40,
+            "the first episode",
+            h.procs,
+        )
         time.sleep(0.5)
         t_cut = time.monotonic()
         h.cut(True)
@@ -353,5 +503,7 @@ def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp
     for i in range(1, n):
         stats = json.loads((tmp_path / f"defender_{i}.json").read_text())
         assert stats["rejoins"] >= 1 and stats["exit_reason"].startswith("world left"), stats
-    print(f"lost in episode {sorted({e['episode'] for e in lost})}, back in {sorted({e['episode'] for e in back})}, "
-          f"{max(e['mono'] for e in back) - t_heal:.2f} s after the heal")
+    print(
+        f"lost in episode {sorted({e['episode'] for e in lost})}, back in {sorted({e['episode'] for e in back})}, "
+        f"{max(e['mono'] for e in back) - t_heal:.2f} s after the heal"
+    )

@@ -20,12 +20,11 @@ import json
 import random
 
 import pytest
+from partition_hub import HoldingHub, run_team
+from swarm_helpers import unique_run_id
 
 from dpdp.agents.node import NodeSettings
 from dpdp.worldsim.node import WorldSettings
-
-from partition_hub import HoldingHub, run_team
-from swarm_helpers import unique_run_id
 
 N = 4
 #: A healed defender is readmitted within this many wall s (Hello every 0.05 s; the world
@@ -35,7 +34,9 @@ BACK_S = 2.0
 MODES = ("both", "inbound", "outbound")
 
 
-def schedule(seed: int, windows: int, longest_s: float, first_both: bool = False) -> list[tuple[float, float, list[int], str]]:
+def schedule(
+    seed: int, windows: int, longest_s: float, first_both: bool = False
+) -> list[tuple[float, float, list[int], str]]:
     """(gap before the cut s, cut length s, subset, mode) per window; ``first_both``: the
     first cut goes both ways (a one-way cut may let the subset talk its way back before the
     heal, so only a two-way one is sure to cross an episode end)."""
@@ -44,13 +45,27 @@ def schedule(seed: int, windows: int, longest_s: float, first_both: bool = False
     for w in range(windows):
         k = rng.randint(1, N - 1)
         mode = rng.choice(MODES)
-        out.append((rng.uniform(0.05, 0.5), rng.uniform(0.2, longest_s), sorted(rng.sample(range(N), k)),
-                    "both" if first_both and w == 0 else mode))
+        out.append(
+            (
+                rng.uniform(0.05, 0.5),
+                rng.uniform(0.2, longest_s),
+                sorted(rng.sample(range(N), k)),
+                "both" if first_both and w == 0 else mode,
+            )
+        )
     return out
 
 
-def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episodes: int, out_dir,
-                    timeout_s: float = 120.0, first_both: bool = False) -> dict:
+def run_partitioned(
+    model: str,
+    seed: int,
+    windows: int,
+    longest_s: float,
+    episodes: int,
+    out_dir,
+    timeout_s: float = 120.0,
+    first_both: bool = False,
+) -> dict:
     plan = schedule(seed, windows, longest_s, first_both)
     hub = HoldingHub()
     heals: list[tuple[float, list[int]]] = []
@@ -58,10 +73,12 @@ def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episo
 
     def crossed(subset: list[int], since: float) -> bool:
         """An episode started after the world lost one of ``subset`` (after ``since``)."""
-        lost = [ev["loop_time"] for ev in team_events if ev["event"] == "defender_lost"
-                and ev["defender"] in subset and ev["loop_time"] >= since]
-        return bool(lost) and any(ev["event"] == "episode_start" and ev["loop_time"] > min(lost)
-                                  for ev in team_events)
+        lost = [
+            ev["loop_time"]
+            for ev in team_events
+            if ev["event"] == "defender_lost" and ev["defender"] in subset and ev["loop_time"] >= since
+        ]
+        return bool(lost) and any(ev["event"] == "episode_start" and ev["loop_time"] > min(lost) for ev in team_events)
 
     async def cuts(team) -> None:
         loop = asyncio.get_running_loop()
@@ -88,8 +105,7 @@ def run_partitioned(model: str, seed: int, windows: int, longest_s: float, episo
 
     async def main():
         try:
-            return await run_team(hub, model, N, episodes, seed, unique_run_id(f"cuts{seed}"), on_event, settings,
-                                  node)
+            return await run_team(hub, model, N, episodes, seed, unique_run_id(f"cuts{seed}"), on_event, settings, node)
         finally:
             for t in loop_tasks:
                 t.cancel()
@@ -112,12 +128,22 @@ def check(run: dict, episodes: int, out_dir) -> tuple[list[float], list[int]]:
         if healed_at + 0.2 > end:
             continue  # the run ended (or nearly) before they could be back
         for i in subset:
-            lost = [ev for ev in events if ev["event"] == "defender_lost" and ev["defender"] == i
-                    and ev["loop_time"] <= healed_at]
-            back = [ev for ev in events if ev["event"] == "defender_rejoined" and ev["defender"] == i
-                    and ev["loop_time"] >= healed_at - 1e-9]
-            was_out = lost and not any(ev["event"] == "defender_rejoined" and ev["defender"] == i
-                                       and lost[-1]["loop_time"] < ev["loop_time"] < healed_at for ev in events)
+            lost = [
+                ev
+                for ev in events
+                if ev["event"] == "defender_lost" and ev["defender"] == i and ev["loop_time"] <= healed_at
+            ]
+            back = [
+                ev
+                for ev in events
+                if ev["event"] == "defender_rejoined" and ev["defender"] == i and ev["loop_time"] >= healed_at - 1e-9
+            ]
+            was_out = lost and not any(
+                ev["event"] == "defender_rejoined"
+                and ev["defender"] == i
+                and lost[-1]["loop_time"] < ev["loop_time"] < healed_at
+                for ev in events
+            )
             if not was_out:
                 continue  # never lost, or back before the heal (a one-sided cut it could talk through)
             if not back and end - healed_at < BACK_S:
@@ -137,8 +163,9 @@ def check(run: dict, episodes: int, out_dir) -> tuple[list[float], list[int]]:
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_random_cuts_across_episodes_every_episode_completes_and_the_cut_off_come_back(tiny_models, tmp_path, seed):
-    run = run_partitioned(tiny_models["partial"], seed, windows=2, longest_s=1.0, episodes=120, out_dir=tmp_path,
-                          first_both=True)
+    run = run_partitioned(
+        tiny_models["partial"], seed, windows=2, longest_s=1.0, episodes=120, out_dir=tmp_path, first_both=True
+    )
     delays, spans = check(run, 120, tmp_path)
     assert delays and max(spans) >= 1, f"no heal in a later episode: {run['plan']}, {spans}"
 
@@ -146,7 +173,15 @@ def test_random_cuts_across_episodes_every_episode_completes_and_the_cut_off_com
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(3, 11))
 def test_random_cuts_of_up_to_5_s_across_episodes(tiny_models, tmp_path, seed):
-    run = run_partitioned(tiny_models["partial"], seed, windows=4, longest_s=5.0, episodes=100, out_dir=tmp_path,
-                          timeout_s=900.0)  # a world that stops making progress fails at once (EpisodeTimeout)
-    delays, spans = check(run, 100, tmp_path)
+    run = run_partitioned(
+        tiny_models["partial"],
+        seed,
+        windows=4,
+        longest_s=5.0,
+        episodes=300,
+        out_dir=tmp_path,
+        timeout_s=900.0,
+        first_both=True,
+    )  # a world that stops making progress fails at once (EpisodeTimeout)
+    delays, spans = check(run, 300, tmp_path)
     assert delays and max(spans) >= 1, f"no heal in a later episode: {run['plan']}, {spans}"

@@ -16,13 +16,12 @@ import asyncio
 import itertools
 
 import pytest
+from partition_hub import KINDS, HoldingHub, run_team
+from swarm_helpers import unique_run_id
 
 from dpdp.agents.node import NodeSettings
 from dpdp.experiments.episode_record import team_report
 from dpdp.worldsim.node import WorldSettings
-
-from partition_hub import KINDS, HoldingHub, run_team
-from swarm_helpers import unique_run_id
 
 N, EPISODES, SEED, VICTIM = 3, 5, 4, 2
 
@@ -48,8 +47,9 @@ def _run(model: str, order: tuple[str, ...], heal_episode: int | None):
 
     settings = WorldSettings(progress_timeout_s=8.0, round_deadline_s=4.0)
     node = NodeSettings(hello_period_s=0.05)
-    recs, stats, team = asyncio.run(asyncio.wait_for(
-        run_team(hub, model, N, EPISODES, SEED, unique_run_id("order"), on_event, settings, node), 30))
+    recs, stats, team = asyncio.run(
+        asyncio.wait_for(run_team(hub, model, N, EPISODES, SEED, unique_run_id("order"), on_event, settings, node), 30)
+    )
     return recs, stats, hub
 
 
@@ -69,5 +69,5 @@ def test_readmission_in_any_order_takes_part_in_the_next_decision(tiny_models, o
     after = [d for d in rec["decision_log"] if d["tick"] > back["tick"]]
     first = after[0]  # the first decision after the return: the victim is in it and was given a plan
     assert VICTIM in first["alive"] and str(VICTIM) in first["plans"] and first["applied_tick"] >= 0, first
-    assert all(r["alive_at_end"] == [0, 1, 2] for r in recs[back["episode"]:])
+    assert all(r["alive_at_end"] == [0, 1, 2] for r in recs[back["episode"] :])
     assert stats[VICTIM].rejoins >= 1 and stats[VICTIM].exit_reason.startswith("world left")

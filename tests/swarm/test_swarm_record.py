@@ -6,13 +6,12 @@ rerun's own loader and dataframe API."""
 from __future__ import annotations
 
 import pytest
+from swarm_helpers import swarm_run, unique_run_id
 
 from dpdp.experiments.episode_record import read_episode
 from dpdp.experiments.inprocess import run_inprocess
 from dpdp.experiments.recording import RecordTarget, recording_id
 from dpdp.experiments.run_config import RunConfig
-
-from swarm_helpers import swarm_run, unique_run_id
 
 rr = pytest.importorskip("rerun")
 pytest.importorskip("datafusion")
@@ -52,8 +51,19 @@ def _plan_of(text: str) -> tuple[int, int]:
 def test_a_recorded_swarm_holds_the_truth_and_every_defenders_belief(tiny_models, tmp_path):
     run_id = unique_run_id("record")
     out = tmp_path / "ep.rrd"
-    s = swarm_run(tmp_path / "swarm", tiny_models["partial"], run_id, "--defenders", "3", "--seed", "4",
-                  "--loss", "0.25", "--record", str(out))
+    s = swarm_run(
+        tmp_path / "swarm",
+        tiny_models["partial"],
+        run_id,
+        "--defenders",
+        "3",
+        "--seed",
+        "4",
+        "--loss",
+        "0.25",
+        "--record",
+        str(out),
+    )
     assert s["recordings"] == [str(out)]
     parts = sorted(p.name for p in (tmp_path / "swarm" / run_id / "recording").iterdir())
     assert parts == ["defender_0.rrd", "defender_1.rrd", "defender_2.rrd", "world.rrd"]
@@ -62,8 +72,15 @@ def test_a_recorded_swarm_holds_the_truth_and_every_defenders_belief(tiny_models
     entities = {line.split()[0] for line in store.summary().splitlines()}
     for i in range(3):
         assert {f"/defenders/{i}/{e}" for e in BELIEF} <= entities, i
-    assert {"/world/defenders", "/world/trails", "/world/intruders/incoming", "/world/intruders/captured",
-            "/world/intruders/missed", "/world/events", "/world/perimeter"} <= entities
+    assert {
+        "/world/defenders",
+        "/world/trails",
+        "/world/intruders/incoming",
+        "/world/intruders/captured",
+        "/world/intruders/missed",
+        "/world/events",
+        "/world/perimeter",
+    } <= entities
     rec = read_episode(tmp_path / "swarm" / run_id, 0).record
     # truth: one row per tick; belief: one view and one confidence per decision (nobody is lost)
     assert len(_rows(store, "/world/defenders")) == len(rec.positions)

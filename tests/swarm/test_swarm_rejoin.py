@@ -18,6 +18,7 @@ import os
 import signal
 import time
 
+from swarm_helpers import inprocess, scenarios, start_by_hand, unique_run_id
 
 from dpdp.agents.defender_core import DefenderSettings
 from dpdp.agents.mlc_sefron import MLCSefron
@@ -29,17 +30,24 @@ from dpdp.protocol.transport import InMemoryHub
 from dpdp.worldsim.node import WorldSettings, run_world
 from dpdp.worldsim.world_core import EpisodeConfig, ToDefender, WorldCore, WorldPhase
 
-from swarm_helpers import inprocess, scenarios, start_by_hand, unique_run_id
-
 
 def _play_until(core: WorldCore, tick: int) -> None:
     """Drive ``core`` with defenders that never bid (empty plans) until ``tick``."""
     from dpdp.protocol.messages import RoundDone
+
     while core.tick < tick and not core.ended:
         if core.phase is WorldPhase.AUCTION:
             for i in core.alive:
-                core.handle(RoundDone(sender=i, episode=core.config.episode, tick=core.decision.tick,
-                                      round=core.round, changed=False, path=()))
+                core.handle(
+                    RoundDone(
+                        sender=i,
+                        episode=core.config.episode,
+                        tick=core.decision.tick,
+                        round=core.round,
+                        changed=False,
+                        path=(),
+                    )
+                )
             continue
         core.step()
 
@@ -104,14 +112,18 @@ def test_a_restarted_defender_rejoins_and_later_episodes_equal_the_clean_run(tin
 
         def defender(i: int):
             bus = hub.endpoint()
-            task = asyncio.create_task(run_defender(bus, run_id, i, model, DefenderSettings(),
-                                                    NodeSettings(hello_period_s=0.05)))
+            task = asyncio.create_task(
+                run_defender(bus, run_id, i, model, DefenderSettings(), NodeSettings(hello_period_s=0.05))
+            )
             return bus, task
 
         ds = {i: defender(i) for i in range(n)}
         wbus = hub.endpoint()
-        world = asyncio.create_task(run_world(wbus, run_id, scenarios(n, episodes, seed), cfg, n,
-                                              WorldSettings(progress_timeout_s=10.0), events))
+        world = asyncio.create_task(
+            run_world(
+                wbus, run_id, scenarios(n, episodes, seed), cfg, n, WorldSettings(progress_timeout_s=10.0), events
+            )
+        )
         await ep1.wait()
         bus, task = ds[1]
         task.cancel()  # the crash: the task stops, its endpoint closes, its token goes
@@ -148,10 +160,17 @@ def test_frozen_defender_is_lost_then_rejoins_when_it_runs_again(tiny_models, tm
     it, and the team is whole at the end of the run."""
     run_id = unique_run_id("thaw")
     status, out = tmp_path / "status.jsonl", tmp_path / "out"
-    procs = start_by_hand(tmp_path, run_id, 3, f'episodes = 6\nseed = 2\ntiming = "realtime"\n[world]\nn_defenders = 3\n'
-                          f'[team]\nmodel = "{tiny_models["partial"]}"\n'
-                          '[clock]\ntime_scale = 4.0\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n'
-                          'rejoin_grace_s = 20.0\n[zenoh]\nlease_ms = 1000\n', status, out)
+    procs = start_by_hand(
+        tmp_path,
+        run_id,
+        3,
+        f'episodes = 6\nseed = 2\ntiming = "realtime"\n[world]\nn_defenders = 3\n'
+        f'[team]\nmodel = "{tiny_models["partial"]}"\n'
+        "[clock]\ntime_scale = 4.0\nprogress_timeout_s = 15.0\njoin_timeout_s = 20.0\n"
+        "rejoin_grace_s = 20.0\n[zenoh]\nlease_ms = 1000\n",
+        status,
+        out,
+    )
     try:
         time.sleep(0.5)
         victim = procs[2]  # defender 1

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import json
 
+from swarm_helpers import first_difference, swarm_run, unique_run_id
+
 from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.experiments.artifacts import encoding_of
 from dpdp.experiments.inprocess import run_episode
-
-from swarm_helpers import first_difference, swarm_run, unique_run_id
 
 
 def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path, monkeypatch):
@@ -21,8 +21,9 @@ def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path, 
 
     run_id = unique_run_id("segments")
     flags = ["--defenders", "4", "--segments", "72", "--episodes", "1", "--seed", "5"]
-    cfg = run_config_from_args(build_parser().parse_args(["swarm", "--run-id", run_id, "--model",
-                                                          tiny_models["partial"], *flags]))
+    cfg = run_config_from_args(
+        build_parser().parse_args(["swarm", "--run-id", run_id, "--model", tiny_models["partial"], *flags])
+    )
     (sc,) = cfg.scenarios()
     assert sc.n_segments == 72 and len(set(sc.defenders.tolist())) == 4
     model = MLCSefron.load(tiny_models["partial"])

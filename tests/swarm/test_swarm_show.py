@@ -4,20 +4,33 @@ same picture from either run directory."""
 
 from __future__ import annotations
 
+from swarm_helpers import swarm_run, unique_run_id
+
 from dpdp.experiments.cli import main
 from dpdp.experiments.episode_plot import picture_of_record
 from dpdp.experiments.episode_record import MEASUREMENTS, read_episode, same_run_part
 from dpdp.experiments.inprocess import run_inprocess
 from dpdp.experiments.run_config import RunConfig
 
-from swarm_helpers import swarm_run, unique_run_id
-
 
 def test_show_draws_the_same_picture_from_a_swarm_run_and_an_inprocess_run(tiny_models, tmp_path, capsys):
     run_id = unique_run_id("show")
     swarm_dir = tmp_path / "swarm"
-    s = swarm_run(swarm_dir, tiny_models["partial"], run_id, "--defenders", "3", "--episodes", "2", "--seed", "4",
-                  "--loss", "0.25", "--kill", "1@1.5")
+    s = swarm_run(
+        swarm_dir,
+        tiny_models["partial"],
+        run_id,
+        "--defenders",
+        "3",
+        "--episodes",
+        "2",
+        "--seed",
+        "4",
+        "--loss",
+        "0.25",
+        "--kill",
+        "1@1.5",
+    )
     assert (s["episodes_completed"], s["episodes_planned"], s["aborted"], s["defender_failures"]) == (2, 2, None, {})
     config = RunConfig.load(swarm_dir / run_id / "run.json")
     run_inprocess(config, tmp_path / "inprocess")

@@ -10,18 +10,24 @@ import os
 import time
 
 import pytest
+from swarm_helpers import first_difference, swarm_run, unique_run_id
 
 from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.experiments.artifacts import encoding_of
 from dpdp.experiments.inprocess import run_episode
 from dpdp.experiments.run_config import RunConfig
-from dpdp.experiments.swarm import (DEFENDER_BATCH, DEFENDER_NICE, MESH_MAX_DEFENDERS, cpu_cycle, start_process, stop_processes,
-                              topology)
+from dpdp.experiments.swarm import (
+    DEFENDER_BATCH,
+    DEFENDER_NICE,
+    MESH_MAX_DEFENDERS,
+    cpu_cycle,
+    start_process,
+    stop_processes,
+    topology,
+)
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.transport import ZenohConfig
 from dpdp.worldsim.params import WorldParams
-
-from swarm_helpers import first_difference, swarm_run, unique_run_id
 
 
 def test_a_started_process_has_its_own_group_in_the_launchers_session(tmp_path):
@@ -48,15 +54,18 @@ def test_processes_are_pinned_round_robin_over_the_launchers_cpus(tmp_path, monk
     assert cpu_cycle() is None
     monkeypatch.undo()
     cpu = max(os.sched_getaffinity(0))
-    code = "import threading, time; threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)"
+    code = (
+        "import threading, time; threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)"
+    )
     p = start_process("pinned", ["-c", code], tmp_path, cpu=cpu)
     try:
         assert os.sched_getaffinity(p.pid) == {cpu}
         deadline = time.monotonic() + 10
         while len(os.listdir(f"/proc/{p.pid}/task")) < 2 and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert {t: os.sched_getaffinity(int(t)) for t in os.listdir(f"/proc/{p.pid}/task")} == \
-            {t: {cpu} for t in os.listdir(f"/proc/{p.pid}/task")}
+        assert {t: os.sched_getaffinity(int(t)) for t in os.listdir(f"/proc/{p.pid}/task")} == {
+            t: {cpu} for t in os.listdir(f"/proc/{p.pid}/task")
+        }
     finally:
         stop_processes([p])
 
@@ -67,8 +76,10 @@ def test_defenders_run_under_the_batch_policy_with_every_thread_and_the_others_d
     SCHED_BATCH at priority 0 (a woken batch thread does not preempt the running one);
     without it the launcher's own policy. The launcher asks it for the defenders only."""
     assert DEFENDER_BATCH is True
-    code = ("import threading, time; time.sleep(0.5); "
-            "threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)")
+    code = (
+        "import threading, time; time.sleep(0.5); "
+        "threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)"
+    )
     batch = start_process("batch", ["-c", code], tmp_path, batch_policy=True)
     normal = start_process("normal", ["-c", code], tmp_path)
     try:
@@ -99,6 +110,7 @@ def test_the_mode_flag_states_the_mesh_limit():
     import argparse
 
     from dpdp.experiments.commands import swarm as swarm_command
+
     p = argparse.ArgumentParser()
     swarm_command.add_arguments(p)
     text = " ".join(next(a.help for a in p._actions if "--mode" in a.option_strings).split())
@@ -126,8 +138,9 @@ def test_a_team_over_the_mesh_limit_runs_through_the_launchers_router(tiny_model
     monkeypatch.setattr(swarm, "MESH_MAX_DEFENDERS", 2)  # 3 defenders: "big" for this test
     run_id = unique_run_id("topology")
     flags = ["--defenders", "3", "--episodes", "1", "--seed", "8"]
-    cfg = run_config_from_args(build_parser().parse_args(["swarm", "--run-id", run_id, "--model",
-                                                          tiny_models["partial"], *flags]))
+    cfg = run_config_from_args(
+        build_parser().parse_args(["swarm", "--run-id", run_id, "--model", tiny_models["partial"], *flags])
+    )
     (sc,) = cfg.scenarios()
     model = MLCSefron.load(tiny_models["partial"])
     ref = run_episode(sc, model, cfg.episode_config(0), cfg.team.defender_settings(encoding_of(model)))
@@ -179,8 +192,7 @@ def test_a_router_that_dies_ends_the_run_with_an_error_naming_it(tiny_models, tm
     killer = threading.Thread(target=kill_router_once_joined, daemon=True)
     killer.start()
     with pytest.raises(swarm.SwarmError, match="the router exited with code -9 before the world ended"):
-        swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "2", "--episodes", "200", "--mode",
-                  "client")
+        swarm_run(tmp_path, tiny_models["partial"], run_id, "--defenders", "2", "--episodes", "200", "--mode", "client")
     killer.join(5)
     assert started["router"].popen.returncode == -9
     assert all(p.popen.poll() is not None for p in started.values())  # every process ended

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import json
 
+from swarm_helpers import swarm_beside, unique_run_id
+
 from dpdp.protocol import keys
 from dpdp.protocol.codec import decode
 from dpdp.protocol.messages import Capture, EpisodeEnd
 from dpdp.protocol.transport import ZenohConfig
-
-from swarm_helpers import swarm_beside, unique_run_id
 
 
 def test_a_watcher_hears_every_capture_on_the_captures_key_and_no_defender_does(tiny_models, tmp_path):

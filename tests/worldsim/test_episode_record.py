@@ -43,7 +43,12 @@ def test_the_record_holds_the_scenario_positions_and_every_outcome(lossy):
     # the decision log: every 1 s, and once at the tick after the loss at t = 2 s
     assert rec.lost == [(20, 1)]
     assert [(d.tick, d.alive) for d in rec.decision_log][:5] == [
-        (0, (0, 1, 2, 3, 4)), (10, (0, 1, 2, 3, 4)), (20, (0, 1, 2, 3, 4)), (21, (0, 2, 3, 4)), (31, (0, 2, 3, 4))]
+        (0, (0, 1, 2, 3, 4)),
+        (10, (0, 1, 2, 3, 4)),
+        (20, (0, 1, 2, 3, 4)),
+        (21, (0, 2, 3, 4)),
+        (31, (0, 2, 3, 4)),
+    ]
     assert [(d.tick, d.rounds) for d in rec.decision_log] == rec.decisions
     assert all(d.applied_tick == d.tick for d in rec.decision_log)  # round_s = 0: plans in effect at once
     assert rec.decision_log[-1].plans == rec.plans
@@ -66,16 +71,19 @@ def test_the_episode_document_holds_the_record_and_the_outcome(lossy):
     assert d["config"]["kills"] == ((1, 2.0),) and d["positions"][0] == list(r.record.positions[0])
 
 
-@pytest.mark.parametrize("change, where", [
-    (lambda d: d.pop("positions"), "missing key(s) ['positions']"),
-    (lambda d: d.update(tick_s=-1), "tick_s"),
-    (lambda d: d["captures"].append([1.0, 99, 0]), "captures[24]"),
-    (lambda d: d["positions"].pop(), "positions: 75 rows for 75 ticks"),
-    (lambda d: d["positions"][3].pop(), "positions[3]"),
-    (lambda d: d.update(plans={"x": [1]}), "plans: keys must be defender ids"),
-    (lambda d: d["decision_log"][0].pop("alive"), "decision_log[0].alive"),
-    (lambda d: d["scenario"].update(n_segments="36"), "scenario.n_segments"),
-])
+@pytest.mark.parametrize(
+    "change, where",
+    [
+        (lambda d: d.pop("positions"), "missing key(s) ['positions']"),
+        (lambda d: d.update(tick_s=-1), "tick_s"),
+        (lambda d: d["captures"].append([1.0, 99, 0]), "captures[24]"),
+        (lambda d: d["positions"].pop(), "positions: 75 rows for 75 ticks"),
+        (lambda d: d["positions"][3].pop(), "positions[3]"),
+        (lambda d: d.update(plans={"x": [1]}), "plans: keys must be defender ids"),
+        (lambda d: d["decision_log"][0].pop("alive"), "decision_log[0].alive"),
+        (lambda d: d["scenario"].update(n_segments="36"), "scenario.n_segments"),
+    ],
+)
 def test_a_malformed_record_is_one_error_naming_the_key(lossy, change, where):
     doc = json.loads(json.dumps(lossy[1].record.to_doc()))
     change(doc)

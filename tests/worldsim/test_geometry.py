@@ -3,8 +3,20 @@ import math
 import numpy as np
 import pytest
 
-from dpdp.protocol.geometry import (arc_between, arc_between1, arc_from_angle, arc_from_angle1, central_zone, leg_feasible,
-                               leg_feasible1, segment_centre, segment_gap, segment_of_angle, segment_zone, zone_segments)
+from dpdp.protocol.geometry import (
+    arc_between,
+    arc_between1,
+    arc_from_angle,
+    arc_from_angle1,
+    central_zone,
+    leg_feasible,
+    leg_feasible1,
+    segment_centre,
+    segment_gap,
+    segment_of_angle,
+    segment_zone,
+    zone_segments,
+)
 
 W = 2 * math.pi / 36
 
@@ -71,5 +83,6 @@ def test_scalar_forms_are_the_vectorised_rules_bit_for_bit(n):
     assert [arc_from_angle1(float(x), int(y), n) for x, y in zip(angles, b)] == vec.tolist()
     d, speed = vec, rng.uniform(0.1, 3.0, 4000)
     budget = np.where(rng.random(4000) < 0.5, d / speed, rng.uniform(0, 3, 4000))  # half exactly on the edge
-    assert [leg_feasible1(float(x), float(v), float(t)) for x, v, t in zip(d, speed, budget)] == \
-        leg_feasible(d, speed, budget).tolist()
+    assert [leg_feasible1(float(x), float(v), float(t)) for x, v, t in zip(d, speed, budget)] == leg_feasible(
+        d, speed, budget
+    ).tolist()

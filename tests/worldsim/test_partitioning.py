@@ -43,6 +43,7 @@ def test_earliest_feasible_first_skips_unreachable():
 
 def test_baselines_on_default_scenarios_are_feasible_and_below_the_optimum():
     from dpdp.worldsim.optimal import optimal_plans
+
     for k in range(20):
         s = generate_scenario(WorldParams(), np.random.default_rng(k))
         for plans in (naive_plans(s), adaptive_plans(s)):

@@ -7,8 +7,12 @@ from dpdp.protocol.errors import ConfigError
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import generate_scenario, load_scenario, save_scenario, scenario_from_dict
 
-GOOD = {"n_segments": 36, "defender_speed": 1.1, "defenders": [0, 7, 20],
-        "intruders": [{"segment": 3, "arrival_time": 1.5}, {"segment": 30, "arrival_time": 0.25}]}
+GOOD = {
+    "n_segments": 36,
+    "defender_speed": 1.1,
+    "defenders": [0, 7, 20],
+    "intruders": [{"segment": 3, "arrival_time": 1.5}, {"segment": 30, "arrival_time": 0.25}],
+}
 
 
 def with_(**changes):
@@ -28,28 +32,33 @@ def test_good_file_round_trips(tmp_path):
     assert json.loads((tmp_path / "t.json").read_text()) == GOOD
 
 
-@pytest.mark.parametrize("doc, message", [
-    ([1, 2], "document: expected an object"),
-    ({k: v for k, v in GOOD.items() if k != "defenders"}, "missing key 'defenders'"),
-    (with_(colour="red"), "unknown key"),
-    (with_(n_segments="36"), "n_segments: expected an integer"),
-    (with_(n_segments=True), "n_segments: expected an integer"),
-    (with_(n_segments=1), "n_segments: must be >= 2"),
-    (with_(defender_speed=-1), "defender_speed: must be > 0"),
-    (with_(defender_speed="fast"), "defender_speed: expected a number"),
-    (with_(defenders=[]), "defenders: expected a non-empty list"),
-    (with_(defenders=[0, 36]), r"defenders\[1\]: segment 36 out of range"),
-    (with_(defenders=[0, 1.5]), r"defenders\[1\]: expected an integer"),
-    (with_(intruders={"segment": 1}), "intruders: expected a list"),
-    (with_(intruders=[5]), r"intruders\[0\]: expected an object"),
-    (with_(intruders=[{"segment": 1}]), r"intruders\[0\]\.arrival_time: missing key 'arrival_time'"),
-    (with_(intruders=[{"segment": -1, "arrival_time": 1.0}]), r"intruders\[0\].segment: must be >= 0, got -1"),
-    (with_(intruders=[{"segment": 1, "arrival_time": -0.5}]), r"intruders\[0\].arrival_time: must be > 0"),
-    (with_(intruders=[{"segment": 1, "arrival_time": "soon"}]), r"intruders\[0\].arrival_time: expected a number"),
-    (with_(intruders=[{"segment": 1, "arrival_time": 1.0, "speed": 2}]), r"intruders\[0\]: unknown key"),
-    (with_(intruders=[{"segment": 4, "arrival_time": 1.0}, {"segment": 4, "arrival_time": 2.0}]),
-     r"intruders\[1\].segment: segment 4 already holds intruders\[0\]"),
-])
+@pytest.mark.parametrize(
+    "doc, message",
+    [
+        ([1, 2], "document: expected an object"),
+        ({k: v for k, v in GOOD.items() if k != "defenders"}, "missing key 'defenders'"),
+        (with_(colour="red"), "unknown key"),
+        (with_(n_segments="36"), "n_segments: expected an integer"),
+        (with_(n_segments=True), "n_segments: expected an integer"),
+        (with_(n_segments=1), "n_segments: must be >= 2"),
+        (with_(defender_speed=-1), "defender_speed: must be > 0"),
+        (with_(defender_speed="fast"), "defender_speed: expected a number"),
+        (with_(defenders=[]), "defenders: expected a non-empty list"),
+        (with_(defenders=[0, 36]), r"defenders\[1\]: segment 36 out of range"),
+        (with_(defenders=[0, 1.5]), r"defenders\[1\]: expected an integer"),
+        (with_(intruders={"segment": 1}), "intruders: expected a list"),
+        (with_(intruders=[5]), r"intruders\[0\]: expected an object"),
+        (with_(intruders=[{"segment": 1}]), r"intruders\[0\]\.arrival_time: missing key 'arrival_time'"),
+        (with_(intruders=[{"segment": -1, "arrival_time": 1.0}]), r"intruders\[0\].segment: must be >= 0, got -1"),
+        (with_(intruders=[{"segment": 1, "arrival_time": -0.5}]), r"intruders\[0\].arrival_time: must be > 0"),
+        (with_(intruders=[{"segment": 1, "arrival_time": "soon"}]), r"intruders\[0\].arrival_time: expected a number"),
+        (with_(intruders=[{"segment": 1, "arrival_time": 1.0, "speed": 2}]), r"intruders\[0\]: unknown key"),
+        (
+            with_(intruders=[{"segment": 4, "arrival_time": 1.0}, {"segment": 4, "arrival_time": 2.0}]),
+            r"intruders\[1\].segment: segment 4 already holds intruders\[0\]",
+        ),
+    ],
+)
 def test_bad_documents_name_the_field(doc, message):
     with pytest.raises(ConfigError, match=message):
         scenario_from_dict(doc)

@@ -34,8 +34,13 @@ def small(seed: int) -> Scenario:
     rng = np.random.default_rng(seed)
     n_def = int(rng.integers(1, 4))
     m = int(rng.integers(0, 7 if n_def < 3 else 6))
-    return Scenario(36, float(rng.uniform(0.3, 1.5)), rng.choice(36, n_def, replace=False),
-                    rng.choice(36, m, replace=False), np.sort(rng.uniform(0.05, 4.0, m)))
+    return Scenario(
+        36,
+        float(rng.uniform(0.3, 1.5)),
+        rng.choice(36, n_def, replace=False),
+        rng.choice(36, m, replace=False),
+        np.sort(rng.uniform(0.05, 4.0, m)),
+    )
 
 
 def summary(s, plans):

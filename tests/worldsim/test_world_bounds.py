@@ -16,7 +16,7 @@ import pytest
 
 from dpdp.protocol import keys
 from dpdp.protocol.channel import ChannelParams
-from dpdp.protocol.messages import (Bids, Hello, Leave, Observation, RoundDone, SharedObservation)
+from dpdp.protocol.messages import Bids, Hello, Leave, Observation, RoundDone, SharedObservation
 from dpdp.protocol.rejections import REASONS
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import episode_scenario
@@ -57,7 +57,7 @@ def next_message(w: WorldCore):
     for k, who in ((0, [i for i in w.alive if i % 2 == 0]), (1, w.alive)):
         i = next((i for i in who if i not in d.done.get(k, {})), None)
         if i is not None:
-            path = d.auction_ids[w.alive.index(i)::len(w.alive)] if k == 1 else ()
+            path = d.auction_ids[w.alive.index(i) :: len(w.alive)] if k == 1 else ()
             return RoundDone(sender=i, episode=EP, tick=d.tick, round=k, changed=k == 0, path=path)
     raise AssertionError("the world should have ended the auction")
 
@@ -71,7 +71,7 @@ def play(sc, cfg, mutate=None):
     while not w.ended:
         if w.phase is WorldPhase.AUCTION:
             msg = next_message(w)
-            for bad, origin, reason in (mutate(msg, w) if mutate else []):
+            for bad, origin, reason in mutate(msg, w) if mutate else []:
                 bad_outs.append(w.handle(bad, origin))
                 reasons.append(reason)
             outs.append(w.handle(msg, to_world(msg.sender)))
@@ -100,25 +100,58 @@ def mutations(msg, w: WorldCore):
         (msg, WORLD, "wrong_key"),
         (msg, peer(i), "wrong_key"),
         (msg, obs_key(i), "wrong_key"),
-        (Hello(defender_id=i, observation_mode="partial", model_digest="", config_digest="", pid=1), to_world(i),
-         "wrong_key"),
+        (
+            Hello(defender_id=i, observation_mode="partial", model_digest="", config_digest="", pid=1),
+            to_world(i),
+            "wrong_key",
+        ),
         (Leave(role="defender", sender=i, reason="x"), to_world(i), "wrong_key"),
         (Leave(role="world", sender=0, reason="x"), to_world(i), "wrong_key"),
-        (Bids(sender=i, episode=EP, tick=d.tick, round=0, task_ids=(), y=(), z=(), s_agents=(i,), s_times=(0.0,),
-              changed=False), to_world(i), "wrong_key"),
+        (
+            Bids(
+                sender=i,
+                episode=EP,
+                tick=d.tick,
+                round=0,
+                task_ids=(),
+                y=(),
+                z=(),
+                s_agents=(i,),
+                s_times=(0.0,),
+                changed=False,
+            ),
+            to_world(i),
+            "wrong_key",
+        ),
         (SharedObservation(sender=i, episode=EP, tick=d.tick, intruders=()), to_world(i), "wrong_key"),
-        (Observation(episode=EP, tick=d.tick, time_s=0.0, defender_id=i, own_angle=0.0, own_segment=0, defenders=(),
-                     intruders=(), auction_ids=(), alive=(i,)), to_world(i), "wrong_key"),
+        (
+            Observation(
+                episode=EP,
+                tick=d.tick,
+                time_s=0.0,
+                defender_id=i,
+                own_angle=0.0,
+                own_segment=0,
+                defenders=(),
+                intruders=(),
+                auction_ids=(),
+                alive=(i,),
+            ),
+            to_world(i),
+            "wrong_key",
+        ),
     ]
     if d.tick > 0:
         out.append((r(msg, tick=d.tick - 1), to_world(i), "stale_tick"))
     dead = [j for j in range(n) if j not in w.alive]
     for j in dead:
         out.append((r(msg, sender=j), to_world(j), "unknown_defender"))
-    out += [(r(msg, round=w.config.max_cbba_rounds), to_world(i), "future_round"),
-            (r(msg, round=BIG), to_world(i), "future_round"),
-            (r(msg, path=msg.path + (w.scenario.n_intruders,)), to_world(i), "unknown_intruder"),
-            (r(msg, path=(10**6,)), to_world(i), "unknown_intruder")]  # the largest id the wire carries
+    out += [
+        (r(msg, round=w.config.max_cbba_rounds), to_world(i), "future_round"),
+        (r(msg, round=BIG), to_world(i), "future_round"),
+        (r(msg, path=msg.path + (w.scenario.n_intruders,)), to_world(i), "unknown_intruder"),
+        (r(msg, path=(10**6,)), to_world(i), "unknown_intruder"),
+    ]  # the largest id the wire carries
     gone = [j for j in range(w.scenario.n_intruders) if j not in set(d.auction_ids)]
     if gone:  # an intruder no longer in play (captured or arrived) is not in this auction
         out.append((r(msg, path=(gone[0],)), to_world(i), "unknown_intruder"))
@@ -127,8 +160,12 @@ def mutations(msg, w: WorldCore):
     return out
 
 
-CASES = [(0, {}), (5, {"kills": ((1, 0.45),)}), (9, {"replan_s": 0.5, "round_s": 0.2}),
-         (11, {"timing_mode": "realtime"})]
+CASES = [
+    (0, {}),
+    (5, {"kills": ((1, 0.45),)}),
+    (9, {"replan_s": 0.5, "round_s": 0.2}),
+    (11, {"timing_mode": "realtime"}),
+]
 
 
 @pytest.mark.parametrize("seed, kw", CASES)
@@ -172,8 +209,9 @@ def test_plans_at_the_edge_are_accepted():
     w.start()
     top = max(w.decision.auction_ids)
     for i in w.alive:
-        w.handle(RoundDone(sender=i, episode=EP, tick=0, round=0, changed=False, path=(top,) if i == 0 else ()),
-                 to_world(i))
+        w.handle(
+            RoundDone(sender=i, episode=EP, tick=0, round=0, changed=False, path=(top,) if i == 0 else ()), to_world(i)
+        )
     assert w.rejections.total == 0 and w.phase is WorldPhase.FLYING
     assert w.record.plans == {i: (top,) if i == 0 else () for i in w.alive}
 
