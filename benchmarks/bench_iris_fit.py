@@ -56,7 +56,7 @@ from dpdp.agents.sefron import SefronParams  # noqa: E402
 
 __all__ = ["TOOLBOX_SECONDS", "load_split", "iris_fit_times", "accuracy_after_training", "main"]
 
-TOOLBOX_SECONDS = 10.5  # the Octave toolbox's fit of this split (issue 10)
+TOOLBOX_SECONDS = 10.5  # the Octave toolbox's fit of this split (docs/benchmarks.md, Learning)
 DEFAULT_DIR = Path(
     os.environ.get("DPDP_IRIS_DIR", Path(__file__).resolve().parents[1] / "tests" / "data" / "mc_sefron_iris")
 )

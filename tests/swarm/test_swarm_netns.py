@@ -414,14 +414,14 @@ def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp
     defender 0 on host A, defenders 1-4 on host B. Every packet on the veth pair is
     dropped for 4 s from 0.5 s into episode 0: the world loses defenders 1-4 after about
     the lease and plays on with defender 0, episode after episode (alone, a lock-step
-    episode takes about 0.1 s: 60 episodes outlast the cut), so the heal falls in a later
+    episode takes 0.02-0.1 s: 250 episodes outlast the cut), so the heal falls in a later
     episode. The defenders are readmitted there (its catch-up start, in whatever order it
     and the welcome arrive), take part in the world's first decision after their return,
-    and all 60 episodes complete with every process exiting 0."""
+    and all 250 episodes complete with every process exiting 0."""
     reason = _netns_unavailable()
     if reason:
         pytest.skip(reason)
-    n, episodes = 5, 60
+    n, episodes = 5, 250
     run_id = unique_run_id("cutlater")
     out, status = tmp_path / "out", tmp_path / "status.jsonl"
     with TwoHosts(tmp_path, run_id, n) as h:
@@ -482,7 +482,7 @@ def test_a_partition_healed_in_a_later_episode_costs_no_episode(tiny_models, tmp
         time.sleep(4.0)
         h.cut(False)
         t_heal = time.monotonic()
-        h.wait_all(["world"] + [f"defender_{i}" for i in range(n)], time.monotonic() + 180)
+        h.wait_all(["world"] + [f"defender_{i}" for i in range(n)], time.monotonic() + 300)
 
     events = [json.loads(line) for line in status.read_text().splitlines()]
     lost = [e for e in events if e["event"] == "defender_lost"]
