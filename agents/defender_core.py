@@ -27,8 +27,12 @@ One decision (docs/protocol.md):
      l_eff * arc(S', s_j) (``PaperCostScore``, bid warping).
    - ``"hybrid"``: a prior when heard, a gate when cut off. The defender's local plan is
      what the paper's gate gives it alone: its own bundle over the intruders its 0/1
-     labels name (``PaperCostScore``, no competitor). It bids as the priority pipeline
-     with a bonus of ``prior`` rad on those intruders (0/1 confidence), and the path it
+     labels name (``PaperCostScore``, no competitor); but when the shared observations
+     told it of intruders out of its view, its chain in the expert solved on the pooled
+     view (itself, the teammates it heard of or sees, every intruder it knows:
+     ``agents.local_expert.pooled_chain``; teammates that pooled the same view get
+     disjoint chains). It bids as the priority pipeline with a bonus of ``prior`` rad on
+     the intruders its labels name, or on its pooled chain (0/1 confidence), and the path it
      reports after each round (``_flown``) is the auction's when it heard every
      neighbour, its local plan when it heard none (no shared observation and no bids
      came through the channel), and on a partial hearing the auction's path with every
@@ -77,6 +81,7 @@ from msgspec import Meta
 
 from dpdp.protocol.channel import Fate, link_fate
 from dpdp.protocol.fields import Params
+from dpdp.protocol.geometry import segment_centre
 from dpdp.protocol.keys import KeyInfo
 from dpdp.protocol.messages import (
     AuctionEnd,
@@ -103,6 +108,7 @@ from .cbba import (
 from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable, insertion
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
+from .local_expert import pooled_chain
 
 __all__ = [
     "DEFAULT_ALPHA",
@@ -270,7 +276,7 @@ class DecisionState:
     (the latest round each neighbour sent bids of, whether the channel drops them or not),
     ``changed_heard`` (the rounds some neighbour's bids said its bundle changed in),
     ``quiet`` (our rounds in a row without change) and, in the hybrid pipeline,
-    ``local_plan`` (the path its labels give it alone, module doc).
+    ``local_plan`` (the path its labels, or its pooled view, give it alone: module doc).
     """
 
     obs: Observation
@@ -625,7 +631,11 @@ class DefenderCore:
         self.decision = d = DecisionState(obs=obs, labels=labels)
         self.phase = DefenderPhase.SHARING
         out: list[DefenderOutput] = [
-            PeerOut(SharedObservation(sender=self.id, episode=obs.episode, tick=obs.tick, intruders=obs.intruders))
+            PeerOut(
+                SharedObservation(
+                    sender=self.id, episode=obs.episode, tick=obs.tick, angle=obs.own_angle, intruders=obs.intruders
+                )
+            )
         ]
         d.expect_shared = frozenset(j for j in d.neighbours if not self._fate(SHARE_ROUND, j).dropped)
         out += self._maybe_start_auction()
@@ -675,29 +685,43 @@ class DefenderCore:
         if st.pipeline == "paper":
             allowed = tuple(t for t in biddable if l_eff[known[t][0]] > 0)
             d.score = PaperCostScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n)
-        elif st.pipeline == "hybrid":
-            allowed = tuple(biddable)
-            mine = tuple(t for t in biddable if l_eff[known[t][0]] > 0)
-            d.score = PriorityScore({self.id: {t: 1.0 for t in mine}}, n, st.prior, st.urgency)
         else:
-            allowed = tuple(biddable)
-            d.score = PriorityScore({self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n, st.bonus, st.urgency)
+            allowed = tuple(biddable)  # the hybrid's score follows once its local plan is known
+            if st.pipeline == "priority":
+                d.score = PriorityScore(
+                    {self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n, st.bonus, st.urgency
+                )
         d.table = TaskTable.from_tasks(tasks)
         d.agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed, start_angle=obs.own_angle)
         d.cbba = initial_state(self.id, d.table.key, obs.alive)
         if st.pipeline == "hybrid":
-            alone = bundle_phase(
-                d.cbba,
-                dataclasses.replace(d.agent, allowed=mine),
-                d.table,
-                PaperCostScore({self.id: {t: 1.0 for t in mine}}, n),
-            )
-            d.local_plan = tuple(alone.path)
+            if len(known) > len(obs.intruders):  # told of intruders out of its view
+                d.local_plan = favoured = self._pooled_plan(known, biddable)
+            else:
+                favoured = tuple(t for t in biddable if l_eff[known[t][0]] > 0)
+                alone = bundle_phase(
+                    d.cbba,
+                    dataclasses.replace(d.agent, allowed=favoured),
+                    d.table,
+                    PaperCostScore({self.id: {t: 1.0 for t in favoured}}, n),
+                )
+                d.local_plan = tuple(alone.path)
+            d.score = PriorityScore({self.id: {t: 1.0 for t in favoured}}, n, st.prior, st.urgency)
         out = self._play_round(0)
         pending, d.pending_bids = d.pending_bids, []
         for b in pending:
             out += self._on_bids(b)
         return out + self._advance()
+
+    def _pooled_plan(self, known: dict[int, tuple[int, float]], biddable: list[int]) -> tuple[int, ...]:
+        """Its chain in the expert solved on what it knows (``agents.local_expert.pooled_chain``):
+        itself, every teammate whose shared observation came (at the angle it gave) or that it
+        sees (at its segment's centre), and every known intruder it may bid on."""
+        d, n = self.decision, self.start.n_segments
+        angles = {j: float(segment_centre(seg, n)) for j, seg in d.obs.defenders}
+        angles.update({j: d.shared[j].angle for j in d.shared})
+        angles[self.id] = d.obs.own_angle
+        return pooled_chain(self.id, angles, {t: known[t] for t in biddable}, n, self.start.defender_speed)
 
     def _play_round(self, rnd: int) -> list[DefenderOutput]:
         """Round ``rnd``'s bundle phase: the bids to broadcast (consensus comes in ``_advance``).

@@ -26,6 +26,8 @@ are removed).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from dpdp.protocol.geometry import central_zone, segment_centre
@@ -33,7 +35,7 @@ from dpdp.protocol.stmta import expert_chains
 
 from .encoding import EncodingParams
 
-__all__ = ["LocalExpert"]
+__all__ = ["LocalExpert", "pooled_chain"]
 
 
 class LocalExpert:
@@ -77,3 +79,32 @@ class LocalExpert:
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """The labels as probabilities 0 or 1 (the local expert is sure of its plan)."""
         return self.predict(X).astype(np.float64)
+
+
+def pooled_chain(
+    me: int,
+    angles: Mapping[int, float],
+    intruders: Mapping[int, tuple[int, float]],
+    n_segments: int,
+    speed: float,
+) -> tuple[int, ...]:
+    """Defender ``me``'s chain (intruder ids in visiting order) in the expert solved on a
+    pooled view: the defenders of ``angles`` (id -> rad, ``me`` among them) and the
+    intruders of ``intruders`` (id -> (segment, time to arrival s)), arriving after 0.
+
+    Rows are the defenders in id order and columns the intruders in (arrival, id) order, so
+    two defenders that pool the same view solve the same problem and get disjoint chains.
+    """
+    ids = sorted(angles)
+    live = sorted((tta, tid) for tid, (_, tta) in intruders.items() if tta > 0)
+    if not live:
+        return ()
+    tids = [tid for _, tid in live]
+    chains = expert_chains(
+        np.array([angles[i] for i in ids], dtype=np.float64),
+        np.array([intruders[t][0] for t in tids], dtype=np.int64),
+        np.array([tta for tta, _ in live], dtype=np.float64),
+        n_segments,
+        speed,
+    )
+    return tuple(tids[j] for j in chains[ids.index(me)])

@@ -46,7 +46,7 @@ def builders() -> dict[str, object]:
         "round_done": lambda k: RoundDone(
             sender=1, episode=0, tick=k, round=k % 5, changed=False, path=(100, 104, 107)
         ),
-        "shared_observation": lambda k: SharedObservation(sender=1, episode=0, tick=k, intruders=INTRUDERS),
+        "shared_observation": lambda k: SharedObservation(sender=1, episode=0, tick=k, angle=0.5, intruders=INTRUDERS),
         "observation": lambda k: Observation(
             episode=0,
             tick=k,

@@ -37,7 +37,7 @@ __all__ = [
     "MalformedMessage",
 ]
 
-PROTOCOL_VERSION = 7
+PROTOCOL_VERSION = 8
 _MAX_BYTES = 16 * 1024 * 1024
 _ENVELOPE_KEYS = ("k", "v", "b")
 

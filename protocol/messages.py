@@ -181,8 +181,9 @@ class Observation(Frozen, frozen=True):
 
 
 class SharedObservation(Frozen, frozen=True):
-    """defender -> neighbours, on ``peer/<sender>``: the intruders the sender sees.
+    """defender -> neighbours, on ``peer/<sender>``: where the sender is and the intruders it sees.
 
+    angle: the sender's ``own_angle`` of the same decision, rad in [0, 2 pi).
     intruders: (intruder_id, segment, time_to_arrival_s), ids unique.
     """
 
@@ -190,6 +191,7 @@ class SharedObservation(Frozen, frozen=True):
     sender: DefenderId
     episode: NonNeg
     tick: NonNeg
+    angle: Annotated[float, Meta(ge=0.0, lt=_TWO_PI, description="rad, anticlockwise")]
     intruders: tuple[IntruderSeen, ...]
 
     def __post_init__(self) -> None:
@@ -205,7 +207,7 @@ class Bids(Frozen, frozen=True):
     latest information the sender has from it (lock-step: the round index; real-time:
     seconds). changed: the sender's bundle or winners changed in this round.
 
-    The five lists travel as msgpack arrays (protocol version 7).
+    The five lists travel as msgpack arrays.
     """
 
     KIND: ClassVar[str] = "bids"

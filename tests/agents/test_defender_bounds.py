@@ -103,7 +103,7 @@ OBS = Observation(
     auction_ids=(0, 1),
     alive=(0, 1),
 )
-SHARED = SharedObservation(sender=1, episode=EP, tick=T, intruders=((1, 4, 3.0),))
+SHARED = SharedObservation(sender=1, episode=EP, tick=T, angle=HOME, intruders=((1, 4, 3.0),))
 BIDS0 = Bids(
     sender=1,
     episode=EP,
@@ -143,7 +143,7 @@ def my_bids(rnd, s_times, changed):
 
 CLEAN = [
     [],
-    [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))],
+    [PeerOut(SharedObservation(sender=0, episode=EP, tick=T, angle=HOME, intruders=MINE))],
     [my_bids(0, (0.0, 0.0), True)],
     [
         WorldOut(RoundDone(sender=0, episode=EP, tick=T, round=0, changed=True, path=(0, 1))),
@@ -332,7 +332,7 @@ def test_segment_n_minus_1_and_the_largest_ids_and_rounds_are_accepted():
     c.handle(START, WORLD)
     edge_obs = r(OBS, own_segment=N - 1, own_angle=float(segment_centre(N - 1, N)), defenders=((1, N - 1),))
     out = c.handle(edge_obs, OBS0)
-    assert out[0] == PeerOut(SharedObservation(sender=0, episode=EP, tick=T, intruders=MINE))
+    assert out[0] == PeerOut(SharedObservation(sender=0, episode=EP, tick=T, angle=edge_obs.own_angle, intruders=MINE))
     assert c.rejections.total == 0 and c.phase is DefenderPhase.SHARING
     # intruder 1 is known from our own view; the shared segment n-1 is accepted and changes nothing
     c = core()
@@ -384,7 +384,7 @@ def test_regression_shared_observation_naming_segment_37_of_36():
     c = core()
     for msg, origin in SCRIPT[:2]:
         c.handle(msg, origin)
-    forged = SharedObservation(sender=1, episode=EP, tick=T, intruders=((1, 37, 3.0),))
+    forged = SharedObservation(sender=1, episode=EP, tick=T, angle=HOME, intruders=((1, 37, 3.0),))
     assert c.handle(forged, PEER1) == []
     assert c.rejections.by_reason() == {"segment_out_of_range": 1}
     assert c.handle(SHARED, PEER1) == CLEAN[2]  # the real one still starts the auction
@@ -441,7 +441,7 @@ def test_messages_of_the_next_episode_wait_for_its_start_and_stale_ones_are_coun
     c.handle(r(START, episode=EP + 1), WORLD)
     out = c.handle(r(OBS, episode=EP + 1, tick=0, time_s=0.0), OBS0)
     assert out == [
-        PeerOut(SharedObservation(sender=0, episode=EP + 1, tick=0, intruders=MINE)),
+        PeerOut(SharedObservation(sender=0, episode=EP + 1, tick=0, angle=HOME, intruders=MINE)),
         PeerOut(
             Bids(
                 sender=0,

@@ -84,7 +84,7 @@ def peer_bids(rnd=0, tick=0, y=(0.0, 0.0), z=(-1, -1), s=(0.0, 0.0)):
 
 
 def shared(tick=0):
-    return SharedObservation(sender=1, episode=0, tick=tick, intruders=((1, 4, 3.0),))
+    return SharedObservation(sender=1, episode=0, tick=tick, angle=HOME, intruders=((1, 4, 3.0),))
 
 
 Y0 = 10.0 - float(arc_between(0, 1, N))
@@ -113,7 +113,7 @@ def test_one_decision_step_by_step():
     assert core.phase is DefenderPhase.IDLE
     assert core.handle(start()) == [] and core.phase is DefenderPhase.WAITING
     out = core.handle(observation())
-    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE))]
+    assert out == [PeerOut(SharedObservation(sender=0, episode=0, tick=0, angle=HOME, intruders=MINE))]
     assert core.phase is DefenderPhase.SHARING
     np.testing.assert_array_equal(core.labels, [0] * 8 + [1, 0, 0, 1, 0, 0, 0])  # zones 8 and 11
     out = core.handle(shared())
@@ -140,7 +140,7 @@ def test_early_messages_are_replayed_in_order_after_our_observation():
     assert core.handle(start()) == []
     out = core.handle(observation())
     assert out == [
-        PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
+        PeerOut(SharedObservation(sender=0, episode=0, tick=0, angle=HOME, intruders=MINE)),
         my_bids(0, (0.0, 0.0), True),
         WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
         my_bids(1, (1.0, 1.0), False),
@@ -155,7 +155,7 @@ def test_a_shared_observation_the_channel_drops_is_not_waited_for():
     out = core.handle(observation())
     # nothing from defender 1 survives the channel: bid at once and finish round 0 alone
     assert out == [
-        PeerOut(SharedObservation(sender=0, episode=0, tick=0, intruders=MINE)),
+        PeerOut(SharedObservation(sender=0, episode=0, tick=0, angle=HOME, intruders=MINE)),
         my_bids(0, (0.0, 0.0), True),
         WorldOut(RoundDone(sender=0, episode=0, tick=0, round=0, changed=True, path=(0, 1))),
     ]
@@ -212,7 +212,7 @@ def test_after_a_lost_peer_the_survivor_decides_alone():
     out = core.handle(observation(tick=21, alive=(0,)))
     # alone it knows the world's verdict: round 1 changes nothing, so it ends after round 1
     assert out == [
-        PeerOut(SharedObservation(sender=0, episode=0, tick=21, intruders=MINE)),
+        PeerOut(SharedObservation(sender=0, episode=0, tick=21, angle=HOME, intruders=MINE)),
         PeerOut(
             Bids(
                 sender=0,
@@ -292,7 +292,7 @@ def test_priority_pipeline_bids_on_every_known_intruder_with_its_confidence():
         alive=(0, 1),
     )
     core.handle(obs)
-    out = core.handle(SharedObservation(sender=1, episode=0, tick=0, intruders=((2, 6, 4.0),)))
+    out = core.handle(SharedObservation(sender=1, episode=0, tick=0, angle=HOME, intruders=((2, 6, 4.0),)))
     (bids,) = [o.msg for o in out]
 
     def value(p, seg, t):
@@ -363,7 +363,7 @@ def test_messages_that_do_not_fit_the_episode_are_ignored_not_fatal():
         assert core.handle(obs) == []
     assert core.ignored == 4 and core.decision is None
     core.handle(observation())
-    assert core.handle(SharedObservation(sender=1, episode=0, tick=0, intruders=((1, 99, 3.0),))) == []
+    assert core.handle(SharedObservation(sender=1, episode=0, tick=0, angle=HOME, intruders=((1, 99, 3.0),))) == []
     core.handle(shared())
     assert core.handle(peer_bids(z=(5, -1))) == []  # defender 5 is not in this run
     assert core.ignored == 6 and core.phase is DefenderPhase.BIDDING
@@ -390,7 +390,9 @@ def test_a_catch_up_start_starts_its_episode_from_any_earlier_one():
     assert core.start.episode == 0 and core.phase is DefenderPhase.SHARING and core.ignored == 0
     assert core.handle(dataclasses.replace(observation(tick=3), episode=1)) == []  # the next episode's: kept
     out = core.catch_up(dataclasses.replace(start(), episode=1))
-    assert out == [PeerOut(SharedObservation(sender=0, episode=1, tick=3, intruders=MINE))]  # kept one replayed
+    assert out == [
+        PeerOut(SharedObservation(sender=0, episode=1, tick=3, angle=HOME, intruders=MINE))
+    ]  # kept one replayed
     assert core.start.episode == 1 and core.phase is DefenderPhase.SHARING
     assert core.decision.obs.tick == 3 and core.decision.obs.episode == 1
     assert core.catch_up(dataclasses.replace(start(), episode=0)) == [] and core.rejections["stale_episode"] == 1
@@ -398,3 +400,26 @@ def test_a_catch_up_start_starts_its_episode_from_any_earlier_one():
     assert core.catch_up(dataclasses.replace(later, seed=8)) == [] and core.rejections["config_mismatch"] == 1
     assert core.catch_up(later) == [] and core.start.episode == 2 and core.phase is DefenderPhase.WAITING
     assert core.decision is None and not core.episode_ended and core.ignored == 3
+
+
+def test_the_hybrid_prior_is_the_chain_on_the_pooled_view():
+    """Defender 0 in segment 10 sees intruder 3 (segment 12, in 1 s); its teammate, out of
+    view in segment 30, tells it of intruder 5 (segment 19, in 3 s), out of its view. On
+    the pooled view the expert gives defender 0 both (2 + 7 segments, the second leg 1.11
+    s of a 2 s budget) rather than 3 alone and 5 to the teammate (2 + 11 segments). Told
+    nothing new, the prior stays its labels' plan: 3 alone (5 is not in its view)."""
+    from dpdp.agents.local_expert import LocalExpert
+
+    here = float(segment_centre(10, N))
+    obs = dataclasses.replace(
+        observation(), own_angle=here, own_segment=10, defenders=(), intruders=((3, 12, 1.0),), auction_ids=(3, 5)
+    )
+    hybrid = DefenderSettings(decision=DecisionSettings(pipeline="hybrid"))
+    plans = {}
+    for told in [((5, 19, 3.0),), ()]:
+        core = DefenderCore(0, LocalExpert(N, 15, SPEED), hybrid)
+        core.handle(start())
+        core.handle(obs)
+        core.handle(SharedObservation(sender=1, episode=0, tick=0, angle=float(segment_centre(30, N)), intruders=told))
+        plans[told] = core.decision.local_plan
+    assert plans == {((5, 19, 3.0),): (3, 5), (): (3,)}

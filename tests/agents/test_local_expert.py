@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from dpdp.agents.encoding import EncodingParams, encode_observation, zone_labels
-from dpdp.agents.local_expert import LocalExpert
-from dpdp.protocol.geometry import central_zone
+from dpdp.agents.local_expert import LocalExpert, pooled_chain
+from dpdp.protocol.geometry import central_zone, segment_centre
 from dpdp.worldsim.expert import expert_plans
 from dpdp.worldsim.params import WorldParams
 from dpdp.worldsim.scenario import Scenario, episode_scenario
@@ -100,3 +100,42 @@ def test_default_encoding_agrees_with_the_world_expert_mostly():
             same += int(np.array_equal(le.predict(x[None, :])[0], want))
             total += 1
     assert same / total >= 0.7, same / total
+
+
+def test_pooled_chain_hand_case():
+    # observer 0 in segment 10, teammate 1 in segment 30; intruder 7 in segment 28 (2 s),
+    # intruder 3 in segment 12 (2 s). The teammate is 2 segments from 7, the observer 2 from
+    # 3: each takes its near one, whoever told whom.
+    angles = {0: float(segment_centre(10, N)), 1: float(segment_centre(30, N))}
+    seen = {7: (28, 2.0), 3: (12, 2.0)}
+    assert pooled_chain(0, angles, seen, N, SPEED) == (3,)
+    assert pooled_chain(1, angles, seen, N, SPEED) == (7,)
+    # without the teammate the observer can reach only 3 (18 segments to 28 in 2 s: 3.14 rad > 2.2)
+    assert pooled_chain(0, {0: angles[0]}, seen, N, SPEED) == (3,)
+    assert pooled_chain(0, angles, {7: (28, 2.0), 3: (12, -1.0)}, N, SPEED) == ()  # arrived: out of play
+    assert pooled_chain(0, angles, {}, N, SPEED) == ()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pooled_chain_of_the_whole_view_is_the_world_expert(seed):
+    """Oracle: pooling every defender and intruder of a scenario, each defender's chain is
+    the one the world's expert gives it (columns in (arrival, id) order on both sides)."""
+    disjoint = 0
+    for k in range(20):
+        sc = episode_scenario(WorldParams(), seed, k)
+        order = np.lexsort((np.arange(sc.n_intruders), sc.arrival_times))
+        sorted_sc = Scenario(
+            sc.n_segments, sc.defender_speed, sc.defenders, sc.intruder_segments[order], sc.arrival_times[order]
+        )
+        plans = expert_plans(sorted_sc)
+        angles = {i: float(a) for i, a in enumerate(sorted_sc.start_angle_of)}
+        seen = {
+            int(order[j]): (int(sorted_sc.intruder_segments[j]), float(sorted_sc.arrival_times[j]))
+            for j in range(sc.n_intruders)
+        }
+        chains = [pooled_chain(i, angles, seen, sc.n_segments, sc.defender_speed) for i in range(sc.n_defenders)]
+        assert chains == [tuple(int(order[j]) for j in p) for p in plans]
+        flat = [t for c in chains for t in c]
+        assert len(flat) == len(set(flat))
+        disjoint += len(flat) > 0
+    assert disjoint == 20

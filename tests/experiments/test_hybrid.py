@@ -1,8 +1,8 @@
 """The hybrid pipeline (agents.defender_core): a prior when heard, the gate when cut off.
 
 Oracles: with every message lost it flies what the paper's gate flies on the same labels
-(alpha 0); with none lost it is the priority pipeline with its labels as 0/1 confidence
-and the prior as bonus."""
+(alpha 0); with none lost and full observation (nothing heard is new) it is the priority
+pipeline with its labels as 0/1 confidence and the prior as bonus."""
 
 import pytest
 
@@ -36,12 +36,21 @@ def test_silence_flies_the_gate(mode):
     assert digests(hybrid) != digests(prior)  # the fallback changes what silence flies
 
 
-def test_full_hearing_is_the_prior_auction():
-    hybrid = PolicySpec("dsl", "partial", pipeline="hybrid", labels="local-expert", prior=10.0)
-    prior = PolicySpec("dsl", "partial", pipeline="priority", labels="local-expert", confidence="hard", bonus=10.0)
-    gate = PolicySpec("dsl", "partial", pipeline="paper", labels="local-expert", alpha=0.0)
+def test_full_hearing_in_full_observation_is_the_prior_auction():
+    """Seeing everything, a defender hears nothing new: its prior is its labels' plan."""
+    hybrid = PolicySpec("dsl", "full", pipeline="hybrid", labels="local-expert", prior=10.0)
+    prior = PolicySpec("dsl", "full", pipeline="priority", labels="local-expert", confidence="hard", bonus=10.0)
+    gate = PolicySpec("dsl", "full", pipeline="paper", labels="local-expert", alpha=0.0)
     assert digests(hybrid) == digests(prior)
     assert digests(hybrid) != digests(gate)
+
+
+def test_full_hearing_in_partial_observation_pools_the_views():
+    """Told of intruders out of its view, a defender's prior is its chain on the pooled view,
+    not its labels' plan: the episodes differ from the labels' prior auction."""
+    hybrid = PolicySpec("dsl", "partial", pipeline="hybrid", labels="local-expert", prior=10.0)
+    prior = PolicySpec("dsl", "partial", pipeline="priority", labels="local-expert", confidence="hard", bonus=10.0)
+    assert all(a != b for a, b in zip(digests(hybrid), digests(prior)))
 
 
 def test_a_partition_mid_episode_changes_the_episode_and_only_inside_its_window():

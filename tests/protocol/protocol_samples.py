@@ -55,7 +55,7 @@ SAMPLES = {
         auction_ids=(2, 4, 11),
         alive=(0, 1, 3),
     ),
-    "shared_observation": SharedObservation(sender=1, episode=2, tick=7, intruders=((11, 6, 1.25),)),
+    "shared_observation": SharedObservation(sender=1, episode=2, tick=7, angle=0.5, intruders=((11, 6, 1.25),)),
     "bids": Bids(
         sender=1,
         episode=2,

@@ -12,20 +12,20 @@ from dpdp.protocol.zenoh_bus import zenoh_intersects
 
 
 def test_layout_is_exact():
-    assert keys.prefix("r1") == "dpdp/v7/r1"
-    assert keys.world_key("r1") == "dpdp/v7/r1/world"
-    assert keys.captures_key("r1") == "dpdp/v7/r1/captures"
-    assert keys.obs_key("r1", 3) == "dpdp/v7/r1/obs/3"
-    assert keys.to_world_key("r1", 0) == "dpdp/v7/r1/to_world/0"
-    assert keys.peer_key("r1", 12) == "dpdp/v7/r1/peer/12"
-    assert keys.peer_wildcard("r1") == "dpdp/v7/r1/peer/*"
-    assert keys.to_world_wildcard("r1") == "dpdp/v7/r1/to_world/*"
-    assert keys.obs_wildcard("r1") == "dpdp/v7/r1/obs/*"
-    assert keys.alive_key("r1", "defender", 2) == "dpdp/v7/r1/alive/defender/2"
-    assert keys.alive_key("r1", "world", 0) == "dpdp/v7/r1/alive/world/0"
-    assert keys.alive_wildcard("r1") == "dpdp/v7/r1/alive/*/*"
-    assert keys.alive_wildcard("r1", "defender") == "dpdp/v7/r1/alive/defender/*"
-    assert keys.run_wildcard("r1") == "dpdp/v7/r1/**"
+    assert keys.prefix("r1") == "dpdp/v8/r1"
+    assert keys.world_key("r1") == "dpdp/v8/r1/world"
+    assert keys.captures_key("r1") == "dpdp/v8/r1/captures"
+    assert keys.obs_key("r1", 3) == "dpdp/v8/r1/obs/3"
+    assert keys.to_world_key("r1", 0) == "dpdp/v8/r1/to_world/0"
+    assert keys.peer_key("r1", 12) == "dpdp/v8/r1/peer/12"
+    assert keys.peer_wildcard("r1") == "dpdp/v8/r1/peer/*"
+    assert keys.to_world_wildcard("r1") == "dpdp/v8/r1/to_world/*"
+    assert keys.obs_wildcard("r1") == "dpdp/v8/r1/obs/*"
+    assert keys.alive_key("r1", "defender", 2) == "dpdp/v8/r1/alive/defender/2"
+    assert keys.alive_key("r1", "world", 0) == "dpdp/v8/r1/alive/world/0"
+    assert keys.alive_wildcard("r1") == "dpdp/v8/r1/alive/*/*"
+    assert keys.alive_wildcard("r1", "defender") == "dpdp/v8/r1/alive/defender/*"
+    assert keys.run_wildcard("r1") == "dpdp/v8/r1/**"
 
 
 def test_parse_round_trip():
@@ -62,15 +62,15 @@ def test_bad_run_ids_rejected(bad):
     "bad",
     [
         "dpdp/v2/r/world",
-        "dpdp/v7/r/worlds",
-        "dpdp/v7/r/peer/01",
-        "dpdp/v7/r/peer/-1",
-        "dpdp/v7/r/peer/x",
-        "dpdp/v7/r/alive/router/1",
-        "dpdp/v7/r/alive/defender",
+        "dpdp/v8/r/worlds",
+        "dpdp/v8/r/peer/01",
+        "dpdp/v8/r/peer/-1",
+        "dpdp/v8/r/peer/x",
+        "dpdp/v8/r/alive/router/1",
+        "dpdp/v8/r/alive/defender",
         "other/v1/r/world",
-        "dpdp/v7/r/obs/1/2",
-        "dpdp/v7/a*b/world",
+        "dpdp/v8/r/obs/1/2",
+        "dpdp/v8/a*b/world",
     ],
 )
 def test_parse_rejects_foreign_keys(bad):

@@ -29,7 +29,7 @@ def forgeries(run_id: str, start_payload: bytes, obs_payload: bytes) -> list[tup
     0's first Observation (an outsider can read the run's keys)."""
     obs, start = decode(obs_payload), decode(start_payload)
     P = keys.prefix(run_id)
-    seg37 = SharedObservation(sender=1, episode=0, tick=obs.tick, intruders=((obs.auction_ids[0], 37, 1.0),))
+    seg37 = SharedObservation(sender=1, episode=0, tick=obs.tick, angle=0.0, intruders=((obs.auction_ids[0], 37, 1.0),))
     return [
         (f"{P}/peer/1", encode(seg37)),  # defenders 0 and 2: segment_out_of_range; 1: invalid key
         (f"{P}/world", encode(Leave(role="world", sender=0, reason="forged"))),  # all: out_of_turn

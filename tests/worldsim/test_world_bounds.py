@@ -123,7 +123,7 @@ def mutations(msg, w: WorldCore):
             to_world(i),
             "wrong_key",
         ),
-        (SharedObservation(sender=i, episode=EP, tick=d.tick, intruders=()), to_world(i), "wrong_key"),
+        (SharedObservation(sender=i, episode=EP, tick=d.tick, angle=0.0, intruders=()), to_world(i), "wrong_key"),
         (
             Observation(
                 episode=EP,
