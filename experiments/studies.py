@@ -651,7 +651,8 @@ def faults(
         f"defenders killed at {kill_time} s. Partition: defenders 0..{partition_size - 1} cut off from the "
         "others (both ways), from t = 0 or during the window. Gate = the paper's pipeline (labels gate the "
         "tasks, its cost, alpha 0), re-deciding like the others; local expert = the expert solved on the "
-        "defender's own view; hybrid = the local plan as a prior when heard, flown when no neighbour is "
+        "defender's own view; hybrid = a local plan (the local expert's, or the defender's chain in the "
+        "expert on the views its neighbours shared) as a prior when heard, flown when no neighbour is "
         f"heard (agents.defender_core). {ALL_CAPTURED_NOTE}",
         figure=Figure(panels, size=(4.2 * max(1, len(panels)), 3.6), sharey=True) if panels else None,
         extra={

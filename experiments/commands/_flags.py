@@ -100,8 +100,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
         "--pipeline",
         choices=["priority", "paper", "hybrid"],
         help="decision pipeline (default priority: the network's confidence as a bonus on a capture-aware "
-        "score; paper: labels gate the tasks, the paper's cost; hybrid: the labels' local plan as a "
-        "prior when neighbours are heard, flown as it is when none is)",
+        "score; paper: labels gate the tasks, the paper's cost; hybrid: a local plan (the labels' own, or "
+        "its chain in the expert on the views its neighbours shared) as a prior when neighbours are heard, "
+        "flown as it is when none is)",
     )
     p.add_argument(
         "--labels",
