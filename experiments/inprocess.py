@@ -1,10 +1,18 @@
 """The in-process driver: one episode of WorldCore + DefenderCores in a plain loop.
 
-It calls the same cores in the same protocol order as the Zenoh swarm, and routes every
-message through the same codec (each message is encoded and decoded once, and the
-decoded message is delivered to each receiver) and the same receiver-side channel model
-(inside DefenderCore), so a lock-step swarm episode gives exactly this result for
-the same seed, with or without injected faults (tests/swarm/test_swarm_equivalence.py).
+It calls the same cores in the same protocol order as the Zenoh swarm and applies the same
+receiver-side channel model (inside DefenderCore), so a lock-step swarm episode gives
+exactly this result for the same seed, with or without injected faults
+(tests/swarm/test_swarm_equivalence.py). A message is validated when it is built (every
+message struct is, ``protocol.fields``) and never leaves the process, so the struct
+itself is delivered to each receiver: encoding and decoding it would give an equal struct
+(the codec's round trip) for twice the validation. ``Episode(codec=True)`` routes every
+message through the codec instead, as the swarm does.
+
+numpy's BLAS runs one thread while an episode plays: the network's products are a few
+hundred thousand multiply-adds, too small to share, and a second thread only spins on a
+core that other work needs (each product's value does not depend on the thread count:
+the BLAS splits the output, not the sums).
 
 Routing: world broadcasts go to every alive defender, observations to their defender,
 captures (``ToWatchers``) to nobody (no process of a swarm run subscribes to them),
@@ -25,6 +33,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
+
+from threadpoolctl import ThreadpoolController
 
 from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
 from dpdp.protocol.codec import decode, encode
@@ -95,7 +105,8 @@ class Episode:
     one ``hold(receiver, message)`` wants held (it stays first in line; ``held`` lists the
     control messages waiting). ``run_episode`` runs it without pauses; the PettingZoo
     environment (``experiments.envs.perimeter``) pauses before each decision's
-    Observations to ask its agents for their labels. ``observers``: as ``run_episode``'s."""
+    Observations to ask its agents for their labels. ``observers``: as ``run_episode``'s.
+    ``codec``: encode and decode every message on its way (module doc)."""
 
     def __init__(
         self,
@@ -106,8 +117,10 @@ class Episode:
         max_messages: int = 5_000_000,
         delivery_rng: np.random.Generator | None = None,
         observers=None,
+        codec: bool = False,
     ) -> None:
         n = scenario.n_defenders
+        self._wire = (lambda msg: decode(encode(msg))) if codec else (lambda msg: msg)
         self.scenario = scenario
         self.world = world = WorldCore(scenario, config)
         if callable(model) and not hasattr(model, "predict"):
@@ -144,9 +157,9 @@ class Episode:
                 self._from_world(self.world.defender_lost(o.defender))
             elif isinstance(o, ToDefender):
                 if o.defender in self.alive:
-                    control.append((o.defender, decode(encode(o.msg))))
+                    control.append((o.defender, self._wire(o.msg)))
             elif isinstance(o, Broadcast):
-                msg = decode(encode(o.msg))
+                msg = self._wire(o.msg)
                 for i in sorted(self.alive):
                     control.append((i, msg))
             elif isinstance(o, ToWatchers):
@@ -155,8 +168,9 @@ class Episode:
                 raise TypeError(f"unexpected world output {o!r}")
 
     def _from_defender(self, i: int, outs) -> None:
+        wire = self._wire
         for o in outs:
-            msg = decode(encode(o.msg))
+            msg = wire(o.msg)
             if isinstance(o, WorldOut):
                 self.control.append((-1, msg))
             elif isinstance(o, PeerOut):
@@ -167,6 +181,10 @@ class Episode:
     def run(self, hold: Callable[[int, object], bool] | None = None) -> bool:
         """Deliver and step until the episode ends (True) or a message ``hold`` wants held
         is next (False)."""
+        with _blas().limit(limits=1, user_api="blas"):
+            return self._run(hold)
+
+    def _run(self, hold: Callable[[int, object], bool] | None) -> bool:
         world, queue, control, rng = self.world, self.queue, self.control, self.delivery_rng
         while True:
             while queue or control:
@@ -215,6 +233,17 @@ class Episode:
             doc=episode_doc(world),
             rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
         )
+
+
+_CONTROLLER: list[ThreadpoolController] = []
+
+
+def _blas() -> ThreadpoolController:
+    """This process's thread-pool controller (module doc), made once: it reads the loaded
+    libraries."""
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0]
 
 
 def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:
