@@ -22,7 +22,9 @@ error.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -58,6 +60,24 @@ class Trajectory:
     def angle_at(self, t):
         """Unwrapped angle at time(s) t (clamped to the first and last breakpoints)."""
         return np.interp(t, self.times, self.angles)
+
+    @cached_property
+    def _points(self) -> tuple[list[float], list[float]]:
+        return self.times.tolist(), self.angles.tolist()
+
+    def angle_at1(self, t: float) -> float:
+        """``angle_at`` of one time, as a float: the same arithmetic as ``np.interp`` (the
+        breakpoint at or before t, its value there exactly, else slope * (t - t_j) + a_j),
+        without building arrays."""
+        xs, ys = self._points
+        if t >= xs[-1]:
+            return ys[-1]
+        if t < xs[0]:
+            return ys[0]
+        j = bisect_right(xs, t) - 1
+        if xs[j] == t:
+            return ys[j]
+        return (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j]) * (t - xs[j]) + ys[j]
 
     def segment_at(self, t, n_segments: int):
         return segment_of_angle(self.angle_at(t), n_segments)

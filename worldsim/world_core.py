@@ -59,7 +59,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-from collections.abc import Collection
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Annotated, Literal, Union
@@ -550,7 +550,7 @@ class WorldCore:
         return self.decision.waiting_for(self.phase, self.alive)
 
     def angle(self, i: int, t: float) -> float:
-        return float(self.traj[i].angle_at(t))
+        return self.traj[i].angle_at1(float(t))
 
     def segment(self, i: int, t: float) -> int:
         return int(segment_of_angle(self.angle(i, t), self.scenario.n_segments))
@@ -578,22 +578,24 @@ class WorldCore:
         self._start = start
         return [Broadcast(start)] + self._open_decision()
 
-    def _record_positions(self) -> None:
-        self.record.positions.append(
-            tuple(round(self.angle(i, self.time), POSITION_DECIMALS) for i in sorted(self.traj))
-        )
+    def _record_positions(self, angles: Sequence[float] | None = None) -> None:
+        """Append every defender's angle now (``angles``: those, by defender id, when known)."""
+        if angles is None:
+            angles = [self.angle(i, self.time) for i in sorted(self.traj)]
+        self.record.positions.append(tuple(round(a, POSITION_DECIMALS) for a in angles))
 
     def angles(self) -> dict[int, float]:
         """Every defender's angle now, rad (unwrapped)."""
         return {i: self.angle(i, self.time) for i in sorted(self.traj)}
 
-    def observation(self, i: int) -> Observation:
-        """What defender i senses now (``worldsim.observation.observe``)."""
+    def observation(self, i: int, angles: Mapping[int, float] | None = None) -> Observation:
+        """What defender i senses now (``worldsim.observation.observe``; ``angles``: ``angles()``
+        when the caller has it)."""
         return observe(
             self.scenario,
             self.config.sensing_zones,
             self.time,
-            self.angles(),
+            self.angles() if angles is None else angles,
             self.alive,
             self.resolved,
             i,
@@ -644,8 +646,9 @@ class WorldCore:
         )
         self.record.decision_log.append(DecisionEntry(self.tick, self.time, tuple(self.alive)))
         out: list[WorldOutput] = []
+        angles = self.angles()
         for i in self.alive:
-            obs = self.observation(i)
+            obs = self.observation(i, angles)
             self.shown[i].update(j for j, _, _ in obs.intruders)
             out.append(ToDefender(i, obs))
         return out
@@ -856,14 +859,17 @@ class WorldCore:
         t0, t1 = self.time, (self.tick + 1) * cfg.tick_s
         out: list[WorldOutput] = []
         due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
-        due = due[np.lexsort((due, sc.arrival_times[due]))]
-        alive = np.array(self.alive, dtype=np.int64)
-        angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(
-            alive.size, due.size
-        )
-        who = captors(angles, sc.intruder_segments[due], sc.n_segments)
-        self.resolved[due] = True
-        for j, row in zip(due.tolist(), who.tolist()):
+        captures: list[tuple[int, int]] = []  # no arrival in this tick: nothing to capture
+        if due.size:
+            due = due[np.lexsort((due, sc.arrival_times[due]))]
+            alive = np.array(self.alive, dtype=np.int64)
+            angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(
+                alive.size, due.size
+            )
+            who = captors(angles, sc.intruder_segments[due], sc.n_segments)
+            self.resolved[due] = True
+            captures = list(zip(due.tolist(), who.tolist()))
+        for j, row in captures:
             if row < 0:
                 self.record.misses.append((float(sc.arrival_times[j]), j))
             else:
@@ -877,10 +883,12 @@ class WorldCore:
         self.time = t1
         if self._pending is not None and self._apply_at <= t1 + 1e-12:
             self._apply_plans()
-        angles = np.array([self.angle(i, t1) for i in sorted(self.traj)], dtype=np.float64)
-        h = hashlib.sha256(angles.tobytes() + self.captor.tobytes() + np.array(self.alive, np.int64).tobytes())
+        now = [self.angle(i, t1) for i in sorted(self.traj)]
+        h = hashlib.sha256(
+            np.array(now, dtype=np.float64).tobytes() + self.captor.tobytes() + np.array(self.alive, np.int64).tobytes()
+        )
         self.record.tick_digests.append(h.hexdigest()[:16])
-        self._record_positions()
+        self._record_positions(now)
         if self.tick >= self.n_ticks or (sc.n_intruders and self.resolved.all()):
             return out + self._end()
         if self.phase is WorldPhase.FLYING:
