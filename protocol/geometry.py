@@ -51,6 +51,9 @@ __all__ = [
     "arc_between1",
     "arc_from_angle1",
     "leg_feasible1",
+    "wrap_angle1",
+    "segment_of_angle1",
+    "segment_zone1",
 ]
 
 
@@ -177,3 +180,20 @@ def arc_from_angle1(angle: float, segment: int, n_segments: int) -> float:
 def leg_feasible1(distance: float, speed: float, budget: float) -> bool:
     """``leg_feasible`` of one leg."""
     return distance / speed <= budget + FEASIBILITY_TOL
+
+
+def wrap_angle1(angle: float) -> float:
+    """``wrap_angle`` of one angle (float, rad)."""
+    a = angle % _TWO_PI
+    return 0.0 if a >= _TWO_PI else a
+
+
+def segment_of_angle1(angle: float, n_segments: int) -> int:
+    """``segment_of_angle`` of one angle (float, rad)."""
+    return min(math.floor(wrap_angle1(angle) / segment_width(n_segments)), n_segments - 1)
+
+
+def segment_zone1(observer_segment: int, segment: int, m: int, n_segments: int) -> int:
+    """``segment_zone`` of one segment (int)."""
+    off = (segment - observer_segment + central_zone(m)) % n_segments
+    return off if off < m else -1

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from dpdp.protocol.geometry import segment_of_angle, segment_zone, wrap_angle
+from dpdp.protocol.geometry import segment_of_angle, segment_of_angle1, segment_zone, segment_zone1, wrap_angle1
 from dpdp.protocol.messages import Observation
 
 from .scenario import Scenario
@@ -47,12 +47,12 @@ def observe(
 ) -> Observation:
     """The ``Observation`` defender ``defender`` (alive, at ``angles[defender]``) gets now."""
     n = scenario.n_segments
-    own = int(segment_of_angle(angles[defender], n))
+    own = segment_of_angle1(float(angles[defender]), n)
     seen_d = []
     for j in alive:
         if j != defender:
-            s = int(segment_of_angle(angles[j], n))
-            if segment_zone(own, s, m, n) >= 0:
+            s = segment_of_angle1(float(angles[j]), n)
+            if segment_zone1(own, s, m, n) >= 0:
                 seen_d.append((j, s))
     live = live_intruders(scenario, time_s, resolved)
     seen_i = tuple(
@@ -64,7 +64,7 @@ def observe(
         tick=tick,
         time_s=time_s,
         defender_id=defender,
-        own_angle=float(wrap_angle(angles[defender])),
+        own_angle=wrap_angle1(float(angles[defender])),
         own_segment=own,
         defenders=tuple(seen_d),
         intruders=seen_i,
