@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
-
 from threadpoolctl import ThreadpoolController
 
 from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
