@@ -119,6 +119,7 @@ __all__ = [
     "WorldOut",
     "DefenderOutput",
     "observation_inputs",
+    "decision_labels",
     "SHARE_ROUND",
     "MAX_EARLY",
     "MAX_EARLY_PER_SENDER",
@@ -316,6 +317,21 @@ def observation_inputs(obs: Observation, n_segments: int, settings: DefenderSett
     )
 
 
+def decision_labels(
+    model: Labeller, observations: list[Observation], n_segments: int, settings: DefenderSettings
+) -> list[np.ndarray]:
+    """The network's zone values of several Observations in one call of ``model`` (row k:
+    ``observations[k]``'s, what ``DefenderCore`` computes for it alone, for a network whose
+    rows are independent, as an MLC-SEFRON's are): the in-process runner's one prediction
+    per decision, given to each core with ``DefenderCore.take_labels``."""
+    x = np.stack([observation_inputs(o, n_segments, settings) for o in observations])
+    if settings.decision.needs_calibration:
+        out = np.asarray(model.predict_proba(x), dtype=np.float64)
+    else:
+        out = np.asarray(model.predict(x), dtype=np.uint8)
+    return [row.copy() for row in out]
+
+
 class DefenderCore:
     """One defender. ``handle(msg, origin)`` returns the messages to send.
 
@@ -358,6 +374,7 @@ class DefenderCore:
         # (episode, tick) -> the round its auction ended after; -1: a later Observation came
         # first (the world had moved on: its AuctionEnd, published just before, is still on its way)
         self._ended: dict[tuple[int, int], int] = {}
+        self._given: tuple[Observation, np.ndarray] | None = None  # take_labels
 
     # ------------------------------------------------------------------ queries
 
@@ -445,6 +462,12 @@ class DefenderCore:
         if reason is not None:
             return self.rejections.add(reason)
         return self._begin(msg)
+
+    def take_labels(self, obs: Observation, labels: np.ndarray) -> None:
+        """The network's values for ``obs``, computed by the driver (``decision_labels``):
+        used in place of our own prediction if ``obs`` itself is the next Observation we
+        accept (another one discards them)."""
+        self._given = (obs, labels)
 
     # ------------------------------------------------------------------ messages
 
@@ -617,11 +640,15 @@ class DefenderCore:
         for _ in range(sum(1 for e in mine if e.tick < obs.tick)):
             self.rejections.add("stale_tick")  # kept for a decision that never came here
         self._early = [e for e in self._early if e.episode > obs.episode or e.tick > obs.tick]
-        x = observation_inputs(obs, n, self.settings)[None, :]
-        if self.settings.decision.needs_calibration:
-            labels = np.asarray(self.model.predict_proba(x)[0], dtype=np.float64)
+        given, self._given = self._given, None
+        if given is not None and given[0] is obs:
+            labels = given[1]
         else:
-            labels = np.asarray(self.model.predict(x)[0], dtype=np.uint8)
+            x = observation_inputs(obs, n, self.settings)[None, :]
+            if self.settings.decision.needs_calibration:
+                labels = np.asarray(self.model.predict_proba(x)[0], dtype=np.float64)
+            else:
+                labels = np.asarray(self.model.predict(x)[0], dtype=np.uint8)
         self.decision = d = DecisionState(obs=obs, labels=labels)
         self.phase = DefenderPhase.SHARING
         out: list[DefenderOutput] = [

@@ -12,7 +12,9 @@ message through the codec instead, as the swarm does.
 numpy's BLAS runs one thread while an episode plays: the network's products are a few
 hundred thousand multiply-adds, too small to share, and a second thread only spins on a
 core that other work needs (each product's value does not depend on the thread count:
-the BLAS splits the output, not the sums).
+the BLAS splits the output, not the sums). The MLC-SEFRONs predict a decision's
+Observations in one call per network (``agents.defender_core.decision_labels``; its rows
+are independent, so each defender gets the labels it would compute alone).
 
 Routing: world broadcasts go to every alive defender, observations to their defender,
 captures (``ToWatchers``) to nobody (no process of a swarm run subscribes to them),
@@ -35,9 +37,11 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
+from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut, decision_labels
+from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.protocol.codec import decode, encode
 from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.messages import Observation
 from dpdp.worldsim.scenario import Scenario
 from dpdp.worldsim.world_core import (
     Broadcast,
@@ -150,6 +154,7 @@ class Episode:
 
     def _from_world(self, outs) -> None:
         control = self.control
+        self._predict([o for o in outs if isinstance(o, ToDefender) and isinstance(o.msg, Observation)])
         for o in outs:
             if isinstance(o, KillRequest):
                 self.alive.discard(o.defender)
@@ -165,6 +170,22 @@ class Episode:
                 pass  # a capture: no process of the run receives it
             else:  # pragma: no cover - WorldCore returns only these
                 raise TypeError(f"unexpected world output {o!r}")
+
+    def _predict(self, sent: list[ToDefender]) -> None:
+        """One prediction per MLC-SEFRON for the Observations the world just sent (module doc)."""
+        by_model: dict[tuple[int, int], list[ToDefender]] = {}
+        for o in sent:
+            core = self.defenders[o.defender]
+            if o.defender in self.alive and isinstance(core.model, MLCSefron):
+                by_model.setdefault((id(core.model), id(core.settings)), []).append(o)
+        n = self.scenario.n_segments
+        for group in by_model.values():
+            if len(group) < 2:
+                continue
+            first = self.defenders[group[0].defender]
+            labels = decision_labels(first.model, [o.msg for o in group], n, first.settings)
+            for o, row in zip(group, labels):
+                self.defenders[o.defender].take_labels(o.msg, row)
 
     def _from_defender(self, i: int, outs) -> None:
         wire = self._wire
