@@ -150,11 +150,11 @@ def _pick_by_value(by_value, taken, agent, path_pos, table, score, floor, warp, 
         bid = min(value, floor) if warp else value
         if z[pos] != NO_WINNER and not _beats1(bid, i, y[pos], z[pos]):
             continue
-        raw, ins = score.best_insertion(agent, path_pos, table, pos)
-        if raw == -math.inf:
+        ok, ins = score.fits(agent, path_pos, table, pos)
+        if not ok:
             continue  # no feasible insertion into this path
         if picked is None:
-            band, picked = raw - BID_EPS, (bid, pos, ins)
+            band, picked = value - BID_EPS, (bid, pos, ins)
         elif pos < picked[1]:
             picked = (bid, pos, ins)
     return picked

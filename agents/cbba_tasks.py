@@ -43,7 +43,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from dpdp.protocol.geometry import arc_between1, arc_from_angle, arc_from_angle1, leg_feasible1, segment_centre
+from dpdp.protocol.geometry import FEASIBILITY_TOL, arc_between1, arc_from_angle, arc_from_angle1, segment_centre
 
 __all__ = [
     "NO_BID",
@@ -56,6 +56,8 @@ __all__ = [
     "PaperCostScore",
     "insertion",
 ]
+
+_TWO_PI = 2.0 * math.pi
 
 NO_BID: float = -math.inf
 """Marginal score of a task that cannot be inserted feasibly."""
@@ -122,8 +124,14 @@ class AgentSpec:
         return arc_from_angle(self.start(n_segments), segments, n_segments)
 
     def first_leg1(self, segment: int, n_segments: int) -> float:
-        """``first_leg`` of one segment (int), as a float."""
-        return arc_from_angle1(self.start(n_segments), segment, n_segments)
+        """``first_leg`` of one segment (int), as a float (kept per segment: the start
+        never changes)."""
+        memo = self.__dict__.setdefault("_first_legs", {})
+        key = (segment, n_segments)
+        arc = memo.get(key)
+        if arc is None:
+            arc = memo[key] = arc_from_angle1(self.start(n_segments), segment, n_segments)
+        return arc
 
     def start(self, n_segments: int) -> float:
         """Where the first leg starts (rad): ``start_angle``, or the start segment's centre."""
@@ -203,15 +211,20 @@ def insertion(
         pid, _, pt = rows[p]
         if pt < ct or (pt == ct and pid < cid):
             idx += 1
+    # the legs' rules inlined (protocol.geometry.arc_between1, leg_feasible1: the same
+    # operations in the same order): this runs for every candidate of every bundle step
+    speed, w = agent.speed, _TWO_PI / n_segments
     if idx == 0:
         prev_seg = agent.start_segment
-        ok = leg_feasible1(agent.first_leg1(cs, n_segments), agent.speed, ct)
+        ok = agent.first_leg1(cs, n_segments) / speed <= ct + FEASIBILITY_TOL
     else:
         _, prev_seg, prev_t = rows[path_pos[idx - 1]]
-        ok = leg_feasible1(arc_between1(prev_seg, cs, n_segments), agent.speed, ct - prev_t)
+        d = (cs - prev_seg) % n_segments
+        ok = min(d, n_segments - d) * w / speed <= (ct - prev_t) + FEASIBILITY_TOL
     if ok and idx < len(path_pos):
         _, ns, nt = rows[path_pos[idx]]
-        ok = leg_feasible1(arc_between1(cs, ns, n_segments), agent.speed, nt - ct)
+        d = (ns - cs) % n_segments
+        ok = min(d, n_segments - d) * w / speed <= (nt - ct) + FEASIBILITY_TOL
     return ok, idx, prev_seg
 
 
@@ -261,6 +274,13 @@ class Score(ABC):
             memo.clear()
         memo[key] = (agent, table, ranked)
         return ranked
+
+    def fits(self, agent: AgentSpec, path_pos: Sequence[int], table: TaskTable, cand: int) -> tuple[bool, int]:
+        """Whether candidate row ``cand`` has a feasible insertion into the path and its
+        index (``best_insertion`` without the score; a ``path_independent`` score's score
+        there is its ``value``)."""
+        raw, idx = self.best_insertion(agent, path_pos, table, cand)
+        return raw != NO_BID, idx
 
     @abstractmethod
     def best_insertion(
@@ -327,6 +347,10 @@ class PriorityScore(Score):
     def best_insertion(self, agent, path_pos, table, cand):
         ok, idx, _ = insertion(agent, path_pos, table, cand, self.n_segments)
         return (self.value(agent, table, cand) if ok else NO_BID), idx
+
+    def fits(self, agent, path_pos, table, cand):
+        ok, idx, _ = insertion(agent, path_pos, table, cand, self.n_segments)
+        return ok, idx
 
 
 @dataclass(frozen=True)
