@@ -169,12 +169,19 @@ class TaskTable:
     @classmethod
     def from_tasks(cls, tasks: Sequence[Task]) -> TaskTable:
         ordered = sorted(tasks, key=lambda t: t.task_id)
-        ids = np.array([t.task_id for t in ordered], dtype=np.int64)
-        if ids.size and np.any(np.diff(ids) == 0):
+        key = tuple(t.task_id for t in ordered)
+        if len(set(key)) != len(key):
             raise ValueError("task ids must be unique")
-        segs = np.array([t.segment for t in ordered], dtype=np.int64)
-        times = np.array([t.arrival_time for t in ordered], dtype=np.float64)
-        return cls(_readonly(ids), _readonly(segs), _readonly(times), tuple(ids.tolist()))
+        segs = [t.segment for t in ordered]
+        times = [t.arrival_time for t in ordered]
+        table = cls(
+            _readonly(np.array(key, dtype=np.int64)),
+            _readonly(np.array(segs, dtype=np.int64)),
+            _readonly(np.array(times, dtype=np.float64)),
+            key,
+        )
+        table.__dict__["rows"] = tuple(zip(key, segs, times))  # ``rows`` of the same values
+        return table
 
     @property
     def n(self) -> int:

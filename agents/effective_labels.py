@@ -74,6 +74,6 @@ def effective_labels(segment_labels, intruder_present, alpha: float) -> np.ndarr
         raise ValueError(f"alpha={alpha} must be in [0, 1]")
     if not np.all(np.isfinite(labels)):
         raise ValueError("segment_labels must be finite")
-    # np.roll(l, -1)[j] = l[j+1], np.roll(l, 1)[j] = l[j-1] (cyclic).
-    neighbour_sum = np.roll(labels, -1) + np.roll(labels, 1)
+    # l[j+1] and l[j-1], cyclic (what np.roll(l, -1) and np.roll(l, 1) give, built directly)
+    neighbour_sum = np.concatenate((labels[1:], labels[:1])) + np.concatenate((labels[-1:], labels[:-1]))
     return np.where(present, labels + alpha * neighbour_sum, 0.0)
