@@ -143,7 +143,8 @@ class Episode:
         self.sent = 0
         # a recording's observers (run_episode); the world's is told once that the episode ended
         self._watch, self._beliefs = observers if observers is not None else (None, None)
-        self._from_world(world.start())
+        with _blas().limit(limits=1, user_api="blas"):  # the first decision's predictions (module doc)
+            self._from_world(world.start())
         if self._watch is not None:
             self._watch.stepped(world)
 
