@@ -55,9 +55,10 @@ def observe(
             if segment_zone1(own, s, m, n) >= 0:
                 seen_d.append((j, s))
     live = live_intruders(scenario, time_s, resolved)
+    seen = seen_intruders(scenario, angles[defender], m, live)
+    # as Python numbers: the same ints, and each time to arrival the same numpy subtraction
     seen_i = tuple(
-        (int(j), int(scenario.intruder_segments[j]), float(scenario.arrival_times[j] - time_s))
-        for j in seen_intruders(scenario, angles[defender], m, live).tolist()
+        zip(seen.tolist(), scenario.intruder_segments[seen].tolist(), (scenario.arrival_times[seen] - time_s).tolist())
     )
     return Observation(
         episode=episode,
@@ -68,6 +69,6 @@ def observe(
         own_segment=own,
         defenders=tuple(seen_d),
         intruders=seen_i,
-        auction_ids=tuple(int(j) for j in live),
+        auction_ids=tuple(live.tolist()),
         alive=tuple(alive),
     )

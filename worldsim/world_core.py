@@ -642,7 +642,7 @@ class WorldCore:
         self._pending = None
         live = live_intruders(self.scenario, self.time, self.resolved)
         self.decision = Decision(
-            tick=self.tick, time_s=self.time, alive=tuple(self.alive), auction_ids=tuple(int(j) for j in live)
+            tick=self.tick, time_s=self.time, alive=tuple(self.alive), auction_ids=tuple(live.tolist())
         )
         self.record.decision_log.append(DecisionEntry(self.tick, self.time, tuple(self.alive)))
         out: list[WorldOutput] = []
