@@ -49,7 +49,8 @@ def teacher_episode(
 
     ``samples_only``: the caller wants only the decisions, so the episode stops as soon as
     no further decision can come (a config that re-decides neither over time nor on
-    sight decides once, at t = 0: the paper's data set); the success is then None.
+    sight decides once, at t = 0: the paper's data set, and stops once the teacher has
+    planned it); the success is then None.
     """
     if config.kills or config.timing_mode != "lockstep":
         raise ConfigError("a teacher rollout runs lock-step, without crash faults")
@@ -64,6 +65,8 @@ def teacher_episode(
         if world.phase is WorldPhase.AUCTION:
             plans = teacher_plans(world, teacher)
             decided += [Decided(observations[i], plans[i]) for i in world.alive]
+            if decides_once:
+                return None, decided  # the only decision is taken: nothing to fly
             d = world.decision
             r = 0
             while world.phase is WorldPhase.AUCTION:  # quiet rounds naming the teacher's plans end it
