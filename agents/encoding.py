@@ -16,6 +16,7 @@ is encoded. m = 15 is the paper's partial observation (150 degrees), m = 36 the 
 
 from __future__ import annotations
 
+import math
 from typing import Annotated
 
 import numpy as np
@@ -95,9 +96,25 @@ def encode_observation(
     intruders. The one road from an observation to spikes: the defender (from its
     Observation message) and the data set (from a scenario) both call it.
     """
-    segs = np.concatenate([[int(own_segment)], np.asarray(defender_segments, dtype=np.int64).reshape(-1)])
-    dch, ich = segment_channels(n_segments, segs, intruder_segments, times_to_arrival, params)
-    return encode_zones(int(own_segment), m, dch, ich)
+    # ``encode_zones(segment_channels(...))`` on Python lists: a view is a few dozen numbers,
+    # and the array calls cost more than the work (same values, same errors)
+    n = n_segments
+    own = int(own_segment)
+    dseg = [own] + np.asarray(defender_segments, dtype=np.int64).reshape(-1).tolist()
+    iseg = np.asarray(intruder_segments, dtype=np.int64).reshape(-1).tolist()
+    for what, seg in (("defender", dseg), ("intruder", iseg)):
+        if seg and (min(seg) < 0 or max(seg) >= n):
+            raise ValueError(f"{what} segment out of range 0..{n - 1}: {seg}")
+    times = np.asarray(params.spike_time(times_to_arrival)).reshape(-1).tolist()
+    dch = [math.nan] * n
+    for sg in dseg:
+        dch[sg] = 0.0
+    ich = [math.inf] * n
+    for sg, t in zip(iseg, times, strict=True):
+        if t < ich[sg]:  # the earliest intruder of a segment (np.minimum.at)
+            ich[sg] = t
+    zones = zone_segments(own, m, n).tolist()
+    return np.array([dch[z] for z in zones] + [math.nan if ich[z] == math.inf else ich[z] for z in zones])
 
 
 def zone_labels(observer_segment: int, m: int, assigned_segments, n_segments: int) -> np.ndarray:
