@@ -148,3 +148,40 @@ def test_slow_auctions_and_periodic_re_decisions_still_apply_every_decision():
         assert t1 >= max(applied, t0 + 10)
     fast = run_episode(sc, PresentZones(15), EpisodeConfig(replan_s=1.0, replan_on_sight=False))
     assert r.success <= fast.success and r.record.plans
+
+
+@pytest.mark.parametrize("mode, pipeline", [("partial", "priority"), ("full", "priority"), ("partial", "paper")])
+def test_shortcuts_change_no_decision(mode, pipeline, monkeypatch):
+    """Delivering the validated structs (not their codec round trip) and predicting a
+    decision's Observations in one call per network give every tick, plan and count of
+    the episode that each defender predicting alone, with every message encoded and
+    decoded, gives; on a lossy, delayed channel too."""
+    import dpdp.experiments.inprocess as inprocess
+    from dpdp.experiments.artifacts import encoding_of, load_model_for
+    from dpdp.experiments.inprocess import Episode
+
+    zones = {"partial": 15, "full": 36}[mode]
+    model = load_model_for(mode, calibrated=pipeline == "priority")
+    settings = DefenderSettings(zones=zones, decision=DecisionSettings(pipeline=pipeline), encoding=encoding_of(model))
+    cfg = EpisodeConfig(
+        sensing_zones=zones, seed=4, channel=ChannelParams(loss=0.2, latency_kind="uniform", latency_rounds=1)
+    )
+
+    def played(codec):
+        out = []
+        for k in range(3):
+            e = Episode(scenario(k), model, cfg, settings, codec=codec)
+            e.run()
+            r = e.result()
+            out.append(
+                (r.record.tick_digests, r.record.digest(), r.messages, r.dropped, r.ignored, r.rejected_by_reason)
+            )
+        return out
+
+    fast = played(codec=False)
+    calls = []
+    monkeypatch.setattr(inprocess, "decision_labels", lambda *a: calls.append(a) or [])  # each core predicts alone
+    slow = played(codec=True)
+    assert calls  # the shortcut was there to switch off
+    assert fast == slow
+    assert sum(len(r[0]) for r in fast) > 30 and any(r[3] > 0 for r in fast)  # ticks played, losses dealt

@@ -14,7 +14,11 @@ from dpdp.protocol.geometry import (
     segment_centre,
     segment_gap,
     segment_of_angle,
+    segment_of_angle1,
     segment_zone,
+    segment_zone1,
+    wrap_angle,
+    wrap_angle1,
     zone_segments,
 )
 
@@ -86,3 +90,18 @@ def test_scalar_forms_are_the_vectorised_rules_bit_for_bit(n):
     assert [leg_feasible1(float(x), float(v), float(t)) for x, v, t in zip(d, speed, budget)] == leg_feasible(
         d, speed, budget
     ).tolist()
+
+
+@pytest.mark.parametrize("n", [7, 36, 100])
+def test_scalar_angle_and_zone_forms_are_the_vectorised_rules_bit_for_bit(n):
+    """wrap_angle1 / segment_of_angle1 / segment_zone1 (the world's observations) give
+    exactly the values of the vectorised forms: angles of any winding, segment borders,
+    multiples of pi and signed zeros."""
+    rng = np.random.default_rng(n)
+    border = np.arange(-3 * n, 3 * n) * (2 * math.pi / n)
+    angles = np.concatenate([rng.uniform(-50, 50, 4000), border, border + 1e-15, [-0.0, 0.0, 2 * math.pi, -1e-300]])
+    assert [wrap_angle1(float(x)) for x in angles] == wrap_angle(angles).tolist()
+    assert [segment_of_angle1(float(x), n) for x in angles] == segment_of_angle(angles, n).tolist()
+    for m in sorted({1, 5, min(15, n), n}):
+        for own in range(n):
+            assert [segment_zone1(own, s, m, n) for s in range(n)] == segment_zone(own, np.arange(n), m, n).tolist()

@@ -73,3 +73,16 @@ def test_bad_plans_rejected():
         execute_plans(s, [[7], []])
     with pytest.raises(ValueError, match="plans of defenders 0 and 1"):
         execute_plans(s, [[0], [0]])
+
+
+def test_angle_at1_is_np_interp_bit_for_bit():
+    """Trajectory.angle_at1 (the world's per-tick read) is np.interp's arithmetic on one
+    time: exactly its value at, between, before and after breakpoints, waits included."""
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        k = int(rng.integers(1, 7))
+        times = np.sort(np.cumsum(rng.random(k) * rng.choice([0.0, 0.3, 2.0], k)))  # zero-length legs too
+        tr = fly_chain(0.0, 0.0, [], [], 1.0, 36)
+        tr = type(tr)(times, rng.normal(0, 5, k))
+        ts = np.concatenate([rng.uniform(times[0] - 1, times[-1] + 1, 50), times])
+        assert [tr.angle_at1(float(t)) for t in ts] == tr.angle_at(ts).tolist()
