@@ -44,8 +44,10 @@ def observe(
     defender: int,
     episode: int,
     tick: int,
+    live: np.ndarray | None = None,
 ) -> Observation:
-    """The ``Observation`` defender ``defender`` (alive, at ``angles[defender]``) gets now."""
+    """The ``Observation`` defender ``defender`` (alive, at ``angles[defender]``) gets now
+    (``live``: ``live_intruders`` now, when the caller has it)."""
     n = scenario.n_segments
     own = segment_of_angle1(float(angles[defender]), n)
     seen_d = []
@@ -54,8 +56,10 @@ def observe(
             s = segment_of_angle1(float(angles[j]), n)
             if segment_zone1(own, s, m, n) >= 0:
                 seen_d.append((j, s))
-    live = live_intruders(scenario, time_s, resolved)
-    seen = seen_intruders(scenario, angles[defender], m, live)
+    if live is None:
+        live = live_intruders(scenario, time_s, resolved)
+    # seen_intruders, with the segment already known
+    seen = live[segment_zone(own, scenario.intruder_segments[live], m, n) >= 0] if live.size else live
     # as Python numbers: the same ints, and each time to arrival the same numpy subtraction
     seen_i = tuple(
         zip(seen.tolist(), scenario.intruder_segments[seen].tolist(), (scenario.arrival_times[seen] - time_s).tolist())

@@ -588,9 +588,11 @@ class WorldCore:
         """Every defender's angle now, rad (unwrapped)."""
         return {i: self.angle(i, self.time) for i in sorted(self.traj)}
 
-    def observation(self, i: int, angles: Mapping[int, float] | None = None) -> Observation:
-        """What defender i senses now (``worldsim.observation.observe``; ``angles``: ``angles()``
-        when the caller has it)."""
+    def observation(
+        self, i: int, angles: Mapping[int, float] | None = None, live: np.ndarray | None = None
+    ) -> Observation:
+        """What defender i senses now (``worldsim.observation.observe``; ``angles``: ``angles()``,
+        ``live``: the live intruders, when the caller has them)."""
         return observe(
             self.scenario,
             self.config.sensing_zones,
@@ -601,6 +603,7 @@ class WorldCore:
             i,
             self.config.episode,
             self.tick,
+            live,
         )
 
     def snapshot(self) -> tuple[Scenario, list[int], np.ndarray]:
@@ -648,7 +651,7 @@ class WorldCore:
         out: list[WorldOutput] = []
         angles = self.angles()
         for i in self.alive:
-            obs = self.observation(i, angles)
+            obs = self.observation(i, angles, live)
             self.shown[i].update(j for j, _, _ in obs.intruders)
             out.append(ToDefender(i, obs))
         return out
