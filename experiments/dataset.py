@@ -181,11 +181,16 @@ def scenario_samples(config: DatasetConfig, mode: str, k: int) -> tuple[np.ndarr
 
 def _chunk(args) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     config, modes, start, stop = args
-    out = {}
-    for mode in modes:
-        parts = [scenario_samples(config, mode, k) for k in range(start, stop)]
-        out[mode] = (np.concatenate([x for x, _ in parts]), np.concatenate([y for _, y in parts]).astype(np.uint8))
-    return out
+    # scenario by scenario, every mode in turn: the teacher's plans of one scenario serve
+    # each mode (experiments.rollout keeps the last few)
+    parts = {mode: [] for mode in modes}
+    for k in range(start, stop):
+        for mode in modes:
+            parts[mode].append(scenario_samples(config, mode, k))
+    return {
+        mode: (np.concatenate([x for x, _ in p]), np.concatenate([y for _, y in p]).astype(np.uint8))
+        for mode, p in parts.items()
+    }
 
 
 def generate_dataset(

@@ -12,8 +12,11 @@ gives them (the data set's rollout sampling), and the "expert re-deciding" basel
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Callable
+
+import numpy as np
 
 from dpdp.protocol.errors import ConfigError
 from dpdp.protocol.messages import Observation, RoundDone
@@ -35,10 +38,36 @@ class Decided:
     plan: tuple[int, ...]
 
 
+#: The last few solved snapshots: a data set rolls every scenario out once per observation
+#: mode, and the teacher (a pure function of the snapshot) plans a decision the same in each.
+_SOLVED: OrderedDict[tuple, list[list[int]]] = OrderedDict()
+_SOLVED_MAX = 8
+
+
+def _array_key(a: np.ndarray | None) -> tuple | None:
+    return None if a is None else (a.dtype.str, a.shape, a.tobytes())
+
+
+def _solve(teacher: str, state: Scenario) -> list[list[int]]:
+    """``TEACHERS[teacher](state)``, remembered for the last ``_SOLVED_MAX`` snapshots (read only)."""
+    key = (
+        teacher,
+        state.n_segments,
+        float(state.defender_speed),
+        *(_array_key(a) for a in (state.defenders, state.intruder_segments, state.arrival_times, state.start_angles)),
+    )
+    plans = _SOLVED.get(key)
+    if plans is None:
+        plans = _SOLVED[key] = TEACHERS[teacher](state)
+        if len(_SOLVED) > _SOLVED_MAX:
+            _SOLVED.popitem(last=False)
+    return plans
+
+
 def teacher_plans(world: WorldCore, teacher: str) -> dict[int, tuple[int, ...]]:
     """The teacher's plans (intruder ids) for every alive defender, solved from ``world.snapshot()``."""
     state, alive, live = world.snapshot()
-    plans = TEACHERS[teacher](state)
+    plans = _solve(teacher, state)
     return {i: tuple(int(live[j]) for j in plans[row]) for row, i in enumerate(alive)}
 
 
