@@ -133,6 +133,7 @@ class Episode:
             raise ValueError(f"need {n} models, got {len(models)}")
         self.defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
         self.alive = set(range(n))
+        self._order = tuple(range(n))  # sorted(alive): the order receivers are served in
         self.max_messages = max_messages
         self.delivery_rng = delivery_rng
         # (receiver, message); receiver -1 is the world. Messages to and from the world go first,
@@ -159,13 +160,14 @@ class Episode:
         for o in outs:
             if isinstance(o, KillRequest):
                 self.alive.discard(o.defender)
+                self._order = tuple(sorted(self.alive))
                 self._from_world(self.world.defender_lost(o.defender))
             elif isinstance(o, ToDefender):
                 if o.defender in self.alive:
                     control.append((o.defender, self._wire(o.msg)))
             elif isinstance(o, Broadcast):
                 msg = self._wire(o.msg)
-                for i in sorted(self.alive):
+                for i in self._order:
                     control.append((i, msg))
             elif isinstance(o, ToWatchers):
                 pass  # a capture: no process of the run receives it
@@ -195,7 +197,7 @@ class Episode:
             if isinstance(o, WorldOut):
                 self.control.append((-1, msg))
             elif isinstance(o, PeerOut):
-                for j in sorted(self.alive):
+                for j in self._order:
                     if j != i:
                         self.queue.append((j, msg))
 

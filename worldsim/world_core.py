@@ -59,9 +59,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+from bisect import bisect_right
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from functools import cached_property
 from typing import Annotated, Literal, Union
 
 import msgspec
@@ -232,6 +234,11 @@ class Decision:
     round: int = 0
     done: dict[int, dict[int, bool]] = field(default_factory=dict)
     paths: dict[int, dict[int, tuple[int, ...]]] = field(default_factory=dict)
+
+    @cached_property
+    def universe(self) -> frozenset[int]:
+        """``auction_ids`` as a set (a RoundDone's path must lie in it)."""
+        return frozenset(self.auction_ids)
 
     def waiting_for(self, phase: WorldPhase, alive: list[int]) -> str:
         """Who the world waits for, in words (for timeouts)."""
@@ -496,6 +503,8 @@ class WorldCore:
             1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0) / config.tick_s - 1e-9)
         )
         self.resolved = np.zeros(scenario.n_intruders, bool)  # captured or arrived
+        # the arrival times in order (NaN never arrives): a tick with none skips the capture check
+        self._arrivals = sorted(t for t in scenario.arrival_times.tolist() if t == t)
         self.captor = np.full(scenario.n_intruders, -1, np.int64)
         self.traj: dict[int, Trajectory] = {
             i: fly_chain(
@@ -708,8 +717,7 @@ class WorldCore:
             return reject("duplicate")
         if self.phase is not WorldPhase.AUCTION:
             return reject("out_of_turn")  # the decision was abandoned (a loss)
-        universe = set(d.auction_ids)
-        if any(j not in universe for j in msg.path):
+        if not d.universe.issuperset(msg.path):
             return reject("unknown_intruder")
         d.done.setdefault(msg.round, {})[msg.sender] = msg.changed
         d.paths.setdefault(msg.round, {})[msg.sender] = tuple(msg.path)
@@ -861,9 +869,10 @@ class WorldCore:
         sc, cfg = self.scenario, self.config
         t0, t1 = self.time, (self.tick + 1) * cfg.tick_s
         out: list[WorldOutput] = []
-        due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
-        captures: list[tuple[int, int]] = []  # no arrival in this tick: nothing to capture
-        if due.size:
+        captures: list[tuple[int, int]] = []
+        k = bisect_right(self._arrivals, t0)
+        if k < len(self._arrivals) and self._arrivals[k] <= t1:  # else no arrival in (t0, t1]: nothing to capture
+            due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
             due = due[np.lexsort((due, sc.arrival_times[due]))]
             alive = np.array(self.alive, dtype=np.int64)
             angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(
