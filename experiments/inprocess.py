@@ -1,10 +1,20 @@
 """The in-process driver: one episode of WorldCore + DefenderCores in a plain loop.
 
-It calls the same cores in the same protocol order as the Zenoh swarm, and routes every
-message through the same codec (each message is encoded and decoded once, and the
-decoded message is delivered to each receiver) and the same receiver-side channel model
-(inside DefenderCore), so a lock-step swarm episode gives exactly this result for
-the same seed, with or without injected faults (tests/swarm/test_swarm_equivalence.py).
+It calls the same cores in the same protocol order as the Zenoh swarm and applies the same
+receiver-side channel model (inside DefenderCore), so a lock-step swarm episode gives
+exactly this result for the same seed, with or without injected faults
+(tests/swarm/test_swarm_equivalence.py). A message is validated when it is built (every
+message struct is, ``protocol.fields``) and never leaves the process, so the struct
+itself is delivered to each receiver: encoding and decoding it would give an equal struct
+(the codec's round trip) for twice the validation. ``Episode(codec=True)`` routes every
+message through the codec instead, as the swarm does.
+
+numpy's BLAS runs one thread while an episode plays: the network's products are a few
+hundred thousand multiply-adds, too small to share, and a second thread only spins on a
+core that other work needs (each product's value does not depend on the thread count:
+the BLAS splits the output, not the sums). The MLC-SEFRONs predict a decision's
+Observations in one call per network (``agents.defender_core.decision_labels``; its rows
+are independent, so each defender gets the labels it would compute alone).
 
 Routing: world broadcasts go to every alive defender, observations to their defender,
 captures (``ToWatchers``) to nobody (no process of a swarm run subscribes to them),
@@ -25,10 +35,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
-from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut
+from dpdp.agents.defender_core import DefenderCore, DefenderSettings, Labeller, PeerOut, WorldOut, decision_labels
+from dpdp.agents.mlc_sefron import MLCSefron
 from dpdp.protocol.codec import decode, encode
 from dpdp.protocol.errors import ConfigError
+from dpdp.protocol.messages import Observation
 from dpdp.worldsim.scenario import Scenario
 from dpdp.worldsim.world_core import (
     Broadcast,
@@ -95,7 +108,8 @@ class Episode:
     one ``hold(receiver, message)`` wants held (it stays first in line; ``held`` lists the
     control messages waiting). ``run_episode`` runs it without pauses; the PettingZoo
     environment (``experiments.envs.perimeter``) pauses before each decision's
-    Observations to ask its agents for their labels. ``observers``: as ``run_episode``'s."""
+    Observations to ask its agents for their labels. ``observers``: as ``run_episode``'s.
+    ``codec``: encode and decode every message on its way (module doc)."""
 
     def __init__(
         self,
@@ -106,8 +120,10 @@ class Episode:
         max_messages: int = 5_000_000,
         delivery_rng: np.random.Generator | None = None,
         observers=None,
+        codec: bool = False,
     ) -> None:
         n = scenario.n_defenders
+        self._wire = (lambda msg: decode(encode(msg))) if codec else (lambda msg: msg)
         self.scenario = scenario
         self.world = world = WorldCore(scenario, config)
         if callable(model) and not hasattr(model, "predict"):
@@ -117,6 +133,7 @@ class Episode:
             raise ValueError(f"need {n} models, got {len(models)}")
         self.defenders = [DefenderCore(i, models[i], settings) for i in range(n)]
         self.alive = set(range(n))
+        self._order = tuple(range(n))  # sorted(alive): the order receivers are served in
         self.max_messages = max_messages
         self.delivery_rng = delivery_rng
         # (receiver, message); receiver -1 is the world. Messages to and from the world go first,
@@ -127,7 +144,8 @@ class Episode:
         self.sent = 0
         # a recording's observers (run_episode); the world's is told once that the episode ended
         self._watch, self._beliefs = observers if observers is not None else (None, None)
-        self._from_world(world.start())
+        with _blas().limit(limits=1, user_api="blas"):  # the first decision's predictions (module doc)
+            self._from_world(world.start())
         if self._watch is not None:
             self._watch.stepped(world)
 
@@ -138,35 +156,58 @@ class Episode:
 
     def _from_world(self, outs) -> None:
         control = self.control
+        self._predict([o for o in outs if isinstance(o, ToDefender) and isinstance(o.msg, Observation)])
         for o in outs:
             if isinstance(o, KillRequest):
                 self.alive.discard(o.defender)
+                self._order = tuple(sorted(self.alive))
                 self._from_world(self.world.defender_lost(o.defender))
             elif isinstance(o, ToDefender):
                 if o.defender in self.alive:
-                    control.append((o.defender, decode(encode(o.msg))))
+                    control.append((o.defender, self._wire(o.msg)))
             elif isinstance(o, Broadcast):
-                msg = decode(encode(o.msg))
-                for i in sorted(self.alive):
+                msg = self._wire(o.msg)
+                for i in self._order:
                     control.append((i, msg))
             elif isinstance(o, ToWatchers):
                 pass  # a capture: no process of the run receives it
             else:  # pragma: no cover - WorldCore returns only these
                 raise TypeError(f"unexpected world output {o!r}")
 
+    def _predict(self, sent: list[ToDefender]) -> None:
+        """One prediction per MLC-SEFRON for the Observations the world just sent (module doc)."""
+        by_model: dict[tuple[int, int], list[ToDefender]] = {}
+        for o in sent:
+            core = self.defenders[o.defender]
+            if o.defender in self.alive and isinstance(core.model, MLCSefron):
+                by_model.setdefault((id(core.model), id(core.settings)), []).append(o)
+        n = self.scenario.n_segments
+        for group in by_model.values():
+            if len(group) < 2:
+                continue
+            first = self.defenders[group[0].defender]
+            labels = decision_labels(first.model, [o.msg for o in group], n, first.settings)
+            for o, row in zip(group, labels):
+                self.defenders[o.defender].take_labels(o.msg, row)
+
     def _from_defender(self, i: int, outs) -> None:
+        wire = self._wire
         for o in outs:
-            msg = decode(encode(o.msg))
+            msg = wire(o.msg)
             if isinstance(o, WorldOut):
                 self.control.append((-1, msg))
             elif isinstance(o, PeerOut):
-                for j in sorted(self.alive):
+                for j in self._order:
                     if j != i:
                         self.queue.append((j, msg))
 
     def run(self, hold: Callable[[int, object], bool] | None = None) -> bool:
         """Deliver and step until the episode ends (True) or a message ``hold`` wants held
         is next (False)."""
+        with _blas().limit(limits=1, user_api="blas"):
+            return self._run(hold)
+
+    def _run(self, hold: Callable[[int, object], bool] | None) -> bool:
         world, queue, control, rng = self.world, self.queue, self.control, self.delivery_rng
         while True:
             while queue or control:
@@ -215,6 +256,17 @@ class Episode:
             doc=episode_doc(world),
             rejected_by_reason=_merged([world.rejections.by_reason()] + [d.rejections.by_reason() for d in defenders]),
         )
+
+
+_CONTROLLER: list[ThreadpoolController] = []
+
+
+def _blas() -> ThreadpoolController:
+    """This process's thread-pool controller (module doc), made once: it reads the loaded
+    libraries."""
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0]
 
 
 def _merged(counts: Sequence[dict[str, int]]) -> dict[str, int]:

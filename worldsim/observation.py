@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from dpdp.protocol.geometry import segment_of_angle, segment_zone, wrap_angle
+from dpdp.protocol.geometry import segment_of_angle, segment_of_angle1, segment_zone, segment_zone1, wrap_angle1
 from dpdp.protocol.messages import Observation
 
 from .scenario import Scenario
@@ -44,30 +44,35 @@ def observe(
     defender: int,
     episode: int,
     tick: int,
+    live: np.ndarray | None = None,
 ) -> Observation:
-    """The ``Observation`` defender ``defender`` (alive, at ``angles[defender]``) gets now."""
+    """The ``Observation`` defender ``defender`` (alive, at ``angles[defender]``) gets now
+    (``live``: ``live_intruders`` now, when the caller has it)."""
     n = scenario.n_segments
-    own = int(segment_of_angle(angles[defender], n))
+    own = segment_of_angle1(float(angles[defender]), n)
     seen_d = []
     for j in alive:
         if j != defender:
-            s = int(segment_of_angle(angles[j], n))
-            if segment_zone(own, s, m, n) >= 0:
+            s = segment_of_angle1(float(angles[j]), n)
+            if segment_zone1(own, s, m, n) >= 0:
                 seen_d.append((j, s))
-    live = live_intruders(scenario, time_s, resolved)
+    if live is None:
+        live = live_intruders(scenario, time_s, resolved)
+    # seen_intruders, with the segment already known
+    seen = live[segment_zone(own, scenario.intruder_segments[live], m, n) >= 0] if live.size else live
+    # as Python numbers: the same ints, and each time to arrival the same numpy subtraction
     seen_i = tuple(
-        (int(j), int(scenario.intruder_segments[j]), float(scenario.arrival_times[j] - time_s))
-        for j in seen_intruders(scenario, angles[defender], m, live).tolist()
+        zip(seen.tolist(), scenario.intruder_segments[seen].tolist(), (scenario.arrival_times[seen] - time_s).tolist())
     )
     return Observation(
         episode=episode,
         tick=tick,
         time_s=time_s,
         defender_id=defender,
-        own_angle=float(wrap_angle(angles[defender])),
+        own_angle=wrap_angle1(float(angles[defender])),
         own_segment=own,
         defenders=tuple(seen_d),
         intruders=seen_i,
-        auction_ids=tuple(int(j) for j in live),
+        auction_ids=tuple(live.tolist()),
         alive=tuple(alive),
     )

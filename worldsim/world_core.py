@@ -59,9 +59,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-from collections.abc import Collection
+from bisect import bisect_right
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from functools import cached_property
 from typing import Annotated, Literal, Union
 
 import msgspec
@@ -232,6 +234,11 @@ class Decision:
     round: int = 0
     done: dict[int, dict[int, bool]] = field(default_factory=dict)
     paths: dict[int, dict[int, tuple[int, ...]]] = field(default_factory=dict)
+
+    @cached_property
+    def universe(self) -> frozenset[int]:
+        """``auction_ids`` as a set (a RoundDone's path must lie in it)."""
+        return frozenset(self.auction_ids)
 
     def waiting_for(self, phase: WorldPhase, alive: list[int]) -> str:
         """Who the world waits for, in words (for timeouts)."""
@@ -496,6 +503,8 @@ class WorldCore:
             1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0) / config.tick_s - 1e-9)
         )
         self.resolved = np.zeros(scenario.n_intruders, bool)  # captured or arrived
+        # the arrival times in order (NaN never arrives): a tick with none skips the capture check
+        self._arrivals = sorted(t for t in scenario.arrival_times.tolist() if t == t)
         self.captor = np.full(scenario.n_intruders, -1, np.int64)
         self.traj: dict[int, Trajectory] = {
             i: fly_chain(
@@ -550,7 +559,7 @@ class WorldCore:
         return self.decision.waiting_for(self.phase, self.alive)
 
     def angle(self, i: int, t: float) -> float:
-        return float(self.traj[i].angle_at(t))
+        return self.traj[i].angle_at1(float(t))
 
     def segment(self, i: int, t: float) -> int:
         return int(segment_of_angle(self.angle(i, t), self.scenario.n_segments))
@@ -578,27 +587,32 @@ class WorldCore:
         self._start = start
         return [Broadcast(start)] + self._open_decision()
 
-    def _record_positions(self) -> None:
-        self.record.positions.append(
-            tuple(round(self.angle(i, self.time), POSITION_DECIMALS) for i in sorted(self.traj))
-        )
+    def _record_positions(self, angles: Sequence[float] | None = None) -> None:
+        """Append every defender's angle now (``angles``: those, by defender id, when known)."""
+        if angles is None:
+            angles = [self.angle(i, self.time) for i in sorted(self.traj)]
+        self.record.positions.append(tuple(round(a, POSITION_DECIMALS) for a in angles))
 
     def angles(self) -> dict[int, float]:
         """Every defender's angle now, rad (unwrapped)."""
         return {i: self.angle(i, self.time) for i in sorted(self.traj)}
 
-    def observation(self, i: int) -> Observation:
-        """What defender i senses now (``worldsim.observation.observe``)."""
+    def observation(
+        self, i: int, angles: Mapping[int, float] | None = None, live: np.ndarray | None = None
+    ) -> Observation:
+        """What defender i senses now (``worldsim.observation.observe``; ``angles``: ``angles()``,
+        ``live``: the live intruders, when the caller has them)."""
         return observe(
             self.scenario,
             self.config.sensing_zones,
             self.time,
-            self.angles(),
+            self.angles() if angles is None else angles,
             self.alive,
             self.resolved,
             i,
             self.config.episode,
             self.tick,
+            live,
         )
 
     def snapshot(self) -> tuple[Scenario, list[int], np.ndarray]:
@@ -640,12 +654,13 @@ class WorldCore:
         self._pending = None
         live = live_intruders(self.scenario, self.time, self.resolved)
         self.decision = Decision(
-            tick=self.tick, time_s=self.time, alive=tuple(self.alive), auction_ids=tuple(int(j) for j in live)
+            tick=self.tick, time_s=self.time, alive=tuple(self.alive), auction_ids=tuple(live.tolist())
         )
         self.record.decision_log.append(DecisionEntry(self.tick, self.time, tuple(self.alive)))
         out: list[WorldOutput] = []
+        angles = self.angles()
         for i in self.alive:
-            obs = self.observation(i)
+            obs = self.observation(i, angles, live)
             self.shown[i].update(j for j, _, _ in obs.intruders)
             out.append(ToDefender(i, obs))
         return out
@@ -702,8 +717,7 @@ class WorldCore:
             return reject("duplicate")
         if self.phase is not WorldPhase.AUCTION:
             return reject("out_of_turn")  # the decision was abandoned (a loss)
-        universe = set(d.auction_ids)
-        if any(j not in universe for j in msg.path):
+        if not d.universe.issuperset(msg.path):
             return reject("unknown_intruder")
         d.done.setdefault(msg.round, {})[msg.sender] = msg.changed
         d.paths.setdefault(msg.round, {})[msg.sender] = tuple(msg.path)
@@ -855,15 +869,19 @@ class WorldCore:
         sc, cfg = self.scenario, self.config
         t0, t1 = self.time, (self.tick + 1) * cfg.tick_s
         out: list[WorldOutput] = []
-        due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
-        due = due[np.lexsort((due, sc.arrival_times[due]))]
-        alive = np.array(self.alive, dtype=np.int64)
-        angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(
-            alive.size, due.size
-        )
-        who = captors(angles, sc.intruder_segments[due], sc.n_segments)
-        self.resolved[due] = True
-        for j, row in zip(due.tolist(), who.tolist()):
+        captures: list[tuple[int, int]] = []
+        k = bisect_right(self._arrivals, t0)
+        if k < len(self._arrivals) and self._arrivals[k] <= t1:  # else no arrival in (t0, t1]: nothing to capture
+            due = np.flatnonzero(~self.resolved & (sc.arrival_times > t0) & (sc.arrival_times <= t1))
+            due = due[np.lexsort((due, sc.arrival_times[due]))]
+            alive = np.array(self.alive, dtype=np.int64)
+            angles = np.array([self.traj[i].angle_at(sc.arrival_times[due]) for i in self.alive]).reshape(
+                alive.size, due.size
+            )
+            who = captors(angles, sc.intruder_segments[due], sc.n_segments)
+            self.resolved[due] = True
+            captures = list(zip(due.tolist(), who.tolist()))
+        for j, row in captures:
             if row < 0:
                 self.record.misses.append((float(sc.arrival_times[j]), j))
             else:
@@ -877,10 +895,12 @@ class WorldCore:
         self.time = t1
         if self._pending is not None and self._apply_at <= t1 + 1e-12:
             self._apply_plans()
-        angles = np.array([self.angle(i, t1) for i in sorted(self.traj)], dtype=np.float64)
-        h = hashlib.sha256(angles.tobytes() + self.captor.tobytes() + np.array(self.alive, np.int64).tobytes())
+        now = [self.angle(i, t1) for i in sorted(self.traj)]
+        h = hashlib.sha256(
+            np.array(now, dtype=np.float64).tobytes() + self.captor.tobytes() + np.array(self.alive, np.int64).tobytes()
+        )
         self.record.tick_digests.append(h.hexdigest()[:16])
-        self._record_positions()
+        self._record_positions(now)
         if self.tick >= self.n_ticks or (sc.n_intruders and self.resolved.all()):
             return out + self._end()
         if self.phase is WorldPhase.FLYING:
