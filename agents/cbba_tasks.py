@@ -183,6 +183,31 @@ class TaskTable:
         table.__dict__["rows"] = tuple(zip(key, segs, times))  # ``rows`` of the same values
         return table
 
+    @classmethod
+    def from_rows(cls, rows: Sequence[tuple[int, int, float]]) -> TaskTable:
+        """The table of (task id, segment, arrival time s) rows, each checked as ``Task``
+        checks its fields (the same table as ``from_tasks`` of those tasks, without making them)."""
+        ordered = sorted(rows)
+        for tid, seg, t in ordered:
+            if type(tid) is not int or type(seg) is not int or type(t) is not float:
+                ordered = [(x.task_id, x.segment, x.arrival_time) for x in (Task(*r) for r in ordered)]
+                break
+            if tid < 0 or seg < 0 or not (0.0 <= t < math.inf):
+                Task(tid, seg, t)  # raises the error naming the field
+        key = tuple(r[0] for r in ordered)
+        if len(set(key)) != len(key):
+            raise ValueError("task ids must be unique")
+        segs = [r[1] for r in ordered]
+        times = [r[2] for r in ordered]
+        table = cls(
+            _readonly(np.array(key, dtype=np.int64)),
+            _readonly(np.array(segs, dtype=np.int64)),
+            _readonly(np.array(times, dtype=np.float64)),
+            key,
+        )
+        table.__dict__["rows"] = tuple(zip(key, segs, times))
+        return table
+
     @property
     def n(self) -> int:
         return len(self.key)

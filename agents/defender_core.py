@@ -105,7 +105,7 @@ from .cbba import (
     make_message,
     same_decisions,
 )
-from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, Task, TaskTable, insertion
+from .cbba_tasks import AgentSpec, PaperCostScore, PriorityScore, Score, TaskTable, insertion
 from .effective_labels import effective_labels, zone_labels_to_segments
 from .encoding import EncodingParams, encode_observation
 from .local_expert import pooled_chain
@@ -145,7 +145,7 @@ MAX_AHEAD_S = 3600.0
 #: The kinds a DefenderCore takes, the ones kept when early, and the EpisodeStart fields
 #: that stay the same for a whole run.
 _CORE_KINDS = (EpisodeStart, Observation, SharedObservation, Bids, AuctionEnd, EpisodeEnd)
-_EARLY_KINDS = (Observation, SharedObservation, Bids)
+_CORE_KIND_SET = frozenset(_CORE_KINDS)
 _RUN_CONSTANTS = (
     "run_id",
     "seed",
@@ -381,6 +381,7 @@ class DefenderCore:
         # first (the world had moved on: its AuctionEnd, published just before, is still on its way)
         self._ended: dict[tuple[int, int], int] = {}
         self._given: tuple[Observation, np.ndarray] | None = None  # take_labels
+        self._ahead = 0  # _ahead_ticks of the episode under way
 
     # ------------------------------------------------------------------ queries
 
@@ -401,10 +402,11 @@ class DefenderCore:
     def _fate(self, rnd: int, sender: int) -> Fate:
         d = self.decision
         key = (rnd, sender)
-        if key not in d.fates:  # every round asks again about all earlier rounds
+        fate = d.fates.get(key)
+        if fate is None:  # every round asks again about all earlier rounds
             s = self.start
-            d.fates[key] = link_fate(s.channel, s.seed, s.episode, d.obs.tick, rnd, sender, self.id)
-        return d.fates[key]
+            fate = d.fates[key] = link_fate(s.channel, s.seed, s.episode, d.obs.tick, rnd, sender, self.id)
+        return fate
 
     def vet_start(self, msg: EpisodeStart) -> str | None:
         """Why ``msg`` cannot start the next episode (a rejection reason), or None.
@@ -491,48 +493,52 @@ class DefenderCore:
         problem = origin_problem(msg, origin)
         if problem is not None:
             return reject(problem)
-        if not isinstance(msg, _CORE_KINDS):
-            return reject("wrong_key")  # Hello / RoundDone: the world's; Capture: watchers'; Welcome / Leave: node's
-        if isinstance(msg, EpisodeStart):
+        kind = type(msg)  # the message's kind among _CORE_KINDS (compared by identity below)
+        if kind not in _CORE_KIND_SET:
+            kind = next((k for k in _CORE_KINDS if isinstance(msg, k)), None)
+            if kind is None:
+                return reject("wrong_key")  # Hello / RoundDone: the world's; Capture: watchers'; Welcome / Leave: node's
+        if kind is EpisodeStart:
             if origin is not None and origin.channel == "obs" and origin.ident != self.id:
                 return reject("wrong_addressee")  # a catch-up start (returning defender) for another defender
             return self._on_start(msg)
+        early_kind = kind is Bids or kind is SharedObservation or kind is Observation
         s = self.start
         if s is None:
-            return self._keep_early(msg) if isinstance(msg, _EARLY_KINDS) else reject("out_of_turn")
+            return self._keep_early(msg) if early_kind else reject("out_of_turn")
         if msg.episode < s.episode:
             return self._late_or(msg, "stale_episode")
         if msg.episode > s.episode + 1:
             return reject("future_episode")
         if msg.episode == s.episode + 1:  # its EpisodeStart has not reached us yet
-            return self._keep_early(msg) if isinstance(msg, _EARLY_KINDS) else reject("future_episode")
-        if isinstance(msg, EpisodeEnd):
+            return self._keep_early(msg) if early_kind else reject("future_episode")
+        if kind is EpisodeEnd:
             if self.episode_ended:
                 return reject("duplicate")
             self.episode_ended = True
             return []
-        if isinstance(msg, Observation):
+        if kind is Observation:
             return self._on_observation(msg)
-        if msg.tick > self._tick_seen + self._ahead_ticks():
+        if msg.tick > self._tick_seen + self._ahead:
             return reject("future_tick")
-        if isinstance(msg, (SharedObservation, Bids)):
-            d = self.decision
+        peer = kind is Bids or kind is SharedObservation
+        d = self.decision
+        if peer:
             later = d is None or msg.tick > d.obs.tick  # of a decision to come: its observation may
             # readmit the sender (WorldCore.defender_rejoined), so only the run's team size bounds it
             if msg.sender == self.id or msg.sender >= s.n_defenders or (msg.sender not in self._team and not later):
                 return reject("unknown_defender")
-            if isinstance(msg, Bids) and msg.round >= s.max_cbba_rounds:
+            if kind is Bids and msg.round >= s.max_cbba_rounds:
                 return reject("future_round")
-        d = self.decision
         if d is None or msg.tick > d.obs.tick:
-            if isinstance(msg, (SharedObservation, Bids)):
+            if peer:
                 return self._keep_early(msg)  # a peer got its Observation first; replay after ours
             return reject("future_tick" if d is not None else "out_of_turn")
         if msg.tick < d.obs.tick:
             return self._late_or(msg, "stale_tick")
-        if isinstance(msg, SharedObservation):
+        if kind is SharedObservation:
             return self._on_shared(msg)
-        if isinstance(msg, Bids):
+        if kind is Bids:
             return self._on_bids(msg)
         return self._on_auction_end(msg)
 
@@ -554,7 +560,7 @@ class DefenderCore:
 
     def _ahead_ticks(self) -> int:
         """How many ticks past the latest known one a message may name (``MAX_AHEAD_S``)."""
-        return int(min(MAX_AHEAD_S / self.start.tick_s, 1e12))
+        return self._ahead
 
     def _on_start(self, msg: EpisodeStart) -> list[DefenderOutput]:
         reason = self.vet_start(msg)
@@ -564,6 +570,7 @@ class DefenderCore:
 
     def _begin(self, msg: EpisodeStart) -> list[DefenderOutput]:
         self.start = msg
+        self._ahead = int(min(MAX_AHEAD_S / msg.tick_s, 1e12))  # _ahead_ticks, fixed for the episode
         self._team = set(msg.alive)  # the episode's defenders: the start's, and every readmitted one
         self.plan = ()
         self.decision = None
@@ -659,7 +666,7 @@ class DefenderCore:
         self.phase = DefenderPhase.SHARING
         out: list[DefenderOutput] = [
             PeerOut(
-                SharedObservation(
+                SharedObservation.built(
                     sender=self.id, episode=obs.episode, tick=obs.tick, angle=obs.own_angle, intruders=obs.intruders
                 )
             )
@@ -705,7 +712,7 @@ class DefenderCore:
         tasks = []
         for tid in obs.auction_ids:
             seg, tta = known.get(int(tid), (0, 0.0))  # unknown details: never bid on (not allowed)
-            tasks.append(Task(int(tid), seg, tta))
+            tasks.append((int(tid), seg, tta))
         in_play = set(obs.auction_ids)
         biddable = [t for t in sorted(known) if t in in_play and known[t][1] > 0]
         st = self.settings.decision
@@ -718,7 +725,7 @@ class DefenderCore:
                 d.score = PriorityScore(
                     {self.id: {t: float(l_eff[known[t][0]]) for t in allowed}}, n, st.bonus, st.urgency
                 )
-        d.table = TaskTable.from_tasks(tasks)
+        d.table = TaskTable.from_rows(tasks)
         d.agent = AgentSpec(self.id, obs.own_segment, self.start.defender_speed, allowed, start_angle=obs.own_angle)
         d.cbba = initial_state(self.id, d.table.key, obs.alive)
         if st.pipeline == "hybrid":
@@ -765,7 +772,7 @@ class DefenderCore:
         else:
             d.changed_in_bundle = False
         m = make_message(d.cbba)
-        bids = Bids(
+        bids = Bids.built(
             sender=self.id,
             episode=self.start.episode,
             tick=d.obs.tick,
@@ -898,7 +905,7 @@ class DefenderCore:
         d.quiet = 0 if changed else d.quiet + 1
         return [
             WorldOut(
-                RoundDone(
+                RoundDone.built(
                     sender=self.id,
                     episode=self.start.episode,
                     tick=d.obs.tick,

@@ -173,6 +173,14 @@ class Frozen(msgspec.Struct, metaclass=_Validated, frozen=True, forbid_unknown_f
 
     ERROR: ClassVar[type[DpdpError]] = MalformedMessage
 
+    @classmethod
+    def built(cls, **values: Any) -> Any:
+        """An instance from keyword ``values`` that are already Python values of the fields'
+        types and bounds (a core's own message, made from its validated state), without
+        ``msgspec.convert``: ``__post_init__`` still runs, and every decoder checks the
+        encoded message in full, so only the process that built it skips the type checks."""
+        return msgspec.StructMeta.__call__(cls, **values)
+
 
 class Params(Frozen, frozen=True):
     """Base of the parameter and configuration structs: a bad field is a ``ConfigError``."""
