@@ -497,7 +497,9 @@ class DefenderCore:
         if kind not in _CORE_KIND_SET:
             kind = next((k for k in _CORE_KINDS if isinstance(msg, k)), None)
             if kind is None:
-                return reject("wrong_key")  # Hello / RoundDone: the world's; Capture: watchers'; Welcome / Leave: node's
+                return reject(
+                    "wrong_key"
+                )  # Hello / RoundDone: the world's; Capture: watchers'; Welcome / Leave: node's
         if kind is EpisodeStart:
             if origin is not None and origin.channel == "obs" and origin.ident != self.id:
                 return reject("wrong_addressee")  # a catch-up start (returning defender) for another defender
