@@ -16,6 +16,7 @@ is encoded. m = 15 is the paper's partial observation (150 degrees), m = 36 the 
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Annotated
 
@@ -100,12 +101,12 @@ def encode_observation(
     # and the array calls cost more than the work (same values, same errors)
     n = n_segments
     own = int(own_segment)
-    dseg = [own] + np.asarray(defender_segments, dtype=np.int64).reshape(-1).tolist()
-    iseg = np.asarray(intruder_segments, dtype=np.int64).reshape(-1).tolist()
+    dseg = [own] + _int_list(defender_segments)
+    iseg = _int_list(intruder_segments)
     for what, seg in (("defender", dseg), ("intruder", iseg)):
         if seg and (min(seg) < 0 or max(seg) >= n):
             raise ValueError(f"{what} segment out of range 0..{n - 1}: {seg}")
-    times = np.asarray(params.spike_time(times_to_arrival)).reshape(-1).tolist()
+    times = _spike_times(params, times_to_arrival)
     dch = [math.nan] * n
     for sg in dseg:
         dch[sg] = 0.0
@@ -113,8 +114,38 @@ def encode_observation(
     for sg, t in zip(iseg, times, strict=True):
         if t < ich[sg]:  # the earliest intruder of a segment (np.minimum.at)
             ich[sg] = t
-    zones = zone_segments(own, m, n).tolist()
+    zones = _zone_list(own, m, n)
     return np.array([dch[z] for z in zones] + [math.nan if ich[z] == math.inf else ich[z] for z in zones])
+
+
+def _int_list(values) -> list[int]:
+    """``values`` as a list of Python ints (a list or tuple of ints as it is; anything else
+    through ``np.asarray(values, dtype=np.int64)``)."""
+    if type(values) in (list, tuple) and all(type(v) is int for v in values):
+        return list(values)
+    return np.asarray(values, dtype=np.int64).reshape(-1).tolist()
+
+
+def _spike_times(params: EncodingParams, times_to_arrival) -> list[float]:
+    """``params.spike_time`` of each time, as a list: the same operations on Python floats
+    (round: half to even, as numpy's) for positive finite floats, numpy's for anything else."""
+    h, w, dt = params.horizon_s, params.window_ms, params.dt_ms
+    out = []
+    if type(times_to_arrival) in (list, tuple):
+        for t in times_to_arrival:
+            if type(t) is not float or not 0.0 < t < math.inf:
+                break
+            frac = t / h
+            out.append(round((frac if frac < 1.0 else 1.0) * w / dt) * dt)
+        else:
+            return out
+    return np.asarray(params.spike_time(times_to_arrival)).reshape(-1).tolist()
+
+
+@functools.lru_cache(maxsize=1024)
+def _zone_list(own: int, m: int, n: int) -> list[int]:
+    """``zone_segments(own, m, n)`` as a list (read only)."""
+    return zone_segments(own, m, n).tolist()
 
 
 def zone_labels(observer_segment: int, m: int, assigned_segments, n_segments: int) -> np.ndarray:

@@ -64,15 +64,17 @@ def observe(
     seen_i = tuple(
         zip(seen.tolist(), scenario.intruder_segments[seen].tolist(), (scenario.arrival_times[seen] - time_s).tolist())
     )
-    return Observation(
-        episode=episode,
-        tick=tick,
-        time_s=time_s,
-        defender_id=defender,
+    # every field a Python value of its type, in its bounds (live intruders arrive after now,
+    # angles wrapped): built without conversion; a decoder checks the encoded message in full
+    return Observation.built(
+        episode=int(episode),
+        tick=int(tick),
+        time_s=float(time_s),
+        defender_id=int(defender),
         own_angle=wrap_angle1(float(angles[defender])),
         own_segment=own,
-        defenders=tuple(seen_d),
+        defenders=tuple((int(j), s) for j, s in seen_d),
         intruders=seen_i,
         auction_ids=tuple(live.tolist()),
-        alive=tuple(alive),
+        alive=tuple(int(j) for j in alive),
     )

@@ -78,10 +78,10 @@ class Scenario:
         return {
             "n_segments": int(self.n_segments),
             "defender_speed": float(self.defender_speed),
-            "defenders": [int(s) for s in self.defenders],
+            "defenders": [int(s) for s in np.asarray(self.defenders).tolist()],
             "intruders": [
                 {"segment": int(s), "arrival_time": float(t)}
-                for s, t in zip(self.intruder_segments, self.arrival_times)
+                for s, t in zip(np.asarray(self.intruder_segments).tolist(), np.asarray(self.arrival_times).tolist())
             ],
         }
 
