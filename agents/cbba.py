@@ -37,6 +37,7 @@ The synchronous driver and the SGA oracle the tests compare against live in
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import compress
@@ -346,12 +347,13 @@ def consensus_phase(state: AgentState, received: Sequence[CBBAMessage], now: flo
 
     bundle, path = state.bundle, state.path
     if bundle:
-        tpos = {t: p for p, t in enumerate(state.task_ids)}
-        first = next((n for n, t in enumerate(bundle) if z[tpos[t]] != i), None)
+        tids = state.task_ids  # sorted, unique (initial_state): a task's row by bisection
+        rows_b = [bisect_left(tids, t) for t in bundle]
+        first = next((n for n, p in enumerate(rows_b) if z[p] != i), None)
         if first is not None:
-            for t in bundle[first + 1 :]:
-                if z[tpos[t]] == i:
-                    y[tpos[t]], z[tpos[t]] = 0.0, NO_WINNER
+            for p in rows_b[first + 1 :]:
+                if z[p] == i:
+                    y[p], z[p] = 0.0, NO_WINNER
             bundle = bundle[:first]
             keep = set(bundle)
             path = tuple(t for t in path if t in keep)

@@ -50,7 +50,7 @@ from dpdp.protocol.fields import Params, UInt64, from_doc
 from dpdp.protocol.geometry import OBSERVATION_ZONES, check_observation
 from dpdp.protocol.messages import Observation
 from dpdp.worldsim.params import WorldParams
-from dpdp.worldsim.scenario import episode_scenario
+from dpdp.worldsim.scenario import Scenario, episode_scenario
 from dpdp.worldsim.world_core import DEFAULT_REPLAN_ON_SIGHT, DEFAULT_REPLAN_S, EpisodeConfig
 
 from .artifacts import default_dataset_path, load_toml
@@ -166,9 +166,12 @@ def sample_of(
     return x, y
 
 
-def scenario_samples(config: DatasetConfig, mode: str, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every sample of scenario k's teacher rollout: (X (d, 2m), Y (d, m)), decision-major."""
-    sc = episode_scenario(config.world, config.seed, k)
+def scenario_samples(
+    config: DatasetConfig, mode: str, k: int, scenario: Scenario | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every sample of scenario k's teacher rollout: (X (d, 2m), Y (d, m)), decision-major
+    (``scenario``: scenario k, when the caller has it)."""
+    sc = episode_scenario(config.world, config.seed, k) if scenario is None else scenario
     m = OBSERVATION_ZONES[mode]
     _, decided = teacher_episode(sc, config.episode_config(mode, k), config.teacher, samples_only=True)
     rows = [sample_of(d.observation, d.plan, sc.intruder_segments, sc.n_segments, m, config.encoding) for d in decided]
@@ -185,8 +188,9 @@ def _chunk(args) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     # each mode (experiments.rollout keeps the last few)
     parts = {mode: [] for mode in modes}
     for k in range(start, stop):
+        sc = episode_scenario(config.world, config.seed, k)
         for mode in modes:
-            parts[mode].append(scenario_samples(config, mode, k))
+            parts[mode].append(scenario_samples(config, mode, k, sc))
     return {
         mode: (np.concatenate([x for x, _ in p]), np.concatenate([y for _, y in p]).astype(np.uint8))
         for mode, p in parts.items()

@@ -13,7 +13,14 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from dpdp.protocol.geometry import segment_of_angle, segment_of_angle1, segment_zone, segment_zone1, wrap_angle1
+from dpdp.protocol.geometry import (
+    central_zone,
+    segment_of_angle,
+    segment_of_angle1,
+    segment_zone,
+    segment_zone1,
+    wrap_angle1,
+)
 from dpdp.protocol.messages import Observation
 
 from .scenario import Scenario
@@ -58,11 +65,16 @@ def observe(
                 seen_d.append((j, s))
     if live is None:
         live = live_intruders(scenario, time_s, resolved)
-    # seen_intruders, with the segment already known
-    seen = live[segment_zone(own, scenario.intruder_segments[live], m, n) >= 0] if live.size else live
-    # as Python numbers: the same ints, and each time to arrival the same numpy subtraction
+    # seen_intruders on Python numbers (segment_zone1 >= 0 inlined: a view holds a few dozen
+    # intruders); every live intruder's time to arrival by one numpy subtraction
+    ids = live.tolist()
+    c = central_zone(m)
     seen_i = tuple(
-        zip(seen.tolist(), scenario.intruder_segments[seen].tolist(), (scenario.arrival_times[seen] - time_s).tolist())
+        (j, s, a)
+        for j, s, a in zip(
+            ids, scenario.intruder_segments[live].tolist(), (scenario.arrival_times[live] - time_s).tolist()
+        )
+        if (s - own + c) % n < m
     )
     # every field a Python value of its type, in its bounds (live intruders arrive after now,
     # angles wrapped): built without conversion; a decoder checks the encoded message in full
@@ -75,6 +87,6 @@ def observe(
         own_segment=own,
         defenders=tuple((int(j), s) for j, s in seen_d),
         intruders=seen_i,
-        auction_ids=tuple(live.tolist()),
+        auction_ids=tuple(ids),
         alive=tuple(int(j) for j in alive),
     )

@@ -503,6 +503,7 @@ class WorldCore:
             1, math.ceil((float(scenario.arrival_times.max()) if scenario.n_intruders else 0.0) / config.tick_s - 1e-9)
         )
         self.resolved = np.zeros(scenario.n_intruders, bool)  # captured or arrived
+        self._all_resolved = False  # resolved.all(), kept by step (an empty scenario never asks)
         # the arrival times in order (NaN never arrives): a tick with none skips the capture check
         self._arrivals = sorted(t for t in scenario.arrival_times.tolist() if t == t)
         self.captor = np.full(scenario.n_intruders, -1, np.int64)
@@ -661,7 +662,7 @@ class WorldCore:
         angles = self.angles()
         for i in self.alive:
             obs = self.observation(i, angles, live)
-            self.shown[i].update(j for j, _, _ in obs.intruders)
+            self.shown[i].update([seen[0] for seen in obs.intruders])
             out.append(ToDefender(i, obs))
         return out
 
@@ -880,6 +881,7 @@ class WorldCore:
             )
             who = captors(angles, sc.intruder_segments[due], sc.n_segments)
             self.resolved[due] = True
+            self._all_resolved = bool(self.resolved.all())  # resolved changes only here
             captures = list(zip(due.tolist(), who.tolist()))
         for j, row in captures:
             if row < 0:
@@ -901,7 +903,7 @@ class WorldCore:
         )
         self.record.tick_digests.append(h.hexdigest()[:16])
         self._record_positions(now)
-        if self.tick >= self.n_ticks or (sc.n_intruders and self.resolved.all()):
+        if self.tick >= self.n_ticks or (sc.n_intruders and self._all_resolved):
             return out + self._end()
         if self.phase is WorldPhase.FLYING:
             # a periodic or sighting decision waits until the agreed plans are in effect (with
