@@ -106,7 +106,7 @@ def encode_observation(
     for what, seg in (("defender", dseg), ("intruder", iseg)):
         if seg and (min(seg) < 0 or max(seg) >= n):
             raise ValueError(f"{what} segment out of range 0..{n - 1}: {seg}")
-    times = np.asarray(params.spike_time(times_to_arrival)).reshape(-1).tolist()
+    times = _spike_times(params, times_to_arrival)
     dch = [math.nan] * n
     for sg in dseg:
         dch[sg] = 0.0
@@ -124,6 +124,23 @@ def _int_list(values) -> list[int]:
     if type(values) in (list, tuple) and all(type(v) is int for v in values):
         return list(values)
     return np.asarray(values, dtype=np.int64).reshape(-1).tolist()
+
+
+def _spike_times(params: EncodingParams, times_to_arrival) -> list[float]:
+    """``params.spike_time`` of each time, as a list: the same operations on Python floats
+    (``round``: half to even, as numpy's) for a list or tuple of positive finite floats,
+    numpy's for anything else."""
+    if type(times_to_arrival) in (list, tuple):
+        h, w, dt = params.horizon_s, params.window_ms, params.dt_ms
+        out = []
+        for t in times_to_arrival:
+            if type(t) is not float or not 0.0 < t < math.inf:
+                break
+            frac = t / h
+            out.append(round((frac if frac < 1.0 else 1.0) * w / dt) * dt)
+        else:
+            return out
+    return np.asarray(params.spike_time(times_to_arrival)).reshape(-1).tolist()
 
 
 @functools.lru_cache(maxsize=1024)

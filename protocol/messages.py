@@ -172,10 +172,13 @@ class Observation(Frozen, frozen=True):
     def __post_init__(self) -> None:
         _strictly_increasing(self.auction_ids, "auction_ids")
         _strictly_increasing(self.alive, "alive")
-        _strictly_increasing(tuple(d for d, _ in self.defenders), "defenders")
-        _unique(tuple(i for i, _, _ in self.intruders), "intruders")
+        _strictly_increasing(tuple([d[0] for d in self.defenders]), "defenders")
+        ids = tuple([seen[0] for seen in self.intruders])
+        _unique(ids, "intruders")
         universe = set(self.auction_ids)
-        for k, (i, _, _) in enumerate(self.intruders):
+        if universe.issuperset(ids):  # the common case, at C speed
+            return
+        for k, i in enumerate(ids):
             if i not in universe:
                 raise MalformedMessage(f"intruders[{k}][0]", f"intruder {i} not in auction_ids")
 

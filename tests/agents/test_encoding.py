@@ -89,3 +89,20 @@ def test_segments_off_the_circle_are_refused_not_wrapped():
     for d, i in (([36], [1]), ([0], [36]), ([-1], [1]), ([0], [-1])):
         with pytest.raises(ValueError, match="segment out of range 0..35"):
             segment_channels(36, d, i, [1.0], ENC)
+
+
+def test_spike_times_of_python_floats_equal_numpy_spike_time_bit_for_bit():
+    """The list form (Python floats) gives the same floats as the array form, ties of the
+    rounding (half to even) and the clip at the horizon included; anything else goes to numpy."""
+    from dpdp.agents.encoding import _spike_times
+
+    p = EncodingParams()
+    rng = np.random.default_rng(3)
+    times = rng.uniform(1e-6, 12.0, 5000).tolist()
+    times += [8.0, 7.999999999, 8.000000001, 5e-324, 0.0013333333333333333, 16.0 / 3.0]
+    times += [(k + 0.5) * p.dt_ms * p.horizon_s / p.window_ms for k in range(300)]  # rounding ties
+    want = np.asarray(p.spike_time(times)).tolist()
+    got = _spike_times(p, times)
+    assert [float(v).hex() for v in got] == [v.hex() for v in want]
+    assert _spike_times(p, [1.0, 0.0, -1.0]) == [0.38, 0.0, 0.0]  # not all positive: numpy's
+    assert _spike_times(p, np.array([4.0])) == [1.5]
