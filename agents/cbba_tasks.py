@@ -168,25 +168,13 @@ class TaskTable:
 
     @classmethod
     def from_tasks(cls, tasks: Sequence[Task]) -> TaskTable:
-        ordered = sorted(tasks, key=lambda t: t.task_id)
-        key = tuple(t.task_id for t in ordered)
-        if len(set(key)) != len(key):
-            raise ValueError("task ids must be unique")
-        segs = [t.segment for t in ordered]
-        times = [t.arrival_time for t in ordered]
-        table = cls(
-            _readonly(np.array(key, dtype=np.int64)),
-            _readonly(np.array(segs, dtype=np.int64)),
-            _readonly(np.array(times, dtype=np.float64)),
-            key,
-        )
-        table.__dict__["rows"] = tuple(zip(key, segs, times))  # ``rows`` of the same values
-        return table
+        """The table of ``tasks`` (any order)."""
+        return cls.from_rows([(t.task_id, t.segment, t.arrival_time) for t in tasks])
 
     @classmethod
     def from_rows(cls, rows: Sequence[tuple[int, int, float]]) -> TaskTable:
-        """The table of (task id, segment, arrival time s) rows, each checked as ``Task``
-        checks its fields (the same table as ``from_tasks`` of those tasks, without making them)."""
+        """The table of (task id, segment, arrival time s) rows in any order, each checked as
+        ``Task`` checks its fields (Python ints and floats as they are, without making Tasks)."""
         ordered = sorted(rows)
         for tid, seg, t in ordered:
             if type(tid) is not int or type(seg) is not int or type(t) is not float:

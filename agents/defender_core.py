@@ -308,6 +308,16 @@ class DecisionState:
         """The other defenders of the decision (the alive set without us)."""
         return tuple(j for j in self.obs.alive if j != self.obs.defender_id)
 
+    @cached_property
+    def universe(self) -> frozenset[int]:
+        """The decision's task ids (``Observation.auction_ids``)."""
+        return frozenset(self.obs.auction_ids)
+
+    @cached_property
+    def winners(self) -> frozenset[int]:
+        """What a bid's winner may be: an alive defender of the decision, or ``NO_WINNER``."""
+        return frozenset((*self.obs.alive, NO_WINNER))
+
 
 def observation_inputs(obs: Observation, n_segments: int, settings: DefenderSettings) -> np.ndarray:
     """The 2m input spike times (ms, NaN = silent) of an Observation: what the defender's
@@ -684,10 +694,9 @@ class DefenderCore:
         n = self.start.n_segments
         if msg.sender not in d.neighbours:
             return self.rejections.add("unknown_defender")
-        if any(seg >= n for _, seg, _ in msg.intruders):
+        if msg.intruders and max([seen[1] for seen in msg.intruders]) >= n:
             return self.rejections.add("segment_out_of_range")
-        universe = set(d.obs.auction_ids)
-        if any(i not in universe for i, _, _ in msg.intruders):
+        if not d.universe.issuperset([seen[0] for seen in msg.intruders]):
             return self.rejections.add("unknown_intruder")
         if msg.sender not in d.expect_shared:
             self.dropped += 1  # the channel model lost it
@@ -699,7 +708,7 @@ class DefenderCore:
 
     def _maybe_start_auction(self) -> list[DefenderOutput]:
         d = self.decision
-        if d.cbba is not None or any(j not in d.shared for j in d.expect_shared):
+        if d.cbba is not None or not d.shared.keys() >= d.expect_shared:
             return []
         obs, n = d.obs, self.start.n_segments
         known: dict[int, tuple[int, float]] = {}
@@ -809,7 +818,7 @@ class DefenderCore:
             return "future_round"  # a peer is at most one round ahead (module doc, 3)
         if msg.task_ids != d.obs.auction_ids or msg.s_agents != d.obs.alive:
             return "task_mismatch"
-        if not {*d.obs.alive, NO_WINNER}.issuperset(msg.z):
+        if not d.winners.issuperset(msg.z):
             return "unknown_defender"
         if msg.s_times and max(msg.s_times) > msg.round:
             return "future_timestamp"  # lock-step stamps: the round of the consensus that set them
@@ -897,7 +906,7 @@ class DefenderCore:
             groups.setdefault(r, []).append(CBBAMessage(sender=s, y=b.y, z=b.z, s=b.s_times))
         state = d.cbba
         for r_sent in sorted(groups):
-            state = consensus_phase(state, sorted(groups[r_sent], key=lambda c: c.sender), now=float(rnd + 1))
+            state = consensus_phase(state, groups[r_sent], now=float(rnd + 1))  # it sorts by sender
         if not groups:
             state = consensus_phase(state, [], now=float(rnd + 1))
         d.cbba = state
