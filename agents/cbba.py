@@ -133,7 +133,7 @@ def _pick(bids) -> int:
     return next(k for k, b in enumerate(bids) if b >= best - BID_EPS)
 
 
-def _pick_by_value(by_value, taken, agent, path_pos, fit, floor, warp, y, z):
+def _pick_by_value(by_value, taken, agent, path_pos, table, score, floor, warp, y, z):
     """The pick of one step of the bundle phase for a ``path_independent`` score: the same
     as scoring every candidate and taking ``_pick`` of the qualifying ones, without
     scoring those that cannot win. ``by_value``: (value, row) best first; a feasible
@@ -151,7 +151,7 @@ def _pick_by_value(by_value, taken, agent, path_pos, fit, floor, warp, y, z):
         bid = min(value, floor) if warp else value
         if z[pos] != NO_WINNER and not _beats1(bid, i, y[pos], z[pos]):
             continue
-        ok, ins = fit(path_pos, pos)
+        ok, ins = score.fits(agent, path_pos, table, pos)
         if not ok:
             continue  # no feasible insertion into this path
         if picked is None:
@@ -197,7 +197,6 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
     warp = score.warp_bids
     # a path-independent score: candidates by value, best first (then by row, i.e. task id)
     by_value = score.ranked(agent, table) if score.path_independent else None
-    fit = score.fitter(agent, table) if score.path_independent else None
     while len(bundle) < limit:
         if by_value is None:
             qualifying = []  # (raw, bid, row, insertion index), by task id
@@ -214,7 +213,7 @@ def bundle_phase(state: AgentState, agent: AgentSpec, table: TaskTable, score: S
                 break
             _, bid, pos, ins = qualifying[_pick([q[0] for q in qualifying])]
         else:
-            picked = _pick_by_value(by_value, taken, agent, path_pos, fit, floor, warp, y, z)
+            picked = _pick_by_value(by_value, taken, agent, path_pos, table, score, floor, warp, y, z)
             if picked is None:
                 break
             bid, pos, ins = picked

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import ClassVar
@@ -295,10 +295,6 @@ class Score(ABC):
         memo[key] = (agent, table, ranked)
         return ranked
 
-    def fitter(self, agent: AgentSpec, table: TaskTable) -> Callable[[Sequence[int], int], tuple[bool, int]]:
-        """``fits`` of ``agent`` and ``table`` as a function of (path rows, candidate row)."""
-        return lambda path_pos, cand: self.fits(agent, path_pos, table, cand)
-
     def fits(self, agent: AgentSpec, path_pos: Sequence[int], table: TaskTable, cand: int) -> tuple[bool, int]:
         """Whether candidate row ``cand`` has a feasible insertion into the path and its
         index (``best_insertion`` without the score; a ``path_independent`` score's score
@@ -375,38 +371,6 @@ class PriorityScore(Score):
     def fits(self, agent, path_pos, table, cand):
         ok, idx, _ = insertion(agent, path_pos, table, cand, self.n_segments)
         return ok, idx
-
-    def fitter(self, agent, table):
-        """``fits``, remembering whether a candidate fits between two given path rows: the
-        answer depends only on the candidate and its neighbours in the time-ordered path
-        (``insertion``), and a decision's bundle phases test the same candidates in the same
-        gaps step after step and round after round. Kept with this score like ``ranked``
-        (keyed by the identity of the agent and the table)."""
-        memo = self.__dict__.setdefault("_gaps", {})
-        key = (id(agent), id(table))
-        hit = memo.get(key)
-        if hit is None or hit[0] is not agent or hit[1] is not table:
-            if len(memo) >= 256:  # one decision's agents and tables; keep it bounded anyway
-                memo.clear()
-            hit = memo[key] = (agent, table, {})
-        gaps, rows, n = hit[2], table.rows, self.n_segments
-        if len(gaps) >= 65536:
-            gaps.clear()
-
-        def fit(path_pos, cand):
-            cid, _, ct = rows[cand]
-            idx = 0
-            for p in path_pos:  # the insertion index, as ``insertion`` counts it
-                pid, _, pt = rows[p]
-                if pt < ct or (pt == ct and pid < cid):
-                    idx += 1
-            gap = (cand, path_pos[idx - 1] if idx else -1, path_pos[idx] if idx < len(path_pos) else -1)
-            ok = gaps.get(gap)
-            if ok is None:
-                ok = gaps[gap] = insertion(agent, path_pos, table, cand, n)[0]
-            return ok, idx
-
-        return fit
 
 
 @dataclass(frozen=True)
