@@ -56,6 +56,7 @@ from .executor import InProcess, make_executor, map_ordered
 from .inprocess import run_episode
 from .progress import Progress
 from .rollout import teacher_episode, teacher_plans
+from .run_config import RunConfig, TeamConfig
 
 __all__ = [
     "CENTRAL",
@@ -167,6 +168,62 @@ class PolicySpec(Params, frozen=True):
 
     def defender_settings(self, encoding: EncodingParams = EncodingParams()) -> DefenderSettings:
         return DefenderSettings(zones=self.zones, decision=self.decision, encoding=encoding)
+
+    def run_config(
+        self,
+        world: WorldParams,
+        seed: int,
+        episodes: int,
+        run_id: str,
+        timing: Literal["lockstep", "realtime"] = "lockstep",
+        latency_ms: float = 0.0,
+    ) -> RunConfig:
+        """The swarm run (``experiments.swarm.launch``) of this DSL cell on evaluation
+        scenarios 0..episodes-1 of ``seed``: the same team, decision rules and channel as
+        ``episode_config``, plus, for ``timing="realtime"``, a fixed real-time delay of
+        ``latency_ms`` ms on every peer message. Lock-step, its episodes equal this spec's
+        in-process ones. ConfigError for what a swarm run cannot express: a policy other
+        than the DSL, labels other than the network's or the local expert's (the ablation
+        oracles read the world), and crash faults (the study draws new victims in every
+        episode; a run kills in episode 0 only)."""
+        if self.name != "dsl":
+            raise ConfigError(f"policy {self.name!r}: only the DSL runs as a swarm")
+        if self.labels not in ("network", "local-expert"):
+            raise ConfigError(
+                f"labels {self.labels!r}: a swarm's defenders label with the network or the local expert only"
+            )
+        if self.kills:
+            raise ConfigError(
+                "kills: the study kills new victims in every episode; a swarm run kills in episode 0 only"
+            )
+        if latency_ms < 0 or (latency_ms > 0 and timing != "realtime"):
+            raise ConfigError(f"latency_ms: a real-time delay >= 0 ms, for timing 'realtime' only, got {latency_ms}")
+        channel = self.episode_config(seed, 0, world.n_defenders).channel
+        if latency_ms > 0:
+            channel = dataclasses.replace(
+                channel, latency_kind="fixed", latency_ms=float(latency_ms), latency_ms_max=float(latency_ms)
+            )
+        template = EpisodeConfig()
+        return RunConfig(
+            run_id=run_id,
+            seed=seed,
+            episodes=episodes,
+            world=world,
+            team=TeamConfig(
+                observation=self.observation,
+                model=self.model_path,
+                labeller=self.labeller,
+                decision=self.decision,
+                labels=self.labels,
+            ),
+            timing=timing,
+            tick_s=DEFAULT_TICK_S,
+            max_cbba_rounds=template.max_cbba_rounds,
+            replan_s=self.replan_s,
+            replan_on_sight=self.replan_on_sight,
+            round_s=self.round_s,
+            channel=channel,
+        )
 
 
 class SeenLabels:

@@ -16,7 +16,8 @@ and returns its table (with a figure where there is one); the commands under
 
 Studies: ``table1`` (paper Table I), ``table2`` (Table II), ``scalability`` (Fig. 6),
 ``alpha_sweep`` and ``priority_sweep`` (how the defaults were chosen, on validation seed
-2), ``ablation`` (labels and pipelines crossed), ``faults`` (loss, latency, crashes).
+2), ``ablation`` (labels and pipelines crossed), ``faults`` (loss, latency, crashes) and
+``faults_realtime`` (its loss sweep on a real-time swarm over Zenoh, beside lock-step).
 
 Beside the mean success %, every table gives the share of episodes in which every
 intruder was captured ("all captured %", ``report.all_captured``) for the same cells, in
@@ -26,9 +27,11 @@ columns after the existing ones. With a plug-in labeller (``StudySettings.labell
 
 from __future__ import annotations
 
+import json
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
-from typing import Mapping, TypeVar
+from pathlib import Path
+from typing import Callable, Mapping, TypeVar
 
 import numpy as np
 
@@ -41,6 +44,7 @@ from .artifacts import load_model_for, resolve_model_path
 from .evaluation import PolicySpec, successes_of
 from .progress import Progress
 from .report import Figure, Panel, Series, Table, all_captured, mean_3sigma, provenance
+from .run_config import RunConfig
 
 __all__ = [
     "Cell",
@@ -54,6 +58,8 @@ __all__ = [
     "priority_sweep",
     "ablation",
     "faults",
+    "faults_realtime",
+    "fault_spec",
     "FAULT_PIPELINES",
 ]
 
@@ -555,6 +561,20 @@ def ablation(s: StudySettings) -> Table:
     )
 
 
+def fault_spec(s: StudySettings, mode: str, name: str, prior: float | None = None, **fault) -> PolicySpec:
+    """The DSL cell of pipeline ``name`` (``FAULT_PIPELINES``) in observation ``mode`` under
+    ``fault`` (``PolicySpec`` fields: loss, round_s, kills, kill_time, partition...), as the
+    fault studies build it; ``prior``: the hybrid pipeline's (None: its default)."""
+    knobs = {**FAULT_PIPELINES[name], **({} if prior is None or name != "hybrid" else {"prior": prior})}
+    return s.dsl(mode, **knobs, **fault)
+
+
+def _check_pipelines(pipelines: list[str]) -> None:
+    unknown = sorted(set(pipelines) - set(FAULT_PIPELINES))
+    if unknown or not pipelines:
+        raise ConfigError(f"--pipelines: unknown {unknown or pipelines}; known: {sorted(FAULT_PIPELINES)}")
+
+
 def faults(
     s: StudySettings,
     modes: list[str],
@@ -574,9 +594,7 @@ def faults(
     (defenders 0..partition_size-1 cut off from the rest: "t0" from the start, "window"
     during ``window_s``), each on the lock-step in-process driver; a row per (mode, fault,
     value) with one column per pipeline (the mean over ``seeds`` seeds)."""
-    unknown = sorted(set(pipelines) - set(FAULT_PIPELINES))
-    if unknown or not pipelines:
-        raise ConfigError(f"--pipelines: unknown {unknown or pipelines}; known: {sorted(FAULT_PIPELINES)}")
+    _check_pipelines(pipelines)
     bad = sorted(set(partitions) - {"t0", "window"})
     if bad:
         raise ConfigError(f"--partitions: unknown {bad}; known: t0, window")
@@ -592,14 +610,12 @@ def faults(
         ("crashes", crashes, lambda v: {"kills": int(v)}),
         ("partition", partitions, lambda v: cut[v]),
     ]
-    extra_prior = {} if prior is None else {"prior": prior}
     cells = {}
     for mode in modes:
         for key, values, change in sweeps:
             for n, v in enumerate(values):
                 for name in pipelines:
-                    knobs = {**FAULT_PIPELINES[name], **(extra_prior if name == "hybrid" else {})}
-                    spec = s.dsl(mode, kill_time=kill_time, **knobs, **change(v))
+                    spec = fault_spec(s, mode, name, prior, kill_time=kill_time, **change(v))
                     for k in range(seeds):
                         cells[mode, key, n, name, k] = Cell(spec, seed=s.seed + k)
     m, a = s.means_all_captured(cells)
@@ -663,6 +679,211 @@ def faults(
             "partition_window_s": list(window_s),
             "prior": d["prior"] if prior is None else prior,
             "driver": "in-process lock-step",
+            "defaults": d,
+        },
+    )
+
+
+def _episode_records(run_dir: Path, episodes: int) -> list[dict]:
+    """The records of the episodes a run completed (``episode_NNNN.json`` of its directory,
+    ended and not aborted), in episode order."""
+    records = []
+    for e in range(episodes):
+        f = run_dir / f"episode_{e:04d}.json"
+        rec = json.loads(f.read_text()) if f.exists() else None
+        if rec is not None and rec.get("ended") and not rec.get("aborted"):
+            records.append(rec)
+    return records
+
+
+def _timing_of(records: list[dict]) -> dict:
+    """What a run's episode records say about time: the mean delay from a decision's tick
+    to the tick its plans took effect (ms of simulated time), the mean CBBA rounds per
+    decision and the mean wall ms per auction (swarm runs only; nan without)."""
+    delays = [
+        (d["applied_tick"] - d["tick"]) * rec["tick_s"] * 1000.0
+        for rec in records
+        for d in rec["decision_log"]
+        if d.get("applied_tick") is not None
+    ]
+    rounds = [d["rounds"] for rec in records for d in rec["decision_log"] if d.get("rounds")]
+    walls = [a[2] * 1000.0 for rec in records for a in rec.get("auction_wall_s", [])]
+    return {
+        "plan_delay_ms": float(np.mean(delays)) if delays else float("nan"),
+        "rounds": float(np.mean(rounds)) if rounds else float("nan"),
+        "auction_wall_ms": float(np.mean(walls)) if walls else float("nan"),
+    }
+
+
+def faults_realtime(
+    s: StudySettings,
+    modes: list[str],
+    losses: list[float],
+    pipelines: list[str],
+    latency_ms: float,
+    launch: Callable[[RunConfig], dict],
+    lockstep: Callable[[RunConfig], dict],
+    run_prefix: str,
+    seeds: int = 1,
+    prior: float | None = None,
+    load: Callable[[], float] | None = None,
+) -> Table:
+    """The loss sweep of ``faults`` in real time over Zenoh, beside lock-step. Every (mode,
+    pipeline, loss) cell, built as ``faults`` builds it (``fault_spec``), on the evaluation
+    scenarios of seed ``s.seed`` (+ k for the k-th of ``seeds``), runs twice:
+
+    - real time: ``launch`` (the swarm launcher, ``experiments.swarm.launch``) runs its
+      ``PolicySpec.run_config`` with ``timing="realtime"`` and a fixed delay of
+      ``latency_ms`` ms on every peer message, as processes over Zenoh;
+    - lock-step: ``lockstep`` (``experiments.inprocess.run_inprocess``) runs the same
+      cell lock-step, which gives the ``faults`` study's numbers for these episodes.
+
+    Each takes a ``RunConfig`` and returns a summary whose ``out`` is its run directory;
+    success and timing (``_timing_of``) are read from that directory's episode records,
+    the lock-step ones on the episodes the real-time run completed. Run ``n`` is named
+    ``<run_prefix>-<n>`` (its lock-step twin ``<run_prefix>-<n>-lockstep``); ``load``
+    (the host's 1-minute load average) is read before each real-time run and recorded.
+    A pipeline a swarm cannot run (all-seen's labels) is a ConfigError before any run."""
+    _check_pipelines(pipelines)
+    if not losses:
+        raise ConfigError("--loss: the real-time sweep needs at least one loss probability")
+    keys = [
+        (mode, n, name, k) for mode in modes for n in range(len(losses)) for name in pipelines for k in range(seeds)
+    ]
+    configs = {}
+    for i, key in enumerate(keys):
+        mode, n, name, k = key
+        spec = fault_spec(s, mode, name, prior, loss=losses[n])
+        if spec.labels == "network" and not spec.labeller:
+            s.model(mode)  # a missing model: one line now, not after the first runs
+        try:
+            configs[key] = tuple(
+                spec.run_config(s.world, s.seed + k, s.episodes, f"{run_prefix}-{i:03d}{suffix}", timing, ms)
+                for suffix, timing, ms in (("", "realtime", latency_ms), ("-lockstep", "lockstep", 0.0))
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"--timing realtime, pipeline {name}: {exc}") from None
+    runs, measured = [], {}
+    for key, (realtime, twin) in configs.items():
+        before = load() if load else None
+        summary = launch(realtime)
+        records = _episode_records(Path(summary["out"]), realtime.episodes)
+        done = {rec["episode"] for rec in records}
+        twins = [r for r in _episode_records(Path(lockstep(twin)["out"]), twin.episodes) if r["episode"] in done]
+        measured[key] = {
+            "success": np.array([r["success"] for r in records], dtype=np.float64),
+            "lockstep": np.array([r["success"] for r in twins], dtype=np.float64),
+            "episodes": len(records),
+            **_timing_of(records),
+            "lockstep_rounds": _timing_of(twins)["rounds"],
+        }
+        mode, n, name, k = key
+        runs.append(
+            {
+                "run_id": realtime.run_id,
+                "observation": mode,
+                "pipeline": name,
+                "loss": losses[n],
+                "seed": realtime.seed,
+                "episodes_completed": len(records),
+                "mean_success": float(measured[key]["success"].mean()) if records else None,
+                "wall_s": summary.get("total_wall_s"),
+                "load_1min_before": before,
+                "config_digest": realtime.digest(),
+            }
+        )
+    load_of = {key: r["load_1min_before"] for key, r in zip(configs, runs)}
+
+    def pooled(mode, n, name, what, of=lambda v: float(v.mean()) if v.size else float("nan")) -> float:
+        """Success (``of``) over the completed episodes of every seed together."""
+        return of(np.concatenate([measured[mode, n, name, k][what] for k in range(seeds)]))
+
+    def mean(mode, n, name, what) -> float:
+        vals = [measured[mode, n, name, k][what] for k in range(seeds)]
+        vals = [v for v in vals if not np.isnan(v)]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    labels = [FAULT_LABELS[p] for p in pipelines]
+    rows = []
+    for mode in modes:
+        for n, v in enumerate(losses):
+            cell_keys = [(mode, n, name, k) for name in pipelines for k in range(seeds)]
+            loads = [load_of[key] for key in cell_keys if load_of[key] is not None]
+            rows.append(
+                [
+                    mode,
+                    v,
+                    *(pooled(mode, n, name, "success") for name in pipelines),
+                    *(pooled(mode, n, name, "lockstep") for name in pipelines),
+                    *(mean(mode, n, name, "plan_delay_ms") for name in pipelines),
+                    *(mean(mode, n, name, "rounds") for name in pipelines),
+                    *(mean(mode, n, name, "lockstep_rounds") for name in pipelines),
+                    *(mean(mode, n, name, "auction_wall_ms") for name in pipelines),
+                    *(pooled(mode, n, name, "success", all_captured) for name in pipelines),
+                    *(pooled(mode, n, name, "lockstep", all_captured) for name in pipelines),
+                    min(measured[key]["episodes"] for key in cell_keys),
+                    float(np.mean(loads)) if loads else float("nan"),
+                ]
+            )
+    p = len(pipelines)
+    series = tuple(
+        x
+        for i, label in enumerate(labels)
+        for x in (
+            Series(2 + i, f"{label}, real time", "-o", color=f"C{i}"),
+            Series(2 + p + i, f"{label}, lock-step", "--", color=f"C{i}"),
+        )
+    )
+    panels = tuple(
+        Panel(
+            1,
+            series,
+            "message loss",
+            "success %" if j == 0 else "",
+            f"{mode} observation: real time ({latency_ms:g} ms) vs lock-step",
+            where=lambda r, mode=mode: r[0] == mode,
+            legend=j == 0,
+        )
+        for j, mode in enumerate(modes)
+    )
+    d = _defaults()
+    return Table(
+        "faults_realtime",
+        f"Pipelines under message loss in real time over Zenoh ({latency_ms:g} ms per peer message) and in "
+        f"lock-step, {s.episodes} scenarios x {seeds} seed(s) per cell (seed {s.seed})",
+        [
+            "observation",
+            "loss",
+            *(f"{x}, real time" for x in labels),
+            *(f"{x}, lock-step" for x in labels),
+            *(f"plan delay ms, real time ({x})" for x in labels),
+            *(f"rounds per decision, real time ({x})" for x in labels),
+            *(f"rounds per decision, lock-step ({x})" for x in labels),
+            *(f"auction wall ms, real time ({x})" for x in labels),
+            *_all_captured_header([f"{x}, real time" for x in labels]),
+            *_all_captured_header([f"{x}, lock-step" for x in labels]),
+            "real-time episodes per cell",
+            "host load (1-min average before the runs)",
+        ],
+        rows,
+        "Real time: each cell is one run of the swarm (the world and one process per defender over Zenoh, "
+        f"--timing realtime, every peer message handed to the algorithm {latency_ms:g} ms after it arrived); "
+        "lock-step: the same cell on the same episodes in-process (the faults study's numbers). Success is "
+        "read from each run directory's episode records. Loss: every defender-to-defender message is "
+        "dropped with that probability (the seeded channel model: the same fates in both). Plan delay: "
+        "simulated ms from a decision's tick to the tick its plans took effect (0 in lock-step). Rounds per "
+        "decision: the CBBA rounds of each auction. Auction wall ms: from the decision's first observation "
+        f"published to its auction end. {ALL_CAPTURED_NOTE}",
+        figure=Figure(panels, size=(5.6 * len(panels), 4.0), sharey=True) if len(losses) > 1 else None,
+        extra={
+            "observations": modes,
+            "seeds": seeds,
+            "pipelines": pipelines,
+            "prior": d["prior"] if prior is None else prior,
+            "driver": "swarm over Zenoh in real time; beside it in-process lock-step",
+            "timing": "realtime",
+            "latency_ms": latency_ms,
+            "runs": runs,
             "defaults": d,
         },
     )
