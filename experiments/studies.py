@@ -697,9 +697,10 @@ def _episode_records(run_dir: Path, episodes: int) -> list[dict]:
 
 
 def _timing_of(records: list[dict]) -> dict:
-    """What a run's episode records say about time: the mean delay from a decision's tick
-    to the tick its plans took effect (ms of simulated time), the mean CBBA rounds per
-    decision and the mean wall ms per auction (swarm runs only; nan without)."""
+    """What a run's episode records say about time: decisions per episode, the mean delay
+    from a decision's tick to the tick its plans took effect (ms of simulated time), the
+    mean CBBA rounds per decision and the mean wall ms per auction (swarm runs only; nan
+    without)."""
     delays = [
         (d["applied_tick"] - d["tick"]) * rec["tick_s"] * 1000.0
         for rec in records
@@ -709,6 +710,7 @@ def _timing_of(records: list[dict]) -> dict:
     rounds = [d["rounds"] for rec in records for d in rec["decision_log"] if d.get("rounds")]
     walls = [a[2] * 1000.0 for rec in records for a in rec.get("auction_wall_s", [])]
     return {
+        "decisions": float(np.mean([len(rec["decision_log"]) for rec in records])) if records else float("nan"),
         "plan_delay_ms": float(np.mean(delays)) if delays else float("nan"),
         "rounds": float(np.mean(rounds)) if rounds else float("nan"),
         "auction_wall_ms": float(np.mean(walls)) if walls else float("nan"),
@@ -775,7 +777,7 @@ def faults_realtime(
             "lockstep": np.array([r["success"] for r in twins], dtype=np.float64),
             "episodes": len(records),
             **_timing_of(records),
-            "lockstep_rounds": _timing_of(twins)["rounds"],
+            **{f"lockstep_{k}": v for k, v in _timing_of(twins).items()},
         }
         mode, n, name, k = key
         runs.append(
@@ -815,6 +817,8 @@ def faults_realtime(
                     v,
                     *(pooled(mode, n, name, "success") for name in pipelines),
                     *(pooled(mode, n, name, "lockstep") for name in pipelines),
+                    *(mean(mode, n, name, "decisions") for name in pipelines),
+                    *(mean(mode, n, name, "lockstep_decisions") for name in pipelines),
                     *(mean(mode, n, name, "plan_delay_ms") for name in pipelines),
                     *(mean(mode, n, name, "rounds") for name in pipelines),
                     *(mean(mode, n, name, "lockstep_rounds") for name in pipelines),
@@ -856,6 +860,8 @@ def faults_realtime(
             "loss",
             *(f"{x}, real time" for x in labels),
             *(f"{x}, lock-step" for x in labels),
+            *(f"decisions per episode, real time ({x})" for x in labels),
+            *(f"decisions per episode, lock-step ({x})" for x in labels),
             *(f"plan delay ms, real time ({x})" for x in labels),
             *(f"rounds per decision, real time ({x})" for x in labels),
             *(f"rounds per decision, lock-step ({x})" for x in labels),
@@ -871,7 +877,8 @@ def faults_realtime(
         "lock-step: the same cell on the same episodes in-process (the faults study's numbers). Success is "
         "read from each run directory's episode records. Loss: every defender-to-defender message is "
         "dropped with that probability (the seeded channel model: the same fates in both). Plan delay: "
-        "simulated ms from a decision's tick to the tick its plans took effect (0 in lock-step). Rounds per "
+        "simulated ms from a decision's tick to the tick its plans took effect (0 in lock-step; a re-decision "
+        "that falls due while an auction runs waits for it to end, so real time may decide less often). Rounds per "
         "decision: the CBBA rounds of each auction. Auction wall ms: from the decision's first observation "
         f"published to its auction end. {ALL_CAPTURED_NOTE}",
         figure=Figure(panels, size=(5.6 * len(panels), 4.0), sharey=True) if len(losses) > 1 else None,

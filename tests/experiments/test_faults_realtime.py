@@ -96,9 +96,10 @@ def test_the_real_time_study_reads_each_cell_from_its_run_directory(tmp_path):
             for p in ("hybrid", "gate-local")
         ]
         assert row[4:6] == pytest.approx(want, abs=1e-9)
-        assert row[6:8] == [0.0, 0.0]  # lock-step (round_s 0): plans take effect at the decision's tick
-        assert row[8:10] == row[10:12] and all(r >= 1 for r in row[8:10])  # rounds per decision
-        assert all(np.isnan(row[12:14]))  # no auction wall times in-process
+        assert row[6:8] == row[8:10] and all(d >= 2 for d in row[6:8])  # decisions: t = 0, then every 1 s
+        assert row[10:12] == [0.0, 0.0]  # lock-step (round_s 0): plans take effect at the decision's tick
+        assert row[12:14] == row[14:16] and all(r >= 1 for r in row[12:14])  # rounds per decision
+        assert all(np.isnan(row[16:18]))  # no auction wall times in-process
         assert row[-2] == 2
     assert [r[-1] for r in table.rows] == [2.0, 4.0]  # the mean load before the row's two runs
     assert [r["load_1min_before"] for r in table.extra["runs"]] == [1.5, 2.5, 3.5, 4.5]
