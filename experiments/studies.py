@@ -765,13 +765,18 @@ def faults_realtime(
             )
         except ConfigError as exc:
             raise ConfigError(f"--timing realtime, pipeline {name}: {exc}") from None
+    # every lock-step twin first (cheap, in this process), so that the real-time runs follow
+    # one another with nothing else of the study on the CPU
+    twin_records = {
+        key: _episode_records(Path(lockstep(twin)["out"]), twin.episodes) for key, (_, twin) in configs.items()
+    }
     runs, measured = [], {}
-    for key, (realtime, twin) in configs.items():
+    for key, (realtime, _) in configs.items():
         before = load() if load else None
         summary = launch(realtime)
         records = _episode_records(Path(summary["out"]), realtime.episodes)
         done = {rec["episode"] for rec in records}
-        twins = [r for r in _episode_records(Path(lockstep(twin)["out"]), twin.episodes) if r["episode"] in done]
+        twins = [r for r in twin_records[key] if r["episode"] in done]
         measured[key] = {
             "success": np.array([r["success"] for r in records], dtype=np.float64),
             "lockstep": np.array([r["success"] for r in twins], dtype=np.float64),
