@@ -805,6 +805,16 @@ def faults_realtime(
         """Success (``of``) over the completed episodes of every seed together."""
         return of(np.concatenate([measured[mode, n, name, k][what] for k in range(seeds)]))
 
+    def paired(mode, n, name) -> tuple[float, float]:
+        """Real time minus lock-step, points, over the same episodes: the mean and its
+        standard error (nan below two episodes)."""
+        diff = np.concatenate(
+            [measured[mode, n, name, k]["success"] - measured[mode, n, name, k]["lockstep"] for k in range(seeds)]
+        )
+        if diff.size < 2:
+            return (float(diff.mean()) if diff.size else float("nan")), float("nan")
+        return float(diff.mean()), float(diff.std(ddof=1) / np.sqrt(diff.size))
+
     def mean(mode, n, name, what) -> float:
         vals = [measured[mode, n, name, k][what] for k in range(seeds)]
         vals = [v for v in vals if not np.isnan(v)]
@@ -822,6 +832,7 @@ def faults_realtime(
                     v,
                     *(pooled(mode, n, name, "success") for name in pipelines),
                     *(pooled(mode, n, name, "lockstep") for name in pipelines),
+                    *(x for name in pipelines for x in paired(mode, n, name)),
                     *(mean(mode, n, name, "decisions") for name in pipelines),
                     *(mean(mode, n, name, "lockstep_decisions") for name in pipelines),
                     *(mean(mode, n, name, "plan_delay_ms") for name in pipelines),
@@ -865,6 +876,7 @@ def faults_realtime(
             "loss",
             *(f"{x}, real time" for x in labels),
             *(f"{x}, lock-step" for x in labels),
+            *(h for x in labels for h in (f"real time - lock-step, points ({x})", f"its standard error ({x})")),
             *(f"decisions per episode, real time ({x})" for x in labels),
             *(f"decisions per episode, lock-step ({x})" for x in labels),
             *(f"plan delay ms, real time ({x})" for x in labels),
@@ -880,7 +892,8 @@ def faults_realtime(
         "Real time: each cell is one run of the swarm (the world and one process per defender over Zenoh, "
         f"--timing realtime, every peer message handed to the algorithm {latency_ms:g} ms after it arrived); "
         "lock-step: the same cell on the same episodes in-process (the faults study's numbers). Success is "
-        "read from each run directory's episode records. Loss: every defender-to-defender message is "
+        "read from each run directory's episode records; real time - lock-step is paired over the same episodes "
+        "(its standard error: of the mean per-episode difference). Loss: every defender-to-defender message is "
         "dropped with that probability (the seeded channel model: the same fates in both). Plan delay: "
         "simulated ms from a decision's tick to the tick its plans took effect (0 in lock-step; a re-decision "
         "that falls due while an auction runs waits for it to end, so real time may decide less often). Rounds per "

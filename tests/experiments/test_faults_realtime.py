@@ -96,6 +96,8 @@ def test_the_real_time_study_reads_each_cell_from_its_run_directory(tmp_path):
             for p in ("hybrid", "gate-local")
         ]
         assert row[4:6] == pytest.approx(want, abs=1e-9)
+        assert row[6:10] == [0.0, 0.0, 0.0, 0.0]  # paired difference and its standard error
+        row = row[:6] + row[10:]
         assert row[6:8] == row[8:10] and all(d >= 2 for d in row[6:8])  # decisions: t = 0, then every 1 s
         assert row[10:12] == [0.0, 0.0]  # lock-step (round_s 0): plans take effect at the decision's tick
         assert row[12:14] == row[14:16] and all(r >= 1 for r in row[12:14])  # rounds per decision
@@ -140,3 +142,21 @@ def test_the_lock_step_sweep_still_runs_both_partitions_by_default(tmp_path):
     assert json.loads(lines[0][2:])["driver"] == "in-process lock-step"
     rows = list(csv.reader(lines[1:]))
     assert [r[1] for r in rows[1:]] == ["loss", "partition", "partition"]
+
+
+def test_the_timing_of_a_runs_records_by_hand():
+    rec = {
+        "tick_s": 0.1,
+        "decision_log": [
+            {"tick": 0, "applied_tick": 2, "rounds": 3},
+            {"tick": 10, "applied_tick": 11, "rounds": 5},
+            {"tick": 20, "applied_tick": None, "rounds": None},  # the episode ended before it took effect
+        ],
+        "auction_wall_s": [[0, 3, 0.25], [10, 5, 0.05]],
+    }
+    got = studies._timing_of([rec, {**rec, "decision_log": rec["decision_log"][:1], "auction_wall_s": []}])
+    assert got["decisions"] == 2.0  # (3 + 1) / 2
+    assert got["plan_delay_ms"] == pytest.approx((200 + 100 + 200) / 3)
+    assert got["rounds"] == pytest.approx((3 + 5 + 3) / 3)
+    assert got["auction_wall_ms"] == pytest.approx(150.0)
+    assert all(np.isnan(v) for v in studies._timing_of([]).values())
