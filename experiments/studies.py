@@ -866,6 +866,25 @@ def faults_realtime(
         )
         for j, mode in enumerate(modes)
     )
+    delay, wall = 2 + 6 * p, 2 + 9 * p  # the columns of the plan delay and the auction wall time
+    panels += tuple(
+        Panel(
+            1,
+            tuple(
+                x
+                for i, label in enumerate(labels)
+                for x in (
+                    Series(delay + i, f"{label}: plan delay (simulated)", "-o", color=f"C{i}"),
+                    Series(wall + i, f"{label}: auction (wall)", ":", color=f"C{i}"),
+                )
+            ),
+            "message loss",
+            "ms per decision",
+            f"{mode} observation: what a real-time decision takes",
+            where=lambda r, mode=mode: r[0] == mode,
+        )
+        for mode in modes
+    )
     d = _defaults()
     return Table(
         "faults_realtime",
@@ -899,7 +918,7 @@ def faults_realtime(
         "that falls due while an auction runs waits for it to end, so real time may decide less often). Rounds per "
         "decision: the CBBA rounds of each auction. Auction wall ms: from the decision's first observation "
         f"published to its auction end. {ALL_CAPTURED_NOTE}",
-        figure=Figure(panels, size=(5.6 * len(panels), 4.0), sharey=True) if len(losses) > 1 else None,
+        figure=Figure(panels, size=(5.6 * len(panels), 4.0)) if len(losses) > 1 else None,
         extra={
             "observations": modes,
             "seeds": seeds,

@@ -104,6 +104,9 @@ def test_the_real_time_study_reads_each_cell_from_its_run_directory(tmp_path):
         assert all(np.isnan(row[16:18]))  # no auction wall times in-process
         assert row[-2] == 2
     assert [r[-1] for r in table.rows] == [2.0, 4.0]  # the mean load before the row's two runs
+    drawn = [table.header[s.y] for panel in table.figure.panels for s in panel.series]
+    assert drawn == [*(table.header[2 + i] for i in (0, 2, 1, 3)), *(table.header[14 + i] for i in (0, 6, 1, 7))]
+    assert drawn[4].startswith("plan delay ms") and drawn[5].startswith("auction wall ms")
     assert [r["load_1min_before"] for r in table.extra["runs"]] == [1.5, 2.5, 3.5, 4.5]
 
 
