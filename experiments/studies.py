@@ -28,8 +28,10 @@ columns after the existing ones. With a plug-in labeller (``StudySettings.labell
 from __future__ import annotations
 
 import json
+import os
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
+from importlib import metadata
 from pathlib import Path
 from typing import Callable, Mapping, TypeVar
 
@@ -717,6 +719,15 @@ def _timing_of(records: list[dict]) -> dict:
     }
 
 
+def _host() -> dict:
+    """What a real-time result depends on besides the code: the CPUs and the Zenoh release."""
+    try:
+        zenoh = metadata.version("eclipse-zenoh")
+    except metadata.PackageNotFoundError:
+        zenoh = None
+    return {"cpus": os.cpu_count(), "zenoh": zenoh}
+
+
 def faults_realtime(
     s: StudySettings,
     modes: list[str],
@@ -927,6 +938,7 @@ def faults_realtime(
             "driver": "swarm over Zenoh in real time; beside it in-process lock-step",
             "timing": "realtime",
             "latency_ms": latency_ms,
+            "host": _host(),
             "runs": runs,
             "defaults": d,
         },
