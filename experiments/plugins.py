@@ -264,7 +264,7 @@ def team_labeller(config: "RunConfig") -> tuple[Labeller, str, EncodingParams]:
     from .artifacts import encoding_of, load_model_for, resolve_model_path
 
     team = config.team
-    if team.labels == "local-expert":
+    if team.label_source == "local-expert":
         from dpdp.agents.local_expert import LocalExpert
 
         return (

@@ -68,22 +68,33 @@ class TeamConfig(Params, frozen=True):
     labeller_digest: the digest of the plug-in's source, which every defender checks
         (set by the launcher; "" for a run started by hand: each logs its own).
     decision: how they bid (``agents.defender_core.DecisionSettings``: pipeline,
-        confidence, bonus, urgency, alpha, prior).
+        confidence, bonus, urgency, alpha, prior); by default the hybrid pipeline.
     labels: where each defender's zone labels come from: "network" (its MLC-SEFRON,
         ``model``) or "local-expert" (the expert solved on its own view,
-        ``agents.local_expert``; ``model`` is not read).
+        ``agents.local_expert``; ``model`` is not read); None: the pipeline's own
+        (``label_source``).
     """
 
     observation: Literal["partial", "full"] = "partial"
     model: Annotated[str, Meta(max_length=4096)] = ""
     labeller: Annotated[str, Meta(max_length=4096)] = ""
     labeller_digest: Annotated[str, Meta(max_length=64)] = ""
-    decision: DecisionSettings = msgspec.field(default_factory=DecisionSettings)
-    labels: Literal["network", "local-expert"] = "network"
+    decision: DecisionSettings = msgspec.field(default_factory=lambda: DecisionSettings(pipeline="hybrid"))
+    labels: Literal["network", "local-expert"] | None = None
 
     def __post_init__(self) -> None:
         if self.labels == "local-expert" and self.labeller:
             raise ConfigError("team: labels 'local-expert' and a labeller plug-in both replace the network; choose one")
+
+    @property
+    def label_source(self) -> str:
+        """``labels``, or when it is None the pipeline's own: the local expert for the hybrid
+        pipeline (its fallback under silence must stand alone), the network for the others,
+        for a given ``model`` and whenever a labeller plug-in replaces the network."""
+        if self.labels is not None:
+            return self.labels
+        own = self.decision.pipeline == "hybrid" and not (self.labeller or self.model)
+        return "local-expert" if own else "network"
 
     @property
     def zones(self) -> int:

@@ -322,13 +322,13 @@ def launch(
     Every started process is ended by pid before this returns or raises.
     """
     team = config.team
-    model = resolve_model_path(team.observation, team.model).resolve() if team.labels == "network" else None
+    model = resolve_model_path(team.observation, team.model).resolve() if team.label_source == "network" else None
     env = None
     if team.labeller:  # the plug-in replaces the model: check it (one line, before any process)
         config = plugins.pin(config)
         if not plugins.parse(team.labeller).is_file:  # the processes start in the repository
             env = {"PYTHONPATH": os.pathsep.join(p for p in (os.getcwd(), os.environ.get("PYTHONPATH")) if p)}
-    elif team.labels == "network":
+    elif team.label_source == "network":
         load_model_for(team.observation, model, team.decision.needs_calibration)
     zenoh_file = config.zenoh.config_file
     if zenoh_file:
@@ -338,7 +338,7 @@ def launch(
     # the processes start in the repository: every path they read is absolute
     config = replace(
         config,
-        team=replace(config.team, model=str(model) if team.labels == "network" else team.model),
+        team=replace(config.team, model=str(model) if team.label_source == "network" else team.model),
         zenoh=replace(config.zenoh, config_file=zenoh_file, mode="client" if topo == "router" else config.zenoh.mode),
     )
     out = (Path(out) / config.run_id).resolve()

@@ -99,16 +99,17 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--pipeline",
         choices=["priority", "paper", "hybrid"],
-        help="decision pipeline (default priority: the network's confidence as a bonus on a capture-aware "
-        "score; paper: labels gate the tasks, the paper's cost; hybrid: a local plan (the labels' own, or "
-        "its chain in the expert on the views its neighbours shared) as a prior when neighbours are heard, "
-        "flown as it is when none is)",
+        help="decision pipeline (default hybrid: a local plan (the labels' own, or its chain in the expert "
+        "on the views its neighbours shared) as a prior when neighbours are heard, flown as it is when none "
+        "is; priority: the network's confidence as a bonus on a capture-aware score; paper: labels gate the "
+        "tasks, the paper's cost)",
     )
     p.add_argument(
         "--labels",
         choices=["network", "local-expert"],
-        help="where each defender's zone labels come from (default network: its MLC-SEFRON; local-expert: "
-        "the expert solved on its own view, no model file)",
+        help="where each defender's zone labels come from (network: its MLC-SEFRON; local-expert: the "
+        "expert solved on its own view, no model file; default: local-expert for the hybrid pipeline, "
+        "network for the others and with --labeller)",
     )
     p.add_argument("--prior", type=float, help="hybrid pipeline: rad of score for a task of the local plan")
     p.add_argument(

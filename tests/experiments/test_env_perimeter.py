@@ -198,9 +198,11 @@ def _env_dsl(mode: str, n: int, config: RunConfig | None = None) -> np.ndarray:
 
 
 def dict_team(mode: str):
+    """The team of table1's DSL column: the priority pipeline on MLC-SEFRON confidences."""
+    from dpdp.agents.defender_core import DecisionSettings
     from dpdp.experiments.run_config import TeamConfig
 
-    return TeamConfig(observation=mode)
+    return TeamConfig(observation=mode, decision=DecisionSettings(pipeline="priority"))
 
 
 def test_dsl_policy_gives_table1s_dsl_success():
@@ -219,7 +221,7 @@ def test_dsl_policy_over_a_lossy_channel_equals_the_lossy_study():
 
     s = StudySettings(episodes=3, seed=1)
     want = success_of(PolicySpec("dsl", "partial", s.model("partial"), loss=0.3), 3, seed=1)
-    got = _env_dsl("partial", 3, RunConfig(channel=ChannelParams(loss=0.3)))
+    got = _env_dsl("partial", 3, RunConfig(team=dict_team("partial"), channel=ChannelParams(loss=0.3)))
     np.testing.assert_array_equal(got, want)
 
 

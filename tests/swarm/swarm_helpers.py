@@ -99,7 +99,8 @@ def inmemory(
 
 
 def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
-    """``dpdp swarm --model MODEL --run-id RUN_ID ... FLAGS`` through the launcher, results under tmp_path."""
+    """``dpdp swarm --model MODEL --pipeline priority --run-id RUN_ID ... FLAGS`` through the
+    launcher, results under tmp_path (the priority pipeline: ``inprocess``'s settings)."""
     from dpdp.experiments.commands import _flags
     from dpdp.experiments.commands import swarm as command
 
@@ -109,6 +110,8 @@ def swarm_run(tmp_path, model: str, run_id: str, *flags: str) -> dict:
         [
             "--model",
             model,
+            "--pipeline",
+            "priority",
             "--run-id",
             run_id,
             "--out",
