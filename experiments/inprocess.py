@@ -295,7 +295,9 @@ def run_inprocess(config: RunConfig, out: str | Path = "runs", record: RecordTar
     model, _, encoding = team_labeller(config)
     team = config.team
     model_path = team.labeller or (
-        "local-expert" if team.label_source == "local-expert" else resolve_model_path(team.observation, team.model).resolve()
+        "local-expert"
+        if team.label_source == "local-expert"
+        else resolve_model_path(team.observation, team.model).resolve()
     )
     settings = team.defender_settings(encoding)
     run_dir = (Path(out) / config.run_id).resolve()
