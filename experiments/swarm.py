@@ -338,7 +338,9 @@ def launch(
     # the processes start in the repository: every path they read is absolute
     config = replace(
         config,
-        team=replace(config.team, model=str(model) if team.label_source == "network" else team.model),
+        team=replace(
+            config.team, model=str(model) if team.label_source == "network" else team.model, labels=team.label_source
+        ),
         zenoh=replace(config.zenoh, config_file=zenoh_file, mode="client" if topo == "router" else config.zenoh.mode),
     )
     out = (Path(out) / config.run_id).resolve()
