@@ -268,6 +268,8 @@ def test_swarm_across_two_namespaces_via_two_routers_equals_inprocess(tiny_model
             "client",
             "--model",
             tiny_models["partial"],
+            "--pipeline",
+            "priority",  # swarm_helpers.inprocess's settings
             "--timeout",
             "15",
             "--join-timeout",

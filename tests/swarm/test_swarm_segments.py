@@ -20,7 +20,7 @@ def test_a_swarm_on_72_segments_equals_the_inprocess_run(tiny_models, tmp_path, 
     from dpdp.experiments.commands._flags import run_config_from_args
 
     run_id = unique_run_id("segments")
-    flags = ["--defenders", "4", "--segments", "72", "--episodes", "1", "--seed", "5"]
+    flags = ["--defenders", "4", "--segments", "72", "--episodes", "1", "--seed", "5", "--pipeline", "priority"]
     cfg = run_config_from_args(
         build_parser().parse_args(["swarm", "--run-id", run_id, "--model", tiny_models["partial"], *flags])
     )

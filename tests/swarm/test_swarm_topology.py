@@ -137,7 +137,7 @@ def test_a_team_over_the_mesh_limit_runs_through_the_launchers_router(tiny_model
 
     monkeypatch.setattr(swarm, "MESH_MAX_DEFENDERS", 2)  # 3 defenders: "big" for this test
     run_id = unique_run_id("topology")
-    flags = ["--defenders", "3", "--episodes", "1", "--seed", "8"]
+    flags = ["--defenders", "3", "--episodes", "1", "--seed", "8", "--pipeline", "priority"]
     cfg = run_config_from_args(
         build_parser().parse_args(["swarm", "--run-id", run_id, "--model", tiny_models["partial"], *flags])
     )
