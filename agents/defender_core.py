@@ -669,11 +669,7 @@ class DefenderCore:
         if given is not None and given[0] is obs:
             labels = given[1]
         else:
-            x = observation_inputs(obs, n, self.settings)[None, :]
-            if self.settings.decision.needs_calibration:
-                labels = np.asarray(self.model.predict_proba(x)[0], dtype=np.float64)
-            else:
-                labels = np.asarray(self.model.predict(x)[0], dtype=np.uint8)
+            (labels,) = decision_labels(self.model, [obs], n, self.settings)
         self.decision = d = DecisionState(obs=obs, labels=labels)
         self.phase = DefenderPhase.SHARING
         out: list[DefenderOutput] = [
